@@ -1,0 +1,1 @@
+"""Diagram wiring, scenarios, configuration and the command line of multirate-arm."""

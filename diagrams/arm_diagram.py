@@ -1,0 +1,60 @@
+"""Wiring of the simulated arm: plant, friction/disturbance, link-side state, encoders (§1–§2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import MatrixGain, Saturation
+
+from multirate_arm.systems.arm_plant import ArmIndices, add_arm_plant
+from multirate_arm.systems.encoders import QuantizedEncoders
+from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.parameters import ArmParameters
+
+from . import config as cfg
+
+
+@dataclass
+class ArmHandles:
+    """The systems of the simulated arm inside a DiagramBuilder, with their meaning."""
+
+    params: ArmParameters
+    plant: object
+    indices: ArmIndices
+    friction: FrictionAndDisturbance
+    link_side_state: MatrixGain
+    encoders: QuantizedEncoders
+    torque_input: object      # input port to connect the commanded link-side torque to
+    applied_torque: object    # output port of the torque actually applied (after saturation)
+    x0: np.ndarray            # initial link-side state
+
+
+def add_simulated_arm(builder: DiagramBuilder, config: dict) -> ArmHandles:
+    """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0)."""
+    params = cfg.arm_parameters(config, "plant")
+    Ts, _ = cfg.timing(config)
+    nj = params.num_joints
+    plant, indices = add_arm_plant(builder, params, name="flexible_arm")
+    d = config["disturbance"]
+    friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
+        params, indices, cfg.vector(config, "disturbance.torque", nj), t_on=float(d["t_on"]), side=d["side"]))
+    builder.Connect(plant.get_state_output_port(), friction.get_input_port())
+    builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
+    link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
+    builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
+    encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
+        params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"], Ts))
+    builder.Connect(link_state.get_output_port(), encoders.GetInputPort("link_side_state"))
+    limit = np.asarray(params.torque_limit)
+    if np.all(np.isinf(limit)):
+        torque_input = plant.get_actuation_input_port()
+        applied = None
+    else:
+        sat = builder.AddNamedSystem("torque_saturation", Saturation(-limit, limit))
+        builder.Connect(sat.get_output_port(), plant.get_actuation_input_port())
+        torque_input, applied = sat.get_input_port(), sat.get_output_port()
+    q0 = np.asarray(cfg.vector(config, "sim.q0", nj))
+    x0 = np.concatenate([q0, q0, np.zeros(2 * nj)])
+    return ArmHandles(params, plant, indices, friction, link_state, encoders, torque_input, applied, x0)

@@ -1,0 +1,87 @@
+"""The ``multirate-arm`` command line.
+
+Exit status: 0 success, 2 a user mistake (one line on stderr, nothing half-written left in
+the output folder), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from multirate_arm.systems.errors import UserInputError
+
+PROG = "multirate-arm"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints usage too by default)
+        raise UserInputError(f"{message} (see '{self.prog} --help')")
+
+
+def _add_config_arguments(p):
+    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key, the value in TOML syntax (repeatable)")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Multirate control of flexible-joint robot arms, simulated with Drake.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
+    sub.add_parser("scenarios", help="list the shipped scenarios")
+    p = sub.add_parser("simulate", help="run one scenario; writes log.csv, metrics.json, config.toml, figures")
+    _add_config_arguments(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
+    p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
+    _add_config_arguments(p)
+    return parser
+
+
+def cmd_scenarios(args) -> int:
+    from .config import scenario_config, scenario_names
+
+    names = scenario_names()
+    width = max(len(n) for n in names)
+    for name in names:
+        print(f"{name:<{width}}  {scenario_config(name).get('scenario', {}).get('description', '')}")
+    return 0
+
+
+def cmd_config(args) -> int:
+    from .config import dumps_toml, load_config
+
+    print(dumps_toml(load_config(args.scenario, args.config, args.sets)), end="")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .config import load_config
+    from .runner import simulate_and_write
+
+    config = load_config(args.scenario, args.config, args.sets)
+    name = Path(args.scenario).stem
+    written, _ = simulate_and_write(config, Path(args.out or Path("results") / name), name)
+    for path in written:
+        print(path)
+    return 0
+
+
+COMMANDS = {"scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config}
+
+
+def main(argv=None) -> int:
+    try:
+        args = make_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except UserInputError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

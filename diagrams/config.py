@@ -1,0 +1,221 @@
+"""Configuration: shipped TOML scenarios, the user's file, ``--set KEY=VALUE`` overrides.
+
+The key set and each key's type are those of ``scenarios/defaults.toml``; the effective
+configuration is defaults ← scenario file ← ``--config`` file ← ``--set`` (in order).
+Every mistake raises ``UserInputError`` with one line naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from multirate_arm.systems.errors import UserInputError
+
+_SCENARIO_PACKAGE = "multirate_arm.diagrams"
+
+
+def _read_packaged(name: str) -> dict:
+    text = resources.files(_SCENARIO_PACKAGE).joinpath(f"scenarios/{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def defaults() -> dict:
+    return _read_packaged("defaults")
+
+
+def scenario_names() -> list[str]:
+    folder = resources.files(_SCENARIO_PACKAGE).joinpath("scenarios")
+    return sorted(p.name[:-5] for p in folder.iterdir()
+                  if p.name.endswith(".toml") and p.name != "defaults.toml")
+
+
+def read_toml_file(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise UserInputError(f"config file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise UserInputError(f"cannot read config file {str(path)!r}: {getattr(err, 'strerror', None) or err}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise UserInputError(f"config file {str(path)!r} is not valid TOML: {err}") from None
+
+
+def scenario_config(name_or_path: str) -> dict:
+    """The raw table of a shipped scenario (by name) or of a scenario TOML file (by path)."""
+    if name_or_path.endswith(".toml"):
+        table = read_toml_file(name_or_path)
+        table.setdefault("scenario", {}).setdefault("kind", Path(name_or_path).stem)
+        return table
+    names = scenario_names()
+    if name_or_path not in names:
+        raise UserInputError(f"unknown scenario {name_or_path!r}; known: {', '.join(names)}")
+    return _read_packaged(name_or_path)
+
+
+def _kind(value) -> str:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, dict):
+        return "table"
+    return type(value).__name__
+
+
+def _merge(base: dict, override: dict, path: str = "") -> None:
+    """Merge ``override`` into ``base`` in place, checking keys and types against ``base``."""
+    for key, value in override.items():
+        where = f"{path}{key}"
+        if key not in base:
+            if path:
+                valid = ", ".join(sorted(base))
+                raise UserInputError(f"unknown key {where!r}; valid keys of [{path[:-1]}]: {valid}")
+            raise UserInputError(f"unknown table {key!r}; valid tables: {', '.join(sorted(base))}")
+        expected, got = _kind(base[key]), _kind(value)
+        if expected == "table":
+            if got != "table":
+                raise UserInputError(f"{where} must be a table of keys, not a {got}")
+            _merge(base[key], value, where + ".")
+            continue
+        if got != expected:
+            raise UserInputError(f"{where} = {value!r}: must be a {expected} (like {base[key]!r})")
+        if expected == "number" and isinstance(base[key], int) and not isinstance(base[key], bool) \
+                and isinstance(value, float):
+            if not value.is_integer():
+                raise UserInputError(f"{where} = {value!r}: must be a whole number")
+            value = int(value)
+        if expected == "list" and base[key] and _kind(base[key][0]) == "number":
+            if not all(_kind(v) == "number" for v in value):
+                raise UserInputError(f"{where} = {value!r}: must be a list of numbers")
+        base[key] = copy.deepcopy(value)
+
+
+def parse_set(assignment: str) -> dict:
+    """``KEY=VALUE`` (dotted key, value in TOML syntax) as a nested table."""
+    if "=" not in assignment:
+        raise UserInputError(f"--set {assignment!r}: expected KEY=VALUE, e.g. plant.friction=false")
+    key, _, value = assignment.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if len(parts) < 2 or not all(p.strip() and p.replace("_", "").isalnum() for p in parts):
+        raise UserInputError(f"--set {assignment!r}: KEY must be TABLE.NAME, e.g. timing.Ts")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        # A bare word is taken as a string: --set feedback.kind=lqr
+        if value.strip() and value.strip().replace("_", "").replace("-", "").isalnum():
+            parsed = value.strip()
+        else:
+            raise UserInputError(f"--set {assignment!r}: {value.strip()!r} is not a TOML value "
+                                 "(numbers, true/false, \"strings\", [lists])") from None
+    table: dict = {}
+    node = table
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = parsed
+    return table
+
+
+def load_config(scenario: str, config_file: str | None = None, sets: list[str] = ()) -> dict:
+    """The effective configuration of a run (a plain nested dict), validated for keys and types."""
+    config = defaults()
+    layers = [scenario_config(scenario)]
+    if config_file:
+        layers.append(read_toml_file(config_file))
+    layers += [parse_set(s) for s in sets]
+    for layer in layers:
+        _merge(config, layer)
+    return config
+
+
+# --- writing ---------------------------------------------------------------------------------
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def dumps_toml(config: dict) -> str:
+    """TOML text of a two-level configuration (tables of scalars and lists)."""
+    lines = []
+    for table, keys in config.items():
+        lines.append(f"[{table}]")
+        for key, value in keys.items():
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+# --- typed views of the configuration ----------------------------------------------------------
+_TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
+
+
+def arm_parameters(config: dict, table: str = "plant"):
+    """``ArmParameters`` from ``config[table]`` (``model`` falls back to ``plant`` key by key)."""
+    from multirate_arm.systems.parameters import PER_JOINT_FIELDS, ArmParameters
+
+    values = dict(config["plant"])
+    if table != "plant":
+        values.update({k: v for k, v in config.get(table, {}).items() if v != []})
+    nj = len(values["Im"])
+    for name in PER_JOINT_FIELDS + ("torque_limit",):
+        if len(values[name]) != nj:
+            raise UserInputError(f"{table}.{name} has {len(values[name])} values; the arm has {nj} "
+                                 f"joints ({table}.Im has {nj}), so it needs {nj}")
+    if nj != 2:
+        raise UserInputError(f"{table}.Im has {nj} values; the Table 1 form of the configuration "
+                             "describes a two-link arm (use ArmParameters from Python for other arms)")
+    others = {name: tuple(values[name]) for name in PER_JOINT_FIELDS + ("torque_limit",)}
+    others.update(friction=values["friction"], coulomb_velocity=float(values["coulomb_velocity"]),
+                  gravity=values["gravity"])
+    return ArmParameters.table1(**{k: float(values[k]) for k in _TABLE1_KEYS}, l2=float(values["l1"]),
+                                **others)
+
+
+def positive(config: dict, dotted: str) -> float:
+    table, key = dotted.split(".")
+    value = config[table][key]
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise UserInputError(f"{dotted} = {value!r}: must be a positive number")
+    return float(value)
+
+
+def vector(config: dict, dotted: str, length: int) -> list[float]:
+    table, key = dotted.split(".")
+    value = config[table][key]
+    if len(value) != length:
+        raise UserInputError(f"{dotted} has {len(value)} values; it needs {length} (one per joint)")
+    if not all(math.isfinite(v) for v in value):
+        raise UserInputError(f"{dotted} = {value!r}: values must be finite")
+    return [float(v) for v in value]
+
+
+def timing(config: dict) -> tuple[float, int]:
+    Ts = positive(config, "timing.Ts")
+    N = config["timing"]["N"]
+    if not (isinstance(N, int) and not isinstance(N, bool) and N > 0):
+        raise UserInputError(f"timing.N = {N!r}: must be a positive integer")
+    return Ts, N

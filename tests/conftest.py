@@ -1,0 +1,20 @@
+import numpy as np
+import pytest
+
+from multirate_arm.systems.parameters import ArmParameters
+
+
+def three_joint_params(**changes) -> ArmParameters:
+    """A 3-joint flexible arm that exercises the n-joint code paths."""
+    p = ArmParameters(
+        Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0),
+        Dr=(15.88, 6.52, 3.0), DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0),
+        k=(10000, 3000, 2000), dn=(15.88, 6.52, 3.0), link_length=(0.4, 0.4, 0.3),
+        link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15), link_inertia=(1.61, 0.32, 0.05),
+        torque_limit=(1e3, 1e3, 1e3))
+    return p.replace(**changes) if changes else p
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)

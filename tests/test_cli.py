@@ -1,0 +1,114 @@
+"""The command line as a user runs it: files written, and one-line errors with exit status 2."""
+
+import csv
+import json
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.config import load_config
+
+FOUNDATION_COLUMNS = ["t", "phi1", "phi2", "q1", "q2", "dphi1", "dphi2", "dq1", "dq2",
+                      "tau1", "tau2", "enc_motor1", "enc_motor2", "enc_link1", "enc_link2"]
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "multirate_arm.diagrams", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_open_loop_through_the_command_line_writes_documented_files(tmp_path):
+    out = tmp_path / "ol"
+    r = run_cli("simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.2",
+                "--set", "input.torque=[30.0, 10.0]")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "log.csv", "metrics.json", "response.png"]
+    with open(out / "log.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0][: len(FOUNDATION_COLUMNS)] == FOUNDATION_COLUMNS
+    times = [float(r[0]) for r in rows[1:]]
+    # Sampled every T_s = 2 ms from 0 to t_final inclusive.
+    assert len(times) == 101 and times[0] == 0 and abs(times[-1] - 0.2) < 1e-12
+    assert all(abs(float(r[9]) - 30.0) < 1e-12 for r in rows[1:])
+    effective = tomllib.loads((out / "config.toml").read_text())
+    assert effective["input"]["torque"] == [30.0, 10.0] and effective["sim"]["t_final"] == 0.2
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["joints"]["joint1"]["peak_torque_Nm"] == 30.0
+    assert metrics["realtime_factor"] > 0
+    # The effective configuration reproduces the run.
+    assert load_config(str(out / "config.toml")) == effective
+
+
+def test_scenarios_lists_open_loop(capsys):
+    assert main(["scenarios"]) == 0
+    assert any(line.startswith("open_loop ") for line in capsys.readouterr().out.splitlines())
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["simulate", "open_loop", "--set", "plant.Kx=3"], "unknown key 'plant.Kx'; valid keys of [plant]: "),
+    (["simulate", "open_loop", "--set", "plnt.k=3"], "unknown table 'plnt'"),
+    (["simulate", "open_loop", "--set", "plant.k=[1.0, 2.0, 3.0]"], "plant.k has 3 values"),
+    (["simulate", "open_loop", "--set", "timing.Ts=0"], "timing.Ts = 0"),
+    (["simulate", "open_loop", "--set", "timing.Ts=-0.002"], "must be a positive number"),
+    (["simulate", "open_loop", "--set", "plant.k=[0.0, 3000.0]"], "plant.k = [0.0, 3000.0]: every value must be > 0"),
+    (["simulate", "open_loop", "--set", "plant.Im=[-1.0, 7e-5]"], "plant.Im"),
+    (["simulate", "open_loop", "--set", "plant.Mr2=-1"], "plant.Mr2"),
+    (["simulate", "open_loop", "--set", "timing.N=2.5"], "timing.N = 2.5: must be a whole number"),
+    (["simulate", "open_loop", "--set", "timing.N=0"], "timing.N = 0: must be a positive integer"),
+    (["simulate", "open_loop", "--set", "timing.N=true"], "timing.N"),
+    (["simulate", "no_such_scenario"], "unknown scenario 'no_such_scenario'; known: "),
+    (["simulate", "open_loop", "--config", "/nonexistent/x.toml"], "does not exist"),
+    (["simulate", "open_loop", "--set", "sim.integrator=\"euler_x\""], "sim.integrator = 'euler_x'; allowed:"),
+    (["simulate", "open_loop", "--set", "nokey"], "expected KEY=VALUE"),
+    (["simulate", "open_loop", "--set", "sim.t_final=[1,"], "is not a TOML value"),
+    (["simulate", "open_loop", "--set", "sim.log_period=0.003"], "sim.log_period = 0.003"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_is_one_line_exit_2(args, needle, capsys, tmp_path):
+    code = main(args + (["--out", str(tmp_path / "o")] if args[0] == "simulate" else []))
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("multirate-arm: error: "), err
+    assert needle in err, err
+    assert not (tmp_path / "o").exists()  # nothing written for a rejected configuration
+
+
+def test_unreadable_and_invalid_config_files(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant\nk = 3")
+    assert main(["simulate", "open_loop", "--config", str(bad)]) == 2
+    assert "is not valid TOML" in capsys.readouterr().err
+    bad.write_bytes(b"\xff\xfe\x00")
+    assert main(["simulate", "open_loop", "--config", str(bad)]) == 2
+    assert "cannot read config file" in capsys.readouterr().err
+
+
+def test_output_folder_that_is_a_file_or_unwritable(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("keep me")
+    assert main(["simulate", "open_loop", "--out", str(f)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    assert f.read_text() == "keep me"
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    (ro / "old.txt").write_text("previous result")
+    ro.chmod(0o500)
+    try:
+        import os
+        if os.access(ro, os.W_OK):  # root ignores permission bits; use a path under a file instead
+            target = f / "sub"
+        else:
+            target = ro
+        assert main(["simulate", "open_loop", "--out", str(target)]) == 2
+        assert "output folder" in capsys.readouterr().err
+    finally:
+        ro.chmod(0o700)
+    assert (ro / "old.txt").read_text() == "previous result"
+
+
+def test_console_script_error_has_no_traceback():
+    r = run_cli("simulate", "open_loop", "--set", "plant.k=[1.0]")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1, r.stderr

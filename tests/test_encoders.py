@@ -1,0 +1,48 @@
+"""Encoders are quantized to their resolution and sampled at T_s (DESIGN §2)."""
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from multirate_arm.systems.encoders import QuantizedEncoders, encoder_resolution
+from multirate_arm.systems.parameters import ArmParameters
+
+
+def test_resolutions_match_design():
+    res = encoder_resolution(ArmParameters(), 8192, 1382400)
+    np.testing.assert_allclose(res[:2], 2 * np.pi / (8192 * np.array([161, 121])), rtol=1e-15)
+    np.testing.assert_allclose(res[2:], 2 * np.pi / 1382400, rtol=1e-15)
+    assert abs(res[0] - 4.76e-6) < 0.01e-6 and abs(res[2] - 4.545e-6) < 0.001e-6
+
+
+def test_readings_are_quantized_samples_held_between_samples():
+    params, Ts = ArmParameters(), 0.002
+    # A smooth ramp-and-wiggle input for all 8 link-side states.
+    times = np.linspace(0, 0.1, 201)
+    values = np.vstack([0.3 * np.sin(7 * times + k) + 0.1 * times for k in range(8)])
+    builder = DiagramBuilder()
+    source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.CubicShapePreserving(times, values)))
+    enc = builder.AddSystem(QuantizedEncoders(params, 8192, 1382400, Ts))
+    builder.Connect(source.get_output_port(), enc.GetInputPort("link_side_state"))
+    fine = 0.0005
+    log_m = LogVectorOutput(enc.GetOutputPort("held_motor_angles"), builder, fine)
+    log_l = LogVectorOutput(enc.GetOutputPort("held_link_angles"), builder, fine)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(0.1)
+    t = log_m.FindLog(sim.get_context()).sample_times()
+    held = np.vstack([log_m.FindLog(sim.get_context()).data(), log_l.FindLog(sim.get_context()).data()])
+    res = enc.resolution
+    ticks = held / res[:, None]
+    # Exact multiples of the resolution (to rounding of the division, 1e-6 tick).
+    np.testing.assert_allclose(ticks, np.round(ticks), atol=1e-6)
+    traj = PiecewisePolynomial.CubicShapePreserving(times, values)
+    assert np.all(held[:, 0] == 0)  # before the first sample at t = 0: the hold's initial value
+    for k, tk in enumerate(t[1:], start=1):
+        # Drake's logger sees the value held before the events at tk: the last sample strictly before tk.
+        last = np.floor(tk / Ts - 1e-9) * Ts
+        true = traj.value(max(last, 0.0)).ravel()[:4]
+        expected = np.floor(true / res) * res
+        np.testing.assert_allclose(held[:, k], expected, atol=1e-15, err_msg=f"t={tk}")
