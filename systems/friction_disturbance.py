@@ -56,16 +56,24 @@ class FrictionAndDisturbance(LeafSystem):
         self._t_on = float(t_on)
 
         self._state_port = self.DeclareVectorInputPort("plant_state", nq + indices.num_velocities)
-        on0 = 1.0 if self._t_on <= 0 else 0.0
-        self._on_index = self.DeclareDiscreteState(BasicVector([on0]))
-        if self._t_on > 0 and np.any(d != 0):
+        # A discrete on/off state exists only when a step must happen during the run, so that
+        # a run without one stays a purely continuous system (Drake's Linearize needs that).
+        self._switched = self._t_on > 0 and bool(np.any(d != 0))
+        prerequisites = {self._state_port.ticket()}
+        if self._switched:
+            self._on_index = self.DeclareDiscreteState(BasicVector([0.0]))
             self.DeclarePeriodicDiscreteUpdateEvent(_NEVER, self._t_on, self._switch_on)
-        self.DeclareVectorOutputPort(
-            "generalized_force", indices.num_velocities, self._calc_force,
-            prerequisites_of_calc={self._state_port.ticket(), self.xd_ticket()})
+            prerequisites.add(self.xd_ticket())
+        self.DeclareVectorOutputPort("generalized_force", indices.num_velocities, self._calc_force,
+                                     prerequisites_of_calc=prerequisites)
 
     def _switch_on(self, context, discrete_state):
         discrete_state.get_mutable_vector(self._on_index).SetAtIndex(0, 1.0)
+
+    def disturbance_on(self, context) -> bool:
+        if self._switched:
+            return context.get_discrete_state(self._on_index).GetAtIndex(0) > 0.5
+        return True  # t_on <= 0 (or no disturbance at all)
 
     def link_side_forces(self, link_velocities: np.ndarray, disturbance_on: bool) -> np.ndarray:
         """[f_φ; f_q] for link-side velocities [φ'; q'] (the §1 friction laws)."""
@@ -74,5 +82,4 @@ class FrictionAndDisturbance(LeafSystem):
 
     def _calc_force(self, context, output):
         v = self._vel_map @ self._state_port.Eval(context)
-        on = context.get_discrete_state(self._on_index).GetAtIndex(0) > 0.5
-        output.SetFromVector(self._G @ self.link_side_forces(v, on))
+        output.SetFromVector(self._G @ self.link_side_forces(v, self.disturbance_on(context)))

@@ -68,3 +68,62 @@ def linear_model_from_mass_matrix(params: ArmParameters, M0: np.ndarray) -> Line
 def analytic_linear_model(params: ArmParameters, q2_star: float = 0.0) -> LinearModel:
     """§3 model of the two-link arm at q2 = q2* from the closed-form M(q) of §1."""
     return linear_model_from_mass_matrix(params, mass_matrix_table1(params, q2_star))
+
+
+def link_mass_matrix(params: ArmParameters, q_star=None) -> np.ndarray:
+    """M(q*) of the links: §1's closed form for two joints, Drake's plant for any other count."""
+    nj = params.num_joints
+    q_star = np.zeros(nj) if q_star is None else np.broadcast_to(np.asarray(q_star, float), (nj,))
+    if nj == 2:
+        return mass_matrix_table1(params, float(q_star[1]))
+    from .arm_plant import add_arm_plant
+
+    plant, idx = add_arm_plant(None, params)
+    context = plant.CreateDefaultContext()
+    positions = np.zeros(plant.num_positions())
+    positions[idx.motor_positions] = q_star
+    plant.SetPositions(context, positions)
+    return plant.CalcMassMatrix(context)[np.ix_(idx.spring_positions, idx.spring_positions)]
+
+
+def linear_model(params: ArmParameters, q_star=None) -> LinearModel:
+    """The §3 model at rest at link angles q* (only the relative angles matter without gravity)."""
+    return linear_model_from_mass_matrix(params, link_mass_matrix(params, q_star))
+
+
+def drake_linear_model(params: ArmParameters, q_star=None) -> LinearModel:
+    """The §3 model computed by Drake: ``Linearize`` of the MultibodyPlant at rest at q*.
+
+    The plant carries the springs and the joint dampings (D_m, d_n); link viscous friction D_r
+    and the disturbance act through the applied-generalized-force port (see
+    ``friction_disturbance``), so the model is Linearize's (A, B_τ) plus B_Q G (−D_r) for the
+    link-velocity feedback and B_Q G for d, where B_Q is Linearize's input matrix of that port.
+    The result is expressed in the link-side coordinates x = T [q_drake; v_drake].
+    """
+    from pydrake.systems.primitives import Linearize
+
+    from .arm_plant import add_arm_plant
+
+    plant, idx = add_arm_plant(None, params.replace(gravity=False))
+    nj = params.num_joints
+    q_star = np.zeros(nj) if q_star is None else np.broadcast_to(np.asarray(q_star, float), (nj,))
+    x_star = np.concatenate([q_star, q_star, np.zeros(2 * nj)])
+    context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(context, idx.drake_state(x_star))
+    tau_port = plant.get_actuation_input_port()
+    force_port = plant.get_applied_generalized_force_input_port()
+    tau_port.FixValue(context, np.zeros(nj))
+    force_port.FixValue(context, np.zeros(plant.num_velocities()))
+    lin_tau = Linearize(plant, context, input_port_index=tau_port.get_index(),
+                        output_port_index=plant.get_state_output_port().get_index())
+    lin_force = Linearize(plant, context, input_port_index=force_port.get_index(),
+                          output_port_index=plant.get_state_output_port().get_index())
+    T = idx.link_side_map()
+    Tinv = np.linalg.inv(T)
+    G = idx.link_force_map()[:, nj:]          # link-side force f_q → generalized force
+    B_link = T @ lin_force.B() @ G            # ẋ from a link-side force
+    A = T @ lin_tau.A() @ Tinv
+    A = A + B_link @ np.hstack([np.zeros((nj, 3 * nj)), -np.diag(params.vector("Dr"))])
+    B = T @ lin_tau.B()
+    C = np.hstack([np.zeros((nj, nj)), np.eye(nj), np.zeros((nj, 2 * nj))])
+    return LinearModel(A, B, C, B_link)

@@ -1,0 +1,81 @@
+"""The passivity-based controller's update and output equal Eq. 8–23 (DESIGN §7)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import three_joint_params
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.passivity_controller import PassivityController, RigidArmModel
+
+
+def christoffel_2link(R, q2, dq1, dq2):
+    h = -R * math.sin(q2)
+    return np.array([[h * dq2, h * (dq1 + dq2)], [-h * dq1, 0.0]])
+
+
+def test_rigid_model_terms_equal_closed_form(rng):
+    p = ArmParameters(gravity=True)
+    model = RigidArmModel(p)
+    for _ in range(5):
+        q, qd, xi = rng.normal(size=2), rng.normal(size=2), rng.normal(size=2)
+        c2 = math.cos(q[1])
+        M = np.array([[2.21 + 0.42 + 0.4 * c2, 0.42 + 0.2 * c2], [0.42 + 0.2 * c2, 0.42]]) + np.diag(p.Jm)
+        np.testing.assert_allclose(model.mass_matrix(q), M, atol=1e-12)
+        np.testing.assert_allclose(model.coriolis_times(q, qd, xi), christoffel_2link(0.2, q[1], *qd) @ xi, atol=1e-12)
+        g = 9.81
+        G = g * np.array([(5 * 0.2 + 2.5 * 0.4) * math.cos(q[0]) + 2.5 * 0.2 * math.cos(q[0] + q[1]),
+                          2.5 * 0.2 * math.cos(q[0] + q[1])])
+        np.testing.assert_allclose(model.gravity(q), G, atol=1e-12)
+
+
+def test_update_and_output_follow_eq_23(rng):
+    p = ArmParameters()
+    Ts, steps = 0.002, 10
+    table = rng.normal(size=(3, steps, 2))
+    Lam, KD, KI = np.diag([30.0, 40.0]), np.diag([300.0, 100.0]), np.diag([2000.0, 800.0])
+    ctrl = PassivityController(p, Ts, table, [30.0, 40.0], [300.0, 100.0], [2000.0, 800.0])
+    ctx = ctrl.CreateDefaultContext()
+    integral = rng.normal(size=2)
+    k = 4
+    ctx.SetTime(k * Ts)
+    ctx.get_mutable_discrete_state(0).SetAtIndex(0, k)
+    ctx.get_mutable_discrete_state(1).SetFromVector(integral)
+    x = rng.normal(size=8)
+    ctrl.get_input_port().FixValue(ctx, x)
+    q, dq = x[2:4], x[6:8]
+    qd, qd_dot, qd_ddot = table[0, k], table[1, k], table[2, k]
+    xi_dot = qd_dot - Lam @ (q - qd)
+    xi_ddot = qd_ddot - Lam @ (dq - qd_dot)
+    sigma = dq - xi_dot
+    c2 = math.cos(q[1])
+    M = np.array([[2.63 + 0.4 * c2, 0.42 + 0.2 * c2], [0.42 + 0.2 * c2, 0.42]]) + np.diag(p.Jm)
+    D = np.array(p.Dm) + np.array(p.Dr)
+    u = M @ xi_ddot + christoffel_2link(0.2, q[1], *dq) @ xi_dot + D * xi_dot - KD @ sigma - KI @ integral
+    # Output: the same arithmetic in another order, 1e-10 relative to torques of O(100) N m.
+    np.testing.assert_allclose(ctrl.get_output_port().Eval(ctx), u, rtol=1e-10, atol=1e-10)
+    update = ctrl.EvalUniquePeriodicDiscreteUpdate(ctx)
+    assert update.get_vector(0).GetAtIndex(0) == k + 1
+    np.testing.assert_allclose(update.get_vector(1).get_value(), integral + Ts * sigma, rtol=1e-12, atol=1e-14)
+
+
+def test_three_joint_controller_builds_and_evaluates(rng):
+    p = three_joint_params()
+    ctrl = PassivityController(p, 0.002, np.zeros((3, 5, 3)), 20.0, 100.0, 500.0)
+    ctx = ctrl.CreateDefaultContext()
+    ctrl.get_input_port().FixValue(ctx, np.zeros(12))
+    # At rest on the reference with no integral: zero torque (horizontal arm).
+    np.testing.assert_allclose(ctrl.get_output_port().Eval(ctx), np.zeros(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("gains,needle", [
+    (([30.0, -1.0], 100.0, 100.0), "feedback.Lambda must be positive definite"),
+    ((30.0, [[1.0, 2.0], [0.0, 1.0]], 100.0), "feedback.KD must be a finite symmetric matrix"),
+    ((30.0, 100.0, [1.0, 2.0, 3.0]), "feedback.KI has 3 values"),
+    ((30.0, 100.0, 0.0), "feedback.KI must be positive definite"),
+])
+def test_gains_must_be_positive_definite(gains, needle):
+    with pytest.raises(UserInputError, match=needle.replace("(", r"\(").replace(".", r"\.")):
+        PassivityController(ArmParameters(), 0.002, np.zeros((3, 2, 2)), *gains)
