@@ -36,6 +36,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     _add_config_arguments(p)
+    p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
+    _add_config_arguments(p)
+    p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png or FILE.dot (default: SCENARIO.svg)")
+    p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
     return parser
 
 
@@ -68,7 +72,22 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-COMMANDS = {"scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config}
+def cmd_diagram(args) -> int:
+    from .config import load_config
+    from .graphviz import export_diagram
+    from .scenario_builders import build_scenario
+
+    config = load_config(args.scenario, args.config, args.sets)
+    scenario = build_scenario(config)
+    path, note = export_diagram(scenario.diagram, args.out or f"{Path(args.scenario).stem}.svg", args.depth)
+    if note:
+        print(f"{PROG}: {note}", file=sys.stderr)
+    print(path)
+    return 0
+
+
+COMMANDS = {"scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+            "diagram": cmd_diagram}
 
 
 def main(argv=None) -> int:

@@ -32,3 +32,53 @@ def run_metrics(result) -> dict:
         "integrator_steps": result.integrator_steps,
         "derivative_evaluations": result.derivative_evaluations,
     }
+
+
+def tracking_metrics(columns: dict, frame_period: float, link_resolution: float,
+                     disturbance_t_on: float | None = None, move_window=None) -> dict:
+    """Per-joint tracking figures of DESIGN §8, from the true link angles and q_d.
+
+    e = q_d − q at every logged instant (the log may be finer than T_s); ``max_error_frames_rad``
+    uses only the frame instants i T_l; counts are link-encoder counts (``link_resolution`` rad).
+    ``recovery_time_s`` (with ``disturbance_t_on``): time after the step until |e| stays below
+    10 counts for the rest of the run (0 if it never exceeds, None if it has not recovered).
+    """
+    t = columns["t"]
+    nj = joint_count(columns)
+    frames = np.abs(t / frame_period - np.round(t / frame_period)) < 1e-6
+    joints = {}
+    for i in range(1, nj + 1):
+        e = columns[f"q{i}_ref"] - columns[f"q{i}"]
+        tau = columns[f"tau{i}"]
+        j = {
+            "rms_error_rad": float(np.sqrt(np.mean(e ** 2))),
+            "max_error_rad": float(np.max(np.abs(e))),
+            "max_error_frames_rad": float(np.max(np.abs(e[frames]))),
+            "final_error_rad": float(e[-1]),
+            "max_error_counts": float(np.max(np.abs(e)) / link_resolution),
+            "rms_error_counts": float(np.sqrt(np.mean(e ** 2)) / link_resolution),
+            "peak_torque_Nm": float(np.max(np.abs(tau))),
+            "rms_torque_Nm": float(np.sqrt(np.mean(tau ** 2))),
+        }
+        if move_window is not None:
+            during = (t >= move_window[0]) & (t <= move_window[1])
+            if np.any(during):
+                j["rms_error_move_rad"] = float(np.sqrt(np.mean(e[during] ** 2)))
+                j["max_error_move_rad"] = float(np.max(np.abs(e[during])))
+        if f"q{i}_hat" in columns:
+            j["max_estimation_error_rad"] = float(np.max(np.abs(columns[f"q{i}_hat"] - columns[f"q{i}"])))
+        if disturbance_t_on is not None:
+            j["recovery_time_s"] = recovery_time(t, e, disturbance_t_on, 10 * link_resolution)
+        joints[f"joint{i}"] = j
+    return joints
+
+
+def recovery_time(t, e, t_on: float, threshold: float):
+    after = t >= t_on
+    above = np.flatnonzero(after & (np.abs(e) >= threshold))
+    if above.size == 0:
+        return 0.0
+    last = above[-1]
+    if last == len(t) - 1:
+        return None  # still above the threshold at the end of the run
+    return float(t[last + 1] - t_on)

@@ -24,7 +24,7 @@ from importlib import resources
 
 import numpy as np
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteSpring
 from pydrake.systems.framework import DiagramBuilder
 
@@ -144,14 +144,14 @@ def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
                   name: str = "flexible_arm") -> tuple[MultibodyPlant, ArmIndices]:
     """Parse the arm URDF into a continuous MultibodyPlant, add the joint springs, finalize.
 
-    With ``builder`` the plant is added to it (with a SceneGraph); with None a standalone
-    plant is returned (for model computations: mass matrix, inverse dynamics).
+    With ``builder`` the plant is added to it; with None a standalone plant is returned (for
+    model computations: mass matrix, inverse dynamics). No SceneGraph: nothing here needs
+    geometry, and the diagram stays what the control engineer draws.
     """
-    if builder is None:
-        plant = MultibodyPlant(time_step=0.0)
-    else:
-        plant, _ = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    plant = MultibodyPlant(time_step=0.0)
     plant.set_name(name)
+    if builder is not None:
+        builder.AddSystem(plant)
     Parser(plant).AddModelsFromString(arm_urdf(params), "urdf")
     for j in range(params.num_joints):
         spring = plant.GetJointByName(f"spring_{j + 1}")
