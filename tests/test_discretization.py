@@ -1,0 +1,169 @@
+"""Tests of systems/discretization.py (DESIGN §3, Eq. 32–38)."""
+
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.signal import cont2discrete
+
+from multirate_arm.systems.discretization import (
+    check_lifted_input_matrix, check_lifting_ratio, discretize, lift, lifted_input_condition,
+    lifted_output)
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.parameters import ArmParameters
+
+TS, N = 2e-3, 4
+
+
+@pytest.fixture(scope="module")
+def model():
+    return analytic_linear_model(ArmParameters())
+
+
+@pytest.fixture(scope="module")
+def model3():
+    p = ArmParameters(Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0),
+                      Dr=(15.88, 6.52, 3.0), DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0),
+                      k=(10000, 3000, 2000), dn=(15.88, 6.52, 3.0), link_length=(0.4, 0.4, 0.3),
+                      link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15),
+                      link_inertia=(1.61, 0.32, 0.05), torque_limit=(1e3, 1e3, 1e3))
+    M0 = np.array([[3.0, 0.9, 0.2], [0.9, 0.8, 0.15], [0.2, 0.15, 0.09]])
+    return linear_model_from_mass_matrix(p, M0)
+
+
+def _cd(A, B, T):
+    n, m = B.shape
+    Ad, Bd, *_ = cont2discrete((A, B, np.eye(n), np.zeros((n, m))), T, method="zoh")
+    return Ad, Bd
+
+
+@pytest.mark.parametrize("which", ["model", "model3"])
+def test_discretize_equals_scipy_zoh(which, request):
+    m = request.getfixturevalue(which)
+    As, Bs = discretize(m.A, m.B, TS)
+    Ad, Bd = _cd(m.A, m.B, TS)
+    # both are one expm of the same block matrix: agreement to rounding of expm (≈1e-14 rel)
+    np.testing.assert_allclose(As, Ad, rtol=0, atol=1e-12 * np.abs(Ad).max())
+    np.testing.assert_allclose(Bs, Bd, rtol=0, atol=1e-12 * np.abs(Bd).max())
+
+
+@pytest.mark.parametrize("which", ["model", "model3"])
+def test_lifted_model_equals_N_single_rate_steps(which, request):
+    m = request.getfixturevalue(which)
+    As, Bs = _cd(m.A, m.B, TS)
+    nj = m.B.shape[1]
+    Al, Bl = lift(*discretize(m.A, m.B, TS), N)
+    assert Al.shape == (4 * nj, 4 * nj) and Bl.shape == (4 * nj, 4 * nj)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x, u = rng.normal(size=4 * nj), rng.normal(size=(N, nj)) * 10
+        xs = x.copy()
+        for j in range(N):
+            xs = As @ xs + Bs @ u[j]
+        # N products of O(1) matrices: rounding ≈ 1e-14 of the state's scale
+        np.testing.assert_allclose(Al @ x + Bl @ u.ravel(), xs, rtol=0, atol=1e-11 * np.abs(xs).max())
+
+
+def test_lifted_output_equals_sampled_substeps(model):
+    A, B, C = model.A, model.B, model.C
+    T_l = N * TS
+    Cl, Dl = lifted_output(A, B, C, T_l, N)
+    As, Bs = _cd(A, B, TS)
+    rng = np.random.default_rng(1)
+    x, u = rng.normal(size=8), rng.normal(size=(N, 2)) * 10
+    ys, xs = [], x.copy()
+    for j in range(N):           # y(i, k) sampled at (k−1) T_s, before u(i, k) acts
+        ys.append(C @ xs)
+        xs = As @ xs + Bs @ u[j]
+    y = np.concatenate(ys)
+    np.testing.assert_allclose(Cl @ x + Dl @ u.ravel(), y, rtol=0, atol=1e-12 * np.abs(y).max())
+    # D_l is strictly block lower triangular for v_k = (k−1)/N (Eq. 38: v_k <= μ_{j−1} gives 0)
+    for k in range(N):
+        assert np.all(Dl[2 * k:2 * k + 2, 2 * k:] == 0)
+
+
+def test_lifted_output_off_grid_sampling(model):
+    """Eq. 38's partial-interval branch (μ_{j−1} < v_k < μ_j) against exact ZOH sub-steps."""
+    A, B, C = model.A, model.B, model.C
+    T_l = N * TS
+    v = np.array([0.1, 0.35, 0.6, 0.9])
+    Cl, Dl = lifted_output(A, B, C, T_l, N, v=v)
+    rng = np.random.default_rng(2)
+    x, u = rng.normal(size=8), rng.normal(size=(N, 2)) * 10
+    ys = []
+    for vk in v:
+        xs, t = x.copy(), 0.0
+        for j in range(N):        # propagate segment by segment up to v_k T_l
+            t1 = min((j + 1) * TS, vk * T_l)
+            if t1 > t:
+                Ad, Bd = _cd(A, B, t1 - t)
+                xs = Ad @ xs + Bd @ u[j]
+                t = t1
+        ys.append(C @ xs)
+    y = np.concatenate(ys)
+    np.testing.assert_allclose(Cl @ x + Dl @ u.ravel(), y, rtol=0, atol=1e-12 * np.abs(y).max())
+
+
+def test_cond_Bl_at_defaults(model):
+    # DESIGN §3 quotes "about 1.8e6" (2 digits): measured 1.781e6
+    assert lifted_input_condition(model.A, model.B, TS, N) == pytest.approx(1.78e6, rel=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")           # 1.8e6 < 1e7: no warning at the defaults
+        assert check_lifted_input_matrix(model.A, model.B, TS, N) == pytest.approx(1.78e6, rel=0.01)
+
+
+def test_single_rate_zeros_unstable_but_Bl_invertible(model):
+    """§3 fact: ZOH zeros at T_s = 2 ms outside the unit circle (|z| ≈ 4.8, 4.4)."""
+    As, Bs = discretize(model.A, model.B, TS)
+    n, m = 8, 2
+    R = np.block([[As, Bs], [model.C, np.zeros((m, m))]])
+    E = np.zeros_like(R)
+    E[:n, :n] = np.eye(n)
+    z = scipy.linalg.eig(R, E, right=False)
+    z = z[np.isfinite(z)]
+    big = np.sort(np.abs(z))[::-1][:2]
+    # 2-digit figures of DESIGN; measured 4.772, 4.415 (real, negative: sampling zeros)
+    np.testing.assert_allclose(big, [4.77, 4.41], rtol=0.01)
+    assert np.sum(np.abs(z) > 1) == 2
+    Bl = lift(As, Bs, N)[1]
+    assert np.linalg.matrix_rank(Bl) == n
+
+
+def test_lifting_ratio_errors():
+    check_lifting_ratio(8, 2, 4)
+    with pytest.raises(UserInputError, match=r"N = n/m = 4") as e:
+        check_lifting_ratio(8, 2, 3)
+    assert "\n" not in str(e.value)
+    with pytest.raises(UserInputError, match="no integer N"):
+        check_lifting_ratio(8, 3, 3)
+    with pytest.raises(UserInputError, match="integer >= 1"):
+        lift(np.eye(2), np.ones((2, 1)), 0)
+
+
+def test_ill_conditioned_Bl_warns_and_errors(model):
+    with pytest.warns(RuntimeWarning, match="cond"):      # 1 ms: cond ≈ 1.5e7 > 1e7
+        check_lifted_input_matrix(model.A, model.B, 1e-3, N)
+    with pytest.raises(UserInputError) as e:              # 0.2 ms: cond ≈ 2e9 > 1e9
+        check_lifted_input_matrix(model.A, model.B, 2e-4, N)
+    msg = str(e.value)
+    assert "\n" not in msg and "T_s = 0.2 ms" in msg and "ill-conditioned" in msg
+    # the works-range starts where the cond scan crosses 1e9 (≈0.25 ms) and reaches 50 ms
+    assert "[0.25" in msg or "[0.26" in msg or "[0.24" in msg, msg
+    assert "50] ms" in msg
+
+
+def test_singular_Bl_names_working_range():
+    """Undamped oscillator sampled at ω T_s = π loses reachability: B_l is singular."""
+    w = 2 * np.pi * 20.0                       # 20 Hz: pathological T_s = π/ω = 25 ms
+    A = np.array([[0, 1], [-w ** 2, 0]])
+    B = np.array([[0.0], [1.0]])
+    with pytest.raises(UserInputError) as e:
+        check_lifted_input_matrix(A, B, np.pi / w, 2)
+    msg = str(e.value)
+    assert "\n" not in msg and "singular at T_s = 25 ms" in msg
+    # the scan includes T_s itself, so the working range is split around it
+    assert "24.2] ms and [26.9" in msg, msg
+    with pytest.raises(UserInputError, match="> 0"):
+        discretize(A, B, 0.0)

@@ -1,0 +1,199 @@
+"""DisturbanceObserver LeafSystem (DESIGN §6): update formula, ports, caching, convergence."""
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LinearSystem, MatrixGain
+
+from multirate_arm.systems.disturbance_observer import DisturbanceObserver
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.linear_model import analytic_linear_model
+from multirate_arm.systems.observer_design import measurement_matrix
+from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
+
+T = 2e-3
+D_TRUE = np.array([5.0, 2.5])  # §8 flagship link-side disturbance [N m]
+
+
+def three_joint_model():
+    params = ArmParameters(
+        Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0), Dr=(15.88, 6.52, 3.0),
+        DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0), k=(10000, 3000, 2000), dn=(15.88, 6.52, 3.0),
+        link_length=(0.4, 0.4, 0.3), link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15),
+        link_inertia=(1.61, 0.32, 0.05), torque_limit=(1e3, 1e3, 1e3))
+    M0 = np.array([[3.0, 0.8, 0.2], [0.8, 1.0, 0.15], [0.2, 0.15, 0.1]])
+    return linear_model_from_mass_matrix(params, M0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return analytic_linear_model(ArmParameters())
+
+
+@pytest.fixture(scope="module")
+def observer(model):
+    return DisturbanceObserver(model)
+
+
+def step(obs, ctx, u, y):
+    """One event: fix u(k−1), y(k); apply Drake's discrete update to the context; return x̂a(k)."""
+    obs.GetInputPort("torque").FixValue(ctx, u)
+    obs.GetInputPort("measured_angles").FixValue(ctx, y)
+    new = obs.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).CopyToVector()
+    ctx.SetDiscreteState(0, new)
+    return new
+
+
+def test_ports_and_attributes(observer):
+    assert observer.num_input_ports() == 2 and observer.num_output_ports() == 2
+    assert observer.GetInputPort("torque").size() == 2
+    assert observer.GetInputPort("measured_angles").size() == 2
+    assert observer.GetOutputPort("estimated_state").size() == 8
+    assert observer.GetOutputPort("estimated_disturbance").size() == 2
+    assert observer.L.shape == (10, 2) and observer.A_a.shape == (10, 10)
+    assert observer.B_a.shape == (10, 2) and observer.C_a.shape == (2, 10)
+    attr = observer.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert attr.period_sec() == T and attr.offset_sec() == 0.0
+    # outputs come from the discrete state only: no direct feedthrough from any input
+    for i in range(2):
+        for o in range(2):
+            assert not observer.HasDirectFeedthrough(i, o)
+
+
+def test_discrete_update_equals_current_estimator_formula(observer):
+    rng = np.random.default_rng(1)
+    ctx = observer.CreateDefaultContext()
+    xa = rng.normal(size=10)
+    u, y = rng.normal(size=2) * 10, rng.normal(size=2)
+    ctx.SetDiscreteState(0, xa)
+    got = step(observer, ctx, u, y)
+    A, B, C, L = observer.A_a, observer.B_a, observer.C_a, observer.L
+    prediction = A @ xa + B @ u
+    expected = prediction + L @ (y - C @ prediction)
+    # 1e-12 relative to the largest term L·innovation (same operations, different order).
+    scale = np.abs(L @ (y - C @ prediction)).max()
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_array_equal(observer.GetOutputPort("estimated_state").Eval(ctx), got[:8])
+    np.testing.assert_array_equal(observer.GetOutputPort("estimated_disturbance").Eval(ctx), got[8:])
+
+
+def test_initial_estimate(model):
+    x0 = np.array([0.1, -0.2, 0.1, -0.2, 0, 0, 0, 0])
+    obs = DisturbanceObserver(model, initial_state=x0)
+    ctx = obs.CreateDefaultContext()
+    np.testing.assert_array_equal(obs.GetOutputPort("estimated_state").Eval(ctx), x0)
+    np.testing.assert_array_equal(obs.GetOutputPort("estimated_disturbance").Eval(ctx), [0, 0])
+    obs.set_initial_estimate(ctx, np.ones(8), [1, 2])
+    np.testing.assert_array_equal(obs.GetOutputPort("estimated_disturbance").Eval(ctx), [1, 2])
+    # a rest prior with zero torque and a matching sample is a fixed point of the first event
+    ctx = obs.CreateDefaultContext()
+    # (atol 1e-10: ‖L‖ ~ 3e5 times the rounding of A_a x0 ~ 1e-17)
+    np.testing.assert_allclose(step(obs, ctx, np.zeros(2), x0[:2]), np.r_[x0, 0, 0], atol=1e-10)
+    with pytest.raises(UserInputError, match="initial_state has 3 values"):
+        DisturbanceObserver(model, initial_state=[0, 0, 0])
+    with pytest.raises(UserInputError, match="initial_disturbance has 4 values"):
+        DisturbanceObserver(model, initial_disturbance=np.zeros(4))
+
+
+def test_outputs_are_cached_between_events(model):
+    """Output prerequisites are {xd}: changing the plant state or time must not recompute them."""
+    calls = []
+
+    class Counting(DisturbanceObserver):
+        def _calc_state(self, context, output):
+            calls.append(1)
+            super()._calc_state(context, output)
+
+    b = DiagramBuilder()
+    plant = b.AddSystem(LinearSystem(model.A, model.B, np.eye(8), np.zeros((8, 2))))
+    meas = b.AddSystem(MatrixGain(measurement_matrix(model, "motor")))
+    obs = b.AddSystem(Counting(model))
+    u = b.AddSystem(ConstantVectorSource(np.zeros(2)))
+    b.Connect(u.get_output_port(), plant.get_input_port())
+    b.Connect(u.get_output_port(), obs.GetInputPort("torque"))
+    b.Connect(plant.get_output_port(), meas.get_input_port())
+    b.Connect(meas.get_output_port(), obs.GetInputPort("measured_angles"))
+    diagram = b.Build()
+    ctx = diagram.CreateDefaultContext()
+    port = obs.GetOutputPort("estimated_state")
+    sub = obs.GetMyContextFromRoot(ctx)
+    port.Eval(sub)
+    plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(np.arange(8.0))
+    ctx.SetTime(0.001)
+    port.Eval(sub)
+    assert len(calls) == 1
+    sub.SetDiscreteState(0, np.ones(10))
+    np.testing.assert_array_equal(port.Eval(sub), np.ones(8))
+    assert len(calls) == 2
+
+
+def run_linear(obs, steps, d_true, x0, rng, d_map):
+    """Nominal discrete augmented plant (exact, no quantization) driven by random torques, observed
+    by the LeafSystem itself. Returns the error norms ‖x_a − x̂a‖ and the d̂ errors per step."""
+    A, B, C = obs.A_a, obs.B_a, obs.C_a
+    ctx = obs.CreateDefaultContext()
+    xa = np.r_[x0, d_map @ d_true]
+    ctx.SetDiscreteState(0, np.r_[x0, np.zeros(xa.size - x0.size)])
+    u = np.zeros(B.shape[1])
+    err, derr = [], []
+    for _ in range(steps):
+        xa = A @ xa + B @ u            # plant over [(k−1)T, kT) with u(k−1)
+        est = step(obs, ctx, u, C @ xa)  # event at kT: reads u(k−1), y(k)
+        err.append(np.linalg.norm(xa - est))
+        derr.append(np.abs(xa[x0.size:] - est[x0.size:]).max())
+        u = -d_true[:B.shape[1]] + rng.normal(size=B.shape[1])
+    return np.array(err), np.array(derr)
+
+
+def test_linear_plant_contraction_and_disturbance_estimate(observer):
+    rng = np.random.default_rng(0)
+    x0 = np.zeros(8)
+    err, derr = run_linear(observer, 160, D_TRUE, x0, rng, np.eye(2))
+    # The error is autonomous, e(k) = (I − L C_a) A_a e(k−1), whatever the torques: the simulated
+    # error norms equal the recursion from e(0) = [0; d] to 1e-6 relative, 1e-13 absolute (the
+    # rounding floor of ‖L‖ ~ 3e5 times eps-level innovations).
+    F, e = observer.design.error_dynamics, np.r_[np.zeros(8), D_TRUE]
+    ref = []
+    for _ in range(160):
+        e = F @ e
+        ref.append(np.linalg.norm(e))
+    ref = np.array(ref)
+    big = ref > 1e-10
+    np.testing.assert_allclose(err[big], ref[big], rtol=1e-6, atol=1e-13)
+    # Contraction: mean rate per step over a window, (‖e(b)‖/‖e(a)‖)^(1/(b−a)). The 0.73/0.74
+    # modes carry ~5x the weight of the 0.75 mode (cond(V) ~ 1e11), so the rate approaches the
+    # slowest pole 0.75 from above, monotonically: measured 0.794, 0.773, 0.763.
+    rates = [(err[b] / err[a]) ** (1 / (b - a)) for a, b in ((20, 60), (40, 100), (80, 120))]
+    assert 0.80 > rates[0] > rates[1] > rates[2] > 0.75
+    assert rates[2] - 0.75 < 0.02
+    # Disturbance estimate: |d̂ − d| < 1e-3 N m after 60 steps (0.12 s; measured 7.6e-5) and
+    # < 1e-7 N m after 100 steps (0.2 s; measured 2e-9), rounding level (< 1e-11) after 150.
+    assert derr[60] < 1e-3 and derr[100] < 1e-7 and derr[150:].max() < 1e-11
+
+
+def test_contraction_equals_a_well_separated_slowest_pole(model):
+    # Slowest pole 0.9, the rest ≤ 0.5: after 80 steps the fast modes are (0.5/0.9)^80 ≈ 4e-21 of
+    # it (times cond(V) ≈ 1e8), so the per-step error ratio is 0.9 to within 1e-6.
+    poles = [0.9, 0.5, 0.5, 0.45, 0.45, 0.4, 0.4, 0.35, 0.35, 0.3]
+    obs = DisturbanceObserver(model, poles=poles, measurement="both")
+    err, _ = run_linear(obs, 100, D_TRUE, np.zeros(8), np.random.default_rng(2), np.eye(2))
+    np.testing.assert_allclose(err[80:91] / err[79:90], 0.9, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("disturbance, measurement", [("motor", "motor"), ("link", "link"), ("both", "both")])
+def test_other_disturbance_models_converge(model, disturbance, measurement):
+    obs = DisturbanceObserver(model, disturbance=disturbance, measurement=measurement)
+    d = np.r_[D_TRUE, -1.0, 0.5] if disturbance == "both" else D_TRUE
+    _, derr = run_linear(obs, 200, d, np.zeros(8), np.random.default_rng(3), np.eye(d.size))
+    assert derr[150:].max() < 1e-8   # measured ≤ 1e-11 (rounding) by 150 steps
+
+
+def test_three_joint_observer_converges():
+    m3 = three_joint_model()
+    obs = DisturbanceObserver(m3)
+    assert obs.GetInputPort("measured_angles").size() == 3
+    assert obs.GetOutputPort("estimated_disturbance").size() == 3
+    d = np.array([5.0, 2.5, 1.0])
+    err, derr = run_linear(obs, 250, d, np.zeros(12), np.random.default_rng(4), np.eye(3))
+    assert derr[200:].max() < 1e-8

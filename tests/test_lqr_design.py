@@ -1,0 +1,139 @@
+"""LQR servo design (DESIGN §7): augmented model, Riccati gain, Table 2 weights, validation."""
+
+import numpy as np
+import pytest
+from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
+
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.lqr_design import (
+    design_lqr_servo, disturbance_compensation_matrix, lqr_servo_gain, servo_augmented_model,
+    table2_lqr_weights)
+from multirate_arm.systems.observer_design import zoh
+from multirate_arm.systems.parameters import ArmParameters
+
+T = 2e-3
+
+
+def three_joint_model():
+    params = ArmParameters(
+        Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0), Dr=(15.88, 6.52, 3.0),
+        DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0), k=(10000, 3000, 2000), dn=(15.88, 6.52, 3.0),
+        link_length=(0.4, 0.4, 0.3), link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15),
+        link_inertia=(1.61, 0.32, 0.05), torque_limit=(1e3, 1e3, 1e3))
+    M0 = np.array([[3.0, 0.8, 0.2], [0.8, 1.0, 0.15], [0.2, 0.15, 0.1]])
+    return linear_model_from_mass_matrix(params, M0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return analytic_linear_model(ArmParameters())
+
+
+@pytest.fixture(scope="module")
+def discrete(model):
+    return zoh(model.A, model.B, T)
+
+
+def test_table2_mapping():
+    Q, R = table2_lqr_weights(2)
+    np.testing.assert_array_equal(Q, [1e4, 1e4, 1e4, 1e4, 1, 1, 1, 1, 5e8, 5e7])
+    np.testing.assert_array_equal(R, [1e2, 1e2])
+    Q3, R3 = table2_lqr_weights(3)
+    np.testing.assert_array_equal(Q3, [1e4] * 6 + [1] * 6 + [5e8, 5e7, 5e7])
+    assert R3.size == 3
+
+
+def test_servo_augmented_model(discrete, model):
+    As, Bs = discrete
+    A, B = servo_augmented_model(As, Bs, model.C, T)
+    np.testing.assert_array_equal(A[:8, :8], As)
+    np.testing.assert_array_equal(A[:8, 8:], 0)
+    np.testing.assert_array_equal(A[8:, :8], T * model.C)
+    np.testing.assert_array_equal(A[8:, 8:], np.eye(2))
+    np.testing.assert_array_equal(B, np.vstack([Bs, np.zeros((2, 2))]))
+
+
+def test_gain_agrees_with_drake_and_satisfies_riccati(discrete, model):
+    As, Bs = discrete
+    K, poles = lqr_servo_gain(As, Bs, model.C, T)
+    A, B = servo_augmented_model(As, Bs, model.C, T)
+    Q, R = (np.diag(w) for w in table2_lqr_weights(2))
+    K_drake, S = DiscreteTimeLinearQuadraticRegulator(A, B, Q, R)
+    # Two independent DARE solvers (scipy's and Drake's): agree to 1e-8 relative to max |K|
+    # (measured 1.4e-10; the Riccati solution spans many decades, which limits the agreement).
+    np.testing.assert_allclose(K, K_drake, rtol=0, atol=1e-8 * np.abs(K).max())
+    # K is the LQR gain of S: K = (R + BᵀSB)⁻¹ BᵀSA, and S solves the DARE (relative residual).
+    np.testing.assert_allclose(K, np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A), rtol=0,
+                               atol=1e-6 * np.abs(K).max())
+    residual = A.T @ S @ A - S - A.T @ S @ B @ np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A) + Q
+    assert np.abs(residual).max() < 1e-6 * np.abs(S).max()
+    np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(np.linalg.eigvals(A - B @ K)))
+
+
+def test_table2_closed_loop_poles(model, discrete):
+    """The figures reported for Table 2 (T_s = 2 ms)."""
+    D = design_lqr_servo(model)
+    z = D.closed_loop_poles
+    s = np.log(z.astype(complex)) / T
+    assert np.all(np.abs(z) < 1)
+    # slowest |z| = 0.99358 (s = −3.22 ± 5.03j rad/s); the two flexible modes stay essentially at
+    # their open-loop values (−26.05 ± 118.03j, −5.93 ± 67.24j rad/s): R = 1e2 makes it low-gain.
+    assert np.abs(z).max() == pytest.approx(0.99358, abs=2e-5)
+    open_loop = np.linalg.eigvals(model.A)
+    for flexible in (open_loop[np.argmax(open_loop.imag)], open_loop[np.argsort(-open_loop.imag)[1]]):
+        assert np.min(np.abs(s - flexible)) < 0.01
+    assert np.min(np.abs(s - (-3.218 + 5.032j))) < 0.01
+    # the alternative reading of the 9 printed weights (angles 1e4 ×3, rates 1 ×5) barely matters
+    As, Bs = discrete
+    _, alt = lqr_servo_gain(As, Bs, model.C, T, Q=[1e4] * 3 + [1] * 5 + [5e8, 5e7], R=[1e2, 1e2])
+    assert max(np.min(np.abs(alt - p)) for p in z) < 5e-5  # measured 2.9e-5
+    assert D.K.shape == (2, 10) and D.K_x.shape == (2, 8) and D.K_v.shape == (2, 2)
+
+
+def test_full_matrix_weights_equal_diagonal_lists(model):
+    Q, R = table2_lqr_weights(2)
+    a = design_lqr_servo(model, Q=Q, R=R)
+    b = design_lqr_servo(model, Q=np.diag(Q), R=np.diag(R))
+    np.testing.assert_array_equal(a.K, b.K)
+
+
+def test_three_joint_design():
+    m3 = three_joint_model()
+    D = design_lqr_servo(m3)
+    assert D.K.shape == (3, 15)
+    assert np.abs(D.closed_loop_poles).max() < 1
+
+
+def test_compensation_matrices():
+    np.testing.assert_array_equal(disturbance_compensation_matrix("link", 2), np.eye(2))
+    np.testing.assert_array_equal(disturbance_compensation_matrix("motor", 3), np.eye(3))
+    np.testing.assert_array_equal(disturbance_compensation_matrix("both", 2), np.hstack([np.eye(2)] * 2))
+    with pytest.raises(UserInputError, match="allowed values"):
+        disturbance_compensation_matrix("gear", 2)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(Q=[1.0] * 9), "lqr.Q has shape (9, 9); it must be 10 values"),
+    (dict(Q=np.triu(np.ones((10, 10)))), "lqr.Q must be symmetric"),
+    (dict(Q=[1.0] * 9 + [-1.0]), "lqr.Q must be positive semidefinite"),
+    (dict(R=[1.0, 0.0]), "lqr.R must be positive definite"),
+    (dict(R=[[1.0, 2.0], [2.0, 1.0]]), "lqr.R must be positive definite"),
+    (dict(R=[1.0, 1.0, 1.0]), "lqr.R has shape (3, 3)"),
+    (dict(Q=np.zeros(10)), "Riccati"),
+    (dict(Q=[float("inf")] * 10), "finite"),
+    (dict(period=-1), "period"),
+])
+def test_user_errors(model, kwargs, message):
+    with pytest.raises(UserInputError) as info:
+        design_lqr_servo(model, **kwargs)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("C_i", [
+    np.hstack([np.zeros((2, 6)), np.eye(2)]),        # integrating link rates: zero at z = 1
+    np.vstack([np.eye(8)[2], np.eye(8)[2]]),          # the same output integrated twice
+])
+def test_unstabilizable_servo_is_rejected(model, C_i):
+    with pytest.raises(UserInputError, match="not stabilizable"):
+        design_lqr_servo(model, integral_output=C_i)
