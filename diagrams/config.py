@@ -73,20 +73,26 @@ def _kind(value) -> str:
     return type(value).__name__
 
 
-def _merge(base: dict, override: dict, path: str = "") -> None:
-    """Merge ``override`` into ``base`` in place, checking keys and types against ``base``."""
+def _merge(base: dict, override: dict, path: str = "", schema: dict | None = None) -> None:
+    """Merge ``override`` into ``base`` in place, checking keys and types against ``base``.
+
+    The ``model`` table also takes every ``plant`` key (a model parameter differing from the
+    simulated plant's): those are checked against the plant's types.
+    """
     for key, value in override.items():
         where = f"{path}{key}"
+        if path == "model." and key not in base and key in schema["plant"]:
+            base[key] = copy.deepcopy(schema["plant"][key])
         if key not in base:
             if path:
-                valid = ", ".join(sorted(base))
+                valid = ", ".join(sorted(set(base) | (set(schema["plant"]) if path == "model." else set())))
                 raise UserInputError(f"unknown key {where!r}; valid keys of [{path[:-1]}]: {valid}")
             raise UserInputError(f"unknown table {key!r}; valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)
         if expected == "table":
             if got != "table":
                 raise UserInputError(f"{where} must be a table of keys, not a {got}")
-            _merge(base[key], value, where + ".")
+            _merge(base[key], value, where + ".", schema if schema is not None else base)
             continue
         if got != expected:
             raise UserInputError(f"{where} = {value!r}: must be a {expected} (like {base[key]!r})")
@@ -135,7 +141,7 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
         layers.append(read_toml_file(config_file))
     layers += [parse_set(s) for s in sets]
     for layer in layers:
-        _merge(config, layer)
+        _merge(config, layer, schema=config)
     return config
 
 
@@ -179,7 +185,7 @@ def arm_parameters(config: dict, table: str = "plant"):
 
     values = dict(config["plant"])
     if table != "plant":
-        values.update({k: v for k, v in config.get(table, {}).items() if v != []})
+        values.update({k: v for k, v in config.get(table, {}).items() if k in config["plant"]})
     nj = len(values["Im"])
     for name in PER_JOINT_FIELDS + ("torque_limit",):
         if len(values[name]) != nj:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from . import metrics as mx
 from . import plotting
 from .output import ResultWriter, prepare_output_dir
@@ -11,13 +13,48 @@ from .scenario_builders import build_scenario
 from .simulation import run
 
 
+def link_resolution(config: dict) -> float:
+    return 2 * np.pi / config["sensors"]["link_ppr"]
+
+
 def simulate_config(config: dict, scenario=None):
     """Build (unless given) and run; returns (scenario, result, metrics)."""
     scenario = scenario or build_scenario(config)
     result = run(scenario)
     metrics = {"scenario": config["scenario"]["kind"], **scenario.facts, **mx.run_metrics(result)}
-    metrics["joints"] = mx.open_loop_metrics(result.columns)
+    if scenario.reference is None:
+        metrics["joints"] = mx.open_loop_metrics(result.columns)
+    else:
+        add_reference_columns(result.columns, scenario.reference)
+        d = config["disturbance"]
+        t_on = float(d["t_on"]) if any(d["torque"]) else None
+        tr = scenario.reference
+        metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
+                                                link_resolution(config), t_on, (tr.t_start, tr.t_end))
     return scenario, result, metrics
+
+
+def add_reference_columns(columns: dict, trajectory) -> None:
+    """q_i_ref = y_d(t) at the log instants, from the trajectory itself (exact)."""
+    yd = trajectory.evaluate(columns["t"], 0)[0]
+    ordered = {}
+    for name, values in columns.items():
+        ordered[name] = values
+        if name == f"q{trajectory.num_joints}":
+            for i in range(trajectory.num_joints):
+                ordered[f"q{i + 1}_ref"] = yd[:, i]
+    columns.clear()
+    columns.update(ordered)
+
+
+def write_figures(writer, config: dict, columns: dict, name: str, formats=("png",)) -> None:
+    title = f"{name}: {config['scenario']['description']}"
+    if "q1_ref" not in columns:
+        plotting.save(plotting.plot_open_loop(columns, title), writer.path("response"), formats)
+        return
+    plotting.save(plotting.plot_angles(columns, title), writer.path("angles"), formats)
+    plotting.save(plotting.plot_control(columns, title), writer.path("control"), formats)
+    plotting.save(plotting.plot_error(columns, title, link_resolution(config)), writer.path("error"), formats)
 
 
 def simulate_and_write(config: dict, out: Path, name: str):
@@ -30,8 +67,7 @@ def simulate_and_write(config: dict, out: Path, name: str):
         writer.write_log(result.columns)
         writer.write_metrics(metrics)
         writer.write_config(config)
-        fig = plotting.plot_open_loop(result.columns, f"{name}: {config['scenario']['description']}")
-        plotting.save(fig, writer.path("response"), formats=("png",))
+        write_figures(writer, config, result.columns, name, formats=("png", "svg"))
         return writer.commit(), metrics
     except BaseException:
         writer.discard()

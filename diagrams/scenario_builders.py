@@ -61,8 +61,11 @@ def build_open_loop(config: dict) -> Scenario:
     return scenario
 
 
+from .tracking_diagram import build_tracking  # noqa: E402
+
 BUILDERS = {
     "open_loop": build_open_loop,
+    "tracking": build_tracking,
 }
 
 

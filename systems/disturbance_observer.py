@@ -41,7 +41,7 @@ class DisturbanceObserver(LeafSystem):
 
     def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
                  measurement: str = "motor", initial_state=None, initial_disturbance=None,
-                 design: ObserverDesign | None = None):
+                 design: ObserverDesign | None = None, known_response: bool = False):
         super().__init__()
         if design is None:
             design = design_disturbance_observer(model, period, poles, disturbance, measurement)
@@ -55,6 +55,11 @@ class DisturbanceObserver(LeafSystem):
         self._state_index = self.DeclareDiscreteState(BasicVector(self._xa0))
         self._torque = self.DeclareVectorInputPort("torque", m)
         self._measured = self.DeclareVectorInputPort("measured_angles", p)
+        self._known = None
+        if known_response:
+            # Known state increments w over each T_s interval (the model torques along the
+            # reference, model_compensation): the prediction becomes x̂⁻ = A x̂ + B u + w(k−1).
+            self._known = self.DeclareVectorInputPort("known_response", self._n)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         ticket = {self.xd_ticket()}
         self.DeclareVectorOutputPort("estimated_state", self._n, self._calc_state,
@@ -84,6 +89,8 @@ class DisturbanceObserver(LeafSystem):
         u = self._torque.Eval(context)
         y = self._measured.Eval(context)
         xp = self.A_a @ xa + self.B_a @ u
+        if self._known is not None:
+            xp[:self._n] += self._known.Eval(context)
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(
             xp + self.L @ (y - self.C_a @ xp))
 

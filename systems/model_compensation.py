@@ -75,8 +75,9 @@ class ModelCompensation:
 
     Attributes after construction (K+1 sub-sample instants t_k = k T_s):
     ``state_offset`` (K+1, n) the Δx = [Δφ, 0, Δφ', 0] to add to the linear exact x_r;
-    ``lifted_input`` (frames, n) the w(i) of each frame; ``known_torques`` (K+1, 2 nj) the
-    [f_φ; f_q] at t_k (for disturbance-estimate bookkeeping and logs).
+    ``lifted_input`` (frames, n) the w(i) of each frame; ``interval_response`` (K, n) the same
+    over each T_s interval, w_s(k) = ∫_0^{T_s} e^{A(T_s − s)} (B f_φ + E f_q)(t_k + s) ds (the
+    observer's known input); ``known_torques`` (K+1, 2 nj) the [f_φ; f_q] at t_k.
     """
 
     def __init__(self, params: ArmParameters, model, M0, trajectory, linear_reference,
@@ -91,6 +92,7 @@ class ModelCompensation:
         self.state_offset = np.zeros((K + 1, n))
         self.lifted_input = np.zeros((num_frames, n))
         self.known_torques = np.zeros((K + 1, 2 * nj))
+        self.interval_response = np.zeros((K, n))
         if level == "none":
             return
         x, w = np.polynomial.legendre.leggauss(GAUSS_NODES)
@@ -136,6 +138,7 @@ class ModelCompensation:
         w_sub = np.einsum("gab,kgb->ka", Phi, g)                                  # (K, n)
         As = expm(A * Ts)
         powers = [np.linalg.matrix_power(As, N - 1 - j) for j in range(N)]
+        self.interval_response = w_sub
         w_sub = w_sub.reshape(num_frames, N, n)
         self.lifted_input = sum(w_sub[:, j] @ powers[j].T for j in range(N))
 

@@ -68,7 +68,13 @@ class MultirateFeedforward(LeafSystem):
 
     Output ports (discrete state only, so Drake caches them between events):
     ``feedforward_torque`` (m) = u_f(i, j) and ``reference_state`` (n) = x_r((iN+j) T_s)
-    for t ∈ [(iN+j) T_s, (iN+j+1) T_s).
+    for t ∈ [(iN+j) T_s, (iN+j+1) T_s); ``known_response`` (n) = w_s(iN+j), the state
+    increment the known model torques cause over that interval (zero without
+    ``compensation``; the observer's known input).
+
+    ``compensation``: None or a factory ``f(generator, T_s, N, frames)`` returning a
+    ``ModelCompensation``; then x_r gains its ``state_offset`` and Eq. 41 becomes
+    u_f(i) = B_l⁻¹ (x_r(i+1) − A_l x_r(i) − w(i)).
 
     Discrete state groups: ``frame_inputs`` (N m: u_f(i) of the current frame),
     ``held_torque`` (m), ``reference`` (n).
@@ -128,12 +134,12 @@ class MultirateFeedforward(LeafSystem):
         self.compensation = None if compensation is None else compensation(
             self.generator, self.T_s, N, frames)
         w = np.zeros((frames, n))
-        self.known_torques = np.zeros((len(self.times), 2 * m))
+        self.known_response = np.zeros((len(self.times), n))
         if self.compensation is not None:
             self.x_r = self.x_r + self.compensation.state_offset
             z_r = self.x_r @ cf.S.T
             w = self.compensation.lifted_input
-            self.known_torques = self.compensation.known_torques
+            self.known_response[:-1] = self.compensation.interval_response
         if method == 1:
             self.z_r = z_r
             self.A_lz = cf.S @ self.A_l @ cf.S_inv
@@ -156,7 +162,7 @@ class MultirateFeedforward(LeafSystem):
         self._g_frame = self.DeclareDiscreteState(u0)
         self._g_held = self.DeclareDiscreteState(u0[:m].copy())
         self._g_ref = self.DeclareDiscreteState(self.x_r[0].copy())
-        self._g_known = self.DeclareDiscreteState(self.known_torques[0].copy())
+        self._g_known = self.DeclareDiscreteState(self.known_response[0].copy())
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_l, 0.0, self._on_frame)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_s, 0.0, self._on_subsample)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
@@ -167,7 +173,7 @@ class MultirateFeedforward(LeafSystem):
             "reference_state", n, self._calc_reference,
             prerequisites_of_calc={self.discrete_state_ticket(self._g_ref)})
         self.DeclareVectorOutputPort(
-            "known_torques", 2 * m, self._calc_known,
+            "known_response", n, self._calc_known,
             prerequisites_of_calc={self.discrete_state_ticket(self._g_known)})
 
     # --- maths of one frame ------------------------------------------------------
@@ -183,7 +189,7 @@ class MultirateFeedforward(LeafSystem):
 
     def _set_subsample(self, discrete_state, k: int) -> None:
         discrete_state.get_mutable_vector(self._g_ref).SetFromVector(self._ref(k))
-        discrete_state.get_mutable_vector(self._g_known).SetFromVector(self.known_torques[min(k, self._last)])
+        discrete_state.get_mutable_vector(self._g_known).SetFromVector(self.known_response[min(k, self._last)])
 
     def _index(self, t: float) -> int:
         return int(round(t / self.T_s))

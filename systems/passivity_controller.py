@@ -103,10 +103,15 @@ class PassivityController(LeafSystem):
     of q_d, q_d', q_d'' at the instants k T_s (precomputed; the last row holds afterwards).
     The torque during [kT_s, (k+1)T_s) uses x̂(k) (the observer's post-update estimate) and
     the integral Σ_{j<k} σ(j) T_s, so it is a feedthrough of the input plus discrete state.
+
+    ``feedback_only=True`` subtracts the rigid model's torque along the reference,
+    M̂(q_d) q_d'' + Ĉ(q_d, q_d') q_d' + D̂ q_d' + Ĝ(q_d) (precomputed), so that the output is
+    zero on the reference: the form used beside the multirate feedforward, which already
+    supplies the model torque.
     """
 
     def __init__(self, model_params: ArmParameters, Ts: float, reference_table: np.ndarray,
-                 Lam, KD, KI):
+                 Lam, KD, KI, feedback_only: bool = False):
         super().__init__()
         nj = model_params.num_joints
         if not Ts > 0:
@@ -121,6 +126,12 @@ class PassivityController(LeafSystem):
         self.KI = positive_definite_gain(KI, nj, "feedback.KI")
         self._qd, self._qd_dot, self._qd_ddot = table[0], table[1], table[2]
         self._last = table.shape[1] - 1
+        self._nominal = np.zeros((table.shape[1], nj))
+        if feedback_only:
+            zero = np.zeros(nj)
+            for k in range(table.shape[1]):
+                self._nominal[k] = slotine_li_torque(self.model, table[0, k], table[1, k], table[0, k],
+                                                     table[1, k], table[2, k], zero, self.Lam, self.KD, self.KI)[0]
         self._x_port = self.DeclareVectorInputPort("estimated_state", 4 * nj)
         self._k_index = self.DeclareDiscreteState(BasicVector([0.0]))
         self._int_index = self.DeclareDiscreteState(BasicVector(np.zeros(nj)))
@@ -138,8 +149,9 @@ class PassivityController(LeafSystem):
         nj = self.nj
         k = int(context.get_discrete_state(self._k_index).GetAtIndex(0))
         integral = context.get_discrete_state(self._int_index).get_value()
-        return slotine_li_torque(self.model, x[nj:2 * nj], x[3 * nj:], *self._reference(k),
-                                 integral, self.Lam, self.KD, self.KI)
+        u, sigma = slotine_li_torque(self.model, x[nj:2 * nj], x[3 * nj:], *self._reference(k),
+                                     integral, self.Lam, self.KD, self.KI)
+        return u - self._nominal[min(k, self._last)], sigma
 
     def _update(self, context, discrete_state):
         # At t = k T_s the context holds x̂(k−1), k−1 and Σ_{j<k−1}: advance to k.

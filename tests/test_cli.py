@@ -25,7 +25,8 @@ def test_open_loop_through_the_command_line_writes_documented_files(tmp_path):
     r = run_cli("simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.2",
                 "--set", "input.torque=[30.0, 10.0]")
     assert r.returncode == 0, r.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "log.csv", "metrics.json", "response.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "log.csv", "metrics.json", "response.png",
+                                                    "response.svg"]
     with open(out / "log.csv") as f:
         rows = list(csv.reader(f))
     assert rows[0][: len(FOUNDATION_COLUMNS)] == FOUNDATION_COLUMNS

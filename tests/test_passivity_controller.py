@@ -79,3 +79,24 @@ def test_three_joint_controller_builds_and_evaluates(rng):
 def test_gains_must_be_positive_definite(gains, needle):
     with pytest.raises(UserInputError, match=needle.replace("(", r"\(").replace(".", r"\.")):
         PassivityController(ArmParameters(), 0.002, np.zeros((3, 2, 2)), *gains)
+
+
+def test_feedback_only_form_is_zero_on_the_reference(rng):
+    p = ArmParameters()
+    table = rng.normal(size=(3, 6, 2))
+    ctrl = PassivityController(p, 0.002, table, 30.0, 300.0, 1000.0, feedback_only=True)
+    full = PassivityController(p, 0.002, table, 30.0, 300.0, 1000.0)
+    for k in range(6):
+        ctx, ctx_full = ctrl.CreateDefaultContext(), full.CreateDefaultContext()
+        x = np.concatenate([table[0, k], table[0, k], table[1, k], table[1, k]])
+        for c, s in ((ctx, ctrl), (ctx_full, full)):
+            c.get_mutable_discrete_state(0).SetAtIndex(0, k)
+            s.get_input_port().FixValue(c, x)
+        np.testing.assert_allclose(ctrl.get_output_port().Eval(ctx), 0, atol=1e-11)
+        # Off the reference the two differ exactly by the nominal torque.
+        x2 = x + rng.normal(size=8) * 1e-3
+        ctrl.get_input_port().FixValue(ctx, x2)
+        full.get_input_port().FixValue(ctx_full, x2)
+        nominal = full.get_output_port().Eval(ctx_full) - ctrl.get_output_port().Eval(ctx)
+        full.get_input_port().FixValue(ctx_full, x)
+        np.testing.assert_allclose(nominal, full.get_output_port().Eval(ctx_full), rtol=1e-10, atol=1e-10)

@@ -1,0 +1,128 @@
+"""The controller systems of a scenario, made from its configuration (DESIGN §4–§7).
+
+Every function validates the keys it reads and raises ``UserInputError`` on a mistake.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from multirate_arm.systems.disturbance_observer import DisturbanceObserver
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.linear_model import link_mass_matrix, linear_model
+from multirate_arm.systems.lqr_servo import LqrServo
+from multirate_arm.systems.model_compensation import ModelCompensation
+from multirate_arm.systems.multirate_feedforward import MultirateFeedforward
+from multirate_arm.systems.passivity_controller import PassivityController
+from multirate_arm.systems.trajectory import PolynomialTrajectory
+
+from . import config as cfg
+
+FEEDFORWARD_KINDS = ("multirate", "none")
+FEEDBACK_KINDS = ("lqr", "passivity", "none")
+MEASUREMENTS = ("motor", "link", "both")
+
+
+def choice(config: dict, dotted: str, allowed) -> str:
+    table, key = dotted.split(".")
+    value = config[table][key]
+    if value not in allowed:
+        raise UserInputError(f"{dotted} = {value!r}; allowed: {', '.join(map(str, allowed))}")
+    return value
+
+
+@dataclass
+class ControllerModel:
+    """The controllers' model of the arm: parameters, §3 linear model, M(q*)."""
+
+    params: object
+    linear: object
+    M0: np.ndarray
+
+
+def controller_model(config: dict) -> ControllerModel:
+    params = cfg.arm_parameters(config, "model")
+    q_star = cfg.vector(config, "model.q_star", params.num_joints)
+    return ControllerModel(params, linear_model(params, q_star), link_mass_matrix(params, q_star))
+
+
+def make_trajectory(config: dict) -> PolynomialTrajectory:
+    nj = len(config["plant"]["Im"])
+    tr = config["trajectory"]
+    q0 = cfg.vector(config, "sim.q0", nj)
+    if tr["waypoints"]:
+        points = np.asarray(tr["waypoints"], dtype=float)
+        if points.ndim != 2 or points.shape[1] != nj:
+            raise UserInputError(f"trajectory.waypoints must be a list of [{nj} angles] rows")
+        if not np.allclose(points[0], q0):
+            raise UserInputError(f"trajectory.waypoints[0] = {points[0].tolist()} must equal sim.q0 = {q0}")
+        times = np.asarray(tr["waypoint_times"], dtype=float)
+        if times.shape != (len(points),):
+            raise UserInputError(f"trajectory.waypoint_times needs {len(points)} times, one per waypoint")
+        if times[0] < 0:
+            raise UserInputError(f"trajectory.waypoint_times[0] = {times[0]}: the trajectory must start at t >= 0")
+        return PolynomialTrajectory.through_waypoints(times, points, tr["profile"])
+    t_start = cfg.vector(config, "trajectory.t_start", nj)
+    duration = cfg.vector(config, "trajectory.duration", nj)
+    if min(t_start) < 0:
+        raise UserInputError(f"trajectory.t_start = {t_start}: the trajectory must start at t >= 0")
+    if min(duration) <= 0:
+        raise UserInputError(f"trajectory.duration = {duration}: every duration must be > 0 [s]")
+    return PolynomialTrajectory.rest_to_rest(q0, cfg.vector(config, "trajectory.amplitude", nj),
+                                             t_start, duration, tr["profile"])
+
+
+def check_trajectory_fits(config: dict, trajectory) -> None:
+    t_final = cfg.positive(config, "sim.t_final")
+    if trajectory.t_end > t_final + 1e-12:
+        raise UserInputError(f"the trajectory ends at {trajectory.t_end:g} s, after sim.t_final = {t_final:g} s; "
+                             f"set sim.t_final >= {trajectory.t_end:g}")
+
+
+def make_feedforward(config: dict, model: ControllerModel, trajectory) -> MultirateFeedforward:
+    """The multirate PTC feedforward (§4) on the controllers' model, with model compensation."""
+    Ts, N = cfg.timing(config)
+    ff = config["feedforward"]
+    method = ff["method"]
+    if method not in (1, 2):
+        raise UserInputError(f"feedforward.method = {method!r}; allowed: 1, 2")
+    reference = choice(config, "feedforward.reference", ("exact", "seed"))
+    level = choice(config, "feedforward.compensation", ("none", "friction", "full"))
+    max_cond = cfg.positive(config, "feedforward.max_condition")
+
+    def compensation(generator, Ts_, N_, frames):
+        return ModelCompensation(model.params, model.linear, model.M0, trajectory, generator.states,
+                                 Ts_, N_, frames, level)
+
+    return MultirateFeedforward(model.linear.A, model.linear.B, Ts, N, trajectory,
+                                cfg.positive(config, "sim.t_final"), method=method, reference=reference,
+                                max_cond=max_cond, compensation=None if level == "none" else compensation)
+
+
+def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
+                  known_torques: bool = False) -> DisturbanceObserver:
+    Ts, _ = cfg.timing(config)
+    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
+    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
+    poles = config["observer"]["poles"] or None
+    return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
+                               known_response=known_torques)
+
+
+def make_lqr(config: dict, model: ControllerModel, disturbance: str | None) -> LqrServo:
+    Ts, _ = cfg.timing(config)
+    fb = config["feedback"]
+    return LqrServo(model.linear, Ts, fb["Q"] or None, fb["R"] or None,
+                    disturbance_compensation=disturbance if fb["disturbance_compensation"] else None)
+
+
+def make_passivity(config: dict, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
+    Ts, _ = cfg.timing(config)
+    t_final = cfg.positive(config, "sim.t_final")
+    times = np.arange(int(np.ceil(t_final / Ts)) + 2) * Ts
+    table = trajectory.evaluate(times, 2)
+    fb = config["feedback"]
+    return PassivityController(model.params, Ts, table, fb["Lambda"], fb["KD"], fb["KI"],
+                               feedback_only=feedback_only)
