@@ -1,7 +1,8 @@
 """The ``multirate-arm`` command line.
 
 Exit status: 0 success, 2 a user mistake (one line on stderr, nothing half-written left in
-the output folder), 130 interrupted.
+the output folder), 3 the simulation diverged (the log up to then is kept, marked incomplete),
+130 interrupted.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import sys
 from pathlib import Path
 
 from multirate_arm.systems.errors import UserInputError
+
+from .simulation import SimulationDiverged
 
 PROG = "multirate-arm"
 
@@ -40,7 +43,16 @@ def make_parser() -> argparse.ArgumentParser:
     _add_config_arguments(p)
     p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png or FILE.dot (default: SCENARIO.svg)")
     p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
+    p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
+    p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
     return parser
+
+
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    reproduce(args.out)
+    return 0
 
 
 def cmd_scenarios(args) -> int:
@@ -87,7 +99,7 @@ def cmd_diagram(args) -> int:
 
 
 COMMANDS = {"scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
-            "diagram": cmd_diagram}
+            "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 
 
 def main(argv=None) -> int:
@@ -97,6 +109,9 @@ def main(argv=None) -> int:
     except UserInputError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
+    except SimulationDiverged as err:
+        print(f"{PROG}: error: {err} (log kept up to there, marked incomplete in metrics.json)", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130

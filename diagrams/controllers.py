@@ -84,6 +84,10 @@ def check_trajectory_fits(config: dict, trajectory) -> None:
 def make_feedforward(config: dict, model: ControllerModel, trajectory) -> MultirateFeedforward:
     """The multirate PTC feedforward (§4) on the controllers' model, with model compensation."""
     Ts, N = cfg.timing(config)
+    n, m = model.linear.B.shape
+    if N * m != n:
+        raise UserInputError(f"timing.N = {N}: the multirate design needs N = n/m = {n // m} "
+                             f"({n} states, {m} inputs) so that B_l is square")
     ff = config["feedforward"]
     method = ff["method"]
     if method not in (1, 2):

@@ -10,7 +10,7 @@ from . import metrics as mx
 from . import plotting
 from .output import ResultWriter, prepare_output_dir
 from .scenario_builders import build_scenario
-from .simulation import run
+from .simulation import SimulationDiverged, run
 
 
 def link_resolution(config: dict) -> float:
@@ -18,9 +18,20 @@ def link_resolution(config: dict) -> float:
 
 
 def simulate_config(config: dict, scenario=None):
-    """Build (unless given) and run; returns (scenario, result, metrics)."""
+    """Build (unless given) and run; returns (scenario, result, metrics).
+
+    A diverged run raises ``SimulationDiverged`` whose ``result`` and ``metrics`` hold what
+    was logged up to the stop.
+    """
     scenario = scenario or build_scenario(config)
-    result = run(scenario)
+    try:
+        result = run(scenario)
+    except SimulationDiverged as err:
+        err.metrics = {"scenario": config["scenario"]["kind"], "incomplete": True, "error": str(err),
+                       **scenario.facts, **mx.run_metrics(err.result)}
+        if scenario.reference is not None:
+            add_reference_columns(err.result.columns, scenario.reference)
+        raise
     metrics = {"scenario": config["scenario"]["kind"], **scenario.facts, **mx.run_metrics(result)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
@@ -61,7 +72,16 @@ def simulate_and_write(config: dict, out: Path, name: str):
     """Validate and build, then create ``out``, run, and write all files (or none)."""
     scenario = build_scenario(config)
     out = prepare_output_dir(out)
-    scenario, result, metrics = simulate_config(config, scenario)
+    try:
+        scenario, result, metrics = simulate_config(config, scenario)
+    except SimulationDiverged as err:
+        # Keep the log up to the stop, marked incomplete, then report the divergence.
+        writer = ResultWriter(out)
+        writer.write_log(err.result.columns)
+        writer.write_metrics(err.metrics)
+        writer.write_config(config)
+        writer.commit()
+        raise
     writer = ResultWriter(out)
     try:
         writer.write_log(result.columns)

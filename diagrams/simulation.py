@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from multirate_arm.systems.errors import UserInputError
@@ -77,11 +77,16 @@ def log_decimation(config: dict) -> int:
     return 1 if p == 0 or p <= Ts else int(round(p / Ts))
 
 
+#: Drake schemes without error estimation (sim.accuracy does not apply; sim.max_step is the step)
+FIXED_STEP_SCHEMES = ("explicit_euler", "runge_kutta2", "semi_explicit_euler")
+
+
 def make_simulator(diagram, config: dict):
     """A Simulator with the configured integrator (settings validated in build_scenario)."""
     simulator = Simulator(diagram)
     integrator = ResetIntegratorFromFlags(simulator, config["sim"]["integrator"], config["sim"]["max_step"])
-    integrator.set_target_accuracy(config["sim"]["accuracy"])  # ignored by fixed-step schemes
+    if config["sim"]["integrator"] not in FIXED_STEP_SCHEMES:
+        integrator.set_target_accuracy(config["sim"]["accuracy"])
     return simulator
 
 
@@ -92,10 +97,48 @@ class RunResult:
     t_final: float
     integrator_steps: int
     derivative_evaluations: int
+    diverged: str | None = None   # the one-line reason when the run was stopped early
+
+
+class SimulationDiverged(RuntimeError):
+    """The plant state became non-finite or left the configured bounds (exit status 3)."""
+
+    def __init__(self, message: str, result: "RunResult"):
+        super().__init__(message)
+        self.result = result
+
+
+def _divergence_monitor(scenario: Scenario, context, names, stop: list):
+    """A Simulator monitor: stop at once when the arm's state is non-finite or out of bounds."""
+    arm = scenario.arm
+    sub = arm.link_side_state if hasattr(arm, "system") else arm.plant
+    sub_context = sub.GetMyContextFromRoot(context)
+    max_angle = cfg.positive(scenario.config, "sim.max_abs_angle")
+    max_rate = cfg.positive(scenario.config, "sim.max_abs_velocity")
+    n = len(names)
+    bounds = np.concatenate([np.full(n // 2, max_angle), np.full(n - n // 2, max_rate)])
+    to_link = None if hasattr(arm, "system") else arm.indices.link_side_map()
+
+    def monitor(root_context):
+        s = sub_context.get_continuous_state_vector().CopyToVector()
+        x = s if to_link is None else to_link @ s
+        bad = ~(np.abs(x) <= bounds)   # also true for NaN
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            what = "is not finite" if not np.isfinite(x[k]) else f"= {x[k]:.3g} exceeds {bounds[k]:g}"
+            stop.append(f"simulation diverged at t = {root_context.get_time():.6g} s: {names[k]} {what} "
+                        f"(bounds sim.max_abs_angle, sim.max_abs_velocity)")
+            return EventStatus.ReachedTermination(None, stop[-1])
+        return EventStatus.Succeeded()
+
+    return monitor
 
 
 def run(scenario: Scenario) -> RunResult:
-    """Simulate ``scenario`` to sim.t_final and return its log (as documented for log.csv)."""
+    """Simulate ``scenario`` to sim.t_final and return its log (as documented for log.csv).
+
+    Raises ``SimulationDiverged`` (carrying the log up to the stop) when the state diverges.
+    """
     config = scenario.config
     t_final = cfg.positive(config, "sim.t_final")
     diagram = scenario.diagram or scenario.build()
@@ -103,15 +146,26 @@ def run(scenario: Scenario) -> RunResult:
     context = simulator.get_mutable_context()
     if scenario.initial_state is not None:
         scenario.initial_state(diagram, context)
+    stop: list[str] = []
+    from multirate_arm.systems.linear_model import state_names
+
+    simulator.set_monitor(_divergence_monitor(scenario, context, state_names(scenario.arm.params.num_joints), stop))
     start = time.perf_counter()
-    simulator.Initialize()
-    # One extra logger period so that held signals at t_final are known (see LogGroup).
-    simulator.AdvanceTo(t_final + internal_log_period(config))
+    try:
+        simulator.Initialize()
+        # One extra logger period so that held signals at t_final are known (see LogGroup).
+        simulator.AdvanceTo(t_final + internal_log_period(config))
+    except RuntimeError as err:  # Drake's own NaN checks, integrator failures
+        stop.append(f"simulation failed at t = {context.get_time():.6g} s: {str(err).splitlines()[0]}")
     wall = time.perf_counter() - start
     integrator = simulator.get_integrator()
-    columns = collect_log(scenario, context, t_final)
-    return RunResult(columns, wall, t_final, integrator.get_num_steps_taken(),
-                     integrator.get_num_derivative_evaluations())
+    t_end = min(t_final, context.get_time()) if stop else t_final
+    columns = collect_log(scenario, context, t_end)
+    result = RunResult(columns, wall, t_end, integrator.get_num_steps_taken(),
+                       integrator.get_num_derivative_evaluations(), stop[0] if stop else None)
+    if stop:
+        raise SimulationDiverged(stop[0], result)
+    return result
 
 
 def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.ndarray]:

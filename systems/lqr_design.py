@@ -82,15 +82,15 @@ def lqr_servo_gain(A_s, B_s, C_i, period: float, Q=None, R=None):
     Q: (n+p) diagonal list or matrix, symmetric PSD; R: m list or matrix, symmetric PD;
     defaults from :func:`table2_lqr_weights`. K = [K_x, K_v].
     """
-    period = check_period(period, "lqr.period")
+    period = check_period(period, "timing.Ts")
     A, B = servo_augmented_model(A_s, B_s, C_i, period)
     n_aug, m = B.shape
     p = n_aug - np.asarray(A_s).shape[0]
     Qd, Rd = table2_lqr_weights(m, p)  # Table 2 mapping with n_j = m joints
     Q = Qd if Q is None else Q
     R = Rd if R is None else R
-    Q = _weight(Q, n_aug, "lqr.Q", definite=False)
-    R = _weight(R, m, "lqr.R", definite=True)
+    Q = _weight(Q, n_aug, "feedback.Q", definite=False)
+    R = _weight(R, m, "feedback.R", definite=True)
     bad = unstabilizable_modes(A, B)
     if bad.size:
         raise UserInputError(f"lqr: the servo model ([A_s,0;T_s C,I], [B_s;0]) is not stabilizable "
@@ -143,7 +143,7 @@ def design_lqr_servo(model: LinearModel, period: float = 2e-3, Q=None, R=None,
 
     integral_output: C_i (p × n) or None for the link angles ``model.C``.
     """
-    period = check_period(period, "lqr.period")
+    period = check_period(period, "timing.Ts")
     C_i = model.C if integral_output is None else np.atleast_2d(np.asarray(integral_output, float))
     if C_i.shape[1] != model.num_states:
         raise UserInputError(f"lqr.integral_output has {C_i.shape[1]} columns; the plant has "
@@ -156,5 +156,5 @@ def design_lqr_servo(model: LinearModel, period: float = 2e-3, Q=None, R=None,
     K, poles = lqr_servo_gain(A_s, B_s, C_i, period, Q, R)
     n = model.num_states
     return LqrServoDesign(K_x=K[:, :n], K_v=K[:, n:], C_i=C_i, closed_loop_poles=poles,
-                          Q=_weight(Q, n + p, "lqr.Q", False), R=_weight(R, model.num_inputs, "lqr.R", True),
+                          Q=_weight(Q, n + p, "feedback.Q", False), R=_weight(R, model.num_inputs, "feedback.R", True),
                           period=period)

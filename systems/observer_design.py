@@ -94,7 +94,7 @@ def table2_observer_poles(num_states: int) -> np.ndarray:
 def augmented_discrete_model(model: LinearModel, period: float = 2e-3, disturbance: str = "link",
                              measurement: str = "motor"):
     """(A_a, B_a, C_a) of x_a = [x; d], d' = 0, ZOH-discretized at T_s (§6)."""
-    period = check_period(period, "observer.period")
+    period = check_period(period, "timing.Ts")
     Ed = disturbance_input_matrix(model, disturbance)
     Cm = measurement_matrix(model, measurement)
     n, nd, m = model.num_states, Ed.shape[1], model.num_inputs
