@@ -12,6 +12,8 @@ from multirate_arm.systems.arm_plant import ArmIndices, add_arm_plant
 from multirate_arm.systems.encoders import QuantizedEncoders
 from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
 from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.sensor_faults import SensorFaults
+from multirate_arm.systems.torque_limit_schedule import ScheduledSaturation
 
 from . import config as cfg
 
@@ -31,6 +33,44 @@ class ArmHandles:
     x0: np.ndarray            # initial link-side state
 
 
+def sensor_fault_factory(config: dict, nj: int):
+    """A factory of the configured ``SensorFaults`` (or None when every fault is off)."""
+    f = config["faults"]
+    stuck = (f["stuck_t"], f["stuck_channel"]) if f["stuck_t"] >= 0 else None
+    glitch = (f["glitch_t"], f["glitch_channel"], f["glitch_counts"]) if f["glitch_t"] >= 0 else None
+    noise = (f["noise_t"], f["noise_counts"], f["seed"]) if f["noise_t"] >= 0 else None
+    if stuck is None and glitch is None and noise is None:
+        return None
+    Ts, _ = cfg.timing(config)
+    names = [f"motor{i + 1}" for i in range(nj)] + [f"link{i + 1}" for i in range(nj)]
+    t_final = cfg.positive(config, "sim.t_final")
+    return lambda resolution: SensorFaults(Ts, resolution, names, t_final, stuck, glitch, noise)
+
+
+def add_encoders(builder, config: dict, params: ArmParameters, link_side_state_port) -> QuantizedEncoders:
+    Ts, _ = cfg.timing(config)
+    encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
+        params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"], Ts,
+        faults=sensor_fault_factory(config, params.num_joints)))
+    builder.Connect(link_side_state_port, encoders.GetInputPort("link_side_state"))
+    return encoders
+
+
+def add_torque_saturation(builder, config: dict, params: ArmParameters, actuation_port):
+    """Saturation at plant.torque_limit (and a limit drop fault); returns (input, applied) ports."""
+    limit = np.asarray(params.torque_limit)
+    f = config["faults"]
+    if f["torque_limit_t"] >= 0:
+        sat = builder.AddNamedSystem("torque_saturation", ScheduledSaturation(
+            limit, cfg.vector(config, "faults.torque_limit", params.num_joints), f["torque_limit_t"]))
+    elif np.all(np.isinf(limit)):
+        return actuation_port, None
+    else:
+        sat = builder.AddNamedSystem("torque_saturation", Saturation(-limit, limit))
+    builder.Connect(sat.get_output_port(), actuation_port)
+    return sat.get_input_port(), sat.get_output_port()
+
+
 def add_simulated_arm(builder: DiagramBuilder, config: dict) -> ArmHandles:
     """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0)."""
     params = cfg.arm_parameters(config, "plant")
@@ -44,17 +84,8 @@ def add_simulated_arm(builder: DiagramBuilder, config: dict) -> ArmHandles:
     builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
-    encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
-        params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"], Ts))
-    builder.Connect(link_state.get_output_port(), encoders.GetInputPort("link_side_state"))
-    limit = np.asarray(params.torque_limit)
-    if np.all(np.isinf(limit)):
-        torque_input = plant.get_actuation_input_port()
-        applied = None
-    else:
-        sat = builder.AddNamedSystem("torque_saturation", Saturation(-limit, limit))
-        builder.Connect(sat.get_output_port(), plant.get_actuation_input_port())
-        torque_input, applied = sat.get_input_port(), sat.get_output_port()
+    encoders = add_encoders(builder, config, params, link_state.get_output_port())
+    torque_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
     q0 = np.asarray(cfg.vector(config, "sim.q0", nj))
     x0 = np.concatenate([q0, q0, np.zeros(2 * nj)])
     return ArmHandles(params, plant, indices, friction, link_state, encoders, torque_input, applied, x0)

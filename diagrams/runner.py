@@ -10,6 +10,7 @@ from . import metrics as mx
 from . import plotting
 from .output import ResultWriter, prepare_output_dir
 from .scenario_builders import build_scenario
+from . import config as cfg
 from .simulation import SimulationDiverged, run
 
 
@@ -42,7 +43,37 @@ def simulate_config(config: dict, scenario=None):
         tr = scenario.reference
         metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
                                                 link_resolution(config), t_on, (tr.t_start, tr.t_end))
+        if "residual1" in result.columns:
+            metrics.update(fault_detection(config, result.columns))
     return scenario, result, metrics
+
+
+def fault_detection(config: dict, columns: dict) -> dict:
+    """The fault flag column and its figures: |residual| above the threshold (in counts of the
+    measured encoders), detection time after the earliest configured fault (DESIGN §6, issue 8)."""
+    from multirate_arm.systems.encoders import encoder_resolution
+
+    params = cfg.arm_parameters(config, "plant")
+    nj = params.num_joints
+    res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
+    measured = {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
+    threshold = config["faults"]["residual_threshold_counts"] * measured
+    names = [n for n in columns if n.startswith("residual")]
+    r = np.column_stack([columns[n] for n in names])
+    over = np.any(np.abs(r) > threshold, axis=1)
+    columns["fault_flag"] = np.maximum.accumulate(over).astype(float)
+    starts = [config["faults"][k] for k in ("stuck_t", "glitch_t", "noise_t", "torque_limit_t")
+              if config["faults"][k] >= 0]
+    t = columns["t"]
+    first = np.flatnonzero(over)
+    out = {"fault_flag_time_s": float(t[first[0]]) if first.size else None,
+           "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
+    if starts:
+        t0 = min(starts)
+        after = np.flatnonzero(over & (t >= t0))
+        out["fault_start_s"] = t0
+        out["fault_detection_time_s"] = float(t[after[0]] - t0) if after.size else None
+    return out
 
 
 def add_reference_columns(columns: dict, trajectory) -> None:

@@ -15,13 +15,12 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, LinearSystem, MatrixGain, Multiplexer
 
-from multirate_arm.systems.encoders import QuantizedEncoders
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.linear_model import linear_model, state_names
 
 from . import config as cfg
 from . import controllers as ctl
-from .arm_diagram import add_simulated_arm
+from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation
 from .simulation import Scenario
 
 
@@ -35,17 +34,14 @@ class _LinearArm:
     def __init__(self, builder, config):
         self.params = cfg.arm_parameters(config, "plant")
         nj = self.params.num_joints
-        Ts, _ = cfg.timing(config)
         model = linear_model(self.params, cfg.vector(config, "model.q_star", nj))
         n = model.num_states
         self.system = builder.AddNamedSystem("linear_plant", LinearSystem(
             model.A, model.B, np.eye(n), np.zeros((n, nj))))
         self.link_side_state = self.system
-        self.encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
-            self.params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"], Ts))
-        builder.Connect(self.system.get_output_port(), self.encoders.GetInputPort("link_side_state"))
-        self.torque_input = self.system.get_input_port()
-        self.applied_torque = None
+        self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port())
+        self.torque_input, self.applied_torque = add_torque_saturation(
+            builder, config, self.params, self.system.get_input_port())
 
 
 def build_tracking(config: dict) -> Scenario:
@@ -140,6 +136,8 @@ def build_tracking(config: dict) -> Scenario:
         nd = observer.GetOutputPort("estimated_disturbance").size()
         scenario.log(observer.GetOutputPort("estimated_disturbance"), _columns("d", nd, "_hat"), held=True)
         scenario.log(feedback.GetOutputPort("torque"), _columns("ufb", nj), held=True)
+        scenario.log(observer.GetOutputPort("residual"),
+                     _columns("residual", observer.GetOutputPort("residual").size()), held=True)
 
     def initial_state(diagram, context):
         if plant_kind == "linear":

@@ -5,9 +5,12 @@ Ports
   in  ``measured_angles``  (p)   y(k) = C_meas x(k T_s), the (quantized) encoder sample
   out ``estimated_state``  (n)   x̂(k)   — from the discrete state only
   out ``estimated_disturbance`` (n_d)  d̂(k) — from the discrete state only
+  out ``residual``         (p)   r(k) = y(k) − C_a x̂a⁻, the innovation (for fault detection)
+  in  ``known_response``   (n)   optional: w(k−1), the known state increment over the last
+                                 interval (``known_response=True``)
 
 One periodic discrete update at T_s (offset 0): x̂a ← x̂a⁻ + L (y − C_a x̂a⁻) with
-x̂a⁻ = A_a x̂a + B_a u (see :mod:`observer_design`). The initial discrete state is the prior
+x̂a⁻ = A_a x̂a + B_a u (+ [w; 0]) (see :mod:`observer_design`). The initial discrete state is the prior
 x̂a(−1) used by the first event at t = 0; the default (a rest state x0, d̂ = 0) is unchanged by
 the prediction when the torque input is zero, so the first event is a pure correction.
 """
@@ -61,11 +64,14 @@ class DisturbanceObserver(LeafSystem):
             # reference, model_compensation): the prediction becomes x̂⁻ = A x̂ + B u + w(k−1).
             self._known = self.DeclareVectorInputPort("known_response", self._n)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        # The innovation r(k) = y(k) − C_a x̂a⁻ of the last update (fault detection, issue 8).
+        self._residual_index = self.DeclareDiscreteState(BasicVector(np.zeros(p)))
         ticket = {self.xd_ticket()}
         self.DeclareVectorOutputPort("estimated_state", self._n, self._calc_state,
                                      prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort("estimated_disturbance", self._nd, self._calc_disturbance,
                                      prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("residual", p, self._calc_residual, prerequisites_of_calc=ticket)
 
     # --- initial estimate ----------------------------------------------------
     def _initial_vector(self, x_hat, d_hat) -> np.ndarray:
@@ -91,11 +97,15 @@ class DisturbanceObserver(LeafSystem):
         xp = self.A_a @ xa + self.B_a @ u
         if self._known is not None:
             xp[:self._n] += self._known.Eval(context)
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(
-            xp + self.L @ (y - self.C_a @ xp))
+        r = y - self.C_a @ xp
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + self.L @ r)
+        discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
 
     def _calc_state(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value()[:self._n])
+
+    def _calc_residual(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._residual_index).value())
 
     def _calc_disturbance(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value()[self._n:])

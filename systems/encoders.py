@@ -41,18 +41,25 @@ def encoder_resolution(params: ArmParameters, motor_ppr: int, link_ppr: int) -> 
 class QuantizedEncoders(Diagram):
     """Motor and link encoders: quantized by RotaryEncoders, sampled by a ZeroOrderHold at T_s."""
 
-    def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float):
+    def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float, faults=None):
+        """``faults``: an optional factory f(resolution) of a ``SensorFaults`` system that is
+        inserted after the quantizer (everything downstream reads the faulty readings)."""
         super().__init__()
         nj = params.num_joints
         ticks = encoder_ticks(params, motor_ppr, link_ppr)
         builder = DiagramBuilder()
         quantizer = builder.AddNamedSystem(
             "quantizer", RotaryEncoders(4 * nj, list(range(2 * nj)), [int(t) for t in ticks]))
+        readings = quantizer.get_output_port()
+        if faults is not None:
+            fault_system = builder.AddNamedSystem("sensor_faults", faults(2 * np.pi / ticks))
+            builder.Connect(readings, fault_system.get_input_port())
+            readings = fault_system.get_output_port()
         hold = builder.AddNamedSystem("sample_and_hold", ZeroOrderHold(Ts, 2 * nj))
         split = builder.AddNamedSystem("split", Demultiplexer([nj, nj]))
         split_held = builder.AddNamedSystem("split_held", Demultiplexer([nj, nj]))
-        builder.Connect(quantizer.get_output_port(), hold.get_input_port())
-        builder.Connect(quantizer.get_output_port(), split.get_input_port())
+        builder.Connect(readings, hold.get_input_port())
+        builder.Connect(readings, split.get_input_port())
         builder.Connect(hold.get_output_port(), split_held.get_input_port())
         builder.ExportInput(quantizer.get_input_port(), "link_side_state")
         builder.ExportOutput(split.get_output_port(0), "motor_angles")

@@ -46,11 +46,12 @@ def step(obs, ctx, u, y):
 
 
 def test_ports_and_attributes(observer):
-    assert observer.num_input_ports() == 2 and observer.num_output_ports() == 2
+    assert observer.num_input_ports() == 2 and observer.num_output_ports() == 3
     assert observer.GetInputPort("torque").size() == 2
     assert observer.GetInputPort("measured_angles").size() == 2
     assert observer.GetOutputPort("estimated_state").size() == 8
     assert observer.GetOutputPort("estimated_disturbance").size() == 2
+    assert observer.GetOutputPort("residual").size() == 2
     assert observer.L.shape == (10, 2) and observer.A_a.shape == (10, 10)
     assert observer.B_a.shape == (10, 2) and observer.C_a.shape == (2, 10)
     attr = observer.GetUniquePeriodicDiscreteUpdateAttribute()
@@ -197,3 +198,19 @@ def test_three_joint_observer_converges():
     d = np.array([5.0, 2.5, 1.0])
     err, derr = run_linear(obs, 250, d, np.zeros(12), np.random.default_rng(4), np.eye(3))
     assert derr[200:].max() < 1e-8
+
+
+def test_residual_is_the_innovation_of_the_last_update(observer):
+    rng = np.random.default_rng(7)
+    ctx = observer.CreateDefaultContext()
+    xa = rng.normal(size=10) * 1e-3
+    ctx.get_mutable_discrete_state(0).SetFromVector(xa)
+    u, y = rng.normal(size=2), rng.normal(size=2) * 1e-3
+    observer.GetInputPort("torque").FixValue(ctx, u)
+    observer.GetInputPort("measured_angles").FixValue(ctx, y)
+    update = observer.EvalUniquePeriodicDiscreteUpdate(ctx)
+    xp = observer.A_a @ xa + observer.B_a @ u
+    # Same arithmetic as the update; the residual is y − C_a x̂a⁻ (1e-12 relative).
+    np.testing.assert_allclose(update.get_vector(1).get_value(), y - observer.C_a @ xp, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(update.get_vector(0).get_value(), xp + observer.L @ (y - observer.C_a @ xp),
+                               rtol=1e-12, atol=1e-12)
