@@ -69,11 +69,18 @@ BUILDERS = {
 }
 
 
+MAX_SAMPLES = 5_000_000
+
+
 def validate_run_settings(config: dict) -> None:
     """Checks of the keys every scenario uses, before anything is built or written."""
-    cfg.timing(config)
+    Ts, _ = cfg.timing(config)
     for key in ("sim.t_final", "sim.accuracy", "sim.max_step"):
         cfg.positive(config, key)
+    samples = config["sim"]["t_final"] / Ts
+    if samples > MAX_SAMPLES:
+        raise UserInputError(f"sim.t_final / timing.Ts = {samples:.3g} sampling instants; at most "
+                             f"{MAX_SAMPLES:,} are allowed (the design tables cover the whole run)")
     internal_log_period(config)
     schemes = GetIntegrationSchemes()
     if config["sim"]["integrator"] not in schemes:

@@ -1,0 +1,100 @@
+"""Sensor and actuator faults (issue 8): each does exactly what it says, and is detected."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from multirate_arm.diagrams.config import load_config
+from multirate_arm.diagrams.runner import simulate_config
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.sensor_faults import SensorFaults
+from multirate_arm.systems.torque_limit_schedule import ScheduledSaturation
+
+TS = 0.002
+RES = np.array([1e-5, 2e-5, 3e-5, 4e-5])
+NAMES = ["motor1", "motor2", "link1", "link2"]
+
+
+def output_at(system, t, u, advance=True):
+    ctx = system.CreateDefaultContext()
+    system.get_input_port().FixValue(ctx, u)
+    sim = Simulator(system, ctx)
+    sim.AdvanceTo(t)
+    return system.get_output_port().Eval(ctx).copy(), ctx, sim
+
+
+def test_stuck_channel_keeps_its_reading_from_stuck_t():
+    f = SensorFaults(TS, RES, NAMES, 1.0, stuck=(0.1, "link1"))
+    ctx = f.CreateDefaultContext()
+    f.get_input_port().FixValue(ctx, [1.0, 2.0, 3.0, 4.0])
+    sim = Simulator(f, ctx)
+    sim.AdvanceTo(0.1000001)
+    f.get_input_port().FixValue(ctx, [5.0, 6.0, 7.0, 8.0])
+    np.testing.assert_array_equal(f.get_output_port().Eval(ctx), [5.0, 6.0, 3.0, 8.0])
+
+
+def test_glitch_is_one_sample_of_the_given_counts():
+    f = SensorFaults(TS, RES, NAMES, 1.0, glitch=(0.05, "motor2", 200.0))
+    ctx = f.CreateDefaultContext()
+    f.get_input_port().FixValue(ctx, np.zeros(4))
+    for k, expected in ((24, 0.0), (25, 200 * 2e-5), (26, 0.0)):
+        ctx.SetTime(k * TS)
+        np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
+
+
+def test_noise_is_seeded_and_starts_at_noise_t():
+    a = SensorFaults(TS, RES, NAMES, 1.0, noise=(0.01, 2.0, 42))
+    b = SensorFaults(TS, RES, NAMES, 1.0, noise=(0.01, 2.0, 42))
+    c = SensorFaults(TS, RES, NAMES, 1.0, noise=(0.01, 2.0, 43))
+    samples = {}
+    for name, f in (("a", a), ("b", b), ("c", c)):
+        ctx = f.CreateDefaultContext()
+        f.get_input_port().FixValue(ctx, np.zeros(4))
+        rows = []
+        for k in range(400):
+            ctx.SetTime(k * TS)
+            rows.append(f.get_output_port().Eval(ctx).copy())
+        samples[name] = np.array(rows)
+    np.testing.assert_array_equal(samples["a"], samples["b"])
+    assert not np.array_equal(samples["a"], samples["c"])
+    assert np.all(samples["a"][:5] == 0) and np.all(samples["a"][5:] != 0)
+    # Standard deviation 2 counts per channel, within 15 % over 395 samples.
+    np.testing.assert_allclose(np.std(samples["a"][5:] / RES, axis=0), 2.0, rtol=0.15)
+
+
+def test_unknown_channel_rejected():
+    with pytest.raises(UserInputError, match="faults.stuck_channel = 'motor9'; allowed: motor1"):
+        SensorFaults(TS, RES, NAMES, 1.0, stuck=(0.1, "motor9"))
+
+
+def test_torque_limit_drops_at_its_time():
+    sat = ScheduledSaturation([100.0, 50.0], [10.0, 5.0], 0.2)
+    ctx = sat.CreateDefaultContext()
+    sat.get_input_port().FixValue(ctx, [30.0, -30.0])
+    sim = Simulator(sat, ctx)
+    sim.AdvanceTo(0.1)
+    np.testing.assert_array_equal(sat.get_output_port().Eval(ctx), [30.0, -30.0])
+    sim.AdvanceTo(0.2000001)
+    np.testing.assert_array_equal(sat.get_output_port().Eval(ctx), [10.0, -5.0])
+
+
+def short(*sets):
+    config = load_config("mr_ff_observer", None, ["sim.t_final=1.2", *sets])
+    return simulate_config(config)
+
+
+def test_glitch_is_flagged_by_the_observer_residual():
+    _, result, metrics = short("faults.glitch_t=0.6", "faults.glitch_counts=300.0")
+    assert metrics["fault_start_s"] == 0.6
+    # The innovation sees the 300-count jump in the very sample it happens.
+    assert metrics["fault_detection_time_s"] == pytest.approx(0.0, abs=1e-9)
+    flag = result.columns["fault_flag"]
+    t = result.columns["t"]
+    assert np.all(flag[t < 0.6 - 1e-9] == 0) and np.all(flag[t >= 0.6] == 1)
+    assert "residual1" in result.columns and "residual2" in result.columns
+
+
+def test_no_fault_raises_no_flag():
+    _, result, metrics = short()
+    assert metrics["fault_flag_time_s"] is None
+    assert metrics["max_abs_residual_counts"] < 30.0  # below the default threshold
