@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 from multirate_arm.systems.errors import UserInputError
@@ -43,6 +44,10 @@ def make_parser() -> argparse.ArgumentParser:
     _add_config_arguments(p)
     p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png or FILE.dot (default: SCENARIO.svg)")
     p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
+    from .sweep import add_arguments as add_sweep_arguments
+
+    add_sweep_arguments(sub.add_parser("sweep", help="run a scenario over the cartesian product of --vary "
+                                                     "values; sweep.csv and plots in DIR"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
     p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
     return parser
@@ -98,11 +103,22 @@ def cmd_diagram(args) -> int:
     return 0
 
 
-COMMANDS = {"scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+def cmd_sweep(args) -> int:
+    from .sweep import command
+
+    return command(args)
+
+
+COMMANDS = {"sweep": cmd_sweep, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"{PROG}: warning: {message}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
+    warnings.showwarning = _one_line_warning
     try:
         args = make_parser().parse_args(argv)
         return COMMANDS[args.command](args)

@@ -16,11 +16,13 @@ from multirate_arm.systems.lqr_servo import LqrServo
 from multirate_arm.systems.model_compensation import ModelCompensation
 from multirate_arm.systems.multirate_feedforward import MultirateFeedforward
 from multirate_arm.systems.passivity_controller import PassivityController
+from multirate_arm.systems.sampled_inverse_feedforward import SampledInverseFeedforward
+from multirate_arm.systems.zpetc_feedforward import ZpetcFeedforward
 from multirate_arm.systems.trajectory import PolynomialTrajectory
 
 from . import config as cfg
 
-FEEDFORWARD_KINDS = ("multirate", "none")
+FEEDFORWARD_KINDS = ("multirate", "sampled_inverse", "zpetc", "none")
 FEEDBACK_KINDS = ("lqr", "passivity", "none")
 MEASUREMENTS = ("motor", "link", "both")
 
@@ -105,6 +107,29 @@ def make_feedforward(config: dict, model: ControllerModel, trajectory) -> Multir
                                 max_cond=max_cond, compensation=None if level == "none" else compensation)
 
 
+def make_baseline_feedforward(config: dict, model: ControllerModel, trajectory):
+    """The single-rate baselines of §8 on the controllers' model (feedforward.kind
+    "sampled_inverse" or "zpetc"); they take no model compensation (feedforward.compensation
+    applies to the multirate feedforward only)."""
+    Ts, _ = cfg.timing(config)
+    ff = config["feedforward"]
+    t_final = cfg.positive(config, "sim.t_final")
+    reference = choice(config, "feedforward.reference", ("exact", "seed"))
+    if ff["kind"] == "sampled_inverse":
+        advance = ff["advance"]
+        if not 0 <= advance < 1:
+            raise UserInputError(f"feedforward.advance = {advance!r}: must be a fraction of T_s in [0, 1) "
+                                 "(0: none, 0.5: half-sample advance)")
+        return SampledInverseFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final,
+                                         advance=float(advance), reference=reference)
+    radius = ff["zpetc_radius"]
+    if not 0 < radius <= 1:
+        raise UserInputError(f"feedforward.zpetc_radius = {radius!r}: must be in (0, 1] (zeros with |z| >= it "
+                             "are not cancelled)")
+    return ZpetcFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final, radius=float(radius),
+                            reference=reference)
+
+
 def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
                   known_torques: bool = False) -> DisturbanceObserver:
     Ts, _ = cfg.timing(config)
@@ -115,10 +140,29 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
                                known_response=known_torques)
 
 
+#: The default LQR weights: positions 1e8, rates 1e4, integrals 1e11 / 1e10, R = 1 (found by
+#: a search over the flagship scenarios; see README). Table 2's mapping is ``lqr_design.table2_lqr_weights``.
+TUNED_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 1e10], [1.0, 1.0])
+
+
+def lqr_weights(config: dict, num_joints: int):
+    """(Q, R) of the LQR servo from feedback.Q/R, or the named weight set when they are empty."""
+    from multirate_arm.systems.lqr_design import table2_lqr_weights
+
+    fb = config["feedback"]
+    kind = choice(config, "feedback.weights", ("tuned", "table2"))
+    if kind == "table2" or num_joints != 2:
+        Qd, Rd = table2_lqr_weights(num_joints)
+    else:
+        Qd, Rd = TUNED_WEIGHTS
+    return (fb["Q"] or Qd), (fb["R"] or Rd)
+
+
 def make_lqr(config: dict, model: ControllerModel, disturbance: str | None) -> LqrServo:
     Ts, _ = cfg.timing(config)
     fb = config["feedback"]
-    return LqrServo(model.linear, Ts, fb["Q"] or None, fb["R"] or None,
+    Q, R = lqr_weights(config, model.params.num_joints)
+    return LqrServo(model.linear, Ts, Q, R,
                     disturbance_compensation=disturbance if fb["disturbance_compensation"] else None)
 
 

@@ -83,15 +83,125 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=print) -> Path:
         progress(f"[{k}/{len(configs)}] {e.name}: {time.perf_counter() - t0:.1f} s "
                  f"(max |e| = {metrics['joints']['joint1']['max_error_rad']:.2e}, "
                  f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad)")
+    comparison = sampling_period_comparison(out / "comparison", progress)
     diagram_path, note = export_diagram(build_scenario(load_config("mr_ff_observer")).diagram,
                                         out / "mr_ff_observer_diagram.svg")
     if note:
         progress(note)
     total = time.perf_counter() - start
-    (out / "report.md").write_text(report_markdown(rows, diagram_path.name, total))
+    (out / "report.md").write_text(report_markdown(rows, diagram_path.name, total) + comparison)
     (out / "metrics.json").write_text(json.dumps({e.name: m for e, m in rows}, indent=2) + "\n")
     progress(f"wrote {out / 'report.md'} ({total:.1f} s)")
     return out / "report.md"
+
+
+#: Frame periods T_l of the multirate vs single-rate comparison (issue 5), T_s = T_l / 4.
+COMPARISON_FRAME_PERIODS = (0.004, 0.008, 0.016, 0.032)
+COMPARISON_PLANTS = {
+    "linear, feedforward only": ("ptc_linear", []),
+    "linear + feedback": ("ptc_linear", ['feedback.kind="lqr"']),
+    "full + feedback": ("mr_ff_observer", []),
+}
+
+
+def sampling_period_comparison(out: Path, progress=print, jobs: int = 2) -> str:
+    """Tracking error vs frame period for multirate, sampled-inverse and ZPETC feedforward with
+    the same LQR + observer feedback, on the nominal linear plant and on the full plant; the
+    multirate feedforward also without model compensation on the full plant (a like-for-like
+    comparison: the baselines have none). Returns the report section (Markdown)."""
+    import csv
+
+    import matplotlib.pyplot as plt
+
+    from .sweep import run_sweep
+
+    out.mkdir(parents=True, exist_ok=True)
+    periods = ",".join(repr(T / 4) for T in COMPARISON_FRAME_PERIODS)
+    series = {}
+    for plant, (scenario, sets) in COMPARISON_PLANTS.items():
+        variants = [("feedforward.kind", '"multirate","sampled_inverse","zpetc"', sets)]
+        if plant.startswith("full"):
+            variants.append(("feedforward.kind", '"multirate"', sets + ['feedforward.compensation="none"']))
+        for k, (key, values, extra) in enumerate(variants):
+            folder = out / (plant.replace(", ", "_").replace(" + ", "_").replace(" ", "_")
+                            + ("" if k == 0 else "_uncompensated"))
+            progress(f"comparison: {plant}{'' if k == 0 else ', multirate without model compensation'}")
+            csv_path = run_sweep(scenario, [f"{key}={values}", f"timing.Ts={periods}"], jobs, folder,
+                                 sets=extra, progress=lambda line, end=False: None)
+            with open(csv_path) as f:
+                for row in csv.DictReader(f):
+                    kind = row["feedforward.kind"].strip('"') + ("" if k == 0 else " (no compensation)")
+                    err = max(float(row.get("joint1.max_error_rad") or "nan"), float(row.get("joint2.max_error_rad") or "nan"))
+                    frames = max(float(row.get("joint1.max_error_frames_rad") or "nan"),
+                                 float(row.get("joint2.max_error_frames_rad") or "nan"))
+                    series.setdefault((plant, kind), []).append((4 * float(row["timing.Ts"]), err, frames, row["status"]))
+    fig, axes = plt.subplots(1, len(COMPARISON_PLANTS), figsize=(5.5 * len(COMPARISON_PLANTS), 4))
+    for ax, plant in zip(axes, COMPARISON_PLANTS):
+        for (p, kind), points in sorted(series.items()):
+            if p != plant:
+                continue
+            points.sort()
+            ax.loglog([1e3 * T for T, *_ in points], [e for _, e, *_ in points], "o-", label=kind)
+        ax.set_xlabel("frame period $T_l = 4 T_s$ [ms]")
+        ax.set_ylabel("max link tracking error, both joints [rad]")
+        ax.set_title(f"{plant}", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "comparison.png", dpi=130)
+    fig.savefig(out / "comparison.svg")
+    plt.close(fig)
+    lines = ["", "## Multirate vs single-rate feedforward over the sampling period", "",
+             "The nominal linear plant with the feedforward alone (`ptc_linear`), the same with LQR + "
+             "motor-encoder observer feedback, and the full plant with friction and the disturbance step "
+             "with that feedback (`mr_ff_observer`): the same feedback and disturbance for every "
+             "feedforward. T_s = T_l/4; observer poles fixed in z (their bandwidth scales with 1/T_s). "
+             "Max link tracking error over both joints [rad], at frame instants i·T_l in brackets.", "",
+             "| plant | feedforward | " + " | ".join(f"T_l = {1e3 * T:g} ms" for T in COMPARISON_FRAME_PERIODS) + " |",
+             "|---|---|" + "---|" * len(COMPARISON_FRAME_PERIODS)]
+    for (plant, kind), points in sorted(series.items()):
+        cells = {round(T, 6): (e, fr, st) for T, e, fr, st in points}
+        row = []
+        for T in COMPARISON_FRAME_PERIODS:
+            e, fr, st = cells.get(round(T, 6), (float("nan"), float("nan"), "missing"))
+            row.append(f"{e:.2e} [{fr:.1e}]" if st == "ok" else st)
+        lines.append(f"| {plant} | {kind} | " + " | ".join(row) + " |")
+    lines += ["", "![comparison](comparison/comparison.png)", ""]
+    lines += _comparison_explanation(series)
+    return "\n".join(lines) + "\n"
+
+
+def _comparison_explanation(series) -> list[str]:
+    """What the comparison says, with the figures at the paper's T_l = 8 ms."""
+    def at8(plant, kind):
+        for T, e, fr, st in series.get((plant, kind), []):
+            if abs(T - 0.008) < 1e-9 and st == "ok":
+                return e, fr
+        return float("nan"), float("nan")
+
+    ff = "linear, feedforward only"
+    mr, si, zp = at8(ff, "multirate"), at8(ff, "sampled_inverse"), at8(ff, "zpetc")
+    fb = "linear + feedback"
+    full = "full + feedback"
+    fm, fs, fz, fu = (at8(full, k) for k in ("multirate", "sampled_inverse", "zpetc", "multirate (no compensation)"))
+    lm, ls = at8(fb, "multirate"), at8(fb, "sampled_inverse")
+    return [
+        "What it shows, at the paper's T_l = 8 ms:", "",
+        f"- **Nominal linear plant, feedforward alone:** at frame instants the multirate feedforward "
+        f"tracks to {mr[1]:.1e} rad (perfect tracking up to the integrator's error), the sampled inverse "
+        f"to {si[1]:.1e} rad and ZPETC to {zp[1]:.1e} rad: {si[1] / mr[1]:.0e} and {zp[1] / mr[1]:.0e} "
+        "times larger. The sampled inverse suffers the ZOH's half-sample delay; ZPETC is designed per "
+        "joint on the decoupled model, and the coupling through M(q*) is its main error.",
+        f"- **Linear plant with feedback:** the observer's view through quantized motor encoders "
+        f"(≈4.8e-6 rad) and the feedback it drives set the floor: {lm[0]:.1e} rad (multirate) vs "
+        f"{ls[0]:.1e} rad (sampled inverse).",
+        f"- **Full plant with friction and the [5, 2.5] N m step:** the multirate feedforward with its "
+        f"model compensation (friction and rigid-body torques along the reference) reaches {fm[0]:.1e} rad; "
+        f"without the compensation it reaches {fu[0]:.1e} rad, the same as the single-rate baselines "
+        f"({fs[0]:.1e}, {fz[0]:.1e} rad), which have none. Here the errors come from what no "
+        "feedforward of the linear model anticipates (Coulomb friction, the disturbance step) and from "
+        "the feedback's reaction to them, so the feedforward's exactness matters less than its model; "
+        "the multirate structure itself buys little on this plant.", ""]
 
 
 def report_markdown(rows, diagram_name: str, total_s: float) -> str:

@@ -68,14 +68,19 @@ def build_tracking(config: dict) -> Scenario:
     model = ctl.controller_model(config)
 
     # Reference (and feedforward torque): the MultirateFeedforward's tables serve both.
-    ff = ctl.make_feedforward(config, model, trajectory)
-    builder.AddNamedSystem("multirate_feedforward" if ff_kind == "multirate" else "reference_generator", ff)
+    if ff_kind in ("sampled_inverse", "zpetc"):
+        ff = ctl.make_baseline_feedforward(config, model, trajectory)
+        builder.AddNamedSystem(f"{ff_kind}_feedforward", ff)
+    else:
+        ff = ctl.make_feedforward(config, model, trajectory)
+        builder.AddNamedSystem("multirate_feedforward" if ff_kind == "multirate" else "reference_generator", ff)
     x0 = ff.x_r[0]
     Ts, N = cfg.timing(config)
-    scenario.facts.update(frame_period_s=ff.T_l, sub_period_s=ff.T_s, N=ff.N, cond_Bl=ff.cond_Bl)
+    # max_error_frames_rad at the same instants i N T_s for every kind (baselines: T_l = T_s, N = 1)
+    scenario.facts.update(frame_period_s=Ts * N, sub_period_s=ff.T_s, N=ff.N, cond_Bl=ff.cond_Bl)
 
     torques = []
-    if ff_kind == "multirate":
+    if ff_kind != "none":
         torques.append(ff.GetOutputPort("feedforward_torque"))
     observer = feedback = None
     if fb_kind != "none":
@@ -104,7 +109,7 @@ def build_tracking(config: dict) -> Scenario:
                                 feedback.GetInputPort("estimated_disturbance"))
         else:
             feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
-                config, model, trajectory, feedback_only=ff_kind == "multirate"))
+                config, model, trajectory, feedback_only=ff_kind != "none"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
         torques.append(feedback.GetOutputPort("torque"))
 
@@ -128,7 +133,7 @@ def build_tracking(config: dict) -> Scenario:
     scenario.log(applied, _columns("tau", nj), held=True)
     scenario.log(arm.encoders.GetOutputPort("held_motor_angles"), _columns("enc_motor", nj), held=True)
     scenario.log(arm.encoders.GetOutputPort("held_link_angles"), _columns("enc_link", nj), held=True)
-    if ff_kind == "multirate":
+    if ff_kind != "none":
         scenario.log(ff.GetOutputPort("feedforward_torque"), _columns("uff", nj), held=True)
     if observer is not None:
         scenario.log(observer.GetOutputPort("estimated_state"),

@@ -74,7 +74,7 @@ def test_feedforward_only_on_full_plant_with_model_compensation():
     (["sim.t_final=1.0"], "the trajectory ends at 1.1 s, after sim.t_final = 1 s"),
     (["trajectory.t_start=[-0.1, 0.1]"], "must start at t >= 0"),
     (["trajectory.duration=[0.0, 1.0]"], "trajectory.duration"),
-    (['feedforward.kind="multi"'], "feedforward.kind = 'multi'; allowed: multirate, none"),
+    (['feedforward.kind="multi"'], "feedforward.kind = 'multi'; allowed: multirate, sampled_inverse, zpetc, none"),
     (['feedforward.compensation="most"'], "feedforward.compensation = 'most'; allowed"),
     (["feedforward.method=3"], "feedforward.method = 3; allowed: 1, 2"),
 ])
