@@ -48,6 +48,10 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_sweep_arguments(sub.add_parser("sweep", help="run a scenario over the cartesian product of --vary "
                                                      "values; sweep.csv and plots in DIR"))
+    from .montecarlo import add_arguments as add_montecarlo_arguments
+
+    add_montecarlo_arguments(sub.add_parser("montecarlo", help="model-mismatch robustness: seeded draws of "
+                                                              "model.* errors; montecarlo.csv in DIR"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
     p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
     return parser
@@ -103,13 +107,19 @@ def cmd_diagram(args) -> int:
     return 0
 
 
+def cmd_montecarlo(args) -> int:
+    from .montecarlo import command
+
+    return command(args)
+
+
 def cmd_sweep(args) -> int:
     from .sweep import command
 
     return command(args)
 
 
-COMMANDS = {"sweep": cmd_sweep, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+COMMANDS = {"sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 
 

@@ -84,6 +84,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=print) -> Path:
                  f"(max |e| = {metrics['joints']['joint1']['max_error_rad']:.2e}, "
                  f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad)")
     comparison = sampling_period_comparison(out / "comparison", progress)
+    comparison += robustness_section(out / "robustness", progress)
     diagram_path, note = export_diagram(build_scenario(load_config("mr_ff_observer")).diagram,
                                         out / "mr_ff_observer_diagram.svg")
     if note:
@@ -202,6 +203,35 @@ def _comparison_explanation(series) -> list[str]:
         "feedforward of the linear model anticipates (Coulomb friction, the disturbance step) and from "
         "the feedback's reaction to them, so the feedforward's exactness matters less than its model; "
         "the multirate structure itself buys little on this plant.", ""]
+
+
+ROBUSTNESS_SCENARIOS = ("mr_ff_observer", "passivity_observer")
+ROBUSTNESS_SPREADS = (0.1, 0.2)
+ROBUSTNESS_RUNS = 6
+
+
+def robustness_section(out: Path, progress=print, jobs: int = 2) -> str:
+    """Model mismatch (issue 8): worst and median tracking error over seeded draws of model
+    errors (k, inertias, friction) at ±10 % and ±20 %. Returns the report section."""
+    from .montecarlo import STABLE_ERROR_RAD, run_montecarlo
+
+    lines = ["", "## Robustness to model errors", "",
+             f"{ROBUSTNESS_RUNS} seeded draws per row (`multirate-arm montecarlo SCENARIO --runs "
+             f"{ROBUSTNESS_RUNS} --spread S --seed 0`): the controllers' and observer's model has k, Mr1, Mr2, "
+             "R, Im, DmC, DrC each off by a uniform relative error in ±S (the simulated arm is nominal). "
+             f"Stable: finished without diverging, link error below {STABLE_ERROR_RAD} rad.", "",
+             "| scenario | spread | stable runs | median max error [rad] | worst max error [rad] |",
+             "|---|---|---|---|---|"]
+    for scenario in ROBUSTNESS_SCENARIOS:
+        for spread in ROBUSTNESS_SPREADS:
+            progress(f"robustness: {scenario} at ±{spread:.0%}")
+            summary = run_montecarlo(scenario, ROBUSTNESS_RUNS, spread, 0, jobs,
+                                     out / f"{scenario}_{int(round(spread * 100))}pct")
+            med, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]
+            lines.append(f"| {scenario} | ±{spread:.0%} | {summary['stable_runs']}/{summary['runs']} | "
+                         f"{_fmt(med) if med is not None else 'n/a'} | "
+                         f"{_fmt(worst) if worst is not None else 'a run failed'} |")
+    return "\n".join(lines) + "\n"
 
 
 def report_markdown(rows, diagram_name: str, total_s: float) -> str:
