@@ -49,28 +49,27 @@ def simulate_config(config: dict, scenario=None):
 
 
 def fault_detection(config: dict, columns: dict) -> dict:
-    """The fault flag column and its figures: |residual| above the threshold (in counts of the
-    measured encoders), detection time after the earliest configured fault (DESIGN §6, issue 8)."""
+    """Figures of the in-loop fault flag (``fault_monitor``): when it rose, the largest residual
+    in counts of the measured encoders, and the detection time after the earliest configured
+    fault (DESIGN §6, issue 8)."""
     from multirate_arm.systems.encoders import encoder_resolution
 
     params = cfg.arm_parameters(config, "plant")
     nj = params.num_joints
     res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
     measured = {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
-    threshold = config["faults"]["residual_threshold_counts"] * measured
     names = [n for n in columns if n.startswith("residual")]
     r = np.column_stack([columns[n] for n in names])
-    over = np.any(np.abs(r) > threshold, axis=1)
-    columns["fault_flag"] = np.maximum.accumulate(over).astype(float)
-    starts = [config["faults"][k] for k in ("stuck_t", "glitch_t", "noise_t", "torque_limit_t")
-              if config["faults"][k] >= 0]
+    flag = columns["fault_flag"] > 0.5
     t = columns["t"]
-    first = np.flatnonzero(over)
+    first = np.flatnonzero(flag)
     out = {"fault_flag_time_s": float(t[first[0]]) if first.size else None,
            "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
+    starts = [config["faults"][k] for k in ("stuck_t", "glitch_t", "noise_t", "torque_limit_t")
+              if config["faults"][k] >= 0]
     if starts:
         t0 = min(starts)
-        after = np.flatnonzero(over & (t >= t0))
+        after = np.flatnonzero(flag & (t >= t0))
         out["fault_start_s"] = t0
         out["fault_detection_time_s"] = float(t[after[0]] - t0) if after.size else None
     return out

@@ -16,6 +16,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, LinearSystem, MatrixGain, Multiplexer
 
 from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.fault_monitor import FaultMonitor
 from multirate_arm.systems.linear_model import linear_model, state_names
 
 from . import config as cfg
@@ -42,6 +43,19 @@ class _LinearArm:
         self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port())
         self.torque_input, self.applied_torque = add_torque_saturation(
             builder, config, self.params, self.system.get_input_port())
+
+
+def _residual_thresholds(config: dict, params) -> np.ndarray:
+    """faults.residual_threshold_counts in radians of each measured encoder channel."""
+    from multirate_arm.systems.encoders import encoder_resolution
+
+    nj = params.num_joints
+    res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
+    measured = {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
+    counts = config["faults"]["residual_threshold_counts"]
+    if not (isinstance(counts, (int, float)) and counts > 0):
+        raise UserInputError(f"faults.residual_threshold_counts = {counts!r}: must be > 0")
+    return counts * measured
 
 
 def build_tracking(config: dict) -> Scenario:
@@ -111,7 +125,12 @@ def build_tracking(config: dict) -> Scenario:
             feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
                 config, model, trajectory, feedback_only=ff_kind != "none"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
-        torques.append(feedback.GetOutputPort("torque"))
+        monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
+            Ts, _residual_thresholds(config, arm.params), nj,
+            cut_feedback=ctl.choice(config, "faults.reaction", ("none", "feedforward_only")) == "feedforward_only"))
+        builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))
+        builder.Connect(feedback.GetOutputPort("torque"), monitor.GetInputPort("feedback_torque"))
+        torques.append(monitor.GetOutputPort("gated_torque"))
 
     if len(torques) == 1:
         command = torques[0]
@@ -140,7 +159,8 @@ def build_tracking(config: dict) -> Scenario:
                      [f"{name}_hat" for name in state_names(nj)], held=True)
         nd = observer.GetOutputPort("estimated_disturbance").size()
         scenario.log(observer.GetOutputPort("estimated_disturbance"), _columns("d", nd, "_hat"), held=True)
-        scenario.log(feedback.GetOutputPort("torque"), _columns("ufb", nj), held=True)
+        scenario.log(monitor.GetOutputPort("gated_torque"), _columns("ufb", nj), held=True)
+        scenario.log(monitor.GetOutputPort("fault_flag"), ["fault_flag"], held=True)
         scenario.log(observer.GetOutputPort("residual"),
                      _columns("residual", observer.GetOutputPort("residual").size()), held=True)
 

@@ -84,14 +84,29 @@ def short(*sets):
 
 
 def test_glitch_is_flagged_by_the_observer_residual():
-    _, result, metrics = short("faults.glitch_t=0.6", "faults.glitch_counts=300.0")
+    _, result, metrics = short("faults.glitch_t=0.6", "faults.glitch_counts=300.0", 'faults.reaction="none"')
     assert metrics["fault_start_s"] == 0.6
-    # The innovation sees the 300-count jump in the very sample it happens.
-    assert metrics["fault_detection_time_s"] == pytest.approx(0.0, abs=1e-9)
+    # The innovation sees the 300-count jump in the very sample it happens; the monitor
+    # latches the flag from the next sample (it reads the residual of the previous update).
+    assert metrics["fault_detection_time_s"] == pytest.approx(0.002, abs=1e-9)
     flag = result.columns["fault_flag"]
     t = result.columns["t"]
-    assert np.all(flag[t < 0.6 - 1e-9] == 0) and np.all(flag[t >= 0.6] == 1)
+    assert np.all(flag[t < 0.602 - 1e-9] == 0) and np.all(flag[t >= 0.602 - 1e-9] == 1)
     assert "residual1" in result.columns and "residual2" in result.columns
+    # reaction "none": the feedback keeps acting after the flag.
+    assert np.any(result.columns["ufb1"][t > 0.65] != 0)
+
+
+def test_stuck_encoder_with_feedback_cut_keeps_the_run_going():
+    """A stuck motor encoder drives the LQR loop unstable (reaction "none" diverges, exit 3);
+    with the default reaction the flag cuts the feedback and the arm goes on feedforward."""
+    _, result, metrics = short("faults.stuck_t=0.6")
+    assert metrics["fault_detection_time_s"] is not None and metrics["fault_detection_time_s"] < 0.02
+    t = result.columns["t"]
+    assert np.all(result.columns["ufb1"][t > 0.6 + metrics["fault_detection_time_s"] + 1e-9] == 0)
+    assert t[-1] == pytest.approx(1.2)
+    # Feedforward alone under the disturbance step: bounded, well below the divergence guard.
+    assert max(metrics["joints"][j]["max_error_rad"] for j in ("joint1", "joint2")) < 1.0
 
 
 def test_no_fault_raises_no_flag():

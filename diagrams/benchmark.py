@@ -1,0 +1,881 @@
+"""Performance benchmark of the flagship closed loop (``multirate-arm bench``).
+
+What one ``bench`` run measures, on this machine, in this order (``--quick`` shrinks every
+part to a few seconds in total; see ``benchmarks/README.md`` for the fields of the JSON):
+
+1. ``flagship``: the ``mr_ff_observer`` scenario simulated for ``t_final`` seconds with Drake
+   (median wall time of several runs after a warm-up, real-time factor, integrator steps and
+   derivative evaluations, as reported in ``RunResult``).
+2. ``baseline``: the same closed loop written as a plain numpy loop (``NumpyBaseline``):
+   the *designed* tables and matrices are taken from the systems of ``build_scenario`` (the
+   feedforward table, x_r and the known response; the observer's A_a, B_a, C_a, L; the LQR's
+   K_x, K_v, C_i, G_d; the encoder resolutions), the plant (§1 equations in link-side
+   coordinates, tanh Coulomb friction, the disturbance step) and the loop are re-implemented,
+   the plant integrated by fixed-step RK4 with ``substeps`` steps per T_s. The number of
+   substeps is the smallest one whose link-angle error against a fine reference is no larger
+   than Drake's; the Drake/baseline wall-time ratio and the link-angle difference are reported.
+3. ``per_event``: µs per discrete update (and per output evaluation) of each Python
+   ``LeafSystem`` of the diagram beside a Drake C++ primitive doing the same arithmetic.
+4. ``build``: load_config + build_scenario of the flagship (design included).
+5. ``growth``: wall time against simulated duration and logging period, peak memory of a
+   long run (in a subprocess), sweep throughput with 1 and 2 processes.
+
+Also a cProfile of one flagship run (``profile``: the top Python hot spots).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import concurrent.futures
+import io
+import json
+import math
+import multiprocessing
+import os
+import platform
+import pstats
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+FLAGSHIP = "mr_ff_observer"
+SCHEMA_VERSION = 1
+
+# Sizes of the two modes: durations in simulated seconds (the trajectory ends at 1.1 s).
+FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitions=3,
+            durations=[1.2, 10.0, 60.0], log_periods=[0.002, 0.01, 0.05], log_period_t_final=10.0,
+            memory_t_finals=[10.0, 60.0], memory_log_periods=[0.0, 0.05],
+            sweep_runs=8, sweep_t_final=2.0, sweep_workers=[1, 2],
+            substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000)
+QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitions=1,
+             durations=[1.2, 2.4], log_periods=[0.002, 0.01], log_period_t_final=1.2,
+             memory_t_finals=[], memory_log_periods=[], sweep_runs=0, sweep_t_final=1.2,
+             sweep_workers=[], substep_candidates=[1, 2, 4], reference_substeps=8, event_calls=2000)
+
+
+# --- configuration and Drake runs --------------------------------------------------------------
+def flagship_config(t_final: float, sets=()) -> dict:
+    from .config import load_config
+
+    return load_config(FLAGSHIP, None, [f"sim.t_final={float(t_final)!r}", *sets])
+
+
+def _median(values):
+    return float(statistics.median(values))
+
+
+def drake_run(config: dict):
+    """(scenario, RunResult, build seconds) of one Drake run of ``config``."""
+    from .scenario_builders import build_scenario
+    from .simulation import run
+
+    start = time.perf_counter()
+    scenario = build_scenario(config)
+    build = time.perf_counter() - start
+    cpu = time.process_time()
+    result = run(scenario)
+    result.cpu_time_s = time.process_time() - cpu   # includes collecting the log (a few ms)
+    return scenario, result, build
+
+
+def measure_flagship(t_final: float, repetitions: int, sets=()) -> dict:
+    """Median wall time of ``repetitions`` runs after one warm-up run (build excluded)."""
+    config = flagship_config(t_final, sets)
+    drake_run(config)                               # warm-up
+    walls, cpus, last = [], [], None
+    for _ in range(max(1, repetitions)):
+        scenario, result, _ = drake_run(config)
+        walls.append(result.wall_time_s)
+        cpus.append(result.cpu_time_s)
+        last = result
+    wall = _median(walls)
+    return {"scenario": FLAGSHIP, "t_final_s": t_final, "repetitions": len(walls),
+            "wall_time_s": wall, "wall_times_s": walls, "realtime_factor": t_final / wall,
+            "cpu_time_s": _median(cpus), "cpu_times_s": cpus,
+            "integrator": config["sim"]["integrator"], "accuracy": config["sim"]["accuracy"],
+            "max_step_s": config["sim"]["max_step"],
+            "integrator_steps": last.integrator_steps,
+            "derivative_evaluations": last.derivative_evaluations,
+            "steps_per_Ts": last.integrator_steps / (t_final / config["timing"]["Ts"]),
+            "us_per_derivative_evaluation_all_in": wall / last.derivative_evaluations * 1e6}, result_columns(last)
+
+
+def result_columns(result) -> dict:
+    return {k: np.asarray(v) for k, v in result.columns.items()}
+
+
+def measure_build(repetitions: int) -> dict:
+    """load_config + build_scenario of the flagship; the first call in the process apart."""
+    from .config import load_config
+    from .scenario_builders import build_scenario
+
+    times = []
+    for _ in range(max(1, repetitions) + 1):
+        start = time.perf_counter()
+        build_scenario(load_config(FLAGSHIP, None, ["sim.t_final=10.0"]))
+        times.append(time.perf_counter() - start)
+    return {"first_s": times[0], "median_s": _median(times[1:]), "times_s": times}
+
+
+# --- the hand-written numpy baseline -----------------------------------------------------------
+class NumpyBaseline:
+    """The flagship closed loop as a plain numpy loop (same design objects, own simulation).
+
+    Per T_s interval k (t_k = k T_s), in the order of the Drake diagram's events: the encoders
+    quantize the true state at t_k (floor, as ``RotaryEncoders``); the observer corrects its
+    prediction from the pre-event torque u(k−1) and known response w(k−1); the LQR integral
+    adds T_s C_i (x̂(k−1) − x_r(k−1)); the feedforward releases u_f(k), x_r(k), w(k); the
+    torque u(k) = sat(u_f(k) − K_x (x̂(k) − x_r(k)) − K_v v(k) − G_d d̂(k)) is held while RK4
+    integrates the §1 plant over [t_k, t_k+1) in ``substeps`` equal steps (split at t_on).
+    """
+
+    def __init__(self, scenario):
+        from . import config as cfg
+
+        config = scenario.config
+        diagram = scenario.diagram
+        self.params = p = cfg.arm_parameters(config, "plant")
+        nj = p.num_joints
+        if nj != 2:
+            raise ValueError("the numpy baseline implements the two-link arm of §1")
+        self.nj = nj
+        self.Ts, self.N = cfg.timing(config)
+        # --- plant (§1, link side) ---
+        self.Jm = p.Jm
+        self.K, self.Dm, self.Dr, self.Dn = (p.vector(f) for f in ("k", "Dm", "Dr", "dn"))
+        on = 1.0 if p.friction else 0.0
+        self.DmC, self.DrC = on * p.vector("DmC"), on * p.vector("DrC")
+        self.inv_eps = 1.0 / p.coulomb_velocity
+        self.Mr1, self.Mr2, self.R = p.Mr1, p.Mr2, p.R
+        g = 9.81 if p.gravity else 0.0
+        m, lc, l1 = p.link_mass, p.link_com, p.link_length[0]
+        self.g1, self.g2 = g * (m[0] * lc[0] + m[1] * l1), g * m[1] * lc[1]
+        self.limit = np.asarray(p.torque_limit, dtype=float)
+        d = config["disturbance"]
+        self.d_step = np.asarray(cfg.vector(config, "disturbance.torque", nj))
+        self.t_on = float(d["t_on"])
+        self.d_side = d["side"]
+        # --- design objects from the built scenario ---
+        ff = diagram.GetSubsystemByName("multirate_feedforward")
+        obs = diagram.GetSubsystemByName("disturbance_observer")
+        lqr = diagram.GetSubsystemByName("lqr_servo")
+        self.u_ff = ff.feedforward_table().reshape(-1, nj)           # u_f(k) per sub-sample k
+        self.x_r = np.asarray(ff.x_r)
+        self.known = np.asarray(ff.known_response)
+        self.use_known = obs.HasInputPort("known_response")
+        self.A_a, self.B_a, self.C_a, self.L = (np.asarray(getattr(obs, a)) for a in ("A_a", "B_a", "C_a", "L"))
+        self.n = self.x_r.shape[1]
+        self.K_x, self.K_v, self.C_i = np.asarray(lqr.K_x), np.asarray(lqr.K_v), np.asarray(lqr.C_i)
+        self.G_d = None if lqr.G_d is None or not config["feedback"]["disturbance_compensation"] \
+            else np.asarray(lqr.G_d)
+        self.resolution = np.asarray(scenario.arm.encoders.resolution)   # [motor; link]
+        measurement = config["feedback"]["measurement"]
+        channels = {"motor": np.arange(nj), "link": nj + np.arange(nj), "both": np.arange(2 * nj)}[measurement]
+        self.channels = channels
+        self.meas_rows = np.concatenate([np.arange(nj), nj + np.arange(nj)])[channels]  # rows of x
+        self.meas_res = self.resolution[channels]
+        self.x0 = np.asarray(self.x_r[0], dtype=float).copy()
+        self.xa0 = np.concatenate([self.x0, np.zeros(self.A_a.shape[0] - self.n)])
+        self.t_final = cfg.positive(config, "sim.t_final")
+
+    # §1 plant: ẋ for x = [φ, q, φ', q'], link-side torque tau, disturbance (motor, link).
+    def derivatives(self, x, tau, d_motor, d_link):
+        phi, q, dphi, dq = x[0:2], x[2:4], x[4:6], x[6:8]
+        spring = self.K * (phi - q) + self.Dn * (dphi - dq)
+        ddphi = (tau - self.Dm * dphi - self.DmC * np.tanh(dphi * self.inv_eps) - spring + d_motor) / self.Jm
+        c2, s2 = math.cos(q[1]), math.sin(q[1])
+        dq1, dq2 = dq[0], dq[1]
+        h = self.R * s2
+        rhs = spring - self.Dr * dq - self.DrC * np.tanh(dq * self.inv_eps) + d_link
+        r1 = rhs[0] + h * dq2 * (2.0 * dq1 + dq2)
+        r2 = rhs[1] - h * dq1 * dq1
+        if self.g1 or self.g2:
+            c12 = math.cos(q[0] + q[1])
+            r1 -= self.g1 * math.cos(q[0]) + self.g2 * c12
+            r2 -= self.g2 * c12
+        m11, m12, m22 = self.Mr1 + self.Mr2 + 2.0 * self.R * c2, self.Mr2 + self.R * c2, self.Mr2
+        det = m11 * m22 - m12 * m12
+        out = np.empty(8)
+        out[0:4] = x[4:8]
+        out[4:6] = ddphi
+        out[6] = (m22 * r1 - m12 * r2) / det
+        out[7] = (m11 * r2 - m12 * r1) / det
+        return out
+
+    def _disturbance(self, on: bool):
+        z = np.zeros(self.nj)
+        if not on or not self.d_step.any():
+            return z, z
+        return (self.d_step, z) if self.d_side == "motor" else (z, self.d_step)
+
+    def _rk4(self, x, tau, dist, h, steps):
+        f = self.derivatives
+        dm, dl = dist
+        for _ in range(steps):
+            k1 = f(x, tau, dm, dl)
+            k2 = f(x + 0.5 * h * k1, tau, dm, dl)
+            k3 = f(x + 0.5 * h * k2, tau, dm, dl)
+            k4 = f(x + h * k3, tau, dm, dl)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
+    def simulate(self, substeps: int, t_final: float | None = None) -> dict:
+        """Run to t_final; returns {'t', 'x' (K+1, 8), 'u', 'x_hat', 'derivative_evaluations'}."""
+        t_final = self.t_final if t_final is None else t_final
+        Ts, n, nj = self.Ts, self.n, self.nj
+        steps = int(round(t_final / Ts))
+        if len(self.u_ff) < steps + 1 or len(self.x_r) < steps + 1:
+            raise ValueError("the feedforward table is shorter than the run")
+        A_a, B_a, C_a, L = self.A_a, self.B_a, self.C_a, self.L
+        K_x, K_v, TC, G_d = self.K_x, self.K_v, Ts * self.C_i, self.G_d
+        rows, res = self.meas_rows, self.meas_res
+        lo, hi = -self.limit, self.limit
+        saturate = bool(np.isfinite(self.limit).any())
+        x = self.x0.copy()
+        xa = self.xa0.copy()
+        v = np.zeros(K_v.shape[1])
+        # pre-event values at t = 0 (the discrete states' initial values)
+        ref_prev, known_prev = self.x_r[0], self.known[0]
+        u_prev = self.u_ff[0] - K_x @ (xa[:n] - ref_prev) - K_v @ v
+        if G_d is not None:
+            u_prev = u_prev - G_d @ xa[n:]
+        X = np.empty((steps + 1, 8))
+        U = np.empty((steps + 1, nj))
+        XH = np.empty((steps + 1, xa.size))
+        h = Ts / substeps
+        evaluations = 0
+        for k in range(steps + 1):
+            t = k * Ts
+            X[k] = x
+            y = np.floor(x[rows] / res) * res                       # quantized encoders at t_k
+            xp = A_a @ xa + B_a @ u_prev
+            if self.use_known:
+                xp[:n] += known_prev
+            xa_new = xp + L @ (y - C_a @ xp)
+            v = v + TC @ (xa[:n] - ref_prev)
+            xa = xa_new
+            ref, known_prev = self.x_r[k], self.known[k]
+            u = self.u_ff[k] - K_x @ (xa[:n] - ref) - K_v @ v
+            if G_d is not None:
+                u = u - G_d @ xa[n:]
+            if saturate:
+                u = np.clip(u, lo, hi)
+            U[k], XH[k] = u, xa
+            u_prev, ref_prev = u, ref
+            if k == steps:
+                break
+            t_next = (k + 1) * Ts
+            if t < self.t_on < t_next - 1e-12 and self.d_step.any():   # step inside the interval
+                first = max(1, int(round(substeps * (self.t_on - t) / Ts)))
+                x = self._rk4(x, u, self._disturbance(False), (self.t_on - t) / first, first)
+                rest = max(1, substeps - first)
+                x = self._rk4(x, u, self._disturbance(True), (t_next - self.t_on) / rest, rest)
+                evaluations += 4 * (first + rest)
+            else:
+                x = self._rk4(x, u, self._disturbance(t >= self.t_on - 1e-12), h, substeps)
+                evaluations += 4 * substeps
+        return {"t": np.arange(steps + 1) * Ts, "x": X, "u": U, "x_hat": XH,
+                "derivative_evaluations": evaluations}
+
+
+def dynamics_check(scenario, baseline: NumpyBaseline, samples: int = 5, seed: int = 1) -> float:
+    """max |ẋ_numpy − ẋ_Drake| (link side) at random states, torques from the diagram."""
+    diagram, arm = scenario.diagram, scenario.arm
+    context = diagram.CreateDefaultContext()
+    plant_context = arm.plant.GetMyMutableContextFromRoot(context)
+    T = arm.indices.link_side_map()
+    torque_port = arm.applied_torque if arm.applied_torque is not None else \
+        diagram.GetSubsystemByName("torque_sum").get_output_port()
+    torque_context = torque_port.get_system().GetMyContextFromRoot(context)
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    for _ in range(samples):
+        x = np.concatenate([rng.uniform(-1, 1, 4), rng.uniform(-2, 2, 4)])
+        arm.plant.SetPositionsAndVelocities(plant_context, arm.indices.drake_state(x))
+        tau = torque_port.Eval(torque_context)
+        dx_drake = T @ diagram.EvalTimeDerivatives(context).CopyToVector()
+        dx_numpy = baseline.derivatives(x, tau, *baseline._disturbance(False))
+        worst = max(worst, float(np.max(np.abs(dx_drake - dx_numpy) / np.maximum(1.0, np.abs(dx_drake)))))
+    return worst
+
+
+def _departure(error: np.ndarray, t: np.ndarray, threshold: float = 1e-7):
+    """First time the link-angle error exceeds ``threshold`` (an encoder count flipped), or None."""
+    above = np.flatnonzero(error > threshold)
+    return None if not above.size else float(t[above[0]])
+
+
+FINE_ENCODERS = ["sensors.motor_ppr=4194304", "sensors.link_ppr=1073741824"]   # 2^22, 2^30: ~1e-8 rad
+
+
+def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, candidates, reference_substeps,
+                     repetitions: int, drake_cpu: float | None = None) -> dict:
+    """Pick the RK4 substeps matching Drake's accuracy, time that baseline, compare trajectories.
+
+    With the Table 1 encoders, any integration error that flips one encoder count (4.8e-6 rad)
+    changes the closed loop's trajectory by counts during the move and by ~1e-4 rad later (the
+    loop hunts around the goal in stick-slip): the error against a converged solution only
+    says whether a count flipped. So the accuracy match is made with 500× finer encoders
+    (``FINE_ENCODERS``, same design, same equations): Drake's run and each candidate against
+    the baseline at ``reference_substeps`` (converged to ~1e-12 rad); the smallest candidate
+    no less accurate than Drake is timed on the real configuration. The Table 1 figures
+    (error, difference Drake − baseline, first flip) are reported as well.
+    """
+    from .scenario_builders import build_scenario
+
+    drake_cpu = drake_wall if drake_cpu is None else drake_cpu
+
+    def link_angles(columns):
+        return np.column_stack([columns["q1"], columns["q2"]])
+
+    # --- accuracy match with fine encoders ---
+    fine_config = flagship_config(t_final, FINE_ENCODERS)
+    fine_scenario, fine_result, _ = drake_run(fine_config)
+    fine = NumpyBaseline(fine_scenario)
+    q_ref = fine.simulate(reference_substeps, t_final)["x"][:, 2:4]
+    q_fine = link_angles(fine_result.columns)
+    n = min(len(q_fine), len(q_ref))
+    drake_fine_error = float(np.abs(q_fine[:n] - q_ref[:n]).max())
+    fine_errors, chosen = {}, None
+    for s in candidates:
+        fine_errors[str(s)] = float(np.abs(fine.simulate(s, t_final)["x"][:n, 2:4] - q_ref[:n]).max())
+        if chosen is None and fine_errors[str(s)] <= drake_fine_error:
+            chosen = s
+    chosen = max(candidates) if chosen is None else chosen
+
+    # --- the real configuration (Table 1 encoders) ---
+    scenario = build_scenario(flagship_config(t_final))
+    baseline = NumpyBaseline(scenario)
+    reference = baseline.simulate(reference_substeps, t_final)
+    t_ref, q_ref = reference["t"], reference["x"][:, 2:4]
+    n = min(len(drake_columns["t"]), len(q_ref))
+    t = t_ref[:n]
+    move = t <= scenario.reference.t_end + 0.1
+    q_drake = link_angles(drake_columns)[:n]
+    e_drake = np.abs(q_drake - q_ref[:n]).max(axis=1)
+    drake_error = float(e_drake[move].max())
+    errors, whole, departures, sims, converged = {}, {}, {}, {}, None
+    for s in candidates:
+        sims[s] = sim = baseline.simulate(s, t_final)
+        e = np.abs(sim["x"][:n, 2:4] - q_ref[:n]).max(axis=1)
+        errors[str(s)], whole[str(s)], departures[str(s)] = float(e[move].max()), float(e.max()), _departure(e, t)
+        if converged is None and whole[str(s)] < 1e-8:
+            converged = s
+
+    def timed(substeps):
+        baseline.simulate(substeps, min(t_final, 0.2))        # warm-up
+        walls, cpus = [], []
+        for _ in range(max(1, repetitions)):
+            start, cpu = time.perf_counter(), time.process_time()
+            baseline.simulate(substeps, t_final)
+            walls.append(time.perf_counter() - start)
+            cpus.append(time.process_time() - cpu)
+        return _median(walls), walls, _median(cpus)
+
+    wall, walls, cpu = timed(chosen)
+    diff = np.abs(q_drake - sims[chosen]["x"][:n, 2:4])
+    out = {"t_final_s": t_final, "method": "fixed-step RK4 inside each T_s (numpy)", "substeps_per_Ts": chosen,
+           "reference_substeps_per_Ts": reference_substeps,
+           "fine_encoders": FINE_ENCODERS,
+           "fine_encoders_drake_link_angle_error_rad": drake_fine_error,
+           "fine_encoders_link_angle_error_rad": fine_errors,
+           "fine_encoders_drake_integrator_steps": fine_result.integrator_steps,
+           "move_window_s": [0.0, float(t[move][-1])],
+           "link_angle_error_vs_reference_rad": errors,
+           "link_angle_error_vs_reference_whole_run_rad": whole,
+           "first_encoder_flip_s": departures,
+           "drake_link_angle_error_vs_reference_rad": drake_error,
+           "drake_link_angle_error_vs_reference_whole_run_rad": float(e_drake.max()),
+           "drake_first_encoder_flip_s": _departure(e_drake, t),
+           "max_link_angle_difference_drake_vs_baseline_rad": float(diff[move].max()),
+           "max_link_angle_difference_drake_vs_baseline_whole_run_rad": float(diff.max()),
+           "rms_link_angle_difference_drake_vs_baseline_rad": float(np.sqrt(np.mean(diff ** 2))),
+           "dynamics_max_relative_mismatch": dynamics_check(scenario, baseline),
+           "wall_time_s": wall, "wall_times_s": walls, "realtime_factor": t_final / wall, "cpu_time_s": cpu,
+           "derivative_evaluations": sims[chosen]["derivative_evaluations"],
+           "drake_over_baseline_wall_time": drake_wall / wall,
+           "drake_over_baseline_cpu_time": drake_cpu / cpu}
+    if converged is not None and converged != chosen:
+        cwall, _, ccpu = timed(converged)
+        out["converged"] = {"substeps_per_Ts": converged, "wall_time_s": cwall, "cpu_time_s": ccpu,
+                            "drake_over_baseline_wall_time": drake_wall / cwall,
+                            "drake_over_baseline_cpu_time": drake_cpu / ccpu}
+    return out
+
+
+# --- per-event costs -------------------------------------------------------------------------
+def _time_calls(fn, calls: int) -> float:
+    """µs per call of ``fn`` (best of 3 batches)."""
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, time.perf_counter() - start)
+    return best / calls * 1e6
+
+
+def _fixed_context(system, values: dict | None = None, time_s: float = 0.0):
+    from pydrake.systems.framework import PortDataType
+
+    context = system.CreateDefaultContext()
+    context.SetTime(time_s)
+    rng = np.random.default_rng(3)
+    for i in range(system.num_input_ports()):
+        port = system.get_input_port(i)
+        if port.get_data_type() != PortDataType.kVectorValued:
+            continue
+        value = (values or {}).get(port.get_name())
+        port.FixValue(context, rng.normal(size=port.size()) * 1e-3 if value is None else value)
+    return context
+
+
+def _periodic_update_cost(system, context, calls: int) -> float:
+    """µs per unique periodic discrete update, Drake's dispatch included.
+
+    EvalUniquePeriodicDiscreteUpdate caches its result; advancing the context time between
+    calls (``SetTime``, a few hundred ns, the same for every system) invalidates it.
+    """
+    state = {"t": context.get_time()}
+
+    def call():
+        state["t"] += 1e-9
+        context.SetTime(state["t"])
+        system.EvalUniquePeriodicDiscreteUpdate(context)
+
+    return _time_calls(call, calls)
+
+
+def _set_time_cost(context, calls: int) -> float:
+    state = {"t": 0.0}
+
+    def call():
+        state["t"] += 1e-9
+        context.SetTime(state["t"])
+
+    return _time_calls(call, calls)
+
+
+def _output_cost(system, context, calls: int) -> float:
+    """µs per evaluation of every output port (System.CalcOutput: never cached)."""
+    output = system.AllocateOutput()
+    return _time_calls(lambda: system.CalcOutput(context, output), calls)
+
+
+def _handler_cost(handler, system, context, calls: int) -> float:
+    discrete_state = system.AllocateDiscreteVariables()
+    return _time_calls(lambda: handler(context, discrete_state), calls)
+
+
+def measure_per_event(scenario, calls: int) -> dict:
+    """µs per update / output of each Python LeafSystem beside a C++ primitive of the same size."""
+    from pydrake.symbolic import Variable, tanh
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.primitives import LinearSystem, MatrixGain, SymbolicVectorSystem, ZeroOrderHold
+
+    diagram, arm = scenario.diagram, scenario.arm
+    Ts, _ = scenario.config["timing"]["Ts"], None
+    out: dict = {"calls_per_measurement": calls}
+    probe = LinearSystem(np.eye(1), np.eye(1), np.eye(1), np.eye(1), Ts).CreateDefaultContext()
+    out["context_SetTime_us"] = _set_time_cost(probe, calls)
+
+    # Observer: x̂a ← A_a x̂a + B_a u + w + L (y − C_a(...)) ≡ x̂a ← F x̂a + G [u; y; w].
+    obs = diagram.GetSubsystemByName("disturbance_observer")
+    na, m, p = obs.A_a.shape[0], obs.B_a.shape[1], obs.C_a.shape[0]
+    n = scenario.arm.params.num_joints * 4
+    nw = n if obs.HasInputPort("known_response") else 0
+    ctx = _fixed_context(obs)
+    py = _periodic_update_cost(obs, ctx, calls)
+    P = np.eye(na) - obs.L @ obs.C_a
+    E = np.vstack([np.eye(n), np.zeros((na - n, n))])[:, :nw]
+    G = np.hstack([P @ obs.B_a, obs.L, P @ E])
+    cpp_sys = LinearSystem(P @ obs.A_a, G, np.eye(na), np.zeros((na, G.shape[1])), Ts)
+    cpp = _periodic_update_cost(cpp_sys, _fixed_context(cpp_sys), calls)
+    out["disturbance_observer"] = {
+        "update_us": py, "cpp_primitive": f"LinearSystem discrete {na} states, {G.shape[1]} inputs",
+        "cpp_update_us": cpp, "ratio": py / cpp,
+        "output_us": _output_cost(obs, ctx, calls),
+        "cpp_output_us": _output_cost(cpp_sys, _fixed_context(cpp_sys), calls)}
+
+    # LQR servo: v ← v + T_s C_i (x̂ − x_r); u = −K_x (x̂ − x_r) − K_v v − G_d d̂.
+    lqr = diagram.GetSubsystemByName("lqr_servo")
+    ctx = _fixed_context(lqr)
+    nv = lqr.K_v.shape[1]
+    Gd = lqr.G_d if lqr.G_d is not None else np.zeros((lqr.K_x.shape[0], 0))
+    TC = lqr.period * lqr.C_i
+    B = np.hstack([-TC, TC, np.zeros((nv, Gd.shape[1]))])        # inputs [x_r; x̂; d̂]
+    D = np.hstack([lqr.K_x, -lqr.K_x, -Gd])
+    cpp_lqr = LinearSystem(np.eye(nv), B, -lqr.K_v, D, Ts)
+    cctx = _fixed_context(cpp_lqr)
+    out["lqr_servo"] = {
+        "update_us": _periodic_update_cost(lqr, ctx, calls),
+        "cpp_primitive": f"LinearSystem discrete {nv} states, {B.shape[1]} inputs, {D.shape[0]} outputs",
+        "cpp_update_us": _periodic_update_cost(cpp_lqr, cctx, calls),
+        "output_us": _output_cost(lqr, ctx, calls), "cpp_output_us": _output_cost(cpp_lqr, cctx, calls)}
+    out["lqr_servo"]["ratio"] = out["lqr_servo"]["update_us"] / out["lqr_servo"]["cpp_update_us"]
+    out["lqr_servo"]["output_ratio"] = out["lqr_servo"]["output_us"] / out["lqr_servo"]["cpp_output_us"]
+
+    # Multirate feedforward: two periodic events (T_l, T_s), so no unique update to dispatch:
+    # per sub-sample cost from a Simulator of the system alone, beside a ZeroOrderHold at T_s
+    # of the same output size (the C++ primitive releasing a held sample), and the handlers.
+    ff = diagram.GetSubsystemByName("multirate_feedforward")
+    steps = max(50, min(calls, int(scenario.config["sim"]["t_final"] / Ts) - 2))
+
+    def per_step(system):
+        sim = Simulator(system)
+        c = sim.get_mutable_context()
+        for i in range(system.num_input_ports()):
+            system.get_input_port(i).FixValue(c, np.zeros(system.get_input_port(i).size()))
+        sim.Initialize()
+        start = time.perf_counter()
+        sim.AdvanceTo(steps * Ts)
+        return (time.perf_counter() - start) / steps * 1e6
+
+    size = sum(ff.get_output_port(i).size() for i in range(ff.num_output_ports()))
+    zoh = ZeroOrderHold(Ts, size)
+    ffc = ff.CreateDefaultContext()
+    ffc.SetTime(3 * Ts)
+    out["multirate_feedforward"] = {
+        "simulator_step_us": per_step(ff), "cpp_primitive": f"ZeroOrderHold({Ts}, {size})",
+        "cpp_simulator_step_us": per_step(zoh),
+        "subsample_handler_us": _handler_cost(ff._on_subsample, ff, ffc, calls),
+        "frame_handler_us": _handler_cost(ff._on_frame, ff, ffc, calls),
+        "output_us": _output_cost(ff, ffc, calls)}
+    out["multirate_feedforward"]["ratio"] = (out["multirate_feedforward"]["simulator_step_us"]
+                                             / out["multirate_feedforward"]["cpp_simulator_step_us"])
+
+    # Friction and disturbance: one output evaluation per derivative evaluation of the plant.
+    fr = arm.friction
+    fctx = _fixed_context(fr)
+    if fctx.num_discrete_state_groups():
+        fctx.get_mutable_discrete_state(0).SetFromVector([1.0])
+    params = arm.params
+    nq, nvel = arm.indices.num_positions, arm.indices.num_velocities
+    xs = [Variable(f"x{i}") for i in range(nq + nvel)]
+    T = arm.indices.link_side_map()
+    vel = T[2 * params.num_joints:] @ np.array(xs)
+    coulomb = np.concatenate([params.vector("DmC"), params.vector("DrC")]) * (1.0 if params.friction else 0.0)
+    viscous = np.concatenate([np.zeros(params.num_joints), params.vector("Dr")])
+    f = [-coulomb[i] * tanh(vel[i] / params.coulomb_velocity) - viscous[i] * vel[i] for i in range(len(vel))]
+    Gmap = arm.indices.link_force_map()
+    expr = [sum(Gmap[r, c] * f[c] for c in range(len(f)) if Gmap[r, c]) for r in range(nvel)]
+    z = Variable("z")   # a dummy continuous state (dz/dt = 0): Drake asks every SymbolicVectorSystem
+    sym = SymbolicVectorSystem(state=[z], dynamics=[0.0 * z], input=xs, output=expr)  # for derivatives
+    mg = MatrixGain(Gmap @ T[2 * params.num_joints:])              # the linear part alone, 4×8
+    py_f = _output_cost(fr, fctx, calls)
+    sym_f = _output_cost(sym, _fixed_context(sym), calls)
+    out["friction_and_disturbance"] = {
+        "output_us": py_f, "cpp_primitive": "SymbolicVectorSystem (same tanh expressions)",
+        "cpp_output_us": sym_f, "ratio": py_f / sym_f,
+        "matrix_gain_4x8_output_us": _output_cost(mg, _fixed_context(mg), calls)}
+
+    # The plant itself: one derivative evaluation of the MultibodyPlant (C++), for scale.
+    plant = arm.plant
+    pctx = _fixed_context(plant)
+    derivs = plant.AllocateTimeDerivatives()
+    bump = {"v": 0.0}
+
+    def touch():                       # a state change invalidates the plant's cached dynamics
+        bump["v"] += 1e-9
+        pctx.get_mutable_continuous_state_vector().SetAtIndex(0, bump["v"])   # get_mutable invalidates
+
+    def touch_and_calc():
+        touch()
+        plant.CalcTimeDerivatives(pctx, derivs)
+
+    out["multibody_plant"] = {"derivatives_us": max(0.0, _time_calls(touch_and_calc, calls) - _time_calls(touch, calls)),
+                              "note": "CalcTimeDerivatives after a state change, minus the change"}
+    return out
+
+
+# --- growth -----------------------------------------------------------------------------------
+def measure_durations(durations, repetitions: int) -> list[dict]:
+    rows = []
+    for t in durations:
+        config = flagship_config(t)
+        walls = []
+        for _ in range(max(1, repetitions)):
+            _, result, _ = drake_run(config)
+            walls.append(result.wall_time_s)
+        wall = _median(walls)
+        rows.append({"t_final_s": t, "wall_time_s": wall, "realtime_factor": t / wall,
+                     "wall_time_per_simulated_s": wall / t, "integrator_steps": result.integrator_steps,
+                     "steps_per_simulated_s": result.integrator_steps / t,
+                     "us_per_integrator_step": wall / result.integrator_steps * 1e6})
+    return rows
+
+
+def measure_log_periods(periods, t_final: float, repetitions: int) -> list[dict]:
+    rows = []
+    for p in periods:
+        config = flagship_config(t_final, [f"sim.log_period={float(p)!r}"])
+        walls = []
+        for _ in range(max(1, repetitions)):
+            scenario, result, _ = drake_run(config)
+            walls.append(result.wall_time_s)
+        from .simulation import internal_log_period
+
+        rows.append({"log_period_s": p, "internal_log_period_s": internal_log_period(config),
+                     "t_final_s": t_final, "wall_time_s": _median(walls), "log_rows": len(result.columns["t"])})
+    return rows
+
+
+_MEMORY_SCRIPT = """
+import json, resource, sys, tracemalloc
+from multirate_arm.diagrams.benchmark import flagship_config
+from multirate_arm.diagrams.scenario_builders import build_scenario
+from multirate_arm.diagrams.simulation import run
+
+def rss_kb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+config = flagship_config(float(sys.argv[1]), [f"sim.log_period={float(sys.argv[2])!r}"])
+scenario = build_scenario(config)
+before = rss_kb()
+tracemalloc.start()
+result = run(scenario)
+_, traced_peak = tracemalloc.get_traced_memory()
+after = rss_kb()
+print(json.dumps({"rss_before_run_kb": before, "rss_after_run_kb": after,
+                  "peak_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                  "python_traced_peak_mb": traced_peak / 2**20, "wall_time_s": result.wall_time_s,
+                  "log_rows": len(result.columns["t"])}))
+"""
+
+
+def measure_memory(t_finals, log_periods) -> list[dict]:
+    """RSS of one run in a fresh subprocess: before and after the run (Drake's logs alive),
+    the process peak (ru_maxrss, dominated by import and build) and tracemalloc's peak of the
+    Python allocations during the run (the log arrays)."""
+    rows = []
+    for t in t_finals:
+        for p in log_periods:
+            done = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(t), str(p)], capture_output=True,
+                                  text=True, check=True)
+            data = json.loads(done.stdout.strip().splitlines()[-1])
+            data.update(t_final_s=t, log_period_s=p,
+                        run_growth_mb=(data["rss_after_run_kb"] - data["rss_before_run_kb"]) / 1024,
+                        peak_rss_mb=data["peak_rss_kb"] / 1024)
+            rows.append(data)
+    return rows
+
+
+def _sweep_task(config: dict) -> float:
+    from .runner import simulate_config
+
+    _, result, _ = simulate_config(config)
+    return result.wall_time_s
+
+
+def _warm(_):
+    import multirate_arm.diagrams.runner  # noqa: F401  (imports pydrake in the worker)
+    return os.getpid()
+
+
+def measure_sweep(runs: int, t_final: float, workers_list) -> list[dict]:
+    """Runs per second of ``runs`` flagship simulations on a spawn ProcessPoolExecutor."""
+    rows = []
+    configs = [flagship_config(t_final, [f"disturbance.t_on={0.3 + 0.05 * (i % 8)!r}"]) for i in range(runs)]
+    spawn = multiprocessing.get_context("spawn")
+    for workers in workers_list:
+        start = time.perf_counter()
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
+            list(pool.map(_warm, range(workers)))
+            ready = time.perf_counter()
+            walls = list(pool.map(_sweep_task, configs))
+            done = time.perf_counter()
+        rows.append({"processes": workers, "runs": runs, "t_final_s": t_final,
+                     "pool_start_s": ready - start, "batch_s": done - ready,
+                     "runs_per_s": runs / (done - ready), "runs_per_s_including_start": runs / (done - start),
+                     "median_run_wall_s": _median(walls)})
+    return rows
+
+
+# --- profile ---------------------------------------------------------------------------------
+def profile_flagship(t_final: float, top: int = 12) -> dict:
+    from .scenario_builders import build_scenario
+    from .simulation import run
+
+    scenario = build_scenario(flagship_config(t_final))
+    profiler = cProfile.Profile()
+    profiler.enable()
+    run(scenario)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    total = stats.total_tt
+    rows = []
+    for (filename, line, name), (cc, nc, tt, ct, _) in sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:top]:
+        where = name if filename == "~" else f"{Path(filename).name}:{line}({name})"
+        rows.append({"function": where, "calls": nc, "tottime_s": tt, "cumtime_s": ct,
+                     "share_of_total": tt / total if total else 0.0})
+    text = io.StringIO()
+    pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(top)
+    return {"t_final_s": t_final, "total_s": total, "top": rows, "text": text.getvalue()}
+
+
+# --- the whole benchmark ------------------------------------------------------------------------
+def machine() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        drake_version = version("drake")
+    except PackageNotFoundError:
+        drake_version = "unknown"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    return {"load_average_1min": load, "python": platform.python_version(), "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "drake": drake_version, "numpy": np.__version__}
+
+
+def run_benchmark(quick: bool = False, log=print) -> dict:
+    """Every measurement of the module docstring; returns the JSON-ready dictionary."""
+    size = QUICK if quick else FULL
+    started = time.perf_counter()
+    result = {"schema_version": SCHEMA_VERSION, "mode": "quick" if quick else "full", "machine": machine(),
+              "sizes": size}
+    log("build time ...")
+    result["build"] = measure_build(size["build_repetitions"])
+    log(f"flagship {size['t_final']} s x {size['repetitions']} ...")
+    result["flagship"], columns = measure_flagship(size["t_final"], size["repetitions"])
+    log("numpy baseline ...")
+    result["baseline"] = measure_baseline(size["t_final"], columns, result["flagship"]["wall_time_s"],
+                                          size["substep_candidates"], size["reference_substeps"],
+                                          size["baseline_repetitions"], result["flagship"]["cpu_time_s"])
+    result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
+    log("per-event costs ...")
+    from .scenario_builders import build_scenario
+
+    result["per_event"] = measure_per_event(build_scenario(flagship_config(size["t_final"])), size["event_calls"])
+    log("growth ...")
+    growth = {"durations": measure_durations(size["durations"], 1 if quick else 3),
+              "log_periods": measure_log_periods(size["log_periods"], size["log_period_t_final"],
+                                                 1 if quick else 3)}
+    if size["memory_t_finals"]:
+        log("memory ...")
+        growth["memory"] = measure_memory(size["memory_t_finals"], size["memory_log_periods"])
+    if size["sweep_runs"] and size["sweep_workers"]:
+        log("sweep ...")
+        growth["sweep"] = measure_sweep(size["sweep_runs"], size["sweep_t_final"], size["sweep_workers"])
+    d = growth["durations"]
+    if len(d) >= 2:
+        slope = np.polyfit([r["t_final_s"] for r in d], [r["wall_time_s"] for r in d], 1)
+        growth["linear_fit"] = {"seconds_per_simulated_second": float(slope[0]), "intercept_s": float(slope[1])}
+    result["growth"] = growth
+    log("profile ...")
+    result["profile"] = profile_flagship(size["t_final"])
+    result["targets"] = targets(result)
+    result["benchmark_wall_time_s"] = time.perf_counter() - started
+    return result
+
+
+def targets(r: dict) -> dict:
+    """The issue's targets against the measured figures (True/False, None: not measured)."""
+    pe = r["per_event"]
+    ratios = [pe["disturbance_observer"]["ratio"], pe["lqr_servo"]["ratio"], pe["multirate_feedforward"]["ratio"]]
+    mem = r["growth"].get("memory")
+    memory_bounded = None
+    if mem:
+        longest = max(m["t_final_s"] for m in mem)
+        rows = sorted((m for m in mem if m["t_final_s"] == longest), key=lambda m: m["log_period_s"])
+        if len(rows) >= 2:   # the coarsest logging must grow memory much less than logging at T_s
+            memory_bounded = bool(rows[-1]["run_growth_mb"] < 0.5 * max(rows[0]["run_growth_mb"], 1e-9))
+    lf = r["growth"].get("linear_fit")
+    return {"realtime_factor_ge_40": r["flagship"]["realtime_factor"] >= 40,
+            "drake_2x_faster_than_baseline": r["drake_over_baseline_wall_time"] <= 0.5,
+            "leaf_systems_le_2x_cpp": all(x <= 2 for x in ratios),
+            "build_lt_1s": r["build"]["median_s"] < 1.0,
+            # linear: the cost per simulated second (and per integrator step) does not grow with t_final
+            "linear_in_duration": None if not lf else bool(
+                max(d["wall_time_per_simulated_s"] for d in r["growth"]["durations"])
+                <= 1.25 * min(d["wall_time_per_simulated_s"] for d in r["growth"]["durations"])),
+            "cost_per_step_constant": None if not lf else bool(
+                max(d["us_per_integrator_step"] for d in r["growth"]["durations"])
+                <= 1.25 * min(d["us_per_integrator_step"] for d in r["growth"]["durations"])),
+            "memory_bounded_by_log_period": memory_bounded}
+
+
+def markdown(r: dict) -> str:
+    f, b, pe, g = r["flagship"], r["baseline"], r["per_event"], r["growth"]
+    lines = [f"# multirate-arm benchmark ({r['mode']} mode)", "",
+             f"{r['machine']['platform']}, Python {r['machine']['python']}, Drake {r['machine']['drake']}, "
+             f"{r['machine']['cpus']} CPUs", "",
+             "| measure | value |", "|---|---|",
+             f"| flagship `{FLAGSHIP}` {f['t_final_s']:g} s: wall time (median of {f['repetitions']}) | {f['wall_time_s']:.3f} s |",
+             f"| real-time factor | {f['realtime_factor']:.1f}× |",
+             f"| integrator steps / derivative evaluations | {f['integrator_steps']} / {f['derivative_evaluations']} "
+             f"({f['integrator']}, accuracy {f['accuracy']:g}) |",
+             f"| numpy baseline (RK4, {b['substeps_per_Ts']} substeps/T_s): wall time | {b['wall_time_s']:.3f} s |",
+             f"| Drake / baseline wall time (CPU time) | {b['drake_over_baseline_wall_time']:.2f} "
+             f"({b['drake_over_baseline_cpu_time']:.2f}) |",
+             f"| link-angle error vs reference: Drake / baseline | {b['drake_link_angle_error_vs_reference_rad']:.2e} / "
+             f"{b['link_angle_error_vs_reference_rad'][str(b['substeps_per_Ts'])]:.2e} rad |",
+             f"| max link-angle difference Drake vs baseline | {b['max_link_angle_difference_drake_vs_baseline_rad']:.2e} rad |",
+             f"| build (load_config + build_scenario), median / first | {r['build']['median_s']:.3f} / {r['build']['first_s']:.3f} s |",
+             "", "| per event [µs] | Python LeafSystem | C++ primitive | ratio |", "|---|---|---|---|"]
+    o, q, m, fr = pe["disturbance_observer"], pe["lqr_servo"], pe["multirate_feedforward"], pe["friction_and_disturbance"]
+    lines += [f"| observer update | {o['update_us']:.1f} | {o['cpp_update_us']:.1f} ({o['cpp_primitive']}) | {o['ratio']:.1f} |",
+              f"| LQR update | {q['update_us']:.1f} | {q['cpp_update_us']:.1f} ({q['cpp_primitive']}) | {q['ratio']:.1f} |",
+              f"| LQR torque output | {q['output_us']:.1f} | {q['cpp_output_us']:.1f} | {q['output_ratio']:.1f} |",
+              f"| feedforward, Simulator step | {m['simulator_step_us']:.1f} | {m['cpp_simulator_step_us']:.1f} ({m['cpp_primitive']}) | {m['ratio']:.1f} |",
+              f"| friction output (per derivative evaluation) | {fr['output_us']:.1f} | {fr['cpp_output_us']:.1f} ({fr['cpp_primitive']}) | {fr['ratio']:.1f} |",
+              f"| MultibodyPlant derivatives (C++) | – | {pe['multibody_plant']['derivatives_us']:.1f} | – |",
+              "", "| growth | wall time |", "|---|---|"]
+    for row in g["durations"]:
+        lines.append(f"| t_final {row['t_final_s']:g} s | {row['wall_time_s']:.3f} s ({row['realtime_factor']:.1f}× real time, "
+                     f"{row['steps_per_simulated_s']:.0f} steps/s, {row['us_per_integrator_step']:.0f} µs/step) |")
+    for row in g["log_periods"]:
+        lines.append(f"| log_period {row['log_period_s']:g} s ({row['t_final_s']:g} s run, internal "
+                     f"{row['internal_log_period_s']:g} s) | {row['wall_time_s']:.3f} s |")
+    for row in g.get("memory", []):
+        lines.append(f"| peak RSS, {row['t_final_s']:g} s run, log_period {row['log_period_s']:g} | "
+                     f"{row['peak_rss_mb']:.0f} MB (RSS +{row['run_growth_mb']:.1f} MB during the run, "
+                     f"Python peak {row['python_traced_peak_mb']:.1f} MB) |")
+    for row in g.get("sweep", []):
+        lines.append(f"| sweep, {row['processes']} process(es), {row['runs']} runs of {row['t_final_s']:g} s | "
+                     f"{row['runs_per_s']:.2f} runs/s ({row['runs_per_s_including_start']:.2f} with pool start) |")
+    lines += ["", "| target | met |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in r["targets"].items()]
+    lines += ["", "Top Python hot spots (cProfile, tottime):", "",
+              "| function | calls | tottime [s] | share |", "|---|---|---|---|"]
+    for row in r["profile"]["top"][:8]:
+        lines.append(f"| `{row['function']}` | {row['calls']} | {row['tottime_s']:.3f} | {row['share_of_total']:.0%} |")
+    return "\n".join(lines) + "\n"
+
+
+# --- command line ---------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", metavar="FILE.json", default="benchmark.json",
+                        help="where to write the results (JSON; the Markdown table goes beside it as .md)")
+    parser.add_argument("--quick", action="store_true",
+                        help="short durations, one repetition, no 60 s run or sweep (seconds in total)")
+
+
+def command(args) -> int:
+    result = run_benchmark(quick=args.quick, log=lambda msg: print(f"bench: {msg}", file=sys.stderr))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    table = markdown(result)
+    out.with_suffix(".md").write_text(table)
+    print(table, end="")
+    print(out)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="multirate-arm bench", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return command(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
