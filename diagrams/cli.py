@@ -52,6 +52,9 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_montecarlo_arguments(sub.add_parser("montecarlo", help="model-mismatch robustness: seeded draws of "
                                                               "model.* errors; montecarlo.csv in DIR"))
+    from .benchmark import add_arguments as add_bench_arguments
+
+    add_bench_arguments(sub.add_parser("bench", help="benchmark the flagship closed loop (JSON + Markdown table)"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
     p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
     return parser
@@ -107,6 +110,12 @@ def cmd_diagram(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .benchmark import command
+
+    return command(args)
+
+
 def cmd_montecarlo(args) -> int:
     from .montecarlo import command
 
@@ -119,7 +128,7 @@ def cmd_sweep(args) -> int:
     return command(args)
 
 
-COMMANDS = {"sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+COMMANDS = {"bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 
 

@@ -86,7 +86,10 @@ def make_simulator(diagram, config: dict):
     simulator = Simulator(diagram)
     integrator = ResetIntegratorFromFlags(simulator, config["sim"]["integrator"], config["sim"]["max_step"])
     if config["sim"]["integrator"] not in FIXED_STEP_SCHEMES:
-        integrator.set_target_accuracy(config["sim"]["accuracy"])
+        if config["sim"]["fixed_step"]:
+            integrator.set_fixed_step_mode(True)
+        else:
+            integrator.set_target_accuracy(config["sim"]["accuracy"])
     return simulator
 
 
@@ -119,7 +122,12 @@ def _divergence_monitor(scenario: Scenario, context, names, stop: list):
     bounds = np.concatenate([np.full(n // 2, max_angle), np.full(n - n // 2, max_rate)])
     to_link = None if hasattr(arm, "system") else arm.indices.link_side_map()
 
+    calls = [0]
+
     def monitor(root_context):
+        calls[0] += 1
+        if calls[0] % 4:  # every 4th integrator step is often enough (a step is at most T_s/4)
+            return EventStatus.Succeeded()
         s = sub_context.get_continuous_state_vector().CopyToVector()
         x = s if to_link is None else to_link @ s
         bad = ~(np.abs(x) <= bounds)   # also true for NaN

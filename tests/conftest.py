@@ -18,3 +18,11 @@ def three_joint_params(**changes) -> ArmParameters:
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+def three_joint_model():
+    """The §3 model of the 3-joint test arm with a fixed SPD link mass matrix."""
+    from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
+
+    M0 = np.array([[3.0, 0.8, 0.2], [0.8, 1.0, 0.15], [0.2, 0.15, 0.1]])
+    return linear_model_from_mass_matrix(three_joint_params(), M0)

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+
+from conftest import three_joint_model
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
 from multirate_arm.systems.errors import UserInputError
@@ -13,16 +15,6 @@ from multirate_arm.systems.observer_design import zoh
 from multirate_arm.systems.parameters import ArmParameters
 
 T = 2e-3
-
-
-def three_joint_model():
-    params = ArmParameters(
-        Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0), Dr=(15.88, 6.52, 3.0),
-        DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0), k=(10000, 3000, 2000), dn=(15.88, 6.52, 3.0),
-        link_length=(0.4, 0.4, 0.3), link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15),
-        link_inertia=(1.61, 0.32, 0.05), torque_limit=(1e3, 1e3, 1e3))
-    M0 = np.array([[3.0, 0.8, 0.2], [0.8, 1.0, 0.15], [0.2, 0.15, 0.1]])
-    return linear_model_from_mass_matrix(params, M0)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,60 @@
+"""The benchmark in quick mode: it runs, and its JSON has the documented fields (no timing asserts)."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from multirate_arm.diagrams import benchmark
+
+
+def _positive(x):
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def quick_result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    parser = __import__("argparse").ArgumentParser()
+    benchmark.add_arguments(parser)
+    assert benchmark.command(parser.parse_args(["--quick", "--out", str(out)])) == 0
+    return out, json.loads(out.read_text())
+
+
+def test_quick_json_fields(quick_result):
+    out, r = quick_result
+    assert r["mode"] == "quick" and r["schema_version"] == benchmark.SCHEMA_VERSION
+    f = r["flagship"]
+    for key in ("wall_time_s", "realtime_factor", "integrator_steps", "derivative_evaluations"):
+        assert _positive(f[key]), key
+    b = r["baseline"]
+    assert b["substeps_per_Ts"] >= 1 and _positive(b["wall_time_s"])
+    assert _positive(r["drake_over_baseline_wall_time"])
+    # the baseline implements the same equations as Drake's plant
+    assert b["dynamics_max_relative_mismatch"] < 1e-8
+    # same closed loop: during the move the link angles agree to encoder-count level
+    assert b["max_link_angle_difference_drake_vs_baseline_rad"] < 1e-3
+    pe = r["per_event"]
+    for name in ("disturbance_observer", "lqr_servo"):
+        assert _positive(pe[name]["update_us"]) and _positive(pe[name]["cpp_update_us"]) and _positive(pe[name]["ratio"])
+    assert _positive(pe["lqr_servo"]["output_us"]) and _positive(pe["lqr_servo"]["cpp_output_us"])
+    assert _positive(pe["multirate_feedforward"]["simulator_step_us"])
+    assert _positive(pe["friction_and_disturbance"]["output_us"]) and _positive(pe["friction_and_disturbance"]["cpp_output_us"])
+    assert _positive(pe["multibody_plant"]["derivatives_us"])
+    assert _positive(r["build"]["median_s"]) and _positive(r["build"]["first_s"])
+    g = r["growth"]
+    assert len(g["durations"]) >= 2 and all(_positive(row["wall_time_s"]) for row in g["durations"])
+    assert all(_positive(row["wall_time_s"]) for row in g["log_periods"])
+    assert r["profile"]["top"] and all("function" in row for row in r["profile"]["top"])
+    assert set(r["targets"]) >= {"realtime_factor_ge_40", "drake_2x_faster_than_baseline", "build_lt_1s"}
+    assert out.with_suffix(".md").read_text().startswith("# multirate-arm benchmark")
+
+
+def test_wrapper_help():
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, str(root / "benchmarks" / "run.py"), "--help"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "--quick" in done.stdout
