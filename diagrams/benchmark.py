@@ -298,7 +298,7 @@ def dynamics_check(scenario, baseline: NumpyBaseline, samples: int = 5, seed: in
         x = np.concatenate([rng.uniform(-1, 1, 4), rng.uniform(-2, 2, 4)])
         arm.plant.SetPositionsAndVelocities(plant_context, arm.indices.drake_state(x))
         tau = torque_port.Eval(torque_context)
-        dx_drake = T @ diagram.EvalTimeDerivatives(context).CopyToVector()
+        dx_drake = T @ arm.plant.EvalTimeDerivatives(plant_context).CopyToVector()
         dx_numpy = baseline.derivatives(x, tau, *baseline._disturbance(False))
         worst = max(worst, float(np.max(np.abs(dx_drake - dx_numpy) / np.maximum(1.0, np.abs(dx_drake)))))
     return worst
@@ -551,10 +551,10 @@ def measure_per_event(scenario, calls: int) -> dict:
                                              / out["multirate_feedforward"]["cpp_simulator_step_us"])
 
     # Friction and disturbance: one output evaluation per derivative evaluation of the plant.
+    # (The project's system is itself a C++ SymbolicVectorSystem + a cached discrete step + an
+    # Adder; the bare SymbolicVectorSystem below is the floor.)
     fr = arm.friction
     fctx = _fixed_context(fr)
-    if fctx.num_discrete_state_groups():
-        fctx.get_mutable_discrete_state(0).SetFromVector([1.0])
     params = arm.params
     nq, nvel = arm.indices.num_positions, arm.indices.num_velocities
     xs = [Variable(f"x{i}") for i in range(nq + nvel)]
@@ -571,7 +571,8 @@ def measure_per_event(scenario, calls: int) -> dict:
     py_f = _output_cost(fr, fctx, calls)
     sym_f = _output_cost(sym, _fixed_context(sym), calls)
     out["friction_and_disturbance"] = {
-        "output_us": py_f, "cpp_primitive": "SymbolicVectorSystem (same tanh expressions)",
+        "output_us": py_f, "system": "FrictionAndDisturbance diagram (SymbolicVectorSystem + DisturbanceStep + Adder)",
+        "cpp_primitive": "bare SymbolicVectorSystem (same tanh expressions)",
         "cpp_output_us": sym_f, "ratio": py_f / sym_f,
         "matrix_gain_4x8_output_us": _output_cost(mg, _fixed_context(mg), calls)}
 
@@ -820,7 +821,7 @@ def markdown(r: dict) -> str:
              f"{b['link_angle_error_vs_reference_rad'][str(b['substeps_per_Ts'])]:.2e} rad |",
              f"| max link-angle difference Drake vs baseline | {b['max_link_angle_difference_drake_vs_baseline_rad']:.2e} rad |",
              f"| build (load_config + build_scenario), median / first | {r['build']['median_s']:.3f} / {r['build']['first_s']:.3f} s |",
-             "", "| per event [µs] | Python LeafSystem | C++ primitive | ratio |", "|---|---|---|---|"]
+             "", "| per event [µs] | project system | C++ primitive | ratio |", "|---|---|---|---|"]
     o, q, m, fr = pe["disturbance_observer"], pe["lqr_servo"], pe["multirate_feedforward"], pe["friction_and_disturbance"]
     lines += [f"| observer update | {o['update_us']:.1f} | {o['cpp_update_us']:.1f} ({o['cpp_primitive']}) | {o['ratio']:.1f} |",
               f"| LQR update | {q['update_us']:.1f} | {q['cpp_update_us']:.1f} ({q['cpp_primitive']}) | {q['ratio']:.1f} |",
