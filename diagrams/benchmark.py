@@ -553,13 +553,15 @@ def measure_per_event(scenario, calls: int) -> dict:
     # Friction and disturbance: one output evaluation per derivative evaluation of the plant.
     # (The project's system is itself a C++ SymbolicVectorSystem + a cached discrete step + an
     # Adder; the bare SymbolicVectorSystem below is the floor.)
+    from multirate_arm.systems.friction_disturbance import _linear
+
     fr = arm.friction
     fctx = _fixed_context(fr)
     params = arm.params
     nq, nvel = arm.indices.num_positions, arm.indices.num_velocities
     xs = [Variable(f"x{i}") for i in range(nq + nvel)]
     T = arm.indices.link_side_map()
-    vel = T[2 * params.num_joints:] @ np.array(xs)
+    vel = _linear(T[2 * params.num_joints:], xs)
     coulomb = np.concatenate([params.vector("DmC"), params.vector("DrC")]) * (1.0 if params.friction else 0.0)
     viscous = np.concatenate([np.zeros(params.num_joints), params.vector("Dr")])
     f = [-coulomb[i] * tanh(vel[i] / params.coulomb_velocity) - viscous[i] * vel[i] for i in range(len(vel))]
