@@ -76,7 +76,7 @@ def add_simulated_arm(builder: DiagramBuilder, config: dict) -> ArmHandles:
     params = cfg.arm_parameters(config, "plant")
     Ts, _ = cfg.timing(config)
     nj = params.num_joints
-    plant, indices = add_arm_plant(builder, params, name="flexible_arm")
+    plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=config["plant"]["urdf"] or None)
     d = config["disturbance"]
     friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
         params, indices, cfg.vector(config, "disturbance.torque", nj), t_on=float(d["t_on"]), side=d["side"]))

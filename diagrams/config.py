@@ -186,6 +186,7 @@ def arm_parameters(config: dict, table: str = "plant"):
     values = dict(config["plant"])
     if table != "plant":
         values.update({k: v for k, v in config.get(table, {}).items() if k in config["plant"]})
+    values.pop("urdf", None)
     nj = len(values["Im"])
     for name in PER_JOINT_FIELDS + ("torque_limit",):
         if len(values[name]) != nj:

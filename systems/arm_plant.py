@@ -28,6 +28,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteSpring
 from pydrake.systems.framework import DiagramBuilder
 
+from .errors import UserInputError
 from .parameters import ArmParameters
 
 GRAVITY = 9.81
@@ -140,19 +141,47 @@ class ArmIndices:
         return G
 
 
+def read_user_urdf(path: str) -> str:
+    """The text of a user's URDF file (``plant.urdf``), or a one-line error."""
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserInputError(f"plant.urdf = {path!r}: no such file")
+    try:
+        return p.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise UserInputError(f"plant.urdf = {path!r}: cannot read it ({getattr(err, 'strerror', None) or err})") from None
+
+
 def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
-                  name: str = "flexible_arm") -> tuple[MultibodyPlant, ArmIndices]:
+                  name: str = "flexible_arm", urdf_path: str | None = None) -> tuple[MultibodyPlant, ArmIndices]:
     """Parse the arm URDF into a continuous MultibodyPlant, add the joint springs, finalize.
 
     With ``builder`` the plant is added to it; with None a standalone plant is returned (for
     model computations: mass matrix, inverse dynamics). No SceneGraph: nothing here needs
-    geometry, and the diagram stays what the control engineer draws.
+    geometry, and the diagram stays what the control engineer draws. ``urdf_path``: the
+    user's own URDF instead of the one generated from ``params``; it must name its joints
+    ``motor_i`` (actuated) and ``spring_i`` like ``arm_urdf`` does (the springs' stiffness
+    still comes from ``params.k``).
     """
     plant = MultibodyPlant(time_step=0.0)
     plant.set_name(name)
     if builder is not None:
         builder.AddSystem(plant)
-    Parser(plant).AddModelsFromString(arm_urdf(params), "urdf")
+    text = arm_urdf(params) if not urdf_path else read_user_urdf(urdf_path)
+    try:
+        Parser(plant).AddModelsFromString(text, "urdf")
+    except RuntimeError as err:
+        raise UserInputError(f"plant.urdf = {urdf_path!r}: not a URDF Drake can parse "
+                             f"({str(err).splitlines()[0][:160]})") from None
+    for j in range(params.num_joints):
+        for kind in ("motor", "spring"):
+            if not plant.HasJointNamed(f"{kind}_{j + 1}"):
+                raise UserInputError(f"plant.urdf = {urdf_path!r}: no joint named {kind}_{j + 1}; the arm's "
+                                     f"{params.num_joints} joints need motor_i and spring_i joints (see arm_urdf)")
+        if not plant.HasJointActuatorNamed(f"motor_{j + 1}"):
+            raise UserInputError(f"plant.urdf = {urdf_path!r}: joint motor_{j + 1} has no actuator (transmission)")
     for j in range(params.num_joints):
         spring = plant.GetJointByName(f"spring_{j + 1}")
         plant.AddForceElement(RevoluteSpring(spring, nominal_angle=0.0, stiffness=params.k[j]))

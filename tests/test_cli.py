@@ -67,6 +67,7 @@ def test_scenarios_lists_open_loop(capsys):
     (["simulate", "open_loop", "--set", "sim.t_final=[1,"], "is not a TOML value"),
     (["simulate", "open_loop", "--set", "sim.log_period=0.003"], "sim.log_period = 0.003"),
     (["frobnicate"], "invalid choice"),
+    (["simulate", "open_loop", "--set", 'plant.urdf="/nonexistent/arm.urdf"'], "plant.urdf = '/nonexistent/arm.urdf': no such file"),
 ])
 def test_bad_input_is_one_line_exit_2(args, needle, capsys, tmp_path):
     code = main(args + (["--out", str(tmp_path / "o")] if args[0] == "simulate" else []))
@@ -113,3 +114,21 @@ def test_output_folder_that_is_a_file_or_unwritable(tmp_path, capsys):
 def test_console_script_error_has_no_traceback():
     r = run_cli("simulate", "open_loop", "--set", "plant.k=[1.0]")
     assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_user_urdf_file(tmp_path, capsys):
+    from multirate_arm.systems.arm_plant import shipped_urdf
+
+    good = tmp_path / "arm.urdf"
+    good.write_text(shipped_urdf())
+    assert main(["simulate", "open_loop", "--out", str(tmp_path / "ok"), "--set", f'plant.urdf="{good}"',
+                 "--set", "sim.t_final=0.05"]) == 0
+    broken = tmp_path / "broken.urdf"
+    broken.write_text(shipped_urdf().replace("spring_2", "gear_2"))
+    assert main(["simulate", "open_loop", "--out", str(tmp_path / "no"), "--set", f'plant.urdf="{broken}"']) == 2
+    assert "no joint named spring_2" in capsys.readouterr().err
+    garbage = tmp_path / "garbage.urdf"
+    garbage.write_text("<robot")
+    assert main(["simulate", "open_loop", "--out", str(tmp_path / "no"), "--set", f'plant.urdf="{garbage}"']) == 2
+    assert "not a URDF Drake can parse" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
