@@ -99,8 +99,8 @@ def test_glitch_is_flagged_by_the_observer_residual():
 
 def test_stuck_encoder_with_feedback_cut_keeps_the_run_going():
     """A stuck motor encoder drives the LQR loop unstable (reaction "none" diverges, exit 3);
-    with the default reaction the flag cuts the feedback and the arm goes on feedforward."""
-    _, result, metrics = short("faults.stuck_t=0.6")
+    with reaction "feedforward_only" the flag cuts the feedback and the arm goes on feedforward."""
+    _, result, metrics = short("faults.stuck_t=0.6", 'faults.reaction="feedforward_only"')
     assert metrics["fault_detection_time_s"] is not None and metrics["fault_detection_time_s"] < 0.02
     t = result.columns["t"]
     assert np.all(result.columns["ufb1"][t > 0.6 + metrics["fault_detection_time_s"] + 1e-9] == 0)
@@ -113,3 +113,11 @@ def test_no_fault_raises_no_flag():
     _, result, metrics = short()
     assert metrics["fault_flag_time_s"] is None
     assert metrics["max_abs_residual_counts"] < 30.0  # below the default threshold
+
+
+def test_stuck_encoder_without_reaction_diverges_and_says_so(tmp_path, capsys):
+    from multirate_arm.diagrams.cli import main
+
+    code = main(["simulate", "mr_ff_observer", "--out", str(tmp_path / "s"), "--set", "sim.t_final=1.2",
+                 "--set", "faults.stuck_t=0.6"])
+    assert code == 3 and "simulation diverged at t = 0.6" in capsys.readouterr().err
