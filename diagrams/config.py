@@ -142,6 +142,8 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
     layers += [parse_set(s) for s in sets]
     for layer in layers:
         _merge(config, layer, schema=config)
+    if not config["scenario"]["name"]:
+        config["scenario"]["name"] = Path(scenario).stem
     return config
 
 

@@ -46,12 +46,13 @@ class Scenario:
     def log(self, port, columns: list[str], held: bool) -> None:
         period = internal_log_period(self.config)
         sink = LogVectorOutput(port, self.builder, period)
-        sink.set_name("log_" + columns[0].rstrip("0123456789"))
+        stem = columns[0].rstrip("0123456789")
+        sink.set_name("log_" + {"phi": "state", "phi1_hat": "estimated_state", "d1_hat": "estimated_disturbance"}.get(stem, stem.rstrip("_")))
         self.log_groups.append(LogGroup(sink, columns, held))
 
     def build(self):
         self.diagram = self.builder.Build()
-        self.diagram.set_name(self.config["scenario"]["kind"] or "scenario")
+        self.diagram.set_name(self.config["scenario"]["name"] or self.config["scenario"]["kind"] or "scenario")
         return self.diagram
 
 
