@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as mx
-from . import plotting
 from .output import ResultWriter, prepare_output_dir
 from .scenario_builders import build_scenario
 from . import config as cfg
@@ -89,6 +88,8 @@ def add_reference_columns(columns: dict, trajectory) -> None:
 
 
 def write_figures(writer, config: dict, columns: dict, name: str, formats=("png",)) -> None:
+    from . import plotting  # matplotlib only where figures are drawn (not in sweep workers)
+
     title = f"{name}: {config['scenario']['description']}"
     if "q1_ref" not in columns:
         plotting.save(plotting.plot_open_loop(columns, title), writer.path("response"), formats)

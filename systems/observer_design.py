@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.signal import place_poles
 
 from .discretization import discretize
 from .errors import UserInputError
@@ -173,6 +172,8 @@ def observer_gain(A_a: np.ndarray, C_a: np.ndarray, poles) -> np.ndarray:
     if bad.size:
         raise UserInputError(f"observer: (A_a, C_a) is not observable (mode(s) at z = {_fmt(bad)}); "
                              "measure more outputs or model fewer disturbance states")
+    from scipy.signal import place_poles  # here: scipy.signal costs 0.5 s to import (sweep workers)
+
     with warnings.catch_warnings():
         # YT's robustness iteration rarely meets its own tolerance here (more iterations do not
         # improve cond(V) for these models, measured); the poles are still placed.
