@@ -97,8 +97,8 @@ def measure_flagship(t_final: float, repetitions: int, sets=()) -> dict:
     return {"scenario": FLAGSHIP, "t_final_s": t_final, "repetitions": len(walls),
             "wall_time_s": wall, "wall_times_s": walls, "realtime_factor": t_final / wall,
             "cpu_time_s": _median(cpus), "cpu_times_s": cpus,
-            "integrator": config["sim"]["integrator"], "accuracy": config["sim"]["accuracy"],
-            "max_step_s": config["sim"]["max_step"],
+            "integrator": config["sim"]["integrator"], "fixed_step": config["sim"]["fixed_step"],
+            "accuracy": config["sim"]["accuracy"], "max_step_s": _integrator_step(config),
             "integrator_steps": last.integrator_steps,
             "derivative_evaluations": last.derivative_evaluations,
             "steps_per_Ts": last.integrator_steps / (t_final / config["timing"]["Ts"]),
@@ -815,7 +815,8 @@ def markdown(r: dict) -> str:
              f"| flagship `{FLAGSHIP}` {f['t_final_s']:g} s: wall time (median of {f['repetitions']}) | {f['wall_time_s']:.3f} s |",
              f"| real-time factor | {f['realtime_factor']:.1f}× |",
              f"| integrator steps / derivative evaluations | {f['integrator_steps']} / {f['derivative_evaluations']} "
-             f"({f['integrator']}, accuracy {f['accuracy']:g}) |",
+             f"({f['integrator']}, " + (f"fixed step {f['max_step_s']:g} s" if f.get('fixed_step') else
+                                         f"accuracy {f['accuracy']:g}") + ") |",
              f"| numpy baseline (RK4, {b['substeps_per_Ts']} substeps/T_s): wall time | {b['wall_time_s']:.3f} s |",
              f"| Drake / baseline wall time (CPU time) | {b['drake_over_baseline_wall_time']:.2f} "
              f"({b['drake_over_baseline_cpu_time']:.2f}) |",
@@ -854,6 +855,12 @@ def markdown(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _integrator_step(config):
+    from .simulation import integrator_step
+
+    return integrator_step(config)
+
+
 # --- command line ---------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="FILE.json", default="benchmark.json",
@@ -862,13 +869,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="short durations, one repetition, no 60 s run or sweep (seconds in total)")
 
 
+def _check_out(out: Path) -> None:
+    """Refuse an unusable --out before spending minutes on the benchmark."""
+    import os
+
+    from multirate_arm.systems.errors import UserInputError
+
+    if out.is_dir():
+        raise UserInputError(f"--out {str(out)!r} is a folder; give a file name like bench.json")
+    if not out.parent.is_dir():
+        raise UserInputError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
+    if not os.access(out.parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise UserInputError(f"--out {str(out)!r}: cannot write there")
+
+
 def command(args) -> int:
-    result = run_benchmark(quick=args.quick, log=lambda msg: print(f"bench: {msg}", file=sys.stderr))
+    from multirate_arm.systems.errors import UserInputError
+
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    _check_out(out)
+    result = run_benchmark(quick=args.quick, log=lambda msg: print(f"bench: {msg}", file=sys.stderr))
     table = markdown(result)
-    out.with_suffix(".md").write_text(table)
+    try:
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        out.with_suffix(".md").write_text(table)
+    except OSError as err:
+        raise UserInputError(f"cannot write {str(out)!r}: {err.strerror or err}") from None
     print(table, end="")
     print(out)
     return 0

@@ -89,7 +89,7 @@ def cmd_simulate(args) -> int:
     from .runner import simulate_and_write
 
     config = load_config(args.scenario, args.config, args.sets)
-    name = Path(args.scenario).stem
+    name = config["scenario"]["name"]
     written, _ = simulate_and_write(config, Path(args.out or Path("results") / name), name)
     for path in written:
         print(path)

@@ -43,7 +43,8 @@ def draw_model_errors(config: dict, runs: int, spread: float, seed: int):
     for _ in range(runs):
         factors, sets = {}, []
         for name in DRAWN:
-            nominal = config["plant"][name]
+            # around the model's own value when the user set one, else the plant's
+            nominal = config["model"].get(name, config["plant"][name])
             f = 1 + rng.uniform(-spread, spread, size=np.shape(nominal))
             value = (np.asarray(nominal, float) * f).tolist()
             factors[name] = np.atleast_1d(f).tolist()
@@ -58,6 +59,9 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
     base = cfg.load_config(scenario, config_file, list(sets))
+    if base["scenario"]["kind"] != "tracking":
+        raise UserInputError(f"montecarlo: scenario {scenario!r} has no controller model to perturb; "
+                             "use a tracking scenario (e.g. mr_ff_observer)")
     draws = draw_model_errors(base, runs, spread, seed)
     configs = []
     for factors, extra in draws:

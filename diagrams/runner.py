@@ -27,18 +27,20 @@ def simulate_config(config: dict, scenario=None):
     try:
         result = run(scenario)
     except SimulationDiverged as err:
-        err.metrics = {"scenario": config["scenario"]["kind"], "incomplete": True, "error": str(err),
+        err.metrics = {"scenario": config["scenario"]["name"], "kind": config["scenario"]["kind"],
+                       "incomplete": True, "error": str(err),
                        **scenario.facts, **mx.run_metrics(err.result)}
         if scenario.reference is not None:
             add_reference_columns(err.result.columns, scenario.reference)
         raise
-    metrics = {"scenario": config["scenario"]["kind"], **scenario.facts, **mx.run_metrics(result)}
+    metrics = {"scenario": config["scenario"]["name"], "kind": config["scenario"]["kind"],
+               **scenario.facts, **mx.run_metrics(result)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
         add_reference_columns(result.columns, scenario.reference)
         d = config["disturbance"]
-        t_on = float(d["t_on"]) if any(d["torque"]) else None
+        t_on = float(d["t_on"]) if any(d["torque"]) and d["t_on"] < result.t_final else None
         tr = scenario.reference
         metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
                                                 link_resolution(config), t_on, (tr.t_start, tr.t_end))
@@ -80,7 +82,7 @@ def add_reference_columns(columns: dict, trajectory) -> None:
     ordered = {}
     for name, values in columns.items():
         ordered[name] = values
-        if name == f"q{trajectory.num_joints}":
+        if name == f"enc_link{trajectory.num_joints}":
             for i in range(trajectory.num_joints):
                 ordered[f"q{i + 1}_ref"] = yd[:, i]
     columns.clear()

@@ -16,7 +16,7 @@ from multirate_arm.systems.linear_model import state_names
 
 from . import config as cfg
 from .arm_diagram import add_simulated_arm
-from .simulation import Scenario, internal_log_period
+from .simulation import Scenario, integrator_step, internal_log_period
 
 
 def _joint_columns(prefix: str, nj: int) -> list[str]:
@@ -49,6 +49,9 @@ def set_arm_initial_state(scenario: Scenario, x0: np.ndarray):
 
 def build_open_loop(config: dict) -> Scenario:
     """Constant link-side torque ``input.torque`` on the arm at rest at ``sim.q0`` (no controller)."""
+    if config["sim"]["plant"] != "full":
+        raise UserInputError(f"sim.plant = {config['sim']['plant']!r}: the open_loop scenario simulates the "
+                             "full arm only (allowed: \"full\")")
     builder = DiagramBuilder()
     scenario = Scenario(config, builder)
     scenario.arm = arm = add_simulated_arm(builder, config)
@@ -75,8 +78,9 @@ MAX_SAMPLES = 5_000_000
 def validate_run_settings(config: dict) -> None:
     """Checks of the keys every scenario uses, before anything is built or written."""
     Ts, _ = cfg.timing(config)
-    for key in ("sim.t_final", "sim.accuracy", "sim.max_step"):
+    for key in ("sim.t_final", "sim.accuracy"):
         cfg.positive(config, key)
+    integrator_step(config)
     samples = config["sim"]["t_final"] / Ts
     if samples > MAX_SAMPLES:
         raise UserInputError(f"sim.t_final / timing.Ts = {samples:.3g} sampling instants; at most "

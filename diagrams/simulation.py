@@ -78,6 +78,17 @@ def log_decimation(config: dict) -> int:
     return 1 if p == 0 or p <= Ts else int(round(p / Ts))
 
 
+def integrator_step(config: dict) -> float:
+    """sim.max_step, or T_s/4 when it is 0."""
+    step = config["sim"]["max_step"]
+    if step == 0:
+        Ts, _ = cfg.timing(config)
+        return Ts / 4
+    if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
+        raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
+    return float(step)
+
+
 #: Drake schemes without error estimation (sim.accuracy does not apply; sim.max_step is the step)
 FIXED_STEP_SCHEMES = ("explicit_euler", "runge_kutta2", "semi_explicit_euler")
 
@@ -85,7 +96,7 @@ FIXED_STEP_SCHEMES = ("explicit_euler", "runge_kutta2", "semi_explicit_euler")
 def make_simulator(diagram, config: dict):
     """A Simulator with the configured integrator (settings validated in build_scenario)."""
     simulator = Simulator(diagram)
-    integrator = ResetIntegratorFromFlags(simulator, config["sim"]["integrator"], config["sim"]["max_step"])
+    integrator = ResetIntegratorFromFlags(simulator, config["sim"]["integrator"], integrator_step(config))
     if config["sim"]["integrator"] not in FIXED_STEP_SCHEMES:
         if config["sim"]["fixed_step"]:
             integrator.set_fixed_step_mode(True)
@@ -162,8 +173,9 @@ def run(scenario: Scenario) -> RunResult:
     start = time.perf_counter()
     try:
         simulator.Initialize()
-        # One extra logger period so that held signals at t_final are known (see LogGroup).
-        simulator.AdvanceTo(t_final + internal_log_period(config))
+        # One extra logger period so that held signals at t_final are known (see LogGroup);
+        # 1.5 periods because Drake's event times k·period can round just past t_final + period.
+        simulator.AdvanceTo(t_final + 1.5 * internal_log_period(config))
     except RuntimeError as err:  # Drake's own NaN checks, integrator failures
         stop.append(f"simulation failed at t = {context.get_time():.6g} s: {str(err).splitlines()[0]}")
     wall = time.perf_counter() - start
@@ -192,7 +204,7 @@ def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.nda
         t = t[:n]
         for name, row in zip(group.columns, data):
             columns[name] = row
-    keep = t <= t_final + 1e-12
+    keep = t <= t_final + 1e-9
     step = log_decimation(scenario.config)
     index = np.flatnonzero(keep)[::step]
     out = {"t": t[index]}

@@ -160,9 +160,9 @@ def build_tracking(config: dict) -> Scenario:
         nd = observer.GetOutputPort("estimated_disturbance").size()
         scenario.log(observer.GetOutputPort("estimated_disturbance"), _columns("d", nd, "_hat"), held=True)
         scenario.log(monitor.GetOutputPort("gated_torque"), _columns("ufb", nj), held=True)
-        scenario.log(monitor.GetOutputPort("fault_flag"), ["fault_flag"], held=True)
         scenario.log(observer.GetOutputPort("residual"),
                      _columns("residual", observer.GetOutputPort("residual").size()), held=True)
+        scenario.log(monitor.GetOutputPort("fault_flag"), ["fault_flag"], held=True)
 
     def initial_state(diagram, context):
         if plant_kind == "linear":

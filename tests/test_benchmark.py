@@ -58,3 +58,12 @@ def test_wrapper_help():
     done = subprocess.run([sys.executable, str(root / "benchmarks" / "run.py"), "--help"],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and "--quick" in done.stdout
+
+
+def test_unusable_out_is_refused_before_running(tmp_path, capsys):
+    from multirate_arm.diagrams.cli import main
+
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert main(["bench", "--quick", "--out", str(tmp_path / "missing" / "b.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err

@@ -132,3 +132,12 @@ def test_user_urdf_file(tmp_path, capsys):
     assert main(["simulate", "open_loop", "--out", str(tmp_path / "no"), "--set", f'plant.urdf="{garbage}"']) == 2
     assert "not a URDF Drake can parse" in capsys.readouterr().err
     assert not (tmp_path / "no").exists()
+
+
+def test_log_ends_at_t_final(tmp_path):
+    """The last row is t_final itself (Drake's event times k·T_s can round past t_final + T_s)."""
+    for t_final in ("2.0", "0.7"):
+        out = tmp_path / t_final
+        assert main(["simulate", "open_loop", "--out", str(out), "--set", f"sim.t_final={t_final}"]) == 0
+        last = (out / "log.csv").read_text().splitlines()[-1]
+        assert abs(float(last.split(",")[0]) - float(t_final)) < 1e-12

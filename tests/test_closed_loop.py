@@ -63,6 +63,8 @@ def test_disturbance_step_is_rejected_without_friction():
     # Integral action + observer compensation: measured recovery 0.21 / 0.43 s after the step.
     rec = joints(m, "recovery_time_s")
     assert np.all(rec != None) and np.all(rec.astype(float) < 0.6)  # noqa: E711
+    assert np.all(rec.astype(float) > 0)   # the step did push the error past 10 counts
+    assert np.all(joints(m, "max_error_rad") > 10 * COUNT)
     assert np.all(np.abs(joints(m, "final_error_rad")) < 3 * COUNT)
 
 
