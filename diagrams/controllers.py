@@ -130,14 +130,50 @@ def make_baseline_feedforward(config: dict, model: ControllerModel, trajectory):
                             reference=reference)
 
 
+#: the at-rest prediction model is used only when the observer gain contracts its error this fast
+REST_MODEL_MAX_RADIUS = 0.999
+
+
+def friction_at_rest_model(config: dict, model: ControllerModel, trajectory, disturbance: str, measurement: str):
+    """(A_a, B_a) of the observer's model with the Coulomb friction linearized at zero velocity
+    (damping D + DC/ε) and the schedule of samples where the reference is at rest (§6, §8)."""
+    from multirate_arm.systems.observer_design import augmented_discrete_model
+
+    p = model.params
+    eps = p.coulomb_velocity
+    rest_params = p.replace(Dm=tuple(p.vector("Dm") + p.vector("DmC") / eps),
+                            Dr=tuple(p.vector("Dr") + p.vector("DrC") / eps))
+    rest = linear_model(rest_params, cfg.vector(config, "model.q_star", p.num_joints))
+    Ts, _ = cfg.timing(config)
+    A_r, B_r, _ = augmented_discrete_model(rest, Ts, disturbance, measurement)
+    times = np.arange(int(np.ceil(cfg.positive(config, "sim.t_final") / Ts)) + 3) * Ts
+    at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
+    return (A_r, B_r), at_rest
+
+
 def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
-                  known_torques: bool = False) -> DisturbanceObserver:
+                  known_torques: bool = False, trajectory=None) -> DisturbanceObserver:
     Ts, _ = cfg.timing(config)
     measurement = choice(config, "feedback.measurement", MEASUREMENTS)
     disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
     poles = config["observer"]["poles"] or None
-    return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
-                               known_response=known_torques)
+    observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
+                                   known_response=known_torques)
+    if config["observer"]["friction_at_rest"] and model.params.friction and trajectory is not None:
+        (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
+        n_a = A_r.shape[0]
+        radius = max(abs(np.linalg.eigvals((np.eye(n_a) - observer.L @ observer.C_a) @ A_r)))
+        if radius < REST_MODEL_MAX_RADIUS:
+            observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
+                                           known_response=known_torques, design=observer.design,
+                                           rest_model=(A_r, B_r), rest_schedule=rest_schedule)
+        else:
+            import warnings
+
+            warnings.warn(f"observer.friction_at_rest not used: the observer gain leaves the at-rest model's "
+                          f"error dynamics with spectral radius {radius:.4f} (needs < {REST_MODEL_MAX_RADIUS})",
+                          RuntimeWarning)
+    return observer
 
 
 #: The default LQR weights: positions 1e8, rates 1e4, integrals 1e11 / 1e10, R = 1 (found by

@@ -32,6 +32,9 @@ EXPERIMENTS = [
                ['feedforward.reference="seed"']),
     Experiment("ff_only", "ff_only", "Multirate feedforward alone on the full plant: friction and a disturbance step"),
     Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6: multirate feedforward + LQR on the motor-encoder observer"),
+    Experiment("mr_ff_observer_friction_at_rest", "mr_ff_observer",
+               "The flagship with observer.friction_at_rest: the observer predicts with the Coulomb "
+               "friction's slope while the reference is at rest", ["observer.friction_at_rest=true"]),
     Experiment("fb_observer", "fb_observer", "Fig. 7: LQR on the motor-encoder observer, no feedforward"),
     Experiment("mr_ff_link_encoder", "mr_ff_link_encoder", "Fig. 8: multirate feedforward + LQR, observer on the link encoders"),
     Experiment("passivity_observer", "passivity_observer", "Multirate feedforward + passivity-based feedback on the observer"),

@@ -103,7 +103,7 @@ def build_tracking(config: dict) -> Scenario:
         # unknown disturbance, not friction and rigid-body terms it would follow with lag.
         known_torques = ff_kind == "multirate" and ff.compensation is not None
         observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
-            config, model, x0, known_torques))
+            config, model, x0, known_torques, trajectory))
         measurement = config["feedback"]["measurement"]
         if measurement == "both":
             mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))

@@ -44,7 +44,8 @@ class DisturbanceObserver(LeafSystem):
 
     def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
                  measurement: str = "motor", initial_state=None, initial_disturbance=None,
-                 design: ObserverDesign | None = None, known_response: bool = False):
+                 design: ObserverDesign | None = None, known_response: bool = False,
+                 rest_model=None, rest_schedule=None):
         super().__init__()
         if design is None:
             design = design_disturbance_observer(model, period, poles, disturbance, measurement)
@@ -58,6 +59,17 @@ class DisturbanceObserver(LeafSystem):
         self._state_index = self.DeclareDiscreteState(BasicVector(self._xa0))
         self._torque = self.DeclareVectorInputPort("torque", m)
         self._measured = self.DeclareVectorInputPort("measured_angles", p)
+        # Optional second prediction model for the samples where the reference is at rest
+        # (rest_schedule[k] true): e.g. the model with the Coulomb friction's slope DC/ε, the
+        # large damping the arm has near zero velocity. The gain L is kept (it must stay stable
+        # for that model too: see the test).
+        self._models = None
+        if rest_model is not None:
+            A_r, B_r = (np.asarray(M, dtype=float) for M in rest_model)
+            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape:
+                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a)")
+            self._rest = np.asarray(rest_schedule, dtype=bool)
+            self._models = ((self.A_a, self.B_a), (A_r, B_r))
         self._known = None
         if known_response:
             # Known state increments w over each T_s interval (the model torques along the
@@ -94,7 +106,11 @@ class DisturbanceObserver(LeafSystem):
         xa = context.get_discrete_state(self._state_index).value()
         u = self._torque.Eval(context)
         y = self._measured.Eval(context)
-        xp = self.A_a @ xa + self.B_a @ u
+        A_a, B_a = self.A_a, self.B_a
+        if self._models is not None:
+            k = min(int(round(context.get_time() / self.period)), len(self._rest) - 1)
+            A_a, B_a = self._models[int(self._rest[k])]
+        xp = A_a @ xa + B_a @ u
         if self._known is not None:
             xp[:self._n] += self._known.Eval(context)
         r = y - self.C_a @ xp

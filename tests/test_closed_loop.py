@@ -52,6 +52,21 @@ def test_flagship_figures(flagship):
     np.testing.assert_allclose(result.columns["tau1"], result.columns["uff1"] + result.columns["ufb1"], atol=1e-9)
 
 
+def test_flagship_with_friction_at_rest_in_the_observer(flagship):
+    """observer.friction_at_rest: the peak (at the disturbance step) stays, but the loop settles
+    after the move: measured recovery 0.21 / 0.41 s (none without), estimate within
+    1.2e-4 / 2.2e-4 rad (2.3e-3 / 3.5e-3 without), feedback torque at rest ~9 N m (~86 without)."""
+    _, plain, m_plain = flagship
+    _, rest, m_rest = run("mr_ff_observer", "observer.friction_at_rest=true")
+    assert np.all(joints(m_rest, "max_error_rad") < 1.5e-3)
+    rec = joints(m_rest, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) < 0.6)  # noqa: E711
+    assert np.all(joints(m_rest, "max_estimation_error_rad") < 5e-4)
+    assert np.all(joints(m_rest, "max_estimation_error_rad") < 0.2 * joints(m_plain, "max_estimation_error_rad"))
+    tail = rest.columns["t"] > 1.3
+    assert np.max(np.abs(rest.columns["ufb1"][tail])) < 20 < np.max(np.abs(plain.columns["ufb1"][tail]))
+
+
 def test_flagship_without_friction_and_disturbance():
     _, _, m = run("mr_ff_observer", "plant.friction=false", "disturbance.torque=[0.0, 0.0]")
     # Target 2e-5 rad; measured 5.8e-6 / 1.0e-5 (quantization of the motor encoders).
@@ -68,19 +83,28 @@ def test_disturbance_step_is_rejected_without_friction():
     assert np.all(np.abs(joints(m, "final_error_rad")) < 3 * COUNT)
 
 
-def test_disturbance_step_with_friction_leaves_a_bounded_limit_cycle():
-    """With Coulomb friction the motor-encoder loop ends in a ~15 Hz limit cycle of about
-    ±17 counts around the reference (friction at rest acts like a damping the linear observer
-    does not model). The integral action still removes the offset: the mean stays within a few
-    counts, where the unrejected step would deflect joint 1 by d/k = 5e-4 rad ≈ 110 counts."""
-    _, result, m = run("disturbance_rejection", "sim.t_final=2.0")
-    assert np.all(joints(m, "max_error_rad") < 3e-4)
-    t = result.columns["t"]
+def test_disturbance_step_with_friction_at_rest():
+    """At rest with Coulomb friction. With the §3 observer model the motor-encoder loop ends in
+    a ~15 Hz limit cycle of about ±17 counts with ±85 N m of feedback torque (friction at rest
+    acts like a damping DC/ε the model lacks); the integral action still removes the offset
+    (the unrejected step would deflect joint 1 by d/k ≈ 110 counts). With the default
+    ``observer.friction_at_rest`` the observer predicts with that damping while the reference
+    is at rest: the chatter goes (feedback torque below 20 N m) at the price of a slower return."""
+    _, plain, m_plain = run("disturbance_rejection", "sim.t_final=2.0")
+    _, rest, m_rest = run("disturbance_rejection", "sim.t_final=2.0", "observer.friction_at_rest=true")
+    t = plain.columns["t"]
     tail = t > 1.5
     for i in (1, 2):
-        e = result.columns[f"q{i}_ref"][tail] - result.columns[f"q{i}"][tail]
-        assert abs(np.mean(e)) < 8 * COUNT      # measured 4 counts
+        e = plain.columns[f"q{i}_ref"][tail] - plain.columns[f"q{i}"][tail]
+        assert abs(np.mean(e)) < 8 * COUNT       # measured 4 counts
         assert np.max(np.abs(e)) < 30 * COUNT    # measured ~17-20 counts
+    assert np.max(np.abs(plain.columns["ufb1"][tail])) > 60      # measured ~87 N m of chatter
+    assert np.max(np.abs(rest.columns["ufb1"][tail])) < 20       # measured ~10 N m
+    assert np.all(joints(m_plain, "max_error_rad") < 3e-4)
+    assert np.all(joints(m_rest, "max_error_rad") < 5e-4)        # measured 2.7e-4 / 4.4e-4
+    for i in (1, 2):   # the error decreases: last 0.3 s below the first 0.3 s after the step
+        e = np.abs(rest.columns[f"q{i}_ref"] - rest.columns[f"q{i}"])
+        assert e[t > 1.7].max() < e[(t > 0.2) & (t < 0.5)].max()
 
 
 def test_passivity_feedback_tracks():

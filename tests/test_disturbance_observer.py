@@ -206,3 +206,38 @@ def test_residual_is_the_innovation_of_the_last_update(observer):
     np.testing.assert_allclose(update.get_vector(1).get_value(), y - observer.C_a @ xp, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(update.get_vector(0).get_value(), xp + observer.L @ (y - observer.C_a @ xp),
                                rtol=1e-12, atol=1e-12)
+
+
+def test_rest_model_is_used_where_the_schedule_says(model):
+    rng = np.random.default_rng(3)
+    base = DisturbanceObserver(model)
+    A_r, B_r = base.A_a * 0.5, base.B_a * 2.0
+    schedule = np.array([False, True, False])
+    obs = DisturbanceObserver(model, rest_model=(A_r, B_r), rest_schedule=schedule)
+    xa, u, y = rng.normal(size=10) * 1e-3, rng.normal(size=2), rng.normal(size=2) * 1e-3
+    for k, rest in enumerate(schedule):
+        ctx = obs.CreateDefaultContext()
+        ctx.SetTime(k * T)
+        ctx.get_mutable_discrete_state(0).SetFromVector(xa)
+        obs.GetInputPort("torque").FixValue(ctx, u)
+        obs.GetInputPort("measured_angles").FixValue(ctx, y)
+        A, B = (A_r, B_r) if rest else (base.A_a, base.B_a)
+        xp = A @ xa + B @ u
+        np.testing.assert_allclose(obs.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
+                                   xp + obs.L @ (y - obs.C_a @ xp), rtol=1e-12, atol=1e-15)
+
+
+def test_friction_at_rest_model_keeps_the_error_dynamics_stable():
+    """The gain designed on the §3 model must also stabilize the at-rest prediction model
+    (Coulomb slope DC/ε added to the dampings): spectral radius below 1 (measured 0.997)."""
+    from multirate_arm.diagrams import controllers as ctl
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.systems.trajectory import flagship_move
+
+    config = load_config("mr_ff_observer")
+    cm = ctl.controller_model(config)
+    (A_r, _), at_rest = ctl.friction_at_rest_model(config, cm, flagship_move(), "link", "motor")
+    obs = DisturbanceObserver(cm.linear)
+    radius = max(abs(np.linalg.eigvals((np.eye(10) - obs.L @ obs.C_a) @ A_r)))
+    assert radius < 1.0
+    assert at_rest[0] and at_rest[-1] and not at_rest[300]   # rest before and after the move
