@@ -33,6 +33,15 @@ class ArmHandles:
     x0: np.ndarray            # initial link-side state
 
 
+def measured_resolution(config: dict, params: ArmParameters) -> np.ndarray:
+    """Resolution [rad] of each encoder channel the observer measures (feedback.measurement)."""
+    from multirate_arm.systems.encoders import encoder_resolution
+
+    nj = params.num_joints
+    res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
+    return {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
+
+
 def sensor_fault_factory(config: dict, nj: int):
     """A factory of the configured ``SensorFaults`` (or None when every fault is off)."""
     f = config["faults"]

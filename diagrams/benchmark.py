@@ -475,7 +475,6 @@ def _handler_cost(handler, system, context, calls: int) -> float:
 def measure_per_event(scenario, calls: int) -> dict:
     """µs per update / output of each Python LeafSystem beside a C++ primitive of the same size."""
     from pydrake.symbolic import Variable, tanh
-    from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.primitives import LinearSystem, MatrixGain, SymbolicVectorSystem, ZeroOrderHold
 
@@ -487,7 +486,7 @@ def measure_per_event(scenario, calls: int) -> dict:
 
     # Observer: x̂a ← A_a x̂a + B_a u + w + L (y − C_a(...)) ≡ x̂a ← F x̂a + G [u; y; w].
     obs = diagram.GetSubsystemByName("disturbance_observer")
-    na, m, p = obs.A_a.shape[0], obs.B_a.shape[1], obs.C_a.shape[0]
+    na = obs.A_a.shape[0]
     n = scenario.arm.params.num_joints * 4
     nw = n if obs.HasInputPort("known_response") else 0
     ctx = _fixed_context(obs)

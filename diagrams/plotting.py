@@ -47,67 +47,67 @@ def plot_open_loop(columns: dict, title: str):
     return fig
 
 
-def plot_angles(columns: dict, title: str):
-    """Fig. 6–8 style: reference, true and estimated link angles per joint."""
+def _per_joint(columns: dict):
+    """A figure with one axes per joint; yields (figure, [(joint number, axes), ...])."""
     nj = joint_count(columns)
-    t = columns["t"]
     fig, axes = plt.subplots(1, nj, figsize=(5.5 * nj, 3.6), squeeze=False)
-    for j in range(nj):
-        i, ax = j + 1, axes[0, j]
-        ax.plot(t, columns[f"q{i}_ref"], color="k", lw=2.2, alpha=0.35, label="reference $q_d$")
-        ax.plot(t, columns[f"q{i}"], color="C0", lw=1.2, label="true $q$")
-        if f"q{i}_hat" in columns:
-            ax.plot(t, columns[f"q{i}_hat"], "--", color="C1", lw=1.0, label=r"estimated $\hat q$")
+    return fig, [(j + 1, axes[0, j]) for j in range(nj)]
+
+
+def _finish(fig, axes, title: str, ylabel, legend: bool = True):
+    """Common labelling of the per-joint tracking figures."""
+    for i, ax in axes:
         ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"link angle $q_{i}$ [rad]")
-        ax.set_title(f"joint {i}")
+        ax.set_ylabel(ylabel(i))
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        if legend:
+            ax.legend(loc="best", fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
 
 
+def plot_angles(columns: dict, title: str):
+    """Fig. 6–8 style: reference, true and estimated link angles per joint."""
+    t = columns["t"]
+    fig, axes = _per_joint(columns)
+    for i, ax in axes:
+        ax.plot(t, columns[f"q{i}_ref"], color="k", lw=2.2, alpha=0.35, label="reference $q_d$")
+        ax.plot(t, columns[f"q{i}"], color="C0", lw=1.2, label="true $q$")
+        if f"q{i}_hat" in columns:
+            ax.plot(t, columns[f"q{i}_hat"], "--", color="C1", lw=1.0, label=r"estimated $\hat q$")
+        ax.set_title(f"joint {i}")
+    return _finish(fig, axes, title, lambda i: f"link angle $q_{i}$ [rad]")
+
+
 def plot_control(columns: dict, title: str):
     """Fig. 9 style: applied torque split into feedforward and feedback."""
-    nj = joint_count(columns)
     t = columns["t"]
-    fig, axes = plt.subplots(1, nj, figsize=(5.5 * nj, 3.6), squeeze=False)
-    for j in range(nj):
-        i, ax = j + 1, axes[0, j]
+    fig, axes = _per_joint(columns)
+    for i, ax in axes:
         ax.step(t, columns[f"tau{i}"], where="post", color="k", lw=1.4, label="applied τ")
         if f"uff{i}" in columns:
             ax.step(t, columns[f"uff{i}"], where="post", color="C2", lw=1.0, label="feedforward $u_{ff}$")
         if f"ufb{i}" in columns:
             ax.step(t, columns[f"ufb{i}"], where="post", color="C3", lw=1.0, label="feedback $u_{fb}$")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"torque $\\tau_{i}$ [N m] (link side)")
         ax.set_title(f"joint {i}")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
+    return _finish(fig, axes, title, lambda i: f"torque $\\tau_{i}$ [N m] (link side)")
 
 
 def plot_error(columns: dict, title: str, link_resolution: float):
     """Fig. 10 style: tracking error q_d − q in rad (left axis) and link-encoder counts (right)."""
-    nj = joint_count(columns)
     t = columns["t"]
-    fig, axes = plt.subplots(1, nj, figsize=(5.5 * nj, 3.6), squeeze=False)
-    for j in range(nj):
-        i, ax = j + 1, axes[0, j]
+    fig, axes = _per_joint(columns)
+    for i, ax in axes:
         e = columns[f"q{i}_ref"] - columns[f"q{i}"]
         ax.plot(t, e, color="C0", lw=1.0)
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"tracking error $q_{{d,{i}}} - q_{i}$ [rad]")
         ax.set_title(f"joint {i}: max |e| = {np.max(np.abs(e)):.3g} rad")
-        ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    _finish(fig, axes, title, lambda i: f"tracking error $q_{{d,{i}}} - q_{i}$ [rad]", legend=False)
+    for _, ax in axes:   # the counts axis mirrors the final rad limits
         right = ax.twinx()
         lo, hi = ax.get_ylim()
         right.set_ylim(lo / link_resolution, hi / link_resolution)
         right.set_ylabel("[link-encoder counts]")
-    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import json
 import platform
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-
-from multirate_arm.systems.errors import UserInputError
 
 from .config import load_config
 from .graphviz import export_diagram

@@ -53,12 +53,9 @@ def fault_detection(config: dict, columns: dict) -> dict:
     """Figures of the in-loop fault flag (``fault_monitor``): when it rose, the largest residual
     in counts of the measured encoders, and the detection time after the earliest configured
     fault (DESIGN §6, issue 8)."""
-    from multirate_arm.systems.encoders import encoder_resolution
+    from .arm_diagram import measured_resolution
 
-    params = cfg.arm_parameters(config, "plant")
-    nj = params.num_joints
-    res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
-    measured = {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
+    measured = measured_resolution(config, cfg.arm_parameters(config, "plant"))
     names = [n for n in columns if n.startswith("residual")]
     r = np.column_stack([columns[n] for n in names])
     flag = columns["fault_flag"] > 0.5

@@ -309,7 +309,6 @@ class _one_blas_thread_per_worker:
 
 
 def _run_parallel(plan: SweepPlan, workers: int, record) -> None:
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     executor = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(), initializer=_worker_init)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, LinearSystem, MatrixGain, Multiplexer
+from pydrake.systems.primitives import Adder, LinearSystem, Multiplexer
 
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.fault_monitor import FaultMonitor
@@ -21,7 +21,7 @@ from multirate_arm.systems.linear_model import linear_model, state_names
 
 from . import config as cfg
 from . import controllers as ctl
-from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation
+from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
 from .simulation import Scenario
 
 
@@ -47,15 +47,10 @@ class _LinearArm:
 
 def _residual_thresholds(config: dict, params) -> np.ndarray:
     """faults.residual_threshold_counts in radians of each measured encoder channel."""
-    from multirate_arm.systems.encoders import encoder_resolution
-
-    nj = params.num_joints
-    res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
-    measured = {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
     counts = config["faults"]["residual_threshold_counts"]
     if not (isinstance(counts, (int, float)) and counts > 0):
         raise UserInputError(f"faults.residual_threshold_counts = {counts!r}: must be > 0")
-    return counts * measured
+    return counts * measured_resolution(config, params)
 
 
 def build_tracking(config: dict) -> Scenario:

@@ -25,8 +25,6 @@ weights e^{A(T_s − s_j)}, so w and Δφ are exact to quadrature error (~1e-13 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.linalg import expm
 

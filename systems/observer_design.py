@@ -166,7 +166,7 @@ def observer_gain(A_a: np.ndarray, C_a: np.ndarray, poles) -> np.ndarray:
     Raises UserInputError when (A_a, C_a) is unobservable or the poles are invalid.
     """
     A_a, C_a = np.asarray(A_a, float), np.asarray(C_a, float)
-    na, p = A_a.shape[0], C_a.shape[0]
+    na = A_a.shape[0]
     poles = check_poles(poles, na, np.linalg.matrix_rank(C_a))
     bad = unobservable_modes(A_a, C_a)
     if bad.size:

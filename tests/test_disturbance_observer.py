@@ -12,7 +12,6 @@ from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.linear_model import analytic_linear_model
 from multirate_arm.systems.observer_design import measurement_matrix
 from multirate_arm.systems.parameters import ArmParameters
-from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
 
 T = 2e-3
 D_TRUE = np.array([5.0, 2.5])  # §8 flagship link-side disturbance [N m]

@@ -7,7 +7,7 @@ from conftest import three_joint_model
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.linear_model import analytic_linear_model
 from multirate_arm.systems.lqr_design import (
     design_lqr_servo, disturbance_compensation_matrix, lqr_servo_gain, servo_augmented_model,
     table2_lqr_weights)

@@ -11,7 +11,7 @@ from pydrake.systems.primitives import (ConstantVectorSource, LinearSystem, LogV
 
 from multirate_arm.systems.disturbance_observer import DisturbanceObserver
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.linear_model import analytic_linear_model
 from multirate_arm.systems.lqr_servo import LqrServo
 from multirate_arm.systems.observer_design import match_poles, measurement_matrix, zoh
 from multirate_arm.systems.parameters import ArmParameters

@@ -67,6 +67,17 @@ def test_feedforward_only_on_full_plant_with_model_compensation():
         assert none["joints"][j]["max_error_rad"] > 0.1
 
 
+def assert_rejected(scenario, sets, needle, capsys, tmp_path):
+    """simulate with these --set lines: exit 2, one line naming the problem, nothing written."""
+    args = ["simulate", scenario, "--out", str(tmp_path / "o")]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err, err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("sets,needle", [
     (["timing.N=3"], "timing.N = 3: the multirate design needs N = n/m = 4"),
     (["timing.Ts=1e-5"], "T_s"),
@@ -79,13 +90,7 @@ def test_feedforward_only_on_full_plant_with_model_compensation():
     (["feedforward.method=3"], "feedforward.method = 3; allowed: 1, 2"),
 ])
 def test_feedforward_bad_input(sets, needle, capsys, tmp_path):
-    args = ["simulate", "ff_only", "--out", str(tmp_path / "o")]
-    for s in sets:
-        args += ["--set", s]
-    assert main(args) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and needle in err, err
-    assert not (tmp_path / "o").exists()
+    assert_rejected("ff_only", sets, needle, capsys, tmp_path)
 
 
 @pytest.mark.parametrize("sets,needle", [
@@ -101,10 +106,4 @@ def test_feedforward_bad_input(sets, needle, capsys, tmp_path):
     (['feedback.kind="passivity"', "feedback.Lambda=[1.0, 2.0, 3.0]"], "feedback.Lambda has 3 values"),
 ])
 def test_feedback_bad_input(sets, needle, capsys, tmp_path):
-    args = ["simulate", "mr_ff_observer", "--out", str(tmp_path / "o")]
-    for s in sets:
-        args += ["--set", s]
-    assert main(args) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and needle in err, err
-    assert not (tmp_path / "o").exists()
+    assert_rejected("mr_ff_observer", sets, needle, capsys, tmp_path)
