@@ -52,7 +52,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_montecarlo_arguments(sub.add_parser("montecarlo", help="model-mismatch robustness: seeded draws of "
                                                               "model.* errors; montecarlo.csv in DIR"))
-    from .benchmark import add_arguments as add_bench_arguments
+    from multirate_arm.benchmarks.bench import add_arguments as add_bench_arguments
 
     add_bench_arguments(sub.add_parser("bench", help="benchmark the flagship closed loop (JSON + Markdown table)"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
@@ -111,7 +111,7 @@ def cmd_diagram(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .benchmark import command
+    from multirate_arm.benchmarks.bench import command
 
     return command(args)
 

@@ -7,7 +7,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
@@ -89,19 +89,22 @@ def integrator_step(config: dict) -> float:
     return float(step)
 
 
-#: Drake schemes without error estimation (sim.accuracy does not apply; sim.max_step is the step)
-FIXED_STEP_SCHEMES = ("explicit_euler", "runge_kutta2", "semi_explicit_euler")
+def simulator_config(config: dict) -> SimulatorConfig:
+    """The sim.* integrator keys as Drake's ``SimulatorConfig`` (applied by ``ApplySimulatorConfig``).
+
+    sim.integrator → integration_scheme, sim.max_step (0: T_s/4) → max_step_size, sim.accuracy →
+    accuracy, sim.fixed_step → not use_error_control (schemes without an error estimate, e.g.
+    runge_kutta2, always take fixed steps of max_step_size).
+    """
+    return SimulatorConfig(integration_scheme=config["sim"]["integrator"], max_step_size=integrator_step(config),
+                           accuracy=float(config["sim"]["accuracy"]),
+                           use_error_control=not config["sim"]["fixed_step"])
 
 
 def make_simulator(diagram, config: dict):
     """A Simulator with the configured integrator (settings validated in build_scenario)."""
     simulator = Simulator(diagram)
-    integrator = ResetIntegratorFromFlags(simulator, config["sim"]["integrator"], integrator_step(config))
-    if config["sim"]["integrator"] not in FIXED_STEP_SCHEMES:
-        if config["sim"]["fixed_step"]:
-            integrator.set_fixed_step_mode(True)
-        else:
-            integrator.set_target_accuracy(config["sim"]["accuracy"])
+    ApplySimulatorConfig(simulator_config(config), simulator)
     return simulator
 
 

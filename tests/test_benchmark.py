@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from multirate_arm.diagrams import benchmark
+from multirate_arm.benchmarks import bench as benchmark
 
 
 def _positive(x):

@@ -1,0 +1,441 @@
+"""The configuration schema: one frozen dataclass per TOML table (DESIGN §12).
+
+Every key is a dataclass field declared with :func:`setting`: its default, unit, allowed values,
+rule and one-line doc live here and nowhere else. ``scenarios/defaults.toml`` is generated from
+this module (``python -m multirate_arm.diagrams.schema > diagrams/scenarios/defaults.toml``) and a
+test checks the shipped file against it.
+
+:func:`parse` turns a merged raw table (defaults ← scenario ← ``--config`` ← ``--set``) into a
+:class:`ScenarioConfig`, checking every value once; everything downstream receives typed
+sections (``config.timing.Ts`` …), never raw dicts. Checks that need a design (cond(B_l), the
+number of LQR weights, a trajectory that fits the run) stay with the design that needs them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, dataclass, field, fields, make_dataclass
+
+from multirate_arm.systems.errors import UserInputError
+
+INF = math.inf
+
+
+def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
+    """A configuration field.
+
+    rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
+    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``positive_int``, ``joint_vector``
+    (one value per joint), ``positive_joint_vector``, ``nonnegative_joint_vector``, ``time``
+    (a start time; negative means off) or ``""`` (type only).
+    """
+    return field(default=default, metadata={"doc": doc, "unit": unit, "allowed": tuple(allowed), "rule": rule})
+
+
+def _vector(*values):
+    return tuple(float(v) for v in values)
+
+
+# --- the tables ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScenarioSection:
+    """[scenario] What the run is."""
+
+    name: str = setting("", "the run's name (default: the scenario's name or file stem)")
+    kind: str = setting("", "which diagram the scenario builds (set by the scenario file)",
+                        allowed=("", "open_loop", "tracking"))
+    description: str = setting("", "one line saying what the scenario shows")
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    """[plant] The simulated arm: Table 1 of the paper and the geometry that realises it (§1).
+    Link-side units: motor angles divided by the gear ratio, torques multiplied by it."""
+
+    Mr1: float = setting(2.21, "Table 1 inertia parameter Mr1", "kg m^2", rule="positive")
+    Mr2: float = setting(0.42, "Table 1 inertia parameter Mr2", "kg m^2", rule="positive")
+    R: float = setting(0.2, "Table 1 coupling inertia R = m2 l1 lc2", "kg m^2", rule="positive")
+    l1: float = setting(0.4, "link 1 length", "m", rule="positive")
+    lc1: float = setting(0.2, "link 1 centre of mass from joint 1 (matters with gravity only)", "m",
+                         rule="nonnegative")
+    m1: float = setting(5.0, "link 1 mass (matters with gravity only)", "kg", rule="nonnegative")
+    lc2: float = setting(0.2, "link 2 centre of mass from joint 2; m2 = R/(l1 lc2)", "m", rule="positive")
+    Im: tuple = setting(_vector(2.45e-4, 7.62e-5), "rotor inertia", "kg m^2", rule="positive_joint_vector")
+    n: tuple = setting(_vector(161, 121), "gear ratio", "-", rule="positive_joint_vector")
+    Dm: tuple = setting(_vector(15.88, 6.52), "motor viscous damping", "N m s/rad",
+                        rule="nonnegative_joint_vector")
+    Dr: tuple = setting(_vector(15.88, 6.52), "link viscous friction", "N m s/rad",
+                        rule="nonnegative_joint_vector")
+    DmC: tuple = setting(_vector(9.53, 8.48), "motor Coulomb friction", "N m", rule="nonnegative_joint_vector")
+    DrC: tuple = setting(_vector(18.39, 8.66), "link Coulomb friction", "N m", rule="nonnegative_joint_vector")
+    k: tuple = setting(_vector(10000, 3000), "gear stiffness", "N m/rad", rule="positive_joint_vector")
+    dn: tuple = setting(_vector(15.88, 6.52), "gear damping", "N m s/rad", rule="nonnegative_joint_vector")
+    friction: bool = setting(True, "Coulomb friction on (viscous terms are always on)")
+    coulomb_velocity: float = setting(0.01, "tanh smoothing velocity eps of the Coulomb friction", "rad/s",
+                                      rule="positive")
+    gravity: bool = setting(False, "true: vertical plane, gravity along -y")
+    torque_limit: tuple = setting((INF, INF), "symmetric link-side torque limit", "N m",
+                                  rule="positive_joint_vector")
+    urdf: str = setting("", "your own URDF file instead of the one generated from these parameters "
+                            "(joints motor_i / spring_i as in the shipped data/flexible_arm.urdf)")
+
+
+@dataclass(frozen=True)
+class SensorsSection:
+    """[sensors] Quantized encoders, sampled at T_s (§2)."""
+
+    motor_ppr: int = setting(8192, "motor encoder pulses per motor revolution (Table 1 prints 8,196)",
+                             "pulses/rev", rule="positive_int")
+    link_ppr: int = setting(1382400, "link encoder pulses per revolution", "pulses/rev", rule="positive_int")
+
+
+@dataclass(frozen=True)
+class TimingSection:
+    """[timing] The controllers' sampling (§3, §4)."""
+
+    Ts: float = setting(0.002, "controller (sub-)sampling period T_s", "s", rule="positive")
+    N: int = setting(4, "sub-inputs per frame, T_l = N T_s; must equal n/m = 4", "-", rule="positive_int")
+
+
+INTEGRATORS = ("runge_kutta2", "runge_kutta3", "runge_kutta5", "radau3", "implicit_euler", "bogacki_shampine3")
+
+
+@dataclass(frozen=True)
+class SimSection:
+    """[sim] The simulation (Drake's Simulator, integrator settings as Drake's SimulatorConfig)."""
+
+    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; linear: the §3 model as a Drake "
+                                 "LinearSystem", allowed=("full", "linear"))
+    t_final: float = setting(2.0, "simulated time", "s", rule="positive")
+    integrator: str = setting("runge_kutta3", "integration scheme", allowed=INTEGRATORS)
+    fixed_step: bool = setting(True, "true: steps of exactly sim.max_step (faster and, at T_s/4, more "
+                                     "accurate than error control here)")
+    accuracy: float = setting(1e-6, "integrator target accuracy (error-controlled integrators with "
+                                    "fixed_step = false)", rule="positive")
+    max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4", "s", rule="positive_or_zero_auto")
+    max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this", "rad",
+                                   rule="positive")
+    max_abs_velocity: float = setting(500.0, "divergence guard: stop when |phi'| or |q'| exceeds this",
+                                      "rad/s", rule="positive")
+    q0: tuple = setting(_vector(0, 0), "initial link angles; the arm starts at rest, springs relaxed", "rad",
+                        rule="joint_vector")
+    log_period: float = setting(0.0, "logging period; 0 means T_s", "s", rule="positive_or_zero_auto")
+
+
+@dataclass(frozen=True)
+class InputSection:
+    """[input] Open loop."""
+
+    torque: tuple = setting(_vector(0, 0), "open loop: constant link-side torque", "N m", rule="joint_vector")
+
+
+@dataclass(frozen=True)
+class DisturbanceSection:
+    """[disturbance] A step disturbance torque (§1)."""
+
+    torque: tuple = setting(_vector(0, 0), "step disturbance torque", "N m", rule="joint_vector")
+    t_on: float = setting(0.5, "step time", "s", rule="nonnegative")
+    side: str = setting("link", "where the disturbance acts", allowed=("link", "motor"))
+
+
+@dataclass(frozen=True)
+class TrajectorySection:
+    """[trajectory] Desired link motion y_d(t): a rest-to-rest move per joint from sim.q0 (§8
+    flagship), or, when waypoints is not empty, point-to-point moves through waypoints at
+    waypoint_times."""
+
+    profile: str = setting("septic", "septic (C3) | nonic (C4) | quintic (C2)",
+                           allowed=("septic", "nonic", "quintic"))
+    amplitude: tuple = setting(_vector(1.0, 0.5), "move per joint", "rad", rule="joint_vector")
+    t_start: tuple = setting(_vector(0.1, 0.1), "start of the move per joint", "s", rule="joint_vector")
+    duration: tuple = setting(_vector(1.0, 1.0), "duration of the move per joint", "s", rule="joint_vector")
+    waypoints: tuple = setting((), "e.g. [[0.0, 0.0], [0.5, 0.2], [1.0, 0.5]] (the first must be sim.q0)", "rad")
+    waypoint_times: tuple = setting((), "e.g. [0.1, 0.6, 1.2], increasing", "s")
+
+
+@dataclass(frozen=True)
+class FeedforwardSection:
+    """[feedforward] The multirate PTC feedforward (§4, §5) or a single-rate baseline (§8)."""
+
+    kind: str = setting("multirate", "multirate | sampled_inverse | zpetc (single-rate baselines, §8) | none",
+                        allowed=("multirate", "sampled_inverse", "zpetc", "none"))
+    method: int = setting(2, "1: canonical coordinates (seed Method 1), 2: physical model (Method 2)",
+                          allowed=(1, 2))
+    reference: str = setting("exact", "exact (flat-output filter with V1) | seed (the paper's Eq. 43-46, "
+                                      "V1 dropped)", allowed=("exact", "seed"))
+    compensation: str = setting("full", "none | friction | full: known model torques along the reference "
+                                        "(model_compensation)", allowed=("none", "friction", "full"))
+    max_condition: float = setting(1e9, "largest cond(B_l) accepted", rule="positive")
+    advance: float = setting(0.0, "sampled_inverse: u(k) = u_r((k + advance) T_s); 0.5 = half-sample "
+                                  "advance (ZOH delay)", "T_s", rule="fraction")
+    zpetc_radius: float = setting(1.0, "zpetc: zeros with |z| >= zpetc_radius are not cancelled",
+                                  rule="unit_interval")
+
+
+@dataclass(frozen=True)
+class FeedbackSection:
+    """[feedback] LQR servo on the observer's estimate or passivity-based feedback (§7)."""
+
+    kind: str = setting("lqr", "lqr | passivity | none", allowed=("lqr", "passivity", "none"))
+    measurement: str = setting("motor", "what the observer measures: motor | link | both (encoders)",
+                               allowed=("motor", "link", "both"))
+    weights: str = setting("tuned", "LQR weights when Q/R are empty: tuned (see README) | table2 "
+                                    "(Table 2, mapped)", allowed=("tuned", "table2"))
+    Q: tuple = setting((), "LQR weights on [phi, q, phi', q' errors (8); integral of q error (2)]: "
+                           "10 values (diagonal) or 10x10")
+    R: tuple = setting((), "LQR input weights: 2 values or 2x2")
+    disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance")
+    Lambda: tuple = setting(_vector(10, 10), "passivity: sliding-surface gain", "1/s",
+                            rule="positive_joint_vector")
+    KD: tuple = setting(_vector(50, 15), "passivity: damping gain", "N m s/rad", rule="nonnegative_joint_vector")
+    KI: tuple = setting(_vector(200, 60), "passivity: integral (disturbance-estimate) gain", "N m/rad",
+                        rule="nonnegative_joint_vector")
+
+
+@dataclass(frozen=True)
+class ObserverSection:
+    """[observer] The disturbance observer (§6)."""
+
+    poles: tuple = setting((), "discrete error-dynamics poles (10 for the link disturbance model); "
+                               "[] = Table 2 + 0.66, 0.67")
+    disturbance: str = setting("link", "where the observer's constant disturbance acts: link | motor | both",
+                               allowed=("link", "motor", "both"))
+    friction_at_rest: bool = setting(False, "true: while the reference is at rest, predict with the Coulomb "
+                                            "friction's slope DC/eps (the large damping near zero velocity)")
+
+
+@dataclass(frozen=True)
+class FaultsSection:
+    """[faults] Each fault starts at its time; a negative time means the fault is off."""
+
+    stuck_t: float = setting(-1.0, "encoder stuck at its last reading from this time", "s", rule="time")
+    stuck_channel: str = setting("motor1", "the stuck encoder", allowed=("motor1", "motor2", "link1", "link2"))
+    glitch_t: float = setting(-1.0, "one reading off by glitch_counts at this sample", "s", rule="time")
+    glitch_channel: str = setting("motor1", "the glitching encoder", allowed=("motor1", "motor2", "link1", "link2"))
+    glitch_counts: float = setting(200.0, "size of the glitch", "encoder counts")
+    noise_t: float = setting(-1.0, "Gaussian measurement noise on every encoder from this time", "s", rule="time")
+    noise_counts: float = setting(1.0, "noise standard deviation", "encoder counts", rule="nonnegative")
+    seed: int = setting(0, "noise seed (same seed, same run)")
+    torque_limit_t: float = setting(-1.0, "the torque limit drops to faults.torque_limit at this time", "s",
+                                    rule="time")
+    torque_limit: tuple = setting(_vector(60, 20), "the dropped limit", "N m", rule="positive_joint_vector")
+    residual_threshold_counts: float = setting(50.0, "fault flag when |observer residual| exceeds this many "
+                                                     "counts", "encoder counts", rule="positive")
+    reaction: str = setting("none", "on the fault flag: none (flag only) | feedforward_only (cut the "
+                                    "feedback; for fault studies)", allowed=("none", "feedforward_only"))
+
+
+def _model_section():
+    """[model] q_star plus every [plant] key, None meaning "as the plant"."""
+    extra = [(f.name, object, setting(None, f.metadata["doc"], f.metadata["unit"], f.metadata["allowed"],
+                                      f.metadata["rule"]))
+             for f in fields(PlantSection)]
+    cls = make_dataclass(
+        "ModelSection",
+        [("q_star", tuple, setting(_vector(0, 0), "linearization configuration of the §3 model", "rad",
+                                   rule="joint_vector"))] + extra,
+        frozen=True)
+    cls.__module__ = __name__
+    cls.__doc__ = ("[model] The controllers' and observer's model of the arm: any plant.* key set here "
+                   "overrides the simulated plant's value for the model only (default: the model equals "
+                   "the plant).")
+    return cls
+
+
+ModelSection = _model_section()
+
+#: table name → section class, in the order of defaults.toml
+SECTIONS = {
+    "scenario": ScenarioSection, "plant": PlantSection, "sensors": SensorsSection, "timing": TimingSection,
+    "sim": SimSection, "input": InputSection, "disturbance": DisturbanceSection,
+    "trajectory": TrajectorySection, "feedforward": FeedforwardSection, "feedback": FeedbackSection,
+    "observer": ObserverSection, "model": ModelSection, "faults": FaultsSection,
+}
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """The effective configuration of one run, validated: one typed section per table."""
+
+    scenario: ScenarioSection
+    plant: PlantSection
+    sensors: SensorsSection
+    timing: TimingSection
+    sim: SimSection
+    input: InputSection
+    disturbance: DisturbanceSection
+    trajectory: TrajectorySection
+    feedforward: FeedforwardSection
+    feedback: FeedbackSection
+    observer: ObserverSection
+    model: ModelSection
+    faults: FaultsSection
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.plant.Im)
+
+    def to_dict(self) -> dict:
+        """The plain nested table (TOML types: lists, not tuples; model keys left as the plant's omitted)."""
+        out = {}
+        for table in SECTIONS:
+            section = getattr(self, table)
+            out[table] = {f.name: _plain(getattr(section, f.name)) for f in fields(section)
+                          if not (table == "model" and getattr(section, f.name) is None)}
+        return out
+
+    def model_value(self, key: str):
+        """A [model] key, falling back to the plant's value."""
+        value = getattr(self.model, key)
+        return getattr(self.plant, key) if value is None else value
+
+
+def _plain(value):
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def field_doc(table: str, key: str) -> dict:
+    """The metadata of ``table.key``: doc, unit, allowed, rule."""
+    return next(f.metadata for f in fields(SECTIONS[table]) if f.name == key)
+
+
+# --- defaults -------------------------------------------------------------------------------------
+def defaults_dict() -> dict:
+    """The default raw table (what defaults.toml holds)."""
+    out = {}
+    for table, cls in SECTIONS.items():
+        out[table] = {f.name: _plain(f.default) for f in fields(cls)
+                      if f.default is not MISSING and not (table == "model" and f.default is None)}
+    return out
+
+
+# --- parsing --------------------------------------------------------------------------------------
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _as_tuple(value):
+    if isinstance(value, list):
+        return tuple(_as_tuple(v) for v in value)
+    return value
+
+
+def _check(table: str, key: str, value, meta: dict, num_joints: int):
+    """The checked, typed value of ``table.key`` (one-line UserInputError otherwise)."""
+    where = f"{table}.{key}"
+    rule, allowed = meta["rule"], meta["allowed"]
+    if allowed and value not in allowed:
+        raise UserInputError(f"{where} = {value!r}; allowed: {', '.join(map(str, allowed))}")
+    if rule in ("positive", "nonnegative", "positive_or_zero_auto", "fraction", "unit_interval", "time"):
+        if not (_is_number(value) and math.isfinite(value)):
+            raise UserInputError(f"{where} = {value!r}: must be a finite number")
+        ok = {"positive": value > 0, "nonnegative": value >= 0, "positive_or_zero_auto": value >= 0,
+              "fraction": 0 <= value < 1, "unit_interval": 0 < value <= 1, "time": True}[rule]
+        if not ok:
+            what = {"positive": "a positive number", "nonnegative": "a number >= 0",
+                    "positive_or_zero_auto": "0 (automatic) or a positive number",
+                    "fraction": "a fraction in [0, 1)", "unit_interval": "in (0, 1]"}[rule]
+            raise UserInputError(f"{where} = {value!r}: must be {what}")
+        return float(value)
+    if rule == "positive_int":
+        if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
+            raise UserInputError(f"{where} = {value!r}: must be a positive integer")
+        return value
+    if rule.endswith("joint_vector"):
+        if len(value) != num_joints:
+            raise UserInputError(f"{where} has {len(value)} values; it needs {num_joints} (one per joint)")
+        bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or v == INF))]
+        if bad or (rule == "joint_vector" and not all(math.isfinite(v) for v in value)):
+            raise UserInputError(f"{where} = {value!r}: values must be finite numbers")
+        if rule.startswith("positive") and not all(v > 0 for v in value):
+            raise UserInputError(f"{where} = {value!r}: every value must be > 0")
+        if rule.startswith("nonnegative") and not all(v >= 0 for v in value):
+            raise UserInputError(f"{where} = {value!r}: every value must be >= 0")
+        return tuple(float(v) for v in value)
+    return _as_tuple(value)
+
+
+def parse(raw: dict) -> ScenarioConfig:
+    """Check every value of a merged raw table once and return the typed configuration.
+
+    ``raw`` must already have the schema's keys and TOML types (``config._merge`` checks those).
+    """
+    num_joints = len(raw["plant"]["Im"])
+    sections = {}
+    for table, cls in SECTIONS.items():
+        values = {}
+        for f in fields(cls):
+            if f.name not in raw[table]:
+                continue
+            value = raw[table][f.name]
+            if not (table == "model" and value is None):
+                value = _check(table, f.name, value, f.metadata, num_joints)
+            values[f.name] = value
+        sections[table] = cls(**values)
+    return ScenarioConfig(**sections)
+
+
+# --- writing --------------------------------------------------------------------------------------
+def toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _comment(meta: dict) -> str:
+    unit = f" [{meta['unit']}]" if meta["unit"] and meta["unit"] != "-" else ""
+    return f"{meta['doc']}{unit}"
+
+
+def annotated_toml(table_values: dict, header: str = "") -> str:
+    """TOML text of a raw table with each table's doc and each key's doc and unit as comments."""
+    lines = [f"# {line}" for line in header.splitlines()] + ([""] if header else [])
+    for table, values in table_values.items():
+        cls = SECTIONS[table]
+        lines.append(f"[{table}]")
+        doc = " ".join((cls.__doc__ or "").split())
+        doc = doc.split("] ", 1)[1] if doc.startswith(f"[{table}]") else doc
+        if doc:
+            lines += [f"# {line}" for line in _wrap(doc, 96)]
+        metas = {f.name: f.metadata for f in fields(cls)}
+        for key, value in values.items():
+            assignment = f"{key} = {toml_value(value)}"
+            lines.append(f"{assignment:<26}# {_comment(metas[key])}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width)
+
+
+DEFAULTS_HEADER = """Every configuration key of multirate-arm with its default (DESIGN §8 flagship defaults).
+Generated from diagrams/schema.py (the one place each key is declared); do not edit by hand:
+python -m multirate_arm.diagrams.schema > diagrams/scenarios/defaults.toml
+Scenario files and the user's --config / --set override these; an unknown key is an error.
+Units: SI, link side (angles of the motor divided by the gear ratio, torques times it)."""
+
+
+def defaults_toml() -> str:
+    """The text of ``scenarios/defaults.toml``."""
+    return annotated_toml(defaults_dict(), DEFAULTS_HEADER)
+
+
+if __name__ == "__main__":
+    print(defaults_toml(), end="")
