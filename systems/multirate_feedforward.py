@@ -26,11 +26,12 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import lapack
 
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus
 
 from .canonical_form import canonical_form
 from .discretization import check_lifted_input_matrix, check_lifting_ratio, discretize, lift
 from .errors import UserInputError
+from .feedforward_system import FeedforwardSystem
 from .reference import MODES, REQUIRED_SMOOTHNESS, ReferenceGenerator
 
 
@@ -63,7 +64,7 @@ def _link_output_matrix(n: int, m: int) -> np.ndarray:
     return C
 
 
-class MultirateFeedforward(LeafSystem):
+class MultirateFeedforward(FeedforwardSystem):
     """Drake system: PTC feedforward with a multirate holder (§4, Eq. 41).
 
     Output ports (discrete state only, so Drake caches them between events):
@@ -160,21 +161,10 @@ class MultirateFeedforward(LeafSystem):
         # --- Drake declarations ------------------------------------------------
         u0 = self._frame_inputs(0)
         self._g_frame = self.DeclareDiscreteState(u0)
-        self._g_held = self.DeclareDiscreteState(u0[:m].copy())
-        self._g_ref = self.DeclareDiscreteState(self.x_r[0].copy())
-        self._g_known = self.DeclareDiscreteState(self.known_response[0].copy())
+        self._declare_held_outputs(u0[:m], self.x_r[0], self.known_response[0])
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_l, 0.0, self._on_frame)
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_s, 0.0, self._on_subsample)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
-        self.DeclareVectorOutputPort(
-            "feedforward_torque", m, self._calc_torque,
-            prerequisites_of_calc={self.discrete_state_ticket(self._g_held)})
-        self.DeclareVectorOutputPort(
-            "reference_state", n, self._calc_reference,
-            prerequisites_of_calc={self.discrete_state_ticket(self._g_ref)})
-        self.DeclareVectorOutputPort(
-            "known_response", n, self._calc_known,
-            prerequisites_of_calc={self.discrete_state_ticket(self._g_known)})
 
     # --- maths of one frame ------------------------------------------------------
     def _frame_inputs(self, i: int) -> np.ndarray:
@@ -222,16 +212,6 @@ class MultirateFeedforward(LeafSystem):
         discrete_state.get_mutable_vector(self._g_held).SetFromVector(u[j * self.m:(j + 1) * self.m])
         self._set_subsample(discrete_state, k)
         return EventStatus.Succeeded()
-
-    # --- outputs -----------------------------------------------------------------
-    def _calc_torque(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._g_held).get_value())
-
-    def _calc_reference(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._g_ref).get_value())
-
-    def _calc_known(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._g_known).get_value())
 
     # --- convenience -------------------------------------------------------------
     def feedforward_table(self) -> np.ndarray:

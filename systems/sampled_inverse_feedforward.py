@@ -19,8 +19,8 @@ as ``MultirateFeedforward`` so that they plug into the same diagram.
 Drake event semantics (as in ``multirate_feedforward``): the periodic event (offset 0) fires
 at t = 0 at the start of the first ``AdvanceTo``; the default discrete state already holds
 sample 0, and an initialization event sets sample floor(t0/T_s) for a start at t0. Event
-times are offset + k·period, so the sample index is round(t / T_s). Outputs depend on the
-discrete state only (``prerequisites_of_calc``), so Drake caches them between events.
+times are offset + k·period, so the sample index is round(t / T_s). Outputs are state output
+ports of the discrete state (``feedforward_system``).
 """
 
 from __future__ import annotations
@@ -28,10 +28,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus
 
 from .canonical_form import canonical_form
 from .errors import UserInputError
+from .feedforward_system import FeedforwardSystem
 from .reference import MODES, REQUIRED_SMOOTHNESS, ReferenceGenerator
 
 
@@ -68,7 +69,7 @@ def sample_times(T_s: float, t_final: float) -> np.ndarray:
     return np.arange(K + 1) * T_s
 
 
-class TabulatedFeedforward(LeafSystem):
+class TabulatedFeedforward(FeedforwardSystem):
     """Drake system releasing precomputed single-rate tables at T_s (DESIGN §8 baselines).
 
     Output ports, for t ∈ [k T_s, (k+1) T_s): ``feedforward_torque`` (m) = u_table[k],
@@ -88,19 +89,9 @@ class TabulatedFeedforward(LeafSystem):
         self.times = np.arange(len(self.x_r)) * self.T_s
         self._last = len(self.x_r) - 1
         self.n, self.m = self.x_r.shape[1], self.u_table.shape[1]
-        self._g_held = self.DeclareDiscreteState(self.u_table[0].copy())
-        self._g_ref = self.DeclareDiscreteState(self.x_r[0].copy())
+        self._declare_held_outputs(self.u_table[0], self.x_r[0], np.zeros(self.n))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_s, 0.0, self._on_sample)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
-        self.DeclareVectorOutputPort(
-            "feedforward_torque", self.m, self._calc_torque,
-            prerequisites_of_calc={self.discrete_state_ticket(self._g_held)})
-        self.DeclareVectorOutputPort(
-            "reference_state", self.n, self._calc_reference,
-            prerequisites_of_calc={self.discrete_state_ticket(self._g_ref)})
-        self.DeclareVectorOutputPort(
-            "known_response", self.n, self._calc_known,
-            prerequisites_of_calc={self.nothing_ticket()})
 
     def _set_sample(self, discrete_state, k: int) -> None:
         k = min(max(k, 0), self._last)
@@ -115,15 +106,6 @@ class TabulatedFeedforward(LeafSystem):
         """State for a start at any time t0: sample k = floor(t0 / T_s)."""
         self._set_sample(discrete_state, int(math.floor(context.get_time() / self.T_s + 1e-9)))
         return EventStatus.Succeeded()
-
-    def _calc_torque(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._g_held).get_value())
-
-    def _calc_reference(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._g_ref).get_value())
-
-    def _calc_known(self, context, output):
-        output.SetFromVector(np.zeros(self.n))
 
     def feedforward_table(self) -> np.ndarray:
         """u(k) for every sample of the table, shape (K, 1, m) (the (frames, N, m) layout of

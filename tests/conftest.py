@@ -26,3 +26,19 @@ def three_joint_model():
 
     M0 = np.array([[3.0, 0.8, 0.2], [0.8, 1.0, 0.15], [0.2, 0.15, 0.1]])
     return linear_model_from_mass_matrix(three_joint_params(), M0)
+
+
+@pytest.fixture(scope="session")
+def model():
+    """The §3 linear model of the Table 1 arm at q* = 0 (analytic form)."""
+    from multirate_arm.systems.linear_model import analytic_linear_model
+
+    return analytic_linear_model(ArmParameters())
+
+
+@pytest.fixture(scope="session")
+def traj():
+    """The §8 flagship move: septic, 1 rad / 0.5 rad in 1 s from t = 0.1 s."""
+    from multirate_arm.systems.trajectory import flagship_move
+
+    return flagship_move()

@@ -11,15 +11,10 @@ from multirate_arm.systems.discretization import (
     check_lifted_input_matrix, check_lifting_ratio, discretize, lift, lifted_input_condition,
     lifted_output)
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
 from multirate_arm.systems.parameters import ArmParameters
 
 TS, N = 2e-3, 4
-
-
-@pytest.fixture(scope="module")
-def model():
-    return analytic_linear_model(ArmParameters())
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
 from multirate_arm.systems.multirate_feedforward import MultirateFeedforward, ptc_feedforward
 from multirate_arm.systems.parameters import ArmParameters
 from multirate_arm.systems.reference import ReferenceGenerator
@@ -25,16 +25,6 @@ P3 = ArmParameters(Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.
                    link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15),
                    link_inertia=(1.61, 0.32, 0.05), torque_limit=(1e3, 1e3, 1e3))
 M3 = np.array([[3.0, 0.9, 0.2], [0.9, 0.8, 0.15], [0.2, 0.15, 0.09]])
-
-
-@pytest.fixture(scope="module")
-def model():
-    return analytic_linear_model(ArmParameters())
-
-
-@pytest.fixture(scope="module")
-def traj():
-    return flagship_move()
 
 
 @pytest.fixture(scope="module")
@@ -310,26 +300,6 @@ def test_validation_errors(model, traj):
         assert "\n" not in str(e.value)
     with pytest.raises(UserInputError, match="joints"):
         MultirateFeedforward(A, B, TS, N, rest_to_rest([0, 0, 0], [1, 1, 1]), TF)
-
-
-def test_outputs_cached_between_events(model, traj):
-    """Output ports depend on discrete state only: Drake caches them between events."""
-    class Counting(MultirateFeedforward):
-        calls = 0
-
-        def _calc_torque(self, context, output):
-            Counting.calls += 1
-            super()._calc_torque(context, output)
-
-    ff = Counting(model.A, model.B, TS, N, traj, TF)
-    ctx = ff.CreateDefaultContext()
-    ff.get_output_port(0).Eval(ctx)
-    ctx.SetTime(1e-3)                           # time alone does not invalidate the cache
-    ff.get_output_port(0).Eval(ctx)
-    assert Counting.calls == 1
-    ctx.get_mutable_discrete_state(1).SetFromVector([1.0, 2.0])
-    np.testing.assert_array_equal(ff.get_output_port(0).Eval(ctx), [1.0, 2.0])
-    assert Counting.calls == 2
 
 
 def test_periodic_logger_sees_pre_update_value(model, traj):

@@ -20,11 +20,6 @@ T = np.linspace(0.0, 2.0, 4001)
 
 
 @pytest.fixture(scope="module")
-def model():
-    return analytic_linear_model(ArmParameters())
-
-
-@pytest.fixture(scope="module")
 def model3():
     return linear_model_from_mass_matrix(P3, M3)
 

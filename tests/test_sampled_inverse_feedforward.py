@@ -7,23 +7,11 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model
-from multirate_arm.systems.parameters import ArmParameters
 from multirate_arm.systems.reference import ReferenceGenerator
 from multirate_arm.systems.sampled_inverse_feedforward import SampledInverseFeedforward
 from multirate_arm.systems.trajectory import flagship_move
 
 TS, TF = 2e-3, 1.3
-
-
-@pytest.fixture(scope="module")
-def model():
-    return analytic_linear_model(ArmParameters())
-
-
-@pytest.fixture(scope="module")
-def traj():
-    return flagship_move()
 
 
 @pytest.mark.parametrize("advance", [0.0, 0.5])
@@ -71,22 +59,6 @@ def test_initial_state_and_attributes(model, traj):
     sim.get_mutable_context().SetTime(0.5)
     sim.Initialize()
     np.testing.assert_array_equal(ff.GetOutputPort("feedforward_torque").Eval(sim.get_context()), ff.u_table[250])
-
-
-def test_outputs_cached_between_events(model, traj):
-    class Counting(SampledInverseFeedforward):
-        calls = 0
-
-        def _calc_torque(self, context, output):
-            Counting.calls += 1
-            super()._calc_torque(context, output)
-
-    ff = Counting(model.A, model.B, TS, traj, TF)
-    ctx = ff.CreateDefaultContext()
-    ff.GetOutputPort("feedforward_torque").Eval(ctx)
-    ctx.SetTime(1e-3)
-    ff.GetOutputPort("feedforward_torque").Eval(ctx)
-    assert Counting.calls == 1
 
 
 def test_validation(model, traj):

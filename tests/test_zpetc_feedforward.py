@@ -9,25 +9,14 @@ from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 
 from multirate_arm.systems.discretization import discretize
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model
 from multirate_arm.systems.multirate_feedforward import MultirateFeedforward
 from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
 from multirate_arm.systems.sampled_inverse_feedforward import SampledInverseFeedforward
-from multirate_arm.systems.trajectory import flagship_move, rest_to_rest
+from multirate_arm.systems.trajectory import rest_to_rest
 from multirate_arm.systems.zpetc_feedforward import ZpetcFeedforward, decoupled_joint_models
 
 TS, TF, N = 2e-3, 2.0, 4
 OMEGA = np.array([1e-3, 0.01, 0.1, 0.5, 1.0, 2.0, 3.0])     # rad/sample (π = Nyquist)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return analytic_linear_model(ArmParameters())
-
-
-@pytest.fixture(scope="module")
-def traj():
-    return flagship_move()
 
 
 @pytest.fixture(scope="module")
