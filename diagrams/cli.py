@@ -80,7 +80,7 @@ def cmd_scenarios(args) -> int:
 def cmd_config(args) -> int:
     from .config import dumps_toml, load_config
 
-    print(dumps_toml(load_config(args.scenario, args.config, args.sets)), end="")
+    print(dumps_toml(load_config(args.scenario, args.config, args.sets), annotate=True), end="")
     return 0
 
 

@@ -24,7 +24,10 @@ def _read_packaged(name: str) -> dict:
 
 
 def defaults() -> dict:
-    return _read_packaged("defaults")
+    """The default raw table, from the schema (``schema.py``; defaults.toml is generated from it)."""
+    from .schema import defaults_dict
+
+    return defaults_dict()
 
 
 def scenario_names() -> list[str]:
@@ -50,12 +53,22 @@ def read_toml_file(path: str | Path) -> dict:
 def scenario_config(name_or_path: str) -> dict:
     """The raw table of a shipped scenario (by name) or of a scenario TOML file (by path)."""
     if name_or_path.endswith(".toml"):
+        if not Path(name_or_path).exists():
+            raise UserInputError(f"scenario file {name_or_path!r} does not exist (shipped scenarios: "
+                                 f"{', '.join(scenario_names())})")
         table = read_toml_file(name_or_path)
         table.setdefault("scenario", {}).setdefault("kind", Path(name_or_path).stem)
         return table
     names = scenario_names()
     if name_or_path not in names:
-        raise UserInputError(f"unknown scenario {name_or_path!r}; known: {', '.join(names)}")
+        if Path(name_or_path).suffix or "/" in name_or_path:
+            raise UserInputError(f"scenario file {name_or_path!r}: a scenario file must end in .toml; "
+                                 f"shipped scenarios: {', '.join(names)}")
+        import difflib
+
+        close = difflib.get_close_matches(name_or_path, names, n=1, cutoff=0.6)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise UserInputError(f"unknown scenario {name_or_path!r}; {hint}known: {', '.join(names)}")
     return _read_packaged(name_or_path)
 
 
@@ -148,31 +161,17 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
 
 
 # --- writing ---------------------------------------------------------------------------------
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        if math.isnan(v):
-            return "nan"
-        return repr(v)
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
+def dumps_toml(config: dict, annotate: bool = False) -> str:
+    """TOML text of a two-level configuration; ``annotate``: each key's doc and unit as a comment."""
+    from .schema import annotated_toml, toml_value
 
-
-def dumps_toml(config: dict) -> str:
-    """TOML text of a two-level configuration (tables of scalars and lists)."""
+    if annotate:
+        return annotated_toml(config, "The effective configuration (multirate-arm config); units in brackets.")
     lines = []
     for table, keys in config.items():
         lines.append(f"[{table}]")
         for key, value in keys.items():
-            lines.append(f"{key} = {_toml_value(value)}")
+            lines.append(f"{key} = {toml_value(value)}")
         lines.append("")
     return "\n".join(lines)
 

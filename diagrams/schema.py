@@ -414,7 +414,7 @@ def annotated_toml(table_values: dict, header: str = "") -> str:
         metas = {f.name: f.metadata for f in fields(cls)}
         for key, value in values.items():
             assignment = f"{key} = {toml_value(value)}"
-            lines.append(f"{assignment:<26}# {_comment(metas[key])}")
+            lines.append(f"{assignment:<25} # {_comment(metas[key])}")
         lines.append("")
     return "\n".join(lines)
 

@@ -1,0 +1,39 @@
+"""Loading scenarios: names, files, and what `multirate-arm config` prints."""
+
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.config import load_config
+
+
+def test_unknown_scenario_gets_a_did_you_mean(capsys):
+    assert main(["config", "mr_ff_observe"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("multirate-arm: error: unknown scenario 'mr_ff_observe'; did you mean 'mr_ff_observer'?")
+    assert "\n" not in err
+
+
+def test_a_missing_scenario_file_is_not_reported_as_a_missing_config_file(capsys, tmp_path):
+    missing = tmp_path / "mine.toml"
+    assert main(["simulate", str(missing), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert f"scenario file {str(missing)!r} does not exist" in err and "config file" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_config_prints_units_and_docs_and_stays_valid_toml():
+    out = subprocess.run([sys.executable, "-m", "multirate_arm.diagrams", "config", "mr_ff_observer",
+                          "--set", "timing.Ts=0.001"], capture_output=True, text=True, check=True).stdout
+    assert tomllib.loads(out) == load_config("mr_ff_observer", None, ["timing.Ts=0.001"])
+    line = next(l for l in out.splitlines() if l.startswith("Ts = "))
+    assert line.split("#", 1)[1].strip() == "controller (sub-)sampling period T_s [s]"
+    assert "k = [10000.0, 3000.0]     # gear stiffness [N m/rad]" in out
+
+
+@pytest.mark.parametrize("name", ["mr_ff_observer", "open_loop"])
+def test_shipped_scenarios_load_without_the_file_suffix(name):
+    assert load_config(name)["scenario"]["name"] == name
