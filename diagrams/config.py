@@ -161,6 +161,13 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
 
 
 # --- writing ---------------------------------------------------------------------------------
+def _toml_value(value) -> str:
+    """One value in TOML syntax (``schema.toml_value``)."""
+    from .schema import toml_value
+
+    return toml_value(value)
+
+
 def dumps_toml(config: dict, annotate: bool = False) -> str:
     """TOML text of a two-level configuration; ``annotate``: each key's doc and unit as a comment."""
     from .schema import annotated_toml, toml_value
