@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from dataclasses import fields
 from importlib import resources
 from pathlib import Path
 
@@ -102,6 +103,9 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
                 raise UserInputError(f"unknown key {where!r}; valid keys of [{path[:-1]}]: {valid}")
             raise UserInputError(f"unknown table {key!r}; valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)
+        if expected == "list" and got == "number" and _per_joint(path, key):
+            base[key] = value  # a scalar for a per-joint key: the schema broadcasts it to every joint
+            continue
         if expected == "table":
             if got != "table":
                 raise UserInputError(f"{where} must be a table of keys, not a {got}")
@@ -118,6 +122,18 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
             if not all(_kind(v) == "number" for v in value):
                 raise UserInputError(f"{where} = {value!r}: must be a list of numbers")
         base[key] = copy.deepcopy(value)
+
+
+def _per_joint(path: str, key: str) -> bool:
+    """Whether ``path + key`` is a per-joint vector (a scalar is then broadcast to every joint)."""
+    from .schema import SECTIONS
+
+    table = path[:-1]
+    cls = SECTIONS.get(table)
+    if cls is None:
+        return False
+    meta = next((f.metadata for f in fields(cls) if f.name == key), None)
+    return bool(meta) and meta["rule"].endswith("joint_vector")
 
 
 def parse_set(assignment: str) -> dict:
@@ -157,7 +173,9 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
         _merge(config, layer, schema=config)
     if not config["scenario"]["name"]:
         config["scenario"]["name"] = Path(scenario).stem
-    return config
+    from .schema import parse
+
+    return parse(config).to_dict()   # every value checked once; per-joint scalars broadcast
 
 
 # --- writing ---------------------------------------------------------------------------------

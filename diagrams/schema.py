@@ -26,7 +26,7 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
 
     rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
     ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``positive_int``, ``joint_vector``
-    (one value per joint), ``positive_joint_vector``, ``nonnegative_joint_vector``, ``time``
+    (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``, ``time``
     (a start time; negative means off) or ``""`` (type only).
     """
     return field(default=default, metadata={"doc": doc, "unit": unit, "allowed": tuple(allowed), "rule": rule})
@@ -185,11 +185,12 @@ class FeedbackSection:
                            "10 values (diagonal) or 10x10")
     R: tuple = setting((), "LQR input weights: 2 values or 2x2")
     disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance")
-    Lambda: tuple = setting(_vector(10, 10), "passivity: sliding-surface gain", "1/s",
-                            rule="positive_joint_vector")
-    KD: tuple = setting(_vector(50, 15), "passivity: damping gain", "N m s/rad", rule="nonnegative_joint_vector")
-    KI: tuple = setting(_vector(200, 60), "passivity: integral (disturbance-estimate) gain", "N m/rad",
-                        rule="nonnegative_joint_vector")
+    # The passivity gains may be a diagonal or a full matrix: checked (symmetric positive definite)
+    # by the controller's design, passivity_controller.positive_definite_gain.
+    Lambda: tuple = setting(_vector(10, 10), "passivity: sliding-surface gain (diagonal or matrix)", "1/s")
+    KD: tuple = setting(_vector(50, 15), "passivity: damping gain (diagonal or matrix)", "N m s/rad")
+    KI: tuple = setting(_vector(200, 60), "passivity: integral (disturbance-estimate) gain (diagonal or matrix)",
+                        "N m/rad")
 
 
 @dataclass(frozen=True)
@@ -344,6 +345,8 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
             raise UserInputError(f"{where} = {value!r}: must be a positive integer")
         return value
     if rule.endswith("joint_vector"):
+        if _is_number(value):
+            value = [value] * num_joints       # a scalar is broadcast to every joint
         if len(value) != num_joints:
             raise UserInputError(f"{where} has {len(value)} values; it needs {num_joints} (one per joint)")
         bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or v == INF))]
