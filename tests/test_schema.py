@@ -52,11 +52,15 @@ def test_parse_returns_typed_sections_with_the_effective_values():
     ("feedforward.advance=1.0", "feedforward.advance = 1.0: must be a fraction in [0, 1)"),
     ("sim.max_step=-1.0", "sim.max_step = -1.0: must be 0 (automatic) or a positive number"),
 ])
-def test_parse_rejects_bad_values_in_one_line(assignment, message):
-    raw = cfg.load_config("mr_ff_observer", None, [assignment])
+def test_bad_values_are_rejected_once_in_one_line(assignment, message):
     with pytest.raises(UserInputError) as err:
-        schema.parse(raw)
+        cfg.load_config("mr_ff_observer", None, [assignment])
     assert str(err.value) == message
+
+
+def test_a_scalar_per_joint_value_is_broadcast():
+    typed = schema.parse(cfg.load_config("mr_ff_observer", None, ["plant.k=5000.0", "disturbance.torque=1.0"]))
+    assert typed.plant.k == (5000.0, 5000.0) and typed.disturbance.torque == (1.0, 1.0)
 
 
 def test_annotated_toml_round_trips_and_carries_units():
