@@ -162,8 +162,9 @@ def parse_set(assignment: str) -> dict:
     return table
 
 
-def load_config(scenario: str, config_file: str | None = None, sets: list[str] = ()) -> dict:
-    """The effective configuration of a run (a plain nested dict), validated for keys and types."""
+def load_config(scenario: str, config_file: str | None = None, sets: list[str] = ()):
+    """The effective configuration of a run as the typed ``schema.ScenarioConfig``, every key and
+    value checked once (defaults ← scenario ← ``config_file`` ← each ``--set``)."""
     config = defaults()
     layers = [scenario_config(scenario)]
     if config_file:
@@ -175,7 +176,7 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
         config["scenario"]["name"] = Path(scenario).stem
     from .schema import parse
 
-    return parse(config).to_dict()   # every value checked once; per-joint scalars broadcast
+    return parse(config)   # every value checked once; per-joint scalars broadcast
 
 
 # --- writing ---------------------------------------------------------------------------------
@@ -190,6 +191,8 @@ def dumps_toml(config: dict, annotate: bool = False) -> str:
     """TOML text of a two-level configuration; ``annotate``: each key's doc and unit as a comment."""
     from .schema import annotated_toml, toml_value
 
+    if hasattr(config, "to_dict"):
+        config = config.to_dict()
     if annotate:
         return annotated_toml(config, "The effective configuration (multirate-arm config); units in brackets.")
     lines = []

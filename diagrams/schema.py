@@ -37,8 +37,35 @@ def _vector(*values):
 
 
 # --- the tables ----------------------------------------------------------------------------------
+class Section:
+    """Read access by key (``section["Ts"]``) beside attributes, for code written against the raw
+    tables; a key left None in [model] reads as missing (``get`` returns the default)."""
+
+    def __getitem__(self, key):
+        try:
+            return getattr(self, key)
+        except AttributeError:
+            raise KeyError(key) from None
+
+    def keys(self):
+        return [f.name for f in fields(self) if getattr(self, f.name) is not None]
+
+    def items(self):
+        return [(k, getattr(self, k)) for k in self.keys()]
+
+    def __iter__(self):
+        return iter(self.keys())
+
+    def __contains__(self, key):
+        return key in self.keys()
+
+    def get(self, key, default=None):
+        value = getattr(self, key, None)
+        return default if value is None else value
+
+
 @dataclass(frozen=True)
-class ScenarioSection:
+class ScenarioSection(Section):
     """[scenario] What the run is."""
 
     name: str = setting("", "the run's name (default: the scenario's name or file stem)")
@@ -48,7 +75,7 @@ class ScenarioSection:
 
 
 @dataclass(frozen=True)
-class PlantSection:
+class PlantSection(Section):
     """[plant] The simulated arm: Table 1 of the paper and the geometry that realises it (§1).
     Link-side units: motor angles divided by the gear ratio, torques multiplied by it."""
 
@@ -81,7 +108,7 @@ class PlantSection:
 
 
 @dataclass(frozen=True)
-class SensorsSection:
+class SensorsSection(Section):
     """[sensors] Quantized encoders, sampled at T_s (§2)."""
 
     motor_ppr: int = setting(8192, "motor encoder pulses per motor revolution (Table 1 prints 8,196)",
@@ -90,7 +117,7 @@ class SensorsSection:
 
 
 @dataclass(frozen=True)
-class TimingSection:
+class TimingSection(Section):
     """[timing] The controllers' sampling (§3, §4)."""
 
     Ts: float = setting(0.002, "controller (sub-)sampling period T_s", "s", rule="positive")
@@ -101,7 +128,7 @@ INTEGRATORS = ("runge_kutta2", "runge_kutta3", "runge_kutta5", "radau3", "implic
 
 
 @dataclass(frozen=True)
-class SimSection:
+class SimSection(Section):
     """[sim] The simulation (Drake's Simulator, integrator settings as Drake's SimulatorConfig)."""
 
     plant: str = setting("full", "full: the Drake MultibodyPlant of §1; linear: the §3 model as a Drake "
@@ -123,14 +150,14 @@ class SimSection:
 
 
 @dataclass(frozen=True)
-class InputSection:
+class InputSection(Section):
     """[input] Open loop."""
 
     torque: tuple = setting(_vector(0, 0), "open loop: constant link-side torque", "N m", rule="joint_vector")
 
 
 @dataclass(frozen=True)
-class DisturbanceSection:
+class DisturbanceSection(Section):
     """[disturbance] A step disturbance torque (§1)."""
 
     torque: tuple = setting(_vector(0, 0), "step disturbance torque", "N m", rule="joint_vector")
@@ -139,7 +166,7 @@ class DisturbanceSection:
 
 
 @dataclass(frozen=True)
-class TrajectorySection:
+class TrajectorySection(Section):
     """[trajectory] Desired link motion y_d(t): a rest-to-rest move per joint from sim.q0 (§8
     flagship), or, when waypoints is not empty, point-to-point moves through waypoints at
     waypoint_times."""
@@ -154,7 +181,7 @@ class TrajectorySection:
 
 
 @dataclass(frozen=True)
-class FeedforwardSection:
+class FeedforwardSection(Section):
     """[feedforward] The multirate PTC feedforward (§4, §5) or a single-rate baseline (§8)."""
 
     kind: str = setting("multirate", "multirate | sampled_inverse | zpetc (single-rate baselines, §8) | none",
@@ -173,7 +200,7 @@ class FeedforwardSection:
 
 
 @dataclass(frozen=True)
-class FeedbackSection:
+class FeedbackSection(Section):
     """[feedback] LQR servo on the observer's estimate or passivity-based feedback (§7)."""
 
     kind: str = setting("lqr", "lqr | passivity | none", allowed=("lqr", "passivity", "none"))
@@ -194,7 +221,7 @@ class FeedbackSection:
 
 
 @dataclass(frozen=True)
-class ObserverSection:
+class ObserverSection(Section):
     """[observer] The disturbance observer (§6)."""
 
     poles: tuple = setting((), "discrete error-dynamics poles (10 for the link disturbance model); "
@@ -206,7 +233,7 @@ class ObserverSection:
 
 
 @dataclass(frozen=True)
-class FaultsSection:
+class FaultsSection(Section):
     """[faults] Each fault starts at its time; a negative time means the fault is off."""
 
     stuck_t: float = setting(-1.0, "encoder stuck at its last reading from this time", "s", rule="time")
@@ -235,7 +262,7 @@ def _model_section():
         "ModelSection",
         [("q_star", tuple, setting(_vector(0, 0), "linearization configuration of the §3 model", "rad",
                                    rule="joint_vector"))] + extra,
-        frozen=True)
+        bases=(Section,), frozen=True)
     cls.__module__ = __name__
     cls.__doc__ = ("[model] The controllers' and observer's model of the arm: any plant.* key set here "
                    "overrides the simulated plant's value for the model only (default: the model equals "
@@ -257,6 +284,18 @@ SECTIONS = {
 @dataclass(frozen=True)
 class ScenarioConfig:
     """The effective configuration of one run, validated: one typed section per table."""
+
+    def __getitem__(self, table):
+        return getattr(self, table)
+
+    def keys(self):
+        return list(SECTIONS)
+
+    def items(self):
+        return [(t, getattr(self, t)) for t in SECTIONS]
+
+    def get(self, table, default=None):
+        return getattr(self, table, default)
 
     scenario: ScenarioSection
     plant: PlantSection
