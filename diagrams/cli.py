@@ -1,13 +1,16 @@
 """The ``multirate-arm`` command line.
 
-Exit status: 0 success, 2 a user mistake (one line on stderr, nothing half-written left in
-the output folder), 3 the simulation diverged (the log up to then is kept, marked incomplete),
-130 interrupted.
+Exit status: 0 success, 1 a diagram format nothing installed can render (one line), 2 a user
+mistake (one line on stderr, nothing half-written left in the output folder), 3 the simulation
+diverged (the log up to then is kept, marked incomplete), 130 interrupted, 141 the reader of
+stdout went away (``multirate-arm scenarios | head -1``: quiet, like any Unix tool).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -31,8 +34,17 @@ def _add_config_arguments(p):
                    help="override one key, the value in TOML syntax (repeatable)")
 
 
+def package_version() -> str:
+    """The installed distribution's version (``pyproject.toml``), from the package metadata."""
+    try:
+        return importlib.metadata.version("multirate-arm")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Multirate control of flexible-joint robot arms, simulated with Drake.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     sub.add_parser("scenarios", help="list the shipped scenarios")
     p = sub.add_parser("simulate", help="run one scenario; writes log.csv, metrics.json, config.toml, figures")
@@ -42,8 +54,14 @@ def make_parser() -> argparse.ArgumentParser:
     _add_config_arguments(p)
     p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
     _add_config_arguments(p)
-    p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png or FILE.dot (default: SCENARIO.svg)")
+    p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
+                                                 "FILE.dot (default: SCENARIO.svg)")
     p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
+    p.add_argument("--no-loggers", action="store_false", dest="loggers",
+                   help="leave out the VectorLogSink loggers: the wired controller alone")
+    p.add_argument("--renderer", choices=("auto", "dot", "graphviz-pure"), default="auto",
+                   help="auto (default): Graphviz's dot when on PATH, else graphviz-pure (installed with "
+                        "this package)")
     from .sweep import add_arguments as add_sweep_arguments
 
     add_sweep_arguments(sub.add_parser("sweep", help="run a scenario over the cartesian product of --vary "
@@ -90,10 +108,35 @@ def cmd_simulate(args) -> int:
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config["scenario"]["name"]
-    written, _ = simulate_and_write(config, Path(args.out or Path("results") / name), name)
+    written, metrics = simulate_and_write(config, Path(args.out or Path("results") / name), name)
     for path in written:
         print(path)
+    for line in headline(metrics):
+        print(line)
     return 0
+
+
+def _g(x, fmt: str = ".3g") -> str:
+    return "–" if x is None else format(x, fmt)
+
+
+def headline(metrics: dict) -> list[str]:
+    """A few lines of a run's main figures (from its metrics.json): per joint the max and rms
+    link error in rad and link-encoder counts and the peak torque, then the real-time factor."""
+    lines = []
+    for joint, m in metrics.get("joints", {}).items():
+        label = f"{joint[:5]} {joint[5:]}:" if joint.startswith("joint") else f"{joint}:"
+        if "max_error_rad" in m:
+            lines.append(f"{label} max |e| {_g(m['max_error_rad'])} rad ({_g(m.get('max_error_counts'), '.1f')} "
+                         f"counts), rms {_g(m.get('rms_error_rad'))} rad ({_g(m.get('rms_error_counts'), '.1f')} "
+                         f"counts), peak torque {_g(m.get('peak_torque_Nm'), '.1f')} N m")
+        else:   # open loop: no reference, no error
+            lines.append(f"{label} max |q| {_g(m.get('max_abs_angle_rad'))} rad, "
+                         f"peak torque {_g(m.get('peak_torque_Nm'), '.1f')} N m")
+    if "realtime_factor" in metrics:
+        lines.append(f"real-time factor {_g(metrics['realtime_factor'], '.2f')} "
+                     f"({_g(metrics.get('wall_time_s'), '.2f')} s wall)")
+    return lines
 
 
 def cmd_diagram(args) -> int:
@@ -103,7 +146,8 @@ def cmd_diagram(args) -> int:
 
     config = load_config(args.scenario, args.config, args.sets)
     scenario = build_scenario(config)
-    path, note = export_diagram(scenario.diagram, args.out or f"{Path(args.scenario).stem}.svg", args.depth)
+    path, note = export_diagram(scenario.diagram, args.out or f"{Path(args.scenario).stem}.svg", args.depth,
+                                loggers=args.loggers, renderer=None if args.renderer == "auto" else args.renderer)
     if note:
         print(f"{PROG}: {note}", file=sys.stderr)
     print(path)
@@ -136,14 +180,38 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"{PROG}: warning: {message}", file=sys.stderr)
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):   # stdout is no file (captured in tests)
+        pass
+
+
 def main(argv=None) -> int:
+    from .graphviz import RenderError
+
     warnings.showwarning = _one_line_warning
     try:
-        args = make_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        try:
+            args = make_parser().parse_args(argv)
+        except SystemExit as done:  # --help, --version: printed, then argparse exits
+            sys.stdout.flush()
+            return done.code if isinstance(done.code, int) else 0
+        code = COMMANDS[args.command](args)
+        sys.stdout.flush()          # a closed pipe shows here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        _silence_stdout()
+        return 141                  # 128 + SIGPIPE, what the shell reports for any tool cut off
     except UserInputError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
+    except RenderError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 1
     except SimulationDiverged as err:
         print(f"{PROG}: error: {err} (log kept up to there, marked incomplete in metrics.json)", file=sys.stderr)
         return 3

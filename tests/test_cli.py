@@ -1,14 +1,17 @@
 """The command line as a user runs it: files written, and one-line errors with exit status 2."""
 
+import argparse
 import csv
+import importlib.metadata
 import json
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import pytest
 
-from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.cli import main, make_parser
 from multirate_arm.diagrams.config import load_config
 
 FOUNDATION_COLUMNS = ["t", "phi1", "phi2", "q1", "q2", "dphi1", "dphi2", "dq1", "dq2",
@@ -36,7 +39,9 @@ def test_open_loop_through_the_command_line_writes_documented_files(tmp_path):
     assert all(abs(float(r[9]) - 30.0) < 1e-12 for r in rows[1:])
     effective = tomllib.loads((out / "config.toml").read_text())
     assert effective["input"]["torque"] == [30.0, 10.0] and effective["sim"]["t_final"] == 0.2
-    metrics = json.loads((out / "metrics.json").read_text())
+    text = (out / "metrics.json").read_text()
+    assert text.endswith("}\n")                         # a text file: its last line ends
+    metrics = json.loads(text)
     assert metrics["joints"]["joint1"]["peak_torque_Nm"] == 30.0
     assert metrics["realtime_factor"] > 0
     # The effective configuration reproduces the run.
@@ -141,3 +146,72 @@ def test_log_ends_at_t_final(tmp_path):
         assert main(["simulate", "open_loop", "--out", str(out), "--set", f"sim.t_final={t_final}"]) == 0
         last = (out / "log.csv").read_text().splitlines()[-1]
         assert abs(float(last.split(",")[0]) - float(t_final)) < 1e-12
+
+
+def _subcommands() -> list[str]:
+    parser = make_parser()
+    actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return sorted(actions[0].choices)
+
+
+def _exit_code(argv):
+    try:
+        return main(argv)
+    except SystemExit as done:      # argparse's own exit, if main lets it through
+        return done.code
+
+
+def test_subcommands_are_the_documented_ones():
+    assert _subcommands() == ["bench", "config", "diagram", "montecarlo", "reproduce", "scenarios", "simulate",
+                              "sweep"]
+
+
+@pytest.mark.parametrize("command", [None, *_subcommands()])
+def test_every_help_exits_0(command, capsys):
+    argv = ["--help"] if command is None else [command, "--help"]
+    assert _exit_code(argv) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith(f"usage: multirate-arm{'' if command is None else ' ' + command}") and err == ""
+
+
+def test_version_from_the_package_metadata(capsys):
+    assert _exit_code(["--version"]) == 0
+    out = capsys.readouterr().out
+    assert out == f"multirate-arm {importlib.metadata.version('multirate-arm')}\n"
+    # the metadata is the project's own version
+    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert out.split()[1] == pyproject["project"]["version"]
+
+
+@pytest.mark.parametrize("args", [["scenarios"], ["config", "mr_ff_observer"], ["--help"], ["--version"]])
+def test_closed_pipe_is_quiet(args):
+    """``multirate-arm scenarios | head -1``: the reader is gone before anything is written."""
+    proc = subprocess.Popen([sys.executable, "-m", "multirate_arm.diagrams", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()             # long before the interpreter has started the command
+    err = proc.stderr.read().decode()
+    # quiet: 141 = 128 + SIGPIPE as for any tool cut off (argparse's --help/--version swallow
+    # the error themselves and exit 0), never a traceback
+    assert proc.wait(timeout=120) in (0, 141) and err == "", err
+
+
+def test_simulate_prints_its_headline_metrics(tmp_path):
+    out = tmp_path / "ptc"
+    r = run_cli("simulate", "ptc_linear", "--out", str(out), "--set", "sim.t_final=0.3",
+                "--set", "trajectory.duration=[0.1,0.1]", "--set", "trajectory.t_start=[0.05,0.05]",
+                "--set", "feedforward.reference=\"seed\"")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    files = sorted(str(p) for p in out.iterdir())
+    assert sorted(lines[: len(files)]) == files            # first the files written, every one
+    m = json.loads((out / "metrics.json").read_text())
+    head = lines[len(files):]
+    assert len(head) == 3
+    for line, j in zip(head, ("joint1", "joint2")):
+        mj = m["joints"][j]
+        assert line == (f"joint {j[5]}: max |e| {mj['max_error_rad']:.3g} rad ({mj['max_error_counts']:.1f} counts), "
+                        f"rms {mj['rms_error_rad']:.3g} rad ({mj['rms_error_counts']:.1f} counts), "
+                        f"peak torque {mj['peak_torque_Nm']:.1f} N m")
+        # counts are link-encoder counts: 2 pi / 1,382,400 rad each
+        assert mj["max_error_counts"] == pytest.approx(mj["max_error_rad"] / (2 * 3.141592653589793 / 1382400))
+    assert head[2] == f"real-time factor {m['realtime_factor']:.2f} ({m['wall_time_s']:.2f} s wall)"
