@@ -1,12 +1,14 @@
 """Model-mismatch Monte Carlo (issue 8): seeded draws, one row per draw, clean bad input."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
 
 from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.config import load_config
+from multirate_arm.diagrams import montecarlo as mc
 from multirate_arm.diagrams.montecarlo import DRAWN, draw_model_errors
 
 SHORT = ["sim.t_final=0.4", "trajectory.duration=[0.2, 0.2]", "trajectory.t_start=[0.05, 0.05]"]
@@ -34,10 +36,43 @@ def test_montecarlo_command_writes_one_row_per_draw(tmp_path, capsys):
     for s in SHORT:
         args += ["--set", s]
     assert main(args) == 0
+    stdout, stderr = capsys.readouterr()
     rows = list(csv.DictReader(open(out / "montecarlo.csv")))
     assert len(rows) == 3 and all(r["status"] == "ok" for r in rows)
     assert {"k_factor1", "DrC_factor2", "stable", "joint1.max_error_rad"} <= set(rows[0])
-    assert (out / "summary.json").exists()
+    # it says where it wrote: every file, then a one-line summary
+    listed = stdout.splitlines()
+    assert listed[:3] == [str(out / n) for n in ("montecarlo.csv", "summary.json", "montecarlo.png")]
+    assert sorted(listed[:3]) == sorted(str(p) for p in out.iterdir())
+    summary = json.loads((out / "summary.json").read_text())
+    assert listed[3] == (f"3/3 stable, median max error {summary['median_max_error_rad']:.3g} rad, "
+                         f"worst {summary['worst_max_error_rad']:.3g} rad (both joints)")
+    assert (out / "montecarlo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # one progress line per draw on stderr, then the closing line
+    lines = stderr.splitlines()
+    assert [line.split(" draw_")[0] for line in lines[:3]] == ["montecarlo 1/3", "montecarlo 2/3", "montecarlo 3/3"]
+    assert lines[3].startswith("montecarlo: 3/3 done in") and len(lines) == 4
+    # the distribution drawn is that of the CSV: per joint, the max error of every draw
+    csv_rows = [{**r, "run": int(r["run"])} for r in rows]
+    errors = mc.max_errors(csv_rows)
+    for j in ("joint1", "joint2"):
+        assert errors[j].tolist() == [float(r[f"{j}.max_error_rad"]) for r in rows]
+    fig = mc.distribution_figure(csv_rows, summary)
+    ax = fig.axes[0]
+    points = [line for line in ax.get_lines() if line.get_marker() == "o"]
+    assert [sorted(line.get_ydata()) for line in points] == [sorted(errors["joint1"]), sorted(errors["joint2"])]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["joint 1", "joint 2"] and ax.get_yscale() == "log"
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def test_montecarlo_quiet(tmp_path, capsys):
+    args = ["montecarlo", "mr_ff_observer", "--runs", "1", "--jobs", "1", "--quiet", "--out", str(tmp_path / "q")]
+    for s in SHORT:
+        args += ["--set", s]
+    assert main(args) == 0
+    stdout, stderr = capsys.readouterr()
+    assert stderr == "" and len(stdout.splitlines()) == 4
 
 
 @pytest.mark.parametrize("args,needle", [

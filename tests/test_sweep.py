@@ -43,18 +43,24 @@ def test_csv_rows_columns_and_plots(tmp_path):
     err = [float(r["joint1.max_error_rad"]) for r in rows]
     assert err[0] < 1e-5 < err[1]                       # §5: the seed reference leaves mm-scale errors
     assert err[1] == pytest.approx(2 * err[3], rel=1e-6)   # linear plant: error ∝ amplitude
-    assert len(lines) == 4 and lines[-1].startswith("sweep: 4/4 runs done") and "left" in lines[-1]
+    # one progress line per run (Progress), then the closing line
+    assert len(lines) == 5 and all(f"sweep {k}/4 run_000" in lines[k - 1] and "left" in lines[k - 1]
+                                   for k in range(1, 5)), lines
+    assert lines[-1].startswith("sweep: 4/4 done in")
     names = sorted(p.name for p in (tmp_path / "s").iterdir())
-    assert names == ["config.toml", "joint1.max_error_rad.png", "joint1.rms_error_rad.png",
-                     "joint2.max_error_rad.png", "joint2.rms_error_rad.png", "sweep.csv", "wall_time_s.png"]
+    # one PNG per metric (both joints on one y-scale), no wall-time plot unless asked
+    assert names == ["config.toml", "max_error_rad.png", "rms_error_rad.png", "sweep.csv"]
 
 
 def test_failing_combination_is_an_error_row(tmp_path):
-    # t_final = 0.1 s ends before the move (0.05 … 0.15 s): that run fails, the sweep goes on
-    path = run_sweep("ptc_linear", ["sim.t_final=0.3,0.1,0.2"], 1, tmp_path, sets=FAST[1:], progress=lambda s: None)
+    # a divergence guard of 0.5 rad trips during the 1 rad move of joint 1: that run stops
+    # (a runtime failure, not bad input), the sweep goes on
+    path = run_sweep("ptc_linear", ["sim.max_abs_angle=20.0,0.5,20.0"], 1, tmp_path, sets=FAST,
+                     progress=lambda s: None)
     _, rows = _rows(path)
     assert [r["status"] for r in rows] == ["ok", "error", "ok"]
-    assert "after sim.t_final = 0.1 s" in rows[1]["error"] and rows[1]["joint1.max_error_rad"] == ""
+    assert "diverged" in rows[1]["error"] and "exceeds 0.5" in rows[1]["error"]
+    assert rows[1]["joint1.max_error_rad"] == ""
     assert float(rows[2]["joint1.max_error_rad"]) < 1e-5
 
 
@@ -69,6 +75,11 @@ def test_failing_combination_is_an_error_row(tmp_path):
     (["timing.Ts=0.002", "timing.Ts=0.001"], 1, "more than once"),
     (["timing.Ts=0.002"], 0, "--jobs 0"),
     (["feedback.kind=\"lqx\",lqr"], 1, "feedback.kind = 'lqx'"),      # the first combination is built
+    # every combination is built before the first run: a bad value in a later one is bad input
+    (["timing.Ts=0.001,-0.002"], 1,
+     "timing.Ts = -0.002: must be a positive number (in the sweep combination timing.Ts=-0.002)"),
+    (["feedback.kind=lqr,\"lqx\""], 1, "feedback.kind = 'lqx'"),
+    (["sim.t_final=0.3,0.1"], 1, "(in the sweep combination sim.t_final=0.1)"),   # ends before the move
 ])
 def test_bad_input(tmp_path, varies, jobs, needle):
     with pytest.raises(UserInputError) as e:
@@ -98,14 +109,89 @@ def test_parallel_rows_equal_sequential_and_interrupt(tmp_path):
 def test_command_line_entry(tmp_path, capsys, monkeypatch):
     parser = argparse.ArgumentParser()
     sweep.add_arguments(parser)
-    args = parser.parse_args(["ptc_linear", "--vary", "feedforward.reference=exact,seed", "--jobs", "1",
-                              "--out", str(tmp_path / "c"), *sum((["--set", s] for s in FAST), [])])
-    assert sweep.command(args) == 0
+    # T_s = 1 ms gives cond(B_l) ≈ 1.5e7 > 1e7 (a warning, DESIGN §4); T_s = 2 ms none
+    argv = ["ptc_linear", "--vary", "timing.Ts=0.001,0.002", "--jobs", "1",
+            "--out", str(tmp_path / "c"), *sum((["--set", s] for s in FAST), [])]
+    assert sweep.command(parser.parse_args(argv)) == 0
     out, err = capsys.readouterr()
-    assert out.strip() == str(tmp_path / "c" / "sweep.csv")
-    assert "sweep: 2/2 runs done" in err and "sweep: 2 runs in" in err     # progress on stderr
+    listed = out.splitlines()
+    written = sorted(str(p) for p in (tmp_path / "c").iterdir())
+    assert sorted(listed) == written and str(tmp_path / "c" / "sweep.csv") in listed   # every file, once
+    lines = err.splitlines()
+    assert [line.split(" run_")[0] for line in lines[:2]] == ["sweep 1/2", "sweep 2/2"]   # progress on stderr
+    assert lines[2].startswith("sweep: 2/2 done in")
+    _, rows = _rows(tmp_path / "c" / "sweep.csv")
+    assert "cond" in rows[0]["warnings"] and rows[1]["warnings"] == ""
+    # the summary: each warning once, naming its run, the same text as in the CSV
+    assert lines[3:] == [f"sweep: warning (run 0): {rows[0]['warnings']}"]
+
+    assert sweep.command(parser.parse_args(argv + ["--quiet", "--out", str(tmp_path / "q")])) == 0
+    out, err = capsys.readouterr()
+    assert err.splitlines() == [f"sweep: warning (run 0): {rows[0]['warnings']}"]       # no progress lines
 
     def stop(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(sweep, "run_sweep", stop)
-    assert sweep.command(args) == 130
+    monkeypatch.setattr(sweep, "sweep", stop)
+    assert sweep.command(parser.parse_args(argv)) == 130
+
+
+def test_bad_sweep_from_the_command_line_writes_nothing(tmp_path, capsys):
+    from multirate_arm.diagrams.cli import main
+
+    out = tmp_path / "bad"
+    code = main(["sweep", "ptc_linear", "--vary", "timing.Ts=0.001,-0.002", "--out", str(out), "--jobs", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "timing.Ts = -0.002: must be a positive number" in err, err
+    assert not out.exists()
+
+
+def _plan(varies):
+    return sweep.SweepPlan("ptc_linear", varies, None, FAST)
+
+
+def _fake_rows(plan, value):
+    """A finished row per run with max errors value(run, joint) (the plots read nothing else)."""
+    return [{"run": i, "status": "ok", **{f"joint{j}.max_error_rad": value(i, j) for j in (1, 2)},
+             "wall_time_s": 0.1} for i in range(len(plan))]
+
+
+def test_sweep_plot_of_categories():
+    plan = _plan(['feedforward.kind="multirate","zpetc"', "timing.Ts=0.001,0.002"])
+    rows = _fake_rows(plan, lambda i, j: 10.0 ** (-i) * j)            # 1e-3 … 2: a log y-scale
+    assert [m for m, _ in sweep.plotted_metrics(rows)] == ["max_error_rad"]              # no wall time
+    assert [m for m, _ in sweep.plotted_metrics(rows, plot_wall_time=True)] == ["max_error_rad", "wall_time_s"]
+    fig = sweep.sweep_figure(rows, plan, "max_error_rad", ["joint1.max_error_rad", "joint2.max_error_rad"])
+    axes = fig.axes[:2]
+    for ax in axes:
+        # category ticks without TOML quotes, markers only (no line joins categories)
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["multirate", "zpetc"]
+        assert all(line.get_linestyle() == "None" and line.get_marker() == "o" for line in ax.get_lines())
+        assert ax.get_xlabel() == "feedforward"
+    # one y-scale for the whole figure: both panels log, same limits
+    assert [ax.get_yscale() for ax in axes] == ["log", "log"] and axes[0].get_ylim() == axes[1].get_ylim()
+    assert axes[0].get_ylabel().endswith("[rad]")
+    # the series: run 0 (multirate, T_s = 1 ms) at the first tick, left of run 1 (T_s = 2 ms)
+    (x0, y0), (x1, y1) = (line.get_xydata()[0] for line in axes[0].get_lines())
+    assert x0 < 0 < x1 and (y0, y1) == (1.0, 0.1)
+    legend = [t.get_text() for t in axes[1].get_legend().get_texts()]
+    assert legend == ["sub-period $T_s$ = 0.001 s", "sub-period $T_s$ = 0.002 s"]
+    # the whole description, wrapped, not cut
+    title = fig._suptitle.get_text().replace("\n", " ")
+    assert plan.base["scenario"]["description"] in title
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def test_sweep_plot_of_numbers_and_units():
+    plan = _plan(["timing.Ts=0.001,0.002,0.004", "plant.friction=true,false"])
+    rows = _fake_rows(plan, lambda i, j: 1.0 + i)                       # 1 … 6: linear y-scale
+    fig = sweep.sweep_figure(rows, plan, "max_error_rad", ["joint1.max_error_rad", "joint2.max_error_rad"])
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "sub-period $T_s$ [s]" and ax.get_yscale() == "linear"
+    lines = ax.get_lines()
+    assert len(lines) == 2 and all(line.get_linestyle() == "-" for line in lines)   # numbers: joined
+    assert list(lines[0].get_xdata()) == [0.001, 0.002, 0.004] and list(lines[0].get_ydata()) == [1.0, 3.0, 5.0]
+    assert sweep.axis_label("plant.k") == "gear stiffness [N m/rad]"           # from defaults.toml
+    assert sweep.axis_label("model.k") == "model gear stiffness [N m/rad]"
+    import matplotlib.pyplot as plt
+    plt.close(fig)
