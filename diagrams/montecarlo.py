@@ -15,6 +15,7 @@ progress line per finished draw goes to stderr (``--quiet``: none).
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -59,8 +60,9 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
                    config_file=None, sets=(), progress=None, quiet: bool = False, files: list | None = None) -> dict:
     """Run the draws into ``out``; returns the summary (also written as ``summary.json``).
 
-    ``progress(line)`` receives one line per finished draw and a closing one (default:
-    stderr, none with ``quiet``); ``files``, if given, is extended by the paths written.
+    ``progress(line)`` receives one line per finished draw and a closing one (default: no
+    lines, as a library call inside other work; the command passes stderr unless --quiet);
+    ``files``, if given, is extended by the paths written.
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
@@ -82,7 +84,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     out = prepare_output_dir(out)
     lead = [f"{name}_factor{j + 1}" for name in DRAWN for j in range(len(draws[0][0][name]))]
     sink = _CsvSink(out / "montecarlo.csv", lead + ["stable"])
-    ticker = Progress(runs, "montecarlo", quiet=quiet, write=progress)
+    ticker = Progress(runs, "montecarlo", quiet=quiet or progress is None, write=progress)
 
     def record(row):
         row.pop(WARNING_LIST, None)
@@ -183,6 +185,7 @@ def command(args) -> int:
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     files: list[Path] = []
     summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,
+                             progress=lambda line: print(line, file=sys.stderr, flush=True),
                              quiet=getattr(args, "quiet", False), files=files)
     for path in files:
         print(path)
