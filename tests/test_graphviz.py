@@ -92,6 +92,25 @@ def test_system_dot_is_preferred(flagship, tmp_path):
     assert "(graphviz-pure)" not in path.read_text() and "name=lqr_servo" in _svg_texts(path)
 
 
+def test_a_dot_on_path_is_preferred(flagship, tmp_path, monkeypatch):
+    """Auto mode takes the ``dot`` on PATH first (here a stand-in that notes its call and hands
+    over to graphviz-pure), and graphviz-pure when there is none."""
+    bin_dir, called = tmp_path / "bin", tmp_path / "dot-was-called"
+    bin_dir.mkdir()
+    (bin_dir / "dot").write_text(f"#!/bin/sh\n: > {called}\nexec {gv.find_graphviz_pure()} \"$@\"\n")
+    (bin_dir / "dot").chmod(0o755)
+    monkeypatch.setenv("PATH", str(bin_dir))
+    assert gv.available_renderers() == {"dot": str(bin_dir / "dot"), "graphviz-pure": gv.find_graphviz_pure()}
+    gv.export_diagram(flagship, tmp_path / "a.svg")
+    assert called.exists()
+    called.unlink()
+    gv.export_diagram(flagship, tmp_path / "b.svg", renderer="graphviz-pure")
+    assert not called.exists()
+    (bin_dir / "dot").unlink()
+    gv.export_diagram(flagship, tmp_path / "c.svg")
+    assert not called.exists() and (tmp_path / "c.svg").read_text() == (tmp_path / "b.svg").read_text()
+
+
 def _cli_without_system_dot(tmp_path, *args):
     """The command line with a PATH that holds no program at all (so no system ``dot``)."""
     empty = tmp_path / "empty_path"

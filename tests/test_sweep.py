@@ -125,9 +125,11 @@ def test_command_line_entry(tmp_path, capsys, monkeypatch):
     # the summary: each warning once, naming its run, the same text as in the CSV
     assert lines[3:] == [f"sweep: warning (run 0): {rows[0]['warnings']}"]
 
-    assert sweep.command(parser.parse_args(argv + ["--quiet", "--out", str(tmp_path / "q")])) == 0
+    assert sweep.command(parser.parse_args(argv + ["--quiet", "--plot-wall-time", "--out", str(tmp_path / "q")])) == 0
     out, err = capsys.readouterr()
     assert err.splitlines() == [f"sweep: warning (run 0): {rows[0]['warnings']}"]       # no progress lines
+    assert str(tmp_path / "q" / "wall_time_s.png") in out.splitlines()                  # asked for
+    assert not (tmp_path / "c" / "wall_time_s.png").exists()                            # not asked for
 
     def stop(*a, **k):
         raise KeyboardInterrupt
