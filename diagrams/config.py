@@ -162,9 +162,9 @@ def parse_set(assignment: str) -> dict:
     return table
 
 
-def load_config(scenario: str, config_file: str | None = None, sets: list[str] = ()):
-    """The effective configuration of a run as the typed ``schema.ScenarioConfig``, every key and
-    value checked once (defaults ← scenario ← ``config_file`` ← each ``--set``)."""
+def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = ()) -> dict:
+    """The raw nested table defaults ← scenario ← ``config_file`` ← each ``--set``, with keys and
+    TOML types checked (values are checked by ``schema.parse``)."""
     config = defaults()
     layers = [scenario_config(scenario)]
     if config_file:
@@ -174,9 +174,15 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
         _merge(config, layer, schema=config)
     if not config["scenario"]["name"]:
         config["scenario"]["name"] = Path(scenario).stem
+    return config
+
+
+def load_config(scenario: str, config_file: str | None = None, sets: list[str] = ()):
+    """The effective configuration of a run as the typed ``schema.ScenarioConfig``, every key and
+    value checked once (defaults ← scenario ← ``config_file`` ← each ``--set``)."""
     from .schema import parse
 
-    return parse(config)   # every value checked once; per-joint scalars broadcast
+    return parse(merged_table(scenario, config_file, sets))   # per-joint scalars broadcast
 
 
 # --- writing ---------------------------------------------------------------------------------

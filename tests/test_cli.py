@@ -45,7 +45,7 @@ def test_open_loop_through_the_command_line_writes_documented_files(tmp_path):
     assert metrics["joints"]["joint1"]["peak_torque_Nm"] == 30.0
     assert metrics["realtime_factor"] > 0
     # The effective configuration reproduces the run.
-    assert load_config(str(out / "config.toml")) == effective
+    assert load_config(str(out / "config.toml")).to_dict() == effective
 
 
 def test_scenarios_lists_open_loop(capsys):

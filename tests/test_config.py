@@ -28,7 +28,7 @@ def test_a_missing_scenario_file_is_not_reported_as_a_missing_config_file(capsys
 def test_config_prints_units_and_docs_and_stays_valid_toml():
     out = subprocess.run([sys.executable, "-m", "multirate_arm.diagrams", "config", "mr_ff_observer",
                           "--set", "timing.Ts=0.001"], capture_output=True, text=True, check=True).stdout
-    assert tomllib.loads(out) == load_config("mr_ff_observer", None, ["timing.Ts=0.001"])
+    assert tomllib.loads(out) == load_config("mr_ff_observer", None, ["timing.Ts=0.001"]).to_dict()
     line = next(l for l in out.splitlines() if l.startswith("Ts = "))
     assert line.split("#", 1)[1].strip() == "controller (sub-)sampling period T_s [s]"
     assert "k = [10000.0, 3000.0]     # gear stiffness [N m/rad]" in out
@@ -36,4 +36,4 @@ def test_config_prints_units_and_docs_and_stays_valid_toml():
 
 @pytest.mark.parametrize("name", ["mr_ff_observer", "open_loop"])
 def test_shipped_scenarios_load_without_the_file_suffix(name):
-    assert load_config(name)["scenario"]["name"] == name
+    assert load_config(name).scenario.name == name

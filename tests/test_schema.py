@@ -34,7 +34,7 @@ def test_every_field_has_a_doc_and_every_table_a_doc():
 
 
 def test_parse_returns_typed_sections_with_the_effective_values():
-    raw = cfg.load_config("mr_ff_observer", None, ["timing.Ts=0.001", "model.k=[9000.0, 2700.0]"])
+    raw = cfg.merged_table("mr_ff_observer", None, ["timing.Ts=0.001", "model.k=[9000.0, 2700.0]"])
     typed = schema.parse(raw)
     assert isinstance(typed.timing, schema.TimingSection) and typed.timing.Ts == 0.001
     assert typed.disturbance.torque == (5.0, 2.5)          # the scenario file's value
@@ -59,12 +59,12 @@ def test_bad_values_are_rejected_once_in_one_line(assignment, message):
 
 
 def test_a_scalar_per_joint_value_is_broadcast():
-    typed = schema.parse(cfg.load_config("mr_ff_observer", None, ["plant.k=5000.0", "disturbance.torque=1.0"]))
+    typed = cfg.load_config("mr_ff_observer", None, ["plant.k=5000.0", "disturbance.torque=1.0"])
     assert typed.plant.k == (5000.0, 5000.0) and typed.disturbance.torque == (1.0, 1.0)
 
 
 def test_annotated_toml_round_trips_and_carries_units():
-    raw = cfg.load_config("mr_ff_observer")
+    raw = cfg.merged_table("mr_ff_observer")
     text = schema.annotated_toml(raw)
     assert tomllib.loads(text) == raw
     assert "Ts = 0.002                # controller (sub-)sampling period T_s [s]" in text
