@@ -57,13 +57,15 @@ def make_parser() -> argparse.ArgumentParser:
     add_bench_arguments(sub.add_parser("bench", help="benchmark the flagship closed loop (JSON + Markdown table)"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
     p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress lines (by default one line per step on stderr: time, elapsed, estimate of the rest)")
     return parser
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from .reproduce import reproduce, stderr_line
 
-    reproduce(args.out)
+    reproduce(args.out, progress=None if args.quiet else stderr_line)
     return 0
 
 

@@ -1,7 +1,14 @@
-"""Figures of a run in the paper's manner (PNG and SVG), from the logged columns."""
+"""Figures of a run in the paper's manner (PNG and SVG), from the logged columns.
+
+Every time plot can mark the run's events (``Marks``): the disturbance step, the end of the
+move and, on error plots, the frame instants i·T_l; a diverged run's figures say so in red.
+Counts axes are link-encoder counts (``link_resolution`` rad per count, DESIGN §2).
+"""
 
 from __future__ import annotations
 
+import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -9,8 +16,33 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator  # noqa: E402
 
 from .metrics import joint_count  # noqa: E402
+
+#: Frame instants are drawn as minor ticks only when at most this many fall in the time axis
+#: (denser, they would merge into a grey bar); the frame samples of e are dotted regardless.
+MAX_FRAME_TICKS = 80
+DIVERGED_COLOR = "#c00000"
+
+
+@dataclass(frozen=True)
+class Marks:
+    """Events marked on a run's time plots (None: not marked).
+
+    disturbance_on: time of the disturbance step [s]; move_end: end time of the reference
+    trajectory [s]; frame_period: T_l [s] (error plots); diverged: the red annotation of a
+    diverged run, e.g. ``"diverged at t = 0.41 s: q1 = 20.1 exceeds 20"``, with diverged_at [s].
+    """
+
+    disturbance_on: float | None = None
+    move_end: float | None = None
+    frame_period: float | None = None
+    diverged: str | None = None
+    diverged_at: float | None = None
+
+
+NO_MARKS = Marks()
 
 
 def save(fig, path_stem: Path, formats=("png",)) -> list[Path]:
@@ -23,18 +55,66 @@ def save(fig, path_stem: Path, formats=("png",)) -> list[Path]:
     return paths
 
 
-def plot_open_loop(columns: dict, title: str):
+def _mark_events(ax, marks: Marks) -> None:
+    """Vertical lines at the disturbance step, the end of the move and a divergence."""
+    if marks.disturbance_on is not None:
+        ax.axvline(marks.disturbance_on, color="tab:purple", ls="--", lw=0.9, alpha=0.8,
+                   label=f"disturbance step (t = {marks.disturbance_on:g} s)")
+    if marks.move_end is not None:
+        ax.axvline(marks.move_end, color="0.45", ls=":", lw=1.1,
+                   label=f"end of the move (t = {marks.move_end:g} s)")
+    if marks.diverged_at is not None:
+        ax.axvline(marks.diverged_at, color=DIVERGED_COLOR, lw=1.2, label="diverged (log ends)")
+
+
+def _mark_frames(ax, t, e, marks: Marks, label: bool = True) -> None:
+    """Error plots: dots at the frame samples e(i T_l); minor x-ticks at i T_l when legible."""
+    T = marks.frame_period
+    if T is None or len(t) == 0:
+        return
+    at_frames = np.abs(t / T - np.round(t / T)) < 1e-6
+    if np.count_nonzero(at_frames) < len(t):  # the log has samples between the frames
+        ax.plot(t[at_frames], e[at_frames], ".", ms=2.5, color="C1", alpha=0.9,
+                label=f"at frame instants $i T_l$ ($T_l$ = {1e3 * T:g} ms)" if label else None)
+    lo, hi = t[0], t[-1]
+    if (hi - lo) / T <= MAX_FRAME_TICKS:
+        ax.xaxis.set_minor_locator(FixedLocator(np.arange(np.ceil(lo / T - 1e-9), np.floor(hi / T + 1e-9) + 1) * T))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.tick_params(axis="x", which="minor", length=3, color="C1")
+
+
+def _counts_axis(ax, link_resolution: float, quantity: str):
+    """A right-hand axis in link-encoder counts mirroring the left one in rad."""
+    right = ax.secondary_yaxis("right", functions=(lambda x: x / link_resolution, lambda c: c * link_resolution))
+    right.set_ylabel(f"{quantity} [link-encoder counts]")
+    return right
+
+
+def _suptitle(fig, title: str, marks: Marks) -> None:
+    width = max(60, int(15 * fig.get_figwidth()))
+    text = textwrap.fill(title, width)
+    if marks.diverged:
+        fig.suptitle(text + "\n" + textwrap.fill(marks.diverged, width), fontsize=10, color=DIVERGED_COLOR)
+    else:
+        fig.suptitle(text, fontsize=10)
+
+
+def _grid(nrows: int, nj: int, height: float = 3.6):
+    fig, axes = plt.subplots(nrows, nj, figsize=(5.5 * nj, height * nrows), sharex="col", squeeze=False)
+    return fig, axes
+
+
+def plot_open_loop(columns: dict, title: str, marks: Marks = NO_MARKS):
     nj = joint_count(columns)
     t = columns["t"]
     fig, axes = plt.subplots(3, nj, figsize=(5 * nj, 7.5), sharex=True, squeeze=False)
     for j in range(nj):
         i = j + 1
         ax = axes[0, j]
-        ax.plot(t, columns[f"q{i}"], label=f"link q{i}")
-        ax.plot(t, columns[f"phi{i}"], "--", label=f"motor φ{i} (link side)")
+        ax.plot(t, columns[f"q{i}"], label="link angle q")
+        ax.plot(t, columns[f"phi{i}"], "--", label="motor angle φ (link side)")
         ax.set_ylabel("angle [rad]")
         ax.set_title(f"joint {i}")
-        ax.legend(loc="best", fontsize=8)
         ax = axes[1, j]
         ax.plot(t, (columns[f"q{i}"] - columns[f"phi{i}"]) * 1e3, color="C2")
         ax.set_ylabel("gear deflection q − φ [mrad]")
@@ -42,72 +122,183 @@ def plot_open_loop(columns: dict, title: str):
         ax.step(t, columns[f"tau{i}"], where="post", color="C3")
         ax.set_ylabel("applied torque τ [N m]")
         ax.set_xlabel("time [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
+        for ax in axes[:, j]:
+            _mark_events(ax, marks)
+    _suptitle(fig, title, marks)
+    _figure_legend(fig, list(axes.flat))
     return fig
 
 
-def _per_joint(columns: dict):
-    """A figure with one axes per joint; yields (figure, [(joint number, axes), ...])."""
-    nj = joint_count(columns)
-    fig, axes = plt.subplots(1, nj, figsize=(5.5 * nj, 3.6), squeeze=False)
-    return fig, [(j + 1, axes[0, j]) for j in range(nj)]
+def _figure_legend(fig, axes, ncol: int = 6, fontsize: int = 8) -> None:
+    """One legend for the whole figure, below the axes (off the data): each label once."""
+    handles = {}
+    for ax in axes:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    if not handles:
+        fig.tight_layout()
+        return
+    rows = -(-len(handles) // ncol)
+    bottom = (0.12 + 0.2 * rows) / fig.get_figheight()   # legend rows in figure fraction
+    fig.tight_layout(rect=(0, bottom, 1, 1))
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(ncol, len(handles)),
+               fontsize=fontsize, frameon=False, bbox_to_anchor=(0.5, 0.0))
 
 
-def _finish(fig, axes, title: str, ylabel, legend: bool = True):
-    """Common labelling of the per-joint tracking figures."""
-    for i, ax in axes:
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(ylabel(i))
+def _finish(fig, axes, title: str, marks: Marks):
+    """Common labelling of the per-joint time figures (axes: flat list): grid, time label on the
+    bottom row, the title, and one legend below the axes."""
+    for ax in axes:
         ax.grid(alpha=0.3)
-        if legend:
-            ax.legend(loc="best", fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+        if ax.get_subplotspec().is_last_row():
+            ax.set_xlabel("time [s]")
+    _suptitle(fig, title, marks)
+    _figure_legend(fig, axes)
     return fig
 
 
-def plot_angles(columns: dict, title: str):
-    """Fig. 6–8 style: reference, true and estimated link angles per joint."""
+def plot_angles(columns: dict, title: str, link_resolution: float | None = None, marks: Marks = NO_MARKS):
+    """Fig. 6–8 style: reference, true and estimated link angles per joint (top row) and, with an
+    observer, the estimation error q̂ − q (bottom row, rad; with ``link_resolution`` also in
+    link-encoder counts on the right)."""
     t = columns["t"]
-    fig, axes = _per_joint(columns)
-    for i, ax in axes:
+    nj = joint_count(columns)
+    estimated = all(f"q{i}_hat" in columns for i in range(1, nj + 1))
+    fig, axes = _grid(2 if estimated else 1, nj)
+    used = []
+    for j in range(nj):
+        i = j + 1
+        ax = axes[0, j]
         ax.plot(t, columns[f"q{i}_ref"], color="k", lw=2.2, alpha=0.35, label="reference $q_d$")
         ax.plot(t, columns[f"q{i}"], color="C0", lw=1.2, label="true $q$")
-        if f"q{i}_hat" in columns:
+        if estimated:
             ax.plot(t, columns[f"q{i}_hat"], "--", color="C1", lw=1.0, label=r"estimated $\hat q$")
+        _mark_events(ax, marks)
         ax.set_title(f"joint {i}")
-    return _finish(fig, axes, title, lambda i: f"link angle $q_{i}$ [rad]")
+        ax.set_ylabel(f"link angle $q_{i}$ [rad]")
+        used.append(ax)
+        if estimated:
+            ax = axes[1, j]
+            est = columns[f"q{i}_hat"] - columns[f"q{i}"]
+            ax.plot(t, est, color="C1", lw=0.9, label=r"estimation error $\hat q - q$")
+            _mark_events(ax, marks)
+            ax.set_title(f"joint {i}: estimation error, max |q̂ − q| = {np.nanmax(np.abs(est)):.3g} rad", fontsize=9)
+            ax.set_ylabel(rf"estimation error $\hat q_{i} - q_{i}$ [rad]")
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+            if link_resolution:
+                _counts_axis(ax, link_resolution, rf"$\hat q_{i} - q_{i}$")
+            used.append(ax)
+    return _finish(fig, used, title, marks)
 
 
-def plot_control(columns: dict, title: str):
+def plot_control(columns: dict, title: str, marks: Marks = NO_MARKS):
     """Fig. 9 style: applied torque split into feedforward and feedback."""
     t = columns["t"]
-    fig, axes = _per_joint(columns)
-    for i, ax in axes:
+    fig, axes = _grid(1, joint_count(columns))
+    used = []
+    for j, ax in enumerate(axes[0]):
+        i = j + 1
         ax.step(t, columns[f"tau{i}"], where="post", color="k", lw=1.4, label="applied τ")
         if f"uff{i}" in columns:
             ax.step(t, columns[f"uff{i}"], where="post", color="C2", lw=1.0, label="feedforward $u_{ff}$")
         if f"ufb{i}" in columns:
             ax.step(t, columns[f"ufb{i}"], where="post", color="C3", lw=1.0, label="feedback $u_{fb}$")
+        _mark_events(ax, marks)
         ax.set_title(f"joint {i}")
-    return _finish(fig, axes, title, lambda i: f"torque $\\tau_{i}$ [N m] (link side)")
+        ax.set_ylabel(f"torque $\\tau_{i}$ [N m] (link side)")
+        used.append(ax)
+    return _finish(fig, used, title, marks)
 
 
-def plot_error(columns: dict, title: str, link_resolution: float):
-    """Fig. 10 style: tracking error q_d − q in rad (left axis) and link-encoder counts (right)."""
+def plot_error(columns: dict, title: str, link_resolution: float, marks: Marks = NO_MARKS):
+    """Fig. 10 style: tracking error q_d − q in rad (left axis) and link-encoder counts (right),
+    with the frame samples e(i T_l) dotted."""
     t = columns["t"]
-    fig, axes = _per_joint(columns)
-    for i, ax in axes:
+    fig, axes = _grid(1, joint_count(columns))
+    used = []
+    for j, ax in enumerate(axes[0]):
+        i = j + 1
         e = columns[f"q{i}_ref"] - columns[f"q{i}"]
-        ax.plot(t, e, color="C0", lw=1.0)
-        ax.set_title(f"joint {i}: max |e| = {np.max(np.abs(e)):.3g} rad")
+        ax.plot(t, e, color="C0", lw=1.0, label="tracking error $q_d - q$")
+        _mark_frames(ax, t, e, marks)
+        _mark_events(ax, marks)
+        ax.set_title(f"joint {i}: max |e| = {np.nanmax(np.abs(e)):.3g} rad")
+        ax.set_ylabel(f"tracking error $q_{{d,{i}}} - q_{i}$ [rad]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
-    _finish(fig, axes, title, lambda i: f"tracking error $q_{{d,{i}}} - q_{i}$ [rad]", legend=False)
-    for _, ax in axes:   # the counts axis mirrors the final rad limits
-        right = ax.twinx()
-        lo, hi = ax.get_ylim()
-        right.set_ylim(lo / link_resolution, hi / link_resolution)
-        right.set_ylabel("[link-encoder counts]")
-    fig.tight_layout()
+        _counts_axis(ax, link_resolution, f"$q_{{d,{i}}} - q_{i}$")
+        used.append(ax)
+    return _finish(fig, used, title, marks)
+
+
+def plot_error_overlay(runs: dict, title: str, link_resolution: float, marks: Marks = NO_MARKS):
+    """|q_d − q| of several runs on a log axis, one axes per joint (``runs``: name → columns),
+    with the 10-count line (the recovery threshold of ``metrics.recovery_time``)."""
+    nj = min(joint_count(c) for c in runs.values())
+    fig, axes = _grid(1, nj, height=3.8)
+    used = []
+    styles = ("-", "--", "-.", ":")
+    for j, ax in enumerate(axes[0]):
+        i = j + 1
+        for k, (name, c) in enumerate(runs.items()):
+            e = np.abs(c[f"q{i}_ref"] - c[f"q{i}"])
+            ax.semilogy(c["t"], np.maximum(e, 1e-12), ls=styles[k % len(styles)], color=f"C{k}", lw=0.9, label=name)
+        ax.axhline(10 * link_resolution, color="k", ls=":", lw=1, label="10 link-encoder counts")
+        _mark_events(ax, marks)
+        ax.set_ylim(bottom=max(1e-8, ax.get_ylim()[0]))
+        ax.set_title(f"joint {i}")
+        ax.set_ylabel(f"$|q_{{d,{i}}} - q_{i}|$ [rad]")
+        ax.grid(alpha=0.3, which="both")
+        used.append(ax)
+    for ax in used:
+        ax.set_xlabel("time [s]")
+    _suptitle(fig, title, marks)
+    _figure_legend(fig, used, ncol=4)
+    return fig
+
+
+#: Line style per feedforward in the comparison figure (marker, linestyle): distinct, so that
+#: coinciding curves stay distinguishable.
+COMPARISON_STYLES = {"multirate": ("o", "-"), "multirate (no compensation)": ("s", "--"),
+                     "sampled_inverse": ("^", "-."), "zpetc": ("D", ":")}
+
+
+def plot_comparison(series: dict, plants, frame_periods, offset: float = 0.03):
+    """Max tracking error against the frame period, one axes per plant.
+
+    ``series``: (plant, feedforward) → [(T_l [s], max error [rad], ...), ...]. x ticks exactly at
+    ``frame_periods`` (in ms); each feedforward has its own marker and line style and is drawn
+    shifted by a factor (1 ± offset)^k in T_l so that equal values do not hide one another; the
+    legend sits below the axes, off the data.
+    """
+    plants = list(plants)
+    kinds = list(dict.fromkeys(kind for _, kind in sorted(series)))
+    fig, axes = plt.subplots(1, len(plants), figsize=(5.2 * len(plants), 4.2), squeeze=False)
+    axes = axes[0]
+    ticks = [1e3 * T for T in frame_periods]
+    for ax, plant in zip(axes, plants):
+        for k, kind in enumerate(kinds):
+            points = sorted(series.get((plant, kind), []))
+            if not points:
+                continue
+            shift = (1 + offset) ** (k - (len(kinds) - 1) / 2)
+            marker, ls = COMPARISON_STYLES.get(kind, ("x", "-"))
+            ax.loglog([1e3 * T * shift for T, *_ in points], [p[1] for p in points], marker=marker, ls=ls,
+                      color=f"C{k}", ms=5, mfc="none", label=kind)
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.set_xticklabels([f"{v:g}" for v in ticks])
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_xlim(ticks[0] / 1.25, ticks[-1] * 1.25)
+        ax.set_xlabel("frame period $T_l = 4 T_s$ [ms]")
+        ax.set_ylabel("max link tracking error, both joints [rad]")
+        ax.set_title(plant, fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+    handles, labels = {}, {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=len(handles), fontsize=9,
+               frameon=False, bbox_to_anchor=(0.5, 0.0),
+               title=f"feedforward (points shifted by ×(1 ± {offset:g})ᵏ in $T_l$ so that equal values stay visible)",
+               title_fontsize=8)
     return fig

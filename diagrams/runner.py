@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -86,16 +87,84 @@ def add_reference_columns(columns: dict, trajectory) -> None:
     columns.update(ordered)
 
 
-def write_figures(writer, config: dict, columns: dict, name: str, formats=("png",)) -> None:
+def figure_marks(config: dict, columns: dict, diverged: str | None = None):
+    """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
+
+    The disturbance step when its torque is non-zero and t_on lies within the log, the
+    trajectory's end time when the reference moves, the frame period T_l = N T_s, and a
+    diverged run's one-line reason as ``"diverged at t = … s: <reason>"``.
+    """
+    from .plotting import Marks
+
+    t = columns["t"]
+    t_last = float(t[-1]) if len(t) else 0.0
+    d = config["disturbance"]
+    t_on = float(d["t_on"]) if any(d["torque"]) and 0 <= d["t_on"] <= t_last else None
+    move_end = None
+    if "q1_ref" in columns:
+        refs = [columns[n] for n in columns if n.endswith("_ref")]
+        if any(np.ptp(r) > 0 for r in refs):
+            from .controllers import make_trajectory
+
+            end = make_trajectory(config).t_end
+            move_end = end if end <= t_last else None
+    Ts, N = cfg.timing(config)
+    text = at = None
+    if diverged is not None:  # "simulation diverged|failed at t = T s: reason" (simulation.run)
+        found = re.search(r"at t = (\S+) s: (.*)", diverged)
+        at = float(found.group(1)) if found else t_last
+        reason = found.group(2) if found else diverged
+        if found and " failed " in diverged[:found.start() + 1]:
+            reason = f"the simulation failed: {reason}"
+        text = f"diverged at t = {at:.6g} s: {reason}"
+    return Marks(disturbance_on=t_on, move_end=move_end, frame_period=Ts * N, diverged=text, diverged_at=at)
+
+
+def run_caption(config: dict) -> str:
+    """What the run is: its scenario description, and, for a shipped scenario run with its own
+    description, the keys that differ from the shipped one (so a variant is not taken for it)."""
+    from .config import _toml_value, load_config, scenario_names
+
+    description = config["scenario"]["description"]
+    name = config["scenario"]["name"]
+    if name not in scenario_names():
+        return description
+    shipped = load_config(name)
+    if shipped["scenario"]["description"] != description:
+        return description
+    changed = []
+    for table, keys in config.items():
+        if table == "scenario":
+            continue
+        for key, value in keys.items():
+            if shipped.get(table, {}).get(key) != value:
+                changed.append(f"{table}.{key}={_toml_value(value)}")
+    if not changed:
+        return description
+    shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
+    return f"{description} (changed: {shown})"
+
+
+def run_figures(config: dict, columns: dict, name: str, marks=None) -> dict:
+    """The run's figures as matplotlib Figures, by file stem (``response`` for an open loop;
+    ``angles``, ``control``, ``error`` for a tracking run), titled by the run's name and caption."""
     from . import plotting  # matplotlib only where figures are drawn (not in sweep workers)
 
-    title = f"{name}: {config['scenario']['description']}"
+    marks = marks if marks is not None else figure_marks(config, columns)
+    title = f"{name}: {run_caption(config)}"
     if "q1_ref" not in columns:
-        plotting.save(plotting.plot_open_loop(columns, title), writer.path("response"), formats)
-        return
-    plotting.save(plotting.plot_angles(columns, title), writer.path("angles"), formats)
-    plotting.save(plotting.plot_control(columns, title), writer.path("control"), formats)
-    plotting.save(plotting.plot_error(columns, title, link_resolution(config)), writer.path("error"), formats)
+        return {"response": plotting.plot_open_loop(columns, title, marks)}
+    res = link_resolution(config)
+    return {"angles": plotting.plot_angles(columns, title, res, marks),
+            "control": plotting.plot_control(columns, title, marks),
+            "error": plotting.plot_error(columns, title, res, marks)}
+
+
+def write_figures(writer, config: dict, columns: dict, name: str, formats=("png",), marks=None) -> None:
+    from . import plotting
+
+    for stem, fig in run_figures(config, columns, name, marks).items():
+        plotting.save(fig, writer.path(stem), formats)
 
 
 def simulate_and_write(config: dict, out: Path, name: str):
@@ -105,11 +174,19 @@ def simulate_and_write(config: dict, out: Path, name: str):
     try:
         scenario, result, metrics = simulate_config(config, scenario)
     except SimulationDiverged as err:
-        # Keep the log up to the stop, marked incomplete, then report the divergence.
+        # Keep the log up to the stop, marked incomplete, and the figures up to there, marked
+        # as diverged (a plotting failure on a wild log must not cost the log); then report it.
         writer = ResultWriter(out)
         writer.write_log(err.result.columns)
         writer.write_metrics(err.metrics)
         writer.write_config(config)
+        try:
+            write_figures(writer, config, err.result.columns, name, ("png", "svg"),
+                          figure_marks(config, err.result.columns, str(err)))
+        except Exception as plot_error:  # noqa: BLE001
+            import warnings
+
+            warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
         writer.commit()
         raise
     writer = ResultWriter(out)
