@@ -513,18 +513,19 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
     this run measured and what follows from it; computed from ``metrics`` (experiment name →
     metrics.json), ``series`` (the sampling-period comparison) and ``logs`` (name → columns)."""
     series, logs = series or {}, logs or {}
-    res_of = {n: link_resolution(c) for n, c in configs.items()}
+    default_resolution = link_resolution(cfg.defaults())
     rows = []
 
     def counts(name, values):
-        return [v / res_of[name] for v in values]
+        res = link_resolution(configs[name]) if name in configs else default_resolution
+        return [v / res for v in values]
 
     # Fig. 6: estimates follow the reference.
     name = "mr_ff_observer"
     est, err = _joints(metrics.get(name), "max_estimation_error_rad"), _joints(metrics.get(name), "max_error_rad")
     if est and err:
         cols = logs.get(name)
-        moves = ([float(np.ptp(cols[f"q{i}_ref"])) for i in range(1, len(est) + 1)] if cols is not None else
+        moves = ([float(np.ptp(cols[f"q{i}_ref"])) for i in range(1, len(est) + 1)] if cols and "q1_ref" in cols else
                  [abs(v) for v in configs[name]["trajectory"]["amplitude"]] if name in configs else None)
         share = max(e / m for e, m in zip(est, moves) if m > 0) if moves and max(moves) > 0 else None
         verdict = (f"at the scale of the move, yes (the estimate is off by at most {100 * share:.2g} % of it); "
@@ -569,7 +570,7 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
         rows.append(("Fig. 8", "very good tracking of the real joint angles with feedback from the high-precision "
                      "link encoders", text, verdict))
     # Fig. 9: control signals settle.
-    if "mr_ff_observer" in logs and _joints(a, "peak_torque_Nm"):
+    if "tau1" in logs.get("mr_ff_observer", {}) and _joints(a, "peak_torque_Nm"):
         cols = logs["mr_ff_observer"]
         t = cols["t"]
         tail = t >= t[0] + 0.9 * (t[-1] - t[0])

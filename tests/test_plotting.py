@@ -1,0 +1,210 @@
+"""The run figures: what each axes shows, read back from the matplotlib Figure objects."""
+
+import matplotlib.colors as mcolors
+import numpy as np
+import pytest
+from matplotlib.ticker import FixedLocator
+
+from multirate_arm.diagrams import plotting
+from multirate_arm.diagrams.config import load_config
+from multirate_arm.diagrams.plotting import Marks
+from multirate_arm.diagrams.runner import figure_marks, run_caption, run_figures
+
+RES = 2 * np.pi / 1382400   # link-encoder resolution [rad per count]
+
+
+def columns(t_final=0.2, dt=0.002, estimate=True):
+    """Synthetic tracking log: known q, q_d and q̂ (so that every plotted curve is known)."""
+    t = np.arange(0, t_final + 1e-9, dt)
+    c = {"t": t, "q1": np.sin(3 * t), "q2": 0.5 * t ** 2, "tau1": 10 * t, "tau2": -5 * t, "uff1": 9 * t,
+         "uff2": -4 * t}
+    c["q1_ref"], c["q2_ref"] = c["q1"] + 1e-4 * np.cos(40 * t), c["q2"] - 3e-5 * t
+    if estimate:
+        c["q1_hat"], c["q2_hat"] = c["q1"] + 2e-5 * np.sin(90 * t), c["q2"] - 7e-6 * np.cos(50 * t)
+        c["ufb1"], c["ufb2"] = t, -t
+    return c
+
+
+def _main_axes(fig):
+    return [ax for ax in fig.axes if ax.get_subplotspec() is not None]
+
+
+def _vertical_lines(ax):
+    return {float(line.get_xdata()[0]) for line in ax.get_lines()
+            if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]}
+
+
+def test_angles_has_an_estimation_error_row_in_rad_and_link_encoder_counts():
+    c = columns()
+    fig = plotting.plot_angles(c, "run: caption", RES)
+    axes = _main_axes(fig)
+    assert len(axes) == 4   # 2 joints × (angles, estimation error)
+    for i, ax in zip((1, 2), axes[2:]):
+        est = [line for line in ax.get_lines() if len(line.get_xdata()) == len(c["t"])]
+        assert len(est) == 1
+        np.testing.assert_array_equal(est[0].get_ydata(), c[f"q{i}_hat"] - c[f"q{i}"])
+        assert ax.get_ylabel() == rf"estimation error $\hat q_{i} - q_{i}$ [rad]"
+        (counts,) = ax.child_axes
+        assert counts.get_ylabel() == rf"$\hat q_{i} - q_{i}$ [link-encoder counts]"
+        fig.canvas.draw()
+        # the right axis is the left one divided by the encoder resolution
+        np.testing.assert_allclose(counts.get_ylim(), np.asarray(ax.get_ylim()) / RES, rtol=1e-12)
+    plotting.plt.close(fig)
+
+
+def test_angles_without_an_observer_has_one_row():
+    fig = plotting.plot_angles(columns(estimate=False), "run", RES)
+    assert len(_main_axes(fig)) == 2
+    plotting.plt.close(fig)
+
+
+def test_error_axes_name_the_quantity_on_the_counts_axis():
+    c = columns()
+    fig = plotting.plot_error(c, "run", RES)
+    for i, ax in enumerate(_main_axes(fig), start=1):
+        (counts,) = ax.child_axes
+        assert counts.get_ylabel() == f"$q_{{d,{i}}} - q_{i}$ [link-encoder counts]"
+    plotting.plt.close(fig)
+
+
+def test_every_time_plot_marks_the_disturbance_step_and_the_end_of_the_move():
+    c, marks = columns(), Marks(disturbance_on=0.05, move_end=0.15, frame_period=0.008)
+    for fig in (plotting.plot_angles(c, "r", RES, marks), plotting.plot_control(c, "r", marks),
+                plotting.plot_error(c, "r", RES, marks)):
+        for ax in _main_axes(fig):
+            assert _vertical_lines(ax) == {0.05, 0.15}
+        labels = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert "disturbance step (t = 0.05 s)" in labels and "end of the move (t = 0.15 s)" in labels
+        plotting.plt.close(fig)
+
+
+def test_error_plot_marks_the_frame_instants():
+    c = columns(t_final=0.2)
+    T = 0.008
+    fig = plotting.plot_error(c, "r", RES, Marks(frame_period=T))
+    frames = np.abs(c["t"] / T - np.round(c["t"] / T)) < 1e-6
+    for i, ax in enumerate(_main_axes(fig), start=1):
+        dots = [line for line in ax.get_lines() if line.get_marker() == "."]
+        assert len(dots) == 1
+        np.testing.assert_array_equal(dots[0].get_xdata(), c["t"][frames])
+        np.testing.assert_array_equal(dots[0].get_ydata(), (c[f"q{i}_ref"] - c[f"q{i}"])[frames])
+        # 26 frames on the axis: legible, so minor ticks at every i T_l
+        locator = ax.xaxis.get_minor_locator()
+        assert isinstance(locator, FixedLocator)
+        np.testing.assert_allclose(locator.tick_values(0, 1), np.arange(26) * T, atol=1e-12)
+    plotting.plt.close(fig)
+    # 2 s at T_l = 8 ms (251 frames) would merge into a bar: dots only, no frame ticks.
+    fig = plotting.plot_error(columns(t_final=2.0), "r", RES, Marks(frame_period=T))
+    assert all(not isinstance(ax.xaxis.get_minor_locator(), FixedLocator) for ax in _main_axes(fig))
+    plotting.plt.close(fig)
+
+
+def test_a_diverged_run_is_titled_in_red():
+    marks = Marks(diverged="diverged at t = 0.12 s: q1 = 21 exceeds 20", diverged_at=0.12)
+    fig = plotting.plot_error(columns(), "mr_ff_observer: caption", RES, marks)
+    title = fig._suptitle
+    assert title.get_text().splitlines()[-1] == "diverged at t = 0.12 s: q1 = 21 exceeds 20"
+    assert mcolors.same_color(title.get_color(), plotting.DIVERGED_COLOR)
+    assert all(0.12 in _vertical_lines(ax) for ax in _main_axes(fig))
+    plotting.plt.close(fig)
+
+
+def test_comparison_ticks_markers_offsets_and_legend():
+    periods = (0.004, 0.008, 0.016, 0.032)
+    same = [(T, 1e-3 * (1 + T), 1e-3, "ok") for T in periods]
+    series = {("full", "multirate"): [(T, 1e-4, 1e-4, "ok") for T in periods],
+              ("full", "sampled_inverse"): same, ("full", "zpetc"): list(same),   # equal values
+              ("linear", "multirate"): [(T, 1e-9, 1e-10, "ok") for T in periods]}
+    fig = plotting.plot_comparison(series, ["linear", "full"], periods)
+    axes = _main_axes(fig)
+    fig.canvas.draw()
+    for ax in axes:
+        assert list(ax.get_xticks()) == [4, 8, 16, 32]
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["4", "8", "16", "32"]
+        assert len(ax.xaxis.get_minorticklocs()) == 0
+        # the legend is below the axes, off the data
+        assert not fig.legends[0].get_window_extent().overlaps(ax.get_window_extent())
+    lines = axes[1].get_lines()
+    assert len({line.get_marker() for line in lines}) == len(lines) == 3
+    a, b = [line for line in lines if line.get_label() in ("sampled_inverse", "zpetc")]
+    np.testing.assert_array_equal(a.get_ydata(), b.get_ydata())
+    assert np.all(a.get_xdata() != b.get_xdata())       # equal values, drawn side by side
+    for line in lines:                                   # ... close to the frame period run
+        np.testing.assert_allclose(line.get_xdata(), [4, 8, 16, 32], rtol=0.05)
+    plotting.plt.close(fig)
+
+
+def test_error_overlay_draws_abs_error_of_each_run_on_a_log_axis():
+    runs = {"a": columns(), "b": columns(estimate=False)}
+    fig = plotting.plot_error_overlay(runs, "overlay", RES)
+    for i, ax in enumerate(_main_axes(fig), start=1):
+        assert ax.get_yscale() == "log"
+        by_label = {line.get_label(): line for line in ax.get_lines()}
+        for name, c in runs.items():
+            np.testing.assert_array_equal(by_label[name].get_ydata(),
+                                          np.maximum(np.abs(c[f"q{i}_ref"] - c[f"q{i}"]), 1e-12))
+        assert by_label["10 link-encoder counts"].get_ydata()[0] == pytest.approx(10 * RES)
+    plotting.plt.close(fig)
+
+
+# --- what the runner marks and how it titles a run -----------------------------------------------
+def test_figure_marks_from_the_configuration():
+    c = columns(t_final=2.0)
+    flagship = load_config("mr_ff_observer")
+    marks = figure_marks(flagship, c)
+    tr = flagship["trajectory"]
+    assert marks.disturbance_on == flagship["disturbance"]["t_on"] == 0.5
+    assert marks.move_end == pytest.approx(max(s + d for s, d in zip(tr["t_start"], tr["duration"])))
+    assert marks.frame_period == pytest.approx(flagship["timing"]["Ts"] * flagship["timing"]["N"])
+    # a step after the end of the log, or no step at all, is not marked
+    assert figure_marks(load_config("mr_ff_observer", sets=["disturbance.t_on=3.0"]), c).disturbance_on is None
+    assert figure_marks(load_config("ptc_linear"), c).disturbance_on is None
+    # at rest (no move), no end of the move
+    rest = columns(t_final=2.0)
+    rest["q1_ref"], rest["q2_ref"] = np.zeros_like(rest["t"]), np.zeros_like(rest["t"])
+    assert figure_marks(load_config("disturbance_rejection"), rest).move_end is None
+    diverged = figure_marks(flagship, c, "simulation diverged at t = 0.3735 s: phi1 = 0.1 exceeds 0.1 (bounds …)")
+    assert diverged.diverged == "diverged at t = 0.3735 s: phi1 = 0.1 exceeds 0.1 (bounds …)"
+    assert diverged.diverged_at == 0.3735
+
+
+def test_titles_say_what_the_run_is():
+    from multirate_arm.diagrams.reproduce import EXPERIMENTS, experiment_config
+
+    by_name = {e.name: e for e in EXPERIMENTS}
+    seed = experiment_config(by_name["ptc_linear_seed"])
+    fig = run_figures(seed, columns(estimate=False), "ptc_linear_seed")["angles"]
+    title = fig._suptitle.get_text().replace("\n", " ")
+    assert title == f"ptc_linear_seed: {by_name['ptc_linear_seed'].caption}"
+    assert "Perfect tracking" not in title
+    plotting.plt.close("all")
+    # every experiment is titled by its own caption, so the variants differ from the flagship
+    captions = {e.name: run_caption(experiment_config(e)) for e in EXPERIMENTS}
+    assert captions == {e.name: e.caption for e in EXPERIMENTS}
+    assert captions["mr_ff_observer_friction_at_rest"] != captions["mr_ff_observer"]
+    # a shipped scenario run with --set names what was changed
+    cli_variant = load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"])
+    assert run_caption(cli_variant).endswith("(changed: observer.friction_at_rest=true)")
+    assert run_caption(load_config("mr_ff_observer")) == load_config("mr_ff_observer")["scenario"]["description"]
+
+
+def test_a_diverged_run_writes_its_figures_marked_as_diverged(tmp_path):
+    """One short run: the divergence guard stops the flagship early (|φ1| > 0.02 rad)."""
+    from multirate_arm.diagrams.runner import simulate_and_write
+    from multirate_arm.diagrams.simulation import SimulationDiverged
+
+    config = load_config("mr_ff_observer", sets=["sim.max_abs_angle=0.02", "sim.t_final=1.2"])
+    with pytest.raises(SimulationDiverged) as err:
+        simulate_and_write(config, tmp_path / "d", "mr_ff_observer")
+    written = sorted(p.name for p in (tmp_path / "d").iterdir())
+    assert written == ["angles.png", "angles.svg", "config.toml", "control.png", "control.svg", "error.png",
+                       "error.svg", "log.csv", "metrics.json"]
+    cols = err.value.result.columns
+    at = float(str(err.value).split("at t = ")[1].split(" s")[0])
+    assert cols["t"][-1] <= at < 0.5
+    figures = run_figures(config, cols, "mr_ff_observer", figure_marks(config, cols, str(err.value)))
+    for fig in figures.values():
+        last = fig._suptitle.get_text().splitlines()[-1]
+        assert last.startswith(f"diverged at t = {at:g} s: phi1 = ")
+        assert mcolors.same_color(fig._suptitle.get_color(), plotting.DIVERGED_COLOR)
+    plotting.plt.close("all")

@@ -1,0 +1,127 @@
+"""reproduce's report: tables read from the configuration and the metrics, the diagram, progress."""
+
+import numpy as np
+import pytest
+
+from multirate_arm.diagrams import reproduce as rp
+from multirate_arm.diagrams.config import load_config
+from multirate_arm.diagrams.reproduce import Experiment, Progress
+
+
+def fake_metrics(max_err, est=(1e-4, 2e-4), recovery=(0.2, 0.3), peak=(100.0, 30.0)):
+    """metrics.json of a tracking run with the given per-joint figures."""
+    joints = {}
+    for k in range(2):
+        e = max_err[k]
+        joints[f"joint{k + 1}"] = {
+            "max_error_rad": e, "rms_error_rad": e / 4, "max_error_frames_rad": e * 0.9, "final_error_rad": e / 10,
+            "max_error_counts": e / 4.545e-6, "max_estimation_error_rad": est[k], "recovery_time_s": recovery[k],
+            "peak_torque_Nm": peak[k]}
+    return {"joints": joints, "cond_Bl": 1.8e6, "wall_time_s": 0.5, "realtime_factor": 4.0}
+
+
+def _row(lines, first_cell):
+    (row,) = [line for line in lines if line.startswith(f"| {first_cell} |")]
+    return [cell.strip() for cell in row.strip("|").split(" | ")]
+
+
+def test_parameter_table_reads_the_values_used_from_the_configuration():
+    config = load_config("mr_ff_observer", sets=["plant.k=[12000.0, 3000.0]", "sensors.motor_ppr=8196"])
+    lines = rp.parameter_table(config)
+    assert _row(lines, "kn1, kn2")[1:4] == ["10000, 3000 Nm/rad", "≠ 12000, 3000", "N m/rad"]
+    assert _row(lines, "kn1, kn2")[5] == "set in this run's configuration"
+    assert _row(lines, "Resm")[2] == "8196"               # as printed: not marked
+    assert _row(lines, "Mr1")[2] == "2.21"                # from ArmParameters' geometry
+    assert _row(lines, "sampling time T_s")[2] == "2 ms"
+    from multirate_arm.systems.observer_design import table2_observer_poles
+
+    poles = _row(lines, "poles of the observer")
+    assert poles[2] == "≠ " + ", ".join(f"{p:g}" for p in table2_observer_poles(10))
+    assert "0.66, 0.67" in poles[4]
+
+
+def test_parameter_table_explains_the_lqr_weights_with_computed_poles():
+    from multirate_arm.diagrams.controllers import controller_model, lqr_weights
+    from multirate_arm.systems.lqr_design import design_lqr_servo, table2_lqr_weights
+
+    config = load_config("mr_ff_observer")
+    q = _row(rp.parameter_table(config), "LQR Q")
+    model = controller_model(config).linear
+    Q, R = lqr_weights(config, 2)
+    slow = np.abs(design_lqr_servo(model, 0.002, Q, R).closed_loop_poles).max()
+    slow2 = np.abs(design_lqr_servo(model, 0.002, *table2_lqr_weights(2)).closed_loop_poles).max()
+    assert q[2].startswith("≠ diag(")
+    assert f"\\|z\\| = {slow:.4f}" in q[4] and f"\\|z\\| = {slow2:.4f}" in q[4]
+    # Table 2's weights (mapped) are not marked as a difference
+    table2 = rp.parameter_table(load_config("mr_ff_observer", sets=['feedback.weights="table2"']))
+    assert _row(table2, "LQR Q")[2] == "diag(10000 ×4, 1 ×4, 5e8, 5e7)"
+    assert "one 1e4 lost" in _row(table2, "LQR Q")[4]
+    assert _row(table2, "LQR R")[2] == "diag(100 ×2)"
+
+
+def test_claims_are_computed_from_the_metrics():
+    configs = {n: load_config("mr_ff_observer") for n in ("mr_ff_observer", "fb_observer")}
+    metrics = {"mr_ff_observer": fake_metrics((1e-3, 2e-3), recovery=(0.25, None)),
+               "fb_observer": fake_metrics((3e-3, 5e-3))}
+    lines = rp.claims_table(metrics, configs)
+    fig7 = _row(lines, "Fig. 6 vs Fig. 7")
+    assert "×3 / 2.5" in fig7[2] and fig7[3] == "holds"
+    fig10 = _row(lines, "Fig. 10")
+    assert "0.25 s / never" in fig10[2] and fig10[3] == "does not hold within the run on joint(s) 2"
+    worse = rp.claims_table({"mr_ff_observer": metrics["fb_observer"], "fb_observer": metrics["mr_ff_observer"]},
+                            configs)
+    assert _row(worse, "Fig. 6 vs Fig. 7")[3] == "does not hold"
+    # the comparison claim from the sweep series at T_l = 8 ms
+    series = {("full + feedback", "multirate"): [(0.008, 1e-3, 1e-3, "ok")],
+              ("full + feedback", "zpetc"): [(0.008, 4e-3, 4e-3, "ok")],
+              ("full + feedback", "multirate (no compensation)"): [(0.008, 5e-3, 5e-3, "ok")]}
+    row = _row(rp.claims_table(metrics, configs, series), "Abstract, conclusion")
+    assert "multirate 1.00e-03 rad, best single-rate 4.00e-03 rad (×4)" in row[2]
+    assert row[3].startswith("holds; on the full plant the advantage comes from the model compensation")
+
+
+def test_report_embeds_an_svg_diagram_and_links_a_dot_file():
+    rows = [(Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6"), fake_metrics((1e-3, 2e-3)))]
+    svg = rp.report_markdown(rows, "mr_ff_observer_diagram.svg", 1.0)
+    assert "![the wired diagram of mr_ff_observer](mr_ff_observer_diagram.svg)" in svg
+    dot = rp.report_markdown(rows, "mr_ff_observer_diagram.dot", 1.0, diagram_note="no renderer")
+    assert "](mr_ff_observer_diagram.dot)" in dot
+    assert "![" not in dot.split("## The flagship diagram")[1].split("## ")[0]   # a link, not an image
+    assert sum(line.startswith("Note: no renderer") for line in dot.splitlines()) == 1
+
+
+def test_report_has_the_overlay_claims_and_parameters_of_this_run():
+    config = load_config("mr_ff_observer")
+    rows = [(Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6"), fake_metrics((1.25e-3, 2e-3)))]
+    text = rp.report_markdown(rows, "d.svg", 1.0, configs={"mr_ff_observer": config},
+                              logs={"mr_ff_observer": {}}, overlay="error_overlay.png")
+    assert "![error overlay](error_overlay.png)" in text
+    assert "## The paper's claims beside what this run measured" in text
+    assert "max \\|q_d − q\\| = 0.00125 / 0.002 rad" in text     # Fig. 6's row, from the metrics
+    assert "| Resm | 8196 Pls/rev | ≠ 8192 |" in text
+
+
+def test_progress_lines_estimate_the_rest_from_the_weights():
+    lines = []
+    clock = iter([0.0, 1.0, 2.0, 4.0]).__next__
+    progress = Progress([1, 1, 2], write=lines.append, clock=clock)
+    progress.done("a")
+    progress.done("b", " (detail)")
+    progress.done("c")
+    assert lines == ["[1/3] a: 1.0 s; 1 s elapsed, about 3 s left",      # 1 s per unit, 3 units left
+                     "[2/3] b: 1.0 s (detail); 2 s elapsed, about 2 s left",
+                     "[3/3] c: 2.0 s; 4 s elapsed, done"]
+    assert len(rp.step_weights([load_config("ptc_linear")] * 10, 2.0, 2)) == 10 + 4 + 4
+
+
+@pytest.mark.parametrize("argv,quiet", [(["reproduce"], False), (["reproduce", "--quiet"], True)])
+def test_reproduce_quiet_silences_the_progress_lines(argv, quiet, monkeypatch, tmp_path, capsys):
+    from multirate_arm.diagrams.cli import main
+
+    seen = {}
+    monkeypatch.setattr(rp, "reproduce", lambda out, progress: seen.update(out=out, progress=progress))
+    assert main(argv + ["--out", str(tmp_path)]) == 0
+    assert (seen["progress"] is None) == quiet
+    if not quiet:
+        seen["progress"]("[1/18] ptc_linear: 1.0 s")
+        assert capsys.readouterr().err == "[1/18] ptc_linear: 1.0 s\n"   # stderr, one line
