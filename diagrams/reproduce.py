@@ -271,12 +271,17 @@ def sampling_period_comparison(out: Path, progress: "Progress | None" = None, jo
             row.append(f"{e:.2e} [{fr:.1e}]" if st == "ok" else st)
         lines.append(f"| {plant} | {kind} | " + " | ".join(row) + " |")
     lines += ["", "![comparison](comparison/comparison.png)", ""]
-    lines += _comparison_explanation(series)
+    lines += _comparison_explanation(series, load_config(COMPARISON_PLANTS['full + feedback'][0]))
     return "\n".join(lines) + "\n", series
 
 
-def _comparison_explanation(series) -> list[str]:
-    """What the comparison says, with the figures at the paper's T_l = 8 ms."""
+def _comparison_explanation(series, full_config: dict) -> list[str]:
+    """What the comparison says, with the figures at the paper's T_l = 8 ms (the motor-encoder
+    resolution and the disturbance from ``full_config``, the full-plant scenario's)."""
+    from .arm_diagram import measured_resolution
+
+    motor = measured_resolution(full_config, cfg.arm_parameters(full_config, "plant"))
+    step = full_config["disturbance"]["torque"]
     def at8(plant, kind):
         for T, e, fr, st in series.get((plant, kind), []):
             if abs(T - 0.008) < 1e-9 and st == "ok":
@@ -297,15 +302,24 @@ def _comparison_explanation(series) -> list[str]:
         "times larger. The sampled inverse suffers the ZOH's half-sample delay; ZPETC is designed per "
         "joint on the decoupled model, and the coupling through M(q*) is its main error.",
         f"- **Linear plant with feedback:** the observer's view through quantized motor encoders "
-        f"(≈4.8e-6 rad) and the feedback it drives set the floor: {lm[0]:.1e} rad (multirate) vs "
+        f"({' / '.join(f'{v:.2g}' for v in motor)} rad per count) and the feedback it drives set the floor: {lm[0]:.1e} rad (multirate) vs "
         f"{ls[0]:.1e} rad (sampled inverse).",
-        f"- **Full plant with friction and the [5, 2.5] N m step:** the multirate feedforward with its "
+        f"- **Full plant with friction and the [{_nums(step)}] N m step:** the multirate feedforward with its "
         f"model compensation (friction and rigid-body torques along the reference) reaches {fm[0]:.1e} rad; "
-        f"without the compensation it reaches {fu[0]:.1e} rad, the same as the single-rate baselines "
-        f"({fs[0]:.1e}, {fz[0]:.1e} rad), which have none. Here the errors come from what no "
-        "feedforward of the linear model anticipates (Coulomb friction, the disturbance step) and from "
-        "the feedback's reaction to them, so the feedforward's exactness matters less than its model; "
-        "the multirate structure itself buys little on this plant.", ""]
+        f"without the compensation it reaches {fu[0]:.1e} rad, {_versus(fu[0], min(fs[0], fz[0]))} the "
+        f"single-rate baselines ({fs[0]:.1e}, {fz[0]:.1e} rad), which have none. Here the errors come from "
+        "what no feedforward of the linear model anticipates (Coulomb friction, the disturbance step) and "
+        "from the feedback's reaction to them, so the feedforward's model matters as much as its exactness.",
+        ""]
+
+
+def _versus(value: float, reference: float, tolerance: float = 0.1) -> str:
+    """'about the same as' (within ±tolerance), 'better than' or 'worse than' a reference error."""
+    if not (np.isfinite(value) and np.isfinite(reference)) or reference <= 0:
+        return "compared with"
+    if abs(value / reference - 1) <= tolerance:
+        return f"about the same as (within {tolerance:.0%})"
+    return "better than" if value < reference else "worse than"
 
 
 ROBUSTNESS_SCENARIOS = ("mr_ff_observer", "passivity_observer")
