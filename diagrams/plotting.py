@@ -67,15 +67,23 @@ def _mark_events(ax, marks: Marks) -> None:
         ax.axvline(marks.diverged_at, color=DIVERGED_COLOR, lw=1.2, label="diverged (log ends)")
 
 
-def _mark_frames(ax, t, e, marks: Marks, label: bool = True) -> None:
-    """Error plots: dots at the frame samples e(i T_l); minor x-ticks at i T_l when legible."""
+def _mark_frames(ax, t, e, marks: Marks) -> None:
+    """Error plots: dots at the frame samples e(i T_l), and the frame ticks."""
     T = marks.frame_period
     if T is None or len(t) == 0:
         return
     at_frames = np.abs(t / T - np.round(t / T)) < 1e-6
     if np.count_nonzero(at_frames) < len(t):  # the log has samples between the frames
         ax.plot(t[at_frames], e[at_frames], ".", ms=2.5, color="C1", alpha=0.9,
-                label=f"at frame instants $i T_l$ ($T_l$ = {1e3 * T:g} ms)" if label else None)
+                label=f"at frame instants $i T_l$ ($T_l$ = {1e3 * T:g} ms)")
+    _frame_ticks(ax, t, marks)
+
+
+def _frame_ticks(ax, t, marks: Marks) -> None:
+    """Minor x-ticks at the frame instants i T_l, when at most MAX_FRAME_TICKS fit the axis."""
+    T = marks.frame_period
+    if T is None or len(t) == 0:
+        return
     lo, hi = t[0], t[-1]
     if (hi - lo) / T <= MAX_FRAME_TICKS:
         ax.xaxis.set_minor_locator(FixedLocator(np.arange(np.ceil(lo / T - 1e-9), np.floor(hi / T + 1e-9) + 1) * T))
@@ -182,6 +190,7 @@ def plot_angles(columns: dict, title: str, link_resolution: float | None = None,
             est = columns[f"q{i}_hat"] - columns[f"q{i}"]
             ax.plot(t, est, color="C1", lw=0.9, label=r"estimation error $\hat q - q$")
             _mark_events(ax, marks)
+            _frame_ticks(ax, t, marks)
             ax.set_title(f"joint {i}: estimation error, max |q̂ − q| = {np.nanmax(np.abs(est)):.3g} rad", fontsize=9)
             ax.set_ylabel(rf"estimation error $\hat q_{i} - q_{i}$ [rad]")
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
@@ -244,6 +253,7 @@ def plot_error_overlay(runs: dict, title: str, link_resolution: float, marks: Ma
             ax.semilogy(c["t"], np.maximum(e, 1e-12), ls=styles[k % len(styles)], color=f"C{k}", lw=0.9, label=name)
         ax.axhline(10 * link_resolution, color="k", ls=":", lw=1, label="10 link-encoder counts")
         _mark_events(ax, marks)
+        _frame_ticks(ax, next(iter(runs.values()))["t"], marks)
         ax.set_ylim(bottom=max(1e-8, ax.get_ylim()[0]))
         ax.set_title(f"joint {i}")
         ax.set_ylabel(f"$|q_{{d,{i}}} - q_{i}|$ [rad]")

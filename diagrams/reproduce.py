@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multirate_arm.systems.errors import UserInputError
+
 from . import config as cfg
 from .config import load_config
 from .graphviz import export_diagram
@@ -176,7 +178,11 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     config_of = {e.name: c for e, c in configs}
     flagship_config = config_of.get(FLAGSHIP, load_config(FLAGSHIP))
     flagship = build_scenario(flagship_config)
-    diagram_path, note = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.svg")
+    try:
+        diagram_path, note = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.svg")
+    except (UserInputError, RuntimeError, OSError) as err:  # no renderer: the Graphviz text, linked
+        diagram_path, _ = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.dot")
+        note = f"no SVG rendering ({err})"
     if note and progress is not None:
         progress(note)
     logs = {e.name: read_log(out / e.name / "log.csv") for e, _ in rows
