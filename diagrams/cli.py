@@ -55,6 +55,14 @@ def make_parser() -> argparse.ArgumentParser:
     from .benchmark import add_arguments as add_bench_arguments
 
     add_bench_arguments(sub.add_parser("bench", help="benchmark the flagship closed loop (JSON + Markdown table)"))
+    from .analysis import add_arguments as add_analyze_arguments
+
+    add_analyze_arguments(sub.add_parser("analyze", help="linear analysis of the LQR + observer loop: poles, "
+                                                         "margins, sensitivity; analysis.json and figures in DIR"))
+    from .animation import add_arguments as add_animate_arguments
+
+    add_animate_arguments(sub.add_parser("animate", help="replay a run's link angles on the arm in Meshcat; "
+                                                         "a self-contained HTML file"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
     p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
     return parser
@@ -128,7 +136,19 @@ def cmd_sweep(args) -> int:
     return command(args)
 
 
-COMMANDS = {"bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+def cmd_analyze(args) -> int:
+    from .analysis import command
+
+    return command(args)
+
+
+def cmd_animate(args) -> int:
+    from .animation import command
+
+    return command(args)
+
+
+COMMANDS = {"analyze": cmd_analyze, "animate": cmd_animate, "bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 
 

@@ -1,0 +1,286 @@
+"""``multirate-arm analyze``: linear analysis of a scenario's LQR + observer loop (DESIGN §3, §6, §7).
+
+    multirate-arm analyze SCENARIO [--config FILE] [--set KEY=VALUE]... [--out DIR]
+
+The scenario is built exactly as ``simulate`` builds it; the analysis reads the design
+matrices of the built ``disturbance_observer`` (A_a, B_a, C_a, L) and ``lqr_servo`` (K_x,
+K_v, C_i, G_d) and closes them around the linear model of the *plant* at model.q_star, ZOH
+at T_s (``systems/loop_analysis.py`` has the equations). Two plants:
+
+* ``free``  — the linear model's viscous dampings (the arm moving);
+* ``stuck`` — dampings D + DC/ε: the slope of the smoothed Coulomb friction at zero velocity,
+  how the arm at rest behaves (only with plant.friction; with observer.friction_at_rest the
+  observer's at-rest prediction model is used for it, as in the run).
+
+Written to DIR (all or nothing): ``analysis.json`` (poles, spectral radii, margins with their
+crossover frequencies, the design period), ``poles.png``, ``sensitivity.png`` (singular values
+of S and T up to Nyquist), ``loop_gain.png`` (each channel's loop with the others closed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from multirate_arm.systems.errors import UserInputError
+
+from . import config as cfg
+
+ANALYZED = "feedback.kind = \"lqr\""
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key, the value in TOML syntax (repeatable)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
+
+
+def _complex_list(values) -> list:
+    return [[float(np.real(v)), float(np.imag(v))] for v in values]
+
+
+def _finite(x):
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def stuck_parameters(params):
+    """The plant with the Coulomb friction's slope at zero velocity added to its dampings."""
+    eps = params.coulomb_velocity
+    return params.replace(Dm=tuple(params.vector("Dm") + params.vector("DmC") / eps),
+                          Dr=tuple(params.vector("Dr") + params.vector("DrC") / eps))
+
+
+def loop_systems(config: dict, scenario=None):
+    """(scenario, {plant name: (sampled plant, compensator)}) of a scenario's LQR + observer loop."""
+    from multirate_arm.systems import loop_analysis as la
+    from multirate_arm.systems.linear_model import linear_model
+
+    from .scenario_builders import build_scenario
+
+    kind = config["feedback"]["kind"]
+    if kind != "lqr":
+        raise UserInputError(f"feedback.kind = {kind!r}: analyze covers the LQR servo + observer loop only "
+                             f"(allowed: \"lqr\")")
+    scenario = scenario or build_scenario(config)
+    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+    params = cfg.arm_parameters(config, "plant")
+    q_star = cfg.vector(config, "model.q_star", params.num_joints)
+    n = servo.K_x.shape[1]
+    C_meas = observer.C_a[:, :n]
+
+    def compensator(A_a, B_a):
+        return la.compensator_state_space(A_a, B_a, observer.C_a, observer.L, servo.K_x, servo.K_v,
+                                          servo.C_i, servo.period, servo.G_d)
+
+    free = linear_model(params, q_star)
+    loops = {"free": (la.sampled_plant(free.A, free.B, C_meas, observer.period),
+                      compensator(observer.A_a, observer.B_a))}
+    if params.friction:
+        stuck = linear_model(stuck_parameters(params), q_star)
+        rest = getattr(observer, "_models", None)     # the at-rest prediction model, if the run uses one
+        A_a, B_a = rest[1] if rest is not None else (observer.A_a, observer.B_a)
+        loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, observer.period), compensator(A_a, B_a))
+    return scenario, loops
+
+
+def _margins_json(margins: dict) -> dict:
+    hz = 1 / (2 * math.pi)
+    out = {
+        "gain_margin": _finite(margins["gain_margin"]),
+        "gain_margin_dB": _finite(margins["gain_margin_dB"]),
+        "phase_crossover_hz": None if margins["phase_crossover_rad_s"] is None else margins["phase_crossover_rad_s"] * hz,
+        "phase_margin_deg": margins["phase_margin_deg"],
+        "gain_crossover_hz": None if margins["gain_crossover_rad_s"] is None else margins["gain_crossover_rad_s"] * hz,
+        "gain_margin_upper": _finite(margins["gain_margin_upper"]),
+        "gain_margin_lower": _finite(margins["gain_margin_lower"]),
+        "phase_crossovers_hz": [c["omega_rad_s"] * hz for c in margins["phase_crossovers"]],
+        "gain_crossovers_hz": [c["omega_rad_s"] * hz for c in margins["gain_crossovers"]],
+    }
+    return out
+
+
+def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
+    """(analysis.json content, {plant name: LoopAnalysis}) of a configuration."""
+    from multirate_arm.systems import loop_analysis as la
+
+    scenario, loops = loop_systems(config, scenario)
+    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+    Ts = observer.period
+    results, analyses = {}, {}
+    hz = 1 / (2 * math.pi)
+    for name, (plant, comp) in loops.items():
+        a = la.analyze_loop(plant, comp)
+        analyses[name] = a
+        poles = a.closed_loop_poles
+        radius = float(np.max(np.abs(poles)))
+        s_max = np.linalg.svd(a.S, compute_uv=False)[:, 0]
+        t_max = np.linalg.svd(a.T, compute_uv=False)[:, 0]
+        ks, kt = int(np.argmax(s_max)), int(np.argmax(t_max))
+        results[name] = {
+            "closed_loop_poles": _complex_list(poles),
+            "spectral_radius": radius,
+            "stable": radius < 1,
+            "compensator_poles": _complex_list(comp.poles),
+            "compensator_spectral_radius": la.spectral_radius(comp.A),
+            "channel_margins": [{"channel": i + 1, **_margins_json(m)} for i, m in enumerate(a.channel_margins)],
+            "disk_margin": {"alpha": a.disk_margin, "frequency_hz": a.disk_margin_omega * hz,
+                            **la.disk_margin_bounds(a.disk_margin)},
+            "peak_sensitivity_dB": 20 * math.log10(s_max[ks]), "peak_sensitivity_hz": float(a.omega[ks] * hz),
+            "peak_complementary_sensitivity_dB": 20 * math.log10(t_max[kt]),
+            "peak_complementary_sensitivity_hz": float(a.omega[kt] * hz),
+        }
+    info = {
+        "scenario": config["scenario"]["name"],
+        "period_s": Ts,
+        "nyquist_hz": 1 / (2 * Ts),
+        "measurement": observer.design.measurement,
+        "observer_disturbance_model": observer.design.disturbance,
+        "disturbance_compensation": servo.G_d is not None,
+        "loop_broken_at": "plant input",
+        "observer_error_poles": _complex_list(np.linalg.eigvals(observer.design.error_dynamics)),
+        "lqr_design_poles": _complex_list(servo.design.closed_loop_poles),
+        "plants": results,
+    }
+    return info, analyses
+
+
+def _plot_poles(analyses: dict, title: str):
+    import matplotlib.pyplot as plt
+
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(11, 5))
+    theta = np.linspace(0, 2 * np.pi, 400)
+    styles = {"free": ("x", "C0"), "stuck": ("+", "C3")}
+    for a_ in (ax, zoom):
+        a_.plot(np.cos(theta), np.sin(theta), color="k", lw=0.8, label="unit circle")
+        first = next(iter(analyses.values()))
+        c = first.compensator.poles
+        a_.plot(c.real, c.imag, "o", mfc="none", color="C2", label="compensator's own poles")
+        for name, a in analyses.items():
+            p = a.closed_loop_poles
+            marker, color = styles.get(name, ("s", "C4"))
+            a_.plot(p.real, p.imag, marker, color=color, ms=8,
+                    label=f"closed loop, {name} plant (ρ = {np.max(np.abs(p)):.4f})")
+        a_.set_aspect("equal")
+        a_.grid(alpha=0.3)
+        a_.set_xlabel("Re z")
+        a_.set_ylabel("Im z")
+    if "stuck" in analyses and not np.allclose(analyses["stuck"].compensator.A, first.compensator.A):
+        c = analyses["stuck"].compensator.poles
+        ax.plot(c.real, c.imag, "s", mfc="none", color="C1", label="compensator at rest")
+    ax.set_title("poles (z-plane)")
+    ax.legend(loc="lower left", fontsize=7)
+    zoom.set_xlim(0.6, 1.1)
+    zoom.set_ylim(-0.3, 0.3)
+    zoom.set_title("near z = 1")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_sensitivity(analyses: dict, title: str, Ts: float):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, which, label in ((axes[0], "S", "output sensitivity S"), (axes[1], "T", "complementary sensitivity T")):
+        for name, a in analyses.items():
+            sv = np.linalg.svd(getattr(a, which), compute_uv=False)
+            f = a.omega / (2 * np.pi)
+            ls = "-" if name == "free" else "--"
+            ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {name} plant")
+            ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {name} plant")
+        ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_title(label)
+        ax.set_xlabel("frequency [Hz]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="lower left" if which == "T" else "lower right")
+    axes[0].set_ylabel("singular values [dB]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_loop_gain(analyses: dict, title: str, Ts: float):
+    import matplotlib.pyplot as plt
+
+    from multirate_arm.systems.loop_analysis import channel_loops
+
+    fig, (mag, phase) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for name, a in analyses.items():
+        loops = channel_loops(a.L_in)
+        f = a.omega / (2 * np.pi)
+        for i in range(loops.shape[1]):
+            ls = "-" if name == "free" else "--"
+            mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), ls, color=f"C{i}",
+                         label=f"channel {i + 1}, {name} plant")
+            phase.semilogx(f, np.degrees(np.unwrap(np.angle(loops[:, i]))), ls, color=f"C{i}")
+            m = a.channel_margins[i]
+            if name == "free" and m["gain_crossover_rad_s"]:
+                mag.plot(m["gain_crossover_rad_s"] / (2 * np.pi), 0, "o", color=f"C{i}")
+    mag.axhline(0, color="k", lw=0.6)
+    mag.set_ylabel("|l_i| [dB]")
+    mag.set_title("loop gain broken at plant input i, other loops closed (dots: gain crossovers)")
+    mag.legend(fontsize=7)
+    phase.set_ylabel("∠ l_i [deg]")
+    phase.set_xlabel("frequency [Hz]")
+    for ax in (mag, phase):
+        ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":")
+        ax.grid(alpha=0.3, which="both")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def write_analysis(config: dict, out: Path) -> tuple[list[Path], dict]:
+    """Analyze ``config`` and write analysis.json and the figures into ``out`` (all or nothing)."""
+    from .output import ResultWriter, prepare_output_dir
+
+    info, analyses = analyze_config(config)
+    out = prepare_output_dir(out)
+    writer = ResultWriter(out)
+    try:
+        writer.path("analysis.json").write_text(json.dumps(info, indent=2) + "\n")
+        from . import plotting
+
+        title = f"{config['scenario']['name']}: LQR + observer loop at T_s = {info['period_s'] * 1e3:g} ms"
+        plotting.save(_plot_poles(analyses, title), writer.path("poles"))
+        plotting.save(_plot_sensitivity(analyses, title, info["period_s"]), writer.path("sensitivity"))
+        plotting.save(_plot_loop_gain(analyses, title, info["period_s"]), writer.path("loop_gain"))
+        return writer.commit(), info
+    except BaseException:
+        writer.discard()
+        raise
+
+
+def summary_lines(info: dict) -> list[str]:
+    lines = [f"{info['scenario']}: T_s = {info['period_s'] * 1e3:g} ms, measuring {info['measurement']} encoders, "
+             f"loop broken at the plant input"]
+    for name, r in info["plants"].items():
+        lines.append(f"  {name} plant: closed-loop spectral radius {r['spectral_radius']:.6f} "
+                     f"({'stable' if r['stable'] else 'UNSTABLE'}), compensator's own {r['compensator_spectral_radius']:.4f}")
+        for m in r["channel_margins"]:
+            gm = "none" if m["gain_margin_dB"] is None else f"{m['gain_margin_dB']:+.2f} dB at {m['phase_crossover_hz']:.3g} Hz"
+            pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"
+            lines.append(f"    channel {m['channel']}: gain margin {gm}, phase margin {pm}")
+        d = r["disk_margin"]
+        lines.append(f"    disk margin α = {d['alpha']:.3f} at {d['frequency_hz']:.3g} Hz: gains "
+                     f"[{d['gain_range'][0]:.3f}, {d['gain_range'][1]:.3f}], phase ±{d['phase_deg']:.1f}° in all channels at once")
+    return lines
+
+
+def command(args) -> int:
+    config = cfg.load_config(args.scenario, args.config, args.sets)
+    name = config["scenario"]["name"]
+    written, info = write_analysis(config, Path(args.out or Path("results") / name))
+    for line in summary_lines(info):
+        print(line)
+    for path in written:
+        print(path)
+    return 0

@@ -1,0 +1,282 @@
+"""Loop analysis of the sampled LQR + observer loop (systems/loop_analysis.py, DESIGN §3, §6, §7)
+and the ``analyze`` command."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
+
+from multirate_arm.diagrams import config as cfg
+from multirate_arm.diagrams import controllers as ctl
+from multirate_arm.diagrams.analysis import loop_systems
+from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.config import load_config
+from multirate_arm.systems import loop_analysis as la
+from multirate_arm.systems.linear_model import linear_model
+from multirate_arm.systems.observer_design import match_poles
+
+
+# --- textbook SISO loops ------------------------------------------------------------------
+def test_margins_of_a_discrete_integrator_loop():
+    # l(z) = kT/(z − 1): phase crossover at z = −1 where |l| = kT/2 → GM = 2/(kT) (the closed-loop
+    # pole 1 − g kT leaves the unit circle at g = 2/(kT)); gain crossover |e^{jθ} − 1| = kT →
+    # PM = 90° − asin(kT/2).
+    k, T = 100.0, 2e-3
+    plant = la.StateSpace(np.array([[1.0]]), np.array([[T]]), np.array([[1.0]]), np.zeros((1, 1)), T)
+    comp = la.StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[-k]]), T)
+    omega = np.linspace(1.0, math.pi / T, 4000)   # the phase crossover is at Nyquist: include it
+    a = la.analyze_loop(plant, comp, np.append(omega[:-1], math.pi / T * (1 - 1e-9)))
+    m = a.channel_margins[0]
+    assert m["phase_margin_deg"] == pytest.approx(90 - math.degrees(math.asin(k * T / 2)), abs=1e-9)
+    assert m["gain_crossover_rad_s"] == pytest.approx(2 * math.asin(k * T / 2) / T, rel=1e-9)
+    # no phase crossover strictly inside the grid (Im l = 0 only at Nyquist): evaluate there
+    lz = (k * T) / (np.exp(1j * math.pi) - 1)
+    assert 1 / abs(lz) == pytest.approx(2 / (k * T), rel=1e-12)
+    assert la.spectral_radius(a.A_cl) == pytest.approx(1 - k * T, abs=1e-12)
+
+
+@pytest.mark.parametrize("a_pole, K", [(0.5, 0.1), (0.8, 0.05)])
+def test_gain_margin_of_a_second_order_loop_equals_the_jury_bound(a_pole, K):
+    # l(z) = K/((z − 1)(z − a)): closed loop z² − (1 + a) z + a + K; it loses stability when its
+    # complex poles reach |z|² = a + gK = 1, so GM = (1 − a)/K, at cos(ωT) = (1 + a)/2.
+    T = 1e-3
+
+    def loop(w):
+        z = np.exp(1j * w * T)
+        return K / ((z - 1) * (z - a_pole))
+
+    m = la.siso_margins(loop, np.geomspace(1e-2, math.pi / T * 0.999, 3000))
+    assert m["gain_margin"] == pytest.approx((1 - a_pole) / K, rel=1e-9)
+    assert m["phase_crossover_rad_s"] == pytest.approx(math.acos((1 + a_pole) / 2) / T, rel=1e-9)
+    assert m["gain_margin_upper"] == m["gain_margin"] and m["gain_margin_lower"] is None
+
+
+def test_channel_loop_with_the_other_loop_closed():
+    rng = np.random.default_rng(1)
+    L = rng.normal(size=(5, 2, 2)) + 1j * rng.normal(size=(5, 2, 2))
+    l = la.channel_loops(L)
+    expect1 = L[:, 0, 0] - L[:, 0, 1] * L[:, 1, 0] / (1 + L[:, 1, 1])
+    expect2 = L[:, 1, 1] - L[:, 1, 0] * L[:, 0, 1] / (1 + L[:, 0, 0])
+    np.testing.assert_allclose(l[:, 0], expect1, rtol=1e-12)
+    np.testing.assert_allclose(l[:, 1], expect2, rtol=1e-12)
+    # diagonal loops: the disk margin is the smallest |1 + l_ii|
+    D = np.zeros((3, 2, 2), complex)
+    D[:, 0, 0], D[:, 1, 1] = [0.5, -0.3, 2.0], [1j, -0.8, 0.1]
+    alpha, w = la.disk_margin(D, [1.0, 2.0, 3.0])
+    assert alpha == pytest.approx(0.2) and w == 2.0
+
+
+# --- the flagship loop ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def flagship():
+    config = load_config("mr_ff_observer")
+    scenario, loops = loop_systems(config)
+    return config, scenario, loops
+
+
+def _independent_closed_loop(observer, servo, A_s, B_s):
+    """The loop on z = [x(k); x̂a(k); v(k)] written directly from the LeafSystems' equations."""
+    n, m = B_s.shape
+    n_a = observer.A_a.shape[0]
+    p = servo.C_i.shape[0]
+    G_d = servo.G_d if servo.G_d is not None else np.zeros((m, n_a - n))
+    X = np.eye(n + n_a + p)[:n]
+    XA = np.eye(n + n_a + p)[n:n + n_a]
+    V = np.eye(n + n_a + p)[n + n_a:]
+    U = -(servo.K_x @ XA[:n] + G_d @ XA[n:] + servo.K_v @ V)          # u(k)
+    X1 = A_s @ X + B_s @ U
+    y1 = observer.C_a[:, :n] @ X1
+    prior = observer.A_a @ XA + observer.B_a @ U
+    XA1 = prior + observer.L @ (y1 - observer.C_a @ prior)
+    V1 = V + servo.period * servo.C_i @ XA[:n]
+    return np.vstack([X1, XA1, V1])
+
+
+def _compare_poles(poles, reference, tol=1e-9):
+    """Every pole to ``tol``; except those whose eigenvalue condition number κ exceeds 1e6 (the
+    clustered observer poles, κ ≈ 1e10: any rounding of the matrix moves them by ~1e-9), which
+    are held to tol as a group (their sum, the trace of their invariant subspace, is well
+    conditioned) and to 1e-6 each."""
+    w, vl, vr = scipy.linalg.eig(reference, left=True, right=True)
+    kappa = (np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0) / np.abs(np.sum(vl.conj() * vr, axis=0)))
+    from scipy.optimize import linear_sum_assignment
+
+    cost = np.abs(np.asarray(poles)[:, None] - w[None, :])
+    i, j = linear_sum_assignment(cost)
+    good = kappa[j] < 1e6
+    assert good.sum() >= 10
+    assert cost[i[good], j[good]].max() < tol
+    if not good.all():
+        assert abs(np.sum(poles[i[~good]]) - np.sum(w[j[~good]])) < tol
+        assert cost[i[~good], j[~good]].max() < 1e-6
+
+
+def test_closed_loop_poles_equal_the_independent_loop(flagship):
+    config, scenario, loops = flagship
+    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+    for name, (plant, comp) in loops.items():
+        poles = np.linalg.eigvals(la.closed_loop_matrices(plant, comp))
+        _compare_poles(poles, _independent_closed_loop(observer, servo, plant.A, plant.B))
+    # the free plant is the controllers' nominal model: separation, the poles are the LQR design's
+    # and the observer's error dynamics (I − L C_a) A_a
+    plant, comp = loops["free"]
+    A_sep = scipy.linalg.block_diag(_servo_matrix(servo, plant), observer.design.error_dynamics)
+    _compare_poles(np.linalg.eigvals(la.closed_loop_matrices(plant, comp)), A_sep)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(_servo_matrix(servo, plant))),
+                               np.sort_complex(servo.design.closed_loop_poles), atol=1e-9)
+
+
+def _servo_matrix(servo, plant):
+    from multirate_arm.systems.lqr_design import servo_augmented_model
+
+    A, B = servo_augmented_model(plant.A, plant.B, servo.C_i, servo.period)
+    return A - B @ np.hstack([servo.K_x, servo.K_v])
+
+
+def test_stuck_plant_loop_is_unstable_without_the_at_rest_model(flagship):
+    # The measured stick-slip limit cycle after the flagship's move (README, known limits): with the
+    # Coulomb slope DC/ε the linear loop has poles outside the unit circle; observer.friction_at_rest
+    # (prediction with that slope at rest) brings them inside.
+    _, _, loops = flagship
+    assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) < 1
+    assert la.spectral_radius(la.closed_loop_matrices(*loops["stuck"])) > 1
+    _, rest_loops = loop_systems(load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"]))
+    assert la.spectral_radius(la.closed_loop_matrices(*rest_loops["stuck"])) < 1
+
+
+def test_gain_margin_puts_a_closed_loop_pole_on_the_unit_circle(flagship):
+    _, _, loops = flagship
+    plant, comp = loops["free"]
+    a = la.analyze_loop(plant, comp)
+    for i, m in enumerate(a.channel_margins):
+        g = m["gain_margin"]
+        scale = np.ones(plant.B.shape[1])
+        scale[i] = g
+        scaled = la.StateSpace(plant.A, plant.B * scale, plant.C, plant.D, plant.period)
+        poles = np.linalg.eigvals(la.closed_loop_matrices(scaled, comp))
+        k = np.argmin(np.abs(np.abs(poles) - 1))
+        assert abs(abs(poles[k]) - 1) < 1e-6
+        # ... at the phase-crossover frequency
+        assert abs(abs(np.angle(poles[k])) / plant.period - m["phase_crossover_rad_s"]) < 1e-4 * m["phase_crossover_rad_s"]
+
+
+def _fresh_controllers(config):
+    model = ctl.controller_model(config)
+    n = model.linear.num_states
+    return ctl.make_observer(config, model, np.zeros(n)), ctl.make_lqr(config, model, config["observer"]["disturbance"])
+
+
+def _controller_diagram(config, plant_system=None):
+    """Observer + LQR servo (reference zero) as in the tracking diagram; the measurement either
+    exported or from ``plant_system``, which the servo's torque drives."""
+    observer, servo = _fresh_controllers(config)
+    b = DiagramBuilder()
+    b.AddSystem(observer)
+    b.AddSystem(servo)
+    zero = b.AddSystem(ConstantVectorSource(np.zeros(servo.K_x.shape[1])))
+    b.Connect(zero.get_output_port(), servo.GetInputPort("reference_state"))
+    b.Connect(observer.GetOutputPort("estimated_state"), servo.GetInputPort("estimated_state"))
+    b.Connect(observer.GetOutputPort("estimated_disturbance"), servo.GetInputPort("estimated_disturbance"))
+    b.Connect(servo.GetOutputPort("torque"), observer.GetInputPort("torque"))
+    if plant_system is None:
+        b.ExportInput(observer.GetInputPort("measured_angles"), "y")
+    else:
+        b.AddSystem(plant_system)
+        b.Connect(plant_system.get_output_port(), observer.GetInputPort("measured_angles"))
+        b.Connect(servo.GetOutputPort("torque"), plant_system.get_input_port())
+    b.ExportOutput(servo.GetOutputPort("torque"), "u")
+    return b.Build(), observer, servo
+
+
+def test_compensator_matrices_step_like_the_leaf_systems(flagship):
+    config, _, loops = flagship
+    _, comp = loops["free"]
+    diagram, observer, servo = _controller_diagram(config)
+    rng = np.random.default_rng(3)
+    n_a, p = observer.A_a.shape[0], servo.C_i.shape[0]
+    for _ in range(3):
+        c = rng.normal(size=n_a + p) * 1e-3
+        y = rng.normal(size=observer.C_a.shape[0]) * 1e-3
+        context = diagram.CreateDefaultContext()
+        observer.GetMyMutableContextFromRoot(context).SetDiscreteState(0, c[:n_a])
+        servo.GetMyMutableContextFromRoot(context).SetDiscreteState(0, c[n_a:])
+        diagram.GetInputPort("y").FixValue(context, y)
+        # the torque before the event is u(k−1) = −F c(k): what the observer's prediction uses
+        u_prev = diagram.GetOutputPort("u").Eval(context)
+        F = np.hstack([servo.K_x, servo.G_d, servo.K_v])
+        np.testing.assert_allclose(u_prev, -F @ c, rtol=1e-12, atol=1e-15)
+        update = diagram.EvalUniquePeriodicDiscreteUpdate(context)
+        after = np.concatenate([update.get_vector(i).value() for i in range(update.num_groups())])
+        # groups: observer [x̂a, residual], servo [v] (in the order the systems were added)
+        c_next = np.concatenate([after[:n_a], after[-p:]])
+        np.testing.assert_allclose(c_next, comp.A @ c + comp.B @ y, rtol=1e-10, atol=1e-14)
+        context.SetDiscreteState(update)
+        u = diagram.GetOutputPort("u").Eval(context)
+        np.testing.assert_allclose(u, comp.C @ c + comp.D @ y, rtol=1e-9, atol=1e-12)
+
+
+def test_closed_loop_matrix_predicts_the_simulated_continuous_plant(flagship):
+    # The continuous linear plant under the real LeafSystems in Drake's Simulator, sampled at
+    # k T_s, must follow A_cl^k (ZOH + the one-sample timing); 1e-7 relative: integrator accuracy.
+    config, _, loops = flagship
+    plant, comp = loops["free"]
+    params = cfg.arm_parameters(config, "plant")
+    lm = linear_model(params, cfg.vector(config, "model.q_star", 2))
+    n = lm.num_states
+    continuous = LinearSystem(lm.A, lm.B, plant.C, np.zeros((plant.C.shape[0], lm.B.shape[1])))
+    diagram, observer, servo = _controller_diagram(config, continuous)
+    x0 = np.array([1e-3, -2e-3, 1.5e-3, -1e-3, 0.01, 0.0, -0.02, 0.01])
+    simulator = Simulator(diagram)
+    simulator.get_mutable_integrator().set_target_accuracy(1e-11)
+    context = simulator.get_mutable_context()
+    continuous.GetMyMutableContextFromRoot(context).SetContinuousState(x0)
+    A_cl = la.closed_loop_matrices(plant, comp)
+    z = np.concatenate([x0, np.zeros(A_cl.shape[0] - n)])
+    simulator.Initialize()
+    steps = 40
+    for k in range(1, steps + 1):
+        simulator.AdvanceTo(k * plant.period)
+        z = A_cl @ z
+        if k % 10 == 0:
+            x = continuous.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
+            np.testing.assert_allclose(x, z[:n], rtol=0, atol=1e-7 * np.abs(z[:n]).max())
+
+
+# --- the command ----------------------------------------------------------------------------
+def test_analyze_writes_json_and_figures(tmp_path, capsys, flagship):
+    out = tmp_path / "an"
+    assert main(["analyze", "mr_ff_observer", "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["analysis.json", "loop_gain.png", "poles.png", "sensitivity.png"]
+    info = json.loads((out / "analysis.json").read_text())
+    assert info["period_s"] == 2e-3 and set(info["plants"]) == {"free", "stuck"}
+    _, _, loops = flagship
+    for name, r in info["plants"].items():
+        A_cl = la.closed_loop_matrices(*loops[name])
+        assert r["spectral_radius"] == pytest.approx(la.spectral_radius(A_cl), abs=1e-9)
+        poles = np.array([complex(*p) for p in r["closed_loop_poles"]])
+        assert match_poles(poles, np.linalg.eigvals(A_cl)) < 1e-6
+        assert len(r["channel_margins"]) == 2 and 0 < r["disk_margin"]["alpha"] < 1
+    text = capsys.readouterr().out
+    assert "free plant: closed-loop spectral radius" in text and "disk margin" in text
+
+
+@pytest.mark.parametrize("sets, message", [
+    (["feedback.kind=\"passivity\""], "feedback.kind = 'passivity': analyze covers the LQR servo + observer loop only"),
+    (["feedback.kind=\"none\""], "allowed: \"lqr\""),
+])
+def test_analyze_rejects_other_feedback(tmp_path, capsys, sets, message):
+    out = tmp_path / "bad"
+    argv = ["analyze", "mr_ff_observer", "--out", str(out)]
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
