@@ -33,7 +33,13 @@ from .parameters import ArmParameters
 
 GRAVITY = 9.81
 
-_LINK = """  <link name="rotor_{i}"/>
+_LINK = """  <link name="rotor_{i}">
+    <visual>
+      <origin xyz="0 0 -0.06" rpy="0 0 0"/>
+      <geometry><cylinder length="0.08" radius="0.045"/></geometry>
+      <material name="motor"><color rgba="0.25 0.25 0.28 1"/></material>
+    </visual>
+  </link>
   <joint name="motor_{i}" type="continuous">
     <parent link="{parent}"/>
     <child link="rotor_{i}"/>
@@ -57,6 +63,12 @@ _LINK = """  <link name="rotor_{i}"/>
     <visual>
       <origin xyz="{half!r} 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder length="{length!r}" radius="0.02"/></geometry>
+      <material name="link_{i}"><color rgba="{rgba}"/></material>
+    </visual>
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder length="0.05" radius="0.03"/></geometry>
+      <material name="hub_{i}"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>
   </link>
   <transmission name="transmission_{i}">
@@ -71,11 +83,17 @@ _LINK = """  <link name="rotor_{i}"/>
 """
 
 
+#: link colours of the visual geometry (illustration only: the simulated plant has no SceneGraph)
+_LINK_COLORS = ("0.12 0.47 0.71 1", "0.85 0.37 0.01 1", "0.17 0.63 0.17 1")
+
+
 def arm_urdf(params: ArmParameters) -> str:
     """URDF text of the arm, every parameter-dependent value filled in from ``params``.
 
     Only the inertia about the rotation axis (izz) matters for the planar arm; ixx and iyy
-    are set to the same value so that the inertia is physically valid.
+    are set to the same value so that the inertia is physically valid. Visual geometry
+    (``animate``): a cylinder per link along its length with a hub at its joint, and a motor
+    drum below each joint on the rotor body; it has no effect on the simulation.
     """
     parts = ['<?xml version="1.0"?>',
              '<robot name="flexible_joint_arm" xmlns:drake="http://drake.mit.edu">',
@@ -88,7 +106,7 @@ def arm_urdf(params: ArmParameters) -> str:
             offset=0.0 if j == 0 else params.link_length[j - 1],
             Dm=params.Dm[j], dn=params.dn[j], lc=params.link_com[j], m=params.link_mass[j],
             I=I, Ixx=I, Iyy=I, half=params.link_length[j] / 2, length=params.link_length[j],
-            Im=params.Im[j], n=params.n[j]))
+            Im=params.Im[j], n=params.n[j], rgba=_LINK_COLORS[j % len(_LINK_COLORS)]))
     parts.append("</robot>")
     return "\n".join(parts) + "\n"
 

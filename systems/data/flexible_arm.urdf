@@ -2,7 +2,13 @@
 <robot name="flexible_joint_arm" xmlns:drake="http://drake.mit.edu">
   <link name="base"/>
   <joint name="base_weld" type="fixed"><parent link="world"/><child link="base"/></joint>
-  <link name="rotor_1"/>
+  <link name="rotor_1">
+    <visual>
+      <origin xyz="0 0 -0.06" rpy="0 0 0"/>
+      <geometry><cylinder length="0.08" radius="0.045"/></geometry>
+      <material name="motor"><color rgba="0.25 0.25 0.28 1"/></material>
+    </visual>
+  </link>
   <joint name="motor_1" type="continuous">
     <parent link="base"/>
     <child link="rotor_1"/>
@@ -26,6 +32,12 @@
     <visual>
       <origin xyz="0.2 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder length="0.4" radius="0.02"/></geometry>
+      <material name="link_1"><color rgba="0.12 0.47 0.71 1"/></material>
+    </visual>
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder length="0.05" radius="0.03"/></geometry>
+      <material name="hub_1"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>
   </link>
   <transmission name="transmission_1">
@@ -38,7 +50,13 @@
     </actuator>
   </transmission>
 
-  <link name="rotor_2"/>
+  <link name="rotor_2">
+    <visual>
+      <origin xyz="0 0 -0.06" rpy="0 0 0"/>
+      <geometry><cylinder length="0.08" radius="0.045"/></geometry>
+      <material name="motor"><color rgba="0.25 0.25 0.28 1"/></material>
+    </visual>
+  </link>
   <joint name="motor_2" type="continuous">
     <parent link="link_1"/>
     <child link="rotor_2"/>
@@ -62,6 +80,12 @@
     <visual>
       <origin xyz="0.2 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder length="0.4" radius="0.02"/></geometry>
+      <material name="link_2"><color rgba="0.85 0.37 0.01 1"/></material>
+    </visual>
+    <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder length="0.05" radius="0.03"/></geometry>
+      <material name="hub_2"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>
   </link>
   <transmission name="transmission_2">

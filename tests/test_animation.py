@@ -1,0 +1,159 @@
+"""``multirate-arm animate``: the Meshcat replay of a run (diagrams/animation.py)."""
+
+import base64
+import math
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from multirate_arm.diagrams.animation import read_run, set_arm_angles, visualization_diagram
+from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.config import dumps_toml, load_config
+from multirate_arm.diagrams.output import write_csv
+
+
+def _unpack(data: bytes, i: int = 0):
+    """A minimal msgpack decoder (the formats Meshcat's commands use) → (value, next index)."""
+    b = data[i]
+    if b <= 0x7F:
+        return b, i + 1
+    if b >= 0xE0:
+        return b - 0x100, i + 1
+    if 0x80 <= b <= 0x8F or b in (0xDE, 0xDF):
+        n, i = (b & 0x0F, i + 1) if b <= 0x8F else (
+            (struct.unpack(">H", data[i + 1:i + 3])[0], i + 3) if b == 0xDE else (struct.unpack(">I", data[i + 1:i + 5])[0], i + 5))
+        out = {}
+        for _ in range(n):
+            k, i = _unpack(data, i)
+            v, i = _unpack(data, i)
+            out[k] = v
+        return out, i
+    if 0x90 <= b <= 0x9F or b in (0xDC, 0xDD):
+        n, i = (b & 0x0F, i + 1) if b <= 0x9F else (
+            (struct.unpack(">H", data[i + 1:i + 3])[0], i + 3) if b == 0xDC else (struct.unpack(">I", data[i + 1:i + 5])[0], i + 5))
+        out = []
+        for _ in range(n):
+            v, i = _unpack(data, i)
+            out.append(v)
+        return out, i
+    if 0xA0 <= b <= 0xBF or b in (0xD9, 0xDA, 0xDB):
+        if b <= 0xBF:
+            n, i = b & 0x1F, i + 1
+        else:
+            size = {0xD9: 1, 0xDA: 2, 0xDB: 4}[b]
+            n, i = int.from_bytes(data[i + 1:i + 1 + size], "big"), i + 1 + size
+        return data[i:i + n].decode(), i + n
+    fixed = {0xCA: (">f", 4), 0xCB: (">d", 8), 0xCC: (">B", 1), 0xCD: (">H", 2), 0xCE: (">I", 4),
+             0xCF: (">Q", 8), 0xD0: (">b", 1), 0xD1: (">h", 2), 0xD2: (">i", 4), 0xD3: (">q", 8)}
+    if b in fixed:
+        fmt, size = fixed[b]
+        return struct.unpack(fmt, data[i + 1:i + 1 + size])[0], i + 1 + size
+    if b in (0xC0, 0xC2, 0xC3):
+        return {0xC0: None, 0xC2: False, 0xC3: True}[b], i + 1
+    if b in (0xC4, 0xC5, 0xC6, 0xC7, 0xC8, 0xC9):   # bin / ext: kept as raw bytes
+        size = {0xC4: 1, 0xC5: 2, 0xC6: 4, 0xC7: 1, 0xC8: 2, 0xC9: 4}[b]
+        n = int.from_bytes(data[i + 1:i + 1 + size], "big")
+        start = i + 1 + size + (1 if b >= 0xC7 else 0)
+        return data[start:start + n], start + n
+    raise ValueError(f"msgpack byte {b:#x} not handled")
+
+
+def _commands(html: str) -> list:
+    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"', html)
+    return [_unpack(base64.b64decode(b))[0] for b in blobs]
+
+
+@pytest.fixture()
+def run_dir(tmp_path):
+    """A run folder as simulate writes it (config.toml, log.csv), with a known motion."""
+    config = load_config("mr_ff_observer")
+    (tmp_path / "config.toml").write_text(dumps_toml(config))
+    t = np.arange(0, 0.502, 0.002)
+    q1, q2 = 0.8 * np.sin(2 * np.pi * t), -0.5 * t
+    cols = {"t": t, "phi1": q1 - 1e-3, "phi2": q2 + 2e-3, "q1": q1, "q2": q2, "dphi1": 0 * t}
+    write_csv(tmp_path / "log.csv", cols)
+    return tmp_path, cols
+
+
+def test_angles_map_to_the_urdf_joints():
+    # link 2's frame sits at the tip of link 1 (l1 (cos q1, sin q1)) and is turned by q1 + q2
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    params = MeshcatParams()
+    params.host = "localhost"
+    config = load_config("mr_ff_observer")
+    diagram, plant, _, period, arm = visualization_diagram(config, Meshcat(params))
+    assert period == pytest.approx(1 / 64)
+    context = plant.CreateDefaultContext()
+    phi, q = np.array([0.3, -0.2]), np.array([0.31, -0.25])
+    set_arm_angles(plant, context, phi, q)
+    X = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("link_2"))
+    l1 = arm.link_length[0]
+    np.testing.assert_allclose(X.translation(), [l1 * math.cos(q[0]), l1 * math.sin(q[0]), 0], atol=1e-12)
+    np.testing.assert_allclose(X.rotation().ToRollPitchYaw().yaw_angle(), q.sum(), atol=1e-12)
+    R = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("rotor_1")).rotation()
+    assert R.ToRollPitchYaw().yaw_angle() == pytest.approx(phi[0], abs=1e-12)
+
+
+def test_animate_writes_a_self_contained_replay_of_the_log(run_dir, capsys):
+    folder, cols = run_dir
+    out = folder / "arm.html"
+    assert main(["animate", str(folder), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    html = out.read_text()
+    # self-contained: no script, stylesheet or module loaded from a server
+    assert not re.search(r'<script[^>]+src=', html) and not re.search(r'<link[^>]+href="https?:', html)
+    assert not re.search(r'import[^;\n]+from\s+["\']https?:', html)
+    commands = _commands(html)
+    paths = {c.get("path", "") for c in commands}
+    for body in ("link_1", "link_2", "rotor_1", "rotor_2"):
+        assert f"/drake/visualizer/flexible_joint_arm/{body}" in paths
+    (anim,) = [c for c in commands if c["type"] == "set_animation"]
+    tracks = {a["path"].rsplit("/", 1)[-1]: {tr["name"]: tr["keys"] for tr in a["clip"]["tracks"]}
+              for a in anim["animations"]}
+    keys = tracks["link_2"][".position"]
+    fps = anim["animations"][0]["clip"]["fps"]
+    assert fps == pytest.approx(64) and len(keys) == len(np.arange(0, 0.5 + 0.5 / 64, 1 / 64))
+    l1 = 0.4
+    for key in keys[::7]:
+        t = key["time"] / fps
+        q1 = np.interp(t, cols["t"], cols["q1"])
+        np.testing.assert_allclose(key["value"], [l1 * math.cos(q1), l1 * math.sin(q1), 0], atol=1e-9)
+    for key in tracks["link_2"][".quaternion"][::7]:   # three.js order x, y, z, w; about z by q1 + q2
+        t = key["time"] / fps
+        theta = np.interp(t, cols["t"], cols["q1"]) + np.interp(t, cols["t"], cols["q2"])
+        x, y, z, w = key["value"]
+        assert abs(x) < 1e-9 and abs(y) < 1e-9
+        assert abs((2 * math.atan2(z, w) - theta + math.pi) % (2 * math.pi) - math.pi) < 1e-9
+
+
+@pytest.mark.parametrize("setup, message", [
+    ("missing", "does not exist"),
+    ("no_log", "has no log.csv"),
+    ("no_config", "has no config.toml"),
+    ("bad_log", "not a log.csv of numbers"),
+])
+def test_bad_run_dir(tmp_path, capsys, setup, message):
+    folder = tmp_path / "run"
+    if setup != "missing":
+        folder.mkdir()
+        if setup != "no_config":
+            (folder / "config.toml").write_text(dumps_toml(load_config("mr_ff_observer")))
+        if setup == "bad_log":
+            (folder / "log.csv").write_text("t,q1\nx,y\n")
+        elif setup == "no_config":
+            (folder / "log.csv").write_text("t,q1\n0,0\n")
+    assert main(["animate", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (folder / "animation.html").exists()
+
+
+def test_log_without_the_angles(run_dir, capsys):
+    folder, _ = run_dir
+    (folder / "log.csv").write_text("t,tau1\n0,1\n0.002,1\n")
+    assert main(["animate", str(folder)]) == 2
+    assert "log.csv lacks the column(s) phi1, phi2, q1, q2" in capsys.readouterr().err
+    assert read_run(folder)[1]["tau1"].tolist() == [1.0, 1.0]
