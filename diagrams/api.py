@@ -1,0 +1,198 @@
+"""The Python API: ``multirate_arm.simulate``, ``multirate_arm.build`` and the ``Run`` they return.
+
+Overrides are the command line's ``--set`` keys with Python values::
+
+    mra.simulate("mr_ff_observer", **{"timing.Ts": 0.001, "disturbance.torque": [0.0, 0.0]})
+    mra.simulate("ff_only", plant__friction=False)          # TABLE__NAME is TABLE.NAME
+
+Each value is written in TOML (bool, int, float, str, lists/tuples/numpy arrays of them) and
+goes through the same loader as ``--set``: an unknown key or a wrong type raises the same
+one-line ``UserInputError`` as the CLI.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from multirate_arm.systems.errors import UserInputError
+
+from . import config as cfg
+
+
+def _toml_text(key: str, value) -> str:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return repr(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_text(key, v) for v in value) + "]"
+    raise UserInputError(f"override {key} = {value!r}: a {type(value).__name__} is not a configuration value "
+                         "(allowed: bool, int, float, str, lists of them)")
+
+
+def override_sets(overrides: dict) -> list[str]:
+    """``--set`` strings from keyword overrides (``"timing.Ts"`` or ``timing__Ts``)."""
+    sets = []
+    for key, value in overrides.items():
+        dotted = key.replace("__", ".")
+        if dotted.count(".") != 1:
+            raise UserInputError(f"override {key!r}: a key is TABLE.NAME, e.g. \"timing.Ts\" (or timing__Ts=...)")
+        sets.append(f"{dotted}={_toml_text(dotted, value)}")
+    return sets
+
+
+def configure(scenario: str, config_file: str | None = None, **overrides) -> dict:
+    """The effective configuration, exactly as ``multirate-arm config`` prints it."""
+    return cfg.load_config(scenario, config_file, override_sets(overrides))
+
+
+class Run:
+    """One simulated run: the log.csv columns as numpy arrays, metrics.json, the configuration.
+
+    ``run["q1"]`` a column, ``run.columns`` their names (log.csv's order), ``run.t`` the time,
+    ``run.metrics`` the dict of metrics.json, ``run.config`` the effective configuration,
+    ``run.plot()`` the standard figures, ``run.save(DIR)`` the files ``simulate`` writes.
+    """
+
+    def __init__(self, config: dict, columns: dict, metrics: dict, scenario=None):
+        self.config = config
+        self.data = {name: np.asarray(v, dtype=float) for name, v in columns.items()}
+        # the metrics exactly as metrics.json holds them (plain JSON types)
+        self.metrics = json.loads(json.dumps(metrics, allow_nan=True))
+        self.scenario = scenario
+
+    @property
+    def name(self) -> str:
+        return self.config["scenario"]["name"]
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self.data)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.data["t"]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.data[name]
+        except KeyError:
+            raise KeyError(f"no column {name!r}; columns: {', '.join(self.data)}") from None
+
+    def __contains__(self, name) -> bool:
+        return name in self.data
+
+    def __repr__(self) -> str:
+        span = f"t = {self.t[0]:g}…{self.t[-1]:g} s" if len(self.t) else "empty"
+        return f"<Run {self.name!r}: {len(self.t)} rows, {len(self.data)} columns, {span}>"
+
+    def plot(self) -> list:
+        """The standard figures of ``simulate`` (response, or angles, control, error) as
+        matplotlib figures, open (not saved)."""
+        from . import plotting
+        from .runner import link_resolution
+
+        title = f"{self.name}: {self.config['scenario']['description']}"
+        if "q1_ref" not in self.data:
+            return [plotting.plot_open_loop(self.data, title)]
+        return [plotting.plot_angles(self.data, title), plotting.plot_control(self.data, title),
+                plotting.plot_error(self.data, title, link_resolution(self.config))]
+
+    def save(self, out, figures: bool = True) -> list[Path]:
+        """Write log.csv, metrics.json, config.toml and (``figures``) the PNG/SVG figures into
+        ``out``, as ``simulate`` does."""
+        from .output import ResultWriter, prepare_output_dir
+        from .runner import write_figures
+
+        writer = ResultWriter(prepare_output_dir(out))
+        try:
+            writer.write_log(self.data)
+            writer.write_metrics(self.metrics)
+            writer.write_config(self.config)
+            if figures and not self.metrics.get("incomplete"):
+                write_figures(writer, self.config, self.data, self.name, formats=("png", "svg"))
+            return writer.commit()
+        except BaseException:
+            writer.discard()
+            raise
+
+
+def simulate(scenario: str, config_file: str | None = None, out=None, **overrides) -> Run:
+    """Run a shipped scenario (name) or a scenario .toml file with ``--set``-style overrides.
+
+    ``out``: also write the run's files there. A diverging run raises ``SimulationDiverged``
+    (``multirate_arm.diagrams.simulation``) whose ``run`` attribute is the ``Run`` up to the stop.
+    """
+    from .runner import simulate_config
+    from .simulation import SimulationDiverged
+
+    config = configure(scenario, config_file, **overrides)
+    try:
+        built, result, metrics = simulate_config(config)
+    except SimulationDiverged as err:
+        err.run = Run(config, err.result.columns, err.metrics)
+        if out is not None:
+            err.run.save(out)
+        raise
+    run = Run(config, result.columns, metrics, built)
+    if out is not None:
+        run.save(out)
+    return run
+
+
+class Built(NamedTuple):
+    """A wired scenario: its Drake ``diagram``, a ``context`` holding the initial state, the
+    ``scenario`` (systems, loggers, reference) and the effective ``config``."""
+
+    diagram: object
+    context: object
+    scenario: object
+    config: dict
+
+    def simulator(self):
+        """A Drake ``Simulator`` on ``context`` with the scenario's integrator (sim.* keys)."""
+        from .simulation import make_simulator
+
+        sim = make_simulator(self.diagram, self.config)
+        sim.reset_context(self.context)
+        return sim
+
+    def log(self, t_final: float | None = None) -> dict:
+        """The log.csv columns recorded in ``context`` so far (up to ``t_final``, default its
+        time; held signals are known one logger period after their row, see log.csv)."""
+        from .runner import add_reference_columns
+        from .simulation import collect_log
+
+        t = self.context.get_time() if t_final is None else t_final
+        columns = collect_log(self.scenario, self.context, t)
+        if self.scenario.reference is not None:
+            add_reference_columns(columns, self.scenario.reference)
+        return columns
+
+
+def build(scenario: str, config_file: str | None = None, **overrides) -> Built:
+    """The wired diagram of a scenario and a context set to its initial state, to drive Drake's
+    ``Simulator`` yourself (``Built.simulator()`` gives one with the scenario's integrator)."""
+    from .scenario_builders import build_scenario
+
+    config = configure(scenario, config_file, **overrides)
+    wired = build_scenario(config)
+    context = wired.diagram.CreateDefaultContext()
+    if wired.initial_state is not None:
+        wired.initial_state(wired.diagram, context)
+    return Built(wired.diagram, context, wired, config)

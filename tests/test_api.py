@@ -1,0 +1,134 @@
+"""The Python API (``import multirate_arm as mra``): simulate, build, Run, __version__."""
+
+import json
+import subprocess
+import sys
+from importlib.metadata import version
+
+import numpy as np
+import pytest
+
+import multirate_arm as mra
+from multirate_arm.diagrams.cli import main
+
+#: a short flagship run (the move in 0.3 s, the disturbance step at 0.4 s)
+SHORT = {"sim.t_final": 0.5, "trajectory.duration": [0.3, 0.3], "disturbance.t_on": 0.4}
+SHORT_SETS = ["sim.t_final=0.5", "trajectory.duration=[0.3, 0.3]", "disturbance.t_on=0.4"]
+
+
+def _read_csv(path):
+    names = path.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    return names, {n: data[:, k] for k, n in enumerate(names)}
+
+
+@pytest.fixture(scope="module")
+def run():
+    return mra.simulate("mr_ff_observer", **SHORT)
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "flag"
+    argv = ["simulate", "mr_ff_observer", "--out", str(out)]
+    for s in SHORT_SETS:
+        argv += ["--set", s]
+    assert main(argv) == 0
+    return out
+
+
+def test_columns_equal_the_cli_log(run, cli_run):
+    names, log = _read_csv(cli_run / "log.csv")
+    assert run.columns == names
+    np.testing.assert_array_equal(run.t, log["t"])
+    for name in names:   # the same deterministic simulation, written with 17 digits
+        np.testing.assert_array_equal(run[name], log[name], err_msg=name)
+    assert isinstance(run["q1"], np.ndarray) and "q1_hat" in run and "nope" not in run
+    with pytest.raises(KeyError, match="no column 'nope'"):
+        run["nope"]
+
+
+def test_metrics_equal_the_cli_metrics(run, cli_run):
+    written = json.loads((cli_run / "metrics.json").read_text())
+    timing = {"wall_time_s", "realtime_factor"}          # measured, differ between two runs
+    assert set(run.metrics) == set(written)
+    assert {k: v for k, v in run.metrics.items() if k not in timing} == \
+        {k: v for k, v in written.items() if k not in timing}
+    # and the figures describe this run: max error of joint 1 from its own columns
+    e = np.max(np.abs(run["q1_ref"] - run["q1"]))
+    assert run.metrics["joints"]["joint1"]["max_error_rad"] == pytest.approx(e, rel=1e-12)
+
+
+def test_overrides_reach_the_configuration_and_the_run():
+    config = mra.diagrams.api.configure("mr_ff_observer", **{"timing.Ts": 0.001}, plant__friction=False,
+                                        disturbance__torque=np.array([1.0, 0.5]), sim__q0=(0.1, -0.1),
+                                        **{"trajectory.waypoints": [[0.1, -0.1], [0.2, 0.0]]})
+    assert config["timing"]["Ts"] == 0.001 and config["plant"]["friction"] is False
+    assert config["disturbance"]["torque"] == [1.0, 0.5] and config["sim"]["q0"] == [0.1, -0.1]
+    assert config["trajectory"]["waypoints"] == [[0.1, -0.1], [0.2, 0.0]]
+
+
+def test_override_runs_with_it(run):
+    assert run.config["sim"]["t_final"] == 0.5 and run.t[-1] == pytest.approx(0.5)
+    slow = mra.simulate("mr_ff_observer", **SHORT, **{"timing.Ts": 0.004})
+    assert slow.config["timing"]["Ts"] == 0.004 and slow.metrics["sub_period_s"] == 0.004
+    np.testing.assert_allclose(np.diff(slow.t), 0.004, rtol=1e-9)     # log rows at T_s
+
+
+def test_bad_key_is_the_cli_error(capsys):
+    assert main(["config", "mr_ff_observer", "--set", "timing.Tx=0.001"]) == 2
+    cli = capsys.readouterr().err.strip().removeprefix("multirate-arm: error: ")
+    with pytest.raises(mra.UserInputError) as err:
+        mra.simulate("mr_ff_observer", **{"timing.Tx": 0.001})
+    assert str(err.value) == cli and "unknown key 'timing.Tx'" in cli
+    with pytest.raises(mra.UserInputError, match="must be a number"):
+        mra.build("mr_ff_observer", **{"timing.Ts": "fast"})
+    with pytest.raises(mra.UserInputError, match=r"a key is TABLE.NAME"):
+        mra.simulate("mr_ff_observer", Ts=0.001)
+    with pytest.raises(mra.UserInputError, match="a dict is not a configuration value"):
+        mra.simulate("mr_ff_observer", **{"timing.Ts": {"a": 1}})
+    with pytest.raises(mra.UserInputError, match="unknown scenario 'nope'"):
+        mra.simulate("nope")
+
+
+def test_build_drives_the_same_simulation(run):
+    built = mra.build("mr_ff_observer", **SHORT)
+    diagram, context, scenario, config = built
+    assert diagram.GetSubsystemByName("lqr_servo") is not None and config["sim"]["t_final"] == 0.5
+    sim = built.simulator()
+    sim.Initialize()
+    sim.AdvanceTo(0.2)
+    log = built.log(0.2 - 0.002)   # held signals are known one period after their row
+    n = len(log["t"])
+    assert n == 100
+    for name in ("q1", "q2", "tau1", "q1_hat", "q1_ref"):
+        np.testing.assert_allclose(log[name], run[name][:n], rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_plot_returns_the_standard_figures(run):
+    import matplotlib.pyplot as plt
+
+    figs = run.plot()
+    assert len(figs) == 3
+    ylabels = [fig.axes[0].get_ylabel() for fig in figs]
+    assert "link angle" in ylabels[0] and "torque" in ylabels[1] and "tracking error" in ylabels[2]
+    for fig in figs:
+        plt.close(fig)
+
+
+def test_save_writes_what_simulate_writes(run, cli_run, tmp_path):
+    written = run.save(tmp_path / "saved", figures=False)   # (the figures: runner.write_figures)
+    assert sorted(p.name for p in written) == ["config.toml", "log.csv", "metrics.json"]
+    assert (tmp_path / "saved" / "log.csv").read_bytes() == (cli_run / "log.csv").read_bytes()
+    assert (tmp_path / "saved" / "config.toml").read_text() == (cli_run / "config.toml").read_text()
+    assert json.loads((tmp_path / "saved" / "metrics.json").read_text()) == run.metrics
+
+
+def test_version_and_lazy_import():
+    assert mra.__version__ == version("multirate-arm")
+    code = ("import sys, multirate_arm as m; v = m.__version__; "
+            "print(v, 'pydrake' in sys.modules, 'matplotlib' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == [version("multirate-arm"), "False", "False"]
+    with pytest.raises(AttributeError):
+        mra.no_such_function
