@@ -1,11 +1,12 @@
-"""``multirate-arm analyze``: linear analysis of a scenario's LQR + observer loop (DESIGN §3, §6, §7).
+"""``multirate-arm analyze``: linear analysis of a scenario's observer + feedback loop (DESIGN §3, §6, §7).
 
     multirate-arm analyze SCENARIO [--config FILE] [--set KEY=VALUE]... [--out DIR]
 
 The scenario is built exactly as ``simulate`` builds it; the analysis reads the design
 matrices of the built ``disturbance_observer`` (A_a, B_a, C_a, L) and ``lqr_servo`` (K_x,
-K_v, C_i, G_d) and closes them around the linear model of the *plant* at model.q_star, ZOH
-at T_s (``systems/loop_analysis.py`` has the equations). Two plants:
+K_v, C_i, G_d) — or linearizes the built ``passivity_controller`` with its reference at its
+final rest (``passivity_linearization``) — and closes them around the linear model of the
+*plant* at model.q_star, ZOH at T_s (``systems/loop_analysis.py`` has the equations). Two plants:
 
 * ``free``  — the linear model's viscous dampings (the arm moving);
 * ``stuck`` — dampings D + DC/ε: the slope of the smoothed Coulomb friction at zero velocity,
@@ -29,7 +30,8 @@ from multirate_arm.systems.errors import UserInputError
 
 from . import config as cfg
 
-ANALYZED = "feedback.kind = \"lqr\""
+#: feedback kinds analyze linearizes
+ANALYZED = ("lqr", "passivity")
 
 
 def add_arguments(p) -> None:
@@ -55,28 +57,85 @@ def stuck_parameters(params):
                           Dr=tuple(params.vector("Dr") + params.vector("DrC") / eps))
 
 
+def passivity_linearization(controller, q_rest, h: float = 1e-6):
+    """(K_x, K_v, C_i) of the PassivityController linearized with its reference at rest at
+    ``q_rest`` (its final row), by central differences of the LeafSystem itself.
+
+    At rest (q_d' = q_d'' = 0) the Slotine–Li law is u = −K_x x̂ − K_I I, I(k) = I(k−1) +
+    T_s σ(k−1), σ = Λ q̃ + q̂' (the LQR servo's structure, K_v = K_I, C_i = ∂σ/∂x̂): the
+    Coriolis term is quadratic in the rates and drops out; central differences are exact for
+    it. The torque's reference value (Ĝ, feedback_only) is a constant and drops out too.
+    """
+    nj = controller.nj
+    n = 4 * nj
+    x_rest = np.concatenate([q_rest, q_rest, np.zeros(2 * nj)])
+    context = controller.CreateDefaultContext()
+    far = 10 ** 9                                   # a step index past the end of the reference table
+    context.SetTime(far * controller.Ts)
+    context.SetDiscreteState(0, [float(far)])
+
+    def evaluate(x, integral):
+        context.SetDiscreteState(1, integral)
+        controller.GetInputPort("estimated_state").FixValue(context, x)
+        u = controller.GetOutputPort("torque").Eval(context).copy()
+        update = controller.EvalUniquePeriodicDiscreteUpdate(context)
+        return u, update.get_vector(1).value().copy()
+
+    zero = np.zeros(nj)
+    K_x, TC = np.zeros((nj, n)), np.zeros((nj, n))
+    for i in range(n):
+        dx = np.zeros(n)
+        dx[i] = h
+        (up, Ip), (um, Im) = evaluate(x_rest + dx, zero), evaluate(x_rest - dx, zero)
+        K_x[:, i] = -(up - um) / (2 * h)
+        TC[:, i] = (Ip - Im) / (2 * h)
+    K_v = np.zeros((nj, nj))
+    for i in range(nj):
+        dI = np.zeros(nj)
+        dI[i] = h
+        K_v[:, i] = -(evaluate(x_rest, dI)[0] - evaluate(x_rest, -dI)[0]) / (2 * h)
+    return K_x, K_v, TC / controller.Ts
+
+
+def feedback_matrices(config: dict, scenario) -> dict:
+    """The feedback's K_x, K_v, C_i, G_d (u = −K_x x̂ − K_v v − G_d d̂, v(k) = v(k−1) + T_s C_i x̂(k−1)):
+    the LQR servo's design, or the passivity controller linearized at its final rest."""
+    kind = config["feedback"]["kind"]
+    if kind == "lqr":
+        servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+        return {"kind": kind, "K_x": servo.K_x, "K_v": servo.K_v, "C_i": servo.C_i, "G_d": servo.G_d,
+                "period": servo.period, "design_poles": servo.design.closed_loop_poles}
+    controller = scenario.diagram.GetSubsystemByName("passivity_controller")
+    t_end = scenario.reference.t_end
+    q_rest = scenario.reference.evaluate(np.array([t_end]), 0)[0][0]
+    K_x, K_v, C_i = passivity_linearization(controller, q_rest)
+    return {"kind": kind, "K_x": K_x, "K_v": K_v, "C_i": C_i, "G_d": None, "period": controller.Ts,
+            "linearized_at_q": q_rest.tolist()}
+
+
 def loop_systems(config: dict, scenario=None):
-    """(scenario, {plant name: (sampled plant, compensator)}) of a scenario's LQR + observer loop."""
+    """(scenario, feedback matrices, {plant name: (sampled plant, compensator)}) of a scenario's
+    observer + feedback loop."""
     from multirate_arm.systems import loop_analysis as la
     from multirate_arm.systems.linear_model import linear_model
 
     from .scenario_builders import build_scenario
 
     kind = config["feedback"]["kind"]
-    if kind != "lqr":
-        raise UserInputError(f"feedback.kind = {kind!r}: analyze covers the LQR servo + observer loop only "
-                             f"(allowed: \"lqr\")")
+    if kind not in ANALYZED:
+        raise UserInputError(f"feedback.kind = {kind!r}: analyze covers a feedback loop around the observer "
+                             f"(allowed: {', '.join(repr(k) for k in ANALYZED)})")
     scenario = scenario or build_scenario(config)
     observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
-    servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+    fb = feedback_matrices(config, scenario)
     params = cfg.arm_parameters(config, "plant")
     q_star = cfg.vector(config, "model.q_star", params.num_joints)
-    n = servo.K_x.shape[1]
+    n = fb["K_x"].shape[1]
     C_meas = observer.C_a[:, :n]
 
     def compensator(A_a, B_a):
-        return la.compensator_state_space(A_a, B_a, observer.C_a, observer.L, servo.K_x, servo.K_v,
-                                          servo.C_i, servo.period, servo.G_d)
+        return la.compensator_state_space(A_a, B_a, observer.C_a, observer.L, fb["K_x"], fb["K_v"],
+                                          fb["C_i"], fb["period"], fb["G_d"])
 
     free = linear_model(params, q_star)
     loops = {"free": (la.sampled_plant(free.A, free.B, C_meas, observer.period),
@@ -86,7 +145,7 @@ def loop_systems(config: dict, scenario=None):
         rest = getattr(observer, "_models", None)     # the at-rest prediction model, if the run uses one
         A_a, B_a = rest[1] if rest is not None else (observer.A_a, observer.B_a)
         loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, observer.period), compensator(A_a, B_a))
-    return scenario, loops
+    return scenario, fb, loops
 
 
 def _margins_json(margins: dict) -> dict:
@@ -109,9 +168,8 @@ def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
     """(analysis.json content, {plant name: LoopAnalysis}) of a configuration."""
     from multirate_arm.systems import loop_analysis as la
 
-    scenario, loops = loop_systems(config, scenario)
+    scenario, fb, loops = loop_systems(config, scenario)
     observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
-    servo = scenario.diagram.GetSubsystemByName("lqr_servo")
     Ts = observer.period
     results, analyses = {}, {}
     hz = 1 / (2 * math.pi)
@@ -127,6 +185,7 @@ def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
             "closed_loop_poles": _complex_list(poles),
             "spectral_radius": radius,
             "stable": radius < 1,
+            "margins_apply": radius < 1,   # margins of an unstable loop describe its Nyquist curve only
             "compensator_poles": _complex_list(comp.poles),
             "compensator_spectral_radius": la.spectral_radius(comp.A),
             "channel_margins": [{"channel": i + 1, **_margins_json(m)} for i, m in enumerate(a.channel_margins)],
@@ -142,12 +201,17 @@ def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
         "nyquist_hz": 1 / (2 * Ts),
         "measurement": observer.design.measurement,
         "observer_disturbance_model": observer.design.disturbance,
-        "disturbance_compensation": servo.G_d is not None,
+        "feedback": fb["kind"],
+        "disturbance_compensation": fb["G_d"] is not None,
+        "plant_linearized_at_q": cfg.vector(config, "model.q_star", fb["K_x"].shape[1] // 4),
         "loop_broken_at": "plant input",
         "observer_error_poles": _complex_list(np.linalg.eigvals(observer.design.error_dynamics)),
-        "lqr_design_poles": _complex_list(servo.design.closed_loop_poles),
         "plants": results,
     }
+    if "design_poles" in fb:
+        info["lqr_design_poles"] = _complex_list(fb["design_poles"])
+    if "linearized_at_q" in fb:
+        info["feedback_linearized_at_q"] = fb["linearized_at_q"]
     return info, analyses
 
 
@@ -191,6 +255,8 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
     for ax, which, label in ((axes[0], "S", "output sensitivity S"), (axes[1], "T", "complementary sensitivity T")):
         for name, a in analyses.items():
             sv = np.linalg.svd(getattr(a, which), compute_uv=False)
+            if which == "T":   # rank T ≤ m inputs < p outputs when both encoders are measured
+                sv = sv[:, :a.L_in.shape[-1]]
             f = a.omega / (2 * np.pi)
             ls = "-" if name == "free" else "--"
             ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {name} plant")
@@ -249,7 +315,8 @@ def write_analysis(config: dict, out: Path) -> tuple[list[Path], dict]:
         writer.path("analysis.json").write_text(json.dumps(info, indent=2) + "\n")
         from . import plotting
 
-        title = f"{config['scenario']['name']}: LQR + observer loop at T_s = {info['period_s'] * 1e3:g} ms"
+        what = {"lqr": "LQR servo", "passivity": "passivity controller (linearized at rest)"}[info["feedback"]]
+        title = f"{config['scenario']['name']}: {what} + observer loop at T_s = {info['period_s'] * 1e3:g} ms"
         plotting.save(_plot_poles(analyses, title), writer.path("poles"))
         plotting.save(_plot_sensitivity(analyses, title, info["period_s"]), writer.path("sensitivity"))
         plotting.save(_plot_loop_gain(analyses, title, info["period_s"]), writer.path("loop_gain"))
@@ -260,11 +327,13 @@ def write_analysis(config: dict, out: Path) -> tuple[list[Path], dict]:
 
 
 def summary_lines(info: dict) -> list[str]:
-    lines = [f"{info['scenario']}: T_s = {info['period_s'] * 1e3:g} ms, measuring {info['measurement']} encoders, "
-             f"loop broken at the plant input"]
+    lines = [f"{info['scenario']}: {info['feedback']} feedback + observer, T_s = {info['period_s'] * 1e3:g} ms, "
+             f"measuring {info['measurement']} encoders, loop broken at the plant input"]
     for name, r in info["plants"].items():
         lines.append(f"  {name} plant: closed-loop spectral radius {r['spectral_radius']:.6f} "
                      f"({'stable' if r['stable'] else 'UNSTABLE'}), compensator's own {r['compensator_spectral_radius']:.4f}")
+        if not r["stable"]:
+            lines.append("    (the sampled loop is unstable: the margins below describe its Nyquist curve only)")
         for m in r["channel_margins"]:
             gm = "none" if m["gain_margin_dB"] is None else f"{m['gain_margin_dB']:+.2f} dB at {m['phase_crossover_hz']:.3g} Hz"
             pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"

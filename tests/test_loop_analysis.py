@@ -75,7 +75,7 @@ def test_channel_loop_with_the_other_loop_closed():
 @pytest.fixture(scope="module")
 def flagship():
     config = load_config("mr_ff_observer")
-    scenario, loops = loop_systems(config)
+    scenario, _, loops = loop_systems(config)
     return config, scenario, loops
 
 
@@ -146,7 +146,7 @@ def test_stuck_plant_loop_is_unstable_without_the_at_rest_model(flagship):
     _, _, loops = flagship
     assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) < 1
     assert la.spectral_radius(la.closed_loop_matrices(*loops["stuck"])) > 1
-    _, rest_loops = loop_systems(load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"]))
+    _, _, rest_loops = loop_systems(load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"]))
     assert la.spectral_radius(la.closed_loop_matrices(*rest_loops["stuck"])) < 1
 
 
@@ -267,16 +267,32 @@ def test_analyze_writes_json_and_figures(tmp_path, capsys, flagship):
     assert "free plant: closed-loop spectral radius" in text and "disk margin" in text
 
 
-@pytest.mark.parametrize("sets, message", [
-    (["feedback.kind=\"passivity\""], "feedback.kind = 'passivity': analyze covers the LQR servo + observer loop only"),
-    (["feedback.kind=\"none\""], "allowed: \"lqr\""),
-])
-def test_analyze_rejects_other_feedback(tmp_path, capsys, sets, message):
+def test_analyze_rejects_a_loop_without_feedback(tmp_path, capsys):
     out = tmp_path / "bad"
-    argv = ["analyze", "mr_ff_observer", "--out", str(out)]
-    for s in sets:
-        argv += ["--set", s]
-    assert main(argv) == 2
+    assert main(["analyze", "mr_ff_observer", "--out", str(out), "--set", "feedback.kind=\"none\""]) == 2
     err = capsys.readouterr().err
-    assert message in err and len(err.strip().splitlines()) == 1
-    assert not out.exists()
+    assert "feedback.kind = 'none': analyze covers a feedback loop around the observer (allowed: 'lqr', 'passivity')" in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_passivity_linearization_is_the_slotine_li_law_at_rest():
+    # At rest u = −M̂(q_d) Λ q̂' − (D̂ + K_D) Λ q̃ − K_D q̂' − K_I I, I(k) = I(k−1) + T_s (Λ q̃ + q̂')(k−1)
+    # (DESIGN §7; no gravity), M̂ = M(q_d) + J_m (§1 closed form): the finite differences of the
+    # LeafSystem must give exactly these matrices.
+    from multirate_arm.systems.parameters import mass_matrix_table1
+
+    config = load_config("passivity_observer")
+    scenario, fb, loops = loop_systems(config)
+    q_d = np.array(fb["linearized_at_q"])
+    assert q_d.tolist() == [1.0, 0.5]              # the reference's final rest (amplitude, from q0 = 0)
+    params = cfg.arm_parameters(config, "model")
+    Lam, KD, KI = (np.diag(config["feedback"][k]) for k in ("Lambda", "KD", "KI"))
+    M_hat = mass_matrix_table1(params, q_d[1]) + np.diag(params.Jm)
+    D_hat = np.diag(params.vector("Dm") + params.vector("Dr"))
+    Z = np.zeros((2, 2))
+    np.testing.assert_allclose(fb["K_x"], np.hstack([Z, (D_hat + KD) @ Lam, Z, M_hat @ Lam + KD]), rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(fb["K_v"], KI, rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(fb["C_i"], np.hstack([Z, Lam, Z, np.eye(2)]), rtol=1e-7, atol=1e-8)
+    assert fb["G_d"] is None
+    # the loop on the nominal plant has a growing 10.8 Hz mode (ρ > 1): see the report
+    assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) > 1
