@@ -5,15 +5,16 @@ The Python API (imports are lazy: ``import multirate_arm`` loads neither Drake n
     import multirate_arm as mra
     run = mra.simulate("mr_ff_observer", **{"timing.Ts": 0.001})   # a Run: run["q1"], run.t, run.metrics
     built = mra.build("mr_ff_observer")                             # diagram, context, scenario
+    mra.analyze("mr_ff_observer")["plants"]["free"]["spectral_radius"]  # the loop analysis
 
-``simulate``, ``build``, ``Run`` and ``Built`` live in :mod:`multirate_arm.diagrams.api`; the
+``simulate``, ``build``, ``analyze``, ``configure``, ``Run`` and ``Built`` live in :mod:`multirate_arm.diagrams.api`; the
 systems and design functions in :mod:`multirate_arm.systems`, the scenario wiring and the
 command line in :mod:`multirate_arm.diagrams`.
 """
 
-__all__ = ["simulate", "build", "Run", "Built", "UserInputError", "__version__"]
+__all__ = ["simulate", "build", "analyze", "configure", "Run", "Built", "UserInputError", "__version__"]
 
-_API = {"simulate", "build", "Run", "Built"}
+_API = {"simulate", "build", "analyze", "configure", "Run", "Built"}
 
 
 def __getattr__(name):

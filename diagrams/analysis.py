@@ -176,13 +176,15 @@ def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
     for name, (plant, comp) in loops.items():
         a = la.analyze_loop(plant, comp)
         analyses[name] = a
-        poles = a.closed_loop_poles
+        poles, kappa = la.eigenvalues_and_conditions(a.A_cl)
         radius = float(np.max(np.abs(poles)))
         s_max = np.linalg.svd(a.S, compute_uv=False)[:, 0]
         t_max = np.linalg.svd(a.T, compute_uv=False)[:, 0]
         ks, kt = int(np.argmax(s_max)), int(np.argmax(t_max))
         results[name] = {
             "closed_loop_poles": _complex_list(poles),
+            # κ_i = 1/|y_iᴴ x_i| (unit left/right eigenvectors): pole i is known to about κ_i·ε·‖A_cl‖
+            "closed_loop_pole_condition": kappa.tolist(),
             "spectral_radius": radius,
             "stable": radius < 1,
             "margins_apply": radius < 1,   # margins of an unstable loop describe its Nyquist curve only

@@ -67,12 +67,19 @@ def start_meshcat():
     """A Meshcat server on localhost (a free port in 7000–7099); one line if it cannot start."""
     from pydrake.geometry import Meshcat, MeshcatParams
 
+    import logging
+
     params = MeshcatParams()
     params.host = "localhost"
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.WARNING)     # not its "listening at http://..." line: nothing is served
     try:
         return Meshcat(params)
     except RuntimeError as err:
         raise MeshcatUnavailable(f"Meshcat cannot start here ({str(err).splitlines()[0]})") from None
+    finally:
+        drake_log.setLevel(level)
 
 
 class MeshcatUnavailable(RuntimeError):

@@ -61,6 +61,13 @@ def configure(scenario: str, config_file: str | None = None, **overrides) -> dic
     return cfg.load_config(scenario, config_file, override_sets(overrides))
 
 
+def analyze(scenario: str, config_file: str | None = None, **overrides) -> dict:
+    """The loop analysis of ``multirate-arm analyze`` (the content of analysis.json), not written."""
+    from .analysis import analyze_config
+
+    return analyze_config(configure(scenario, config_file, **overrides))[0]
+
+
 class Run:
     """One simulated run: the log.csv columns as numpy arrays, metrics.json, the configuration.
 

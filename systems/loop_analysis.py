@@ -95,6 +95,16 @@ def spectral_radius(A) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if np.size(A) else 0.0
 
 
+def eigenvalues_and_conditions(A) -> tuple[np.ndarray, np.ndarray]:
+    """(λ_i, κ_i) with κ_i = ‖y_i‖ ‖x_i‖ / |y_iᴴ x_i| (left/right eigenvectors y_i, x_i): a
+    perturbation E of A moves λ_i by about κ_i ‖E‖ (so λ_i is known to about κ_i ε ‖A‖)."""
+    import scipy.linalg
+
+    w, left, right = scipy.linalg.eig(A, left=True, right=True)
+    return w, (np.linalg.norm(left, axis=0) * np.linalg.norm(right, axis=0)
+               / np.abs(np.sum(left.conj() * right, axis=0)))
+
+
 def frequency_response(system: StateSpace, omega) -> np.ndarray:
     """H(e^{jωT}) = C (zI − A)⁻¹ B + D for each ω [rad/s] → (len(ω), outputs, inputs)."""
     omega = np.atleast_1d(np.asarray(omega, float))

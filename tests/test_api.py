@@ -105,6 +105,12 @@ def test_build_drives_the_same_simulation(run):
         np.testing.assert_allclose(log[name], run[name][:n], rtol=0, atol=1e-12, err_msg=name)
 
 
+def test_analyze_and_configure():
+    info = mra.analyze("mr_ff_observer", **{"observer.friction_at_rest": True})
+    assert info["plants"]["stuck"]["stable"] and info["period_s"] == 0.002   # at-rest model: stable
+    assert mra.configure("ff_only", plant__friction=False)["plant"]["friction"] is False
+
+
 def test_plot_returns_the_standard_figures(run):
     import matplotlib.pyplot as plt
 

@@ -104,6 +104,9 @@ def _compare_poles(poles, reference, tol=1e-9):
     conditioned) and to 1e-6 each."""
     w, vl, vr = scipy.linalg.eig(reference, left=True, right=True)
     kappa = (np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0) / np.abs(np.sum(vl.conj() * vr, axis=0)))
+    w2, kappa2 = la.eigenvalues_and_conditions(reference)
+    np.testing.assert_array_equal(w2, w)
+    np.testing.assert_allclose(kappa2, kappa, rtol=1e-12)
     from scipy.optimize import linear_sum_assignment
 
     cost = np.abs(np.asarray(poles)[:, None] - w[None, :])
@@ -263,6 +266,7 @@ def test_analyze_writes_json_and_figures(tmp_path, capsys, flagship):
         poles = np.array([complex(*p) for p in r["closed_loop_poles"]])
         assert match_poles(poles, np.linalg.eigvals(A_cl)) < 1e-6
         assert len(r["channel_margins"]) == 2 and 0 < r["disk_margin"]["alpha"] < 1
+        assert len(r["closed_loop_pole_condition"]) == len(poles) and min(r["closed_loop_pole_condition"]) >= 1
     text = capsys.readouterr().out
     assert "free plant: closed-loop spectral radius" in text and "disk margin" in text
 
