@@ -57,7 +57,7 @@ def make_parser() -> argparse.ArgumentParser:
     add_bench_arguments(sub.add_parser("bench", help="benchmark the flagship closed loop (JSON + Markdown table)"))
     from .analysis import add_arguments as add_analyze_arguments
 
-    add_analyze_arguments(sub.add_parser("analyze", help="linear analysis of the LQR + observer loop: poles, "
+    add_analyze_arguments(sub.add_parser("analyze", help="linear analysis of the observer + feedback loop: poles, "
                                                          "margins, sensitivity; analysis.json and figures in DIR"))
     from .animation import add_arguments as add_animate_arguments
 
@@ -148,8 +148,9 @@ def cmd_animate(args) -> int:
     return command(args)
 
 
-COMMANDS = {"analyze": cmd_analyze, "animate": cmd_animate, "bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+COMMANDS = {"bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
+COMMANDS.update(analyze=cmd_analyze, animate=cmd_animate)
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
