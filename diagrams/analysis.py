@@ -50,6 +50,11 @@ def _finite(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def _json_safe(d: dict) -> dict:
+    """Infinite figures (a disk margin α ≥ 1 tolerates any gain increase) as null in the JSON."""
+    return {k: [_finite(x) for x in v] if isinstance(v, list) else _finite(v) for k, v in d.items()}
+
+
 def stuck_parameters(params):
     """The plant with the Coulomb friction's slope at zero velocity added to its dampings."""
     eps = params.coulomb_velocity
@@ -192,7 +197,7 @@ def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
             "compensator_spectral_radius": la.spectral_radius(comp.A),
             "channel_margins": [{"channel": i + 1, **_margins_json(m)} for i, m in enumerate(a.channel_margins)],
             "disk_margin": {"alpha": a.disk_margin, "frequency_hz": a.disk_margin_omega * hz,
-                            **la.disk_margin_bounds(a.disk_margin)},
+                            **_json_safe(la.disk_margin_bounds(a.disk_margin))},
             "peak_sensitivity_dB": 20 * math.log10(s_max[ks]), "peak_sensitivity_hz": float(a.omega[ks] * hz),
             "peak_complementary_sensitivity_dB": 20 * math.log10(t_max[kt]),
             "peak_complementary_sensitivity_hz": float(a.omega[kt] * hz),
@@ -314,7 +319,7 @@ def write_analysis(config: dict, out: Path) -> tuple[list[Path], dict]:
     out = prepare_output_dir(out)
     writer = ResultWriter(out)
     try:
-        writer.path("analysis.json").write_text(json.dumps(info, indent=2) + "\n")
+        writer.path("analysis.json").write_text(json.dumps(info, indent=2, allow_nan=False) + "\n")
         from . import plotting
 
         what = {"lqr": "LQR servo", "passivity": "passivity controller (linearized at rest)"}[info["feedback"]]
@@ -341,8 +346,9 @@ def summary_lines(info: dict) -> list[str]:
             pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"
             lines.append(f"    channel {m['channel']}: gain margin {gm}, phase margin {pm}")
         d = r["disk_margin"]
+        hi = "∞" if d["gain_range"][1] is None else f"{d['gain_range'][1]:.3f}"
         lines.append(f"    disk margin α = {d['alpha']:.3f} at {d['frequency_hz']:.3g} Hz: gains "
-                     f"[{d['gain_range'][0]:.3f}, {d['gain_range'][1]:.3f}], phase ±{d['phase_deg']:.1f}° in all channels at once")
+                     f"[{d['gain_range'][0]:.3f}, {hi}], phase ±{d['phase_deg']:.1f}° in all channels at once")
     return lines
 
 

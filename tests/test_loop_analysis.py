@@ -23,9 +23,8 @@ from multirate_arm.systems.observer_design import match_poles
 
 # --- textbook SISO loops ------------------------------------------------------------------
 def test_margins_of_a_discrete_integrator_loop():
-    # l(z) = kT/(z − 1): phase crossover at z = −1 where |l| = kT/2 → GM = 2/(kT) (the closed-loop
-    # pole 1 − g kT leaves the unit circle at g = 2/(kT)); gain crossover |e^{jθ} − 1| = kT →
-    # PM = 90° − asin(kT/2).
+    # l(z) = kT/(z − 1) (u = −k y around a sampled integrator): gain crossover |e^{jθ} − 1| = kT →
+    # PM = 90° − asin(kT/2); the closed-loop pole is 1 − kT.
     k, T = 100.0, 2e-3
     plant = la.StateSpace(np.array([[1.0]]), np.array([[T]]), np.array([[1.0]]), np.zeros((1, 1)), T)
     comp = la.StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[-k]]), T)
@@ -34,9 +33,8 @@ def test_margins_of_a_discrete_integrator_loop():
     m = a.channel_margins[0]
     assert m["phase_margin_deg"] == pytest.approx(90 - math.degrees(math.asin(k * T / 2)), abs=1e-9)
     assert m["gain_crossover_rad_s"] == pytest.approx(2 * math.asin(k * T / 2) / T, rel=1e-9)
-    # no phase crossover strictly inside the grid (Im l = 0 only at Nyquist): evaluate there
-    lz = (k * T) / (np.exp(1j * math.pi) - 1)
-    assert 1 / abs(lz) == pytest.approx(2 / (k * T), rel=1e-12)
+    # its phase crossover is Nyquist itself (Im l = 0 only at z = −1), not inside the grid
+    assert m["gain_margin"] is None and m["phase_crossovers"] == []
     assert la.spectral_radius(a.A_cl) == pytest.approx(1 - k * T, abs=1e-12)
 
 
