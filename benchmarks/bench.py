@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multirate_arm.diagrams.schema import ScenarioConfig
+
 FLAGSHIP = "mr_ff_observer"
 SCHEMA_VERSION = 1
 
@@ -69,7 +71,7 @@ def _median(values):
     return float(statistics.median(values))
 
 
-def drake_run(config: dict):
+def drake_run(config: ScenarioConfig):
     """(scenario, RunResult, build seconds) of one Drake run of ``config``."""
     from multirate_arm.diagrams.scenario_builders import build_scenario
     from multirate_arm.diagrams.simulation import run
@@ -97,11 +99,11 @@ def measure_flagship(t_final: float, repetitions: int, sets=()) -> dict:
     return {"scenario": FLAGSHIP, "t_final_s": t_final, "repetitions": len(walls),
             "wall_time_s": wall, "wall_times_s": walls, "realtime_factor": t_final / wall,
             "cpu_time_s": _median(cpus), "cpu_times_s": cpus,
-            "integrator": config["sim"]["integrator"], "fixed_step": config["sim"]["fixed_step"],
-            "accuracy": config["sim"]["accuracy"], "max_step_s": _integrator_step(config),
+            "integrator": config.sim.integrator, "fixed_step": config.sim.fixed_step,
+            "accuracy": config.sim.accuracy, "max_step_s": _integrator_step(config),
             "integrator_steps": last.integrator_steps,
             "derivative_evaluations": last.derivative_evaluations,
-            "steps_per_Ts": last.integrator_steps / (t_final / config["timing"]["Ts"]),
+            "steps_per_Ts": last.integrator_steps / (t_final / config.timing.Ts),
             "us_per_derivative_evaluation_all_in": wall / last.derivative_evaluations * 1e6}, result_columns(last)
 
 
@@ -193,7 +195,7 @@ def measure_per_event(scenario, calls: int) -> dict:
     from pydrake.systems.primitives import LinearSystem, MatrixGain, SymbolicVectorSystem, ZeroOrderHold
 
     diagram, arm = scenario.diagram, scenario.arm
-    Ts, _ = scenario.config["timing"]["Ts"], None
+    Ts = scenario.config.timing.Ts
     out: dict = {"calls_per_measurement": calls}
     probe = LinearSystem(np.eye(1), np.eye(1), np.eye(1), np.eye(1), Ts).CreateDefaultContext()
     out["context_SetTime_us"] = _set_time_cost(probe, calls)
@@ -238,7 +240,7 @@ def measure_per_event(scenario, calls: int) -> dict:
     # per sub-sample cost from a Simulator of the system alone, beside a ZeroOrderHold at T_s
     # of the same output size (the C++ primitive releasing a held sample), and the handlers.
     ff = diagram.GetSubsystemByName("multirate_feedforward")
-    steps = max(50, min(calls, int(scenario.config["sim"]["t_final"] / Ts) - 2))
+    steps = max(50, min(calls, int(scenario.config.sim.t_final / Ts) - 2))
 
     def per_step(system):
         sim = Simulator(system)
@@ -385,7 +387,7 @@ def measure_memory(t_finals, log_periods) -> list[dict]:
     return rows
 
 
-def _sweep_task(config: dict) -> float:
+def _sweep_task(config: ScenarioConfig) -> float:
     from multirate_arm.diagrams.runner import simulate_config
 
     _, result, _ = simulate_config(config)

@@ -36,7 +36,7 @@ class NumpyBaseline:
         if nj != 2:
             raise ValueError("the numpy baseline implements the two-link arm of §1")
         self.nj = nj
-        self.Ts, self.N = cfg.timing(config)
+        self.Ts, self.N = (config.timing.Ts, config.timing.N)
         # --- plant (§1, link side) ---
         self.Jm = p.Jm
         self.K, self.Dm, self.Dr, self.Dn = (p.vector(f) for f in ("k", "Dm", "Dr", "dn"))
@@ -48,10 +48,10 @@ class NumpyBaseline:
         m, lc, l1 = p.link_mass, p.link_com, p.link_length[0]
         self.g1, self.g2 = g * (m[0] * lc[0] + m[1] * l1), g * m[1] * lc[1]
         self.limit = np.asarray(p.torque_limit, dtype=float)
-        d = config["disturbance"]
-        self.d_step = np.asarray(cfg.vector(config, "disturbance.torque", nj))
-        self.t_on = float(d["t_on"])
-        self.d_side = d["side"]
+        d = config.disturbance
+        self.d_step = np.asarray(d.torque)
+        self.t_on = float(d.t_on)
+        self.d_side = d.side
         # --- design objects from the built scenario ---
         ff = diagram.GetSubsystemByName("multirate_feedforward")
         obs = diagram.GetSubsystemByName("disturbance_observer")
@@ -63,17 +63,17 @@ class NumpyBaseline:
         self.A_a, self.B_a, self.C_a, self.L = (np.asarray(getattr(obs, a)) for a in ("A_a", "B_a", "C_a", "L"))
         self.n = self.x_r.shape[1]
         self.K_x, self.K_v, self.C_i = np.asarray(lqr.K_x), np.asarray(lqr.K_v), np.asarray(lqr.C_i)
-        self.G_d = None if lqr.G_d is None or not config["feedback"]["disturbance_compensation"] \
+        self.G_d = None if lqr.G_d is None or not config.feedback.disturbance_compensation \
             else np.asarray(lqr.G_d)
         self.resolution = np.asarray(scenario.arm.encoders.resolution)   # [motor; link]
-        measurement = config["feedback"]["measurement"]
+        measurement = config.feedback.measurement
         channels = {"motor": np.arange(nj), "link": nj + np.arange(nj), "both": np.arange(2 * nj)}[measurement]
         self.channels = channels
         self.meas_rows = np.concatenate([np.arange(nj), nj + np.arange(nj)])[channels]  # rows of x
         self.meas_res = self.resolution[channels]
         self.x0 = np.asarray(self.x_r[0], dtype=float).copy()
         self.xa0 = np.concatenate([self.x0, np.zeros(self.A_a.shape[0] - self.n)])
-        self.t_final = cfg.positive(config, "sim.t_final")
+        self.t_final = config.sim.t_final
 
     # §1 plant: ẋ for x = [φ, q, φ', q'], link-side torque tau, disturbance (motor, link).
     def derivatives(self, x, tau, d_motor, d_link):

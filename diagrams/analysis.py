@@ -29,6 +29,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from . import config as cfg
+from .schema import ScenarioConfig
 
 #: feedback kinds analyze linearizes
 ANALYZED = ("lqr", "passivity")
@@ -102,10 +103,10 @@ def passivity_linearization(controller, q_rest, h: float = 1e-6):
     return K_x, K_v, TC / controller.Ts
 
 
-def feedback_matrices(config: dict, scenario) -> dict:
+def feedback_matrices(config: ScenarioConfig, scenario) -> dict:
     """The feedback's K_x, K_v, C_i, G_d (u = −K_x x̂ − K_v v − G_d d̂, v(k) = v(k−1) + T_s C_i x̂(k−1)):
     the LQR servo's design, or the passivity controller linearized at its final rest."""
-    kind = config["feedback"]["kind"]
+    kind = config.feedback.kind
     if kind == "lqr":
         servo = scenario.diagram.GetSubsystemByName("lqr_servo")
         return {"kind": kind, "K_x": servo.K_x, "K_v": servo.K_v, "C_i": servo.C_i, "G_d": servo.G_d,
@@ -118,7 +119,7 @@ def feedback_matrices(config: dict, scenario) -> dict:
             "linearized_at_q": q_rest.tolist()}
 
 
-def loop_systems(config: dict, scenario=None):
+def loop_systems(config: ScenarioConfig, scenario=None):
     """(scenario, feedback matrices, {plant name: (sampled plant, compensator)}) of a scenario's
     observer + feedback loop."""
     from multirate_arm.systems import loop_analysis as la
@@ -126,7 +127,7 @@ def loop_systems(config: dict, scenario=None):
 
     from .scenario_builders import build_scenario
 
-    kind = config["feedback"]["kind"]
+    kind = config.feedback.kind
     if kind not in ANALYZED:
         raise UserInputError(f"feedback.kind = {kind!r}: analyze covers a feedback loop around the observer "
                              f"(allowed: {', '.join(repr(k) for k in ANALYZED)})")
@@ -134,7 +135,7 @@ def loop_systems(config: dict, scenario=None):
     observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
     fb = feedback_matrices(config, scenario)
     params = cfg.arm_parameters(config, "plant")
-    q_star = cfg.vector(config, "model.q_star", params.num_joints)
+    q_star = list(config.model.q_star)
     n = fb["K_x"].shape[1]
     C_meas = observer.C_a[:, :n]
 
@@ -169,7 +170,7 @@ def _margins_json(margins: dict) -> dict:
     return out
 
 
-def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
+def analyze_config(config: ScenarioConfig, scenario=None) -> tuple[dict, dict]:
     """(analysis.json content, {plant name: LoopAnalysis}) of a configuration."""
     from multirate_arm.systems import loop_analysis as la
 
@@ -203,14 +204,14 @@ def analyze_config(config: dict, scenario=None) -> tuple[dict, dict]:
             "peak_complementary_sensitivity_hz": float(a.omega[kt] * hz),
         }
     info = {
-        "scenario": config["scenario"]["name"],
+        "scenario": config.scenario.name,
         "period_s": Ts,
         "nyquist_hz": 1 / (2 * Ts),
         "measurement": observer.design.measurement,
         "observer_disturbance_model": observer.design.disturbance,
         "feedback": fb["kind"],
         "disturbance_compensation": fb["G_d"] is not None,
-        "plant_linearized_at_q": cfg.vector(config, "model.q_star", fb["K_x"].shape[1] // 4),
+        "plant_linearized_at_q": list(config.model.q_star),
         "loop_broken_at": "plant input",
         "observer_error_poles": _complex_list(np.linalg.eigvals(observer.design.error_dynamics)),
         "plants": results,
@@ -311,7 +312,7 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
     return fig
 
 
-def write_analysis(config: dict, out: Path) -> tuple[list[Path], dict]:
+def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]:
     """Analyze ``config`` and write analysis.json and the figures into ``out`` (all or nothing)."""
     from .output import ResultWriter, prepare_output_dir
 
@@ -323,7 +324,7 @@ def write_analysis(config: dict, out: Path) -> tuple[list[Path], dict]:
         from . import plotting
 
         what = {"lqr": "LQR servo", "passivity": "passivity controller (linearized at rest)"}[info["feedback"]]
-        title = f"{config['scenario']['name']}: {what} + observer loop at T_s = {info['period_s'] * 1e3:g} ms"
+        title = f"{config.scenario.name}: {what} + observer loop at T_s = {info['period_s'] * 1e3:g} ms"
         plotting.save(_plot_poles(analyses, title), writer.path("poles"))
         plotting.save(_plot_sensitivity(analyses, title, info["period_s"]), writer.path("sensitivity"))
         plotting.save(_plot_loop_gain(analyses, title, info["period_s"]), writer.path("loop_gain"))
@@ -354,7 +355,7 @@ def summary_lines(info: dict) -> list[str]:
 
 def command(args) -> int:
     config = cfg.load_config(args.scenario, args.config, args.sets)
-    name = config["scenario"]["name"]
+    name = config.scenario.name
     written, info = write_analysis(config, Path(args.out or Path("results") / name))
     for line in summary_lines(info):
         print(line)

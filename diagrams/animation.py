@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from multirate_arm.systems.errors import UserInputError
+from .schema import ScenarioConfig
 
 PROG = "multirate-arm"
 
@@ -86,7 +87,7 @@ class MeshcatUnavailable(RuntimeError):
     """Meshcat's local server could not be started (exit status 1)."""
 
 
-def visualization_diagram(config: dict, meshcat):
+def visualization_diagram(config: ScenarioConfig, meshcat):
     """(diagram, plant, visualizer, frame period, params) of the arm for drawing only:
     MultibodyPlant + SceneGraph + MeshcatVisualizer, the arm's URDF (generated from plant.* or
     the user's plant.urdf). The frame period is the visualizer's publish period (1/64 s)."""
@@ -100,7 +101,7 @@ def visualization_diagram(config: dict, meshcat):
     from . import config as cfg
 
     params = cfg.arm_parameters(config, "plant")
-    urdf = config["plant"]["urdf"]
+    urdf = config.plant.urdf
     text = read_user_urdf(urdf) if urdf else arm_urdf(params)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
@@ -123,7 +124,7 @@ def set_arm_angles(plant, plant_context, phi, q) -> None:
     plant.SetPositions(plant_context, positions)
 
 
-def animation_html(config: dict, columns: dict, meshcat=None) -> str:
+def animation_html(config: ScenarioConfig, columns: dict, meshcat=None) -> str:
     """The static Meshcat HTML of the run's motion (module docstring)."""
     meshcat = meshcat or start_meshcat()
     diagram, plant, visualizer, period, params = visualization_diagram(config, meshcat)

@@ -22,6 +22,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from . import config as cfg
+from .schema import ScenarioConfig
 
 
 def _toml_text(key: str, value) -> str:
@@ -76,7 +77,7 @@ class Run:
     ``run.plot()`` the standard figures, ``run.save(DIR)`` the files ``simulate`` writes.
     """
 
-    def __init__(self, config: dict, columns: dict, metrics: dict, scenario=None):
+    def __init__(self, config: ScenarioConfig, columns: dict, metrics: dict, scenario=None):
         self.config = config
         self.data = {name: np.asarray(v, dtype=float) for name, v in columns.items()}
         # the metrics exactly as metrics.json holds them (plain JSON types)
@@ -85,7 +86,7 @@ class Run:
 
     @property
     def name(self) -> str:
-        return self.config["scenario"]["name"]
+        return self.config.scenario.name
 
     @property
     def columns(self) -> list[str]:
@@ -114,7 +115,7 @@ class Run:
         from . import plotting
         from .runner import link_resolution
 
-        title = f"{self.name}: {self.config['scenario']['description']}"
+        title = f"{self.name}: {self.config.scenario.description}"
         if "q1_ref" not in self.data:
             return [plotting.plot_open_loop(self.data, title)]
         return [plotting.plot_angles(self.data, title), plotting.plot_control(self.data, title),
@@ -169,7 +170,7 @@ class Built(NamedTuple):
     diagram: object
     context: object
     scenario: object
-    config: dict
+    config: ScenarioConfig
 
     def simulator(self):
         """A Drake ``Simulator`` on ``context`` with the scenario's integrator (sim.* keys)."""

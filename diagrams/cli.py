@@ -117,7 +117,7 @@ def cmd_simulate(args) -> int:
     from .runner import simulate_and_write
 
     config = load_config(args.scenario, args.config, args.sets)
-    name = config["scenario"]["name"]
+    name = config.scenario.name
     written, metrics = simulate_and_write(config, Path(args.out or Path("results") / name), name)
     for path in written:
         print(path)

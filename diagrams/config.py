@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from multirate_arm.systems.errors import UserInputError
+from .schema import ScenarioConfig
 
 _SCENARIO_PACKAGE = "multirate_arm.diagrams"
 
@@ -193,7 +194,7 @@ def _toml_value(value) -> str:
     return toml_value(value)
 
 
-def dumps_toml(config: dict, annotate: bool = False) -> str:
+def dumps_toml(config: ScenarioConfig, annotate: bool = False) -> str:
     """TOML text of a two-level configuration; ``annotate``: each key's doc and unit as a comment."""
     from .schema import annotated_toml, toml_value
 
@@ -214,7 +215,7 @@ def dumps_toml(config: dict, annotate: bool = False) -> str:
 _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 
 
-def arm_parameters(config: dict, table: str = "plant"):
+def arm_parameters(config: ScenarioConfig, table: str = "plant"):
     """``ArmParameters`` from ``config[table]`` (``model`` falls back to ``plant`` key by key)."""
     from multirate_arm.systems.parameters import PER_JOINT_FIELDS, ArmParameters
 
@@ -237,7 +238,7 @@ def arm_parameters(config: dict, table: str = "plant"):
                                 **others)
 
 
-def positive(config: dict, dotted: str) -> float:
+def positive(config: ScenarioConfig, dotted: str) -> float:
     table, key = dotted.split(".")
     value = config[table][key]
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -245,7 +246,7 @@ def positive(config: dict, dotted: str) -> float:
     return float(value)
 
 
-def vector(config: dict, dotted: str, length: int) -> list[float]:
+def vector(config: ScenarioConfig, dotted: str, length: int) -> list[float]:
     table, key = dotted.split(".")
     value = config[table][key]
     if len(value) != length:
@@ -255,7 +256,7 @@ def vector(config: dict, dotted: str, length: int) -> list[float]:
     return [float(v) for v in value]
 
 
-def timing(config: dict) -> tuple[float, int]:
+def timing(config: ScenarioConfig) -> tuple[float, int]:
     Ts = positive(config, "timing.Ts")
     N = config["timing"]["N"]
     if not (isinstance(N, int) and not isinstance(N, bool) and N > 0):

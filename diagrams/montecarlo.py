@@ -25,6 +25,7 @@ from multirate_arm.systems.errors import UserInputError
 from . import config as cfg
 from .progress import Progress
 from .sweep import WARNING_LIST, _CsvSink, _run_parallel, run_one
+from .schema import ScenarioConfig
 
 DRAWN = ("k", "Mr1", "Mr2", "R", "Im", "DmC", "DrC")
 STABLE_ERROR_RAD = 0.05
@@ -35,7 +36,7 @@ class _Plan:
         self.configs = configs
 
 
-def draw_model_errors(config: dict, runs: int, spread: float, seed: int):
+def draw_model_errors(config: ScenarioConfig, runs: int, spread: float, seed: int):
     """Per draw: (the relative factors {name: [..]}, the --set lines for the model)."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise UserInputError(f"--runs {runs!r}: must be a whole number >= 1")
@@ -47,7 +48,7 @@ def draw_model_errors(config: dict, runs: int, spread: float, seed: int):
         factors, sets = {}, []
         for name in DRAWN:
             # around the model's own value when the user set one, else the plant's
-            nominal = config["model"].get(name, config["plant"][name])
+            nominal = config.model_value(name)
             f = 1 + rng.uniform(-spread, spread, size=np.shape(nominal))
             value = (np.asarray(nominal, float) * f).tolist()
             factors[name] = np.atleast_1d(f).tolist()
@@ -67,7 +68,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
     base = cfg.load_config(scenario, config_file, list(sets))
-    if base["scenario"]["kind"] != "tracking":
+    if base.scenario.kind != "tracking":
         raise UserInputError(f"montecarlo: scenario {scenario!r} has no controller model to perturb; "
                              "use a tracking scenario (e.g. mr_ff_observer)")
     draws = draw_model_errors(base, runs, spread, seed)

@@ -13,6 +13,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .config import dumps_toml
+from .schema import ScenarioConfig
 
 
 def prepare_output_dir(out: str | Path) -> Path:
@@ -51,7 +52,7 @@ class ResultWriter:
     def write_metrics(self, metrics: dict) -> None:
         self.path("metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
 
-    def write_config(self, config: dict) -> None:
+    def write_config(self, config: ScenarioConfig) -> None:
         self.path("config.toml").write_text(dumps_toml(config))
 
     def commit(self) -> list[Path]:

@@ -26,6 +26,7 @@ from .graphviz import export_diagram
 from .output import prepare_output_dir
 from .runner import figure_marks, link_resolution, simulate_and_write
 from .scenario_builders import build_scenario
+from .schema import ScenarioConfig, SensorsSection
 
 
 @dataclass
@@ -129,7 +130,7 @@ def step_weights(configs, sweep_t_final: float, jobs: int) -> list[float]:
     simulated second plus 2.5 for its figures (PNG + SVG), a sweep run its simulated seconds over
     the processes, a Monte Carlo run 1.8 times that (worker start included); proportions taken
     from one reproduce run."""
-    weights = [2 * c["sim"]["t_final"] + 2.5 for c in configs]
+    weights = [2 * c.sim.t_final + 2.5 for c in configs]
     weights += [len(COMPARISON_FRAME_PERIODS) * sweep_t_final * n / jobs for n in (3, 3, 3, 1)]
     weights += [1.8 * ROBUSTNESS_RUNS * sweep_t_final / jobs] * (len(ROBUSTNESS_SCENARIOS) * len(ROBUSTNESS_SPREADS))
     return weights
@@ -139,9 +140,7 @@ def experiment_config(e: Experiment) -> dict:
     """The effective configuration of an experiment, named and described as the experiment
     (its figures' titles, config.toml and metrics.json say what the run is)."""
     config = load_config(e.scenario, None, e.sets)
-    config["scenario"]["name"] = e.name
-    config["scenario"]["description"] = e.caption
-    return config
+    return config.replace("scenario", name=e.name, description=e.caption)
 
 
 def read_log(path: Path) -> dict[str, np.ndarray]:
@@ -163,7 +162,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
         build_scenario(config)
     out = prepare_output_dir(out)
     jobs = 2
-    tracker = Progress(step_weights([c for _, c in configs], load_config("mr_ff_observer")["sim"]["t_final"], jobs),
+    tracker = Progress(step_weights([c for _, c in configs], load_config("mr_ff_observer").sim.t_final, jobs),
                        progress)
     rows = []
     for e, config in configs:
@@ -287,7 +286,7 @@ def _comparison_explanation(series, full_config: dict) -> list[str]:
     from .arm_diagram import measured_resolution
 
     motor = measured_resolution(full_config, cfg.arm_parameters(full_config, "plant"))
-    step = full_config["disturbance"]["torque"]
+    step = full_config.disturbance.torque
     def at8(plant, kind):
         for T, e, fr, st in series.get((plant, kind), []):
             if abs(T - 0.008) < 1e-9 and st == "ok":
@@ -417,17 +416,17 @@ def _same(a, b) -> bool:
     return a.shape == b.shape and np.allclose(a, b, rtol=1e-9, atol=0)
 
 
-def _used_table1(config: dict, key: str):
+def _used_table1(config: ScenarioConfig, key: str):
     params = cfg.arm_parameters(config, "plant")
     table, name = key.split(".")
     if table == "sensors":
-        return (config["sensors"][name],)
+        return (getattr(config.sensors, name),)
     if name in ("Mr1", "Mr2", "R"):
         return (getattr(params, name),)   # from the geometry realising M(q) (§1)
     return tuple(getattr(params, name))
 
 
-def parameter_table(config: dict, diagram=None) -> list[str]:
+def parameter_table(config: ScenarioConfig, diagram=None) -> list[str]:
     """Markdown: Table 1 and Table 2 of the paper beside the values this configuration uses
     (read from the configuration, ``ArmParameters`` and the designs in ``diagram``); a
     difference is marked ≠ with the reason."""
@@ -436,7 +435,7 @@ def parameter_table(config: dict, diagram=None) -> list[str]:
 
     diagram = diagram if diagram is not None else build_scenario(config).diagram
     lines = ["## The paper's parameters beside the values used", "",
-             f"Table 1 (physical parameters), the simulated plant of `{config['scenario']['name']}`; "
+             f"Table 1 (physical parameters), the simulated plant of `{config.scenario.name}`; "
              "≠ marks a value that differs from the print.", "",
              "| symbol | paper (as printed) | used | unit used | key | note |", "|---|---|---|---|---|---|"]
     for symbol, printed, unit, key, used_unit, why in PAPER_TABLE1:
@@ -447,13 +446,13 @@ def parameter_table(config: dict, diagram=None) -> list[str]:
             note = "set in this run's configuration"
         lines.append(f"| {symbol} | {_nums(printed)} {unit} | {'' if same else '≠ '}{_nums(used)} | {used_unit} | "
                      f"`{key}` | {note} |")
-    p = config["plant"]
-    lines += ["", f"Not in Table 1: Coulomb friction {'on' if p['friction'] else 'off'} (`plant.friction`), "
-              f"smoothed as DC·tanh(v/ε) with ε = {_num(p['coulomb_velocity'])} rad/s (`plant.coulomb_velocity`); "
-              f"the geometry realising M(q): l1 = {_num(p['l1'])} m, lc2 = {_num(p['lc2'])} m, "
-              f"m2 = R/(l1 lc2) = {_num(p['R'] / (p['l1'] * p['lc2']))} kg.", ""]
+    p = config.plant
+    lines += ["", f"Not in Table 1: Coulomb friction {'on' if p.friction else 'off'} (`plant.friction`), "
+              f"smoothed as DC·tanh(v/ε) with ε = {_num(p.coulomb_velocity)} rad/s (`plant.coulomb_velocity`); "
+              f"the geometry realising M(q): l1 = {_num(p.l1)} m, lc2 = {_num(p.lc2)} m, "
+              f"m2 = R/(l1 lc2) = {_num(p.R / (p.l1 * p.lc2))} kg.", ""]
 
-    Ts, N = cfg.timing(config)
+    Ts, N = config.timing.Ts, config.timing.N
     lines += ["Table 2 (control parameters), the designs built for this run.", "",
               "| parameter | paper (as printed) | used | key | note |", "|---|---|---|---|---|"]
     lines.append(f"| sampling time T_s | {PAPER_TS_MS:g} ms | {'' if _same(PAPER_TS_MS, 1e3 * Ts) else '≠ '}"
@@ -493,8 +492,8 @@ def parameter_table(config: dict, diagram=None) -> list[str]:
             slow2 = np.abs(design_lqr_servo(model, Ts, Q2, R2).closed_loop_poles).max()
             slow = np.abs(servo.design.closed_loop_poles).max()
             note_r = "see Q"
-            note_q = (f"`feedback.weights = \"{config['feedback']['weights']}\"`"
-                               + (" with `feedback.Q`/`R` set" if config["feedback"]["Q"] or config["feedback"]["R"] else "")
+            note_q = (f"`feedback.weights = \"{config.feedback.weights}\"`"
+                               + (" with `feedback.Q`/`R` set" if config.feedback.Q or config.feedback.R else "")
                                + f": the slowest closed-loop servo pole is at \\|z\\| = {slow:.4f}; with Table 2's "
                                f"weights (mapped to the 10 servo states: {_diag(Q2)}, {_diag(R2)}) it would be at "
                                f"\\|z\\| = {slow2:.4f} (DESIGN §7)")
@@ -524,8 +523,8 @@ def _pair(values, unit: str = "", digits: int = 3) -> str:
     return " / ".join(f"{v:.{digits}g}" for v in values) + (f" {unit}" if unit else "")
 
 
-def _model_differs(config: dict) -> list[str]:
-    return [k for k, v in config.get("model", {}).items() if k in config["plant"] and v != config["plant"][k]]
+def _model_differs(config: ScenarioConfig) -> list[str]:
+    return [k for k, v in config.model.items() if k != "q_star" and v != getattr(config.plant, k)]
 
 
 def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs: dict | None = None) -> list[str]:
@@ -533,7 +532,7 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
     this run measured and what follows from it; computed from ``metrics`` (experiment name →
     metrics.json), ``series`` (the sampling-period comparison) and ``logs`` (name → columns)."""
     series, logs = series or {}, logs or {}
-    default_resolution = link_resolution(cfg.defaults())
+    default_resolution = 2 * np.pi / SensorsSection().link_ppr   # the default link encoder
     rows = []
 
     def counts(name, values):
@@ -546,7 +545,7 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
     if est and err:
         cols = logs.get(name)
         moves = ([float(np.ptp(cols[f"q{i}_ref"])) for i in range(1, len(est) + 1)] if cols and "q1_ref" in cols else
-                 [abs(v) for v in configs[name]["trajectory"]["amplitude"]] if name in configs else None)
+                 [abs(v) for v in configs[name].trajectory.amplitude] if name in configs else None)
         share = max(e / m for e, m in zip(est, moves) if m > 0) if moves and max(moves) > 0 else None
         verdict = (f"at the scale of the move, yes (the estimate is off by at most {100 * share:.2g} % of it); "
                    if share is not None and share < 0.01 else
@@ -678,17 +677,17 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
     return lines + [""]
 
 
-def _setup_sentence(config: dict) -> str:
+def _setup_sentence(config: ScenarioConfig) -> str:
     """The flagship's setup, read from its configuration."""
-    tr, d = config["trajectory"], config["disturbance"]
-    Ts, N = cfg.timing(config)
-    move = (f"a {tr['profile']} rest-to-rest move of {_nums(tr['amplitude'])} rad in {_nums(tr['duration'])} s "
-            f"from t = {_nums(tr['t_start'])} s" if not tr["waypoints"] else "a move through trajectory.waypoints")
-    dist = (f"a [{_nums(d['torque'])}] N m {d['side']}-side disturbance step at t = {_num(d['t_on'])} s"
-            if any(d["torque"]) else "no disturbance")
-    return (f"{move}, {'Coulomb friction' if config['plant']['friction'] else 'no Coulomb friction'}, {dist}, "
+    tr, d = config.trajectory, config.disturbance
+    Ts, N = config.timing.Ts, config.timing.N
+    move = (f"a {tr.profile} rest-to-rest move of {_nums(tr.amplitude)} rad in {_nums(tr.duration)} s "
+            f"from t = {_nums(tr.t_start)} s" if not tr.waypoints else "a move through trajectory.waypoints")
+    dist = (f"a [{_nums(d.torque)}] N m {d.side}-side disturbance step at t = {_num(d.t_on)} s"
+            if any(d.torque) else "no disturbance")
+    return (f"{move}, {'Coulomb friction' if config.plant.friction else 'no Coulomb friction'}, {dist}, "
             f"T_s = {_num(1e3 * Ts)} ms, N = {N} (T_l = {_num(1e3 * N * Ts)} ms), run of "
-            f"{_num(config['sim']['t_final'])} s")
+            f"{_num(config.sim.t_final)} s")
 
 
 def report_markdown(rows, diagram_name: str, total_s: float, configs: dict | None = None, series=None,

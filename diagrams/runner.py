@@ -12,13 +12,14 @@ from .output import ResultWriter, prepare_output_dir
 from .scenario_builders import build_scenario
 from . import config as cfg
 from .simulation import SimulationDiverged, run
+from .schema import ScenarioConfig
 
 
-def link_resolution(config: dict) -> float:
-    return 2 * np.pi / config["sensors"]["link_ppr"]
+def link_resolution(config: ScenarioConfig) -> float:
+    return 2 * np.pi / config.sensors.link_ppr
 
 
-def simulate_config(config: dict, scenario=None):
+def simulate_config(config: ScenarioConfig, scenario=None):
     """Build (unless given) and run; returns (scenario, result, metrics).
 
     A diverged run raises ``SimulationDiverged`` whose ``result`` and ``metrics`` hold what
@@ -28,20 +29,20 @@ def simulate_config(config: dict, scenario=None):
     try:
         result = run(scenario)
     except SimulationDiverged as err:
-        err.metrics = {"scenario": config["scenario"]["name"], "kind": config["scenario"]["kind"],
+        err.metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
                        "incomplete": True, "error": str(err),
                        **scenario.facts, **mx.run_metrics(err.result)}
         if scenario.reference is not None:
             add_reference_columns(err.result.columns, scenario.reference)
         raise
-    metrics = {"scenario": config["scenario"]["name"], "kind": config["scenario"]["kind"],
+    metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
                **scenario.facts, **mx.run_metrics(result)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
         add_reference_columns(result.columns, scenario.reference)
-        d = config["disturbance"]
-        t_on = float(d["t_on"]) if any(d["torque"]) and d["t_on"] < result.t_final else None
+        d = config.disturbance
+        t_on = float(d.t_on) if any(d.torque) and d.t_on < result.t_final else None
         tr = scenario.reference
         metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
                                                 link_resolution(config), t_on, (tr.t_start, tr.t_end))
@@ -50,7 +51,7 @@ def simulate_config(config: dict, scenario=None):
     return scenario, result, metrics
 
 
-def fault_detection(config: dict, columns: dict) -> dict:
+def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
     """Figures of the in-loop fault flag (``fault_monitor``): when it rose, the largest residual
     in counts of the measured encoders, and the detection time after the earliest configured
     fault (DESIGN §6, issue 8)."""
@@ -64,8 +65,8 @@ def fault_detection(config: dict, columns: dict) -> dict:
     first = np.flatnonzero(flag)
     out = {"fault_flag_time_s": float(t[first[0]]) if first.size else None,
            "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
-    starts = [config["faults"][k] for k in ("stuck_t", "glitch_t", "noise_t", "torque_limit_t")
-              if config["faults"][k] >= 0]
+    f = config.faults
+    starts = [t for t in (f.stuck_t, f.glitch_t, f.noise_t, f.torque_limit_t) if t >= 0]
     if starts:
         t0 = min(starts)
         after = np.flatnonzero(flag & (t >= t0))
@@ -87,7 +88,7 @@ def add_reference_columns(columns: dict, trajectory) -> None:
     columns.update(ordered)
 
 
-def figure_marks(config: dict, columns: dict, diverged: str | None = None):
+def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = None):
     """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
 
     The disturbance step when its torque is non-zero and t_on lies within the log, the
@@ -98,8 +99,8 @@ def figure_marks(config: dict, columns: dict, diverged: str | None = None):
 
     t = columns["t"]
     t_last = float(t[-1]) if len(t) else 0.0
-    d = config["disturbance"]
-    t_on = float(d["t_on"]) if any(d["torque"]) and 0 <= d["t_on"] <= t_last else None
+    d = config.disturbance
+    t_on = float(d.t_on) if any(d.torque) and 0 <= d.t_on <= t_last else None
     move_end = None
     if "q1_ref" in columns:
         refs = [columns[n] for n in columns if n.endswith("_ref")]
@@ -108,7 +109,7 @@ def figure_marks(config: dict, columns: dict, diverged: str | None = None):
 
             end = make_trajectory(config).t_end
             move_end = end if end <= t_last else None
-    Ts, N = cfg.timing(config)
+    Ts, N = config.timing.Ts, config.timing.N
     text = at = None
     if diverged is not None:  # "simulation diverged|failed at t = T s: reason" (simulation.run)
         found = re.search(r"at t = (\S+) s: (.*)", diverged)
@@ -120,13 +121,13 @@ def figure_marks(config: dict, columns: dict, diverged: str | None = None):
     return Marks(disturbance_on=t_on, move_end=move_end, frame_period=Ts * N, diverged=text, diverged_at=at)
 
 
-def run_caption(config: dict) -> str:
+def run_caption(config: ScenarioConfig) -> str:
     """What the run is: its scenario description, and, for a shipped scenario run with its own
     description, the keys that differ from the shipped one (so a variant is not taken for it)."""
     from .config import _toml_value, load_config, scenario_names
 
-    description = config["scenario"]["description"]
-    name = config["scenario"]["name"]
+    description = config.scenario.description
+    name = config.scenario.name
     if name not in scenario_names():
         return description
     shipped = load_config(name)
@@ -145,7 +146,7 @@ def run_caption(config: dict) -> str:
     return f"{description} (changed: {shown})"
 
 
-def run_figures(config: dict, columns: dict, name: str, marks=None) -> dict:
+def run_figures(config: ScenarioConfig, columns: dict, name: str, marks=None) -> dict:
     """The run's figures as matplotlib Figures, by file stem (``response`` for an open loop;
     ``angles``, ``control``, ``error`` for a tracking run), titled by the run's name and caption."""
     from . import plotting  # matplotlib only where figures are drawn (not in sweep workers)
@@ -160,14 +161,14 @@ def run_figures(config: dict, columns: dict, name: str, marks=None) -> dict:
             "error": plotting.plot_error(columns, title, res, marks)}
 
 
-def write_figures(writer, config: dict, columns: dict, name: str, formats=("png",), marks=None) -> None:
+def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, formats=("png",), marks=None) -> None:
     from . import plotting
 
     for stem, fig in run_figures(config, columns, name, marks).items():
         plotting.save(fig, writer.path(stem), formats)
 
 
-def simulate_and_write(config: dict, out: Path, name: str):
+def simulate_and_write(config: ScenarioConfig, out: Path, name: str):
     """Validate and build, then create ``out``, run, and write all files (or none)."""
     scenario = build_scenario(config)
     out = prepare_output_dir(out)

@@ -297,6 +297,14 @@ class ScenarioConfig:
     def get(self, table, default=None):
         return getattr(self, table, default)
 
+    def replace(self, table: str, **values) -> "ScenarioConfig":
+        """A copy with ``values`` set in ``table`` (checked like a ``--set``)."""
+        import dataclasses
+
+        section = getattr(self, table)
+        checked = {k: _check(table, k, v, field_doc(table, k), self.num_joints) for k, v in values.items()}
+        return dataclasses.replace(self, **{table: dataclasses.replace(section, **checked)})
+
     scenario: ScenarioSection
     plant: PlantSection
     sensors: SensorsSection

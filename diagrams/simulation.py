@@ -12,8 +12,8 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from multirate_arm.systems.errors import UserInputError
+from .schema import ScenarioConfig
 
-from . import config as cfg
 
 
 @dataclass
@@ -34,7 +34,7 @@ class LogGroup:
 class Scenario:
     """A wired diagram ready to simulate, with its loggers and design facts."""
 
-    config: dict
+    config: ScenarioConfig
     builder: DiagramBuilder
     arm: object = None
     log_groups: list[LogGroup] = field(default_factory=list)
@@ -52,14 +52,14 @@ class Scenario:
 
     def build(self):
         self.diagram = self.builder.Build()
-        self.diagram.set_name(self.config["scenario"]["name"] or self.config["scenario"]["kind"] or "scenario")
+        self.diagram.set_name(self.config.scenario.name or self.config.scenario.kind or "scenario")
         return self.diagram
 
 
-def internal_log_period(config: dict) -> float:
+def internal_log_period(config: ScenarioConfig) -> float:
     """The loggers' period: sim.log_period if it divides T_s, else T_s (decimated later)."""
-    Ts, _ = cfg.timing(config)
-    p = config["sim"]["log_period"]
+    Ts = config.timing.Ts
+    p = config.sim.log_period
     if p == 0:
         return Ts
     if not (isinstance(p, (int, float)) and p > 0 and math.isfinite(p)):
@@ -72,36 +72,36 @@ def internal_log_period(config: dict) -> float:
     raise UserInputError(f"sim.log_period = {p}: must be T_s/L or L·T_s for a whole number L (T_s = {Ts})")
 
 
-def log_decimation(config: dict) -> int:
-    Ts, _ = cfg.timing(config)
-    p = config["sim"]["log_period"]
+def log_decimation(config: ScenarioConfig) -> int:
+    Ts = config.timing.Ts
+    p = config.sim.log_period
     return 1 if p == 0 or p <= Ts else int(round(p / Ts))
 
 
-def integrator_step(config: dict) -> float:
+def integrator_step(config: ScenarioConfig) -> float:
     """sim.max_step, or T_s/4 when it is 0."""
-    step = config["sim"]["max_step"]
+    step = config.sim.max_step
     if step == 0:
-        Ts, _ = cfg.timing(config)
+        Ts = config.timing.Ts
         return Ts / 4
     if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
         raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
     return float(step)
 
 
-def simulator_config(config: dict) -> SimulatorConfig:
+def simulator_config(config: ScenarioConfig) -> SimulatorConfig:
     """The sim.* integrator keys as Drake's ``SimulatorConfig`` (applied by ``ApplySimulatorConfig``).
 
     sim.integrator → integration_scheme, sim.max_step (0: T_s/4) → max_step_size, sim.accuracy →
     accuracy, sim.fixed_step → not use_error_control (schemes without an error estimate, e.g.
     runge_kutta2, always take fixed steps of max_step_size).
     """
-    return SimulatorConfig(integration_scheme=config["sim"]["integrator"], max_step_size=integrator_step(config),
-                           accuracy=float(config["sim"]["accuracy"]),
-                           use_error_control=not config["sim"]["fixed_step"])
+    return SimulatorConfig(integration_scheme=config.sim.integrator, max_step_size=integrator_step(config),
+                           accuracy=float(config.sim.accuracy),
+                           use_error_control=not config.sim.fixed_step)
 
 
-def make_simulator(diagram, config: dict):
+def make_simulator(diagram, config: ScenarioConfig):
     """A Simulator with the configured integrator (settings validated in build_scenario)."""
     simulator = Simulator(diagram)
     ApplySimulatorConfig(simulator_config(config), simulator)
@@ -131,8 +131,8 @@ def _divergence_monitor(scenario: Scenario, context, names, stop: list):
     arm = scenario.arm
     sub = arm.link_side_state if hasattr(arm, "system") else arm.plant
     sub_context = sub.GetMyContextFromRoot(context)
-    max_angle = cfg.positive(scenario.config, "sim.max_abs_angle")
-    max_rate = cfg.positive(scenario.config, "sim.max_abs_velocity")
+    max_angle = scenario.config.sim.max_abs_angle
+    max_rate = scenario.config.sim.max_abs_velocity
     n = len(names)
     bounds = np.concatenate([np.full(n // 2, max_angle), np.full(n - n // 2, max_rate)])
     to_link = None if hasattr(arm, "system") else arm.indices.link_side_map()
@@ -163,7 +163,7 @@ def run(scenario: Scenario) -> RunResult:
     Raises ``SimulationDiverged`` (carrying the log up to the stop) when the state diverges.
     """
     config = scenario.config
-    t_final = cfg.positive(config, "sim.t_final")
+    t_final = config.sim.t_final
     diagram = scenario.diagram or scenario.build()
     simulator = make_simulator(diagram, config)
     context = simulator.get_mutable_context()

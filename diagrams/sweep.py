@@ -47,6 +47,7 @@ from multirate_arm.systems.errors import UserInputError
 
 from . import config as cfg
 from .progress import Progress
+from .schema import ScenarioConfig
 
 #: per-joint metrics plotted (one PNG per metric, one panel per joint), then run metrics
 PLOTTED_JOINT_METRICS = ("max_error_rad", "rms_error_rad")
@@ -172,7 +173,7 @@ def flatten_metrics(metrics: dict) -> dict:
     return flat
 
 
-def run_one(index: int, config: dict) -> dict:
+def run_one(index: int, config: ScenarioConfig) -> dict:
     """Simulate one configuration; a row fragment {run, status, error, warnings, metrics...}."""
     from .runner import simulate_config
     from .simulation import SimulationDiverged
@@ -496,8 +497,8 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
     from .plotting import plt
 
     key0 = plan.keys[0]
-    name = plan.base["scenario"].get("name", "")
-    description = plan.base["scenario"].get("description", "")
+    name = plan.base.scenario.name
+    description = plan.base.scenario.description
     title = textwrap.fill(f"sweep of {name}: {description}" if description else f"sweep of {name}", 90)
     fig, axes = plt.subplots(1, len(columns), figsize=(5.2 * len(columns), 4.2), sharey=True, squeeze=False)
     axes = axes[0]

@@ -63,15 +63,15 @@ def test_overrides_reach_the_configuration_and_the_run():
     config = mra.diagrams.api.configure("mr_ff_observer", **{"timing.Ts": 0.001}, plant__friction=False,
                                         disturbance__torque=np.array([1.0, 0.5]), sim__q0=(0.1, -0.1),
                                         **{"trajectory.waypoints": [[0.1, -0.1], [0.2, 0.0]]})
-    assert config["timing"]["Ts"] == 0.001 and config["plant"]["friction"] is False
-    assert config["disturbance"]["torque"] == [1.0, 0.5] and config["sim"]["q0"] == [0.1, -0.1]
-    assert config["trajectory"]["waypoints"] == [[0.1, -0.1], [0.2, 0.0]]
+    assert config.timing.Ts == 0.001 and config.plant.friction is False
+    assert config.disturbance.torque == (1.0, 0.5) and config.sim.q0 == (0.1, -0.1)
+    assert config.trajectory.waypoints == ((0.1, -0.1), (0.2, 0.0))
 
 
 def test_override_runs_with_it(run):
-    assert run.config["sim"]["t_final"] == 0.5 and run.t[-1] == pytest.approx(0.5)
+    assert run.config.sim.t_final == 0.5 and run.t[-1] == pytest.approx(0.5)
     slow = mra.simulate("mr_ff_observer", **SHORT, **{"timing.Ts": 0.004})
-    assert slow.config["timing"]["Ts"] == 0.004 and slow.metrics["sub_period_s"] == 0.004
+    assert slow.config.timing.Ts == 0.004 and slow.metrics["sub_period_s"] == 0.004
     np.testing.assert_allclose(np.diff(slow.t), 0.004, rtol=1e-9)     # log rows at T_s
 
 
@@ -94,7 +94,7 @@ def test_bad_key_is_the_cli_error(capsys):
 def test_build_drives_the_same_simulation(run):
     built = mra.build("mr_ff_observer", **SHORT)
     diagram, context, scenario, config = built
-    assert diagram.GetSubsystemByName("lqr_servo") is not None and config["sim"]["t_final"] == 0.5
+    assert diagram.GetSubsystemByName("lqr_servo") is not None and config.sim.t_final == 0.5
     sim = built.simulator()
     sim.Initialize()
     sim.AdvanceTo(0.2)
@@ -108,7 +108,7 @@ def test_build_drives_the_same_simulation(run):
 def test_analyze_and_configure():
     info = mra.analyze("mr_ff_observer", **{"observer.friction_at_rest": True})
     assert info["plants"]["stuck"]["stable"] and info["period_s"] == 0.002   # at-rest model: stable
-    assert mra.configure("ff_only", plant__friction=False)["plant"]["friction"] is False
+    assert mra.configure("ff_only", plant__friction=False).plant.friction is False
 
 
 def test_plot_returns_the_standard_figures(run):

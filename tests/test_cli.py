@@ -162,7 +162,8 @@ def _exit_code(argv):
 
 
 def test_subcommands_are_the_documented_ones():
-    assert _subcommands() == ["bench", "config", "diagram", "montecarlo", "reproduce", "scenarios", "simulate",
+    assert _subcommands() == ["analyze", "animate", "bench", "config", "diagram", "montecarlo", "reproduce",
+                              "scenarios", "simulate",
                               "sweep"]
 
 

@@ -170,7 +170,7 @@ def test_gain_margin_puts_a_closed_loop_pole_on_the_unit_circle(flagship):
 def _fresh_controllers(config):
     model = ctl.controller_model(config)
     n = model.linear.num_states
-    return ctl.make_observer(config, model, np.zeros(n)), ctl.make_lqr(config, model, config["observer"]["disturbance"])
+    return ctl.make_observer(config, model, np.zeros(n)), ctl.make_lqr(config, model, config.observer.disturbance)
 
 
 def _controller_diagram(config, plant_system=None):
@@ -288,7 +288,7 @@ def test_passivity_linearization_is_the_slotine_li_law_at_rest():
     q_d = np.array(fb["linearized_at_q"])
     assert q_d.tolist() == [1.0, 0.5]              # the reference's final rest (amplitude, from q0 = 0)
     params = cfg.arm_parameters(config, "model")
-    Lam, KD, KI = (np.diag(config["feedback"][k]) for k in ("Lambda", "KD", "KI"))
+    Lam, KD, KI = (np.diag(getattr(config.feedback, k)) for k in ("Lambda", "KD", "KI"))
     M_hat = mass_matrix_table1(params, q_d[1]) + np.diag(params.Jm)
     D_hat = np.diag(params.vector("Dm") + params.vector("Dr"))
     Z = np.zeros((2, 2))

@@ -27,7 +27,7 @@ def test_draws_are_seeded_and_within_the_spread():
         assert all(s.startswith("model.") for s in sets)
     # Each set line makes a valid configuration whose model differs from the plant.
     cfgd = load_config("mr_ff_observer", None, a[0][1])
-    assert cfgd["model"]["k"] != cfgd["plant"]["k"]
+    assert cfgd.model.k != cfgd.plant.k
 
 
 def test_montecarlo_command_writes_one_row_per_draw(tmp_path, capsys):

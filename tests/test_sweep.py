@@ -179,7 +179,7 @@ def test_sweep_plot_of_categories():
     assert legend == ["sub-period $T_s$ = 0.001 s", "sub-period $T_s$ = 0.002 s"]
     # the whole description, wrapped, not cut
     title = fig._suptitle.get_text().replace("\n", " ")
-    assert plan.base["scenario"]["description"] in title
+    assert plan.base.scenario.description in title
     import matplotlib.pyplot as plt
     plt.close(fig)
 
