@@ -179,6 +179,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     flagship = build_scenario(flagship_config)
     try:
         diagram_path, note = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.svg")
+        export_diagram(flagship.diagram, out / f"{FLAGSHIP}_controller.svg", loggers=False)
     except (UserInputError, RuntimeError, OSError) as err:  # no renderer: the Graphviz text, linked
         diagram_path, _ = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.dot")
         note = f"no SVG rendering ({err})"
@@ -720,7 +721,11 @@ def report_markdown(rows, diagram_name: str, total_s: float, configs: dict | Non
     if flagship:
         lines += parameter_table(flagship, flagship_diagram)
     if Path(diagram_name).suffix in (".svg", ".png"):
-        lines += ["## The flagship diagram", "", f"![the wired diagram of {FLAGSHIP}]({diagram_name})", ""]
+        controller = Path(diagram_name).with_name(f"{FLAGSHIP}_controller{Path(diagram_name).suffix}").name
+        lines += ["## The flagship diagram", "", f"The wired controller of {FLAGSHIP} (the loggers left out):", "",
+                  f"![the wired controller of {FLAGSHIP}]({controller})", "",
+                  "The whole diagram, with the loggers that record `log.csv`:", "",
+                  f"![the wired diagram of {FLAGSHIP}]({diagram_name})", ""]
     else:
         lines += ["## The flagship diagram", "", f"The wired diagram of {FLAGSHIP} as Graphviz text: "
                   f"[{diagram_name}]({diagram_name}).", "",

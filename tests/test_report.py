@@ -84,6 +84,7 @@ def test_report_embeds_an_svg_diagram_and_links_a_dot_file():
     rows = [(Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6"), fake_metrics((1e-3, 2e-3)))]
     svg = rp.report_markdown(rows, "mr_ff_observer_diagram.svg", 1.0)
     assert "![the wired diagram of mr_ff_observer](mr_ff_observer_diagram.svg)" in svg
+    assert "![the wired controller of mr_ff_observer](mr_ff_observer_controller.svg)" in svg   # no loggers
     dot = rp.report_markdown(rows, "mr_ff_observer_diagram.dot", 1.0, diagram_note="no renderer")
     assert "](mr_ff_observer_diagram.dot)" in dot
     assert "![" not in dot.split("## The flagship diagram")[1].split("## ")[0]   # a link, not an image
