@@ -454,46 +454,66 @@ def machine() -> dict:
             "drake": drake_version, "numpy": np.__version__}
 
 
-def run_benchmark(quick: bool = False, log=print) -> dict:
-    """Every measurement of the module docstring; returns the JSON-ready dictionary."""
+def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
+    """Every measurement of the module docstring; returns the JSON-ready dictionary.
+
+    One progress line per finished part on stderr (elapsed time, estimate of the rest) unless
+    ``quiet``.
+    """
+    from multirate_arm.diagrams.progress import Progress
+    from multirate_arm.diagrams.scenario_builders import build_scenario
+
+    from .numpy_baseline import measure_baseline
+
     size = QUICK if quick else FULL
     started = time.perf_counter()
     result = {"schema_version": SCHEMA_VERSION, "mode": "quick" if quick else "full", "machine": machine(),
               "sizes": size}
-    log("build time ...")
-    result["build"] = measure_build(size["build_repetitions"])
-    log(f"flagship {size['t_final']} s x {size['repetitions']} ...")
-    result["flagship"], columns = measure_flagship(size["t_final"], size["repetitions"])
-    log("numpy baseline ...")
-    from .numpy_baseline import measure_baseline
+    growth: dict = {}
+    columns: dict = {}
+    repeats = 1 if quick else 3
 
-    result["baseline"] = measure_baseline(size["t_final"], columns, result["flagship"]["wall_time_s"],
-                                          size["substep_candidates"], size["reference_substeps"],
-                                          size["baseline_repetitions"], result["flagship"]["cpu_time_s"])
-    result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
-    log("per-event costs ...")
-    from multirate_arm.diagrams.scenario_builders import build_scenario
+    def flagship():
+        result["flagship"], flagship_columns = measure_flagship(size["t_final"], size["repetitions"])
+        columns.update(flagship_columns)
 
-    result["per_event"] = measure_per_event(build_scenario(flagship_config(size["t_final"])), size["event_calls"])
-    log("growth ...")
-    growth = {"durations": measure_durations(size["durations"], 1 if quick else 3),
-              "log_periods": measure_log_periods(size["log_periods"], size["log_period_t_final"],
-                                                 1 if quick else 3)}
+    def baseline():
+        result["baseline"] = measure_baseline(size["t_final"], columns, result["flagship"]["wall_time_s"],
+                                              size["substep_candidates"], size["reference_substeps"],
+                                              size["baseline_repetitions"], result["flagship"]["cpu_time_s"])
+        result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
+
+    def per_event():
+        result["per_event"] = measure_per_event(build_scenario(flagship_config(size["t_final"])),
+                                                size["event_calls"])
+
+    def durations():
+        growth["durations"] = measure_durations(size["durations"], repeats)
+        growth["log_periods"] = measure_log_periods(size["log_periods"], size["log_period_t_final"], repeats)
+
+    steps = [("build time", lambda: result.__setitem__("build", measure_build(size["build_repetitions"]))),
+             (f"flagship {size['t_final']} s x {size['repetitions']}", flagship),
+             ("numpy baseline", baseline), ("per-event costs", per_event), ("growth with duration", durations)]
     if size["memory_t_finals"]:
-        log("memory ...")
-        growth["memory"] = measure_memory(size["memory_t_finals"], size["memory_log_periods"])
+        steps.append(("memory", lambda: growth.__setitem__(
+            "memory", measure_memory(size["memory_t_finals"], size["memory_log_periods"]))))
     if size["sweep_runs"] and size["sweep_workers"]:
-        log("sweep ...")
-        growth["sweep"] = measure_sweep(size["sweep_runs"], size["sweep_t_final"], size["sweep_workers"])
+        steps.append(("sweep", lambda: growth.__setitem__(
+            "sweep", measure_sweep(size["sweep_runs"], size["sweep_t_final"], size["sweep_workers"]))))
+    steps.append(("profile", lambda: result.__setitem__("profile", profile_flagship(size["t_final"]))))
+    progress = Progress(len(steps), "bench", quiet=quiet)
+    for name, measure in steps:
+        measure()
+        progress.step(name)
     d = growth["durations"]
     if len(d) >= 2:
         slope = np.polyfit([r["t_final_s"] for r in d], [r["wall_time_s"] for r in d], 1)
         growth["linear_fit"] = {"seconds_per_simulated_second": float(slope[0]), "intercept_s": float(slope[1])}
-    result["growth"] = growth
-    log("profile ...")
-    result["profile"] = profile_flagship(size["t_final"])
+    result["growth"] = {k: growth[k] for k in ("durations", "log_periods", "memory", "sweep", "linear_fit")
+                        if k in growth}
     result["targets"] = targets(result)
     result["benchmark_wall_time_s"] = time.perf_counter() - started
+    progress.done()
     return result
 
 
@@ -584,6 +604,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where to write the results (JSON; the Markdown table goes beside it as .md)")
     parser.add_argument("--quick", action="store_true",
                         help="short durations, one repetition, no 60 s run or sweep (seconds in total)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
 def _check_out(out: Path) -> None:
@@ -605,7 +626,7 @@ def command(args) -> int:
 
     out = Path(args.out)
     _check_out(out)
-    result = run_benchmark(quick=args.quick, log=lambda msg: print(f"bench: {msg}", file=sys.stderr))
+    result = run_benchmark(quick=args.quick, quiet=getattr(args, "quiet", False))
     table = markdown(result)
     try:
         out.write_text(json.dumps(result, indent=2) + "\n")

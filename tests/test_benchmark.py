@@ -1,5 +1,7 @@
 """The benchmark in quick mode: it runs, and its JSON has the documented fields (no timing asserts)."""
 
+import contextlib
+import io
 import json
 import math
 import subprocess
@@ -20,12 +22,24 @@ def quick_result(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     parser = __import__("argparse").ArgumentParser()
     benchmark.add_arguments(parser)
-    assert benchmark.command(parser.parse_args(["--quick", "--out", str(out)])) == 0
-    return out, json.loads(out.read_text())
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+        assert benchmark.command(parser.parse_args(["--quick", "--out", str(out)])) == 0
+    return out, json.loads(out.read_text()), stderr.getvalue().splitlines()
+
+
+def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
+    lines = [line for line in quick_result[2] if line.startswith("bench")]
+    parts = ["build time", "flagship 1.2 s x 1", "numpy baseline", "per-event costs", "growth with duration",
+             "profile"]          # quick mode: no memory run, no sweep
+    assert [line.split(" done")[0] for line in lines[:-1]] == \
+        [f"bench {i}/{len(parts)} {p}" for i, p in enumerate(parts, 1)]
+    assert all(" elapsed, ~" in line and line.endswith(" left") for line in lines[:-1])
+    assert lines[-1].startswith(f"bench: {len(parts)}/{len(parts)} done in ")
 
 
 def test_quick_json_fields(quick_result):
-    out, r = quick_result
+    out, r, _ = quick_result
     assert r["mode"] == "quick" and r["schema_version"] == benchmark.SCHEMA_VERSION
     f = r["flagship"]
     for key in ("wall_time_s", "realtime_factor", "integrator_steps", "derivative_evaluations"):
