@@ -57,14 +57,19 @@ def available_renderers() -> dict[str, str]:
     return {name: path for name, path in found.items() if path}
 
 
+#: systems that record or watch the run rather than control the arm (diagrams/simulation.py)
+INSTRUMENTATION_NAMES = ("log_continuous_signals", "log_held_signals", "divergence_guard")
+
+
 def logger_fragments(diagram) -> list[tuple[str, list[str]]]:
-    """(Graphviz text, input-port ids) of every ``VectorLogSink`` in ``diagram`` and its subdiagrams."""
+    """(Graphviz text, input-port ids) of every ``VectorLogSink`` in ``diagram`` and its subdiagrams,
+    and of the instrumentation beside them (the loggers' multiplexers, the divergence guard)."""
     from pydrake.systems.framework import Diagram
     from pydrake.systems.primitives import VectorLogSink
 
     out = []
     for system in diagram.GetSystems():
-        if isinstance(system, VectorLogSink):
+        if isinstance(system, VectorLogSink) or system.get_name() in INSTRUMENTATION_NAMES:
             fragment = system.GetGraphvizFragment()
             out.append(("".join(fragment.fragments), list(fragment.input_ports)))
         elif isinstance(system, Diagram):

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
-from pydrake.systems.framework import DiagramBuilder, EventStatus
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
 from multirate_arm.systems.errors import UserInputError
 from .schema import ScenarioConfig
@@ -18,7 +18,8 @@ from .schema import ScenarioConfig
 
 @dataclass
 class LogGroup:
-    """A VectorLogSink and the log.csv column names of its signal.
+    """A VectorLogSink and the log.csv column names of its signal (one sink per group: the
+    signals of a group are multiplexed into one vector).
 
     ``held`` marks a piecewise-constant signal of the discrete controllers: Drake's logger
     records at t the value held *before* the events at t, the log shows the value held on
@@ -43,14 +44,42 @@ class Scenario:
     reference: object = None                    # trajectory y_d(t) for metrics, or None
     diagram: object = None
 
+    _pending: list = field(default_factory=list)   # (port, columns, held) until build()
+
     def log(self, port, columns: list[str], held: bool) -> None:
+        """Record ``port`` in log.csv as ``columns`` (``held``: a discrete controller's signal)."""
+        if port.size() != len(columns):
+            raise ValueError(f"log: port {port.get_name()!r} has {port.size()} values, {len(columns)} columns")
+        self._pending.append((port, list(columns), held))
+
+    def _add_loggers(self) -> None:
+        """One VectorLogSink per kind of signal (continuous / held), its ports multiplexed."""
         period = internal_log_period(self.config)
-        sink = LogVectorOutput(port, self.builder, period)
-        stem = columns[0].rstrip("0123456789")
-        sink.set_name("log_" + {"phi": "state", "phi1_hat": "estimated_state", "d1_hat": "estimated_disturbance"}.get(stem, stem.rstrip("_")))
-        self.log_groups.append(LogGroup(sink, columns, held))
+        for held, name in ((False, "log_continuous"), (True, "log_held")):
+            group = [(port, columns) for port, columns, h in self._pending if h == held]
+            if not group:
+                continue
+            mux = self.builder.AddNamedSystem(f"{name}_signals", Multiplexer([p.size() for p, _ in group]))
+            for i, (port, _) in enumerate(group):
+                self.builder.Connect(port, mux.get_input_port(i))
+            sink = LogVectorOutput(mux.get_output_port(0), self.builder, period)
+            sink.set_name(name)
+            self.log_groups.append(LogGroup(sink, [c for _, columns in group for c in columns], held))
+        self._pending.clear()
+
+    def _add_divergence_guard(self) -> None:
+        if self.arm is None or not hasattr(self.arm, "link_side_state"):
+            return
+        from multirate_arm.systems.linear_model import state_names
+
+        names = state_names(self.arm.params.num_joints)
+        guard = self.builder.AddNamedSystem("divergence_guard", DivergenceGuard(
+            names, self.config.sim.max_abs_angle, self.config.sim.max_abs_velocity, self.config.timing.Ts))
+        self.builder.Connect(self.arm.link_side_state.get_output_port(), guard.get_input_port(0))
 
     def build(self):
+        self._add_loggers()
+        self._add_divergence_guard()
         self.diagram = self.builder.Build()
         self.diagram.set_name(self.config.scenario.name or self.config.scenario.kind or "scenario")
         return self.diagram
@@ -126,35 +155,32 @@ class SimulationDiverged(RuntimeError):
         self.result = result
 
 
-def _divergence_monitor(scenario: Scenario, context, names, stop: list):
-    """A Simulator monitor: stop at once when the arm's state is non-finite or out of bounds."""
-    arm = scenario.arm
-    sub = arm.link_side_state if hasattr(arm, "system") else arm.plant
-    sub_context = sub.GetMyContextFromRoot(context)
-    max_angle = scenario.config.sim.max_abs_angle
-    max_rate = scenario.config.sim.max_abs_velocity
-    n = len(names)
-    bounds = np.concatenate([np.full(n // 2, max_angle), np.full(n - n // 2, max_rate)])
-    to_link = None if hasattr(arm, "system") else arm.indices.link_side_map()
+class DivergenceGuard(LeafSystem):
+    """Stops the simulation when the arm's state is non-finite or out of bounds.
 
-    calls = [0]
+    in ``link_side_state`` (4 n_j) [φ, q, φ', q'], checked by a periodic publish event at T_s
+    (the controllers' period): |angle| ≤ sim.max_abs_angle, |rate| ≤ sim.max_abs_velocity, or
+    the event returns ``ReachedTermination`` with a one-line reason.
+    """
 
-    def monitor(root_context):
-        calls[0] += 1
-        if calls[0] % 4:  # every 4th integrator step is often enough (a step is at most T_s/4)
+    def __init__(self, names, max_abs_angle: float, max_abs_velocity: float, period: float):
+        super().__init__()
+        n = len(names)
+        self._names = list(names)
+        self._bounds = np.concatenate([np.full(n // 2, max_abs_angle), np.full(n - n // 2, max_abs_velocity)])
+        self._state = self.DeclareVectorInputPort("link_side_state", n)
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._check)
+
+    def _check(self, context):
+        x = self._state.Eval(context)
+        bad = ~(np.abs(x) <= self._bounds)   # also true for NaN
+        if not bad.any():
             return EventStatus.Succeeded()
-        s = sub_context.get_continuous_state_vector().CopyToVector()
-        x = s if to_link is None else to_link @ s
-        bad = ~(np.abs(x) <= bounds)   # also true for NaN
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
-            what = "is not finite" if not np.isfinite(x[k]) else f"= {x[k]:.3g} exceeds {bounds[k]:g}"
-            stop.append(f"simulation diverged at t = {root_context.get_time():.6g} s: {names[k]} {what} "
-                        f"(bounds sim.max_abs_angle, sim.max_abs_velocity)")
-            return EventStatus.ReachedTermination(None, stop[-1])
-        return EventStatus.Succeeded()
-
-    return monitor
+        k = int(np.flatnonzero(bad)[0])
+        what = "is not finite" if not np.isfinite(x[k]) else f"= {x[k]:.3g} exceeds {self._bounds[k]:g}"
+        return EventStatus.ReachedTermination(
+            self, f"simulation diverged at t = {context.get_time():.6g} s: {self._names[k]} {what} "
+                  f"(bounds sim.max_abs_angle, sim.max_abs_velocity)")
 
 
 def run(scenario: Scenario) -> RunResult:
@@ -170,15 +196,17 @@ def run(scenario: Scenario) -> RunResult:
     if scenario.initial_state is not None:
         scenario.initial_state(diagram, context)
     stop: list[str] = []
-    from multirate_arm.systems.linear_model import state_names
-
-    simulator.set_monitor(_divergence_monitor(scenario, context, state_names(scenario.arm.params.num_joints), stop))
     start = time.perf_counter()
     try:
-        simulator.Initialize()
-        # One extra logger period so that held signals at t_final are known (see LogGroup);
-        # 1.5 periods because Drake's event times k·period can round just past t_final + period.
-        simulator.AdvanceTo(t_final + 1.5 * internal_log_period(config))
+        status = simulator.Initialize()
+        if not status.succeeded():
+            stop.append(status.message())
+        else:
+            # One extra logger period so that held signals at t_final are known (see LogGroup);
+            # 1.5 periods because Drake's event times k·period can round just past t_final + period.
+            status = simulator.AdvanceTo(t_final + 1.5 * internal_log_period(config))
+            if status.reason() == status.ReturnReason.kReachedTerminationCondition:
+                stop.append(status.message())
     except RuntimeError as err:  # Drake's own NaN checks, integrator failures
         stop.append(f"simulation failed at t = {context.get_time():.6g} s: {str(err).splitlines()[0]}")
     wall = time.perf_counter() - start
