@@ -155,7 +155,9 @@ def read_user_urdf(path: str) -> str:
 
 
 def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
-                  name: str = "flexible_arm", urdf_path: str | None = None) -> tuple[MultibodyPlant, ArmIndices]:
+                  name: str = "flexible_arm", urdf_path: str | None = None, *,
+                  urdf_text: str | None = None,
+                  gravity_vector=None) -> tuple[MultibodyPlant, ArmIndices]:
     """Parse the arm URDF into a continuous MultibodyPlant, add the joint springs, finalize.
 
     With ``builder`` the plant is added to it; with None a standalone plant is returned (for
@@ -163,13 +165,20 @@ def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
     geometry, and the diagram stays what the control engineer draws. ``urdf_path``: the
     user's own URDF instead of the one generated from ``params``; it must name its joints
     ``motor_i`` (actuated) and ``spring_i`` like ``arm_urdf`` does (the springs' stiffness
-    still comes from ``params.k``).
+    still comes from ``params.k``). ``urdf_text``: the same, as text (e.g. the flexible form
+    that ``urdf_arm.flexible_arm_from_urdf`` converts from a rigid URDF); ``urdf_path`` is then
+    only the name used in error messages. ``gravity_vector`` [m/s², world frame]: the gravity
+    acting when ``params.gravity`` is on (None: −9.81 along world y, the generated planar
+    arm's vertical plane, §1); with ``params.gravity`` off there is none.
     """
     plant = MultibodyPlant(time_step=0.0)
     plant.set_name(name)
     if builder is not None:
         builder.AddSystem(plant)
-    text = arm_urdf(params) if not urdf_path else read_user_urdf(urdf_path)
+    if urdf_text is not None:
+        text = urdf_text
+    else:
+        text = arm_urdf(params) if not urdf_path else read_user_urdf(urdf_path)
     try:
         Parser(plant).AddModelsFromString(text, "urdf")
     except RuntimeError as err:
@@ -186,7 +195,12 @@ def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
         spring = plant.GetJointByName(f"spring_{j + 1}")
         plant.AddForceElement(RevoluteSpring(spring, nominal_angle=0.0, stiffness=params.k[j]))
     g = plant.mutable_gravity_field()
-    g.set_gravity_vector([0.0, -GRAVITY, 0.0] if params.gravity else [0.0, 0.0, 0.0])
+    if not params.gravity:
+        g.set_gravity_vector([0.0, 0.0, 0.0])
+    elif gravity_vector is None:
+        g.set_gravity_vector([0.0, -GRAVITY, 0.0])
+    else:
+        g.set_gravity_vector(np.asarray(gravity_vector, dtype=float).reshape(3))
     plant.Finalize()
     nj = params.num_joints
     motors = [plant.GetJointByName(f"motor_{j + 1}") for j in range(nj)]
