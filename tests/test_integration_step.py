@@ -1,0 +1,139 @@
+"""A fixed RK3 step from the arm's stiffest mode (systems/integration_step.py)."""
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.integration_step import (
+    RK3_SAFETY, IntegrationStepWarning, check_fixed_step, choose_fixed_step, rk3_amplification,
+    rk3_stability_radius, rk3_stable_step)
+from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.rigid_body_model import RigidBodyModel, rest_state
+from multirate_arm.systems.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
+
+DATA = Path(__file__).parent / "data"
+TS = 2e-3
+SEVEN_VALUES = dict(Im=(1.4e-4, 1.4e-4, 8e-5, 8e-5, 5e-5, 3e-5, 3e-5), n=(160, 160, 160, 160, 100, 160, 160),
+                    k=(2e4, 2e4, 1e4, 1e4, 5e3, 3e3, 3e3), Dm=(10, 10, 5, 5, 3, 2, 2), dn=(10, 10, 5, 5, 3, 2, 2),
+                    Dr=(5, 5, 3, 3, 2, 1, 1), DmC=(5, 5, 3, 3, 2, 1, 1), DrC=(5, 5, 3, 3, 2, 1, 1))
+Q0 = np.array([0.3, 0.6, -0.2, -1.0, 0.4, 0.8, 0.1])
+
+
+def test_rk3_stability_boundary_on_the_axes():
+    """Real axis: the real root of R(z) = −1, i.e. z³/6 + z²/2 + z + 2 = 0 (−2.5127); imaginary: √3."""
+    roots = np.roots([1 / 6, 1 / 2, 1, 2])
+    real_root = roots[np.abs(roots.imag) < 1e-12].real[0]
+    assert rk3_stability_radius(-1.0) == pytest.approx(-real_root, abs=1e-12)
+    assert rk3_stability_radius(-1e-12 + 1j) == pytest.approx(math.sqrt(3), abs=1e-9)
+    r = rk3_stability_radius(-1 + 1j)
+    u = (-1 + 1j) / math.sqrt(2)
+    assert abs(rk3_amplification(r * u)) == pytest.approx(1.0, abs=1e-12)
+    assert abs(rk3_amplification(0.99 * r * u)) < 1 < abs(rk3_amplification(1.01 * r * u))
+    assert rk3_stability_radius(0) == math.inf and rk3_stability_radius(1 + 1j) == 0
+
+
+def test_stable_step_is_the_boundary_of_the_limiting_mode(rng):
+    lam = -rng.uniform(1, 1e4, 6) + 1j * rng.uniform(-1e4, 1e4, 6)
+    h, limiting = rk3_stable_step(np.r_[lam, 0.0])          # a rigid-body mode λ = 0 does not limit
+    amp = np.abs(rk3_amplification(h * lam))
+    assert amp.max() == pytest.approx(1.0, abs=1e-10) and np.all(amp <= 1 + 1e-10)
+    assert abs(rk3_amplification(h * limiting)) == pytest.approx(1.0, abs=1e-10)
+    assert np.abs(rk3_amplification(1.01 * h * lam)).max() > 1
+
+
+def stuck_model_by_hand(p: ArmParameters, M):
+    """The stuck model's A, dampings D + DC/ε written out here, independently of the module."""
+    eps = p.coulomb_velocity
+    Jinv, Minv = np.diag(1 / p.Jm), np.linalg.inv(M)
+    K, Dn = np.diag(p.k), np.diag(p.dn)
+    Dm = np.diag(np.add(p.Dm, np.divide(p.DmC, eps)))
+    Dr = np.diag(np.add(p.Dr, np.divide(p.DrC, eps)))
+    Z, I = np.zeros((2, 2)), np.eye(2)
+    return np.block([[Z, Z, I, Z], [Z, Z, Z, I], [-Jinv @ K, Jinv @ K, -Jinv @ (Dm + Dn), Jinv @ Dn],
+                     [Minv @ K, -Minv @ K, Minv @ Dn, -Minv @ (Dr + Dn)]])
+
+
+def test_table1_default_quarter_period_passes():
+    """Table 1 over q2 ∈ [0, π]: the limit is the stuck link mode (|λ| = 3.3e3 1/s at q2 = 0), and
+    today's T_s/4 is within 2/3 of RK3's stability limit (no warning; chosen step = T_s/4)."""
+    p = ArmParameters()
+    Ms = [mass_matrix_table1(p, q2) for q2 in np.linspace(0, math.pi, 7)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IntegrationStepWarning)
+        choice = check_fixed_step(TS / 4, p, Ms)
+    assert choice.model == "stuck"
+    lam_hand = max((np.linalg.eigvals(stuck_model_by_hand(p, M)) for M in Ms), key=lambda e: np.abs(e).max())
+    assert abs(choice.stiffest_eigenvalue) == pytest.approx(np.abs(lam_hand).max(), rel=1e-12)
+    assert choice.stable_step == pytest.approx(rk3_stability_radius(-1.0) / np.abs(lam_hand).max(), rel=1e-9)
+    assert choose_fixed_step(p, Ms, period=TS).step == pytest.approx(TS / 4, rel=1e-15)
+    # without friction the gear modes limit, and they allow far longer steps
+    assert choose_fixed_step(p.replace(friction=False), Ms).model == "free"
+    assert choose_fixed_step(p.replace(friction=False), Ms).step > 20 * choice.step
+
+
+@pytest.fixture(scope="module")
+def seven():
+    arm = flexible_arm_from_urdf(DATA / "seven_joint_arm.urdf", SEVEN_VALUES)
+    return arm, RigidBodyModel(arm)
+
+
+def test_seven_joint_quarter_period_is_too_coarse(seven):
+    """Wrist: DrC/ε = 100 N m s/rad over ~1e-3 kg m²: |λ| ~ 1e5 1/s; T_s/4 is refused with a warning."""
+    arm, model = seven
+    M = model.mass_matrix(Q0)
+    with pytest.warns(IntegrationStepWarning, match=r"sim.max_step = 0.0005 s is too coarse.*stuck model"):
+        choice = check_fixed_step(TS / 4, arm.params, M)
+    assert abs(choice.stiffest_eigenvalue) > 5e4
+    chosen = choose_fixed_step(arm.params, M, period=TS)
+    assert chosen.step <= RK3_SAFETY * chosen.stable_step
+    assert TS / chosen.step == pytest.approx(round(TS / chosen.step), abs=1e-9)
+
+
+def end_state(arm, model, step, duration):
+    """Fixed-step RK3 from the wound-spring rest with friction on and a torque step of a few N m."""
+    phi0, tau = model.equilibrium(Q0)
+    builder = DiagramBuilder()
+    plant, idx = add_flexible_arm_plant(builder, arm)
+    fr = builder.AddSystem(FrictionAndDisturbance(arm.params, idx))
+    builder.Connect(plant.get_state_output_port(), fr.get_input_port())
+    builder.Connect(fr.get_output_port(), plant.get_applied_generalized_force_input_port())
+    src = builder.AddSystem(ConstantVectorSource(tau + 3.0 * np.sin(np.arange(1, 8))))
+    builder.Connect(src.get_output_port(), plant.get_actuation_input_port())
+    simulator = Simulator(builder.Build())
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=step,
+                                         use_error_control=False), simulator)
+    ctx = simulator.get_mutable_context()
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(ctx), idx.drake_state(rest_state(phi0, Q0)))
+    simulator.AdvanceTo(duration)
+    return idx.link_side_map() @ plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(ctx))
+
+
+def test_chosen_step_is_accurate_where_the_quarter_period_is_not(seven):
+    """Against the same integration at half the chosen step (RK3 error ∝ h³), after 30 ms: the
+    chosen step agrees to < 1e-9 rad (0.0002 link-encoder count), T_s/4 is off by > 1e-4 rad."""
+    arm, model = seven
+    h = choose_fixed_step(arm.params, model.mass_matrix(Q0), period=TS).step
+    ref = end_state(arm, model, h / 2, 0.03)[7:14]
+    assert np.abs(end_state(arm, model, h, 0.03)[7:14] - ref).max() < 1e-9
+    assert np.abs(end_state(arm, model, TS / 4, 0.03)[7:14] - ref).max() > 1e-4
+
+
+@pytest.mark.parametrize("call,words", [
+    (lambda p, M: check_fixed_step(0.0, p, M), ["sim.max_step = 0.0", "> 0"]),
+    (lambda p, M: choose_fixed_step(p, np.eye(3)), ["2×2"]),
+    (lambda p, M: choose_fixed_step(p, M, safety=1.5), ["safety", "(0, 1]"]),
+    (lambda p, M: choose_fixed_step(p, M, period=-1.0), ["period", "> 0"]),
+])
+def test_bad_input_is_one_line_error(call, words):
+    p = ArmParameters()
+    with pytest.raises(UserInputError) as err:
+        call(p, mass_matrix_table1(p, 0.0))
+    assert "\n" not in str(err.value) and all(w in str(err.value) for w in words), str(err.value)
