@@ -173,6 +173,29 @@ def _mass(link: ET.Element | None) -> float:
         return math.nan
 
 
+def _check_inertial(link: ET.Element, where: str) -> None:
+    """Mass >= 0 and a rotational inertia Drake accepts (principal moments >= 0, triangle inequality)."""
+    from pydrake.multibody.tree import RotationalInertia
+
+    inertial = link.find("inertial")
+    if inertial is None:
+        return
+    m = _mass(link)
+    if not (math.isfinite(m) and m >= 0):
+        raise UserInputError(f"{where}: mass {m} must be a finite number >= 0 [kg]")
+    it = inertial.find("inertia")
+    if it is None:
+        return
+    try:
+        g = {k: float(it.get(k, 0.0)) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
+    except ValueError:
+        raise UserInputError(f"{where}: <inertia> values must be numbers [kg m²]") from None
+    I = RotationalInertia(g["ixx"], g["iyy"], g["izz"], g["ixy"], g["ixz"], g["iyz"])
+    if not all(math.isfinite(v) for v in g.values()) or not I.CouldBePhysicallyValid():
+        raise UserInputError(f"{where}: inertia (ixx iyy izz ixy ixz iyz) = {list(g.values())} is not physically "
+                             f"valid; its principal moments must be >= 0 and each at most the sum of the others")
+
+
 def _fmt(x: float) -> str:
     return repr(float(x))
 
@@ -271,6 +294,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     tag = f"plant.urdf = {name!r}"
 
     links = {el.get("name"): el for el in robot.findall("link")}
+    for ln, el in links.items():
+        _check_inertial(el, f"{tag}, link {ln!r}")
     joint_list = [_joint(el, name) for el in robot.findall("joint")]
     by_name = {j.name: j for j in joint_list}
     if len(by_name) != len(joint_list):
@@ -381,9 +406,6 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
         return m
 
     for j in selected:
-        m = _mass(links.get(j.child))
-        if not math.isfinite(m) or m < 0:
-            raise UserInputError(f"{tag}: link {j.child!r} has mass {m}; a mass must be a finite number >= 0")
         if not welded_mass(j.child) > 0:
             raise UserInputError(f"{tag}: link {j.child!r} (moved by joint {j.name!r}) has zero mass and nothing "
                                  f"with mass is welded to it; every link on the controlled chain needs an "
@@ -455,7 +477,7 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     flex = "\n".join(head) + "\n" + "".join(link_xml) + "".join(base) + _ordered(flex_joints) \
         + "</robot>\n"
 
-    geometry = [_describe(j, links, children, selected_set) for j in selected]
+    geometry = [_describe(j, links, children, selected_set, welded_mass(j.child)) for j in selected]
     params = ArmParameters(**values, link_length=[g[0] for g in geometry], link_mass=[g[1] for g in geometry],
                            link_com=[g[2] for g in geometry], link_inertia=[g[3] for g in geometry],
                            friction=friction, coulomb_velocity=coulomb_velocity, gravity=gravity,
@@ -492,11 +514,10 @@ def _ordered(blocks: list[str]) -> str:
     return "".join(joints_only) + "".join(transmissions[i] for i in sorted(transmissions))
 
 
-def _describe(j: UrdfJoint, links, children, selected_set) -> tuple[float, float, float, float]:
-    """(distance to the next controlled joint, mass, COM distance from the axis, inertia about
-    the axis through the COM) of the child link of ``j``: descriptive only (see FlexibleArm)."""
+def _describe(j: UrdfJoint, links, children, selected_set, moved_mass) -> tuple[float, float, float, float]:
+    """(distance to the next controlled joint, mass moved, COM distance from the axis, inertia
+    about the axis through the COM) of the child link of ``j``: descriptive only (FlexibleArm)."""
     el = links.get(j.child)
-    m = _mass(el)
     a = np.asarray(j.axis, dtype=float) / np.linalg.norm(j.axis)
     com = np.zeros(3)
     inertia = 0.0
@@ -515,7 +536,7 @@ def _describe(j: UrdfJoint, links, children, selected_set) -> tuple[float, float
     r = com - (com @ a) * a
     nxt = [c for c in children.get(j.child, []) if c.name in selected_set]
     length = float(np.linalg.norm(nxt[0].xyz)) if nxt else 0.0
-    return length, max(m, 1e-300), float(np.linalg.norm(r)), max(inertia, 0.0)
+    return length, moved_mass, float(np.linalg.norm(r)), max(inertia, 0.0)
 
 
 def _check_loads(arm: FlexibleArm, tag: str) -> None:
@@ -529,6 +550,17 @@ def _check_loads(arm: FlexibleArm, tag: str) -> None:
         plant.Finalize()
     except RuntimeError as err:
         raise UserInputError(f"{tag}: not a URDF Drake can load ({str(err).splitlines()[0][:200]})") from None
+    # The controlled joints must move some inertia about their axes (M(q) positive definite).
+    context = plant.CreateDefaultContext()
+    try:
+        M = plant.CalcMassMatrix(context)
+        ok = bool(np.all(np.linalg.eigvalsh(M) > 1e-12 * max(1.0, np.abs(M).max())))
+        detail = "its mass matrix at q = 0 is singular"
+    except RuntimeError as err:
+        ok, detail = False, str(err).splitlines()[0][:200]
+    if not ok:
+        raise UserInputError(f"{tag}: a controlled joint moves no inertia about its axis ({detail}); give the links "
+                             f"on the controlled chain positive inertias")
 
 
 def add_flexible_arm_plant(builder, arm: FlexibleArm, name: str = "flexible_arm", gravity_vector=None):

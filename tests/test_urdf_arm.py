@@ -226,6 +226,9 @@ def _edit(old, new):
     ("floating", {}, ["floating", "fixed base"]),
     ("zero_mass", {}, ["'link_4'", "zero mass", "mass > 0"]),
     ("disconnected", {}, ["'tool'", "not connected"]),
+    ("no_axis_inertia", {}, ["moves no inertia", "positive inertias"]),
+    ("bad_inertia", {}, ["link 'link_3'", "not physically valid", "principal moments"]),
+    ("negative_mass", {}, ["link 'link_2'", "mass -4.0", ">= 0"]),
     (SEVEN, {"values": {"Im": (1e-4, 1e-4, 1e-4)}}, ["plant.Im has 3 values", "7 controlled joints", "scalar"]),
     (SEVEN, {"values": {"k": 0.0}}, ["plant.k", "> 0"]),
     (SEVEN, {"values": {"Im": -1e-4}}, ["plant.Im", "> 0"]),
@@ -248,6 +251,15 @@ def test_bad_input_is_one_line_error(source, kwargs, words):
         source = _edit("</robot>", '<link name="tool"><inertial><mass value="1"/>'
                                    '<inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial>'
                                    '</link></robot>')
+    elif source == "no_axis_inertia":   # link_7 and the flange: point masses on joint 7's axis
+        source = _edit('<origin xyz="0.0 0.0 0.02" rpy="0 0 0"/><mass value="1.0"/>', '<mass value="1.0"/>')
+        source = source.replace('izz="0.0008"', 'izz="0"').replace('ixx="0.00373333"', 'ixx="0"').replace(
+            'iyy="0.00373333"', 'iyy="0"').replace('izz="0.0001"', 'izz="0"').replace(
+            'ixx="0.0002" ixy="0" ixz="0" iyy="0.0002"', 'ixx="0" ixy="0" ixz="0" iyy="0"')
+    elif source == "bad_inertia":
+        source = _edit('izz="0.0054"', 'izz="-1.0"')
+    elif source == "negative_mass":
+        source = _edit('<mass value="4.0"/>\n      <inertia ixx="0.0169333"', '<mass value="-4.0"/>\n      <inertia ixx="0.0169333"')
     values = dict(SEVEN_VALUES)
     values.update(kwargs.pop("values", {}))
     values.pop(kwargs.pop("drop", None), None)
@@ -268,3 +280,18 @@ def test_zero_mass_link_with_a_massive_link_welded_to_it_is_valid():
     flex, _ = add_flexible_arm_plant(None, arm)
     M = flex.CalcMassMatrix(flex.CreateDefaultContext())
     assert np.all(np.linalg.eigvalsh(M) > 0)
+
+
+def test_prismatic_joint_locked_at_a_position():
+    """A slider (prismatic, along z) in front of the shoulder, locked at 0.25 m, lifts the arm by 0.25 m."""
+    text = ONE.read_text().replace('<link name="base"/>', '<link name="base"/><link name="carriage"><inertial>'
+                                   '<mass value="3"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" '
+                                   'iyz="0"/></inertial></link><joint name="slider" type="prismatic"><parent '
+                                   'link="base"/><child link="carriage"/><axis xyz="0 0 1"/><limit lower="0" '
+                                   'upper="1" effort="100" velocity="1"/></joint>')
+    text = text.replace('<parent link="base"/>\n    <child link="arm"/>', '<parent link="carriage"/>\n    <child link="arm"/>')
+    arm = flexible_arm_from_urdf(text, dict(Im=1e-4, n=100, k=1e3), locked_positions={"slider": 0.25})
+    assert arm.joints == ("shoulder",)
+    flex, _ = add_flexible_arm_plant(None, arm)
+    X = flex.EvalBodyPoseInWorld(flex.CreateDefaultContext(), flex.GetBodyByName("arm"))
+    np.testing.assert_allclose(X.translation(), [0, 0, 0.35], atol=1e-15)
