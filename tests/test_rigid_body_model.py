@@ -195,3 +195,30 @@ def test_bad_model_input_is_one_line_error(kwargs, words):
     assert "\n" not in str(err.value) and all(w in str(err.value) for w in words), str(err.value)
     with pytest.raises(UserInputError, match="plant.k"):
         RigidBodyModel(arm).equilibrium(np.zeros(7), k=[1.0, 2.0])
+
+
+def test_ptc_on_the_seven_joint_urdf_model_tracks_at_frames():
+    """PTC (§4) designed on the 7-joint arm's §3 model at q0 (M(q0) and ∂G/∂q from the URDF), run on
+    the exact ZOH discretisation of that model: at every frame q = y_d within 1e-9 rad (rounding
+    amplified by cond(B_l) ~ 4e6 from 1e-16; the issue's acceptance figure)."""
+    from multirate_arm.systems.discretization import discretize
+    from multirate_arm.systems.multirate_feedforward import MultirateFeedforward, ptc_feedforward
+    from multirate_arm.systems.trajectory import rest_to_rest
+
+    arm = flexible_arm_from_urdf(DATA / "seven_joint_arm.urdf", SEVEN_VALUES)
+    q0 = np.array([0.3, 0.6, -0.2, -1.0, 0.4, 0.8, 0.1])
+    lin = RigidBodyModel(arm).linear_model(q_star=q0, gravity_stiffness=True)
+    traj = rest_to_rest(np.zeros(7), [0.5, 0.4, 0.3, 0.5, 0.6, 0.8, 1.0], 0.1, 1.0)
+    N, Ts = 4, 2e-3
+    ff = MultirateFeedforward(lin.A, lin.B, Ts, N, traj, 1.2)
+    U = ptc_feedforward(ff.A_l, ff.B_l, ff.x_r[::N], N)
+    As, Bs = discretize(lin.A, lin.B, Ts)
+    x = ff.x_r[0].copy()
+    worst = 0.0
+    for i, frame in enumerate(U):
+        for u in frame:
+            x = As @ x + Bs @ u
+        t = (i + 1) * N * Ts
+        worst = max(worst, np.abs(x[7:14] - traj.evaluate(t)[0][0]).max())
+    assert worst <= 1e-9
+    assert 1e5 < ff.cond_Bl < 1e9
