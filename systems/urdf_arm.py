@@ -492,8 +492,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
 
 def _limit_xml(j: UrdfJoint, effort: float | None) -> str:
     parts = []
-    if j.type == "revolute" or j.type == "prismatic":
-        parts += [f'lower="{_fmt(j.lower)}"', f'upper="{_fmt(j.upper)}"']
+    if j.type in ("revolute", "prismatic"):
+        parts += [f'{key}="{_fmt(v)}"' for key, v in (("lower", j.lower), ("upper", j.upper)) if math.isfinite(v)]
     e = j.effort if effort is None else effort
     if math.isfinite(e):
         parts.append(f'effort="{_fmt(e)}"')

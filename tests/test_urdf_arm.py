@@ -295,3 +295,14 @@ def test_prismatic_joint_locked_at_a_position():
     flex, _ = add_flexible_arm_plant(None, arm)
     X = flex.EvalBodyPoseInWorld(flex.CreateDefaultContext(), flex.GetBodyByName("arm"))
     np.testing.assert_allclose(X.translation(), [0, 0, 0.35], atol=1e-15)
+
+
+def test_revolute_joint_without_limit_element_has_no_limits():
+    """A revolute joint without <limit> (invalid by the URDF spec, common in practice): no torque or
+    position limit, and the flexible text still loads (no "-inf" attributes written)."""
+    text = ONE.read_text().replace('<limit lower="-3.0" upper="3.0" effort="60" velocity="2.0"/>', "")
+    arm = flexible_arm_from_urdf(text, dict(Im=1e-4, n=100, k=1e3))
+    assert np.isinf(arm.torque_limit[0]) and np.isinf(arm.position_lower[0]) and "<limit" not in arm.urdf
+    flex, _ = add_flexible_arm_plant(None, arm)
+    assert np.isinf(flex.GetJointByName("motor_1").position_lower_limits()[0])
+    assert np.isinf(flex.GetJointActuatorByName("motor_1").effort_limit())
