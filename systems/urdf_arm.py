@@ -295,7 +295,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
 
     links = {el.get("name"): el for el in robot.findall("link")}
     for ln, el in links.items():
-        _check_inertial(el, f"{tag}, link {ln!r}")
+        if ln != "world":   # Drake ignores the world link's <inertial>
+            _check_inertial(el, f"{tag}, link {ln!r}")
     joint_list = [_joint(el, name) for el in robot.findall("joint")]
     by_name = {j.name: j for j in joint_list}
     if len(by_name) != len(joint_list):

@@ -222,3 +222,32 @@ def test_ptc_on_the_seven_joint_urdf_model_tracks_at_frames():
         worst = max(worst, np.abs(x[7:14] - traj.evaluate(t)[0][0]).max())
     assert worst <= 1e-9
     assert 1e5 < ff.cond_Bl < 1e9
+
+
+@pytest.mark.parametrize("resource", ["drake/examples/acrobot/Acrobot.urdf", "drake/examples/pendulum/Pendulum.urdf"])
+def test_urdfs_shipped_with_drake_give_drakes_own_models(resource, rng):
+    """Third-party URDFs (their own world weld, a world link with an <inertial>, a transmission on one
+    joint, collision geometry): M(q), C(q, q')q', G(q) equal those of Drake's plant of the file itself."""
+    from pydrake.common import FindResourceOrThrow
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    path = FindResourceOrThrow(resource)
+    arm = flexible_arm_from_urdf(path, dict(Im=1e-4, n=100, k=1e3))
+    model = RigidBodyModel(arm)
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(path)
+    plant.Finalize()
+    ctx = plant.CreateDefaultContext()
+    order = [plant.GetJointByName(j).position_start() for j in arm.joints]
+    for _ in range(5):
+        q, qd = rng.uniform(-2, 2, arm.num_joints), rng.uniform(-2, 2, arm.num_joints)
+        qq, vv = np.zeros(plant.num_positions()), np.zeros(plant.num_velocities())
+        qq[order], vv[order] = q, qd
+        plant.SetPositions(ctx, qq)
+        plant.SetVelocities(ctx, vv)
+        P = np.ix_(order, order)
+        np.testing.assert_allclose(model.mass_matrix(q), plant.CalcMassMatrix(ctx)[P], atol=1e-12, rtol=0)
+        np.testing.assert_allclose(model.bias(q, qd), plant.CalcBiasTerm(ctx)[order], atol=1e-12, rtol=0)
+        np.testing.assert_allclose(model.gravity(q), -plant.CalcGravityGeneralizedForces(ctx)[order],
+                                   atol=1e-12, rtol=0)
