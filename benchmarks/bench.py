@@ -73,8 +73,8 @@ def _median(values):
 
 def drake_run(config: ScenarioConfig):
     """(scenario, RunResult, build seconds) of one Drake run of ``config``."""
-    from multirate_arm.diagrams.scenario_builders import build_scenario
-    from multirate_arm.diagrams.simulation import run
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.simulation import run
 
     start = time.perf_counter()
     scenario = build_scenario(config)
@@ -114,7 +114,7 @@ def result_columns(result) -> dict:
 def measure_build(repetitions: int) -> dict:
     """load_config + build_scenario of the flagship; the first call in the process apart."""
     from multirate_arm.diagrams.config import load_config
-    from multirate_arm.diagrams.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 
     times = []
     for _ in range(max(1, repetitions) + 1):
@@ -268,7 +268,7 @@ def measure_per_event(scenario, calls: int) -> dict:
     # Friction and disturbance: one output evaluation per derivative evaluation of the plant.
     # (The project's system is itself a C++ SymbolicVectorSystem + a cached discrete step + an
     # Adder; the bare SymbolicVectorSystem below is the floor.)
-    from multirate_arm.systems.friction_disturbance import _linear
+    from multirate_arm.systems.plant.friction_disturbance import _linear
 
     fr = arm.friction
     fctx = _fixed_context(fr)
@@ -337,7 +337,7 @@ def measure_log_periods(periods, t_final: float, repetitions: int) -> list[dict]
         for _ in range(max(1, repetitions)):
             scenario, result, _ = drake_run(config)
             walls.append(result.wall_time_s)
-        from multirate_arm.diagrams.simulation import internal_log_period
+        from multirate_arm.diagrams.wiring.simulation import internal_log_period
 
         rows.append({"log_period_s": p, "internal_log_period_s": internal_log_period(config),
                      "t_final_s": t_final, "wall_time_s": _median(walls), "log_rows": len(result.columns["t"])})
@@ -347,8 +347,8 @@ def measure_log_periods(periods, t_final: float, repetitions: int) -> list[dict]
 _MEMORY_SCRIPT = """
 import json, resource, sys, tracemalloc
 from multirate_arm.benchmarks.bench import flagship_config
-from multirate_arm.diagrams.scenario_builders import build_scenario
-from multirate_arm.diagrams.simulation import run
+from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+from multirate_arm.diagrams.wiring.simulation import run
 
 def rss_kb():
     for line in open("/proc/self/status"):
@@ -388,14 +388,14 @@ def measure_memory(t_finals, log_periods) -> list[dict]:
 
 
 def _sweep_task(config: ScenarioConfig) -> float:
-    from multirate_arm.diagrams.runner import simulate_config
+    from multirate_arm.diagrams.outputs.runner import simulate_config
 
     _, result, _ = simulate_config(config)
     return result.wall_time_s
 
 
 def _warm(_):
-    import multirate_arm.diagrams.runner  # noqa: F401  (imports pydrake in the worker)
+    import multirate_arm.diagrams.outputs.runner  # noqa: F401  (imports pydrake in the worker)
     return os.getpid()
 
 
@@ -420,8 +420,8 @@ def measure_sweep(runs: int, t_final: float, workers_list) -> list[dict]:
 
 # --- profile ---------------------------------------------------------------------------------
 def profile_flagship(t_final: float, top: int = 12) -> dict:
-    from multirate_arm.diagrams.scenario_builders import build_scenario
-    from multirate_arm.diagrams.simulation import run
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.simulation import run
 
     scenario = build_scenario(flagship_config(t_final))
     profiler = cProfile.Profile()
@@ -461,7 +461,7 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
     ``quiet``.
     """
     from multirate_arm.diagrams.progress import Progress
-    from multirate_arm.diagrams.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 
     from .numpy_baseline import measure_baseline
 
@@ -593,7 +593,7 @@ def markdown(r: dict) -> str:
 
 
 def _integrator_step(config):
-    from multirate_arm.diagrams.simulation import integrator_step
+    from multirate_arm.diagrams.wiring.simulation import integrator_step
 
     return integrator_step(config)
 

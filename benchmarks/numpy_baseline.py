@@ -218,7 +218,7 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
     no less accurate than Drake is timed on the real configuration. The Table 1 figures
     (error, difference Drake − baseline, first flip) are reported as well.
     """
-    from multirate_arm.diagrams.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 
     drake_cpu = drake_wall if drake_cpu is None else drake_cpu
 

@@ -64,7 +64,7 @@ def configure(scenario: str, config_file: str | None = None, **overrides) -> dic
 
 def analyze(scenario: str, config_file: str | None = None, **overrides) -> dict:
     """The loop analysis of ``multirate-arm analyze`` (the content of analysis.json), not written."""
-    from .analysis import analyze_config
+    from .studies.analysis import analyze_config
 
     return analyze_config(configure(scenario, config_file, **overrides))[0]
 
@@ -112,8 +112,8 @@ class Run:
     def plot(self) -> list:
         """The standard figures of ``simulate`` (response, or angles, control, error) as
         matplotlib figures, open (not saved)."""
-        from . import plotting
-        from .runner import link_resolution
+        from .outputs import plotting
+        from .outputs.runner import link_resolution
 
         title = f"{self.name}: {self.config.scenario.description}"
         if "q1_ref" not in self.data:
@@ -124,8 +124,8 @@ class Run:
     def save(self, out, figures: bool = True) -> list[Path]:
         """Write log.csv, metrics.json, config.toml and (``figures``) the PNG/SVG figures into
         ``out``, as ``simulate`` does."""
-        from .output import ResultWriter, prepare_output_dir
-        from .runner import write_figures
+        from .outputs.output import ResultWriter, prepare_output_dir
+        from .outputs.runner import write_figures
 
         writer = ResultWriter(prepare_output_dir(out))
         try:
@@ -144,10 +144,10 @@ def simulate(scenario: str, config_file: str | None = None, out=None, **override
     """Run a shipped scenario (name) or a scenario .toml file with ``--set``-style overrides.
 
     ``out``: also write the run's files there. A diverging run raises ``SimulationDiverged``
-    (``multirate_arm.diagrams.simulation``) whose ``run`` attribute is the ``Run`` up to the stop.
+    (``multirate_arm.diagrams.wiring.simulation``) whose ``run`` attribute is the ``Run`` up to the stop.
     """
-    from .runner import simulate_config
-    from .simulation import SimulationDiverged
+    from .outputs.runner import simulate_config
+    from .wiring.simulation import SimulationDiverged
 
     config = configure(scenario, config_file, **overrides)
     try:
@@ -174,7 +174,7 @@ class Built(NamedTuple):
 
     def simulator(self):
         """A Drake ``Simulator`` on ``context`` with the scenario's integrator (sim.* keys)."""
-        from .simulation import make_simulator
+        from .wiring.simulation import make_simulator
 
         sim = make_simulator(self.diagram, self.config)
         sim.reset_context(self.context)
@@ -183,8 +183,8 @@ class Built(NamedTuple):
     def log(self, t_final: float | None = None) -> dict:
         """The log.csv columns recorded in ``context`` so far (up to ``t_final``, default its
         time; held signals are known one logger period after their row, see log.csv)."""
-        from .runner import add_reference_columns
-        from .simulation import collect_log
+        from .outputs.runner import add_reference_columns
+        from .wiring.simulation import collect_log
 
         t = self.context.get_time() if t_final is None else t_final
         columns = collect_log(self.scenario, self.context, t)
@@ -196,7 +196,7 @@ class Built(NamedTuple):
 def build(scenario: str, config_file: str | None = None, **overrides) -> Built:
     """The wired diagram of a scenario and a context set to its initial state, to drive Drake's
     ``Simulator`` yourself (``Built.simulator()`` gives one with the scenario's integrator)."""
-    from .scenario_builders import build_scenario
+    from .wiring.scenario_builders import build_scenario
 
     config = configure(scenario, config_file, **overrides)
     wired = build_scenario(config)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from multirate_arm.systems.errors import UserInputError
 
-from .simulation import SimulationDiverged
+from .wiring.simulation import SimulationDiverged
 
 PROG = "multirate-arm"
 
@@ -62,22 +62,22 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--renderer", choices=("auto", "dot", "graphviz-pure"), default="auto",
                    help="auto (default): Graphviz's dot when on PATH, else graphviz-pure (installed with "
                         "this package)")
-    from .sweep import add_arguments as add_sweep_arguments
+    from .studies.sweep import add_arguments as add_sweep_arguments
 
     add_sweep_arguments(sub.add_parser("sweep", help="run a scenario over the cartesian product of --vary "
                                                      "values; sweep.csv and plots in DIR"))
-    from .montecarlo import add_arguments as add_montecarlo_arguments
+    from .studies.montecarlo import add_arguments as add_montecarlo_arguments
 
     add_montecarlo_arguments(sub.add_parser("montecarlo", help="model-mismatch robustness: seeded draws of "
                                                               "model.* errors; montecarlo.csv in DIR"))
     from multirate_arm.benchmarks.bench import add_arguments as add_bench_arguments
 
     add_bench_arguments(sub.add_parser("bench", help="benchmark the flagship closed loop (JSON + Markdown table)"))
-    from .analysis import add_arguments as add_analyze_arguments
+    from .studies.analysis import add_arguments as add_analyze_arguments
 
     add_analyze_arguments(sub.add_parser("analyze", help="linear analysis of the observer + feedback loop: poles, "
                                                          "margins, sensitivity; analysis.json and figures in DIR"))
-    from .animation import add_arguments as add_animate_arguments
+    from .outputs.animation import add_arguments as add_animate_arguments
 
     add_animate_arguments(sub.add_parser("animate", help="replay a run's link angles on the arm in Meshcat; "
                                                          "a self-contained HTML file"))
@@ -89,7 +89,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import reproduce, stderr_line
+    from .studies.reproduce import reproduce, stderr_line
 
     reproduce(args.out, progress=None if args.quiet else stderr_line)
     return 0
@@ -114,7 +114,7 @@ def cmd_config(args) -> int:
 
 def cmd_simulate(args) -> int:
     from .config import load_config
-    from .runner import simulate_and_write
+    from .outputs.runner import simulate_and_write
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
@@ -151,8 +151,8 @@ def headline(metrics: dict) -> list[str]:
 
 def cmd_diagram(args) -> int:
     from .config import load_config
-    from .graphviz import export_diagram
-    from .scenario_builders import build_scenario
+    from .outputs.graphviz import export_diagram
+    from .wiring.scenario_builders import build_scenario
 
     config = load_config(args.scenario, args.config, args.sets)
     scenario = build_scenario(config)
@@ -171,25 +171,25 @@ def cmd_bench(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
-    from .montecarlo import command
+    from .studies.montecarlo import command
 
     return command(args)
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import command
+    from .studies.sweep import command
 
     return command(args)
 
 
 def cmd_analyze(args) -> int:
-    from .analysis import command
+    from .studies.analysis import command
 
     return command(args)
 
 
 def cmd_animate(args) -> int:
-    from .animation import command
+    from .outputs.animation import command
 
     return command(args)
 
@@ -214,7 +214,7 @@ def _silence_stdout() -> None:
 
 
 def main(argv=None) -> int:
-    from .graphviz import RenderError
+    from .outputs.graphviz import RenderError
 
     warnings.showwarning = _one_line_warning
     try:

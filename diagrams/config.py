@@ -217,7 +217,7 @@ _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 
 def arm_parameters(config: ScenarioConfig, table: str = "plant"):
     """``ArmParameters`` from ``config[table]`` (``model`` falls back to ``plant`` key by key)."""
-    from multirate_arm.systems.parameters import PER_JOINT_FIELDS, ArmParameters
+    from multirate_arm.systems.plant.parameters import PER_JOINT_FIELDS, ArmParameters
 
     values = dict(config["plant"])
     if table != "plant":

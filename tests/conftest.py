@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 
 def three_joint_params(**changes) -> ArmParameters:
@@ -22,7 +22,7 @@ def rng():
 
 def three_joint_model():
     """The §3 model of the 3-joint test arm with a fixed SPD link mass matrix."""
-    from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
+    from multirate_arm.systems.models.linear_model import linear_model_from_mass_matrix
 
     M0 = np.array([[3.0, 0.8, 0.2], [0.8, 1.0, 0.15], [0.2, 0.15, 0.1]])
     return linear_model_from_mass_matrix(three_joint_params(), M0)
@@ -31,7 +31,7 @@ def three_joint_model():
 @pytest.fixture(scope="session")
 def model():
     """The §3 linear model of the Table 1 arm at q* = 0 (analytic form)."""
-    from multirate_arm.systems.linear_model import analytic_linear_model
+    from multirate_arm.systems.models.linear_model import analytic_linear_model
 
     return analytic_linear_model(ArmParameters())
 
@@ -39,6 +39,6 @@ def model():
 @pytest.fixture(scope="session")
 def traj():
     """The §8 flagship move: septic, 1 rad / 0.5 rad in 1 s from t = 0.1 s."""
-    from multirate_arm.systems.trajectory import flagship_move
+    from multirate_arm.systems.feedforward.trajectory import flagship_move
 
     return flagship_move()

@@ -1,4 +1,4 @@
-"""``multirate-arm animate``: the Meshcat replay of a run (diagrams/animation.py)."""
+"""``multirate-arm animate``: the Meshcat replay of a run (diagrams/outputs/animation.py)."""
 
 import base64
 import math
@@ -8,10 +8,10 @@ import struct
 import numpy as np
 import pytest
 
-from multirate_arm.diagrams.animation import read_run, set_arm_angles, visualization_diagram
+from multirate_arm.diagrams.outputs.animation import read_run, set_arm_angles, visualization_diagram
 from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.config import dumps_toml, load_config
-from multirate_arm.diagrams.output import write_csv
+from multirate_arm.diagrams.outputs.output import write_csv
 
 
 def _unpack(data: bytes, i: int = 0):

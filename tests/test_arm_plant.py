@@ -9,9 +9,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from conftest import three_joint_params
-from multirate_arm.systems.arm_plant import GRAVITY, add_arm_plant, arm_urdf, shipped_urdf
-from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
-from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.plant.arm_plant import GRAVITY, add_arm_plant, arm_urdf, shipped_urdf
+from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
 
 
 def coordinate_map(indices):

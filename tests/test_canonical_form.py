@@ -1,4 +1,4 @@
-"""Tests of systems/canonical_form.py (DESIGN §5, Eq. 24–26)."""
+"""Tests of systems/feedforward/canonical_form.py (DESIGN §5, Eq. 24–26)."""
 
 from fractions import Fraction
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from multirate_arm.systems.canonical_form import canonical_form
+from multirate_arm.systems.feedforward.canonical_form import canonical_form
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.models.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 P3 = ArmParameters(Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0),
                    Dr=(15.88, 6.52, 3.0), DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0),

@@ -122,7 +122,7 @@ def test_console_script_error_has_no_traceback():
 
 
 def test_user_urdf_file(tmp_path, capsys):
-    from multirate_arm.systems.arm_plant import shipped_urdf
+    from multirate_arm.systems.plant.arm_plant import shipped_urdf
 
     good = tmp_path / "arm.urdf"
     good.write_text(shipped_urdf())

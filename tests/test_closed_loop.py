@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.runner import simulate_config
+from multirate_arm.diagrams.outputs.runner import simulate_config
 
 COUNT = 2 * np.pi / 1_382_400  # one link-encoder count [rad]
 

@@ -124,9 +124,9 @@ def _metrics_section() -> str:
 
 def test_metric_keys_written_by_the_code_are_defined_in_section_8():
     """Every key metrics.json can hold (per joint and per run) is defined in §8.2."""
-    from multirate_arm.diagrams import metrics as mx
+    from multirate_arm.diagrams.outputs import metrics as mx
     from multirate_arm.diagrams.config import load_config
-    from multirate_arm.diagrams.runner import fault_detection
+    from multirate_arm.diagrams.outputs.runner import fault_detection
 
     t = np.arange(0, 1.0, 0.002)
     columns = {"t": t}
@@ -152,7 +152,7 @@ def test_section_8_definitions_match_the_code(key):
     """The §8.2 wording of three non-obvious metrics against the code on a hand-made log:
     RMS over every logged instant, maximum over frame instants only, recovery until |e| stays
     below 10 counts (after the last sample at or above them)."""
-    from multirate_arm.diagrams import metrics as mx
+    from multirate_arm.diagrams.outputs import metrics as mx
 
     count = 1e-6
     t = np.arange(11) * 0.002                                   # frames every 0.008 s: t = 0, 0.008, 0.016

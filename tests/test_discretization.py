@@ -1,4 +1,4 @@
-"""Tests of systems/discretization.py (DESIGN §3, Eq. 32–38)."""
+"""Tests of systems/models/discretization.py (DESIGN §3, Eq. 32–38)."""
 
 import warnings
 
@@ -7,12 +7,12 @@ import pytest
 import scipy.linalg
 from scipy.signal import cont2discrete
 
-from multirate_arm.systems.discretization import (
+from multirate_arm.systems.models.discretization import (
     check_lifted_input_matrix, check_lifting_ratio, discretize, lift, lifted_input_condition,
     lifted_output)
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.models.linear_model import linear_model_from_mass_matrix
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 TS, N = 2e-3, 4
 

@@ -7,11 +7,11 @@ from conftest import three_joint_model
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LinearSystem, MatrixGain
 
-from multirate_arm.systems.disturbance_observer import DisturbanceObserver
+from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model
-from multirate_arm.systems.observer_design import measurement_matrix
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.models.linear_model import analytic_linear_model
+from multirate_arm.systems.estimation.observer_design import measurement_matrix
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 T = 2e-3
 D_TRUE = np.array([5.0, 2.5])  # §8 flagship link-side disturbance [N m]
@@ -229,9 +229,9 @@ def test_rest_model_is_used_where_the_schedule_says(model):
 def test_friction_at_rest_model_keeps_the_error_dynamics_stable():
     """The gain designed on the §3 model must also stabilize the at-rest prediction model
     (Coulomb slope DC/ε added to the dampings): spectral radius below 1 (measured 0.997)."""
-    from multirate_arm.diagrams import controllers as ctl
+    from multirate_arm.diagrams.wiring import controllers as ctl
     from multirate_arm.diagrams.config import load_config
-    from multirate_arm.systems.trajectory import flagship_move
+    from multirate_arm.systems.feedforward.trajectory import flagship_move
 
     config = load_config("mr_ff_observer")
     cm = ctl.controller_model(config)

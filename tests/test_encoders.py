@@ -6,8 +6,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from multirate_arm.systems.encoders import QuantizedEncoders, encoder_resolution
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.plant.encoders import QuantizedEncoders, encoder_resolution
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 
 def test_resolutions_match_design():

@@ -5,10 +5,10 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.runner import simulate_config
+from multirate_arm.diagrams.outputs.runner import simulate_config
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.sensor_faults import SensorFaults
-from multirate_arm.systems.torque_limit_schedule import ScheduledSaturation
+from multirate_arm.systems.plant.sensor_faults import SensorFaults
+from multirate_arm.systems.plant.torque_limit_schedule import ScheduledSaturation
 
 TS = 0.002
 RES = np.array([1e-5, 2e-5, 3e-5, 4e-5])

@@ -1,12 +1,12 @@
-"""The common outputs of every feedforward (systems/feedforward_system.py, DESIGN §4, §8)."""
+"""The common outputs of every feedforward (systems/feedforward/feedforward_system.py, DESIGN §4, §8)."""
 
 import numpy as np
 import pytest
 
-from multirate_arm.systems.feedforward_system import FeedforwardSystem
-from multirate_arm.systems.multirate_feedforward import MultirateFeedforward
-from multirate_arm.systems.sampled_inverse_feedforward import SampledInverseFeedforward
-from multirate_arm.systems.zpetc_feedforward import ZpetcFeedforward
+from multirate_arm.systems.feedforward.feedforward_system import FeedforwardSystem
+from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
+from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
+from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
 
 TS, TF = 2e-3, 1.3
 

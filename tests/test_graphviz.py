@@ -1,4 +1,4 @@
-"""Diagram export (diagrams/graphviz.py): SVG/PNG from a pip install alone, the diagram without
+"""Diagram export (diagrams/outputs/graphviz.py): SVG/PNG from a pip install alone, the diagram without
 its loggers, and a clear failure for a format nothing installed can render."""
 
 import os
@@ -11,9 +11,9 @@ import xml.etree.ElementTree as ET
 import pytest
 from pydrake.systems.primitives import VectorLogSink
 
-from multirate_arm.diagrams import graphviz as gv
+from multirate_arm.diagrams.outputs import graphviz as gv
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.scenario_builders import build_scenario
+from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CONTROLLERS = ("multirate_feedforward", "disturbance_observer", "lqr_servo", "fault_monitor", "flexible_arm")

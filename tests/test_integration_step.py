@@ -1,4 +1,4 @@
-"""A fixed RK3 step from the arm's stiffest mode (systems/integration_step.py)."""
+"""A fixed RK3 step from the arm's stiffest mode (systems/models/integration_step.py)."""
 
 import math
 import warnings
@@ -11,13 +11,13 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
-from multirate_arm.systems.integration_step import (
+from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.models.integration_step import (
     RK3_SAFETY, IntegrationStepWarning, check_fixed_step, choose_fixed_step, rk3_amplification,
     rk3_stability_radius, rk3_stable_step)
-from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
-from multirate_arm.systems.rigid_body_model import RigidBodyModel, rest_state
-from multirate_arm.systems.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.models.rigid_body_model import RigidBodyModel, rest_state
+from multirate_arm.systems.plant.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
 
 DATA = Path(__file__).parent / "data"
 TS = 2e-3

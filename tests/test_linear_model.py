@@ -5,8 +5,8 @@ import pytest
 from scipy.linalg import eigvals
 
 from conftest import three_joint_params
-from multirate_arm.systems.linear_model import analytic_linear_model, drake_linear_model, linear_model
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.models.linear_model import analytic_linear_model, drake_linear_model, linear_model
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 
 @pytest.mark.parametrize("q2", [0.0, 0.7, -2.0])

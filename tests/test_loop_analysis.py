@@ -1,4 +1,4 @@
-"""Loop analysis of the sampled LQR + observer loop (systems/loop_analysis.py, DESIGN §3, §6, §7)
+"""Loop analysis of the sampled LQR + observer loop (systems/models/loop_analysis.py, DESIGN §3, §6, §7)
 and the ``analyze`` command."""
 
 import json
@@ -12,13 +12,13 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
 
 from multirate_arm.diagrams import config as cfg
-from multirate_arm.diagrams import controllers as ctl
-from multirate_arm.diagrams.analysis import loop_systems
+from multirate_arm.diagrams.wiring import controllers as ctl
+from multirate_arm.diagrams.studies.analysis import loop_systems
 from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.systems import loop_analysis as la
-from multirate_arm.systems.linear_model import linear_model
-from multirate_arm.systems.observer_design import match_poles
+from multirate_arm.systems.models import loop_analysis as la
+from multirate_arm.systems.models.linear_model import linear_model
+from multirate_arm.systems.estimation.observer_design import match_poles
 
 
 # --- textbook SISO loops ------------------------------------------------------------------
@@ -134,7 +134,7 @@ def test_closed_loop_poles_equal_the_independent_loop(flagship):
 
 
 def _servo_matrix(servo, plant):
-    from multirate_arm.systems.lqr_design import servo_augmented_model
+    from multirate_arm.systems.feedback.lqr_design import servo_augmented_model
 
     A, B = servo_augmented_model(plant.A, plant.B, servo.C_i, servo.period)
     return A - B @ np.hstack([servo.K_x, servo.K_v])
@@ -281,7 +281,7 @@ def test_passivity_linearization_is_the_slotine_li_law_at_rest():
     # At rest u = −M̂(q_d) Λ q̂' − (D̂ + K_D) Λ q̃ − K_D q̂' − K_I I, I(k) = I(k−1) + T_s (Λ q̃ + q̂')(k−1)
     # (DESIGN §7; no gravity), M̂ = M(q_d) + J_m (§1 closed form): the finite differences of the
     # LeafSystem must give exactly these matrices.
-    from multirate_arm.systems.parameters import mass_matrix_table1
+    from multirate_arm.systems.plant.parameters import mass_matrix_table1
 
     config = load_config("passivity_observer")
     scenario, fb, loops = loop_systems(config)

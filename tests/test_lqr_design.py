@@ -7,12 +7,12 @@ from conftest import three_joint_model
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model
-from multirate_arm.systems.lqr_design import (
+from multirate_arm.systems.models.linear_model import analytic_linear_model
+from multirate_arm.systems.feedback.lqr_design import (
     design_lqr_servo, disturbance_compensation_matrix, lqr_servo_gain, servo_augmented_model,
     table2_lqr_weights)
-from multirate_arm.systems.observer_design import zoh
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.estimation.observer_design import zoh
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 T = 2e-3
 

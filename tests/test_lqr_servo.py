@@ -9,12 +9,12 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (ConstantVectorSource, LinearSystem, LogVectorOutput, MatrixGain,
                                         Multiplexer)
 
-from multirate_arm.systems.disturbance_observer import DisturbanceObserver
+from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model
-from multirate_arm.systems.lqr_servo import LqrServo
-from multirate_arm.systems.observer_design import match_poles, measurement_matrix, zoh
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.models.linear_model import analytic_linear_model
+from multirate_arm.systems.feedback.lqr_servo import LqrServo
+from multirate_arm.systems.estimation.observer_design import match_poles, measurement_matrix, zoh
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 T = 2e-3
 D_TRUE = np.array([5.0, 2.5])  # §8 flagship link-side disturbance [N m]

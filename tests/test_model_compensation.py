@@ -1,4 +1,4 @@
-"""Known model torques along the reference (systems/model_compensation.py)."""
+"""Known model torques along the reference (systems/feedforward/model_compensation.py)."""
 
 import math
 
@@ -7,11 +7,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, link_mass_matrix
-from multirate_arm.systems.model_compensation import ModelCompensation
-from multirate_arm.systems.parameters import ArmParameters
-from multirate_arm.systems.reference import ReferenceGenerator
-from multirate_arm.systems.trajectory import flagship_move
+from multirate_arm.systems.models.linear_model import analytic_linear_model, link_mass_matrix
+from multirate_arm.systems.feedforward.model_compensation import ModelCompensation
+from multirate_arm.systems.plant.parameters import ArmParameters
+from multirate_arm.systems.feedforward.reference import ReferenceGenerator
+from multirate_arm.systems.feedforward.trajectory import flagship_move
 
 Ts, N, FRAMES = 0.002, 4, 160
 

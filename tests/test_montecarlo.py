@@ -8,8 +8,8 @@ import pytest
 
 from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams import montecarlo as mc
-from multirate_arm.diagrams.montecarlo import DRAWN, draw_model_errors
+from multirate_arm.diagrams.studies import montecarlo as mc
+from multirate_arm.diagrams.studies.montecarlo import DRAWN, draw_model_errors
 
 SHORT = ["sim.t_final=0.4", "trajectory.duration=[0.2, 0.2]", "trajectory.t_start=[0.05, 0.05]"]
 

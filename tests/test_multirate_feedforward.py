@@ -1,4 +1,4 @@
-"""Tests of systems/multirate_feedforward.py (DESIGN §4, Eq. 41) and Drake event semantics."""
+"""Tests of systems/feedforward/multirate_feedforward.py (DESIGN §4, Eq. 41) and Drake event semantics."""
 
 import types
 
@@ -12,11 +12,11 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import linear_model_from_mass_matrix
-from multirate_arm.systems.multirate_feedforward import MultirateFeedforward, ptc_feedforward
-from multirate_arm.systems.parameters import ArmParameters
-from multirate_arm.systems.reference import ReferenceGenerator
-from multirate_arm.systems.trajectory import flagship_move, rest_to_rest
+from multirate_arm.systems.models.linear_model import linear_model_from_mass_matrix
+from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward, ptc_feedforward
+from multirate_arm.systems.plant.parameters import ArmParameters
+from multirate_arm.systems.feedforward.reference import ReferenceGenerator
+from multirate_arm.systems.feedforward.trajectory import flagship_move, rest_to_rest
 
 TS, N, TF = 2e-3, 4, 2.0
 P3 = ArmParameters(Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0),

@@ -7,11 +7,11 @@ from conftest import three_joint_model
 from scipy.signal import cont2discrete
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model
-from multirate_arm.systems.observer_design import (
+from multirate_arm.systems.models.linear_model import analytic_linear_model
+from multirate_arm.systems.estimation.observer_design import (
     TABLE2_OBSERVER_POLES, augmented_discrete_model, design_disturbance_observer, match_poles,
     measurement_matrix, observer_gain, table2_observer_poles, zoh)
-from multirate_arm.systems.parameters import ArmParameters
+from multirate_arm.systems.plant.parameters import ArmParameters
 
 T = 2e-3
 

@@ -7,8 +7,8 @@ import pytest
 
 from conftest import three_joint_params
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.parameters import ArmParameters
-from multirate_arm.systems.passivity_controller import PassivityController, RigidArmModel
+from multirate_arm.systems.plant.parameters import ArmParameters
+from multirate_arm.systems.feedback.passivity_controller import PassivityController, RigidArmModel
 
 
 def christoffel_2link(R, q2, dq1, dq2):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from matplotlib.ticker import FixedLocator
 
-from multirate_arm.diagrams import plotting
+from multirate_arm.diagrams.outputs import plotting
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.plotting import Marks
-from multirate_arm.diagrams.runner import figure_marks, run_caption, run_figures
+from multirate_arm.diagrams.outputs.plotting import Marks
+from multirate_arm.diagrams.outputs.runner import figure_marks, run_caption, run_figures
 
 RES = 2 * np.pi / 1382400   # link-encoder resolution [rad per count]
 
@@ -169,7 +169,7 @@ def test_figure_marks_from_the_configuration():
 
 
 def test_titles_say_what_the_run_is():
-    from multirate_arm.diagrams.reproduce import EXPERIMENTS, experiment_config
+    from multirate_arm.diagrams.studies.reproduce import EXPERIMENTS, experiment_config
 
     by_name = {e.name: e for e in EXPERIMENTS}
     seed = experiment_config(by_name["ptc_linear_seed"])
@@ -190,8 +190,8 @@ def test_titles_say_what_the_run_is():
 
 def test_a_diverged_run_writes_its_figures_marked_as_diverged(tmp_path):
     """One short run: the divergence guard stops the flagship early (|φ1| > 0.02 rad)."""
-    from multirate_arm.diagrams.runner import simulate_and_write
-    from multirate_arm.diagrams.simulation import SimulationDiverged
+    from multirate_arm.diagrams.outputs.runner import simulate_and_write
+    from multirate_arm.diagrams.wiring.simulation import SimulationDiverged
 
     config = load_config("mr_ff_observer", sets=["sim.max_abs_angle=0.02", "sim.t_final=1.2"])
     with pytest.raises(SimulationDiverged) as err:

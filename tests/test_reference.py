@@ -1,14 +1,14 @@
-"""Tests of systems/reference.py (DESIGN §5, Eq. 43–46)."""
+"""Tests of systems/feedforward/reference.py (DESIGN §5, Eq. 43–46)."""
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import analytic_linear_model, linear_model_from_mass_matrix
-from multirate_arm.systems.parameters import ArmParameters
-from multirate_arm.systems.reference import ReferenceGenerator
-from multirate_arm.systems.trajectory import flagship_move, rest_to_rest, through_waypoints
+from multirate_arm.systems.models.linear_model import analytic_linear_model, linear_model_from_mass_matrix
+from multirate_arm.systems.plant.parameters import ArmParameters
+from multirate_arm.systems.feedforward.reference import ReferenceGenerator
+from multirate_arm.systems.feedforward.trajectory import flagship_move, rest_to_rest, through_waypoints
 
 P3 = ArmParameters(Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0),
                    Dr=(15.88, 6.52, 3.0), DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0),

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from multirate_arm.diagrams import reproduce as rp
+from multirate_arm.diagrams.studies import reproduce as rp
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.reproduce import Experiment, Progress
+from multirate_arm.diagrams.studies.reproduce import Experiment, Progress
 
 
 def fake_metrics(max_err, est=(1e-4, 2e-4), recovery=(0.2, 0.3), peak=(100.0, 30.0)):
@@ -33,7 +33,7 @@ def test_parameter_table_reads_the_values_used_from_the_configuration():
     assert _row(lines, "Resm")[2] == "8196"               # as printed: not marked
     assert _row(lines, "Mr1")[2] == "2.21"                # from ArmParameters' geometry
     assert _row(lines, "sampling time T_s")[2] == "2 ms"
-    from multirate_arm.systems.observer_design import table2_observer_poles
+    from multirate_arm.systems.estimation.observer_design import table2_observer_poles
 
     poles = _row(lines, "poles of the observer")
     assert poles[2] == "≠ " + ", ".join(f"{p:g}" for p in table2_observer_poles(10))
@@ -41,8 +41,8 @@ def test_parameter_table_reads_the_values_used_from_the_configuration():
 
 
 def test_parameter_table_explains_the_lqr_weights_with_computed_poles():
-    from multirate_arm.diagrams.controllers import controller_model, lqr_weights
-    from multirate_arm.systems.lqr_design import design_lqr_servo, table2_lqr_weights
+    from multirate_arm.diagrams.wiring.controllers import controller_model, lqr_weights
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, table2_lqr_weights
 
     config = load_config("mr_ff_observer")
     q = _row(rp.parameter_table(config), "LQR Q")

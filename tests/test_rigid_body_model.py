@@ -9,13 +9,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from multirate_arm.systems.arm_plant import GRAVITY
+from multirate_arm.systems.plant.arm_plant import GRAVITY
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
-from multirate_arm.systems.linear_model import analytic_linear_model
-from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
-from multirate_arm.systems.rigid_body_model import RigidBodyModel, rest_state
-from multirate_arm.systems.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
+from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.models.linear_model import analytic_linear_model
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.models.rigid_body_model import RigidBodyModel, rest_state
+from multirate_arm.systems.plant.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
 
 DATA = Path(__file__).parent / "data"
 TABLE1_VALUES = {f: getattr(ArmParameters(), f) for f in ("Im", "n", "Dm", "Dr", "DmC", "DrC", "k", "dn")}
@@ -201,9 +201,9 @@ def test_ptc_on_the_seven_joint_urdf_model_tracks_at_frames():
     """PTC (§4) designed on the 7-joint arm's §3 model at q0 (M(q0) and ∂G/∂q from the URDF), run on
     the exact ZOH discretisation of that model: at every frame q = y_d within 1e-9 rad (rounding
     amplified by cond(B_l) ~ 4e6 from 1e-16; the issue's acceptance figure)."""
-    from multirate_arm.systems.discretization import discretize
-    from multirate_arm.systems.multirate_feedforward import MultirateFeedforward, ptc_feedforward
-    from multirate_arm.systems.trajectory import rest_to_rest
+    from multirate_arm.systems.models.discretization import discretize
+    from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward, ptc_feedforward
+    from multirate_arm.systems.feedforward.trajectory import rest_to_rest
 
     arm = flexible_arm_from_urdf(DATA / "seven_joint_arm.urdf", SEVEN_VALUES)
     q0 = np.array([0.3, 0.6, -0.2, -1.0, 0.4, 0.8, 0.1])

@@ -1,4 +1,4 @@
-"""Tests of systems/sampled_inverse_feedforward.py: the sampled-and-held inverse input (DESIGN §5, §8)."""
+"""Tests of systems/feedforward/sampled_inverse_feedforward.py: the sampled-and-held inverse input (DESIGN §5, §8)."""
 
 import math
 
@@ -7,9 +7,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.reference import ReferenceGenerator
-from multirate_arm.systems.sampled_inverse_feedforward import SampledInverseFeedforward
-from multirate_arm.systems.trajectory import flagship_move
+from multirate_arm.systems.feedforward.reference import ReferenceGenerator
+from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
+from multirate_arm.systems.feedforward.trajectory import flagship_move
 
 TS, TF = 2e-3, 1.3
 

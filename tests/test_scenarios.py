@@ -5,7 +5,7 @@ import pytest
 
 from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.runner import simulate_config
+from multirate_arm.diagrams.outputs.runner import simulate_config
 
 
 def run(scenario, *sets):

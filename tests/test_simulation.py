@@ -9,7 +9,7 @@ from pydrake.systems.primitives import Integrator
 from pydrake.systems.analysis import ExtractSimulatorConfig
 
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.simulation import make_simulator, simulator_config
+from multirate_arm.diagrams.wiring.simulation import make_simulator, simulator_config
 
 
 def _diagram():

@@ -1,12 +1,12 @@
-"""Tests of diagrams/sweep.py: cartesian sweeps of a scenario into sweep.csv and plots (DESIGN §8)."""
+"""Tests of diagrams/studies/sweep.py: cartesian sweeps of a scenario into sweep.csv and plots (DESIGN §8)."""
 
 import argparse
 import csv
 
 import pytest
 
-from multirate_arm.diagrams import sweep
-from multirate_arm.diagrams.sweep import parse_vary, run_sweep, split_top_level
+from multirate_arm.diagrams.studies import sweep
+from multirate_arm.diagrams.studies.sweep import parse_vary, run_sweep, split_top_level
 from multirate_arm.systems.errors import UserInputError
 
 FAST = ["sim.t_final=0.3", "trajectory.duration=[0.1,0.1]", "trajectory.t_start=[0.05,0.05]"]

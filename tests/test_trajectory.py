@@ -1,4 +1,4 @@
-"""Tests of systems/trajectory.py (DESIGN §5)."""
+"""Tests of systems/feedforward/trajectory.py (DESIGN §5)."""
 
 import time
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.trajectory import (
+from multirate_arm.systems.feedforward.trajectory import (
     PROFILES, PolynomialTrajectory, flagship_move, rest_to_rest, through_waypoints)
 
 

@@ -9,10 +9,10 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from multirate_arm.systems.arm_plant import add_arm_plant, arm_urdf
+from multirate_arm.systems.plant.arm_plant import add_arm_plant, arm_urdf
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.parameters import ArmParameters
-from multirate_arm.systems.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
+from multirate_arm.systems.plant.parameters import ArmParameters
+from multirate_arm.systems.plant.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
 
 DATA = Path(__file__).parent / "data"
 SEVEN = DATA / "seven_joint_arm.urdf"

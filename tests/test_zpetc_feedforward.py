@@ -1,4 +1,4 @@
-"""Tests of systems/zpetc_feedforward.py (Tomizuka's ZPETC per joint, DESIGN §3, §8) and the
+"""Tests of systems/feedforward/zpetc_feedforward.py (Tomizuka's ZPETC per joint, DESIGN §3, §8) and the
 comparison of the multirate feedforward (§4) with both single-rate baselines on the linear plant."""
 
 import numpy as np
@@ -7,13 +7,13 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 
-from multirate_arm.systems.discretization import discretize
+from multirate_arm.systems.models.discretization import discretize
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.multirate_feedforward import MultirateFeedforward
-from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
-from multirate_arm.systems.sampled_inverse_feedforward import SampledInverseFeedforward
-from multirate_arm.systems.trajectory import rest_to_rest
-from multirate_arm.systems.zpetc_feedforward import ZpetcFeedforward, decoupled_joint_models
+from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
+from multirate_arm.systems.feedforward.trajectory import rest_to_rest
+from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward, decoupled_joint_models
 
 TS, TF, N = 2e-3, 2.0, 4
 OMEGA = np.array([1e-3, 0.01, 0.1, 0.5, 1.0, 2.0, 3.0])     # rad/sample (π = Nyquist)

@@ -1,0 +1,68 @@
+"""Writing a run's results: log.csv, metrics.json, config.toml and figures, all or nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from multirate_arm.systems.errors import UserInputError
+
+from ..config import dumps_toml
+from ..schema import ScenarioConfig
+
+
+def prepare_output_dir(out: str | Path) -> Path:
+    """Create ``out`` if needed and prove it writable, before any simulation runs."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserInputError(f"output folder {str(out)!r} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
+            pass
+    except OSError as err:
+        raise UserInputError(f"cannot write to output folder {str(out)!r}: {err.strerror or err}") from None
+    return out
+
+
+def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+
+
+class ResultWriter:
+    """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.stage = Path(tempfile.mkdtemp(dir=self.out, prefix=".staging-"))
+
+    def path(self, name: str) -> Path:
+        return self.stage / name
+
+    def write_log(self, columns) -> None:
+        write_csv(self.path("log.csv"), columns)
+
+    def write_metrics(self, metrics: dict) -> None:
+        self.path("metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
+
+    def write_config(self, config: ScenarioConfig) -> None:
+        self.path("config.toml").write_text(dumps_toml(config))
+
+    def commit(self) -> list[Path]:
+        written = []
+        for item in sorted(self.stage.iterdir()):
+            target = self.out / item.name
+            os.replace(item, target)
+            written.append(target)
+        self.stage.rmdir()
+        return written
+
+    def discard(self) -> None:
+        shutil.rmtree(self.stage, ignore_errors=True)

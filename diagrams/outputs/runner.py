@@ -1,0 +1,202 @@
+"""One run from configuration to files: build, simulate, compute metrics, plot, write."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics as mx
+from .output import ResultWriter, prepare_output_dir
+from ..wiring.scenario_builders import build_scenario
+from .. import config as cfg
+from ..wiring.simulation import SimulationDiverged, run
+from ..schema import ScenarioConfig
+
+
+def link_resolution(config: ScenarioConfig) -> float:
+    return 2 * np.pi / config.sensors.link_ppr
+
+
+def simulate_config(config: ScenarioConfig, scenario=None):
+    """Build (unless given) and run; returns (scenario, result, metrics).
+
+    A diverged run raises ``SimulationDiverged`` whose ``result`` and ``metrics`` hold what
+    was logged up to the stop.
+    """
+    scenario = scenario or build_scenario(config)
+    try:
+        result = run(scenario)
+    except SimulationDiverged as err:
+        err.metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
+                       "incomplete": True, "error": str(err),
+                       **scenario.facts, **mx.run_metrics(err.result)}
+        if scenario.reference is not None:
+            add_reference_columns(err.result.columns, scenario.reference)
+        raise
+    metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
+               **scenario.facts, **mx.run_metrics(result)}
+    if scenario.reference is None:
+        metrics["joints"] = mx.open_loop_metrics(result.columns)
+    else:
+        add_reference_columns(result.columns, scenario.reference)
+        d = config.disturbance
+        t_on = float(d.t_on) if any(d.torque) and d.t_on < result.t_final else None
+        tr = scenario.reference
+        metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
+                                                link_resolution(config), t_on, (tr.t_start, tr.t_end))
+        if "residual1" in result.columns:
+            metrics.update(fault_detection(config, result.columns))
+    return scenario, result, metrics
+
+
+def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
+    """Figures of the in-loop fault flag (``fault_monitor``): when it rose, the largest residual
+    in counts of the measured encoders, and the detection time after the earliest configured
+    fault (DESIGN §6, issue 8)."""
+    from ..wiring.arm_diagram import measured_resolution
+
+    measured = measured_resolution(config, cfg.arm_parameters(config, "plant"))
+    names = [n for n in columns if n.startswith("residual")]
+    r = np.column_stack([columns[n] for n in names])
+    flag = columns["fault_flag"] > 0.5
+    t = columns["t"]
+    first = np.flatnonzero(flag)
+    out = {"fault_flag_time_s": float(t[first[0]]) if first.size else None,
+           "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
+    f = config.faults
+    starts = [t for t in (f.stuck_t, f.glitch_t, f.noise_t, f.torque_limit_t) if t >= 0]
+    if starts:
+        t0 = min(starts)
+        after = np.flatnonzero(flag & (t >= t0))
+        out["fault_start_s"] = t0
+        out["fault_detection_time_s"] = float(t[after[0]] - t0) if after.size else None
+    return out
+
+
+def add_reference_columns(columns: dict, trajectory) -> None:
+    """q_i_ref = y_d(t) at the log instants, from the trajectory itself (exact)."""
+    yd = trajectory.evaluate(columns["t"], 0)[0]
+    ordered = {}
+    for name, values in columns.items():
+        ordered[name] = values
+        if name == f"enc_link{trajectory.num_joints}":
+            for i in range(trajectory.num_joints):
+                ordered[f"q{i + 1}_ref"] = yd[:, i]
+    columns.clear()
+    columns.update(ordered)
+
+
+def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = None):
+    """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
+
+    The disturbance step when its torque is non-zero and t_on lies within the log, the
+    trajectory's end time when the reference moves, the frame period T_l = N T_s, and a
+    diverged run's one-line reason as ``"diverged at t = … s: <reason>"``.
+    """
+    from .plotting import Marks
+
+    t = columns["t"]
+    t_last = float(t[-1]) if len(t) else 0.0
+    d = config.disturbance
+    t_on = float(d.t_on) if any(d.torque) and 0 <= d.t_on <= t_last else None
+    move_end = None
+    if "q1_ref" in columns:
+        refs = [columns[n] for n in columns if n.endswith("_ref")]
+        if any(np.ptp(r) > 0 for r in refs):
+            from ..wiring.controllers import make_trajectory
+
+            end = make_trajectory(config).t_end
+            move_end = end if end <= t_last else None
+    Ts, N = config.timing.Ts, config.timing.N
+    text = at = None
+    if diverged is not None:  # "simulation diverged|failed at t = T s: reason" (simulation.run)
+        found = re.search(r"at t = (\S+) s: (.*)", diverged)
+        at = float(found.group(1)) if found else t_last
+        reason = found.group(2) if found else diverged
+        if found and " failed " in diverged[:found.start() + 1]:
+            reason = f"the simulation failed: {reason}"
+        text = f"diverged at t = {at:.6g} s: {reason}"
+    return Marks(disturbance_on=t_on, move_end=move_end, frame_period=Ts * N, diverged=text, diverged_at=at)
+
+
+def run_caption(config: ScenarioConfig) -> str:
+    """What the run is: its scenario description, and, for a shipped scenario run with its own
+    description, the keys that differ from the shipped one (so a variant is not taken for it)."""
+    from ..config import _toml_value, load_config, scenario_names
+
+    description = config.scenario.description
+    name = config.scenario.name
+    if name not in scenario_names():
+        return description
+    shipped = load_config(name)
+    if shipped["scenario"]["description"] != description:
+        return description
+    changed = []
+    for table, keys in config.items():
+        if table == "scenario":
+            continue
+        for key, value in keys.items():
+            if shipped.get(table, {}).get(key) != value:
+                changed.append(f"{table}.{key}={_toml_value(value)}")
+    if not changed:
+        return description
+    shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
+    return f"{description} (changed: {shown})"
+
+
+def run_figures(config: ScenarioConfig, columns: dict, name: str, marks=None) -> dict:
+    """The run's figures as matplotlib Figures, by file stem (``response`` for an open loop;
+    ``angles``, ``control``, ``error`` for a tracking run), titled by the run's name and caption."""
+    from . import plotting  # matplotlib only where figures are drawn (not in sweep workers)
+
+    marks = marks if marks is not None else figure_marks(config, columns)
+    title = f"{name}: {run_caption(config)}"
+    if "q1_ref" not in columns:
+        return {"response": plotting.plot_open_loop(columns, title, marks)}
+    res = link_resolution(config)
+    return {"angles": plotting.plot_angles(columns, title, res, marks),
+            "control": plotting.plot_control(columns, title, marks),
+            "error": plotting.plot_error(columns, title, res, marks)}
+
+
+def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, formats=("png",), marks=None) -> None:
+    from . import plotting
+
+    for stem, fig in run_figures(config, columns, name, marks).items():
+        plotting.save(fig, writer.path(stem), formats)
+
+
+def simulate_and_write(config: ScenarioConfig, out: Path, name: str):
+    """Validate and build, then create ``out``, run, and write all files (or none)."""
+    scenario = build_scenario(config)
+    out = prepare_output_dir(out)
+    try:
+        scenario, result, metrics = simulate_config(config, scenario)
+    except SimulationDiverged as err:
+        # Keep the log up to the stop, marked incomplete, and the figures up to there, marked
+        # as diverged (a plotting failure on a wild log must not cost the log); then report it.
+        writer = ResultWriter(out)
+        writer.write_log(err.result.columns)
+        writer.write_metrics(err.metrics)
+        writer.write_config(config)
+        try:
+            write_figures(writer, config, err.result.columns, name, ("png", "svg"),
+                          figure_marks(config, err.result.columns, str(err)))
+        except Exception as plot_error:  # noqa: BLE001
+            import warnings
+
+            warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
+        writer.commit()
+        raise
+    writer = ResultWriter(out)
+    try:
+        writer.write_log(result.columns)
+        writer.write_metrics(metrics)
+        writer.write_config(config)
+        write_figures(writer, config, result.columns, name, formats=("png", "svg"))
+        return writer.commit(), metrics
+    except BaseException:
+        writer.discard()
+        raise

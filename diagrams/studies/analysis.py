@@ -1,0 +1,364 @@
+"""``multirate-arm analyze``: linear analysis of a scenario's observer + feedback loop (DESIGN §3, §6, §7).
+
+    multirate-arm analyze SCENARIO [--config FILE] [--set KEY=VALUE]... [--out DIR]
+
+The scenario is built exactly as ``simulate`` builds it; the analysis reads the design
+matrices of the built ``disturbance_observer`` (A_a, B_a, C_a, L) and ``lqr_servo`` (K_x,
+K_v, C_i, G_d) — or linearizes the built ``passivity_controller`` with its reference at its
+final rest (``passivity_linearization``) — and closes them around the linear model of the
+*plant* at model.q_star, ZOH at T_s (``systems/models/loop_analysis.py`` has the equations). Two plants:
+
+* ``free``  — the linear model's viscous dampings (the arm moving);
+* ``stuck`` — dampings D + DC/ε: the slope of the smoothed Coulomb friction at zero velocity,
+  how the arm at rest behaves (only with plant.friction; with observer.friction_at_rest the
+  observer's at-rest prediction model is used for it, as in the run).
+
+Written to DIR (all or nothing): ``analysis.json`` (poles, spectral radii, margins with their
+crossover frequencies, the design period), ``poles.png``, ``sensitivity.png`` (singular values
+of S and T up to Nyquist), ``loop_gain.png`` (each channel's loop with the others closed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from multirate_arm.systems.errors import UserInputError
+
+from .. import config as cfg
+from ..schema import ScenarioConfig
+
+#: feedback kinds analyze linearizes
+ANALYZED = ("lqr", "passivity")
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key, the value in TOML syntax (repeatable)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
+
+
+def _complex_list(values) -> list:
+    return [[float(np.real(v)), float(np.imag(v))] for v in values]
+
+
+def _finite(x):
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _json_safe(d: dict) -> dict:
+    """Infinite figures (a disk margin α ≥ 1 tolerates any gain increase) as null in the JSON."""
+    return {k: [_finite(x) for x in v] if isinstance(v, list) else _finite(v) for k, v in d.items()}
+
+
+def stuck_parameters(params):
+    """The plant with the Coulomb friction's slope at zero velocity added to its dampings."""
+    eps = params.coulomb_velocity
+    return params.replace(Dm=tuple(params.vector("Dm") + params.vector("DmC") / eps),
+                          Dr=tuple(params.vector("Dr") + params.vector("DrC") / eps))
+
+
+def passivity_linearization(controller, q_rest, h: float = 1e-6):
+    """(K_x, K_v, C_i) of the PassivityController linearized with its reference at rest at
+    ``q_rest`` (its final row), by central differences of the LeafSystem itself.
+
+    At rest (q_d' = q_d'' = 0) the Slotine–Li law is u = −K_x x̂ − K_I I, I(k) = I(k−1) +
+    T_s σ(k−1), σ = Λ q̃ + q̂' (the LQR servo's structure, K_v = K_I, C_i = ∂σ/∂x̂): the
+    Coriolis term is quadratic in the rates and drops out; central differences are exact for
+    it. The torque's reference value (Ĝ, feedback_only) is a constant and drops out too.
+    """
+    nj = controller.nj
+    n = 4 * nj
+    x_rest = np.concatenate([q_rest, q_rest, np.zeros(2 * nj)])
+    context = controller.CreateDefaultContext()
+    far = 10 ** 9                                   # a step index past the end of the reference table
+    context.SetTime(far * controller.Ts)
+    context.SetDiscreteState(0, [float(far)])
+
+    def evaluate(x, integral):
+        context.SetDiscreteState(1, integral)
+        controller.GetInputPort("estimated_state").FixValue(context, x)
+        u = controller.GetOutputPort("torque").Eval(context).copy()
+        update = controller.EvalUniquePeriodicDiscreteUpdate(context)
+        return u, update.get_vector(1).value().copy()
+
+    zero = np.zeros(nj)
+    K_x, TC = np.zeros((nj, n)), np.zeros((nj, n))
+    for i in range(n):
+        dx = np.zeros(n)
+        dx[i] = h
+        (up, Ip), (um, Im) = evaluate(x_rest + dx, zero), evaluate(x_rest - dx, zero)
+        K_x[:, i] = -(up - um) / (2 * h)
+        TC[:, i] = (Ip - Im) / (2 * h)
+    K_v = np.zeros((nj, nj))
+    for i in range(nj):
+        dI = np.zeros(nj)
+        dI[i] = h
+        K_v[:, i] = -(evaluate(x_rest, dI)[0] - evaluate(x_rest, -dI)[0]) / (2 * h)
+    return K_x, K_v, TC / controller.Ts
+
+
+def feedback_matrices(config: ScenarioConfig, scenario) -> dict:
+    """The feedback's K_x, K_v, C_i, G_d (u = −K_x x̂ − K_v v − G_d d̂, v(k) = v(k−1) + T_s C_i x̂(k−1)):
+    the LQR servo's design, or the passivity controller linearized at its final rest."""
+    kind = config.feedback.kind
+    if kind == "lqr":
+        servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+        return {"kind": kind, "K_x": servo.K_x, "K_v": servo.K_v, "C_i": servo.C_i, "G_d": servo.G_d,
+                "period": servo.period, "design_poles": servo.design.closed_loop_poles}
+    controller = scenario.diagram.GetSubsystemByName("passivity_controller")
+    t_end = scenario.reference.t_end
+    q_rest = scenario.reference.evaluate(np.array([t_end]), 0)[0][0]
+    K_x, K_v, C_i = passivity_linearization(controller, q_rest)
+    return {"kind": kind, "K_x": K_x, "K_v": K_v, "C_i": C_i, "G_d": None, "period": controller.Ts,
+            "linearized_at_q": q_rest.tolist()}
+
+
+def loop_systems(config: ScenarioConfig, scenario=None):
+    """(scenario, feedback matrices, {plant name: (sampled plant, compensator)}) of a scenario's
+    observer + feedback loop."""
+    from multirate_arm.systems.models import loop_analysis as la
+    from multirate_arm.systems.models.linear_model import linear_model
+
+    from ..wiring.scenario_builders import build_scenario
+
+    kind = config.feedback.kind
+    if kind not in ANALYZED:
+        raise UserInputError(f"feedback.kind = {kind!r}: analyze covers a feedback loop around the observer "
+                             f"(allowed: {', '.join(repr(k) for k in ANALYZED)})")
+    scenario = scenario or build_scenario(config)
+    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    fb = feedback_matrices(config, scenario)
+    params = cfg.arm_parameters(config, "plant")
+    q_star = list(config.model.q_star)
+    n = fb["K_x"].shape[1]
+    C_meas = observer.C_a[:, :n]
+
+    def compensator(A_a, B_a):
+        return la.compensator_state_space(A_a, B_a, observer.C_a, observer.L, fb["K_x"], fb["K_v"],
+                                          fb["C_i"], fb["period"], fb["G_d"])
+
+    free = linear_model(params, q_star)
+    loops = {"free": (la.sampled_plant(free.A, free.B, C_meas, observer.period),
+                      compensator(observer.A_a, observer.B_a))}
+    if params.friction:
+        stuck = linear_model(stuck_parameters(params), q_star)
+        rest = getattr(observer, "_models", None)     # the at-rest prediction model, if the run uses one
+        A_a, B_a = rest[1] if rest is not None else (observer.A_a, observer.B_a)
+        loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, observer.period), compensator(A_a, B_a))
+    return scenario, fb, loops
+
+
+def _margins_json(margins: dict) -> dict:
+    hz = 1 / (2 * math.pi)
+    out = {
+        "gain_margin": _finite(margins["gain_margin"]),
+        "gain_margin_dB": _finite(margins["gain_margin_dB"]),
+        "phase_crossover_hz": None if margins["phase_crossover_rad_s"] is None else margins["phase_crossover_rad_s"] * hz,
+        "phase_margin_deg": margins["phase_margin_deg"],
+        "gain_crossover_hz": None if margins["gain_crossover_rad_s"] is None else margins["gain_crossover_rad_s"] * hz,
+        "gain_margin_upper": _finite(margins["gain_margin_upper"]),
+        "gain_margin_lower": _finite(margins["gain_margin_lower"]),
+        "phase_crossovers_hz": [c["omega_rad_s"] * hz for c in margins["phase_crossovers"]],
+        "gain_crossovers_hz": [c["omega_rad_s"] * hz for c in margins["gain_crossovers"]],
+    }
+    return out
+
+
+def analyze_config(config: ScenarioConfig, scenario=None) -> tuple[dict, dict]:
+    """(analysis.json content, {plant name: LoopAnalysis}) of a configuration."""
+    from multirate_arm.systems.models import loop_analysis as la
+
+    scenario, fb, loops = loop_systems(config, scenario)
+    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    Ts = observer.period
+    results, analyses = {}, {}
+    hz = 1 / (2 * math.pi)
+    for name, (plant, comp) in loops.items():
+        a = la.analyze_loop(plant, comp)
+        analyses[name] = a
+        poles, kappa = la.eigenvalues_and_conditions(a.A_cl)
+        radius = float(np.max(np.abs(poles)))
+        s_max = np.linalg.svd(a.S, compute_uv=False)[:, 0]
+        t_max = np.linalg.svd(a.T, compute_uv=False)[:, 0]
+        ks, kt = int(np.argmax(s_max)), int(np.argmax(t_max))
+        results[name] = {
+            "closed_loop_poles": _complex_list(poles),
+            # κ_i = 1/|y_iᴴ x_i| (unit left/right eigenvectors): pole i is known to about κ_i·ε·‖A_cl‖
+            "closed_loop_pole_condition": kappa.tolist(),
+            "spectral_radius": radius,
+            "stable": radius < 1,
+            "margins_apply": radius < 1,   # margins of an unstable loop describe its Nyquist curve only
+            "compensator_poles": _complex_list(comp.poles),
+            "compensator_spectral_radius": la.spectral_radius(comp.A),
+            "channel_margins": [{"channel": i + 1, **_margins_json(m)} for i, m in enumerate(a.channel_margins)],
+            "disk_margin": {"alpha": a.disk_margin, "frequency_hz": a.disk_margin_omega * hz,
+                            **_json_safe(la.disk_margin_bounds(a.disk_margin))},
+            "peak_sensitivity_dB": 20 * math.log10(s_max[ks]), "peak_sensitivity_hz": float(a.omega[ks] * hz),
+            "peak_complementary_sensitivity_dB": 20 * math.log10(t_max[kt]),
+            "peak_complementary_sensitivity_hz": float(a.omega[kt] * hz),
+        }
+    info = {
+        "scenario": config.scenario.name,
+        "period_s": Ts,
+        "nyquist_hz": 1 / (2 * Ts),
+        "measurement": observer.design.measurement,
+        "observer_disturbance_model": observer.design.disturbance,
+        "feedback": fb["kind"],
+        "disturbance_compensation": fb["G_d"] is not None,
+        "plant_linearized_at_q": list(config.model.q_star),
+        "loop_broken_at": "plant input",
+        "observer_error_poles": _complex_list(np.linalg.eigvals(observer.design.error_dynamics)),
+        "plants": results,
+    }
+    if "design_poles" in fb:
+        info["lqr_design_poles"] = _complex_list(fb["design_poles"])
+    if "linearized_at_q" in fb:
+        info["feedback_linearized_at_q"] = fb["linearized_at_q"]
+    return info, analyses
+
+
+def _plot_poles(analyses: dict, title: str):
+    import matplotlib.pyplot as plt
+
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(11, 5))
+    theta = np.linspace(0, 2 * np.pi, 400)
+    styles = {"free": ("x", "C0"), "stuck": ("+", "C3")}
+    for a_ in (ax, zoom):
+        a_.plot(np.cos(theta), np.sin(theta), color="k", lw=0.8, label="unit circle")
+        first = next(iter(analyses.values()))
+        c = first.compensator.poles
+        a_.plot(c.real, c.imag, "o", mfc="none", color="C2", label="compensator's own poles")
+        for name, a in analyses.items():
+            p = a.closed_loop_poles
+            marker, color = styles.get(name, ("s", "C4"))
+            a_.plot(p.real, p.imag, marker, color=color, ms=8,
+                    label=f"closed loop, {name} plant (ρ = {np.max(np.abs(p)):.4f})")
+        a_.set_aspect("equal")
+        a_.grid(alpha=0.3)
+        a_.set_xlabel("Re z")
+        a_.set_ylabel("Im z")
+    if "stuck" in analyses and not np.allclose(analyses["stuck"].compensator.A, first.compensator.A):
+        c = analyses["stuck"].compensator.poles
+        ax.plot(c.real, c.imag, "s", mfc="none", color="C1", label="compensator at rest")
+    ax.set_title("poles (z-plane)")
+    ax.legend(loc="lower left", fontsize=7)
+    zoom.set_xlim(0.6, 1.1)
+    zoom.set_ylim(-0.3, 0.3)
+    zoom.set_title("near z = 1")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_sensitivity(analyses: dict, title: str, Ts: float):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, which, label in ((axes[0], "S", "output sensitivity S"), (axes[1], "T", "complementary sensitivity T")):
+        for name, a in analyses.items():
+            sv = np.linalg.svd(getattr(a, which), compute_uv=False)
+            if which == "T":   # rank T ≤ m inputs < p outputs when both encoders are measured
+                sv = sv[:, :a.L_in.shape[-1]]
+            f = a.omega / (2 * np.pi)
+            ls = "-" if name == "free" else "--"
+            ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {name} plant")
+            ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {name} plant")
+        ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_title(label)
+        ax.set_xlabel("frequency [Hz]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="lower left" if which == "T" else "lower right")
+    axes[0].set_ylabel("singular values [dB]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_loop_gain(analyses: dict, title: str, Ts: float):
+    import matplotlib.pyplot as plt
+
+    from multirate_arm.systems.models.loop_analysis import channel_loops
+
+    fig, (mag, phase) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for name, a in analyses.items():
+        loops = channel_loops(a.L_in)
+        f = a.omega / (2 * np.pi)
+        for i in range(loops.shape[1]):
+            ls = "-" if name == "free" else "--"
+            mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), ls, color=f"C{i}",
+                         label=f"channel {i + 1}, {name} plant")
+            phase.semilogx(f, np.degrees(np.unwrap(np.angle(loops[:, i]))), ls, color=f"C{i}")
+            m = a.channel_margins[i]
+            if name == "free" and m["gain_crossover_rad_s"]:
+                mag.plot(m["gain_crossover_rad_s"] / (2 * np.pi), 0, "o", color=f"C{i}")
+    mag.axhline(0, color="k", lw=0.6)
+    mag.set_ylabel("|l_i| [dB]")
+    mag.set_title("loop gain broken at plant input i, other loops closed (dots: gain crossovers)")
+    mag.legend(fontsize=7)
+    phase.set_ylabel("∠ l_i [deg]")
+    phase.set_xlabel("frequency [Hz]")
+    for ax in (mag, phase):
+        ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":")
+        ax.grid(alpha=0.3, which="both")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]:
+    """Analyze ``config`` and write analysis.json and the figures into ``out`` (all or nothing)."""
+    from ..outputs.output import ResultWriter, prepare_output_dir
+
+    info, analyses = analyze_config(config)
+    out = prepare_output_dir(out)
+    writer = ResultWriter(out)
+    try:
+        writer.path("analysis.json").write_text(json.dumps(info, indent=2, allow_nan=False) + "\n")
+        from ..outputs import plotting
+
+        what = {"lqr": "LQR servo", "passivity": "passivity controller (linearized at rest)"}[info["feedback"]]
+        title = f"{config.scenario.name}: {what} + observer loop at T_s = {info['period_s'] * 1e3:g} ms"
+        plotting.save(_plot_poles(analyses, title), writer.path("poles"))
+        plotting.save(_plot_sensitivity(analyses, title, info["period_s"]), writer.path("sensitivity"))
+        plotting.save(_plot_loop_gain(analyses, title, info["period_s"]), writer.path("loop_gain"))
+        return writer.commit(), info
+    except BaseException:
+        writer.discard()
+        raise
+
+
+def summary_lines(info: dict) -> list[str]:
+    lines = [f"{info['scenario']}: {info['feedback']} feedback + observer, T_s = {info['period_s'] * 1e3:g} ms, "
+             f"measuring {info['measurement']} encoders, loop broken at the plant input"]
+    for name, r in info["plants"].items():
+        lines.append(f"  {name} plant: closed-loop spectral radius {r['spectral_radius']:.6f} "
+                     f"({'stable' if r['stable'] else 'UNSTABLE'}), compensator's own {r['compensator_spectral_radius']:.4f}")
+        if not r["stable"]:
+            lines.append("    (the sampled loop is unstable: the margins below describe its Nyquist curve only)")
+        for m in r["channel_margins"]:
+            gm = "none" if m["gain_margin_dB"] is None else f"{m['gain_margin_dB']:+.2f} dB at {m['phase_crossover_hz']:.3g} Hz"
+            pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"
+            lines.append(f"    channel {m['channel']}: gain margin {gm}, phase margin {pm}")
+        d = r["disk_margin"]
+        hi = "∞" if d["gain_range"][1] is None else f"{d['gain_range'][1]:.3f}"
+        lines.append(f"    disk margin α = {d['alpha']:.3f} at {d['frequency_hz']:.3g} Hz: gains "
+                     f"[{d['gain_range'][0]:.3f}, {hi}], phase ±{d['phase_deg']:.1f}° in all channels at once")
+    return lines
+
+
+def command(args) -> int:
+    config = cfg.load_config(args.scenario, args.config, args.sets)
+    name = config.scenario.name
+    written, info = write_analysis(config, Path(args.out or Path("results") / name))
+    for line in summary_lines(info):
+        print(line)
+    for path in written:
+        print(path)
+    return 0

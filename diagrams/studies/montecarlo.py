@@ -1,0 +1,197 @@
+"""``multirate-arm montecarlo``: model-mismatch robustness (issue 8).
+
+Each run draws relative errors of the *controllers' model* (``model.*``; the simulated arm
+keeps ``plant.*``), independently and uniformly in ±spread, seeded: gear stiffness k, the
+inertias (Mr1, Mr2, R, Im) and the Coulomb friction (DmC, DrC), per joint where the
+parameter is a vector. The runs go through the sweep's worker pool; ``montecarlo.csv`` has one
+row per draw (its factors, status, ``stable`` and every metric), written as results arrive.
+A run is *stable* when it finished without diverging and its link error stayed below
+``STABLE_ERROR_RAD`` on both joints. ``summary.json`` holds the counts and the median and
+worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
+per joint, as a strip plot with its median. The command prints every file written; one
+progress line per finished draw goes to stderr (``--quiet``: none).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from multirate_arm.systems.errors import UserInputError
+
+from .. import config as cfg
+from ..progress import Progress
+from .sweep import WARNING_LIST, _CsvSink, _run_parallel, run_one
+from ..schema import ScenarioConfig
+
+DRAWN = ("k", "Mr1", "Mr2", "R", "Im", "DmC", "DrC")
+STABLE_ERROR_RAD = 0.05
+
+
+class _Plan:
+    def __init__(self, configs):
+        self.configs = configs
+
+
+def draw_model_errors(config: ScenarioConfig, runs: int, spread: float, seed: int):
+    """Per draw: (the relative factors {name: [..]}, the --set lines for the model)."""
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise UserInputError(f"--runs {runs!r}: must be a whole number >= 1")
+    if not (0 < spread < 0.9):
+        raise UserInputError(f"--spread {spread!r}: must be a fraction in (0, 0.9), e.g. 0.1 for ±10 %")
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(runs):
+        factors, sets = {}, []
+        for name in DRAWN:
+            # around the model's own value when the user set one, else the plant's
+            nominal = config.model_value(name)
+            f = 1 + rng.uniform(-spread, spread, size=np.shape(nominal))
+            value = (np.asarray(nominal, float) * f).tolist()
+            factors[name] = np.atleast_1d(f).tolist()
+            sets.append(f"model.{name}={cfg._toml_value(value)}")
+        draws.append((factors, sets))
+    return draws
+
+
+def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int, out: Path,
+                   config_file=None, sets=(), progress=None, quiet: bool = False, files: list | None = None) -> dict:
+    """Run the draws into ``out``; returns the summary (also written as ``summary.json``).
+
+    ``progress(line)`` receives one line per finished draw and a closing one (default: no
+    lines, as a library call inside other work; the command passes stderr unless --quiet);
+    ``files``, if given, is extended by the paths written.
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
+    base = cfg.load_config(scenario, config_file, list(sets))
+    if base.scenario.kind != "tracking":
+        raise UserInputError(f"montecarlo: scenario {scenario!r} has no controller model to perturb; "
+                             "use a tracking scenario (e.g. mr_ff_observer)")
+    draws = draw_model_errors(base, runs, spread, seed)
+    configs = []
+    for factors, extra in draws:
+        try:
+            configs.append(cfg.load_config(scenario, config_file, list(sets) + extra))
+        except UserInputError as err:
+            raise UserInputError(f"{err} (in a drawn model; lower --spread)") from None
+    from ..outputs.output import prepare_output_dir
+    from ..wiring.scenario_builders import build_scenario
+
+    build_scenario(configs[0])
+    out = prepare_output_dir(out)
+    lead = [f"{name}_factor{j + 1}" for name in DRAWN for j in range(len(draws[0][0][name]))]
+    sink = _CsvSink(out / "montecarlo.csv", lead + ["stable"])
+    ticker = Progress(runs, "montecarlo", quiet=quiet or progress is None, write=progress)
+
+    def record(row):
+        row.pop(WARNING_LIST, None)
+        factors = draws[row["run"]][0]
+        lead_values = {f"{n}_factor{j + 1}": v for n in DRAWN for j, v in enumerate(factors[n])}
+        errs = [row.get(f"joint{j}.max_error_rad") for j in (1, 2)]
+        stable = row["status"] == "ok" and all(e is not None and e < STABLE_ERROR_RAD for e in errs)
+        sink.add({"run": row["run"], **lead_values, "stable": stable, **row})
+        ticker.step(f"draw_{row['run']:04d}", "" if stable else ("unstable" if row["status"] == "ok" else "failed"))
+
+    try:
+        if jobs == 1 or runs == 1:
+            for i, c in enumerate(configs):
+                record(run_one(i, c))
+        else:
+            _run_parallel(_Plan(configs), min(jobs, runs), record)
+    finally:
+        sink.finalize()
+    summary = summarize(sink.rows, scenario, spread, seed)
+    ticker.done(f"{summary['stable_runs']} stable")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    figure = plot_distribution(sink.rows, summary, out / "montecarlo.png")
+    if files is not None:
+        files += [out / "montecarlo.csv", out / "summary.json", figure]
+    return summary
+
+
+def max_errors(rows) -> dict[str, np.ndarray]:
+    """{joint: max link errors [rad] of the finished draws, in draw order} (failed draws left out)."""
+    done = sorted((r for r in rows if r["status"] == "ok"), key=lambda r: r["run"])
+    joints = sorted({k.split(".")[0] for r in done for k in r if k.startswith("joint") and k.endswith(".max_error_rad")})
+    return {j: np.array([float(r[f"{j}.max_error_rad"]) for r in done]) for j in joints}
+
+
+def plot_distribution(rows, summary: dict, path: Path) -> Path:
+    """Write ``distribution_figure`` to ``path`` (PNG); returns the path."""
+    from ..outputs.plotting import save
+
+    return save(distribution_figure(rows, summary), path.with_suffix(""), ("png",))[0]
+
+
+def distribution_figure(rows, summary: dict):
+    """Per joint, the max link error of each finished draw (a strip plot, log scale, the
+    median as a bar) and the stability bound ``STABLE_ERROR_RAD``."""
+    from ..outputs.plotting import plt
+
+    errors = max_errors(rows)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    rng = np.random.default_rng(0)          # jitter only, fixed: the same figure every time
+    for k, (joint, e) in enumerate(errors.items()):
+        x = k + rng.uniform(-0.15, 0.15, size=e.size)
+        ax.plot(x, e, "o", linestyle="none", alpha=0.7, label=None)
+        if e.size:
+            ax.hlines(np.median(e), k - 0.3, k + 0.3, colors="k", linewidth=2,
+                      label="median" if k == 0 else None)
+    ax.axhline(STABLE_ERROR_RAD, color="tab:red", linestyle="--", linewidth=1,
+               label=f"stability bound {STABLE_ERROR_RAD} rad")
+    ax.set_xticks(range(len(errors)), [f"joint {j[5:]}" for j in errors])
+    ax.set_xlim(-0.6, max(len(errors), 1) - 0.4)
+    ax.set_yscale("log")
+    ax.set_ylabel("max link error $\\max|q_d - q|$ per draw [rad]")
+    failed = summary["runs"] - sum(1 for r in rows if r["status"] == "ok")
+    ax.set_title(f"{summary['scenario']}: controllers' model off by up to ±{100 * summary['spread']:g} %, "
+                 f"{summary['runs']} draws (seed {summary['seed']}), {summary['stable_runs']} stable"
+                 + (f", {failed} failed (not shown)" if failed else ""), fontsize=9)
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return fig
+
+
+def summarize(rows, scenario: str, spread: float, seed: int) -> dict:
+    worst = [max(r.get("joint1.max_error_rad") or np.inf, r.get("joint2.max_error_rad") or np.inf)
+             if r["status"] == "ok" else np.inf for r in rows]
+    finite = [w for w in worst if np.isfinite(w)]
+    return {"scenario": scenario, "spread": spread, "seed": seed, "runs": len(rows),
+            "stable_runs": int(sum(bool(r["stable"]) for r in rows)),
+            "median_max_error_rad": float(np.median(finite)) if finite else None,
+            "worst_max_error_rad": float(max(worst)) if finite and len(finite) == len(worst) else None}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", help="a shipped scenario name or a scenario .toml file")
+    p.add_argument("--runs", type=int, default=16, help="number of draws (default 16)")
+    p.add_argument("--spread", type=float, default=0.1, help="relative error bound, e.g. 0.2 for ±20 %% (default 0.1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the number of CPUs)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/montecarlo_SCENARIO)")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key for every draw, the value in TOML syntax (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def command(args) -> int:
+    import os
+
+    out = Path(args.out or Path("results") / f"montecarlo_{Path(args.scenario).stem}")
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    files: list[Path] = []
+    summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,
+                             progress=lambda line: print(line, file=sys.stderr, flush=True),
+                             quiet=getattr(args, "quiet", False), files=files)
+    for path in files:
+        print(path)
+    median, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]
+    print(f"{summary['stable_runs']}/{summary['runs']} stable, median max error "
+          f"{'–' if median is None else f'{median:.3g}'} rad, worst "
+          + ("– (a draw failed)" if worst is None else f"{worst:.3g} rad") + " (both joints)")
+    return 0

@@ -1,0 +1,574 @@
+"""``multirate-arm sweep``: one scenario over the cartesian product of ``--vary`` values (DESIGN §8).
+
+    multirate-arm sweep SCENARIO --vary KEY=V1,V2,... [--vary ...] [--jobs J] [--out DIR]
+                                 [--config FILE] [--set KEY=VALUE]...
+
+Each combination is one run exactly as ``simulate`` makes it (``load_config`` with the
+``--set`` overrides, then the varied keys, then ``simulate_config``), without the per-run
+files. Runs go to worker processes (``ProcessPoolExecutor`` with the "forkserver" context,
+the simulation modules preloaded in the server; "spawn" where forkserver does not exist).
+Drake diagrams do not pickle, so the configuration dict is shipped and the diagram is
+built in the worker. ``--jobs 1`` runs them one after another in this process.
+
+Values are TOML like ``--set`` (numbers, true/false, "strings", [lists], a bare word is a
+string), separated by top-level commas: ``--vary 'trajectory.duration=[0.5,0.5],[1.0,1.0]'``.
+
+Written to DIR: ``sweep.csv`` (one row per run: ``run``, the varied keys, ``status`` ok |
+error, ``error`` text, ``warnings``, then every scalar metric of ``metrics.json`` with the
+per-joint ones flattened as ``joint1.max_error_rad``), appended as results arrive and
+rewritten sorted by run at the end (also on Ctrl-C, which cancels the pending runs; exit
+130); ``config.toml`` (the configuration before the varied keys); one PNG per main metric
+(``max_error_rad.png``, ``rms_error_rad.png``: one panel per joint on one shared y-scale)
+against the first varied key, one series per combination of the others (markers only when
+that key is categorical), ``wall_time_s.png`` only with ``--plot-wall-time``. A failed or
+diverged run is a row with its error, never a lost sweep.
+
+Every combination is built (``load_config`` + ``build_scenario``, the validation of
+``simulate``) before the first run: bad input (unknown key or a bad value in any combination,
+an unparseable value, an empty ``--vary``, ``--jobs`` < 1, no ``--vary``) is a one-line
+``UserInputError`` and nothing is written. The command prints every file it wrote, one line
+per finished run on stderr (``--quiet``: none), and at the end the warnings of the runs
+(e.g. cond(B_l) > 1e7) and the failed runs, once each, on stderr.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import os
+import signal
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+from multirate_arm.systems.errors import UserInputError
+
+from .. import config as cfg
+from ..progress import Progress
+from ..schema import ScenarioConfig
+
+#: per-joint metrics plotted (one PNG per metric, one panel per joint), then run metrics
+PLOTTED_JOINT_METRICS = ("max_error_rad", "rms_error_rad")
+PLOTTED_RUN_METRICS = ("wall_time_s",)      # only with plot_wall_time (timing noise otherwise)
+FIXED_COLUMNS = ("status", "error", "warnings")
+
+
+# --- parsing --------------------------------------------------------------------------------
+def split_top_level(text: str) -> list[str]:
+    """Split at commas outside [brackets], {braces} and quotes: '[1,2],[3,4]' → 2 items."""
+    items, depth, quote, start, i = [], 0, None, 0, 0
+    while i < len(text):
+        c = text[i]
+        if quote:
+            if c == "\\" and quote == '"':
+                i += 1
+            elif c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c in "[{":
+            depth += 1
+        elif c in "]}":
+            depth -= 1
+        elif c == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+        i += 1
+    items.append(text[start:])
+    return [s.strip() for s in items]
+
+
+def parse_vary(spec: str) -> tuple[str, list[tuple[str, object]]]:
+    """``KEY=V1,V2,...`` → (KEY, [(text, value), ...]); values parsed like ``--set``."""
+    if "=" not in spec:
+        raise UserInputError(f"--vary {spec!r}: expected KEY=V1,V2,..., e.g. timing.Ts=0.001,0.002")
+    key, _, values = spec.partition("=")
+    key = key.strip()
+    if not values.strip():
+        raise UserInputError(f"--vary {spec!r}: no values (the sweep would be empty)")
+    out = []
+    for text in split_top_level(values):
+        if not text:
+            raise UserInputError(f"--vary {spec!r}: an empty value between commas")
+        try:
+            node = cfg.parse_set(f"{key}={text}")
+        except UserInputError as err:
+            raise UserInputError(str(err).replace("--set", "--vary", 1).replace(
+                f"'{key}={text}'", repr(spec), 1)) from None
+        for part in key.split("."):
+            node = node[part]
+        out.append((text, node))
+    return key, out
+
+
+def cell(value) -> str:
+    """CSV text of a configuration value or metric (lists and booleans as TOML)."""
+    if value is None:
+        return ""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, list)):
+        return cfg._toml_value(value)
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+class SweepPlan:
+    """The validated runs of a sweep: keys, per run the (text, value) pairs and its config."""
+
+    def __init__(self, scenario: str, varies, config_file=None, sets=()):
+        varies = list(varies)
+        if not varies:
+            raise UserInputError("sweep: give at least one --vary KEY=V1,V2,...")
+        parsed = [parse_vary(v) for v in varies]
+        self.keys = [k for k, _ in parsed]
+        dup = {k for k in self.keys if self.keys.count(k) > 1}
+        if dup:
+            raise UserInputError(f"sweep: --vary {sorted(dup)[0]} given more than once; list all its values in one --vary")
+        self.base = cfg.load_config(scenario, config_file, list(sets))
+        self.combinations = list(itertools.product(*(values for _, values in parsed)))
+        self.configs = []
+        for combo in self.combinations:
+            extra = [f"{k}={text}" for k, (text, _) in zip(self.keys, combo)]
+            try:
+                self.configs.append(cfg.load_config(scenario, config_file, list(sets) + extra))
+            except UserInputError as err:
+                raise UserInputError(f"{err} (in the sweep combination {self.describe(combo)})") from None
+
+    def validate(self) -> None:
+        """Build every combination as ``simulate`` would (design and wiring checks included),
+        so that a bad value in any of them is a one-line error before the first run."""
+        from ..wiring.scenario_builders import build_scenario
+
+        for combo, config in zip(self.combinations, self.configs):
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")      # the runs report their warnings
+                    build_scenario(config)
+            except UserInputError as err:
+                raise UserInputError(f"{err} (in the sweep combination {self.describe(combo)})") from None
+
+    def describe(self, combo) -> str:
+        return ", ".join(f"{k}={text}" for k, (text, _) in zip(self.keys, combo))
+
+    def __len__(self) -> int:
+        return len(self.configs)
+
+
+# --- one run (in a worker) ------------------------------------------------------------------
+def flatten_metrics(metrics: dict) -> dict:
+    """Scalar metrics; nested tables flattened with dots (``joints`` drops its own name)."""
+    flat = {}
+
+    def walk(prefix, table):
+        for key, value in table.items():
+            if isinstance(value, dict):
+                walk("" if key == "joints" and not prefix else f"{prefix}{key}.", value)
+            elif not isinstance(value, (list, tuple)):
+                flat[prefix + key] = value
+    walk("", metrics)
+    return flat
+
+
+def run_one(index: int, config: ScenarioConfig) -> dict:
+    """Simulate one configuration; a row fragment {run, status, error, warnings, metrics...}."""
+    from ..outputs.runner import simulate_config
+    from ..wiring.simulation import SimulationDiverged
+
+    row = {"run": index, "status": "ok", "error": "", "warnings": ""}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            _, _, metrics = simulate_config(config)
+            row.update(flatten_metrics(metrics))
+        except SimulationDiverged as err:
+            row.update(flatten_metrics(getattr(err, "metrics", {}) or {}))
+            row.update(status="error", error=str(err).splitlines()[0])
+        except Exception as err:  # noqa: BLE001 — a failed run is a row, not a lost sweep
+            text = str(err).splitlines()[0] if str(err) else ""
+            row.update(status="error", error=f"{type(err).__name__}: {text}" if not isinstance(
+                err, UserInputError) else text)
+    messages = list(dict.fromkeys(str(w.message).splitlines()[0] for w in caught))
+    row["warnings"] = "; ".join(messages)
+    row[WARNING_LIST] = messages
+    return row
+
+
+#: key of the run's warnings as a list in a row from ``run_one`` (taken out before the CSV)
+WARNING_LIST = "_warning_list"
+
+
+def _worker_init():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C
+    warnings.simplefilter("ignore")
+
+
+# --- the CSV, appended as rows arrive ---------------------------------------------------------
+class _CsvSink:
+    def __init__(self, path: Path, lead: list[str]):
+        self.path = path
+        self.fields = ["run", *lead, *FIXED_COLUMNS]
+        self.rows: list[dict] = []
+        self._rewrite(self.rows)
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        new = [k for k in row if k not in self.fields]
+        if new:
+            self.fields += new
+            self._rewrite(self.rows)
+            return
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, self.fields, restval="").writerow({k: cell(v) for k, v in row.items()})
+
+    def finalize(self) -> None:
+        self._rewrite(sorted(self.rows, key=lambda r: r["run"]))
+
+    def _rewrite(self, rows) -> None:
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".sweep-", suffix=".csv")
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.DictWriter(f, self.fields, restval="")
+            w.writeheader()
+            for row in rows:
+                w.writerow({k: cell(v) for k, v in row.items()})
+        os.replace(tmp, self.path)
+
+
+class SweepResult:
+    """What a sweep wrote and found: ``csv`` (sweep.csv), ``files`` (every file written),
+    ``rows``, ``warnings`` ({message: [runs]}), ``failed`` ({run: error})."""
+
+    def __init__(self, csv_path: Path, files: list[Path], rows: list[dict], warnings_by_message: dict,
+                 failed: dict):
+        self.csv, self.files, self.rows = csv_path, files, rows
+        self.warnings, self.failed = warnings_by_message, failed
+
+    def summary_lines(self) -> list[str]:
+        """The warnings and failures, once each: ``sweep: warning (runs 0, 2): MESSAGE``."""
+        def runs(ids):
+            return f"run {ids[0]}" if len(ids) == 1 else "runs " + ", ".join(map(str, ids))
+        lines = [f"sweep: warning ({runs(ids)}): {message}" for message, ids in self.warnings.items()]
+        lines += [f"sweep: run {run} failed: {error}" for run, error in sorted(self.failed.items())]
+        return lines
+
+
+def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=None, sets=(),
+          progress=None, quiet: bool = False, plot_wall_time: bool = False) -> SweepResult:
+    """Run the sweep into ``out`` (module doc); returns what it wrote and found.
+
+    ``progress(line)`` receives the progress lines (default: stderr, none with ``quiet``):
+    one per finished run, then a closing line. On KeyboardInterrupt the pending runs are
+    cancelled, the workers stopped, the CSV keeps the finished rows, and the
+    KeyboardInterrupt is re-raised.
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
+    plan = SweepPlan(scenario, varies, config_file, sets)
+    plan.validate()
+    from ..outputs.output import prepare_output_dir
+
+    out = prepare_output_dir(out)
+    (out / "config.toml").write_text(cfg.dumps_toml(plan.base))
+    sink = _CsvSink(out / "sweep.csv", plan.keys)
+    total = len(plan)
+    ticker = Progress(total, "sweep", quiet=quiet, write=progress)
+    found: dict[str, list[int]] = {}
+    failed: dict[int, str] = {}
+
+    def record(row: dict) -> None:
+        messages = row.pop(WARNING_LIST, None) or []
+        combo = plan.combinations[row["run"]]
+        row = {"run": row["run"], **{k: v for k, (_, v) in zip(plan.keys, combo)}, **row}
+        sink.add(row)
+        for message in messages:
+            found.setdefault(message, []).append(row["run"])
+        if row["status"] != "ok":
+            failed[row["run"]] = row["error"]
+        ticker.step(f"run_{row['run']:04d}", "failed" if row["status"] != "ok" else "")
+
+    try:
+        if jobs == 1 or total == 1:
+            for i, config in enumerate(plan.configs):
+                record(run_one(i, config))
+        else:
+            _run_parallel(plan, min(jobs, total), record)
+    except KeyboardInterrupt:
+        sink.finalize()
+        raise
+    sink.finalize()
+    ticker.done(f"{len(failed)} failed" if failed else "")
+    for ids in found.values():
+        ids.sort()
+    figures = plot_sweep(sink.rows, plan, out, plot_wall_time)
+    return SweepResult(out / "sweep.csv", [out / "config.toml", out / "sweep.csv", *figures],
+                       sorted(sink.rows, key=lambda r: r["run"]), found, failed)
+
+
+def run_sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=None, sets=(),
+              progress=None, quiet: bool = False, plot_wall_time: bool = False) -> Path:
+    """``sweep(...)``, returning only the path of ``sweep.csv``."""
+    return sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time).csv
+
+
+def _mp_context():
+    """"forkserver" with the simulation modules preloaded (imported once, ≈ 3 s, then each
+    worker is a cheap fork of that clean server process, never of this one), else "spawn"."""
+    import multiprocessing
+
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["multirate_arm.diagrams.outputs.runner"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+#: thread-pool sizes of the numeric libraries, set to 1 for the workers unless the user set them
+_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+class _one_blas_thread_per_worker:
+    """Workers inherit one BLAS thread each: J workers × multi-threaded BLAS on small (8×8)
+    matrices oversubscribe the CPUs (measured: 16 flagship runs on 2 CPUs, 26.6 s vs 18.7 s)."""
+
+    def __enter__(self):
+        self.saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
+        for k in _THREAD_VARIABLES:
+            os.environ.setdefault(k, "1")
+
+    def __exit__(self, *exc):
+        for k, v in self.saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_parallel(plan: SweepPlan, workers: int, record) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    executor = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(), initializer=_worker_init)
+    futures = {}
+    try:
+        with _one_blas_thread_per_worker():          # workers start during the submits
+            futures = {executor.submit(run_one, i, c): i for i, c in enumerate(plan.configs)}
+        for fut in as_completed(futures):
+            try:
+                row = fut.result()
+            except Exception as err:  # noqa: BLE001 — e.g. a worker process died
+                row = {"run": futures[fut], "status": "error",
+                       "error": f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else 'worker failed'}",
+                       "warnings": ""}
+            record(row)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        for proc in list((getattr(executor, "_processes", None) or {}).values()):
+            proc.terminate()
+        executor.shutdown(wait=False, cancel_futures=True)
+        raise
+    executor.shutdown(wait=True)
+
+
+# --- plots -------------------------------------------------------------------------------------
+#: axis names of the keys swept most often; any other key: its comment in defaults.toml
+AXIS_NAMES = {
+    "timing.Ts": ("sub-period $T_s$", "s"),
+    "timing.N": ("sub-inputs per frame $N = T_l/T_s$", ""),
+    "sim.t_final": ("simulated time", "s"),
+    "disturbance.t_on": ("disturbance step time", "s"),
+    "plant.Mr1": ("inertia $M_{r1}$", "kg m$^2$"),
+    "plant.Mr2": ("inertia $M_{r2}$", "kg m$^2$"),
+    "plant.R": ("inertia coupling $R$", "kg m$^2$"),
+    "feedforward.kind": ("feedforward", ""),
+    "feedforward.reference": ("reference state", ""),
+    "feedforward.compensation": ("model compensation", ""),
+    "feedback.kind": ("feedback", ""),
+    "feedback.measurement": ("observer measures", ""),
+    "feedback.weights": ("LQR weights", ""),
+    "observer.disturbance": ("observer disturbance model", ""),
+}
+METRIC_NAMES = {
+    "max_error_rad": ("max link error $\\max|q_d - q|$", "rad"),
+    "rms_error_rad": ("rms link error", "rad"),
+    "wall_time_s": ("wall time of the run", "s"),
+}
+
+
+def _defaults_comments() -> dict[str, tuple[str, str]]:
+    """{key: (name, unit)} from the ``# name [unit]`` comments of the packaged defaults.toml."""
+    import importlib.resources
+    import re
+
+    try:
+        text = (importlib.resources.files("multirate_arm.diagrams") / "scenarios" / "defaults.toml").read_text()
+    except OSError:
+        return {}
+    table, found = "", {}
+    for line in text.splitlines():
+        header = re.match(r"^\[(\w+)\]", line)
+        if header:
+            table = header.group(1)
+            continue
+        m = re.match(r"^(\w+)\s*=.*?#\s*(.*?)\s*\[([^\[\]]+)\]\s*$", line)
+        if m and table:
+            found[f"{table}.{m.group(1)}"] = (m.group(2), "" if m.group(3) == "-" else m.group(3))
+    return found
+
+
+def name_and_unit(key: str) -> tuple[str, str]:
+    """(readable name, unit) of a configuration key: ``("sub-period $T_s$", "s")`` for ``timing.Ts``."""
+    if key in AXIS_NAMES:
+        return AXIS_NAMES[key]
+    comments = _defaults_comments()
+    base = "plant." + key.split(".", 1)[1] if key.startswith("model.") else key
+    name, unit = comments.get(base, (key.split(".")[-1].replace("_", " "), ""))
+    name = name or key
+    return (f"model {name}" if key.startswith("model.") else name), unit
+
+
+def axis_label(key: str) -> str:
+    """A readable axis label with the unit: ``sub-period $T_s$ [s]`` for ``timing.Ts``."""
+    name, unit = name_and_unit(key)
+    return f"{name} [{unit}]" if unit else name
+
+
+def legend_label(key: str, shown: str) -> str:
+    """``sub-period $T_s$ = 0.001 s``: a series' value of a key other than the x axis's."""
+    name, unit = name_and_unit(key)
+    return f"{name} = {shown}" + (f" {unit}" if unit else "")
+
+
+def display_value(text: str, value) -> str:
+    """A value as a tick label: strings without their TOML quotes, the rest as given."""
+    return value if isinstance(value, str) else text.strip()
+
+
+def plotted_metrics(rows, plot_wall_time: bool = False) -> list[tuple[str, list[str]]]:
+    """[(metric, [column per panel])]: the per-joint metrics, then the run metrics if asked."""
+    columns = {k for r in rows for k in r}
+    joints = sorted({k.split(".")[0] for k in columns if k.startswith("joint") and "." in k},
+                    key=lambda s: int(s[5:]) if s[5:].isdigit() else 0)
+    out = [(m, [f"{j}.{m}" for j in joints]) for m in PLOTTED_JOINT_METRICS
+           if any(f"{j}.{m}" in columns for j in joints)]
+    if plot_wall_time:
+        out += [(m, [m]) for m in PLOTTED_RUN_METRICS if m in columns]
+    return out
+
+
+def sweep_series(rows, plan: SweepPlan, column: str):
+    """{series label: [(x, y)]} of one plotted column (NaN for failed runs), the x positions
+    of the first key's values and whether that key is numeric."""
+    values0 = list(dict.fromkeys(text for text, _ in (c[0] for c in plan.combinations)))
+    value_of = {text: v for text, v in (c[0] for c in plan.combinations)}
+    numeric = all(isinstance(value_of[t], (int, float)) and not isinstance(value_of[t], bool) for t in values0)
+    xs = {t: (float(value_of[t]) if numeric else float(k)) for k, t in enumerate(values0)}
+    by_run = {r["run"]: r for r in rows}
+    groups: dict[str, list] = {}
+    for i, combo in enumerate(plan.combinations):
+        label = ", ".join(legend_label(k, display_value(text, v)) for k, (text, v) in zip(plan.keys[1:], combo[1:]))
+        r = by_run.get(i, {})
+        y = r.get(column) if r.get("status") == "ok" else None
+        y = float(y) if isinstance(y, (int, float)) and not isinstance(y, bool) else math.nan
+        groups.setdefault(label, []).append((xs[combo[0][0]], y))
+    for points in groups.values():
+        points.sort()
+    return groups, xs, numeric, {t: display_value(t, value_of[t]) for t in values0}
+
+
+def plot_sweep(rows, plan: SweepPlan, out: Path, plot_wall_time: bool = False) -> list[Path]:
+    """One PNG per main metric against the first varied key (module doc); returns the paths."""
+    from ..outputs.plotting import save
+
+    paths = []
+    for metric, columns in plotted_metrics(rows, plot_wall_time):
+        paths += save(sweep_figure(rows, plan, metric, columns), out / metric, ("png",))
+    return paths
+
+
+def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
+    """The figure of one metric: a panel per column (joint), one shared y-scale, the first
+    varied key on x (its unit in the label; categories as ticks, markers only), a series per
+    combination of the other keys, the whole scenario description as the title."""
+    import textwrap
+
+    from ..outputs.plotting import plt
+
+    key0 = plan.keys[0]
+    name = plan.base.scenario.name
+    description = plan.base.scenario.description
+    title = textwrap.fill(f"sweep of {name}: {description}" if description else f"sweep of {name}", 90)
+    fig, axes = plt.subplots(1, len(columns), figsize=(5.2 * len(columns), 4.2), sharey=True, squeeze=False)
+    axes = axes[0]
+    finite = []
+    for ax, column in zip(axes, columns):
+        groups, xs, numeric, ticks = sweep_series(rows, plan, column)
+        width = 0.5 / max(len(groups), 1)
+        for g, (label, points) in enumerate(groups.items()):
+            x = [p[0] for p in points]
+            y = [p[1] for p in points]
+            if numeric:
+                ax.plot(x, y, "o-", label=label or None)
+            else:   # categories: markers only, the series side by side
+                shift = (g - (len(groups) - 1) / 2) * width if len(groups) > 1 else 0.0
+                ax.plot([v + shift for v in x], y, "o", linestyle="none", markersize=7, label=label or None)
+            finite += [v for v in y if math.isfinite(v)]
+        if numeric:
+            if min(xs.values()) > 0 and max(xs.values()) / min(xs.values()) > 30:
+                ax.set_xscale("log")
+        else:
+            ax.set_xticks(list(xs.values()), [ticks[t] for t in xs], rotation=20 if len(xs) > 4 else 0)
+            ax.set_xlim(min(xs.values()) - 0.5, max(xs.values()) + 0.5)
+        ax.set_xlabel(axis_label(key0))
+        joint = column.split(".")[0] if "." in column else ""
+        if joint.startswith("joint"):
+            ax.set_title(f"joint {joint[5:]}", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+    if finite and min(finite) > 0 and max(finite) / min(finite) > 30:
+        axes[0].set_yscale("log")         # shared: every panel on the same scale
+    metric_name, unit = METRIC_NAMES.get(metric, (metric, ""))
+    axes[0].set_ylabel(f"{metric_name} [{unit}]" if unit else metric_name)
+    if len(plan.keys) > 1:
+        axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+# --- command line ------------------------------------------------------------------------------
+def add_arguments(p) -> None:
+    """The ``sweep`` subcommand's arguments (register with ``add_arguments(sub.add_parser("sweep"))``)."""
+    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
+    p.add_argument("--vary", metavar="KEY=V1,V2,...", action="append", default=[], dest="varies",
+                   help="a key and its values in TOML syntax, split at top-level commas (repeatable: "
+                        "the sweep is the cartesian product)")
+    p.add_argument("--jobs", metavar="J", type=int, default=None,
+                   help="worker processes (default: the number of CPUs, at most the number of runs)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/sweep_SCENARIO)")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key for every run, the value in TOML syntax (repeatable)")
+    p.add_argument("--plot-wall-time", action="store_true",
+                   help="also plot the wall time of each run (wall_time_s.png)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def command(args) -> int:
+    """Run the ``sweep`` subcommand; 0 on success (even with failed runs), 130 on Ctrl-C.
+
+    Prints every file written (stdout), then the warnings and failed runs (stderr)."""
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    out = Path(args.out or Path("results") / f"sweep_{Path(args.scenario).stem}")
+    try:
+        result = sweep(args.scenario, args.varies, jobs, out, args.config, args.sets,
+                       quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False))
+    except KeyboardInterrupt:
+        print(f"\nmultirate-arm: sweep interrupted; finished runs kept in {out / 'sweep.csv'}", file=sys.stderr)
+        return 130
+    for path in result.files:
+        print(path)
+    for line in result.summary_lines():
+        print(line, file=sys.stderr)
+    return 0

@@ -1,0 +1,212 @@
+"""The controller systems of a scenario, made from its configuration (DESIGN §4–§7).
+
+Every function validates the keys it reads and raises ``UserInputError`` on a mistake.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.models.linear_model import link_mass_matrix, linear_model
+from multirate_arm.systems.feedback.lqr_servo import LqrServo
+from multirate_arm.systems.feedforward.model_compensation import ModelCompensation
+from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
+from multirate_arm.systems.feedback.passivity_controller import PassivityController
+from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
+from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
+from multirate_arm.systems.feedforward.trajectory import PolynomialTrajectory
+
+from .. import config as cfg
+
+FEEDFORWARD_KINDS = ("multirate", "sampled_inverse", "zpetc", "none")
+FEEDBACK_KINDS = ("lqr", "passivity", "none")
+MEASUREMENTS = ("motor", "link", "both")
+
+
+def choice(config: dict, dotted: str, allowed) -> str:
+    table, key = dotted.split(".")
+    value = config[table][key]
+    if value not in allowed:
+        raise UserInputError(f"{dotted} = {value!r}; allowed: {', '.join(map(str, allowed))}")
+    return value
+
+
+@dataclass
+class ControllerModel:
+    """The controllers' model of the arm: parameters, §3 linear model, M(q*)."""
+
+    params: object
+    linear: object
+    M0: np.ndarray
+
+
+def controller_model(config: dict) -> ControllerModel:
+    params = cfg.arm_parameters(config, "model")
+    q_star = cfg.vector(config, "model.q_star", params.num_joints)
+    return ControllerModel(params, linear_model(params, q_star), link_mass_matrix(params, q_star))
+
+
+def make_trajectory(config: dict) -> PolynomialTrajectory:
+    nj = len(config["plant"]["Im"])
+    tr = config["trajectory"]
+    q0 = cfg.vector(config, "sim.q0", nj)
+    if tr["waypoints"]:
+        points = np.asarray(tr["waypoints"], dtype=float)
+        if points.ndim != 2 or points.shape[1] != nj:
+            raise UserInputError(f"trajectory.waypoints must be a list of [{nj} angles] rows")
+        if not np.allclose(points[0], q0):
+            raise UserInputError(f"trajectory.waypoints[0] = {points[0].tolist()} must equal sim.q0 = {q0}")
+        times = np.asarray(tr["waypoint_times"], dtype=float)
+        if times.shape != (len(points),):
+            raise UserInputError(f"trajectory.waypoint_times needs {len(points)} times, one per waypoint")
+        if times[0] < 0:
+            raise UserInputError(f"trajectory.waypoint_times[0] = {times[0]}: the trajectory must start at t >= 0")
+        return PolynomialTrajectory.through_waypoints(times, points, tr["profile"])
+    t_start = cfg.vector(config, "trajectory.t_start", nj)
+    duration = cfg.vector(config, "trajectory.duration", nj)
+    if min(t_start) < 0:
+        raise UserInputError(f"trajectory.t_start = {t_start}: the trajectory must start at t >= 0")
+    if min(duration) <= 0:
+        raise UserInputError(f"trajectory.duration = {duration}: every duration must be > 0 [s]")
+    return PolynomialTrajectory.rest_to_rest(q0, cfg.vector(config, "trajectory.amplitude", nj),
+                                             t_start, duration, tr["profile"])
+
+
+def check_trajectory_fits(config: dict, trajectory) -> None:
+    t_final = cfg.positive(config, "sim.t_final")
+    if trajectory.t_end > t_final + 1e-12:
+        raise UserInputError(f"the trajectory ends at {trajectory.t_end:g} s, after sim.t_final = {t_final:g} s; "
+                             f"set sim.t_final >= {trajectory.t_end:g}")
+
+
+def make_feedforward(config: dict, model: ControllerModel, trajectory) -> MultirateFeedforward:
+    """The multirate PTC feedforward (§4) on the controllers' model, with model compensation."""
+    Ts, N = cfg.timing(config)
+    n, m = model.linear.B.shape
+    if N * m != n:
+        raise UserInputError(f"timing.N = {N}: the multirate design needs N = n/m = {n // m} "
+                             f"({n} states, {m} inputs) so that B_l is square")
+    ff = config["feedforward"]
+    method = ff["method"]
+    if method not in (1, 2):
+        raise UserInputError(f"feedforward.method = {method!r}; allowed: 1, 2")
+    reference = choice(config, "feedforward.reference", ("exact", "seed"))
+    level = choice(config, "feedforward.compensation", ("none", "friction", "full"))
+    max_cond = cfg.positive(config, "feedforward.max_condition")
+
+    def compensation(generator, Ts_, N_, frames):
+        return ModelCompensation(model.params, model.linear, model.M0, trajectory, generator.states,
+                                 Ts_, N_, frames, level)
+
+    return MultirateFeedforward(model.linear.A, model.linear.B, Ts, N, trajectory,
+                                cfg.positive(config, "sim.t_final"), method=method, reference=reference,
+                                max_cond=max_cond, compensation=None if level == "none" else compensation)
+
+
+def make_baseline_feedforward(config: dict, model: ControllerModel, trajectory):
+    """The single-rate baselines of §8 on the controllers' model (feedforward.kind
+    "sampled_inverse" or "zpetc"); they take no model compensation (feedforward.compensation
+    applies to the multirate feedforward only)."""
+    Ts, _ = cfg.timing(config)
+    ff = config["feedforward"]
+    t_final = cfg.positive(config, "sim.t_final")
+    reference = choice(config, "feedforward.reference", ("exact", "seed"))
+    if ff["kind"] == "sampled_inverse":
+        advance = ff["advance"]
+        if not 0 <= advance < 1:
+            raise UserInputError(f"feedforward.advance = {advance!r}: must be a fraction of T_s in [0, 1) "
+                                 "(0: none, 0.5: half-sample advance)")
+        return SampledInverseFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final,
+                                         advance=float(advance), reference=reference)
+    radius = ff["zpetc_radius"]
+    if not 0 < radius <= 1:
+        raise UserInputError(f"feedforward.zpetc_radius = {radius!r}: must be in (0, 1] (zeros with |z| >= it "
+                             "are not cancelled)")
+    return ZpetcFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final, radius=float(radius),
+                            reference=reference)
+
+
+#: the at-rest prediction model is used only when the observer gain contracts its error this fast
+REST_MODEL_MAX_RADIUS = 0.999
+
+
+def friction_at_rest_model(config: dict, model: ControllerModel, trajectory, disturbance: str, measurement: str):
+    """(A_a, B_a) of the observer's model with the Coulomb friction linearized at zero velocity
+    (damping D + DC/ε) and the schedule of samples where the reference is at rest (§6, §8)."""
+    from multirate_arm.systems.estimation.observer_design import augmented_discrete_model
+
+    p = model.params
+    eps = p.coulomb_velocity
+    rest_params = p.replace(Dm=tuple(p.vector("Dm") + p.vector("DmC") / eps),
+                            Dr=tuple(p.vector("Dr") + p.vector("DrC") / eps))
+    rest = linear_model(rest_params, cfg.vector(config, "model.q_star", p.num_joints))
+    Ts, _ = cfg.timing(config)
+    A_r, B_r, _ = augmented_discrete_model(rest, Ts, disturbance, measurement)
+    times = np.arange(int(np.ceil(cfg.positive(config, "sim.t_final") / Ts)) + 3) * Ts
+    at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
+    return (A_r, B_r), at_rest
+
+
+def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
+                  known_torques: bool = False, trajectory=None) -> DisturbanceObserver:
+    Ts, _ = cfg.timing(config)
+    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
+    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
+    poles = config["observer"]["poles"] or None
+    observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
+                                   known_response=known_torques)
+    if config["observer"]["friction_at_rest"] and model.params.friction and trajectory is not None:
+        (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
+        n_a = A_r.shape[0]
+        radius = max(abs(np.linalg.eigvals((np.eye(n_a) - observer.L @ observer.C_a) @ A_r)))
+        if radius < REST_MODEL_MAX_RADIUS:
+            observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
+                                           known_response=known_torques, design=observer.design,
+                                           rest_model=(A_r, B_r), rest_schedule=rest_schedule)
+        else:
+            import warnings
+
+            warnings.warn(f"observer.friction_at_rest not used: the observer gain leaves the at-rest model's "
+                          f"error dynamics with spectral radius {radius:.4f} (needs < {REST_MODEL_MAX_RADIUS})",
+                          RuntimeWarning)
+    return observer
+
+
+#: The default LQR weights: positions 1e8, rates 1e4, integrals 1e11 / 1e10, R = 1 (found by
+#: a search over the flagship scenarios; see README). Table 2's mapping is ``lqr_design.table2_lqr_weights``.
+TUNED_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 1e10], [1.0, 1.0])
+
+
+def lqr_weights(config: dict, num_joints: int):
+    """(Q, R) of the LQR servo from feedback.Q/R, or the named weight set when they are empty."""
+    from multirate_arm.systems.feedback.lqr_design import table2_lqr_weights
+
+    fb = config["feedback"]
+    kind = choice(config, "feedback.weights", ("tuned", "table2"))
+    if kind == "table2" or num_joints != 2:
+        Qd, Rd = table2_lqr_weights(num_joints)
+    else:
+        Qd, Rd = TUNED_WEIGHTS
+    return (fb["Q"] or Qd), (fb["R"] or Rd)
+
+
+def make_lqr(config: dict, model: ControllerModel, disturbance: str | None) -> LqrServo:
+    Ts, _ = cfg.timing(config)
+    fb = config["feedback"]
+    Q, R = lqr_weights(config, model.params.num_joints)
+    return LqrServo(model.linear, Ts, Q, R,
+                    disturbance_compensation=disturbance if fb["disturbance_compensation"] else None)
+
+
+def make_passivity(config: dict, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
+    Ts, _ = cfg.timing(config)
+    t_final = cfg.positive(config, "sim.t_final")
+    times = np.arange(int(np.ceil(t_final / Ts)) + 2) * Ts
+    table = trajectory.evaluate(times, 2)
+    fb = config["feedback"]
+    return PassivityController(model.params, Ts, table, fb["Lambda"], fb["KD"], fb["KI"],
+                               feedback_only=feedback_only)

@@ -1,0 +1,102 @@
+"""Scenario diagrams: each builder turns a configuration into a wired ``Scenario``.
+
+A shipped scenario is a TOML file in ``scenarios/`` whose ``scenario.kind`` names a builder
+here; the user can copy it, edit it and run it with ``simulate FILE.toml``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.analysis import GetIntegrationSchemes
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.models.linear_model import state_names
+
+from .. import config as cfg
+from .arm_diagram import add_simulated_arm
+from .simulation import Scenario, integrator_step, internal_log_period
+
+
+def _joint_columns(prefix: str, nj: int) -> list[str]:
+    return [f"{prefix}{i + 1}" for i in range(nj)]
+
+
+def add_arm_logs(scenario: Scenario, torque_port) -> None:
+    """The foundation log columns: true state, applied torque, held encoder readings."""
+    arm = scenario.arm
+    nj = arm.params.num_joints
+    scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
+    scenario.log(torque_port, _joint_columns("tau", nj), held=True)
+    scenario.log(arm.encoders.GetOutputPort("held_motor_angles"), _joint_columns("enc_motor", nj), held=True)
+    scenario.log(arm.encoders.GetOutputPort("held_link_angles"), _joint_columns("enc_link", nj), held=True)
+
+
+def connect_torque(builder, arm, command_port):
+    """Connect a commanded torque to the arm; returns the port of the torque applied."""
+    builder.Connect(command_port, arm.torque_input)
+    return arm.applied_torque if arm.applied_torque is not None else command_port
+
+
+def set_arm_initial_state(scenario: Scenario, x0: np.ndarray):
+    def initial_state(diagram, context):
+        arm = scenario.arm
+        plant_context = arm.plant.GetMyMutableContextFromRoot(context)
+        arm.plant.SetPositionsAndVelocities(plant_context, arm.indices.drake_state(x0))
+    scenario.initial_state = initial_state
+
+
+def build_open_loop(config: dict) -> Scenario:
+    """Constant link-side torque ``input.torque`` on the arm at rest at ``sim.q0`` (no controller)."""
+    if config["sim"]["plant"] != "full":
+        raise UserInputError(f"sim.plant = {config['sim']['plant']!r}: the open_loop scenario simulates the "
+                             "full arm only (allowed: \"full\")")
+    builder = DiagramBuilder()
+    scenario = Scenario(config, builder)
+    scenario.arm = arm = add_simulated_arm(builder, config)
+    nj = arm.params.num_joints
+    source = builder.AddNamedSystem("constant_torque",
+                                    ConstantVectorSource(cfg.vector(config, "input.torque", nj)))
+    applied = connect_torque(builder, arm, source.get_output_port())
+    add_arm_logs(scenario, applied)
+    set_arm_initial_state(scenario, arm.x0)
+    return scenario
+
+
+from .tracking_diagram import build_tracking  # noqa: E402
+
+BUILDERS = {
+    "open_loop": build_open_loop,
+    "tracking": build_tracking,
+}
+
+
+MAX_SAMPLES = 5_000_000
+
+
+def validate_run_settings(config: dict) -> None:
+    """Checks of the keys every scenario uses, before anything is built or written."""
+    Ts, _ = cfg.timing(config)
+    for key in ("sim.t_final", "sim.accuracy"):
+        cfg.positive(config, key)
+    integrator_step(config)
+    samples = config["sim"]["t_final"] / Ts
+    if samples > MAX_SAMPLES:
+        raise UserInputError(f"sim.t_final / timing.Ts = {samples:.3g} sampling instants; at most "
+                             f"{MAX_SAMPLES:,} are allowed (the design tables cover the whole run)")
+    internal_log_period(config)
+    schemes = GetIntegrationSchemes()
+    if config["sim"]["integrator"] not in schemes:
+        raise UserInputError(f"sim.integrator = {config['sim']['integrator']!r}; allowed: {', '.join(schemes)}")
+
+
+def build_scenario(config: dict) -> Scenario:
+    """The wired, built scenario of ``config`` (every setting validated on the way)."""
+    kind = config["scenario"]["kind"]
+    if kind not in BUILDERS:
+        raise UserInputError(f"scenario.kind = {kind!r}; known kinds: {', '.join(sorted(BUILDERS))}")
+    validate_run_settings(config)
+    scenario = BUILDERS[kind](config)
+    scenario.build()
+    return scenario

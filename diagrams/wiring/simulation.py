@@ -1,0 +1,244 @@
+"""Building a scenario's diagram, running it with Drake's Simulator, and reading its logs."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer
+
+from multirate_arm.systems.errors import UserInputError
+from ..schema import ScenarioConfig
+
+
+
+@dataclass
+class LogGroup:
+    """A VectorLogSink and the log.csv column names of its signal (one sink per group: the
+    signals of a group are multiplexed into one vector).
+
+    ``held`` marks a piecewise-constant signal of the discrete controllers: Drake's logger
+    records at t the value held *before* the events at t, the log shows the value held on
+    [t, t + T_s) (what the plant receives from t on), see ``collect_log``.
+    """
+
+    sink: object
+    columns: list[str]
+    held: bool
+
+
+@dataclass
+class Scenario:
+    """A wired diagram ready to simulate, with its loggers and design facts."""
+
+    config: ScenarioConfig
+    builder: DiagramBuilder
+    arm: object = None
+    log_groups: list[LogGroup] = field(default_factory=list)
+    facts: dict = field(default_factory=dict)   # design figures for metrics.json (N, cond_Bl, ...)
+    initial_state: callable = None              # f(diagram, context) setting the initial state
+    reference: object = None                    # trajectory y_d(t) for metrics, or None
+    diagram: object = None
+
+    _pending: list = field(default_factory=list)   # (port, columns, held) until build()
+
+    def log(self, port, columns: list[str], held: bool) -> None:
+        """Record ``port`` in log.csv as ``columns`` (``held``: a discrete controller's signal)."""
+        if port.size() != len(columns):
+            raise ValueError(f"log: port {port.get_name()!r} has {port.size()} values, {len(columns)} columns")
+        self._pending.append((port, list(columns), held))
+
+    def _add_loggers(self) -> None:
+        """One VectorLogSink per kind of signal (continuous / held), its ports multiplexed."""
+        period = internal_log_period(self.config)
+        for held, name in ((False, "log_continuous"), (True, "log_held")):
+            group = [(port, columns) for port, columns, h in self._pending if h == held]
+            if not group:
+                continue
+            mux = self.builder.AddNamedSystem(f"{name}_signals", Multiplexer([p.size() for p, _ in group]))
+            for i, (port, _) in enumerate(group):
+                self.builder.Connect(port, mux.get_input_port(i))
+            sink = LogVectorOutput(mux.get_output_port(0), self.builder, period)
+            sink.set_name(name)
+            self.log_groups.append(LogGroup(sink, [c for _, columns in group for c in columns], held))
+        self._pending.clear()
+
+    def _add_divergence_guard(self) -> None:
+        if self.arm is None or not hasattr(self.arm, "link_side_state"):
+            return
+        from multirate_arm.systems.models.linear_model import state_names
+
+        names = state_names(self.arm.params.num_joints)
+        guard = self.builder.AddNamedSystem("divergence_guard", DivergenceGuard(
+            names, self.config.sim.max_abs_angle, self.config.sim.max_abs_velocity, self.config.timing.Ts))
+        self.builder.Connect(self.arm.link_side_state.get_output_port(), guard.get_input_port(0))
+
+    def build(self):
+        self._add_loggers()
+        self._add_divergence_guard()
+        self.diagram = self.builder.Build()
+        self.diagram.set_name(self.config.scenario.name or self.config.scenario.kind or "scenario")
+        return self.diagram
+
+
+def internal_log_period(config: ScenarioConfig) -> float:
+    """The loggers' period: sim.log_period if it divides T_s, else T_s (decimated later)."""
+    Ts = config.timing.Ts
+    p = config.sim.log_period
+    if p == 0:
+        return Ts
+    if not (isinstance(p, (int, float)) and p > 0 and math.isfinite(p)):
+        raise UserInputError(f"sim.log_period = {p!r}: must be 0 (meaning T_s) or a positive number")
+    ratio = Ts / p
+    if ratio >= 1 and abs(ratio - round(ratio)) < 1e-9:
+        return Ts / round(ratio)
+    if ratio < 1 and abs(1 / ratio - round(1 / ratio)) < 1e-9:
+        return Ts
+    raise UserInputError(f"sim.log_period = {p}: must be T_s/L or L·T_s for a whole number L (T_s = {Ts})")
+
+
+def log_decimation(config: ScenarioConfig) -> int:
+    Ts = config.timing.Ts
+    p = config.sim.log_period
+    return 1 if p == 0 or p <= Ts else int(round(p / Ts))
+
+
+def integrator_step(config: ScenarioConfig) -> float:
+    """sim.max_step, or T_s/4 when it is 0."""
+    step = config.sim.max_step
+    if step == 0:
+        Ts = config.timing.Ts
+        return Ts / 4
+    if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
+        raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
+    return float(step)
+
+
+def simulator_config(config: ScenarioConfig) -> SimulatorConfig:
+    """The sim.* integrator keys as Drake's ``SimulatorConfig`` (applied by ``ApplySimulatorConfig``).
+
+    sim.integrator → integration_scheme, sim.max_step (0: T_s/4) → max_step_size, sim.accuracy →
+    accuracy, sim.fixed_step → not use_error_control (schemes without an error estimate, e.g.
+    runge_kutta2, always take fixed steps of max_step_size).
+    """
+    return SimulatorConfig(integration_scheme=config.sim.integrator, max_step_size=integrator_step(config),
+                           accuracy=float(config.sim.accuracy),
+                           use_error_control=not config.sim.fixed_step)
+
+
+def make_simulator(diagram, config: ScenarioConfig):
+    """A Simulator with the configured integrator (settings validated in build_scenario)."""
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(simulator_config(config), simulator)
+    return simulator
+
+
+@dataclass
+class RunResult:
+    columns: dict[str, np.ndarray]
+    wall_time_s: float
+    t_final: float
+    integrator_steps: int
+    derivative_evaluations: int
+    diverged: str | None = None   # the one-line reason when the run was stopped early
+
+
+class SimulationDiverged(RuntimeError):
+    """The plant state became non-finite or left the configured bounds (exit status 3)."""
+
+    def __init__(self, message: str, result: "RunResult"):
+        super().__init__(message)
+        self.result = result
+
+
+class DivergenceGuard(LeafSystem):
+    """Stops the simulation when the arm's state is non-finite or out of bounds.
+
+    in ``link_side_state`` (4 n_j) [φ, q, φ', q'], checked by a periodic publish event at T_s
+    (the controllers' period): |angle| ≤ sim.max_abs_angle, |rate| ≤ sim.max_abs_velocity, or
+    the event returns ``ReachedTermination`` with a one-line reason.
+    """
+
+    def __init__(self, names, max_abs_angle: float, max_abs_velocity: float, period: float):
+        super().__init__()
+        n = len(names)
+        self._names = list(names)
+        self._bounds = np.concatenate([np.full(n // 2, max_abs_angle), np.full(n - n // 2, max_abs_velocity)])
+        self._state = self.DeclareVectorInputPort("link_side_state", n)
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._check)
+
+    def _check(self, context):
+        x = self._state.Eval(context)
+        bad = ~(np.abs(x) <= self._bounds)   # also true for NaN
+        if not bad.any():
+            return EventStatus.Succeeded()
+        k = int(np.flatnonzero(bad)[0])
+        what = "is not finite" if not np.isfinite(x[k]) else f"= {x[k]:.3g} exceeds {self._bounds[k]:g}"
+        return EventStatus.ReachedTermination(
+            self, f"simulation diverged at t = {context.get_time():.6g} s: {self._names[k]} {what} "
+                  f"(bounds sim.max_abs_angle, sim.max_abs_velocity)")
+
+
+def run(scenario: Scenario) -> RunResult:
+    """Simulate ``scenario`` to sim.t_final and return its log (as documented for log.csv).
+
+    Raises ``SimulationDiverged`` (carrying the log up to the stop) when the state diverges.
+    """
+    config = scenario.config
+    t_final = config.sim.t_final
+    diagram = scenario.diagram or scenario.build()
+    simulator = make_simulator(diagram, config)
+    context = simulator.get_mutable_context()
+    if scenario.initial_state is not None:
+        scenario.initial_state(diagram, context)
+    stop: list[str] = []
+    start = time.perf_counter()
+    try:
+        status = simulator.Initialize()
+        if not status.succeeded():
+            stop.append(status.message())
+        else:
+            # One extra logger period so that held signals at t_final are known (see LogGroup);
+            # 1.5 periods because Drake's event times k·period can round just past t_final + period.
+            status = simulator.AdvanceTo(t_final + 1.5 * internal_log_period(config))
+            if status.reason() == status.ReturnReason.kReachedTerminationCondition:
+                stop.append(status.message())
+    except RuntimeError as err:  # Drake's own NaN checks, integrator failures
+        stop.append(f"simulation failed at t = {context.get_time():.6g} s: {str(err).splitlines()[0]}")
+    wall = time.perf_counter() - start
+    integrator = simulator.get_integrator()
+    t_end = min(t_final, context.get_time()) if stop else t_final
+    columns = collect_log(scenario, context, t_end)
+    result = RunResult(columns, wall, t_end, integrator.get_num_steps_taken(),
+                       integrator.get_num_derivative_evaluations(), stop[0] if stop else None)
+    if stop:
+        raise SimulationDiverged(stop[0], result)
+    return result
+
+
+def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.ndarray]:
+    columns: dict[str, np.ndarray] = {}
+    t = None
+    for group in scenario.log_groups:
+        log = group.sink.FindLog(context)
+        times, data = log.sample_times(), log.data()
+        if group.held:
+            data = data[:, 1:]        # value held on [t_k, t_k+1) is the pre-event value at t_k+1
+            times = times[:-1]
+        if t is None:
+            t = times
+        n = min(len(t), len(times))
+        t = t[:n]
+        for name, row in zip(group.columns, data):
+            columns[name] = row
+    keep = t <= t_final + 1e-9
+    step = log_decimation(scenario.config)
+    index = np.flatnonzero(keep)[::step]
+    out = {"t": t[index]}
+    for name, row in columns.items():
+        out[name] = row[index]
+    return out

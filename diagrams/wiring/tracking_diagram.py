@@ -1,0 +1,170 @@
+"""The tracking scenarios: multirate feedforward and/or feedback around the arm (DESIGN §4–§8).
+
+    trajectory ─▶ MultirateFeedforward ──u_ff──┐
+                      │ reference_state        ▼
+                      ▼                      Adder ─▶ Saturation ─▶ arm ─▶ encoders
+    encoders ─▶ DisturbanceObserver ─x̂, d̂─▶ LqrServo | PassivityController ─u_fb─┘
+
+``sim.plant = "linear"`` replaces the arm by the §3 model as a continuous Drake
+``LinearSystem`` (the nominal plant of perfect tracking).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Adder, LinearSystem, Multiplexer
+
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
+from multirate_arm.systems.models.linear_model import linear_model, state_names
+
+from .. import config as cfg
+from . import controllers as ctl
+from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
+from .simulation import Scenario
+
+
+def _columns(prefix: str, count: int, suffix: str = "") -> list[str]:
+    return [f"{prefix}{i + 1}{suffix}" for i in range(count)]
+
+
+class _LinearArm:
+    """The §3 linear model standing in for the arm, with the same encoder and torque ports."""
+
+    def __init__(self, builder, config):
+        self.params = cfg.arm_parameters(config, "plant")
+        nj = self.params.num_joints
+        model = linear_model(self.params, cfg.vector(config, "model.q_star", nj))
+        n = model.num_states
+        self.system = builder.AddNamedSystem("linear_plant", LinearSystem(
+            model.A, model.B, np.eye(n), np.zeros((n, nj))))
+        self.link_side_state = self.system
+        self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port())
+        self.torque_input, self.applied_torque = add_torque_saturation(
+            builder, config, self.params, self.system.get_input_port())
+
+
+def _residual_thresholds(config: dict, params) -> np.ndarray:
+    """faults.residual_threshold_counts in radians of each measured encoder channel."""
+    counts = config["faults"]["residual_threshold_counts"]
+    if not (isinstance(counts, (int, float)) and counts > 0):
+        raise UserInputError(f"faults.residual_threshold_counts = {counts!r}: must be > 0")
+    return counts * measured_resolution(config, params)
+
+
+def build_tracking(config: dict) -> Scenario:
+    """Feedforward (``feedforward.kind``) and feedback (``feedback.kind``) around the arm."""
+    ff_kind = ctl.choice(config, "feedforward.kind", ctl.FEEDFORWARD_KINDS)
+    fb_kind = ctl.choice(config, "feedback.kind", ctl.FEEDBACK_KINDS)
+    plant_kind = ctl.choice(config, "sim.plant", ("full", "linear"))
+    if ff_kind == "none" and fb_kind == "none":
+        raise UserInputError("feedforward.kind and feedback.kind are both \"none\": nothing drives the arm "
+                             "(use the open_loop scenario for a constant torque)")
+    builder = DiagramBuilder()
+    scenario = Scenario(config, builder)
+    if plant_kind == "full":
+        arm = add_simulated_arm(builder, config)
+    else:
+        if config["disturbance"]["torque"] and any(config["disturbance"]["torque"]):
+            raise UserInputError("sim.plant = \"linear\" has no disturbance input; set disturbance.torque to zeros")
+        arm = _LinearArm(builder, config)
+    scenario.arm = arm
+    nj = arm.params.num_joints
+    trajectory = ctl.make_trajectory(config)
+    ctl.check_trajectory_fits(config, trajectory)
+    scenario.reference = trajectory
+    model = ctl.controller_model(config)
+
+    # Reference (and feedforward torque): the MultirateFeedforward's tables serve both.
+    if ff_kind in ("sampled_inverse", "zpetc"):
+        ff = ctl.make_baseline_feedforward(config, model, trajectory)
+        builder.AddNamedSystem(f"{ff_kind}_feedforward", ff)
+    else:
+        ff = ctl.make_feedforward(config, model, trajectory)
+        builder.AddNamedSystem("multirate_feedforward" if ff_kind == "multirate" else "reference_generator", ff)
+    x0 = ff.x_r[0]
+    Ts, N = cfg.timing(config)
+    # max_error_frames_rad at the same instants i N T_s for every kind (baselines: T_l = T_s, N = 1)
+    scenario.facts.update(frame_period_s=Ts * N, sub_period_s=ff.T_s, N=ff.N, cond_Bl=ff.cond_Bl)
+
+    torques = []
+    if ff_kind != "none":
+        torques.append(ff.GetOutputPort("feedforward_torque"))
+    observer = feedback = None
+    if fb_kind != "none":
+        # With the feedforward's model compensation the observer is told what the known model
+        # torques along the reference do over each interval, so that d̂ estimates only the
+        # unknown disturbance, not friction and rigid-body terms it would follow with lag.
+        known_torques = ff_kind == "multirate" and ff.compensation is not None
+        observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
+            config, model, x0, known_torques, trajectory))
+        measurement = config["feedback"]["measurement"]
+        if measurement == "both":
+            mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
+            builder.Connect(arm.encoders.GetOutputPort("motor_angles"), mux.get_input_port(0))
+            builder.Connect(arm.encoders.GetOutputPort("link_angles"), mux.get_input_port(1))
+            builder.Connect(mux.get_output_port(), observer.GetInputPort("measured_angles"))
+        else:
+            builder.Connect(arm.encoders.GetOutputPort(f"{measurement}_angles"),
+                            observer.GetInputPort("measured_angles"))
+        disturbance = config["observer"]["disturbance"]
+        if fb_kind == "lqr":
+            feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance))
+            builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
+            builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+            if config["feedback"]["disturbance_compensation"]:
+                builder.Connect(observer.GetOutputPort("estimated_disturbance"),
+                                feedback.GetInputPort("estimated_disturbance"))
+        else:
+            feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
+                config, model, trajectory, feedback_only=ff_kind != "none"))
+            builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+        monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
+            Ts, _residual_thresholds(config, arm.params), nj,
+            cut_feedback=ctl.choice(config, "faults.reaction", ("none", "feedforward_only")) == "feedforward_only"))
+        builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))
+        builder.Connect(feedback.GetOutputPort("torque"), monitor.GetInputPort("feedback_torque"))
+        torques.append(monitor.GetOutputPort("gated_torque"))
+
+    if len(torques) == 1:
+        command = torques[0]
+    else:
+        adder = builder.AddNamedSystem("torque_sum", Adder(len(torques), nj))
+        for k, port in enumerate(torques):
+            builder.Connect(port, adder.get_input_port(k))
+        command = adder.get_output_port()
+    builder.Connect(command, arm.torque_input)
+    applied = arm.applied_torque if arm.applied_torque is not None else command
+
+    if observer is not None:
+        builder.Connect(applied, observer.GetInputPort("torque"))
+        if known_torques:
+            builder.Connect(ff.GetOutputPort("known_response"), observer.GetInputPort("known_response"))
+
+    # --- logs ------------------------------------------------------------------------
+    scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
+    scenario.log(applied, _columns("tau", nj), held=True)
+    scenario.log(arm.encoders.GetOutputPort("held_motor_angles"), _columns("enc_motor", nj), held=True)
+    scenario.log(arm.encoders.GetOutputPort("held_link_angles"), _columns("enc_link", nj), held=True)
+    if ff_kind != "none":
+        scenario.log(ff.GetOutputPort("feedforward_torque"), _columns("uff", nj), held=True)
+    if observer is not None:
+        scenario.log(observer.GetOutputPort("estimated_state"),
+                     [f"{name}_hat" for name in state_names(nj)], held=True)
+        nd = observer.GetOutputPort("estimated_disturbance").size()
+        scenario.log(observer.GetOutputPort("estimated_disturbance"), _columns("d", nd, "_hat"), held=True)
+        scenario.log(monitor.GetOutputPort("gated_torque"), _columns("ufb", nj), held=True)
+        scenario.log(observer.GetOutputPort("residual"),
+                     _columns("residual", observer.GetOutputPort("residual").size()), held=True)
+        scenario.log(monitor.GetOutputPort("fault_flag"), ["fault_flag"], held=True)
+
+    def initial_state(diagram, context):
+        if plant_kind == "linear":
+            arm.system.GetMyMutableContextFromRoot(context).SetContinuousState(x0)
+        else:
+            arm.plant.SetPositionsAndVelocities(arm.plant.GetMyMutableContextFromRoot(context),
+                                                arm.indices.drake_state(x0))
+
+    scenario.initial_state = initial_state
+    return scenario

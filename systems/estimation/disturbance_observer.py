@@ -1,0 +1,127 @@
+"""Discrete disturbance observer as a Drake LeafSystem (DESIGN §6).
+
+Ports
+  in  ``torque``           (m)   u(k−1): the torque applied over the previous interval
+  in  ``measured_angles``  (p)   y(k) = C_meas x(k T_s), the (quantized) encoder sample
+  out ``estimated_state``  (n)   x̂(k)   — from the discrete state only
+  out ``estimated_disturbance`` (n_d)  d̂(k) — from the discrete state only
+  out ``residual``         (p)   r(k) = y(k) − C_a x̂a⁻, the innovation (for fault detection)
+  in  ``known_response``   (n)   optional: w(k−1), the known state increment over the last
+                                 interval (``known_response=True``)
+
+One periodic discrete update at T_s (offset 0): x̂a ← x̂a⁻ + L (y − C_a x̂a⁻) with
+x̂a⁻ = A_a x̂a + B_a u (+ [w; 0]) (see :mod:`observer_design`). The initial discrete state is the prior
+x̂a(−1) used by the first event at t = 0; the default (a rest state x0, d̂ = 0) is unchanged by
+the prediction when the torque input is zero, so the first event is a pure correction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..errors import UserInputError
+from ..models.linear_model import LinearModel
+from .observer_design import ObserverDesign, design_disturbance_observer
+
+
+class DisturbanceObserver(LeafSystem):
+    """Current-estimator Luenberger observer of x_a = [x; d] (§6).
+
+    Args:
+        model: the nominal continuous linear model (A, B, C, E) it is designed on.
+        period: T_s [s].
+        poles: n_a discrete error-dynamics poles (default Table 2 extended, §6).
+        disturbance: ``"link"`` | ``"motor"`` | ``"both"``.
+        measurement: ``"motor"`` | ``"link"`` | ``"both"``.
+        initial_state: x̂ prior (n), default zeros (the rest state at the origin).
+        initial_disturbance: d̂ prior (n_d), default zeros.
+        design: a ready :class:`ObserverDesign` (then period/poles/disturbance/measurement are
+            ignored).
+
+    Attributes ``design``, ``L``, ``A_a``, ``B_a``, ``C_a`` expose the design.
+    """
+
+    def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
+                 measurement: str = "motor", initial_state=None, initial_disturbance=None,
+                 design: ObserverDesign | None = None, known_response: bool = False,
+                 rest_model=None, rest_schedule=None):
+        super().__init__()
+        if design is None:
+            design = design_disturbance_observer(model, period, poles, disturbance, measurement)
+        self.design = design
+        self.A_a, self.B_a, self.C_a, self.L = design.A_a, design.B_a, design.C_a, design.L
+        self.period = design.period
+        self._n, self._nd = design.num_states, design.num_disturbances
+        m, p = self.B_a.shape[1], self.C_a.shape[0]
+
+        self._xa0 = self._initial_vector(initial_state, initial_disturbance)
+        self._state_index = self.DeclareDiscreteState(BasicVector(self._xa0))
+        self._torque = self.DeclareVectorInputPort("torque", m)
+        self._measured = self.DeclareVectorInputPort("measured_angles", p)
+        # Optional second prediction model for the samples where the reference is at rest
+        # (rest_schedule[k] true): e.g. the model with the Coulomb friction's slope DC/ε, the
+        # large damping the arm has near zero velocity. The gain L is kept (it must stay stable
+        # for that model too: see the test).
+        self._models = None
+        if rest_model is not None:
+            A_r, B_r = (np.asarray(M, dtype=float) for M in rest_model)
+            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape:
+                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a)")
+            self._rest = np.asarray(rest_schedule, dtype=bool)
+            self._models = ((self.A_a, self.B_a), (A_r, B_r))
+        self._known = None
+        if known_response:
+            # Known state increments w over each T_s interval (the model torques along the
+            # reference, model_compensation): the prediction becomes x̂⁻ = A x̂ + B u + w(k−1).
+            self._known = self.DeclareVectorInputPort("known_response", self._n)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        # The innovation r(k) = y(k) − C_a x̂a⁻ of the last update (fault detection, issue 8).
+        self._residual_index = self.DeclareDiscreteState(BasicVector(np.zeros(p)))
+        ticket = {self.xd_ticket()}
+        self.DeclareVectorOutputPort("estimated_state", self._n, self._calc_state,
+                                     prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("estimated_disturbance", self._nd, self._calc_disturbance,
+                                     prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("residual", p, self._calc_residual, prerequisites_of_calc=ticket)
+
+    # --- initial estimate ----------------------------------------------------
+    def _initial_vector(self, x_hat, d_hat) -> np.ndarray:
+        x = np.zeros(self._n) if x_hat is None else np.asarray(x_hat, float).ravel()
+        d = np.zeros(self._nd) if d_hat is None else np.asarray(d_hat, float).ravel()
+        if x.size != self._n:
+            raise UserInputError(f"observer initial_state has {x.size} values; the plant has {self._n} states")
+        if d.size != self._nd:
+            raise UserInputError(f"observer initial_disturbance has {d.size} values; the "
+                                 f"{self.design.disturbance!r} disturbance model has {self._nd}")
+        return np.concatenate([x, d])
+
+    def set_initial_estimate(self, context, x_hat=None, d_hat=None):
+        """Write the prior [x̂; d̂] into ``context`` (defaults: zeros)."""
+        context.get_mutable_discrete_state(self._state_index).SetFromVector(
+            self._initial_vector(x_hat, d_hat))
+
+    # --- dynamics --------------------------------------------------------------
+    def _update(self, context, discrete_state):
+        xa = context.get_discrete_state(self._state_index).value()
+        u = self._torque.Eval(context)
+        y = self._measured.Eval(context)
+        A_a, B_a = self.A_a, self.B_a
+        if self._models is not None:
+            k = min(int(round(context.get_time() / self.period)), len(self._rest) - 1)
+            A_a, B_a = self._models[int(self._rest[k])]
+        xp = A_a @ xa + B_a @ u
+        if self._known is not None:
+            xp[:self._n] += self._known.Eval(context)
+        r = y - self.C_a @ xp
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + self.L @ r)
+        discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
+
+    def _calc_state(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._state_index).value()[:self._n])
+
+    def _calc_residual(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._residual_index).value())
+
+    def _calc_disturbance(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._state_index).value()[self._n:])

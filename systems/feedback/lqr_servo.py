@@ -1,0 +1,83 @@
+"""Discrete LQR servo with integral action as a Drake LeafSystem (DESIGN §7).
+
+Ports
+  in  ``reference_state``        (n)   x_r(k)  (a discrete state upstream, held over the interval)
+  in  ``estimated_state``        (n)   x̂(k)    (the observer's discrete state)
+  in  ``estimated_disturbance``  (n_d) d̂(k)    — only with disturbance compensation
+  out ``torque``                 (m)   u_fb(k)
+
+Discrete state v (p), one periodic update at T_s (offset 0) from the pre-update context:
+v(k) = v(k−1) + T_s C_i (x̂(k−1) − x_r(k−1)). Output (direct feedthrough of the inputs plus
+v, declared as its prerequisites so Drake caches it between events)::
+
+    u_fb(k) = −K_x (x̂(k) − x_r(k)) − K_v v(k) − G_d d̂(k)
+
+with G_d from :func:`lqr_design.disturbance_compensation_matrix` (τ = −d̂ for a link- or
+motor-side d). Saturation and the feedforward sum are the diagram's job (§7).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..errors import UserInputError
+from ..models.linear_model import LinearModel
+from .lqr_design import LqrServoDesign, design_lqr_servo, disturbance_compensation_matrix
+
+
+class LqrServo(LeafSystem):
+    """u_fb = −K_x (x̂ − x_r) − K_v v − G_d d̂ (§7).
+
+    Args:
+        model: nominal continuous linear model (A, B, C, E).
+        period: T_s [s].
+        Q, R: weights (diagonal lists or matrices; default Table 2, see :mod:`lqr_design`).
+        integral_output: C_i (p × n), default the link angles ``model.C``.
+        disturbance_compensation: None (no ``estimated_disturbance`` port) or the observer's
+            disturbance model ``"link"`` | ``"motor"`` | ``"both"``.
+        design: a ready :class:`LqrServoDesign` (then period/Q/R/integral_output are ignored).
+        initial_integral: v prior (p), default zeros.
+
+    Attributes ``design``, ``K_x``, ``K_v``, ``C_i``, ``G_d`` (None without compensation).
+    """
+
+    def __init__(self, model: LinearModel, period: float = 2e-3, Q=None, R=None, integral_output=None,
+                 disturbance_compensation: str | None = None, design: LqrServoDesign | None = None,
+                 initial_integral=None):
+        super().__init__()
+        if design is None:
+            design = design_lqr_servo(model, period, Q, R, integral_output)
+        self.design = design
+        self.K_x, self.K_v, self.C_i = design.K_x, design.K_v, design.C_i
+        self.period = design.period
+        n, m, p = model.num_states, model.num_inputs, self.C_i.shape[0]
+        self._TC = self.period * self.C_i
+        v0 = np.zeros(p) if initial_integral is None else np.asarray(initial_integral, float).ravel()
+        if v0.size != p:
+            raise UserInputError(f"lqr initial_integral has {v0.size} values; the servo integrates {p} outputs")
+        self._v_index = self.DeclareDiscreteState(BasicVector(v0))
+        self._ref = self.DeclareVectorInputPort("reference_state", n)
+        self._est = self.DeclareVectorInputPort("estimated_state", n)
+        tickets = {self.input_port_ticket(self._ref.get_index()),
+                   self.input_port_ticket(self._est.get_index()), self.xd_ticket()}
+        self.G_d = None
+        self._dist = None
+        if disturbance_compensation is not None:
+            self.G_d = disturbance_compensation_matrix(disturbance_compensation, m)
+            self._dist = self.DeclareVectorInputPort("estimated_disturbance", self.G_d.shape[1])
+            tickets.add(self.input_port_ticket(self._dist.get_index()))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclareVectorOutputPort("torque", m, self._calc_torque, prerequisites_of_calc=tickets)
+
+    def _update(self, context, discrete_state):
+        v = context.get_discrete_state(self._v_index).value()
+        e = self._est.Eval(context) - self._ref.Eval(context)
+        discrete_state.get_mutable_vector(self._v_index).SetFromVector(v + self._TC @ e)
+
+    def _calc_torque(self, context, output):
+        e = self._est.Eval(context) - self._ref.Eval(context)
+        u = -(self.K_x @ e) - self.K_v @ context.get_discrete_state(self._v_index).value()
+        if self._dist is not None:
+            u -= self.G_d @ self._dist.Eval(context)
+        output.SetFromVector(u)

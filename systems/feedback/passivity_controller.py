@@ -1,0 +1,167 @@
+"""Passivity-based (Slotine–Li) feedback with integral disturbance estimate (DESIGN §7, Eq. 8–23).
+
+With estimated link angles q̂, rates q̂' and the desired trajectory q_d::
+
+    q̃ = q̂ − q_d,   ξ' = q_d' − Λ q̃,   ξ'' = q_d'' − Λ (q̂' − q_d'),   σ = q̂' − ξ' = q̃' + Λ q̃
+    u = M̂(q̂) ξ'' + Ĉ(q̂, q̂') ξ' + D̂ ξ' + Ĝ(q̂) − K_D σ − K_I Σ σ T_s
+
+M̂ includes the reflected motor inertias (rigid approximation of the flexible arm: φ = q, so
+M̂ is the φ-φ block M(q) + J_m of the model plant's mass matrix), Ĉ is the Christoffel
+factorization (so that M̂' − 2Ĉ is skew), D̂ = D̂_m + D̂_r the model's viscous friction
+(added to Eq. 23: it is part of the rigid model's dynamics), Ĝ gravity. The integral term is
+the disturbance estimate of Eq. 14 (d̂' = −K_I σ).
+
+M̂, Ĉ ξ', Ĝ come from a *model* ``MultibodyPlant`` (``model.*`` parameters, possibly
+different from the simulated arm), as Drake's ``InverseDynamicsController`` does. Ĉ(q, q')ξ' is
+obtained from Drake's bias term c(q, v) = C(q, v) v, which is a symmetric bilinear form in v:
+Ĉ(q, q')ξ' = [c(q, q' + ξ') − c(q, q' − ξ')] / 4.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..plant.arm_plant import add_arm_plant
+from ..errors import UserInputError
+from ..plant.parameters import ArmParameters
+
+
+def positive_definite_gain(value, size: int, name: str) -> np.ndarray:
+    """A gain given as a scalar, a diagonal (list) or a full matrix; must be symmetric PD."""
+    K = np.asarray(value, dtype=float)
+    if K.ndim == 0:
+        K = K * np.eye(size)
+    elif K.ndim == 1:
+        if K.size != size:
+            raise UserInputError(f"{name} has {K.size} values; it needs {size} (a diagonal) or a {size}x{size} matrix")
+        K = np.diag(K)
+    if K.shape != (size, size):
+        raise UserInputError(f"{name} must be {size} values or a {size}x{size} matrix, not shape {K.shape}")
+    if not np.all(np.isfinite(K)) or not np.allclose(K, K.T, rtol=1e-12, atol=0):
+        raise UserInputError(f"{name} must be a finite symmetric matrix")
+    if np.min(np.linalg.eigvalsh(K)) <= 0:
+        raise UserInputError(f"{name} must be positive definite (its smallest eigenvalue is "
+                             f"{np.min(np.linalg.eigvalsh(K)):g})")
+    return K
+
+
+class RigidArmModel:
+    """M̂(q), Ĉ(q, q')ξ', Ĝ(q) of the rigid approximation, from a model MultibodyPlant."""
+
+    def __init__(self, params: ArmParameters):
+        self.params = params
+        self.plant, idx = add_arm_plant(None, params)
+        self._context = self.plant.CreateDefaultContext()
+        self._motor_q = idx.motor_positions
+        self._motor_v = idx.motor_velocities
+        self._positions = np.zeros(self.plant.num_positions())
+        self._velocities = np.zeros(self.plant.num_velocities())
+        self.damping = params.vector("Dm") + params.vector("Dr")
+
+    def _set(self, q, v=None):
+        self._positions[self._motor_q] = q  # φ = q, δ = 0: the rigid arm
+        self.plant.SetPositions(self._context, self._positions)
+        if v is not None:
+            self._velocities[self._motor_v] = v
+            self.plant.SetVelocities(self._context, self._velocities)
+
+    def mass_matrix(self, q) -> np.ndarray:
+        self._set(q)
+        return self.plant.CalcMassMatrix(self._context)[np.ix_(self._motor_v, self._motor_v)]
+
+    def bias(self, q, v) -> np.ndarray:
+        """C(q, v) v of the rigid arm."""
+        self._set(q, v)
+        return self.plant.CalcBiasTerm(self._context)[self._motor_v]
+
+    def coriolis_times(self, q, qdot, xidot) -> np.ndarray:
+        """Ĉ(q, q') ξ' with the Christoffel factorization (polarization of the bias term)."""
+        return (self.bias(q, qdot + xidot) - self.bias(q, qdot - xidot)) / 4.0
+
+    def gravity(self, q) -> np.ndarray:
+        self._set(q)
+        return -self.plant.CalcGravityGeneralizedForces(self._context)[self._motor_v]
+
+
+def slotine_li_torque(model: RigidArmModel, q, qdot, qd, qd_dot, qd_ddot, integral, Lam, KD, KI):
+    """u of Eq. 23 (with D̂ ξ', see module docstring) and σ, for one sampling instant."""
+    q_err = q - qd
+    xi_dot = qd_dot - Lam @ q_err
+    xi_ddot = qd_ddot - Lam @ (qdot - qd_dot)
+    sigma = qdot - xi_dot
+    u = (model.mass_matrix(q) @ xi_ddot + model.coriolis_times(q, qdot, xi_dot)
+         + model.damping * xi_dot + model.gravity(q) - KD @ sigma - KI @ integral)
+    return u, sigma
+
+
+class PassivityController(LeafSystem):
+    """Slotine–Li feedback at T_s on estimated link states (§7).
+
+    Ports: input ``estimated_state`` (x̂ = [φ, q, φ', q'], n); output ``torque`` (m). Period T_s.
+    Discrete state: the step counter k and Σσ T_s. The desired trajectory is given as tables
+    of q_d, q_d', q_d'' at the instants k T_s (precomputed; the last row holds afterwards).
+    The torque during [kT_s, (k+1)T_s) uses x̂(k) (the observer's post-update estimate) and
+    the integral Σ_{j<k} σ(j) T_s, so it is a feedthrough of the input plus discrete state.
+
+    ``feedback_only=True`` subtracts the rigid model's torque along the reference,
+    M̂(q_d) q_d'' + Ĉ(q_d, q_d') q_d' + D̂ q_d' + Ĝ(q_d) (precomputed), so that the output is
+    zero on the reference: the form used beside the multirate feedforward, which already
+    supplies the model torque.
+    """
+
+    def __init__(self, model_params: ArmParameters, Ts: float, reference_table: np.ndarray,
+                 Lam, KD, KI, feedback_only: bool = False):
+        super().__init__()
+        nj = model_params.num_joints
+        if not Ts > 0:
+            raise UserInputError(f"timing.Ts = {Ts}: must be > 0")
+        table = np.asarray(reference_table, dtype=float)
+        if table.ndim != 3 or table.shape[0] < 3 or table.shape[2] != nj:
+            raise UserInputError("the passivity controller needs q_d, q_d', q_d'' tables, one column per joint")
+        self.Ts, self.nj = float(Ts), nj
+        self.model = RigidArmModel(model_params)
+        self.Lam = positive_definite_gain(Lam, nj, "feedback.Lambda")
+        self.KD = positive_definite_gain(KD, nj, "feedback.KD")
+        self.KI = positive_definite_gain(KI, nj, "feedback.KI")
+        self._qd, self._qd_dot, self._qd_ddot = table[0], table[1], table[2]
+        self._last = table.shape[1] - 1
+        self._nominal = np.zeros((table.shape[1], nj))
+        if feedback_only:
+            zero = np.zeros(nj)
+            for k in range(table.shape[1]):
+                self._nominal[k] = slotine_li_torque(self.model, table[0, k], table[1, k], table[0, k],
+                                                     table[1, k], table[2, k], zero, self.Lam, self.KD, self.KI)[0]
+        self._x_port = self.DeclareVectorInputPort("estimated_state", 4 * nj)
+        self._k_index = self.DeclareDiscreteState(BasicVector([0.0]))
+        self._int_index = self.DeclareDiscreteState(BasicVector(np.zeros(nj)))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self._update)
+        self.DeclareVectorOutputPort("torque", nj, self._calc_torque,
+                                     prerequisites_of_calc={self._x_port.ticket(), self.xd_ticket()})
+        self._initialized = False
+
+    def _reference(self, k: int):
+        k = min(k, self._last)
+        return self._qd[k], self._qd_dot[k], self._qd_ddot[k]
+
+    def _torque_and_sigma(self, context):
+        x = self._x_port.Eval(context)
+        nj = self.nj
+        k = int(context.get_discrete_state(self._k_index).GetAtIndex(0))
+        integral = context.get_discrete_state(self._int_index).get_value()
+        u, sigma = slotine_li_torque(self.model, x[nj:2 * nj], x[3 * nj:], *self._reference(k),
+                                     integral, self.Lam, self.KD, self.KI)
+        return u - self._nominal[min(k, self._last)], sigma
+
+    def _update(self, context, discrete_state):
+        # At t = k T_s the context holds x̂(k−1), k−1 and Σ_{j<k−1}: advance to k.
+        k = int(context.get_discrete_state(self._k_index).GetAtIndex(0))
+        if context.get_time() < 0.5 * self.Ts:
+            return  # the first event at t = 0: state already describes step 0
+        _, sigma = self._torque_and_sigma(context)
+        integral = context.get_discrete_state(self._int_index).get_value()
+        discrete_state.get_mutable_vector(self._int_index).SetFromVector(integral + self.Ts * sigma)
+        discrete_state.get_mutable_vector(self._k_index).SetAtIndex(0, k + 1)
+
+    def _calc_torque(self, context, output):
+        output.SetFromVector(self._torque_and_sigma(context)[0])

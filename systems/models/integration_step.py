@@ -1,0 +1,164 @@
+"""A fixed integration step for any arm, from its stiffest mode (DESIGN §10; §3 models).
+
+Drake's ``RungeKutta3Integrator`` is a three-stage, third-order method: on ẋ = λx one step
+multiplies x by R(hλ), R(z) = 1 + z + z²/2 + z³/6, and it is stable where |R(z)| ≤ 1 (on the
+negative real axis up to |z| = 2.5127, on the imaginary axis up to √3). The arm's stiffest
+modes are those of its §3 linear model (``linear_model_from_mass_matrix``) at rest, in two
+versions:
+
+- *free*: the viscous dampings only (the gear modes),
+- *stuck*: the smoothed Coulomb friction DC·tanh(v/ε) linearised at v = 0, i.e. the dampings
+  D_m + DmC/ε and D_r + DrC/ε; over a light link this is the stiffest mode by far
+  (DrC/ε over the smallest inertia).
+
+``rk3_stable_step`` is the largest h with |R(hλ)| ≤ 1 for every eigenvalue λ (along each λ's
+ray in the complex plane). ``choose_fixed_step`` takes ``RK3_SAFETY`` = 2/3 of it: on a real
+mode the amplification is then |R(−1.675)| = 0.055, below the exact e^−1.675 = 0.19 (the
+mode decays, no ringing), whereas at 0.8 of the boundary R(−2.0) = −1/3 rings. With a
+controller period it rounds the step down to T_s / m, m an integer, so that every discrete
+event falls on a step. ``check_fixed_step`` warns (``IntegrationStepWarning``) when a user's
+fixed step is longer than that safe step.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from ..errors import UserInputError
+from .linear_model import linear_model_from_mass_matrix
+from ..plant.parameters import ArmParameters
+
+#: fraction of the RK3 stability limit taken as the step (see the module docstring)
+RK3_SAFETY = 2.0 / 3.0
+
+
+class IntegrationStepWarning(UserWarning):
+    """A fixed integration step too long for the arm's stiffest mode."""
+
+
+def rk3_amplification(z) -> complex:
+    """R(z) = 1 + z + z²/2 + z³/6, RK3's growth factor per step on ẋ = λx (z = hλ)."""
+    z = np.asarray(z, dtype=complex)
+    return 1 + z + z ** 2 / 2 + z ** 3 / 6
+
+
+def rk3_stability_radius(eigenvalue: complex) -> float:
+    """|z| where the ray from 0 through ``eigenvalue`` leaves RK3's stability region.
+
+    inf for λ = 0 (a rigid-body mode does not limit the step); 0 for Re λ > 0 (an unstable
+    mode cannot be integrated stably at any step; it is not the integrator's to limit).
+    """
+    lam = complex(eigenvalue)
+    if lam == 0:
+        return math.inf
+    if lam.real > 0:
+        return 0.0
+    u = lam / abs(lam)
+
+    def excess(r):
+        return abs(rk3_amplification(r * u)) ** 2 - 1.0
+
+    grid = np.linspace(1e-3, 3.0, 3000)
+    above = np.nonzero(np.abs(rk3_amplification(grid * u)) ** 2 > 1.0)[0]
+    if above.size == 0:
+        return math.inf
+    k = above[0]
+    if k == 0:  # on the imaginary axis |R| exceeds 1 only from √3 on: cannot happen at r = 1e-3
+        return float(grid[0])
+    return float(brentq(excess, grid[k - 1], grid[k], xtol=1e-14, rtol=1e-14))
+
+
+def rk3_stable_step(eigenvalues) -> tuple[float, complex]:
+    """(largest h with |R(hλ)| ≤ 1 for all λ, the λ that limits it)."""
+    best, limiting = math.inf, 0j
+    for lam in np.ravel(eigenvalues):
+        if abs(lam) < 1e-9:
+            continue
+        if lam.real > 0:
+            continue  # physically unstable mode (e.g. gravity without feedback): not a step limit
+        h = rk3_stability_radius(lam) / abs(lam)
+        if h < best:
+            best, limiting = h, complex(lam)
+    return best, limiting
+
+
+def stuck_parameters(params: ArmParameters) -> ArmParameters:
+    """The parameters with the Coulomb slope at zero velocity added to the dampings (DC/ε)."""
+    if not params.friction:
+        return params
+    eps = params.coulomb_velocity
+    return params.replace(Dm=tuple(np.add(params.Dm, np.asarray(params.DmC) / eps)),
+                          Dr=tuple(np.add(params.Dr, np.asarray(params.DrC) / eps)))
+
+
+def _mass_matrices(params: ArmParameters, mass_matrices) -> np.ndarray:
+    M = np.asarray(mass_matrices, dtype=float)
+    nj = params.num_joints
+    if M.ndim == 2:
+        M = M[None]
+    if M.ndim != 3 or M.shape[1:] != (nj, nj) or M.shape[0] == 0:
+        raise UserInputError(f"mass matrices of shape {M.shape}: need one or more {nj}×{nj} matrices")
+    return M
+
+
+def model_eigenvalues(params: ArmParameters, mass_matrices) -> dict[str, np.ndarray]:
+    """Eigenvalues of the free and the stuck §3 models at each given link mass matrix M(q*)."""
+    M = _mass_matrices(params, mass_matrices)
+    out = {}
+    for name, p in (("free", params), ("stuck", stuck_parameters(params))):
+        out[name] = np.concatenate([np.linalg.eigvals(linear_model_from_mass_matrix(p, Mi).A) for Mi in M])
+    return out
+
+
+@dataclass(frozen=True)
+class StepChoice:
+    """A fixed step and what limits it."""
+
+    step: float                 # the step to use [s]
+    stable_step: float          # RK3 stability limit of the stiffest mode [s]
+    stiffest_eigenvalue: complex
+    model: str                  # "free" or "stuck": which model holds the limiting mode
+    safety: float
+
+
+def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | None = None,
+                      safety: float = RK3_SAFETY) -> StepChoice:
+    """The fixed RK3 step for the arm: ``safety`` × the stability limit of its stiffest mode.
+
+    ``mass_matrices``: M(q*) (n×n) or several (k×n×n, e.g. along the move: the limit is the
+    worst). ``period`` (T_s): the step is rounded down to T_s / m with m an integer.
+    """
+    if not (0 < safety <= 1):
+        raise UserInputError(f"safety = {safety}: must be in (0, 1]")
+    eig = model_eigenvalues(params, mass_matrices)
+    limits = {name: rk3_stable_step(values) for name, values in eig.items()}
+    model = min(limits, key=lambda k: limits[k][0])
+    stable, lam = limits[model]
+    step = safety * stable
+    if period is not None:
+        if not (period > 0 and math.isfinite(period)):
+            raise UserInputError(f"period = {period}: must be > 0 [s]")
+        step = period / max(1, math.ceil(period / step * (1 - 1e-12)))
+    return StepChoice(step=float(step), stable_step=float(stable), stiffest_eigenvalue=complex(lam), model=model,
+                      safety=float(safety))
+
+
+def check_fixed_step(step: float, params: ArmParameters, mass_matrices, *, safety: float = RK3_SAFETY,
+                     key: str = "sim.max_step") -> StepChoice:
+    """Warn (``IntegrationStepWarning``) when a fixed RK3 ``step`` exceeds the safe step; return the choice."""
+    if not (step > 0 and math.isfinite(step)):
+        raise UserInputError(f"{key} = {step}: must be > 0 [s]")
+    choice = choose_fixed_step(params, mass_matrices, safety=safety)
+    if step > choice.step:
+        lam = choice.stiffest_eigenvalue
+        warnings.warn(
+            f"{key} = {step:.3g} s is too coarse for fixed-step RK3 on this arm: its stiffest mode "
+            f"({choice.model} model, |λ| = {abs(lam):.3g} 1/s) needs at most {choice.step:.3g} s "
+            f"({choice.safety:.2f} of the stability limit {choice.stable_step:.3g} s); use a shorter step "
+            f"or error control", IntegrationStepWarning, stacklevel=2)
+    return choice

@@ -1,0 +1,70 @@
+"""Quantized, sampled motor and link encoders (DESIGN §2).
+
+``QuantizedEncoders`` is a small Diagram of Drake primitives: ``RotaryEncoders`` quantizes the
+link-side motor angles φ_i (resolution 2π/(ppr_motor · n_i), the motor encoder referred to
+the link side) and link angles q_i (resolution 2π/ppr_link); a ``ZeroOrderHold`` at T_s
+samples them. Input ``link_side_state`` x = [φ, q, φ', q']; outputs ``motor_angles`` and
+``link_angles`` (quantized, unsampled — a discrete controller's periodic event samples them at
+its own instants), ``held_motor_angles`` and ``held_link_angles`` (the readings at the last
+sample instant kT_s, held).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
+from pydrake.systems.sensors import RotaryEncoders
+
+from ..errors import UserInputError
+from .parameters import ArmParameters
+
+
+def encoder_ticks(params: ArmParameters, motor_ppr: int, link_ppr: int) -> np.ndarray:
+    """Ticks per link-side revolution: motor channels ppr_motor·n_i, link channels ppr_link."""
+    for name, v in (("sensors.motor_ppr", motor_ppr), ("sensors.link_ppr", link_ppr)):
+        if int(v) != v or v <= 0:
+            raise UserInputError(f"{name} = {v}: must be a positive integer [pulses/rev]")
+    ticks = [motor_ppr * g for g in params.n] + [link_ppr] * params.num_joints
+    for j, t in enumerate(ticks[: params.num_joints]):
+        if abs(t - round(t)) > 1e-9:
+            raise UserInputError(
+                f"sensors.motor_ppr · plant.n[{j}] = {t}: must be a whole number of ticks per link revolution")
+    return np.array([int(round(t)) for t in ticks])
+
+
+def encoder_resolution(params: ArmParameters, motor_ppr: int, link_ppr: int) -> np.ndarray:
+    """Link-side resolution [rad] of [motor encoders; link encoders]."""
+    return 2 * np.pi / encoder_ticks(params, motor_ppr, link_ppr)
+
+
+class QuantizedEncoders(Diagram):
+    """Motor and link encoders: quantized by RotaryEncoders, sampled by a ZeroOrderHold at T_s."""
+
+    def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float, faults=None):
+        """``faults``: an optional factory f(resolution) of a ``SensorFaults`` system that is
+        inserted after the quantizer (everything downstream reads the faulty readings)."""
+        super().__init__()
+        nj = params.num_joints
+        ticks = encoder_ticks(params, motor_ppr, link_ppr)
+        builder = DiagramBuilder()
+        quantizer = builder.AddNamedSystem(
+            "quantizer", RotaryEncoders(4 * nj, list(range(2 * nj)), [int(t) for t in ticks]))
+        readings = quantizer.get_output_port()
+        if faults is not None:
+            fault_system = builder.AddNamedSystem("sensor_faults", faults(2 * np.pi / ticks))
+            builder.Connect(readings, fault_system.get_input_port())
+            readings = fault_system.get_output_port()
+        hold = builder.AddNamedSystem("sample_and_hold", ZeroOrderHold(Ts, 2 * nj))
+        split = builder.AddNamedSystem("split", Demultiplexer([nj, nj]))
+        split_held = builder.AddNamedSystem("split_held", Demultiplexer([nj, nj]))
+        builder.Connect(readings, hold.get_input_port())
+        builder.Connect(readings, split.get_input_port())
+        builder.Connect(hold.get_output_port(), split_held.get_input_port())
+        builder.ExportInput(quantizer.get_input_port(), "link_side_state")
+        builder.ExportOutput(split.get_output_port(0), "motor_angles")
+        builder.ExportOutput(split.get_output_port(1), "link_angles")
+        builder.ExportOutput(split_held.get_output_port(0), "held_motor_angles")
+        builder.ExportOutput(split_held.get_output_port(1), "held_link_angles")
+        builder.BuildInto(self)
+        self.resolution = 2 * np.pi / ticks

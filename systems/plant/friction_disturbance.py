@@ -1,0 +1,106 @@
+"""Friction and disturbance torques on the flexible-joint arm (DESIGN §1).
+
+``FrictionAndDisturbance`` computes, from the plant state, the generalized forces that the
+URDF's joint damping and springs do not produce:
+
+    f_φ = −DmC ∘ tanh(φ'/ε) + d_motor                 (motor side, Coulomb)
+    f_q = −Dr q' − DrC ∘ tanh(q'/ε) + d_link          (link side, viscous + Coulomb)
+
+and maps them to Drake's generalized forces Q = G [f_φ; f_q] (Q_φ = f_φ + f_q, Q_δ = f_q,
+see ``arm_plant``). Link viscous friction D_r is always on (it is part of the linear model
+of §3); ``friction = False`` removes the Coulomb terms only. The disturbance d is piecewise
+constant: zero before ``t_on``, ``torque`` from then on, on the link or the motor side.
+
+It is a small Diagram, because the friction is evaluated at every derivative evaluation of
+the integrator: the friction law is a C++ ``SymbolicVectorSystem`` (its expressions compiled
+once), the disturbance a ``DisturbanceStep`` whose output is a discrete state switched by a
+timed event at ``t_on`` (so the integrator steps exactly onto the discontinuity, and the
+value is cached between events), and an ``Adder`` sums them.
+
+Ports: input ``plant_state`` (Drake [q; v]), output ``generalized_force`` (nv).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.symbolic import Variable, tanh
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Adder, SymbolicVectorSystem
+
+from .arm_plant import ArmIndices
+from ..errors import UserInputError
+from .parameters import ArmParameters
+
+_NEVER = 1e12  # period of the one-shot disturbance switch
+
+
+class DisturbanceStep(LeafSystem):
+    """Output ``generalized_force`` = 0 before ``t_on``, ``value`` from then on (discrete state)."""
+
+    def __init__(self, value: np.ndarray, t_on: float):
+        super().__init__()
+        value = np.asarray(value, dtype=float)
+        self._value = value
+        self._index = self.DeclareDiscreteState(BasicVector(value if t_on <= 0 else np.zeros_like(value)))
+        if t_on > 0 and np.any(value != 0):
+            self.DeclarePeriodicDiscreteUpdateEvent(_NEVER, float(t_on), self._switch_on)
+        self.DeclareVectorOutputPort("generalized_force", value.size,
+                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._index).get_value()),
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    def _switch_on(self, context, discrete_state):
+        discrete_state.get_mutable_vector(self._index).SetFromVector(self._value)
+
+
+def _linear(matrix: np.ndarray, terms) -> list:
+    """matrix @ terms for symbolic terms, keeping only the nonzero coefficients."""
+    out = []
+    for row in matrix:
+        expr = 0.0
+        for coefficient, term in zip(row, terms):
+            if coefficient != 0:
+                expr = expr + coefficient * term
+        out.append(expr)
+    return out
+
+
+def friction_expressions(params: ArmParameters, indices: ArmIndices, state_variables):
+    """Q = G [f_φ; f_q] of the friction laws as symbolic expressions of the plant state."""
+    nj = params.num_joints
+    v = _linear(indices.link_side_map()[2 * nj:, :], state_variables)   # [φ'; q'] from [q_d; v_d]
+    coulomb = np.concatenate([params.vector("DmC"), params.vector("DrC")]) if params.friction else np.zeros(2 * nj)
+    viscous = np.concatenate([np.zeros(nj), params.vector("Dr")])
+    inv_eps = 1.0 / params.coulomb_velocity
+    f = [-coulomb[i] * tanh(v[i] * inv_eps) - viscous[i] * v[i] for i in range(2 * nj)]
+    return _linear(indices.link_force_map(), f)
+
+
+class FrictionAndDisturbance(Diagram):
+    """Coulomb/viscous friction and a step disturbance, as plant generalized forces (§1)."""
+
+    def __init__(self, params: ArmParameters, indices: ArmIndices,
+                 disturbance=None, t_on: float = 0.0, side: str = "link"):
+        super().__init__()
+        nj = params.num_joints
+        if side not in ("link", "motor"):
+            raise UserInputError(f"disturbance.side = {side!r}: must be \"link\" or \"motor\"")
+        d = np.zeros(nj) if disturbance is None else np.asarray(disturbance, dtype=float).ravel()
+        if d.shape != (nj,):
+            raise UserInputError(f"disturbance.torque has {d.size} values; the arm has {nj} joints")
+        if not (t_on >= 0):
+            raise UserInputError(f"disturbance.t_on = {t_on}: must be >= 0 [s]")
+        step = np.zeros(2 * nj)
+        step[(0 if side == "motor" else nj) + np.arange(nj)] = d
+        nx = indices.num_positions + indices.num_velocities
+        x = [Variable(f"s{i}") for i in range(nx)]
+        dummy = Variable("unused")  # Drake 1.51's SymbolicVectorSystem needs a state to be evaluated
+        builder = DiagramBuilder()
+        law = builder.AddNamedSystem("friction_law", SymbolicVectorSystem(
+            state=[dummy], input=x, dynamics=[0.0 * dummy], output=friction_expressions(params, indices, x)))
+        self.step = builder.AddNamedSystem("disturbance_step", DisturbanceStep(indices.link_force_map() @ step, t_on))
+        total = builder.AddNamedSystem("sum", Adder(2, indices.num_velocities))
+        builder.Connect(law.get_output_port(), total.get_input_port(0))
+        builder.Connect(self.step.get_output_port(), total.get_input_port(1))
+        builder.ExportInput(law.get_input_port(), "plant_state")
+        builder.ExportOutput(total.get_output_port(), "generalized_force")
+        builder.BuildInto(self)
