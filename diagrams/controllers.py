@@ -151,14 +151,72 @@ def friction_at_rest_model(config: dict, model: ControllerModel, trajectory, dis
     return (A_r, B_r), at_rest
 
 
+def friction_slope_model(config: dict, model: ControllerModel, level) -> object:
+    """The §3 model with the dampings D + s DC/ε (s per joint or scalar; 0: free, 1: stuck).
+
+    DC/ε is the slope of the tanh-smoothed Coulomb friction at zero velocity (≈ 950–1840 N m s/rad).
+    """
+    p = model.params
+    level = np.broadcast_to(np.asarray(level, float), (p.num_joints,))
+    if not p.friction or not np.any(level):
+        return model.linear
+    eps = p.coulomb_velocity
+    slope = p.replace(Dm=tuple(p.vector("Dm") + level * p.vector("DmC") / eps),
+                      Dr=tuple(p.vector("Dr") + level * p.vector("DrC") / eps))
+    return linear_model(slope, cfg.vector(config, "model.q_star", p.num_joints))
+
+
+def design_slope(config: dict) -> float:
+    s = config["feedback"]["design_friction_slope"]
+    if not (isinstance(s, (int, float)) and 0 <= s <= 1):
+        raise UserInputError(f"feedback.design_friction_slope = {s!r}: must be a fraction in [0, 1] "
+                             "(0: the free arm's dampings, 1: the Coulomb slope DC/eps added in full)")
+    return float(s)
+
+
+def design_model(config: dict, model: ControllerModel):
+    """The linear model the observer and the LQR are designed on (feedback.design_friction_slope)."""
+    return friction_slope_model(config, model, design_slope(config))
+
+
+def known_response_table(config: dict, model: ControllerModel, compensation):
+    """The observer's known increments w(k) for its design model when that is not the free model
+    (None otherwise: the feedforward's ``known_response`` port is then exact)."""
+    s = design_slope(config)
+    if compensation is None or s == 0 or not model.params.friction:
+        return None
+    p = model.params
+    eps = p.coulomb_velocity
+    K = compensation.interval_response.shape[0]
+    return compensation.scheduled_interval_response([design_model(config, model)], np.zeros(K, int),
+                                                    [s * p.vector("DmC") / eps], [s * p.vector("DrC") / eps])
+
+
+def observer_design(config: dict, model: ControllerModel):
+    """ObserverDesign of ``observer.gain`` on the design model (§6)."""
+    from multirate_arm.systems.observer_design import design_disturbance_observer, design_kalman_observer
+
+    from .arm_diagram import measured_resolution
+
+    Ts, _ = cfg.timing(config)
+    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
+    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
+    lin = design_model(config, model)
+    if choice(config, "observer.gain", ("poles", "kalman")) == "kalman":
+        return design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
+                                      config["observer"]["disturbance_noise"], disturbance, measurement)
+    return design_disturbance_observer(lin, Ts, config["observer"]["poles"] or None, disturbance, measurement)
+
+
 def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
-                  known_torques: bool = False, trajectory=None) -> DisturbanceObserver:
+                  known_torques: bool = False, trajectory=None, known_table=None) -> DisturbanceObserver:
     Ts, _ = cfg.timing(config)
     measurement = choice(config, "feedback.measurement", MEASUREMENTS)
     disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
     poles = config["observer"]["poles"] or None
     observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
-                                   known_response=known_torques)
+                                   known_response=known_torques, design=observer_design(config, model),
+                                   known_table=known_table)
     if config["observer"]["friction_at_rest"] and model.params.friction and trajectory is not None:
         (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
         n_a = A_r.shape[0]
@@ -179,6 +237,10 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
 #: The default LQR weights: positions 1e8, rates 1e4, integrals 1e11 / 1e10, R = 1 (found by
 #: a search over the flagship scenarios; see README). Table 2's mapping is ``lqr_design.table2_lqr_weights``.
 TUNED_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 1e10], [1.0, 1.0])
+#: Slow weights whose loop is certified on the free and the stuck arm at T_s = 1, 2, 4 ms
+#: with feedback.design_friction_slope = 0.03 and a Kalman observer (disturbance_noise 0.01):
+#: angles 1e6, rates 1e5, integrals 1e6 / 1e5, R = 1 (loop_certificates; see README).
+ROBUST_WEIGHTS = ([1e6] * 4 + [1e5] * 4 + [1e6, 1e5], [1.0, 1.0])
 
 
 def lqr_weights(config: dict, num_joints: int):
@@ -186,19 +248,22 @@ def lqr_weights(config: dict, num_joints: int):
     from multirate_arm.systems.lqr_design import table2_lqr_weights
 
     fb = config["feedback"]
-    kind = choice(config, "feedback.weights", ("tuned", "table2"))
+    kind = choice(config, "feedback.weights", ("tuned", "table2", "robust"))
     if kind == "table2" or num_joints != 2:
         Qd, Rd = table2_lqr_weights(num_joints)
     else:
-        Qd, Rd = TUNED_WEIGHTS
+        Qd, Rd = TUNED_WEIGHTS if kind == "tuned" else ROBUST_WEIGHTS
     return (fb["Q"] or Qd), (fb["R"] or Rd)
 
 
 def make_lqr(config: dict, model: ControllerModel, disturbance: str | None) -> LqrServo:
+    from multirate_arm.systems.lqr_design import design_lqr_servo
+
     Ts, _ = cfg.timing(config)
     fb = config["feedback"]
     Q, R = lqr_weights(config, model.params.num_joints)
-    return LqrServo(model.linear, Ts, Q, R,
+    design = design_lqr_servo(design_model(config, model), Ts, Q, R)
+    return LqrServo(model.linear, Ts, Q, R, design=design,
                     disturbance_compensation=disturbance if fb["disturbance_compensation"] else None)
 
 
@@ -210,3 +275,64 @@ def make_passivity(config: dict, model: ControllerModel, trajectory, feedback_on
     fb = config["feedback"]
     return PassivityController(model.params, Ts, table, fb["Lambda"], fb["KD"], fb["KI"],
                                feedback_only=feedback_only)
+
+
+def passivity_compensator(controller: PassivityController, observer, q_rest) -> "Compensator":
+    """The passivity law linearized at rest at q_rest (central differences of Eq. 23) on the observer."""
+    from multirate_arm.systems.loop_certificates import Compensator
+    from multirate_arm.systems.passivity_controller import slotine_li_torque
+
+    nj = controller.nj
+    d = observer.design
+    n, na = d.num_states, d.num_augmented_states
+    q_rest = np.asarray(q_rest, float)
+    zero = np.zeros(nj)
+
+    def law(xa, integral):
+        x = xa[:n]
+        return slotine_li_torque(controller.model, x[nj:2 * nj], x[3 * nj:4 * nj], q_rest, zero, zero,
+                                 integral, controller.Lam, controller.KD, controller.KI)
+
+    h = 1e-6
+    base = np.concatenate([np.zeros(n), np.zeros(na - n)])
+    base[:2 * nj] = np.concatenate([q_rest, q_rest])
+    F, H = np.zeros((nj, na)), np.zeros((nj, na))
+    for j in range(na):
+        e = np.zeros(na)
+        e[j] = h
+        (up, sp), (um, sm) = law(base + e, zero), law(base - e, zero)
+        F[:, j], H[:, j] = (up - um) / (2 * h), controller.Ts * (sp - sm) / (2 * h)
+    F_v = -controller.KI
+    return Compensator(d.A_a, d.B_a, d.C_a, d.L, F, F_v, H, np.zeros((nj, nj)))
+
+
+def loop_certificates(config: dict, model: ControllerModel, observer, feedback, kind: str) -> dict:
+    """closed_loop_spectral_radius_free / _stuck and controller_spectral_radius (loop_certificates)
+    of the observer + feedback actually built, on the controllers' model at rest."""
+    from multirate_arm.systems import loop_certificates as lc
+
+    Ts, _ = cfg.timing(config)
+    d = observer.design
+    if kind == "lqr":
+        c = lc.lqr_compensator(d.A_a, d.B_a, d.C_a, d.L, feedback.K_x, feedback.K_v, feedback.C_i, Ts,
+                               feedback.G_d)
+    else:
+        c = passivity_compensator(feedback, observer, cfg.vector(config, "sim.q0", model.params.num_joints))
+    compensators = [c]
+    if getattr(observer, "_models", None) is not None:  # observer.friction_at_rest: the rest predictor too
+        A_r, B_r = observer._models[1]
+        compensators.append(lc.Compensator(A_r, B_r, c.C_a, c.L, c.F, c.F_v, c.H, c.H_v))
+    stuck = linear_model(lc.stuck_parameters(model.params), cfg.vector(config, "model.q_star", model.params.num_joints))
+    plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
+    return lc.certificates(plants, compensators, d.num_states)
+
+
+def check_certificates(figures: dict) -> None:
+    """Warn (one line) when a closed-loop certificate is not < 1."""
+    import warnings
+
+    bad = [f"{k} = {v:.4f}" for k, v in figures.items() if k.startswith("closed_loop") and not v < 1]
+    if bad:
+        warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
+                      "e.g. feedback.weights = \"robust\" with feedback.design_friction_slope = 0.03 and "
+                      "observer.gain = \"kalman\" passes)", RuntimeWarning, stacklevel=2)

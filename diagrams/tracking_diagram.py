@@ -97,8 +97,9 @@ def build_tracking(config: dict) -> Scenario:
         # torques along the reference do over each interval, so that d̂ estimates only the
         # unknown disturbance, not friction and rigid-body terms it would follow with lag.
         known_torques = ff_kind == "multirate" and ff.compensation is not None
+        known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
         observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
-            config, model, x0, known_torques, trajectory))
+            config, model, x0, known_torques, trajectory, known_table))
         measurement = config["feedback"]["measurement"]
         if measurement == "both":
             mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
@@ -120,6 +121,9 @@ def build_tracking(config: dict) -> Scenario:
             feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
                 config, model, trajectory, feedback_only=ff_kind != "none"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+        certificates = ctl.loop_certificates(config, model, observer, feedback, fb_kind)
+        scenario.facts.update(certificates)
+        ctl.check_certificates(certificates)
         monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
             Ts, _residual_thresholds(config, arm.params), nj,
             cut_feedback=ctl.choice(config, "faults.reaction", ("none", "feedforward_only")) == "feedforward_only"))
@@ -139,7 +143,7 @@ def build_tracking(config: dict) -> Scenario:
 
     if observer is not None:
         builder.Connect(applied, observer.GetInputPort("torque"))
-        if known_torques:
+        if known_torques and known_table is None:
             builder.Connect(ff.GetOutputPort("known_response"), observer.GetInputPort("known_response"))
 
     # --- logs ------------------------------------------------------------------------

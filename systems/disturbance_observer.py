@@ -7,7 +7,9 @@ Ports
   out ``estimated_disturbance`` (n_d)  d̂(k) — from the discrete state only
   out ``residual``         (p)   r(k) = y(k) − C_a x̂a⁻, the innovation (for fault detection)
   in  ``known_response``   (n)   optional: w(k−1), the known state increment over the last
-                                 interval (``known_response=True``)
+                                 interval (``known_response=True`` and no ``known_table``)
+``known_table`` (K × n), optional: the same increments as a table w(0 … K−1) held by the
+observer itself (for a design model other than the feedforward's, see ``model_compensation``).
 
 One periodic discrete update at T_s (offset 0): x̂a ← x̂a⁻ + L (y − C_a x̂a⁻) with
 x̂a⁻ = A_a x̂a + B_a u (+ [w; 0]) (see :mod:`observer_design`). The initial discrete state is the prior
@@ -45,7 +47,7 @@ class DisturbanceObserver(LeafSystem):
     def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
                  measurement: str = "motor", initial_state=None, initial_disturbance=None,
                  design: ObserverDesign | None = None, known_response: bool = False,
-                 rest_model=None, rest_schedule=None):
+                 rest_model=None, rest_schedule=None, known_table=None):
         super().__init__()
         if design is None:
             design = design_disturbance_observer(model, period, poles, disturbance, measurement)
@@ -70,8 +72,11 @@ class DisturbanceObserver(LeafSystem):
                 raise UserInputError("observer rest_model must have the shapes of (A_a, B_a)")
             self._rest = np.asarray(rest_schedule, dtype=bool)
             self._models = ((self.A_a, self.B_a), (A_r, B_r))
+        # known_table (K × n): the known increments w(k) of the scheduled models, used instead of
+        # the known_response port (x̂⁻ at event k adds w(k−1)).
+        self._known_table = None if known_table is None else np.asarray(known_table, dtype=float)
         self._known = None
-        if known_response:
+        if known_response and self._known_table is None:
             # Known state increments w over each T_s interval (the model torques along the
             # reference, model_compensation): the prediction becomes x̂⁻ = A x̂ + B u + w(k−1).
             self._known = self.DeclareVectorInputPort("known_response", self._n)
@@ -111,7 +116,11 @@ class DisturbanceObserver(LeafSystem):
             k = min(int(round(context.get_time() / self.period)), len(self._rest) - 1)
             A_a, B_a = self._models[int(self._rest[k])]
         xp = A_a @ xa + B_a @ u
-        if self._known is not None:
+        if self._known_table is not None:
+            k = int(round(context.get_time() / self.period))
+            if 1 <= k <= len(self._known_table):
+                xp[:self._n] += self._known_table[k - 1]
+        elif self._known is not None:
             xp[:self._n] += self._known.Eval(context)
         r = y - self.C_a @ xp
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + self.L @ r)

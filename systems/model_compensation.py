@@ -125,6 +125,9 @@ class ModelCompensation:
         node_times = (self.times[:-1, None] + s[None, :]).ravel()
         phi_rate_lin = linear_reference(node_times)[:, 2 * nj:3 * nj].reshape(K, GAUSS_NODES, nj)
         fphi_nodes = self.motor_torques(phi_rate_lin + dphi_rate_nodes)
+        q_rate_nodes = self.trajectory.evaluate(node_times, 1)[1].reshape(K, GAUSS_NODES, nj)
+        # kept for scheduled_interval_response (the observer's model along the reference)
+        self._nodes = (s, wq, fphi_nodes, fq_nodes, phi_rate_lin + dphi_rate_nodes, q_rate_nodes)
         phi_rate_grid = linear_reference(self.times)[:, 2 * nj:3 * nj] + dphi_rate
         self.known_torques[:, :nj] = self.motor_torques(phi_rate_grid)
         self.known_torques[:, nj:] = fq_grid
@@ -139,6 +142,32 @@ class ModelCompensation:
         self.interval_response = w_sub
         w_sub = w_sub.reshape(num_frames, N, n)
         self.lifted_input = sum(w_sub[:, j] @ powers[j].T for j in range(N))
+
+    def scheduled_interval_response(self, models, index, motor_slopes, link_slopes) -> np.ndarray:
+        """w_s(k) for an observer that predicts interval k with the linear model ``models[index[k]]``
+        whose dampings include the friction slopes S_m = ``motor_slopes[index[k]]``,
+        S_r = ``link_slopes[index[k]]`` (N m s/rad per joint). Linearizing F(v) at the reference
+        velocity v_r, F(v) ≈ F(v_r) + S (v − v_r), so the known input of that model is
+        f + S v_r: w_s(k) = ∫_0^{T_s} e^{A_k (T_s − s)} [B (f_φ + S_m φ_r') + E (f_q + S_r q_r')] ds.
+        Returns (K, n); with every slope zero and ``models`` the free model it is
+        ``interval_response``.
+        """
+        K, n = self.interval_response.shape
+        out = np.zeros((K, n))
+        if self.level == "none":
+            return out
+        s, wq, fphi, fq, phi_rate, q_rate = self._nodes
+        Ts = self.times[1]
+        index = np.asarray(index, int)[:K]
+        for lev in np.unique(index):
+            A = np.asarray(models[lev].A, float)
+            BE = np.hstack([models[lev].B, models[lev].E])
+            Phi = np.stack([expm(A * (Ts - sj)) @ BE * wj for sj, wj in zip(s, wq)])
+            rows = np.flatnonzero(index == lev)
+            g = np.concatenate([fphi[rows] + np.asarray(motor_slopes[lev]) * phi_rate[rows],
+                                fq[rows] + np.asarray(link_slopes[lev]) * q_rate[rows]], axis=2)
+            out[rows] = np.einsum("gab,kgb->ka", Phi, g)
+        return out
 
     def motor_torques(self, phi_rate) -> np.ndarray:
         p = self.params

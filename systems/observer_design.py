@@ -159,7 +159,7 @@ def match_poles(achieved, requested) -> float:
     return float(cost[i, j].max())
 
 
-def observer_gain(A_a: np.ndarray, C_a: np.ndarray, poles) -> np.ndarray:
+def observer_gain(A_a: np.ndarray, C_a: np.ndarray, poles, tolerance: float = 1e-3) -> np.ndarray:
     """Current-estimator gain L with eig((I − L C_a) A_a) = poles (§6).
 
     Dual placement: (I − L C_a) A_a = A_a − L (C_a A_a), so Lᵀ = place_poles(A_aᵀ, (C_a A_a)ᵀ).
@@ -186,9 +186,58 @@ def observer_gain(A_a: np.ndarray, C_a: np.ndarray, poles) -> np.ndarray:
     achieved = np.linalg.eigvals((np.eye(na) - L @ C_a) @ A_a)
     # Clustered poles with few outputs are very sensitive (Table 2 / motor encoders: cond(V) ≈ 3e11,
     # rounding L alone moves them by ~3e-6), so only a gross miss counts as failure.
-    if match_poles(achieved, poles) > 1e-3:
+    if match_poles(achieved, poles) > tolerance:
         raise UserInputError(f"observer.poles: placement missed the requested poles (got {_fmt(achieved)})")
     return L
+
+
+def kalman_gain(A_a: np.ndarray, C_a: np.ndarray, W: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """Steady-state current-estimator (filter) gain L = P C_aᵀ (C_a P C_aᵀ + V)⁻¹ (§6).
+
+    P is the prior covariance of x_a(k+1) = A_a x_a(k) + w, y = C_a x_a + ν (cov w = W, cov ν = V),
+    the stabilizing solution of the filter Riccati equation (``solve_discrete_are`` on the dual
+    pair). The error transition (I − L C_a) A_a is then stable.
+    """
+    import scipy.linalg
+
+    A_a, C_a, W, V = (np.atleast_2d(np.asarray(M, float)) for M in (A_a, C_a, W, V))
+    # Whiten the measurements (y → S y with S Sᵀ = V⁻¹) so that the Riccati equation is well scaled:
+    # encoder variances ~1e-12 rad² beside process terms ~1e-3 lose digits otherwise.
+    S = np.linalg.inv(np.linalg.cholesky(V))
+    Cw = S @ C_a
+    try:
+        P = scipy.linalg.solve_discrete_are(A_a.T, Cw.T, W, np.eye(C_a.shape[0]))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise UserInputError(f"observer: the Kalman filter Riccati equation has no stabilizing solution ({exc})") from None
+    return np.linalg.solve(Cw @ P @ Cw.T + np.eye(C_a.shape[0]), Cw @ P).T @ S
+
+
+def quantization_noise(resolution) -> np.ndarray:
+    """Covariance Δ²/12 of a uniform quantization error per channel of resolution Δ [rad]."""
+    return np.diag(np.asarray(resolution, float) ** 2 / 12.0)
+
+
+def design_kalman_observer(model: LinearModel, period: float, resolution, disturbance_noise,
+                           disturbance: str = "link", measurement: str = "motor") -> "ObserverDesign":
+    """Augmented model (§6) with a Kalman gain: measurement noise Δ²/12 from the encoder
+    resolution, the disturbance a random walk of intensity ``disturbance_noise`` [(N m)²/s]
+    per disturbance channel (process covariance T_s q on d, none on the plant states)."""
+    A_a, B_a, C_a = augmented_discrete_model(model, period, disturbance, measurement)
+    n = model.num_states
+    na = A_a.shape[0]
+    q = np.broadcast_to(np.asarray(disturbance_noise, float), (na - n,))
+    if not np.all(np.isfinite(q)) or np.any(q <= 0):
+        raise UserInputError(f"observer.disturbance_noise = {q.tolist()}: every value must be > 0 [(N m)^2/s]")
+    W = np.zeros((na, na))
+    W[n:, n:] = np.diag(q) * period
+    res = np.asarray(resolution, float).ravel()
+    if res.size != C_a.shape[0] or np.any(res <= 0):
+        raise UserInputError(f"observer: need {C_a.shape[0]} positive encoder resolutions, got {res.tolist()}")
+    L = kalman_gain(A_a, C_a, W, quantization_noise(res))
+    poles = np.linalg.eigvals((np.eye(na) - L @ C_a) @ A_a)
+    return ObserverDesign(A_a=A_a, B_a=B_a, C_a=C_a, L=L, poles=poles, period=float(period),
+                          disturbance=disturbance, measurement=measurement, num_states=n,
+                          num_disturbances=na - n)
 
 
 @dataclass(frozen=True)
@@ -221,13 +270,14 @@ class ObserverDesign:
 
 
 def design_disturbance_observer(model: LinearModel, period: float = 2e-3, poles=None,
-                                disturbance: str = "link", measurement: str = "motor") -> ObserverDesign:
+                                disturbance: str = "link", measurement: str = "motor",
+                                tolerance: float = 1e-3) -> ObserverDesign:
     """Augmented model + gain (§6). ``poles=None`` → :func:`table2_observer_poles`."""
     A_a, B_a, C_a = augmented_discrete_model(model, period, disturbance, measurement)
     na = A_a.shape[0]
     if poles is None:
         poles = table2_observer_poles(na)
-    L = observer_gain(A_a, C_a, poles)
+    L = observer_gain(A_a, C_a, poles, tolerance)
     n = model.num_states
     return ObserverDesign(A_a=A_a, B_a=B_a, C_a=C_a, L=L,
                           poles=check_poles(poles, na, C_a.shape[0]), period=float(period),
