@@ -208,8 +208,80 @@ def observer_design(config: dict, model: ControllerModel):
     return design_disturbance_observer(lin, Ts, config["observer"]["poles"] or None, disturbance, measurement)
 
 
+@dataclass
+class RestDesign:
+    """A second observer + servo design for the samples where the reference is at rest."""
+
+    observer: object        # ObserverDesign
+    servo: object           # LqrServoDesign
+    model: object           # its §3 design model
+    slope: float            # its fraction of the Coulomb slope
+    at_rest: np.ndarray     # per sample: the reference at rest
+
+
+#: feedback.at_rest = "certified": the design used once the reference has come to rest. Kalman
+#: observer on the stuck arm's model (dampings D + DC/ε) with disturbance random walk 59.6 (N m)²/s
+#: and motor-torque noise 12.2, LQR weights below (R = I); found by a search in which every loop
+#: with the plant's friction slope s = 0.02 … 1 (from a barely held to a stuck arm) had to be
+#: stable at T_s = 1, 2 and 4 ms (worst spectral radius 0.9989), fastest on the stuck arm.
+CERTIFIED_REST = dict(slope=1.0, disturbance_noise=59.6, torque_noise=12.2,
+                      weights=([1.7e5] * 2 + [1.2e4] * 2 + [14.0] * 4 + [1.4e10, 9e8], [1.0, 1.0]))
+#: feedback.at_rest = "stuck": Kalman (disturbance noise 1) and the configured weights on the stuck arm
+STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
+#: friction slopes s of the plant over which the rest design is certified (loop_certificates)
+REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
+
+
+def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign | None:
+    """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST) or "stuck" (STUCK_REST with
+    the configured weights): the observer and servo used where the reference is at rest after
+    the first move (the whole run when the reference never moves)."""
+    from multirate_arm.systems.lqr_design import design_lqr_servo
+    from multirate_arm.systems.observer_design import design_kalman_observer
+
+    from .arm_diagram import measured_resolution
+
+    kind = choice(config, "feedback.at_rest", ("same", "certified", "stuck"))
+    if kind == "same" or not model.params.friction or trajectory is None:
+        return None
+    if model.params.num_joints != 2 and kind == "certified":
+        raise UserInputError("feedback.at_rest = \"certified\" is tuned for the two-joint arm; use \"stuck\" or \"same\"")
+    Ts, _ = cfg.timing(config)
+    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
+    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
+    if kind == "certified":
+        spec = CERTIFIED_REST
+        Q, R = spec["weights"]
+    else:
+        spec = STUCK_REST
+        Q, R = lqr_weights(config, model.params.num_joints)
+    lin = friction_slope_model(config, model, spec["slope"])
+    obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params), spec["disturbance_noise"],
+                                 disturbance, measurement, torque_noise=spec["torque_noise"])
+    times = np.arange(int(np.ceil(cfg.positive(config, "sim.t_final") / Ts)) + 3) * Ts
+    at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
+    moving = np.flatnonzero(~at_rest)
+    if moving.size:  # before the first move the arm is exactly on its reference: keep one design
+        at_rest[:moving[0]] = False
+    return RestDesign(obs, design_lqr_servo(lin, Ts, Q, R), lin, spec["slope"], at_rest)
+
+
+def rest_known_table(config: dict, model: ControllerModel, compensation, rest: RestDesign):
+    """Known increments w(k): the moving design's model while moving, the rest design's at rest."""
+    p = model.params
+    eps = p.coulomb_velocity
+    K = compensation.interval_response.shape[0]
+    index = rest.at_rest[:K].astype(int)
+    s0 = design_slope(config)
+    return compensation.scheduled_interval_response(
+        [design_model(config, model), rest.model], index,
+        [s0 * p.vector("DmC") / eps, rest.slope * p.vector("DmC") / eps],
+        [s0 * p.vector("DrC") / eps, rest.slope * p.vector("DrC") / eps])
+
+
 def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
-                  known_torques: bool = False, trajectory=None, known_table=None) -> DisturbanceObserver:
+                  known_torques: bool = False, trajectory=None, known_table=None,
+                  rest: RestDesign | None = None) -> DisturbanceObserver:
     Ts, _ = cfg.timing(config)
     measurement = choice(config, "feedback.measurement", MEASUREMENTS)
     disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
@@ -217,6 +289,11 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
     observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer_design(config, model),
                                    known_table=known_table)
+    if rest is not None:
+        r = rest.observer
+        return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
+                                   known_response=known_torques, design=observer.design, known_table=known_table,
+                                   rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest)
     if config["observer"]["friction_at_rest"] and model.params.friction and trajectory is not None:
         (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
         n_a = A_r.shape[0]
@@ -237,6 +314,9 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
 #: The default LQR weights: positions 1e8, rates 1e4, integrals 1e11 / 1e10, R = 1 (found by
 #: a search over the flagship scenarios; see README). Table 2's mapping is ``lqr_design.table2_lqr_weights``.
 TUNED_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 1e10], [1.0, 1.0])
+#: The default: TUNED_WEIGHTS with the joint-2 integral weight doubled (1e10 → 2e10): joint 2
+#: then returns within 10 link counts 0.29 s after the flagship's disturbance step (0.40 s before).
+SETTLING_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 2e10], [1.0, 1.0])
 #: Slow weights whose loop is certified on the free and the stuck arm at T_s = 1, 2, 4 ms
 #: with feedback.design_friction_slope = 0.03 and a Kalman observer (disturbance_noise 0.01):
 #: angles 1e6, rates 1e5, integrals 1e6 / 1e5, R = 1 (loop_certificates; see README).
@@ -248,15 +328,16 @@ def lqr_weights(config: dict, num_joints: int):
     from multirate_arm.systems.lqr_design import table2_lqr_weights
 
     fb = config["feedback"]
-    kind = choice(config, "feedback.weights", ("tuned", "table2", "robust"))
+    kind = choice(config, "feedback.weights", ("settling", "tuned", "table2", "robust"))
     if kind == "table2" or num_joints != 2:
         Qd, Rd = table2_lqr_weights(num_joints)
     else:
-        Qd, Rd = TUNED_WEIGHTS if kind == "tuned" else ROBUST_WEIGHTS
+        Qd, Rd = {"settling": SETTLING_WEIGHTS, "tuned": TUNED_WEIGHTS, "robust": ROBUST_WEIGHTS}[kind]
     return (fb["Q"] or Qd), (fb["R"] or Rd)
 
 
-def make_lqr(config: dict, model: ControllerModel, disturbance: str | None) -> LqrServo:
+def make_lqr(config: dict, model: ControllerModel, disturbance: str | None,
+             rest: RestDesign | None = None) -> LqrServo:
     from multirate_arm.systems.lqr_design import design_lqr_servo
 
     Ts, _ = cfg.timing(config)
@@ -264,7 +345,9 @@ def make_lqr(config: dict, model: ControllerModel, disturbance: str | None) -> L
     Q, R = lqr_weights(config, model.params.num_joints)
     design = design_lqr_servo(design_model(config, model), Ts, Q, R)
     return LqrServo(model.linear, Ts, Q, R, design=design,
-                    disturbance_compensation=disturbance if fb["disturbance_compensation"] else None)
+                    disturbance_compensation=disturbance if fb["disturbance_compensation"] else None,
+                    rest_design=None if rest is None else rest.servo,
+                    rest_schedule=None if rest is None else rest.at_rest)
 
 
 def make_passivity(config: dict, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
@@ -318,21 +401,37 @@ def loop_certificates(config: dict, model: ControllerModel, observer, feedback, 
                                feedback.G_d)
     else:
         c = passivity_compensator(feedback, observer, cfg.vector(config, "sim.q0", model.params.num_joints))
-    compensators = [c]
-    if getattr(observer, "_models", None) is not None:  # observer.friction_at_rest: the rest predictor too
-        A_r, B_r = observer._models[1]
-        compensators.append(lc.Compensator(A_r, B_r, c.C_a, c.L, c.F, c.F_v, c.H, c.H_v))
     stuck = linear_model(lc.stuck_parameters(model.params), cfg.vector(config, "model.q_star", model.params.num_joints))
     plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
-    return lc.certificates(plants, compensators, d.num_states)
+    n = d.num_states
+    if getattr(observer, "_models", None) is None:
+        return lc.certificates(plants, [c], n)
+    # A rest design (feedback.at_rest, observer.friction_at_rest): the moving design is judged on
+    # the free arm, the rest design on the stuck arm and on the barely held ones (REST_SLOPES);
+    # the crossed pairs are reported too.
+    A_r, B_r, L_r = observer._models[1]
+    F, F_v = c.F, c.F_v
+    if kind == "lqr" and feedback._rest is not None:
+        K_x, K_v = feedback._gains[1]
+        r = lc.lqr_compensator(A_r, B_r, c.C_a, L_r, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
+        F, F_v = r.F, r.F_v
+    c_rest = lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, c.H, c.H_v)
+    held = [lc.plant_pair(friction_slope_model(config, model, s), Ts) for s in REST_SLOPES]
+    rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
+    return {
+        "closed_loop_spectral_radius_free": rho(c, plants["free"]),
+        "closed_loop_spectral_radius_stuck": max(rho(c_rest, pl) for pl in held),
+        "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
+        "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
+    }
 
 
 def check_certificates(figures: dict) -> None:
     """Warn (one line) when a closed-loop certificate is not < 1."""
     import warnings
 
-    bad = [f"{k} = {v:.4f}" for k, v in figures.items() if k.startswith("closed_loop") and not v < 1]
+    bad = [f"{k} = {v:.4f}" for k, v in figures.items()
+           if k.startswith("closed_loop") and not k.endswith("crossed") and not v < 1]
     if bad:
         warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
-                      "e.g. feedback.weights = \"robust\" with feedback.design_friction_slope = 0.03 and "
-                      "observer.gain = \"kalman\" passes)", RuntimeWarning, stacklevel=2)
+                      "the default feedback.at_rest = \"certified\" passes)", RuntimeWarning, stacklevel=2)

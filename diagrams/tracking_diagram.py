@@ -97,9 +97,12 @@ def build_tracking(config: dict) -> Scenario:
         # torques along the reference do over each interval, so that d̂ estimates only the
         # unknown disturbance, not friction and rigid-body terms it would follow with lag.
         known_torques = ff_kind == "multirate" and ff.compensation is not None
+        rest = ctl.rest_design(config, model, trajectory) if fb_kind == "lqr" else None
         known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
+        if rest is not None and known_torques:
+            known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
         observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
-            config, model, x0, known_torques, trajectory, known_table))
+            config, model, x0, known_torques, trajectory, known_table, rest))
         measurement = config["feedback"]["measurement"]
         if measurement == "both":
             mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
@@ -111,7 +114,7 @@ def build_tracking(config: dict) -> Scenario:
                             observer.GetInputPort("measured_angles"))
         disturbance = config["observer"]["disturbance"]
         if fb_kind == "lqr":
-            feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance))
+            feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance, rest))
             builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
             if config["feedback"]["disturbance_compensation"]:

@@ -67,11 +67,13 @@ class DisturbanceObserver(LeafSystem):
         # for that model too: see the test).
         self._models = None
         if rest_model is not None:
-            A_r, B_r = (np.asarray(M, dtype=float) for M in rest_model)
-            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape:
-                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a)")
+            # (A_r, B_r) or (A_r, B_r, L_r): a whole rest design (its own gain) when L_r is given.
+            A_r, B_r, *L_r = (np.asarray(M, dtype=float) for M in rest_model)
+            L_r = L_r[0] if L_r else self.L
+            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape or L_r.shape != self.L.shape:
+                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a[, L])")
             self._rest = np.asarray(rest_schedule, dtype=bool)
-            self._models = ((self.A_a, self.B_a), (A_r, B_r))
+            self._models = ((self.A_a, self.B_a, self.L), (A_r, B_r, L_r))
         # known_table (K × n): the known increments w(k) of the scheduled models, used instead of
         # the known_response port (x̂⁻ at event k adds w(k−1)).
         self._known_table = None if known_table is None else np.asarray(known_table, dtype=float)
@@ -111,10 +113,10 @@ class DisturbanceObserver(LeafSystem):
         xa = context.get_discrete_state(self._state_index).value()
         u = self._torque.Eval(context)
         y = self._measured.Eval(context)
-        A_a, B_a = self.A_a, self.B_a
+        A_a, B_a, L = self.A_a, self.B_a, self.L
         if self._models is not None:
             k = min(int(round(context.get_time() / self.period)), len(self._rest) - 1)
-            A_a, B_a = self._models[int(self._rest[k])]
+            A_a, B_a, L = self._models[int(self._rest[k])]
         xp = A_a @ xa + B_a @ u
         if self._known_table is not None:
             k = int(round(context.get_time() / self.period))
@@ -123,7 +125,7 @@ class DisturbanceObserver(LeafSystem):
         elif self._known is not None:
             xp[:self._n] += self._known.Eval(context)
         r = y - self.C_a @ xp
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + self.L @ r)
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
         discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
 
     def _calc_state(self, context, output):

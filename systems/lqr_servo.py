@@ -44,7 +44,7 @@ class LqrServo(LeafSystem):
 
     def __init__(self, model: LinearModel, period: float = 2e-3, Q=None, R=None, integral_output=None,
                  disturbance_compensation: str | None = None, design: LqrServoDesign | None = None,
-                 initial_integral=None):
+                 initial_integral=None, rest_design: LqrServoDesign | None = None, rest_schedule=None):
         super().__init__()
         if design is None:
             design = design_lqr_servo(model, period, Q, R, integral_output)
@@ -67,17 +67,44 @@ class LqrServo(LeafSystem):
             self.G_d = disturbance_compensation_matrix(disturbance_compensation, m)
             self._dist = self.DeclareVectorInputPort("estimated_disturbance", self.G_d.shape[1])
             tickets.add(self.input_port_ticket(self._dist.get_index()))
+        # Optional second design for the samples where the reference is at rest (rest_schedule[k]),
+        # with a bumpless transfer: at a switch the integral is reset so that the torque of the new
+        # gains on the last error equals that of the old ones.
+        self._rest = None
+        if rest_design is not None:
+            if rest_design.K_x.shape != self.K_x.shape or rest_design.K_v.shape != self.K_v.shape:
+                raise UserInputError("lqr rest_design must have the shapes of (K_x, K_v)")
+            self._rest = np.asarray(rest_schedule, dtype=bool)
+            self._gains = ((self.K_x, self.K_v), (rest_design.K_x, rest_design.K_v))
+            tickets.add(self.time_ticket())
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareVectorOutputPort("torque", m, self._calc_torque, prerequisites_of_calc=tickets)
+
+    def _mode(self, k: int) -> int:
+        return int(self._rest[min(max(k, 0), len(self._rest) - 1)])
+
+    def gains_at(self, time: float):
+        """(K_x, K_v) used over the sampling interval containing ``time``."""
+        if self._rest is None:
+            return self.K_x, self.K_v
+        return self._gains[self._mode(int(np.floor(time / self.period + 1e-6)))]
 
     def _update(self, context, discrete_state):
         v = context.get_discrete_state(self._v_index).value()
         e = self._est.Eval(context) - self._ref.Eval(context)
-        discrete_state.get_mutable_vector(self._v_index).SetFromVector(v + self._TC @ e)
+        v = v + self._TC @ e
+        if self._rest is not None:
+            k = int(round(context.get_time() / self.period))
+            old, new = self._mode(k - 1), self._mode(k)
+            if k > 0 and old != new:
+                (Kx0, Kv0), (Kx1, Kv1) = self._gains[old], self._gains[new]
+                v = np.linalg.solve(Kv1, (Kx0 - Kx1) @ e + Kv0 @ v)
+        discrete_state.get_mutable_vector(self._v_index).SetFromVector(v)
 
     def _calc_torque(self, context, output):
         e = self._est.Eval(context) - self._ref.Eval(context)
-        u = -(self.K_x @ e) - self.K_v @ context.get_discrete_state(self._v_index).value()
+        K_x, K_v = self.gains_at(context.get_time())
+        u = -(K_x @ e) - K_v @ context.get_discrete_state(self._v_index).value()
         if self._dist is not None:
             u -= self.G_d @ self._dist.Eval(context)
         output.SetFromVector(u)

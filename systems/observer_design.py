@@ -218,10 +218,12 @@ def quantization_noise(resolution) -> np.ndarray:
 
 
 def design_kalman_observer(model: LinearModel, period: float, resolution, disturbance_noise,
-                           disturbance: str = "link", measurement: str = "motor") -> "ObserverDesign":
+                           disturbance: str = "link", measurement: str = "motor",
+                           torque_noise: float = 0.0) -> "ObserverDesign":
     """Augmented model (§6) with a Kalman gain: measurement noise Δ²/12 from the encoder
     resolution, the disturbance a random walk of intensity ``disturbance_noise`` [(N m)²/s]
-    per disturbance channel (process covariance T_s q on d, none on the plant states)."""
+    per disturbance channel (process covariance T_s q on d) and, with ``torque_noise`` q_t, an
+    unmodelled motor torque (T_s q_t B Bᵀ on the plant states)."""
     A_a, B_a, C_a = augmented_discrete_model(model, period, disturbance, measurement)
     n = model.num_states
     na = A_a.shape[0]
@@ -230,6 +232,8 @@ def design_kalman_observer(model: LinearModel, period: float, resolution, distur
         raise UserInputError(f"observer.disturbance_noise = {q.tolist()}: every value must be > 0 [(N m)^2/s]")
     W = np.zeros((na, na))
     W[n:, n:] = np.diag(q) * period
+    if torque_noise:  # unmodelled torque at the motors: T_s q_t B Bᵀ on the plant states
+        W[:n, :n] += float(torque_noise) * period * (model.B @ model.B.T)
     res = np.asarray(resolution, float).ravel()
     if res.size != C_a.shape[0] or np.any(res <= 0):
         raise UserInputError(f"observer: need {C_a.shape[0]} positive encoder resolutions, got {res.tolist()}")
