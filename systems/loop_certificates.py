@@ -105,7 +105,14 @@ def controller_matrix(c: Compensator, n: int) -> np.ndarray:
 
 
 def spectral_radius(M) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(M, float)))))
+    """max |eig(M)|; inf for a matrix with non-finite entries (an absurd design)."""
+    M = np.asarray(M, float)
+    if not np.all(np.isfinite(M)):
+        return float("inf")
+    try:
+        return float(np.max(np.abs(np.linalg.eigvals(M))))
+    except np.linalg.LinAlgError:
+        return float("inf")
 
 
 def stuck_parameters(params):

@@ -10,6 +10,8 @@ from multirate_arm.diagrams.config import load_config
 from multirate_arm.diagrams.runner import simulate_config
 
 COUNT = 2 * np.pi / 1_382_400  # one link-encoder count [rad]
+#: the earlier default design (one observer + LQR for the whole run, the tuned weights)
+EARLIER = ('feedback.weights="tuned"', 'feedback.at_rest="same"')
 
 
 def run(scenario, *sets):
@@ -52,12 +54,13 @@ def test_flagship_figures(flagship):
     np.testing.assert_allclose(result.columns["tau1"], result.columns["uff1"] + result.columns["ufb1"], atol=1e-9)
 
 
-def test_flagship_with_friction_at_rest_in_the_observer(flagship):
-    """observer.friction_at_rest: the peak (at the disturbance step) stays, but the loop settles
-    after the move: measured recovery 0.21 / 0.41 s (none without), estimate within
-    1.2e-4 / 2.2e-4 rad (2.3e-3 / 3.5e-3 without), feedback torque at rest ~9 N m (~86 without)."""
-    _, plain, m_plain = flagship
-    _, rest, m_rest = run("mr_ff_observer", "observer.friction_at_rest=true")
+def test_flagship_with_friction_at_rest_in_the_observer():
+    """observer.friction_at_rest on the earlier default design: the peak (at the disturbance step)
+    stays, but the loop settles after the move: measured recovery 0.21 / 0.41 s (none without),
+    estimate within 1.2e-4 / 2.2e-4 rad (2.3e-3 / 3.5e-3 without), feedback torque at rest ~9 N m
+    (~86 without)."""
+    _, plain, m_plain = run("mr_ff_observer", *EARLIER)
+    _, rest, m_rest = run("mr_ff_observer", *EARLIER, "observer.friction_at_rest=true")
     assert np.all(joints(m_rest, "max_error_rad") < 1.5e-3)
     rec = joints(m_rest, "recovery_time_s")
     assert np.all(rec != None) and np.all(rec.astype(float) < 0.6)  # noqa: E711
@@ -84,14 +87,15 @@ def test_disturbance_step_is_rejected_without_friction():
 
 
 def test_disturbance_step_with_friction_at_rest():
-    """At rest with Coulomb friction. With the §3 observer model the motor-encoder loop ends in
+    """At rest with Coulomb friction, the earlier default design (EARLIER).
+    With the §3 observer model the motor-encoder loop ends in
     a ~15 Hz limit cycle of about ±17 counts with ±85 N m of feedback torque (friction at rest
     acts like a damping DC/ε the model lacks); the integral action still removes the offset
     (the unrejected step would deflect joint 1 by d/k ≈ 110 counts). With the default
     ``observer.friction_at_rest`` the observer predicts with that damping while the reference
     is at rest: the chatter goes (feedback torque below 20 N m) at the price of a slower return."""
-    _, plain, m_plain = run("disturbance_rejection", "sim.t_final=2.0")
-    _, rest, m_rest = run("disturbance_rejection", "sim.t_final=2.0", "observer.friction_at_rest=true")
+    _, plain, m_plain = run("disturbance_rejection", "sim.t_final=2.0", *EARLIER)
+    _, rest, m_rest = run("disturbance_rejection", "sim.t_final=2.0", *EARLIER, "observer.friction_at_rest=true")
     t = plain.columns["t"]
     tail = t > 1.5
     for i in (1, 2):
@@ -111,3 +115,56 @@ def test_passivity_feedback_tracks():
     _, _, m = run("passivity_observer", "plant.friction=false", "disturbance.torque=[0.0, 0.0]")
     # Untuned gains on a flexible arm (rigid-model design): measured 2.7e-5 / 1.6e-5 rad.
     assert np.all(joints(m, "max_error_rad") < 1e-4)
+
+
+# --- the default design settles (issue: the flagship closed loop must settle) ---------------------
+
+def test_default_flagship_settles_at_rest(flagship):
+    """Acceptance: at rest after the move (t >= 1.4 s) max |e| <= 10 link counts on both joints
+    (measured 2.9e-5 / 2.3e-5 rad = 6.4 / 5.1 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
+    (measured 0.14 / 0.02 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
+    _, result, metrics = flagship
+    col, t = result.columns, result.columns["t"]
+    for i in (1, 2):
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT
+        assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0
+    assert metrics["closed_loop_spectral_radius_free"] < 1     # measured 0.980
+    assert metrics["closed_loop_spectral_radius_stuck"] < 1    # measured 0.998
+    assert "controller_spectral_radius" in metrics             # measured 1.55 (not reached: < 1)
+
+
+def test_default_flagship_rejects_the_step(flagship):
+    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.71e-4 /
+    1.02e-3 rad = 1.74 / 1.22 |d|/k; the aim 1.3 is met on joint 2 only) and back within 10
+    counts for good within 0.3 s (measured 0.21 / 0.29 s)."""
+    _, result, metrics = flagship
+    col, t = result.columns, result.columns["t"]
+    bound = 1.75 * np.array([5.0, 2.5]) / np.array([10000.0, 3000.0])
+    for i in (1, 2):
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[t >= 0.5])) <= bound[i - 1]
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
+
+
+@pytest.mark.xfail(strict=True, reason="acceptance 5e-5 rad not met by the default: measured 4.7e-5 / 5.9e-5 rad "
+                   "over 0.1-0.5 s (the earlier design: 4.6e-5 / 4.9e-5)")
+def test_default_flagship_move_before_the_step(flagship):
+    _, result, _ = flagship
+    col, t = result.columns, result.columns["t"]
+    during = (t >= 0.1) & (t < 0.5)
+    for i in (1, 2):
+        assert np.max(np.abs((col[f"q{i}_ref"] - col[f"q{i}"])[during])) <= 5e-5
+
+
+def test_default_settles_at_4_ms():
+    """The at-rest criterion at T_s = 4 ms (measured 2.4e-6 / 4.3e-6 rad, std(u_fb) 0.04 / 0.03 N m).
+    At T_s = 1 ms the moving design itself is poor (max |e| 7.8e-4 / 2.9e-3 rad during the move)
+    and the arm does not settle to 10 counts: not tested, see the report."""
+    _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")
+    col, t = result.columns, result.columns["t"]
+    for i in (1, 2):
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT
+        assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0

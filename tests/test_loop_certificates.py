@@ -17,7 +17,8 @@ from multirate_arm.systems.linear_model import linear_model
 from multirate_arm.systems.lqr_servo import LqrServo
 from multirate_arm.systems.observer_design import augmented_discrete_model, kalman_gain
 
-ROBUST = ['feedback.weights="robust"', "feedback.design_friction_slope=0.03", 'observer.gain="kalman"',
+EARLIER = ['feedback.weights="tuned"', 'feedback.at_rest="same"']
+ROBUST = ['feedback.at_rest="same"', 'feedback.weights="robust"', "feedback.design_friction_slope=0.03", 'observer.gain="kalman"',
           "observer.disturbance_noise=0.01"]
 
 
@@ -93,8 +94,9 @@ def test_controller_matrix_is_the_closed_loop_with_the_measurement_cut():
     (['feedback.measurement="link"'], 0.986, 0.9997, 1.000),  # link encoders: integral mode at 1
 ])
 def test_certificates_reproduce_the_issues_figures(sets, free, stuck, controller):
-    """The figures measured independently in the issue (its eigenvalue computation), to 1e-3."""
-    f = facts("mr_ff_observer", *sets)
+    """The figures measured independently in the issue (its eigenvalue computation) for the
+    earlier default design, to 1e-3."""
+    f = facts("mr_ff_observer", *EARLIER, *sets)
     assert f["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=1e-3)
     assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=1e-3)
     assert f["controller_spectral_radius"] == pytest.approx(controller, abs=1e-3)
@@ -164,4 +166,17 @@ def test_bad_design_settings(sets, message):
 
 def test_uncertified_design_warns_with_the_figure():
     with pytest.warns(RuntimeWarning, match=r"closed_loop_spectral_radius_stuck = 1\.094"):
-        build_scenario(load_config("mr_ff_observer", None, []))
+        build_scenario(load_config("mr_ff_observer", None, EARLIER))
+
+
+@pytest.mark.parametrize("Ts, free, stuck", [(0.001, 0.9901, 0.9989), (0.002, 0.9802, 0.9978),
+                                             (0.004, 0.9609, 0.9986)])
+def test_default_design_is_certified(Ts, free, stuck):
+    """The default (settling weights while moving, the certified design at rest): the moving loop
+    on the free arm and the rest loop on every held arm (friction slope 0.02 … 1) contract."""
+    f = facts("mr_ff_observer", f"timing.Ts={Ts}")
+    assert f["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=1e-3) and free < 1
+    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=1e-3) and stuck < 1
+    # the crossed pairs (moving design on a stuck arm, rest design on a free arm) are not stable:
+    # the design relies on the switch at the end of the move
+    assert f["closed_loop_spectral_radius_crossed"] > 1
