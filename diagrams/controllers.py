@@ -203,8 +203,12 @@ def observer_design(config: dict, model: ControllerModel):
     disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
     lin = design_model(config, model)
     if choice(config, "observer.gain", ("poles", "kalman")) == "kalman":
+        qt = config["observer"]["torque_noise"]
+        if not (isinstance(qt, (int, float)) and qt >= 0):
+            raise UserInputError(f"observer.torque_noise = {qt!r}: must be >= 0 [(N m)^2 s]")
         return design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
-                                      config["observer"]["disturbance_noise"], disturbance, measurement)
+                                      config["observer"]["disturbance_noise"], disturbance, measurement,
+                                      torque_noise=float(qt))
     return design_disturbance_observer(lin, Ts, config["observer"]["poles"] or None, disturbance, measurement)
 
 
@@ -260,9 +264,6 @@ def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign 
                                  disturbance, measurement, torque_noise=spec["torque_noise"])
     times = np.arange(int(np.ceil(cfg.positive(config, "sim.t_final") / Ts)) + 3) * Ts
     at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
-    moving = np.flatnonzero(~at_rest)
-    if moving.size:  # before the first move the arm is exactly on its reference: keep one design
-        at_rest[:moving[0]] = False
     return RestDesign(obs, design_lqr_servo(lin, Ts, Q, R), lin, spec["slope"], at_rest)
 
 
@@ -288,12 +289,12 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
     poles = config["observer"]["poles"] or None
     observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer_design(config, model),
-                                   known_table=known_table)
+                                   known_table=known_table, prior_at_start=True)
     if rest is not None:
         r = rest.observer
         return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer.design, known_table=known_table,
-                                   rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest)
+                                   rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest, prior_at_start=True)
     if config["observer"]["friction_at_rest"] and model.params.friction and trajectory is not None:
         (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
         n_a = A_r.shape[0]
@@ -301,7 +302,7 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
         if radius < REST_MODEL_MAX_RADIUS:
             observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                            known_response=known_torques, design=observer.design,
-                                           rest_model=(A_r, B_r), rest_schedule=rest_schedule)
+                                           rest_model=(A_r, B_r), rest_schedule=rest_schedule, prior_at_start=True)
         else:
             import warnings
 

@@ -13,8 +13,9 @@ observer itself (for a design model other than the feedforward's, see ``model_co
 
 One periodic discrete update at T_s (offset 0): x̂a ← x̂a⁻ + L (y − C_a x̂a⁻) with
 x̂a⁻ = A_a x̂a + B_a u (+ [w; 0]) (see :mod:`observer_design`). The initial discrete state is the prior
-x̂a(−1) used by the first event at t = 0; the default (a rest state x0, d̂ = 0) is unchanged by
-the prediction when the torque input is zero, so the first event is a pure correction.
+x̂a(−1) used by the first event at t = 0; with ``prior_at_start=True`` (the scenarios) it is
+x̂a⁻(0) itself and the first event a pure correction: no torque was applied before t = 0 (under
+gravity the torque seen at t = 0 is the holding torque, which a prediction would count twice).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ class DisturbanceObserver(LeafSystem):
     def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
                  measurement: str = "motor", initial_state=None, initial_disturbance=None,
                  design: ObserverDesign | None = None, known_response: bool = False,
-                 rest_model=None, rest_schedule=None, known_table=None):
+                 rest_model=None, rest_schedule=None, known_table=None, prior_at_start: bool = False):
         super().__init__()
         if design is None:
             design = design_disturbance_observer(model, period, poles, disturbance, measurement)
@@ -77,6 +78,9 @@ class DisturbanceObserver(LeafSystem):
         # known_table (K × n): the known increments w(k) of the scheduled models, used instead of
         # the known_response port (x̂⁻ at event k adds w(k−1)).
         self._known_table = None if known_table is None else np.asarray(known_table, dtype=float)
+        # prior_at_start: the initial state is the estimate x̂a⁻(0) at t = 0 itself, and the first
+        # event a pure correction (no interval and no applied torque precede t = 0).
+        self._prior_at_start = bool(prior_at_start)
         self._known = None
         if known_response and self._known_table is None:
             # Known state increments w over each T_s interval (the model torques along the
@@ -115,10 +119,15 @@ class DisturbanceObserver(LeafSystem):
         y = self._measured.Eval(context)
         A_a, B_a, L = self.A_a, self.B_a, self.L
         if self._models is not None:
+            # the prediction over interval k−1 → k with that interval's model, the correction at k
+            # with sample k's gain
             k = min(int(round(context.get_time() / self.period)), len(self._rest) - 1)
-            A_a, B_a, L = self._models[int(self._rest[k])]
+            A_a, B_a, _ = self._models[int(self._rest[max(k - 1, 0)])]
+            L = self._models[int(self._rest[k])][2]
         xp = A_a @ xa + B_a @ u
-        if self._known_table is not None:
+        if self._prior_at_start and context.get_time() < 0.5 * self.period:
+            xp = xa.copy()  # the first event: u(−1) was never applied, the prior is x̂a⁻(0)
+        elif self._known_table is not None:
             k = int(round(context.get_time() / self.period))
             if 1 <= k <= len(self._known_table):
                 xp[:self._n] += self._known_table[k - 1]

@@ -10,7 +10,8 @@ over [k T_s, (k+1) T_s)), linearized at rest on the reference (x_r = 0, known in
     u(k)    = F x̂a(k) + F_v v(k)
     x(k+1)  = A_p x(k) + B_p u(k)                             (ZOH plant at T_s)
 
-State s(k) = [x(k); x̂a(k−1); v(k−1)]. A compensator is (F, F_v, H, H_v) with the observer
+State s(k) = [x(k); x̂a(k−1); v(k−1)], for the events k ≥ 1 (the observer's event at t = 0 is a
+pure correction of its prior). A compensator is (F, F_v, H, H_v) with the observer
 (A_o, B_o, C_a, L): the LQR servo has F = [−K_x, −G_d], F_v = −K_v, H = T_s C_i [I 0], H_v = 0.
 
 Three figures:

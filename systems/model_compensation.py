@@ -107,6 +107,10 @@ class ModelCompensation:
         kernel = np.exp(-np.outer(Ts - s, a)) * wq[:, None] / dn        # (G, nj)
         forcing = np.einsum("kgj,gj->kj", -fq_nodes, kernel)
         dphi = np.zeros((K + 1, nj))
+        # Under gravity start from the static solution K Δφ = −f_q(0): at rest the springs are
+        # wound, K(φ0 − q0) = G(q0) (DESIGN §10), so the reference starts at that equilibrium.
+        if params.gravity:
+            dphi[0] = -self.link_torques(self.times[:1])[0] / k_gain
         for k in range(K):
             dphi[k + 1] = decay * dphi[k] + forcing[k]
         fq_grid = self.link_torques(self.times)

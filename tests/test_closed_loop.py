@@ -121,8 +121,8 @@ def test_passivity_feedback_tracks():
 
 def test_default_flagship_settles_at_rest(flagship):
     """Acceptance: at rest after the move (t >= 1.4 s) max |e| <= 10 link counts on both joints
-    (measured 2.9e-5 / 2.3e-5 rad = 6.4 / 5.1 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
-    (measured 0.14 / 0.02 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
+    (measured 2.7e-6 / 1.5e-5 rad = 0.6 / 3.3 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
+    (measured 0.16 / 0.04 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
@@ -135,9 +135,9 @@ def test_default_flagship_settles_at_rest(flagship):
 
 
 def test_default_flagship_rejects_the_step(flagship):
-    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.71e-4 /
+    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.68e-4 /
     1.02e-3 rad = 1.74 / 1.22 |d|/k; the aim 1.3 is met on joint 2 only) and back within 10
-    counts for good within 0.3 s (measured 0.21 / 0.29 s)."""
+    counts for good within 0.3 s (measured 0.212 / 0.288 s)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     bound = 1.75 * np.array([5.0, 2.5]) / np.array([10000.0, 3000.0])
@@ -148,8 +148,10 @@ def test_default_flagship_rejects_the_step(flagship):
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
 
 
-@pytest.mark.xfail(strict=True, reason="acceptance 5e-5 rad not met by the default: measured 4.7e-5 / 5.9e-5 rad "
-                   "over 0.1-0.5 s (the earlier design: 4.6e-5 / 4.9e-5)")
+@pytest.mark.xfail(strict=True, reason="acceptance 5e-5 rad not met by the default without gravity: measured "
+                   "1.3e-4 / 1.1e-4 rad over 0.1-0.5 s (the earlier design: 4.6e-5 / 4.9e-5); the moving "
+                   "compensator (spectral radius 1.55 with the measurement held) amplifies rounding, so this "
+                   "figure ranges 4e-5 ... 1.5e-4 between equivalent variants")
 def test_default_flagship_move_before_the_step(flagship):
     _, result, _ = flagship
     col, t = result.columns, result.columns["t"]
@@ -159,7 +161,7 @@ def test_default_flagship_move_before_the_step(flagship):
 
 
 def test_default_settles_at_4_ms():
-    """The at-rest criterion at T_s = 4 ms (measured 2.4e-6 / 4.3e-6 rad, std(u_fb) 0.04 / 0.03 N m).
+    """The at-rest criterion at T_s = 4 ms (measured 4.6e-6 / 7.5e-6 rad, std(u_fb) 0.04 / 0.03 N m).
     At T_s = 1 ms the moving design itself is poor (max |e| 7.8e-4 / 2.9e-3 rad during the move)
     and the arm does not settle to 10 counts: not tested, see the report."""
     _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")
@@ -168,3 +170,28 @@ def test_default_settles_at_4_ms():
         e = col[f"q{i}_ref"] - col[f"q{i}"]
         assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT
         assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0
+
+
+def test_default_flagship_under_gravity():
+    """plant.gravity = true (vertical plane): the arm starts at its gravity equilibrium (springs
+    wound, K(φ0 − q0) = G(q0)), the first command is the holding torque G(q0), no fault flag, and
+    the acceptance figures hold: move before the step within 5e-5 rad (measured 2.1e-5 / 2.9e-5),
+    peak after the step <= 1.75 |d|/k (8.7e-4 / 1.02e-3), recovery <= 0.3 s (0.21 / 0.29), at rest
+    within 10 counts (2.4e-5 / 3.2e-5 rad) with std(u_fb) <= 2 N m (0.11 / 0.03)."""
+    _, result, metrics = run("mr_ff_observer", "plant.gravity=true")
+    col, t = result.columns, result.columns["t"]
+    g = 9.81
+    G0 = np.array([g * (5.0 * 0.2 + 2.5 * 0.4 + 2.5 * 0.2), g * 2.5 * 0.2])   # G(0) of the arm, link 2 at 0.2 m
+    np.testing.assert_allclose([col["phi1"][0] - col["q1"][0], col["phi2"][0] - col["q2"][0]],
+                               G0 / np.array([10000.0, 3000.0]), rtol=1e-9)
+    np.testing.assert_allclose([col["uff1"][0], col["uff2"][0]], G0, rtol=1e-9)
+    assert metrics["fault_flag_time_s"] is None
+    bound = 1.75 * np.array([5.0, 2.5]) / np.array([10000.0, 3000.0])
+    for i in (1, 2):
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[(t >= 0.1) & (t < 0.5)])) <= 5e-5
+        assert np.max(np.abs(e[t >= 0.5])) <= bound[i - 1]
+        assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT
+        assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711

@@ -208,20 +208,38 @@ def test_residual_is_the_innovation_of_the_last_update(observer):
 
 
 def test_rest_model_is_used_where_the_schedule_says(model):
+    """The prediction at event k covers the interval k−1 → k, so it uses that interval's model
+    (schedule[k−1]); the correction at k uses sample k's gain (the rest gain L_r when given)."""
     rng = np.random.default_rng(3)
     base = DisturbanceObserver(model)
-    A_r, B_r = base.A_a * 0.5, base.B_a * 2.0
-    schedule = np.array([False, True, False])
+    A_r, B_r, L_r = base.A_a * 0.5, base.B_a * 2.0, base.L * 0.7
+    schedule = np.array([False, True, True, False, False])
     obs = DisturbanceObserver(model, rest_model=(A_r, B_r), rest_schedule=schedule)
+    obs3 = DisturbanceObserver(model, rest_model=(A_r, B_r, L_r), rest_schedule=schedule)
     xa, u, y = rng.normal(size=10) * 1e-3, rng.normal(size=2), rng.normal(size=2) * 1e-3
-    for k, rest in enumerate(schedule):
+    for k in range(1, len(schedule)):
+        A, B = (A_r, B_r) if schedule[k - 1] else (base.A_a, base.B_a)
+        xp = A @ xa + B @ u
+        for o, L in ((obs, base.L), (obs3, L_r if schedule[k] else base.L)):
+            ctx = o.CreateDefaultContext()
+            ctx.SetTime(k * T)
+            ctx.get_mutable_discrete_state(0).SetFromVector(xa)
+            o.GetInputPort("torque").FixValue(ctx, u)
+            o.GetInputPort("measured_angles").FixValue(ctx, y)
+            np.testing.assert_allclose(o.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
+                                       xp + L @ (y - o.C_a @ xp), rtol=1e-12, atol=1e-15)
+
+
+def test_prior_at_start_makes_the_first_event_a_pure_correction(model):
+    rng = np.random.default_rng(4)
+    obs = DisturbanceObserver(model, prior_at_start=True)
+    xa, u, y = rng.normal(size=10) * 1e-3, rng.normal(size=2), rng.normal(size=2) * 1e-3
+    for t, xp in ((0.0, xa), (T, obs.A_a @ xa + obs.B_a @ u)):
         ctx = obs.CreateDefaultContext()
-        ctx.SetTime(k * T)
+        ctx.SetTime(t)
         ctx.get_mutable_discrete_state(0).SetFromVector(xa)
         obs.GetInputPort("torque").FixValue(ctx, u)
         obs.GetInputPort("measured_angles").FixValue(ctx, y)
-        A, B = (A_r, B_r) if rest else (base.A_a, base.B_a)
-        xp = A @ xa + B @ u
         np.testing.assert_allclose(obs.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
                                    xp + obs.L @ (y - obs.C_a @ xp), rtol=1e-12, atol=1e-15)
 

@@ -51,7 +51,7 @@ def test_matrix_equals_stepping_the_drake_systems():
     oc.SetDiscreteState(0, xa)
     sc.SetDiscreteState(0, v)
     zero = np.zeros(8)
-    for k in range(60):
+    for k in range(1, 61):   # events k >= 1 (the event at t = 0 is a pure correction, no interval precedes it)
         oc.SetTime(k * Ts)
         sc.SetTime(k * Ts)
         servo.GetInputPort("reference_state").FixValue(sc, zero)

@@ -235,3 +235,33 @@ def test_three_joint_closed_loop():
     np.testing.assert_allclose(data.data().T[:, :6], X_np[:, :6], rtol=0, atol=1e-10)
     w = np.linalg.eigvals(closed_loop_matrix(m3, obs, servo))
     assert np.abs(w).max() < 1
+
+
+def test_rest_design_switch_is_bumpless(model):
+    """At the first rest sample the integral is reset so that the new gains on the last error
+    give the torque the old gains gave: −K_x1 e − K_v1 v_new = −K_x0 e − K_v0 v (e = x̂(k−1) − x_r(k−1));
+    away from a switch the integral is the plain v + T_s C_i e and the output uses that sample's gains."""
+    from multirate_arm.systems.lqr_design import design_lqr_servo
+
+    T = 2e-3
+    rest = design_lqr_servo(model, T, [1e6] * 4 + [1e5] * 4 + [1e6, 1e5], [1.0, 1.0])
+    schedule = np.array([False, False, True, True])
+    servo = LqrServo(model, T, rest_design=rest, rest_schedule=schedule)
+    rng = np.random.default_rng(1)
+    e, v = rng.normal(size=8) * 1e-4, rng.normal(size=2) * 1e-5
+    for k, switch in ((1, False), (2, True), (3, False)):
+        ctx = servo.CreateDefaultContext()
+        ctx.SetTime(k * T)
+        ctx.SetDiscreteState(0, v)
+        servo.GetInputPort("reference_state").FixValue(ctx, np.zeros(8))
+        servo.GetInputPort("estimated_state").FixValue(ctx, e)
+        v_new = servo.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).CopyToVector()
+        v_plain = v + T * servo.C_i @ e
+        if switch:
+            np.testing.assert_allclose(-rest.K_x @ e - rest.K_v @ v_new, -servo.K_x @ e - servo.K_v @ v_plain,
+                                       rtol=1e-9)
+        else:
+            np.testing.assert_allclose(v_new, v_plain, rtol=1e-12)
+        K_x, K_v = (rest.K_x, rest.K_v) if schedule[k] else (servo.K_x, servo.K_v)
+        ctx.SetDiscreteState(0, v_new)
+        np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -K_x @ e - K_v @ v_new, rtol=1e-12)
