@@ -223,7 +223,7 @@ class RestDesign:
     at_rest: np.ndarray     # per sample: the reference at rest
 
 
-#: feedback.at_rest = "certified": the design used once the reference has come to rest. Kalman
+#: feedback.at_rest = "certified": the design used wherever the reference is at rest. Kalman
 #: observer on the stuck arm's model (dampings D + DC/ε) with disturbance random walk 59.6 (N m)²/s
 #: and motor-torque noise 12.2, LQR weights below (R = I); found by a search in which every loop
 #: with the plant's friction slope s = 0.02 … 1 (from a barely held to a stuck arm) had to be
@@ -238,8 +238,8 @@ REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
 
 def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign | None:
     """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST) or "stuck" (STUCK_REST with
-    the configured weights): the observer and servo used where the reference is at rest after
-    the first move (the whole run when the reference never moves)."""
+    the configured weights): the observer and servo used wherever the reference is at rest
+    (before and after the move; the whole run when the reference never moves)."""
     from multirate_arm.systems.lqr_design import design_lqr_servo
     from multirate_arm.systems.observer_design import design_kalman_observer
 
