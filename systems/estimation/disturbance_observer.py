@@ -7,12 +7,15 @@ Ports
   out ``estimated_disturbance`` (n_d)  d̂(k) — from the discrete state only
   out ``residual``         (p)   r(k) = y(k) − C_a x̂a⁻, the innovation (for fault detection)
   in  ``known_response``   (n)   optional: w(k−1), the known state increment over the last
-                                 interval (``known_response=True``)
+                                 interval (``known_response=True`` and no ``known_table``)
+``known_table`` (K × n), optional: the same increments as a table w(0 … K−1) held by the
+observer itself (for a design model other than the feedforward's, see ``model_compensation``).
 
 One periodic discrete update at T_s (offset 0): x̂a ← x̂a⁻ + L (y − C_a x̂a⁻) with
 x̂a⁻ = A_a x̂a + B_a u (+ [w; 0]) (see :mod:`observer_design`). The initial discrete state is the prior
-x̂a(−1) used by the first event at t = 0; the default (a rest state x0, d̂ = 0) is unchanged by
-the prediction when the torque input is zero, so the first event is a pure correction.
+x̂a(−1) used by the first event at t = 0; with ``prior_at_start=True`` (the scenarios) it is
+x̂a⁻(0) itself and the first event a pure correction: no torque was applied before t = 0 (under
+gravity the torque seen at t = 0 is the holding torque, which a prediction would count twice).
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ class DisturbanceObserver(LeafSystem):
     def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
                  measurement: str = "motor", initial_state=None, initial_disturbance=None,
                  design: ObserverDesign | None = None, known_response: bool = False,
-                 rest_model=None, rest_schedule=None):
+                 rest_model=None, rest_schedule=None, known_table=None, prior_at_start: bool = False):
         super().__init__()
         if design is None:
             design = design_disturbance_observer(model, period, poles, disturbance, measurement)
@@ -65,13 +68,21 @@ class DisturbanceObserver(LeafSystem):
         # for that model too: see the test).
         self._models = None
         if rest_model is not None:
-            A_r, B_r = (np.asarray(M, dtype=float) for M in rest_model)
-            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape:
-                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a)")
+            # (A_r, B_r) or (A_r, B_r, L_r): a whole rest design (its own gain) when L_r is given.
+            A_r, B_r, *L_r = (np.asarray(M, dtype=float) for M in rest_model)
+            L_r = L_r[0] if L_r else self.L
+            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape or L_r.shape != self.L.shape:
+                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a[, L])")
             self._rest = np.asarray(rest_schedule, dtype=bool)
-            self._models = ((self.A_a, self.B_a), (A_r, B_r))
+            self._models = ((self.A_a, self.B_a, self.L), (A_r, B_r, L_r))
+        # known_table (K × n): the known increments w(k) of the scheduled models, used instead of
+        # the known_response port (x̂⁻ at event k adds w(k−1)).
+        self._known_table = None if known_table is None else np.asarray(known_table, dtype=float)
+        # prior_at_start: the initial state is the estimate x̂a⁻(0) at t = 0 itself, and the first
+        # event a pure correction (no interval and no applied torque precede t = 0).
+        self._prior_at_start = bool(prior_at_start)
         self._known = None
-        if known_response:
+        if known_response and self._known_table is None:
             # Known state increments w over each T_s interval (the model torques along the
             # reference, model_compensation): the prediction becomes x̂⁻ = A x̂ + B u + w(k−1).
             self._known = self.DeclareVectorInputPort("known_response", self._n)
@@ -106,15 +117,24 @@ class DisturbanceObserver(LeafSystem):
         xa = context.get_discrete_state(self._state_index).value()
         u = self._torque.Eval(context)
         y = self._measured.Eval(context)
-        A_a, B_a = self.A_a, self.B_a
+        A_a, B_a, L = self.A_a, self.B_a, self.L
         if self._models is not None:
+            # the prediction over interval k−1 → k with that interval's model, the correction at k
+            # with sample k's gain
             k = min(int(round(context.get_time() / self.period)), len(self._rest) - 1)
-            A_a, B_a = self._models[int(self._rest[k])]
+            A_a, B_a, _ = self._models[int(self._rest[max(k - 1, 0)])]
+            L = self._models[int(self._rest[k])][2]
         xp = A_a @ xa + B_a @ u
-        if self._known is not None:
+        if self._prior_at_start and context.get_time() < 0.5 * self.period:
+            xp = xa.copy()  # the first event: u(−1) was never applied, the prior is x̂a⁻(0)
+        elif self._known_table is not None:
+            k = int(round(context.get_time() / self.period))
+            if 1 <= k <= len(self._known_table):
+                xp[:self._n] += self._known_table[k - 1]
+        elif self._known is not None:
             xp[:self._n] += self._known.Eval(context)
         r = y - self.C_a @ xp
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + self.L @ r)
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
         discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
 
     def _calc_state(self, context, output):
