@@ -463,7 +463,7 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
     from multirate_arm.diagrams.progress import Progress
     from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 
-    from .numpy_baseline import measure_baseline
+    from .numpy_baseline import SINGLE_DESIGN, measure_baseline
 
     size = QUICK if quick else FULL
     started = time.perf_counter()
@@ -478,9 +478,13 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         columns.update(flagship_columns)
 
     def baseline():
-        result["baseline"] = measure_baseline(size["t_final"], columns, result["flagship"]["wall_time_s"],
+        # the numpy loop has one design throughout: compared with Drake's flagship run the same way
+        single, single_columns = measure_flagship(size["t_final"], size["repetitions"], SINGLE_DESIGN)
+        result["baseline"] = measure_baseline(size["t_final"], single_columns, single["wall_time_s"],
                                               size["substep_candidates"], size["reference_substeps"],
-                                              size["baseline_repetitions"], result["flagship"]["cpu_time_s"])
+                                              size["baseline_repetitions"], single["cpu_time_s"])
+        result["baseline"]["drake_single_design"] = {"sets": SINGLE_DESIGN, "wall_time_s": single["wall_time_s"],
+                                                     "cpu_time_s": single["cpu_time_s"]}
         result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
 
     def per_event():

@@ -203,6 +203,9 @@ def _departure(error: np.ndarray, t: np.ndarray, threshold: float = 1e-7):
 
 
 FINE_ENCODERS = ["sensors.motor_ppr=4194304", "sensors.link_ppr=1073741824"]   # 2^22, 2^30: ~1e-8 rad
+#: the loop this module writes again has one observer and one servo design throughout: the
+#: flagship's rest design (feedback.at_rest) switched off on the Drake side for the comparison
+SINGLE_DESIGN = ['feedback.at_rest="same"']
 
 
 def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, candidates, reference_substeps,
@@ -226,7 +229,7 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
         return np.column_stack([columns["q1"], columns["q2"]])
 
     # --- accuracy match with fine encoders ---
-    fine_config = flagship_config(t_final, FINE_ENCODERS)
+    fine_config = flagship_config(t_final, FINE_ENCODERS + SINGLE_DESIGN)
     fine_scenario, fine_result, _ = drake_run(fine_config)
     fine = NumpyBaseline(fine_scenario)
     q_ref = fine.simulate(reference_substeps, t_final)["x"][:, 2:4]
@@ -241,7 +244,7 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
     chosen = max(candidates) if chosen is None else chosen
 
     # --- the real configuration (Table 1 encoders) ---
-    scenario = build_scenario(flagship_config(t_final))
+    scenario = build_scenario(flagship_config(t_final, SINGLE_DESIGN))
     baseline = NumpyBaseline(scenario)
     reference = baseline.simulate(reference_substeps, t_final)
     t_ref, q_ref = reference["t"], reference["x"][:, 2:4]

@@ -25,7 +25,7 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
     """A configuration field.
 
     rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
-    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``positive_int``, ``joint_vector``
+    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``positive_int``, ``joint_vector``
     (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``, ``time``
     (a start time; negative means off) or ``""`` (type only).
     """
@@ -206,11 +206,17 @@ class FeedbackSection(Section):
     kind: str = setting("lqr", "lqr | passivity | none", allowed=("lqr", "passivity", "none"))
     measurement: str = setting("motor", "what the observer measures: motor | link | both (encoders)",
                                allowed=("motor", "link", "both"))
-    weights: str = setting("tuned", "LQR weights when Q/R are empty: tuned (see README) | table2 "
-                                    "(Table 2, mapped)", allowed=("tuned", "table2"))
+    weights: str = setting("settling", "LQR weights when Q/R are empty: settling (tuned, joint-2 integral "
+                                       "2e10) | tuned (earlier default) | table2 (Table 2, mapped) | robust "
+                                       "(slow, certified)", allowed=("settling", "tuned", "table2", "robust"))
     Q: tuple = setting((), "LQR weights on [phi, q, phi', q' errors (8); integral of q error (2)]: "
                            "10 values (diagonal) or 10x10")
     R: tuple = setting((), "LQR input weights: 2 values or 2x2")
+    design_friction_slope: float = setting(0.0, "observer and LQR designed on the dampings D + s DC/eps (s in "
+                                                "[0, 1]; 0: free arm, 1: motors stuck)", rule="unit_closed")
+    at_rest: str = setting("certified", "LQR design wherever the reference is at rest (bumpless switch): "
+                                        "certified (certified on the held and stuck arm) | stuck (Kalman + these "
+                                        "weights on the stuck arm) | same", allowed=("certified", "stuck", "same"))
     disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance")
     # The passivity gains may be a diagonal or a full matrix: checked (symmetric positive definite)
     # by the controller's design, passivity_controller.positive_definite_gain.
@@ -228,6 +234,12 @@ class ObserverSection(Section):
                                "[] = Table 2 + 0.66, 0.67")
     disturbance: str = setting("link", "where the observer's constant disturbance acts: link | motor | both",
                                allowed=("link", "motor", "both"))
+    gain: str = setting("poles", "poles (placed at observer.poles) | kalman (encoder quantization D^2/12, "
+                                 "disturbance_noise)", allowed=("poles", "kalman"))
+    disturbance_noise: float = setting(1.0, "kalman: random-walk intensity of each disturbance", "(N m)^2/s",
+                                       rule="positive")
+    torque_noise: float = setting(0.0, "kalman: unmodelled motor torque, process covariance Ts*q*B*B' on the "
+                                       "plant states", "(N m)^2 s", rule="nonnegative")
     friction_at_rest: bool = setting(False, "true: while the reference is at rest, predict with the Coulomb "
                                             "friction's slope DC/eps (the large damping near zero velocity)")
 
@@ -376,15 +388,18 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
     rule, allowed = meta["rule"], meta["allowed"]
     if allowed and value not in allowed:
         raise UserInputError(f"{where} = {value!r}; allowed: {', '.join(map(str, allowed))}")
-    if rule in ("positive", "nonnegative", "positive_or_zero_auto", "fraction", "unit_interval", "time"):
+    if rule in ("positive", "nonnegative", "positive_or_zero_auto", "fraction", "unit_interval", "unit_closed",
+                "time"):
         if not (_is_number(value) and math.isfinite(value)):
             raise UserInputError(f"{where} = {value!r}: must be a finite number")
         ok = {"positive": value > 0, "nonnegative": value >= 0, "positive_or_zero_auto": value >= 0,
-              "fraction": 0 <= value < 1, "unit_interval": 0 < value <= 1, "time": True}[rule]
+              "fraction": 0 <= value < 1, "unit_interval": 0 < value <= 1, "unit_closed": 0 <= value <= 1,
+              "time": True}[rule]
         if not ok:
             what = {"positive": "a positive number", "nonnegative": "a number >= 0",
                     "positive_or_zero_auto": "0 (automatic) or a positive number",
-                    "fraction": "a fraction in [0, 1)", "unit_interval": "in (0, 1]"}[rule]
+                    "fraction": "a fraction in [0, 1)", "unit_interval": "in (0, 1]",
+                    "unit_closed": "a fraction in [0, 1]"}[rule]
             raise UserInputError(f"{where} = {value!r}: must be {what}")
         return float(value)
     if rule == "positive_int":
@@ -407,12 +422,25 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
     return _as_tuple(value)
 
 
+#: per-joint [plant] keys, any of which fixes the number of joints (the others may be scalars)
+JOINT_KEYS = ("Im", "n", "k", "Dm", "Dr", "DmC", "DrC", "dn")
+
+
+def joint_count(raw: dict) -> int:
+    """The number of joints: the length of the first per-joint [plant] vector (JOINT_KEYS)."""
+    for key in JOINT_KEYS:
+        if isinstance(raw["plant"].get(key), list):
+            return len(raw["plant"][key])
+    raise UserInputError(f"plant: every per-joint key ({', '.join(JOINT_KEYS)}) is a scalar; give one of them "
+                         "as a list, one value per joint, so that the number of joints is known")
+
+
 def parse(raw: dict) -> ScenarioConfig:
     """Check every value of a merged raw table once and return the typed configuration.
 
     ``raw`` must already have the schema's keys and TOML types (``config._merge`` checks those).
     """
-    num_joints = len(raw["plant"]["Im"])
+    num_joints = joint_count(raw)
     sections = {}
     for table, cls in SECTIONS.items():
         values = {}

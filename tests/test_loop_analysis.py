@@ -77,20 +77,24 @@ def flagship():
     return config, scenario, loops
 
 
-def _independent_closed_loop(observer, servo, A_s, B_s):
-    """The loop on z = [x(k); x̂a(k); v(k)] written directly from the LeafSystems' equations."""
+def _independent_closed_loop(observer, servo, A_s, B_s, design=0):
+    """The loop on z = [x(k); x̂a(k); v(k)] written directly from the LeafSystems' equations, with
+    the observer's and the servo's moving (0) or rest (1) design."""
     n, m = B_s.shape
-    n_a = observer.A_a.shape[0]
+    A_a, B_a, L = observer._models[design] if observer._models is not None else (observer.A_a, observer.B_a,
+                                                                               observer.L)
+    K_x, K_v = servo._gains[design] if servo._rest is not None else (servo.K_x, servo.K_v)
+    n_a = A_a.shape[0]
     p = servo.C_i.shape[0]
     G_d = servo.G_d if servo.G_d is not None else np.zeros((m, n_a - n))
     X = np.eye(n + n_a + p)[:n]
     XA = np.eye(n + n_a + p)[n:n + n_a]
     V = np.eye(n + n_a + p)[n + n_a:]
-    U = -(servo.K_x @ XA[:n] + G_d @ XA[n:] + servo.K_v @ V)          # u(k)
+    U = -(K_x @ XA[:n] + G_d @ XA[n:] + K_v @ V)          # u(k)
     X1 = A_s @ X + B_s @ U
     y1 = observer.C_a[:, :n] @ X1
-    prior = observer.A_a @ XA + observer.B_a @ U
-    XA1 = prior + observer.L @ (y1 - observer.C_a @ prior)
+    prior = A_a @ XA + B_a @ U
+    XA1 = prior + L @ (y1 - observer.C_a @ prior)
     V1 = V + servo.period * servo.C_i @ XA[:n]
     return np.vstack([X1, XA1, V1])
 
@@ -121,9 +125,9 @@ def test_closed_loop_poles_equal_the_independent_loop(flagship):
     config, scenario, loops = flagship
     observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
     servo = scenario.diagram.GetSubsystemByName("lqr_servo")
-    for name, (plant, comp) in loops.items():
+    for name, (plant, comp) in loops.items():   # the moving design on the free arm, the rest design stuck
         poles = np.linalg.eigvals(la.closed_loop_matrices(plant, comp))
-        _compare_poles(poles, _independent_closed_loop(observer, servo, plant.A, plant.B))
+        _compare_poles(poles, _independent_closed_loop(observer, servo, plant.A, plant.B, int(name == "stuck")))
     # the free plant is the controllers' nominal model: separation, the poles are the LQR design's
     # and the observer's error dynamics (I − L C_a) A_a
     plant, comp = loops["free"]
@@ -140,14 +144,17 @@ def _servo_matrix(servo, plant):
     return A - B @ np.hstack([servo.K_x, servo.K_v])
 
 
-def test_stuck_plant_loop_is_unstable_without_the_at_rest_model(flagship):
-    # The measured stick-slip limit cycle after the flagship's move (README, known limits): with the
-    # Coulomb slope DC/ε the linear loop has poles outside the unit circle; observer.friction_at_rest
-    # (prediction with that slope at rest) brings them inside.
+def test_stuck_plant_loop_is_unstable_without_the_at_rest_design(flagship):
+    # The stick-slip limit cycle of the earlier single design (feedback.at_rest = "same"): with the
+    # Coulomb slope DC/ε the linear loop has poles outside the unit circle; the default rest design
+    # (feedback.at_rest = "certified") and observer.friction_at_rest bring them inside.
     _, _, loops = flagship
     assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) < 1
-    assert la.spectral_radius(la.closed_loop_matrices(*loops["stuck"])) > 1
-    _, _, rest_loops = loop_systems(load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"]))
+    assert la.spectral_radius(la.closed_loop_matrices(*loops["stuck"])) < 1
+    _, _, same = loop_systems(load_config("mr_ff_observer", sets=['feedback.at_rest="same"']))
+    assert la.spectral_radius(la.closed_loop_matrices(*same["stuck"])) > 1
+    _, _, rest_loops = loop_systems(load_config("mr_ff_observer", sets=['feedback.at_rest="same"',
+                                                                        "observer.friction_at_rest=true"]))
     assert la.spectral_radius(la.closed_loop_matrices(*rest_loops["stuck"])) < 1
 
 
@@ -205,6 +212,7 @@ def test_compensator_matrices_step_like_the_leaf_systems(flagship):
         c = rng.normal(size=n_a + p) * 1e-3
         y = rng.normal(size=observer.C_a.shape[0]) * 1e-3
         context = diagram.CreateDefaultContext()
+        context.SetTime(observer.period)   # an event k >= 1 (the event at t = 0 only corrects the prior)
         observer.GetMyMutableContextFromRoot(context).SetDiscreteState(0, c[:n_a])
         servo.GetMyMutableContextFromRoot(context).SetDiscreteState(0, c[n_a:])
         diagram.GetInputPort("y").FixValue(context, y)
@@ -237,12 +245,13 @@ def test_closed_loop_matrix_predicts_the_simulated_continuous_plant(flagship):
     simulator.get_mutable_integrator().set_target_accuracy(1e-11)
     context = simulator.get_mutable_context()
     continuous.GetMyMutableContextFromRoot(context).SetContinuousState(x0)
+    context.SetTime(plant.period)   # start at event k = 1 (the event at t = 0 only corrects the prior)
     A_cl = la.closed_loop_matrices(plant, comp)
     z = np.concatenate([x0, np.zeros(A_cl.shape[0] - n)])
     simulator.Initialize()
     steps = 40
     for k in range(1, steps + 1):
-        simulator.AdvanceTo(k * plant.period)
+        simulator.AdvanceTo((k + 1) * plant.period)
         z = A_cl @ z
         if k % 10 == 0:
             x = continuous.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
@@ -283,18 +292,26 @@ def test_passivity_linearization_is_the_slotine_li_law_at_rest():
     # LeafSystem must give exactly these matrices.
     from multirate_arm.systems.plant.parameters import mass_matrix_table1
 
-    config = load_config("passivity_observer")
+    from multirate_arm.diagrams.wiring import controllers as ctl
+
+    config = load_config("passivity_observer", sets=["sim.q0=[0.3, 0.7]", "trajectory.amplitude=[0.0, 0.0]"])
     scenario, fb, loops = loop_systems(config)
     q_d = np.array(fb["linearized_at_q"])
-    assert q_d.tolist() == [1.0, 0.5]              # the reference's final rest (amplitude, from q0 = 0)
+    assert q_d.tolist() == [0.3, 0.7]              # at rest at sim.q0
+    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    controller = scenario.diagram.GetSubsystemByName("passivity_controller")
+    c, _ = ctl.loop_compensators(config, ctl.controller_model(config), observer, controller, "passivity")
     params = cfg.arm_parameters(config, "model")
     Lam, KD, KI = (np.diag(getattr(config.feedback, k)) for k in ("Lambda", "KD", "KI"))
     M_hat = mass_matrix_table1(params, q_d[1]) + np.diag(params.Jm)
     D_hat = np.diag(params.vector("Dm") + params.vector("Dr"))
     Z = np.zeros((2, 2))
-    np.testing.assert_allclose(fb["K_x"], np.hstack([Z, (D_hat + KD) @ Lam, Z, M_hat @ Lam + KD]), rtol=1e-7, atol=1e-6)
-    np.testing.assert_allclose(fb["K_v"], KI, rtol=1e-7, atol=1e-6)
-    np.testing.assert_allclose(fb["C_i"], np.hstack([Z, Lam, Z, np.eye(2)]), rtol=1e-7, atol=1e-8)
+    n = 8
+    K_x = np.hstack([Z, (D_hat + KD) @ Lam, Z, M_hat @ Lam + KD])
+    np.testing.assert_allclose(-c.F[:, :n], K_x, rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(c.F[:, n:], 0.0, atol=1e-9)        # no disturbance compensation
+    np.testing.assert_allclose(-c.F_v, KI, rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(c.H[:, :n] / config.timing.Ts, np.hstack([Z, Lam, Z, np.eye(2)]), rtol=1e-7, atol=1e-8)
     assert fb["G_d"] is None
     # the loop on the nominal plant has a growing 10.8 Hz mode (ρ > 1): see the report
     assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) > 1

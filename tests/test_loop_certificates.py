@@ -1,4 +1,4 @@
-"""Stability certificates of the sampled loop at rest (systems/loop_certificates.py) and the
+"""Stability certificates of the sampled loop at rest (systems/models/loop_certificates.py) and the
 certified slow design (feedback.weights = "robust", Kalman observer on the friction-slope model)."""
 
 import warnings
@@ -6,16 +6,16 @@ import warnings
 import numpy as np
 import pytest
 
-from multirate_arm.diagrams import controllers as ctl
+from multirate_arm.diagrams.wiring import controllers as ctl
 from multirate_arm.diagrams.config import load_config
-from multirate_arm.diagrams.runner import simulate_config
-from multirate_arm.diagrams.scenario_builders import build_scenario
-from multirate_arm.systems import loop_certificates as lc
-from multirate_arm.systems.disturbance_observer import DisturbanceObserver
+from multirate_arm.diagrams.outputs.runner import simulate_config
+from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+from multirate_arm.systems.models import loop_certificates as lc
+from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.linear_model import linear_model
-from multirate_arm.systems.lqr_servo import LqrServo
-from multirate_arm.systems.observer_design import augmented_discrete_model, kalman_gain
+from multirate_arm.systems.models.linear_model import linear_model
+from multirate_arm.systems.feedback.lqr_servo import LqrServo
+from multirate_arm.systems.estimation.observer_design import augmented_discrete_model, kalman_gain
 
 EARLIER = ['feedback.weights="tuned"', 'feedback.at_rest="same"']
 ROBUST = ['feedback.at_rest="same"', 'feedback.weights="robust"', "feedback.design_friction_slope=0.03", 'observer.gain="kalman"',

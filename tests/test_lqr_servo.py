@@ -241,7 +241,7 @@ def test_rest_design_switch_is_bumpless(model):
     """At the first rest sample the integral is reset so that the new gains on the last error
     give the torque the old gains gave: −K_x1 e − K_v1 v_new = −K_x0 e − K_v0 v (e = x̂(k−1) − x_r(k−1));
     away from a switch the integral is the plain v + T_s C_i e and the output uses that sample's gains."""
-    from multirate_arm.systems.lqr_design import design_lqr_servo
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
 
     T = 2e-3
     rest = design_lqr_servo(model, T, [1e6] * 4 + [1e5] * 4 + [1e6, 1e5], [1.0, 1.0])

@@ -32,7 +32,12 @@ def test_diverging_run_exits_3_and_keeps_its_log(tmp_path, capsys):
     code = main(["simulate", "passivity_observer", "--out", str(out), "--set", "feedback.Lambda=[40.0, 40.0]",
                  "--set", "feedback.KD=[600.0, 150.0]", "--set", "feedback.KI=[6000.0, 1500.0]"])
     err = capsys.readouterr().err
-    assert code == 3 and err.count("\n") == 1 and "simulation diverged at t = " in err, err
+    lines = err.splitlines()
+    # one line for the error; before it at most the design's one-line warning (these gains fail the
+    # stability certificates, which is why the run diverges)
+    assert code == 3 and "simulation diverged at t = " in lines[-1], err
+    assert all(line.startswith("multirate-arm: warning: the feedback design is not certified") for line in lines[:-1])
+    assert len(lines) <= 2
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["incomplete"] is True and "diverged" in metrics["error"]
     rows = (out / "log.csv").read_text().splitlines()
@@ -58,8 +63,10 @@ def test_random_overrides_end_in_a_build_or_a_one_line_error(sets, scenario, tmp
     code = main(args)   # any exception other than a clean error fails the test
     err = capsys.readouterr().err
     assert code in (0, 2), (code, err)
-    if code == 2:
-        assert err.count("\n") == 1 and err.startswith("multirate-arm: error: "), err
+    if code == 2:   # one line for the error, after at most the design's one-line warnings
+        lines = err.splitlines()
+        assert lines[-1].startswith("multirate-arm: error: "), err
+        assert all(line.startswith("multirate-arm: warning: ") for line in lines[:-1]), err
         assert "Traceback" not in err
 
 

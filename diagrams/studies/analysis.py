@@ -4,14 +4,15 @@
 
 The scenario is built exactly as ``simulate`` builds it; the analysis reads the design
 matrices of the built ``disturbance_observer`` (A_a, B_a, C_a, L) and ``lqr_servo`` (K_x,
-K_v, C_i, G_d) — or linearizes the built ``passivity_controller`` with its reference at its
-final rest (``passivity_linearization``) — and closes them around the linear model of the
-*plant* at model.q_star, ZOH at T_s (``systems/models/loop_analysis.py`` has the equations). Two plants:
+K_v, C_i, G_d) — or linearizes the built ``passivity_controller`` at rest at sim.q0 — as the
+run uses them (``controllers.loop_compensators``, the same compensators as the certificates in
+metrics.json) and closes them around the linear model of the *plant* at model.q_star, ZOH at
+T_s (``systems/models/loop_analysis.py`` has the equations). Two plants:
 
-* ``free``  — the linear model's viscous dampings (the arm moving);
+* ``free``  — the linear model's viscous dampings (the arm moving), with the moving design;
 * ``stuck`` — dampings D + DC/ε: the slope of the smoothed Coulomb friction at zero velocity,
-  how the arm at rest behaves (only with plant.friction; with observer.friction_at_rest the
-  observer's at-rest prediction model is used for it, as in the run).
+  how the arm at rest behaves (only with plant.friction), with the design the run uses at rest
+  (``feedback.at_rest``, ``observer.friction_at_rest``).
 
 Written to DIR (all or nothing): ``analysis.json`` (poles, spectral radii, margins with their
 crossover frequencies, the design period), ``poles.png``, ``sensitivity.png`` (singular values
@@ -56,75 +57,15 @@ def _json_safe(d: dict) -> dict:
     return {k: [_finite(x) for x in v] if isinstance(v, list) else _finite(v) for k, v in d.items()}
 
 
-def stuck_parameters(params):
-    """The plant with the Coulomb friction's slope at zero velocity added to its dampings."""
-    eps = params.coulomb_velocity
-    return params.replace(Dm=tuple(params.vector("Dm") + params.vector("DmC") / eps),
-                          Dr=tuple(params.vector("Dr") + params.vector("DrC") / eps))
-
-
-def passivity_linearization(controller, q_rest, h: float = 1e-6):
-    """(K_x, K_v, C_i) of the PassivityController linearized with its reference at rest at
-    ``q_rest`` (its final row), by central differences of the LeafSystem itself.
-
-    At rest (q_d' = q_d'' = 0) the Slotine–Li law is u = −K_x x̂ − K_I I, I(k) = I(k−1) +
-    T_s σ(k−1), σ = Λ q̃ + q̂' (the LQR servo's structure, K_v = K_I, C_i = ∂σ/∂x̂): the
-    Coriolis term is quadratic in the rates and drops out; central differences are exact for
-    it. The torque's reference value (Ĝ, feedback_only) is a constant and drops out too.
-    """
-    nj = controller.nj
-    n = 4 * nj
-    x_rest = np.concatenate([q_rest, q_rest, np.zeros(2 * nj)])
-    context = controller.CreateDefaultContext()
-    far = 10 ** 9                                   # a step index past the end of the reference table
-    context.SetTime(far * controller.Ts)
-    context.SetDiscreteState(0, [float(far)])
-
-    def evaluate(x, integral):
-        context.SetDiscreteState(1, integral)
-        controller.GetInputPort("estimated_state").FixValue(context, x)
-        u = controller.GetOutputPort("torque").Eval(context).copy()
-        update = controller.EvalUniquePeriodicDiscreteUpdate(context)
-        return u, update.get_vector(1).value().copy()
-
-    zero = np.zeros(nj)
-    K_x, TC = np.zeros((nj, n)), np.zeros((nj, n))
-    for i in range(n):
-        dx = np.zeros(n)
-        dx[i] = h
-        (up, Ip), (um, Im) = evaluate(x_rest + dx, zero), evaluate(x_rest - dx, zero)
-        K_x[:, i] = -(up - um) / (2 * h)
-        TC[:, i] = (Ip - Im) / (2 * h)
-    K_v = np.zeros((nj, nj))
-    for i in range(nj):
-        dI = np.zeros(nj)
-        dI[i] = h
-        K_v[:, i] = -(evaluate(x_rest, dI)[0] - evaluate(x_rest, -dI)[0]) / (2 * h)
-    return K_x, K_v, TC / controller.Ts
-
-
-def feedback_matrices(config: ScenarioConfig, scenario) -> dict:
-    """The feedback's K_x, K_v, C_i, G_d (u = −K_x x̂ − K_v v − G_d d̂, v(k) = v(k−1) + T_s C_i x̂(k−1)):
-    the LQR servo's design, or the passivity controller linearized at its final rest."""
-    kind = config.feedback.kind
-    if kind == "lqr":
-        servo = scenario.diagram.GetSubsystemByName("lqr_servo")
-        return {"kind": kind, "K_x": servo.K_x, "K_v": servo.K_v, "C_i": servo.C_i, "G_d": servo.G_d,
-                "period": servo.period, "design_poles": servo.design.closed_loop_poles}
-    controller = scenario.diagram.GetSubsystemByName("passivity_controller")
-    t_end = scenario.reference.t_end
-    q_rest = scenario.reference.evaluate(np.array([t_end]), 0)[0][0]
-    K_x, K_v, C_i = passivity_linearization(controller, q_rest)
-    return {"kind": kind, "K_x": K_x, "K_v": K_v, "C_i": C_i, "G_d": None, "period": controller.Ts,
-            "linearized_at_q": q_rest.tolist()}
-
-
 def loop_systems(config: ScenarioConfig, scenario=None):
-    """(scenario, feedback matrices, {plant name: (sampled plant, compensator)}) of a scenario's
-    observer + feedback loop."""
+    """(scenario, feedback facts, {plant name: (sampled plant, compensator)}) of a scenario's
+    observer + feedback loop: the compensators the run uses (``controllers.loop_compensators``:
+    the moving design on the free plant, the rest design, if any, on the stuck plant)."""
     from multirate_arm.systems.models import loop_analysis as la
     from multirate_arm.systems.models.linear_model import linear_model
+    from multirate_arm.systems.models.loop_certificates import compensator_matrices, stuck_parameters
 
+    from ..wiring import controllers as ctl
     from ..wiring.scenario_builders import build_scenario
 
     kind = config.feedback.kind
@@ -133,24 +74,27 @@ def loop_systems(config: ScenarioConfig, scenario=None):
                              f"(allowed: {', '.join(repr(k) for k in ANALYZED)})")
     scenario = scenario or build_scenario(config)
     observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
-    fb = feedback_matrices(config, scenario)
+    feedback = scenario.diagram.GetSubsystemByName("lqr_servo" if kind == "lqr" else "passivity_controller")
+    moving, rest = ctl.loop_compensators(config, ctl.controller_model(config), observer, feedback, kind)
+    n = observer.design.num_states
+    Ts = observer.period
+    C_meas = observer.C_a[:, :n]
+    fb = {"kind": kind, "G_d": getattr(feedback, "G_d", None), "period": Ts}
+    if kind == "lqr":
+        fb["design_poles"] = feedback.design.closed_loop_poles
+    else:
+        fb["linearized_at_q"] = list(config.sim.q0)
+
+    def compensator(c):
+        return la.StateSpace(*compensator_matrices(c, n), Ts)
+
     params = cfg.arm_parameters(config, "plant")
     q_star = list(config.model.q_star)
-    n = fb["K_x"].shape[1]
-    C_meas = observer.C_a[:, :n]
-
-    def compensator(A_a, B_a):
-        return la.compensator_state_space(A_a, B_a, observer.C_a, observer.L, fb["K_x"], fb["K_v"],
-                                          fb["C_i"], fb["period"], fb["G_d"])
-
     free = linear_model(params, q_star)
-    loops = {"free": (la.sampled_plant(free.A, free.B, C_meas, observer.period),
-                      compensator(observer.A_a, observer.B_a))}
+    loops = {"free": (la.sampled_plant(free.A, free.B, C_meas, Ts), compensator(moving))}
     if params.friction:
         stuck = linear_model(stuck_parameters(params), q_star)
-        rest = getattr(observer, "_models", None)     # the at-rest prediction model, if the run uses one
-        A_a, B_a = rest[1] if rest is not None else (observer.A_a, observer.B_a)
-        loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, observer.period), compensator(A_a, B_a))
+        loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, Ts), compensator(rest or moving))
     return scenario, fb, loops
 
 

@@ -194,7 +194,7 @@ def known_response_table(config: dict, model: ControllerModel, compensation):
 
 def observer_design(config: dict, model: ControllerModel):
     """ObserverDesign of ``observer.gain`` on the design model (§6)."""
-    from multirate_arm.systems.observer_design import design_disturbance_observer, design_kalman_observer
+    from multirate_arm.systems.estimation.observer_design import design_disturbance_observer, design_kalman_observer
 
     from .arm_diagram import measured_resolution
 
@@ -240,8 +240,8 @@ def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign 
     """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST) or "stuck" (STUCK_REST with
     the configured weights): the observer and servo used wherever the reference is at rest
     (before and after the move; the whole run when the reference never moves)."""
-    from multirate_arm.systems.lqr_design import design_lqr_servo
-    from multirate_arm.systems.observer_design import design_kalman_observer
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
+    from multirate_arm.systems.estimation.observer_design import design_kalman_observer
 
     from .arm_diagram import measured_resolution
 
@@ -339,7 +339,7 @@ def lqr_weights(config: dict, num_joints: int):
 
 def make_lqr(config: dict, model: ControllerModel, disturbance: str | None,
              rest: RestDesign | None = None) -> LqrServo:
-    from multirate_arm.systems.lqr_design import design_lqr_servo
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
 
     Ts, _ = cfg.timing(config)
     fb = config["feedback"]
@@ -361,10 +361,10 @@ def make_passivity(config: dict, model: ControllerModel, trajectory, feedback_on
                                feedback_only=feedback_only)
 
 
-def passivity_compensator(controller: PassivityController, observer, q_rest) -> "Compensator":
+def passivity_compensator(controller: PassivityController, observer, q_rest):
     """The passivity law linearized at rest at q_rest (central differences of Eq. 23) on the observer."""
-    from multirate_arm.systems.loop_certificates import Compensator
-    from multirate_arm.systems.passivity_controller import slotine_li_torque
+    from multirate_arm.systems.models.loop_certificates import Compensator
+    from multirate_arm.systems.feedback.passivity_controller import slotine_li_torque
 
     nj = controller.nj
     d = observer.design
@@ -390,33 +390,45 @@ def passivity_compensator(controller: PassivityController, observer, q_rest) -> 
     return Compensator(d.A_a, d.B_a, d.C_a, d.L, F, F_v, H, np.zeros((nj, nj)))
 
 
-def loop_certificates(config: dict, model: ControllerModel, observer, feedback, kind: str) -> dict:
-    """closed_loop_spectral_radius_free / _stuck and controller_spectral_radius (loop_certificates)
-    of the observer + feedback actually built, on the controllers' model at rest."""
-    from multirate_arm.systems import loop_certificates as lc
+def loop_compensators(config: dict, model: ControllerModel, observer, feedback, kind: str):
+    """(moving, rest) ``loop_certificates.Compensator`` of the observer + feedback actually built,
+    linearized at rest; ``rest`` is None when the run uses one design throughout (§6, §7)."""
+    from multirate_arm.systems.models import loop_certificates as lc
 
-    Ts, _ = cfg.timing(config)
+    Ts = config.timing.Ts
     d = observer.design
     if kind == "lqr":
         c = lc.lqr_compensator(d.A_a, d.B_a, d.C_a, d.L, feedback.K_x, feedback.K_v, feedback.C_i, Ts,
                                feedback.G_d)
     else:
-        c = passivity_compensator(feedback, observer, cfg.vector(config, "sim.q0", model.params.num_joints))
-    stuck = linear_model(lc.stuck_parameters(model.params), cfg.vector(config, "model.q_star", model.params.num_joints))
-    plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
-    n = d.num_states
+        c = passivity_compensator(feedback, observer, config.sim.q0)
     if getattr(observer, "_models", None) is None:
-        return lc.certificates(plants, [c], n)
-    # A rest design (feedback.at_rest, observer.friction_at_rest): the moving design is judged on
-    # the free arm, the rest design on the stuck arm and on the barely held ones (REST_SLOPES);
-    # the crossed pairs are reported too.
+        return c, None
+    # A rest design (feedback.at_rest, observer.friction_at_rest): the observer's rest model and
+    # gain, and the servo's rest gains where it has them.
     A_r, B_r, L_r = observer._models[1]
     F, F_v = c.F, c.F_v
     if kind == "lqr" and feedback._rest is not None:
         K_x, K_v = feedback._gains[1]
         r = lc.lqr_compensator(A_r, B_r, c.C_a, L_r, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
         F, F_v = r.F, r.F_v
-    c_rest = lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, c.H, c.H_v)
+    return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, c.H, c.H_v)
+
+
+def loop_certificates(config: dict, model: ControllerModel, observer, feedback, kind: str) -> dict:
+    """closed_loop_spectral_radius_free / _stuck and controller_spectral_radius (loop_certificates)
+    of the observer + feedback actually built, on the controllers' model at rest."""
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    Ts = config.timing.Ts
+    c, c_rest = loop_compensators(config, model, observer, feedback, kind)
+    stuck = linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
+    plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
+    n = observer.design.num_states
+    if c_rest is None:
+        return lc.certificates(plants, [c], n)
+    # the moving design is judged on the free arm, the rest design on the stuck arm and on the
+    # barely held ones (REST_SLOPES); the crossed pairs are reported too.
     held = [lc.plant_pair(friction_slope_model(config, model, s), Ts) for s in REST_SLOPES]
     rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
     return {

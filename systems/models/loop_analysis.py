@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .discretization import discretize
+from .loop_certificates import compensator_matrices, lqr_compensator
 
 
 @dataclass(frozen=True)
@@ -64,22 +65,12 @@ def compensator_state_space(A_a, B_a, C_a, L, K_x, K_v, C_i, period: float, G_d=
 
     A_a, B_a: the observer's prediction model (n_a = n + n_d states); C_a, L its measurement
     and current-estimator gain; K_x (m × n), K_v (m × p), C_i (p × n) the servo; G_d (m × n_d)
-    the disturbance compensation or None (no compensation). State c = [x̂a(k−1); v(k−1)].
+    the disturbance compensation or None (no compensation). State c = [x̂a(k−1); v(k−1)]; the
+    matrices are ``loop_certificates.compensator_matrices`` of the same loop.
     """
-    A_a, B_a, C_a, L = (np.asarray(M, float) for M in (A_a, B_a, C_a, L))
-    K_x, K_v, C_i = (np.atleast_2d(np.asarray(M, float)) for M in (K_x, K_v, C_i))
-    n_a, m = B_a.shape
-    n, p = K_x.shape[1], C_i.shape[0]
-    n_d = n_a - n
-    G = np.zeros((m, n_d)) if G_d is None else np.asarray(G_d, float).reshape(m, n_d)
-    F_a = np.hstack([K_x, G])
-    F = np.hstack([F_a, K_v])
-    P = np.eye(n_a) - L @ C_a
-    S = np.hstack([np.eye(n), np.zeros((n, n_d))])
-    A_c = np.block([[P @ (A_a - B_a @ F_a), -P @ B_a @ K_v],
-                    [period * C_i @ S, np.eye(p)]])
-    B_c = np.vstack([L, np.zeros((p, L.shape[1]))])
-    return StateSpace(A_c, B_c, -F @ A_c, -F @ B_c, float(period))
+    c = lqr_compensator(A_a, B_a, C_a, L, K_x, K_v, C_i, period, G_d)
+    A_c, B_c, C_c, D_c = compensator_matrices(c, np.atleast_2d(K_x).shape[1])
+    return StateSpace(A_c, B_c, C_c, D_c, float(period))
 
 
 def closed_loop_matrices(plant: StateSpace, compensator: StateSpace) -> np.ndarray:

@@ -67,42 +67,32 @@ def lqr_compensator(A_o, B_o, C_a, L, K_x, K_v, C_i, period: float, G_d=None) ->
                        np.asarray(L, float), F, -K_v, H, np.zeros((p, p)))
 
 
-def _step_maps(c: Compensator, n: int):
-    """Linear maps (x(k), x̂a(k−1), v(k−1)) → x̂a(k), v(k), u(k)."""
+def compensator_matrices(c: Compensator, n: int):
+    """(A_c, B_c, C_c, D_c) of the compensator as one discrete system from the measurement y(k)
+    to u(k), on its state [x̂a(k−1); v(k−1)] (module docstring; n: the plant's state count)."""
     na, p = c.num_augmented_states, c.num_integrals
-    Cm = c.C_a[:, :n]  # the measured plant states (the disturbance columns of C_a are zero)
-    # u(k−1) = F xa_prev + F_v v_prev ;  xp = A_o xa_prev + B_o u(k−1)
-    Xp_xa = c.A_o + c.B_o @ c.F
-    Xp_v = c.B_o @ c.F_v
     IL = np.eye(na) - c.L @ c.C_a
-    Xa_x = c.L @ Cm
-    Xa_xa = IL @ Xp_xa
-    Xa_v = IL @ Xp_v
-    V_xa = c.H
-    V_v = np.eye(p) + c.H_v
-    U_x = c.F @ Xa_x
-    U_xa = c.F @ Xa_xa + c.F_v @ V_xa
-    U_v = c.F @ Xa_v + c.F_v @ V_v
-    return (Xa_x, Xa_xa, Xa_v), (V_xa, V_v), (U_x, U_xa, U_v)
+    # x̂a(k) = (I − L C_a)(A_o x̂a⁻¹ + B_o u(k−1)) + L y(k), u(k−1) = F x̂a(k−1) + F_v v(k−1)
+    Xa = np.hstack([IL @ (c.A_o + c.B_o @ c.F), IL @ c.B_o @ c.F_v])
+    V = np.hstack([c.H, np.eye(p) + c.H_v])
+    A_c = np.vstack([Xa, V])
+    B_c = np.vstack([c.L, np.zeros((p, c.L.shape[1]))])
+    F = np.hstack([c.F, c.F_v])                       # u(k) = F [x̂a(k); v(k)]
+    return A_c, B_c, F @ A_c, F @ B_c
 
 
 def closed_loop_matrix(A_p, B_p, c: Compensator) -> np.ndarray:
     """Transition of s(k) = [x(k); x̂a(k−1); v(k−1)] (module docstring)."""
     A_p, B_p = np.asarray(A_p, float), np.asarray(B_p, float)
     n = A_p.shape[0]
-    (Xa_x, Xa_xa, Xa_v), (V_xa, V_v), (U_x, U_xa, U_v) = _step_maps(c, n)
-    p = c.num_integrals
-    return np.block([
-        [A_p + B_p @ U_x, B_p @ U_xa, B_p @ U_v],
-        [Xa_x, Xa_xa, Xa_v],
-        [np.zeros((p, n)), V_xa, V_v],
-    ])
+    A_c, B_c, C_c, D_c = compensator_matrices(c, n)
+    C_m = c.C_a[:, :n]  # the measured plant states (the disturbance columns of C_a are zero)
+    return np.block([[A_p + B_p @ D_c @ C_m, B_p @ C_c], [B_c @ C_m, A_c]])
 
 
 def controller_matrix(c: Compensator, n: int) -> np.ndarray:
     """Transition of [x̂a(k−1); v(k−1)] with the measurement held (the x columns dropped)."""
-    (_, Xa_xa, Xa_v), (V_xa, V_v), _ = _step_maps(c, n)
-    return np.block([[Xa_xa, Xa_v], [V_xa, V_v]])
+    return compensator_matrices(c, n)[0]
 
 
 def spectral_radius(M) -> float:
