@@ -152,9 +152,9 @@ class Schedule:
         return list(dict.fromkeys((s.Ts, s.N) for s in self.segments))
 
     def entries(self) -> list[list]:
-        """[[t_k s, T_s,k s, N_k], …] (round trip of :meth:`from_entries`)."""
+        """[[t_k s, T_s,k s, N_k], …] (round trip of :meth:`from_entries`; seconds rounded to 1e-12)."""
         b = self.base_tick
-        return [[s.start * b, s.Ts * b, s.N] for s in self.segments]
+        return [[round(s.start * b, 12), round(s.Ts * b, 12), s.N] for s in self.segments]
 
     def ticks(self, t: float) -> int:
         """Smallest tick count ≥ t − rounding (t_final in ticks)."""
@@ -240,7 +240,7 @@ def lifted_pairs(schedule: Schedule, A_c, B_c, max_cond: float = 1e9,
     for key in schedule.distinct_timings:
         k = next(i for i, s in enumerate(schedule.segments) if (s.Ts, s.N) == key)
         out[key] = lifted_pair(A_c, B_c, key[0] * schedule.base_tick, key[1], max_cond, warn_cond,
-                               what=f"timing.schedule[{k}] (max_cond {max_cond:.3g})")
+                               what=f"timing.schedule[{k}]")
     return out
 
 
