@@ -18,7 +18,8 @@ the link angles is, per joint, the sum of
     ``friction_error`` × the Coulomb friction DC·tanh(q̇_d/ε), link side (link friction and
     inertia) and motor side (motor friction), held over each T_s at their mid-interval value;
     and ``disturbance``: the peak |y| of the closed loop's response to the stated link-side
-    disturbance step (the same in every window: a step can arrive at any time).
+    disturbance step, the same in every window (a step can arrive at any time); with a known
+    ``disturbance_time`` instead the windowed max of the response to the step from that time on.
 
 (b) and (c) need the closed loop at each candidate T_s, a :class:`SampledClosedLoop`
 (any observer/servo: the caller supplies a factory T_s → loop; :func:`lqr_observer_loop_factory`
@@ -246,7 +247,8 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
                        tolerance: float = 1e-6, min_dwell: float = 0.1, base_tick: float | None = None,
                        closed_loop: Callable[[float], SampledClosedLoop] | None = None, params=None,
                        model_error: float = 0.0, friction_error: float = 1.0, disturbance=None,
-                       disturbance_horizon: float = 1.0, k_sigma: float = 3.0, max_cond: float = 1e9,
+                       disturbance_horizon: float = 1.0, disturbance_time: float | None = None,
+                       k_sigma: float = 3.0, max_cond: float = 1e9,
                        warn_cond: float = 1e7, reference: str = "exact", C_c=None, oversample: int = 8,
                        feedback: bool | None = None, mass_matrix=None) -> ScheduleDesign:
     """Choose per window the cheapest candidate whose predicted error ≤ tolerance (module docstring).
@@ -255,7 +257,8 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
     [[T_s s, N], …]; tolerance [rad]; min_dwell [s]; base_tick [s] (default the smallest
     candidate T_s); closed_loop: T_s → SampledClosedLoop or None (feedforward only);
     params: ArmParameters (friction, M(q)) for the model-error torques; model_error,
-    friction_error: fractions ≥ 0; disturbance: link-side step (m) [N m] or None;
+    friction_error: fractions ≥ 0; disturbance: link-side step (m) [N m] or None, counted in
+    every window with its peak over ``disturbance_horizon`` [s], or from ``disturbance_time`` [s] on;
     k_sigma: multiple of σ counted for quantisation. ``feedback`` (updates counted per
     second: observer and servo too) defaults to ``closed_loop is not None``.
     """
@@ -268,6 +271,12 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
     model_error = _check_positive(model_error, "timing.model_error", allow_zero=True)
     friction_error = _check_positive(friction_error, "timing.friction_error", allow_zero=True)
     k_sigma = _check_positive(k_sigma, "timing.k_sigma", allow_zero=True)
+    if disturbance_time is not None:
+        disturbance_time = _check_positive(disturbance_time, "disturbance_time", allow_zero=True)
+    if disturbance is not None:
+        disturbance = np.asarray(disturbance, dtype=float).ravel()
+        if disturbance.size != m or not np.all(np.isfinite(disturbance)):
+            raise UserInputError(f"disturbance = {list(disturbance)}: must be {m} finite link-side torques [N m]")
     if isinstance(oversample, bool) or not float(oversample).is_integer() or oversample < 1:
         raise UserInputError(f"oversample = {oversample!r}: must be an integer >= 1")
     if closed_loop is not None and (model_error or friction_error) and params is None:
@@ -306,8 +315,12 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
                                               friction_error, mass_matrix)
             e = np.abs(torque_response(loop, link, motor))
             np.maximum.at(comp["model_error"][:, c], (k * Ts) // W, e)
-        if disturbance is not None:
+        if disturbance is not None and disturbance_time is None:
             comp["disturbance"][:, c] = disturbance_step_peak(loop, disturbance, disturbance_horizon)
+        elif disturbance is not None:
+            k = np.arange(nwin * W // Ts)
+            step = np.outer((k + 0.5) * Ts * T_b >= disturbance_time, np.asarray(disturbance, float).ravel())
+            np.maximum.at(comp["disturbance"][:, c], (k * Ts) // W, np.abs(torque_response(loop, step)))
     total = sum(comp.values()).max(axis=2)                       # (windows, candidates)
 
     cost = [1.0 / (Ts * Nk) + (3.0 if feedback else 1.0) / Ts for Ts, Nk in cands]

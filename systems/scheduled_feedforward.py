@@ -66,6 +66,9 @@ class ScheduledMultirateFeedforward(FeedforwardSystem):
             raise UserInputError(f"feedforward t_final = {t_final}: must be a finite number > 0 [s]")
         if trajectory.t_start < 0:
             raise UserInputError(f"feedforward: trajectory starts at {trajectory.t_start:g} s; it must start at >= 0")
+        if trajectory.t_end > t_final:
+            raise UserInputError(f"feedforward: trajectory ends at {trajectory.t_end:g} s, after t_final = "
+                                 f"{t_final:g} s; use t_final >= {trajectory.t_end:g}")
         need = REQUIRED_SMOOTHNESS[reference][0]
         if trajectory.smoothness < need:
             raise UserInputError(f"feedforward reference '{reference}' needs a C^{need} trajectory; this one is "

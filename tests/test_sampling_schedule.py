@@ -1,6 +1,5 @@
 """Tests of systems/sampling_schedule.py and systems/schedule_design.py (DESIGN §9)."""
 
-import math
 import warnings
 
 import numpy as np
@@ -326,3 +325,17 @@ def test_candidate_without_observer_design(model):
         automatic_schedule(model.A, model.B, flagship_move(), 2.0, candidates=[[2e-3, 4]],
                            closed_loop=factory, params=ArmParameters())
     assert "\n" not in str(e.value)
+
+
+def test_disturbance_at_a_known_time(model):
+    """disturbance_time: zero before the step's window, then the step response's windowed max
+    (its peak over the run equals disturbance_step_peak of the same loop)."""
+    res = encoder_resolution(ArmParameters(), 8192, 1382400)[:2]
+    factory = lqr_observer_loop_factory(model, res, Q_TUNED, R_TUNED)
+    d = automatic_schedule(model.A, model.B, flagship_move(), 2.0, candidates=[[2e-3, 4]], tolerance=1e-2,
+                           min_dwell=0.064, closed_loop=factory, disturbance=[5.0, 2.5], disturbance_time=0.5,
+                           model_error=0.0, friction_error=0.0)
+    dist = d.components["disturbance"][:, 0, :]
+    first = int(0.5 // 0.064)                                     # the window holding t = 0.5 s
+    assert not np.any(dist[:first]) and np.all(dist[first] > 0)
+    np.testing.assert_allclose(dist.max(axis=0), disturbance_step_peak(factory(2e-3), [5.0, 2.5], 1.5), rtol=1e-9)

@@ -209,6 +209,7 @@ def test_bad_inputs(model, move):
          r"timing.schedule\[1\].*ill-conditioned"),
         (dict(reference="approx"), "reference"),
         (dict(t_final=0.0), "t_final"),
+        (dict(t_final=0.5), "t_final >= 0.65"),
     ]
     for change, pattern in cases:
         args = dict(A_c=model.A, B_c=model.B, schedule=Schedule.fixed(2e-3, 4), trajectory=move, t_final=TF)
