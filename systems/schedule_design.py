@@ -147,7 +147,7 @@ def disturbance_step_peak(loop: SampledClosedLoop, d, horizon: float = 1.0) -> n
     return np.abs(torque_response(loop, np.tile(d, (K, 1)))).max(axis=0)
 
 
-def model_error_torques(params, trajectory, times, model_error: float = 0.0, friction_error: float = 1.0,
+def model_error_torques(params, trajectory, times, model_error: float = 0.1, friction_error: float = 0.1,
                         mass_matrix=None) -> tuple[np.ndarray, np.ndarray]:
     """(link side, motor side) torques (len, m) the model may get wrong along y_d at ``times``:
     link = model_error·M(q_d) q̈_d + friction_error·DrC tanh(q̇_d/ε), motor = friction_error·
@@ -244,9 +244,9 @@ def ptc_intersample_deviation(A_c, B_c, C_c, generator: ReferenceGenerator, pair
 
 
 def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_CANDIDATES,
-                       tolerance: float = 1e-6, min_dwell: float = 0.1, base_tick: float | None = None,
+                       tolerance: float = 1e-6, min_dwell: float = 0.05, base_tick: float | None = None,
                        closed_loop: Callable[[float], SampledClosedLoop] | None = None, params=None,
-                       model_error: float = 0.0, friction_error: float = 1.0, disturbance=None,
+                       model_error: float = 0.1, friction_error: float = 0.1, disturbance=None,
                        disturbance_horizon: float = 1.0, disturbance_time: float | None = None,
                        k_sigma: float = 3.0, max_cond: float = 1e9,
                        warn_cond: float = 1e7, reference: str = "exact", C_c=None, oversample: int = 8,
