@@ -1,4 +1,4 @@
-"""Tests of systems/sampling_schedule.py and systems/schedule_design.py (DESIGN §9)."""
+"""Tests of systems/models/sampling_schedule.py and systems/models/schedule_design.py (DESIGN §9)."""
 
 import warnings
 
@@ -7,20 +7,20 @@ import pytest
 import scipy.linalg
 from scipy.signal import cont2discrete
 
-from multirate_arm.systems.discretization import discretize
-from multirate_arm.systems.encoders import encoder_resolution
+from multirate_arm.systems.models.discretization import discretize
+from multirate_arm.systems.plant.encoders import encoder_resolution
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.lqr_design import design_lqr_servo, disturbance_compensation_matrix
-from multirate_arm.systems.observer_design import design_disturbance_observer
-from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
-from multirate_arm.systems.reference import ReferenceGenerator
-from multirate_arm.systems.sampling_schedule import (Schedule, controller_updates, lifted_pairs,
+from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, disturbance_compensation_matrix
+from multirate_arm.systems.estimation.observer_design import design_disturbance_observer
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.feedforward.reference import ReferenceGenerator
+from multirate_arm.systems.models.sampling_schedule import (Schedule, controller_updates, lifted_pairs,
                                                      scheduled_ptc_feedforward)
-from multirate_arm.systems.schedule_design import (automatic_schedule, disturbance_step_peak,
+from multirate_arm.systems.models.schedule_design import (automatic_schedule, disturbance_step_peak,
                                                    lqr_observer_closed_loop, lqr_observer_loop_factory,
                                                    model_error_torques, quantization_floor, torque_response)
-from multirate_arm.systems.scheduled_feedforward import ScheduledMultirateFeedforward
-from multirate_arm.systems.trajectory import flagship_move, rest_to_rest
+from multirate_arm.systems.feedforward.scheduled_feedforward import ScheduledMultirateFeedforward
+from multirate_arm.systems.feedforward.trajectory import flagship_move, rest_to_rest
 
 N = 4
 ENTRIES = [[0.0, 8e-3, N], [0.096, 1e-3, N], [0.192, 4e-3, N], [0.32, 2e-3, N], [0.48, 8e-3, N],

@@ -1,4 +1,4 @@
-"""Tests of systems/scheduled_feedforward.py: PTC across sampling-period switches (DESIGN §9, §4)."""
+"""Tests of systems/feedforward/scheduled_feedforward.py: PTC across sampling-period switches (DESIGN §9, §4)."""
 
 import warnings
 
@@ -12,11 +12,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 
 from multirate_arm.systems.errors import UserInputError
-from multirate_arm.systems.multirate_feedforward import MultirateFeedforward
-from multirate_arm.systems.reference import ReferenceGenerator
-from multirate_arm.systems.sampling_schedule import Schedule
-from multirate_arm.systems.scheduled_feedforward import ScheduledMultirateFeedforward
-from multirate_arm.systems.trajectory import rest_to_rest
+from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
+from multirate_arm.systems.feedforward.reference import ReferenceGenerator
+from multirate_arm.systems.models.sampling_schedule import Schedule
+from multirate_arm.systems.feedforward.scheduled_feedforward import ScheduledMultirateFeedforward
+from multirate_arm.systems.feedforward.trajectory import rest_to_rest
 
 N = 4
 #: 5 switches among 1, 2, 4, 8 ms sub-periods (T_l = 4 … 32 ms), each on both frame grids;

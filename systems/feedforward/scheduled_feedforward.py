@@ -21,11 +21,11 @@ from scipy.linalg import lapack
 from pydrake.systems.framework import EventStatus
 
 from .canonical_form import canonical_form
-from .errors import UserInputError
+from ..errors import UserInputError
 from .feedforward_system import FeedforwardSystem
 from .multirate_feedforward import _link_output_matrix
 from .reference import MODES, REQUIRED_SMOOTHNESS, ReferenceGenerator
-from .sampling_schedule import Schedule, lifted_pairs, scheduled_ptc_feedforward
+from ..models.sampling_schedule import Schedule, lifted_pairs, scheduled_ptc_feedforward
 
 
 class ScheduledMultirateFeedforward(FeedforwardSystem):

@@ -42,12 +42,12 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from .canonical_form import canonical_form
+from ..feedforward.canonical_form import canonical_form
 from .discretization import discretize, lifted_output
-from .errors import UserInputError
+from ..errors import UserInputError
 from .loop_analysis import closed_loop_matrices, compensator_state_space, sampled_plant
-from .multirate_feedforward import _link_output_matrix
-from .reference import ReferenceGenerator
+from ..feedforward.multirate_feedforward import _link_output_matrix
+from ..feedforward.reference import ReferenceGenerator
 from .sampling_schedule import Schedule, lifted_pair, to_ticks
 
 #: default ``timing.candidates``: sub-periods 1, 2, 4, 8 ms with N = 4.
@@ -109,8 +109,8 @@ def lqr_observer_loop_factory(model, resolution, Q=None, R=None, observer_poles=
                               compensation: bool = True) -> Callable[[float], SampledClosedLoop]:
     """T_s → :func:`lqr_observer_closed_loop` with one observer and one servo design per T_s
     (poles fixed in z, the same weights), as ``design_disturbance_observer`` / ``design_lqr_servo``."""
-    from .lqr_design import design_lqr_servo, disturbance_compensation_matrix
-    from .observer_design import design_disturbance_observer
+    from ..feedback.lqr_design import design_lqr_servo, disturbance_compensation_matrix
+    from ..estimation.observer_design import design_disturbance_observer
 
     def factory(Ts: float) -> SampledClosedLoop:
         obs = design_disturbance_observer(model, Ts, observer_poles, disturbance, measurement)
@@ -152,7 +152,7 @@ def model_error_torques(params, trajectory, times, model_error: float = 0.1, fri
     """(link side, motor side) torques (len, m) the model may get wrong along y_d at ``times``:
     link = model_error·M(q_d) q̈_d + friction_error·DrC tanh(q̇_d/ε), motor = friction_error·
     DmC tanh(q̇_d/ε) (φ̇_r ≈ q̇_d). mass_matrix: q → M(q), default §1's two-link closed form."""
-    from .parameters import mass_matrix_table1
+    from ..plant.parameters import mass_matrix_table1
 
     Y = trajectory.evaluate(np.asarray(times, float), 2)
     q, qd, qdd = Y[0], Y[1], Y[2]

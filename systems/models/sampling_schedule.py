@@ -30,7 +30,7 @@ import numpy as np
 import scipy.linalg
 
 from .discretization import check_lifted_input_matrix, check_lifting_ratio, discretize, lift
-from .errors import UserInputError
+from ..errors import UserInputError
 
 #: a value counts as an integer number of ticks when within this many ticks of one.
 TICK_TOLERANCE = 1e-6
