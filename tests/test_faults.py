@@ -121,3 +121,34 @@ def test_stuck_encoder_without_reaction_diverges_and_says_so(tmp_path, capsys):
     code = main(["simulate", "mr_ff_observer", "--out", str(tmp_path / "s"), "--set", "sim.t_final=1.2",
                  "--set", "faults.stuck_t=0.6"])
     assert code == 3 and "simulation diverged at t = 0.6" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cut", [False, True], ids=["flag-only", "cut-feedback"])
+def test_fault_monitor_latch_and_gate_equations(cut):
+    """f(k) = f(k−1) or any |r_i((k−1)T_s)| > r̄_i, latched; u_gated = (1 − f) u_fb with the cut, u_fb without."""
+    from multirate_arm.systems.fault_monitor import FaultMonitor
+
+    thresholds = np.array([1e-3, 2e-3])
+    monitor = FaultMonitor(TS, thresholds, 2, cut_feedback=cut)
+    assert [monitor.get_input_port(i).get_name() for i in range(2)] == ["residual", "feedback_torque"]
+    assert [(monitor.get_output_port(i).get_name(), monitor.get_output_port(i).size()) for i in range(2)] == \
+        [("fault_flag", 1), ("gated_torque", 2)]
+    ctx = monitor.CreateDefaultContext()
+    residual, torque = monitor.GetInputPort("residual"), monitor.GetInputPort("feedback_torque")
+    flag, gated = monitor.GetOutputPort("fault_flag"), monitor.GetOutputPort("gated_torque")
+    u = np.array([3.0, -4.0])
+    torque.FixValue(ctx, u)
+    # r_k is the residual held over [(k−1)T_s, kT_s) (the observer's previous update), read by
+    # the update at kT_s: at the limit (not above), then joint 2 just above it at k = 3, then
+    # below again: the flag is 1 from k = 3 on (latched).
+    sequence = [[1e-3, -2e-3], [-1e-3, 2e-3], [0.0, 0.0], [0.0, -2.0001e-3], [0.0, 0.0], [5e-4, 0.0]]
+    expected_flag = [0, 0, 0, 1, 1, 1]
+    sim = Simulator(monitor, ctx)
+    residual.FixValue(ctx, sequence[0])
+    sim.Initialize()   # the update at t = 0 reads the residual fixed before it
+    for k, r in enumerate(sequence):
+        if k:
+            residual.FixValue(ctx, r)
+            sim.AdvanceTo(k * TS + 1e-9)   # just after the update at k T_s
+        assert flag.Eval(ctx)[0] == expected_flag[k], k
+        np.testing.assert_array_equal(gated.Eval(ctx), np.zeros(2) if cut and expected_flag[k] else u)
