@@ -13,7 +13,8 @@ the joint damping). It does not invert the 2n×2n matrix M_d symbolically but us
 structure of ``arm_plant``'s chain: in (φ, δ) blocks M_d = [[M + J_m, M], [M, M]] with the link
 mass matrix M(q) (n×n) and the constant diagonal J_m, so the motor rows decouple,
 
-    J_m φ'' = r_φ − r_δ = τ − D_m φ' + k δ + d_n δ' + f_φ,    q'' = adj M(q) r_δ / det M(q),    δ'' = q'' − φ''.
+    J_m φ'' = r_φ − r_δ = τ − D_m φ' + k δ + d_n δ' + f_φ,
+    q'' = adj M(q) r_δ / det M(q),    δ'' = q'' − φ''.
 
 The expressions are kept small: the massive bodies move with q_i = φ_i + δ_i (the rotor bodies
 are massless, motor and spring joints coaxial), so M, C_d v_d and τ_g are taken at positions
@@ -27,12 +28,14 @@ states); a URDF that breaks one gets the MultibodyPlant with a note.
 ``add_symbolic_arm_plant`` returns what ``arm_plant.add_arm_plant`` returns, (plant,
 ``ArmIndices``); the plant is a ``SymbolicArmPlant`` with the MultibodyPlant's state layout
 and units and the ports the arm diagram uses. The expressions grow about eightfold per joint
-(adj M; measured on this machine, tree nodes / build / µs per derivative evaluation against
-the MultibodyPlant's: 1 joint 53 / 0.004 s / 1.0 vs 4.1; 2 joints 263 / 0.006 s / 3.5 vs 5.8;
-3 joints 2,200 / 0.04 s / 29 vs 8.2; 4 joints 14,622 / 0.25 s / 211 vs 10; 5 joints 149,026 /
-12 s / 3,300 vs 13; 6 joints did not finish within 400 s). From 3 joints on the symbolic
-plant is slower than the MultibodyPlant: above ``MAX_SYMBOLIC_JOINTS`` = 2 the function returns
-the MultibodyPlant with a ``SymbolicPlantFallback`` warning.
+(adj M). Measured on this machine (scaled n-joint arms, no gravity; expression tree nodes,
+build time, µs per ``CalcTimeDerivatives`` against the MultibodyPlant's): 1 joint 53,
+0.005 s, 1.0 vs 3.9; 2 joints 263, 0.007 s, 3.6 vs 5.9 (with gravity 373 nodes, 5.0 vs 6.2);
+3 joints 2,176, 0.03 s, 27 vs 8.6; 4 joints 14,526, 0.28 s, 207 vs 10; 5 joints 77,423,
+5.7 s, 1,343 vs 11; 6 joints did not finish building within 400 s (7 was stopped after three
+minutes). From 3 joints on the symbolic plant is slower than the MultibodyPlant, so above
+``MAX_SYMBOLIC_JOINTS`` = 2 ``add_symbolic_arm_plant`` returns the MultibodyPlant with a
+``SymbolicPlantFallback`` warning.
 """
 
 from __future__ import annotations
@@ -107,8 +110,8 @@ def expression_size(e) -> int:
 
 # --- sparse polynomials in (cos θ_i, sin θ_i, other variables), reduced by cos² + sin² = 1 ---
 # A polynomial is a dict {exponents: (value, magnitude)}; exponents index a fixed variable list
-# whose first 2n entries are the pairs (c_i, s_i). ``magnitude`` is the sum of the absolute
-# contributions to the coefficient: a coefficient below rounding of it is zero and dropped.
+# whose first 2n entries are the pairs (c_i, s_i). ``magnitude`` bounds the absolute values of
+# the contributions to the coefficient: a coefficient below rounding of it is zero and dropped.
 
 _ROUNDING = 64 * np.finfo(float).eps
 
@@ -196,14 +199,16 @@ class _Polynomials:
             expression = Expression(expression)
         e = Substitute(expression, self.substitution)
         polynomial = Polynomial(e, Variables(self.variables))
-        out = {}
+        terms = {}
         for monomial, coefficient in polynomial.monomial_to_coefficient_map().items():
             exps = [0] * len(self.variables)
             for var, power in monomial.get_powers().items():
                 exps[self.index[var.get_id()]] = power
-            value = float(coefficient.Evaluate())
-            out[tuple(exps)] = (value, abs(value))
-        return _canonical(out, self.pairs)
+            terms[tuple(exps)] = float(coefficient.Evaluate())
+        # Each coefficient is the result of the plant's arithmetic at the scale of the largest:
+        # one that is rounding of it (Drake's expansion leaves such residues) is dropped.
+        scale = max([abs(a) for a in terms.values()] + [0.0])
+        return _canonical({e: (a, scale) for e, a in terms.items()}, self.pairs)
 
     def constant(self, value: float) -> dict:
         return {(0,) * len(self.variables): (value, abs(value))}
@@ -319,7 +324,8 @@ def symbolic_arm_dynamics(params: ArmParameters, urdf_path: str | None = None,
     bias = sym.CalcBiasTerm(rotated)
     gravity = sym.CalcGravityGeneralizedForces(collapsed(first=True))
     B = plant.MakeActuationMatrix()
-    rhs = [P.of(_dot(B[k], u) + Q[k] + gravity[k] - bias[k] + tau_elements[k]) for k in range(nv)]
+    rhs = [_combine(_combine(P.of(_dot(B[k], u) + Q[k] + tau_elements[k]), P.of(gravity[k])), P.of(bias[k]), -1.0)
+           for k in range(nv)]
 
     # M_d in (φ, δ) blocks: M_φδ = M_δδ = M(q), M_φφ − M_δδ = J_m, constant diagonal.
     J = np.zeros(nj)
@@ -391,7 +397,8 @@ def symbolic_arm_dynamics(params: ArmParameters, urdf_path: str | None = None,
         error = derivative_mismatch(dynamics, plant, np.random.default_rng(seed), check_states)
         if not error <= CHECK_TOLERANCE:
             raise SymbolicStructureError(f"its derivatives differ from the MultibodyPlant's by {error:.2g} "
-                                         f"(relative; the motor and spring joints must be coaxial, the rotors massless)")
+                                         "(relative; the motor and spring joints must be coaxial, the rotors "
+                                         "massless)")
     dynamics.build_time_s = time.perf_counter() - start
     return dynamics
 
@@ -419,7 +426,8 @@ def derivative_mismatch(dynamics: SymbolicArmDynamics, plant, rng, samples: int)
         plant.get_actuation_input_port().FixValue(context, us)
         plant.get_applied_generalized_force_input_port().FixValue(context, Qs)
         reference = plant.EvalTimeDerivatives(context).CopyToVector()
-        env = dict(zip(dynamics.state, xs)) | dict(zip(dynamics.actuation, us)) | dict(zip(dynamics.generalized_force, Qs))
+        env = (dict(zip(dynamics.state, xs)) | dict(zip(dynamics.actuation, us))
+               | dict(zip(dynamics.generalized_force, Qs)))
         value = _evaluate(dynamics.derivatives, env)
         worst = max(worst, float(np.abs(value - reference).max() / np.abs(reference).max()))
     return worst
@@ -493,7 +501,8 @@ def add_symbolic_arm_plant(builder: DiagramBuilder | None, params: ArmParameters
         try:
             dynamics = symbolic_arm_dynamics(params, urdf_path=urdf_path)
         except SymbolicStructureError as err:
-            reason = f"sim.plant = \"symbolic\": the arm cannot be written symbolically ({err}); using the MultibodyPlant"
+            reason = (f"sim.plant = \"symbolic\": the arm cannot be written symbolically ({err}); "
+                      "using the MultibodyPlant")
     if reason is not None:
         warnings.warn(reason, SymbolicPlantFallback, stacklevel=2)
         return add_arm_plant(builder, params, name=name, urdf_path=urdf_path)
