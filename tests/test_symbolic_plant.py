@@ -126,19 +126,20 @@ def simulate_arm(add_plant, params, t_final=0.5):
     ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=5e-4,
                                          use_error_control=False), simulator)
     context = simulator.get_mutable_context()
-    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), idx.drake_state([0.3, -0.2, 0.3, -0.2, 0, 0, 0, 0]))
+    x0 = idx.drake_state([0.3, -0.2, 0.3, -0.2, 0, 0, 0, 0])
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), x0)
     simulator.AdvanceTo(t_final)
-    return plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(context))
+    return x0, plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(context))
 
 
 def test_open_loop_run_equals_the_multibody_plants():
     params = ArmParameters(gravity=True)
-    reference = simulate_arm(add_arm_plant, params)
-    value = simulate_arm(add_symbolic_arm_plant, params)
+    x0, reference = simulate_arm(add_arm_plant, params)
+    _, value = simulate_arm(add_symbolic_arm_plant, params)
     # 0.5 s with friction, gravity and a disturbance step: derivatives equal to ~1e-15 of their
     # scale stay within 1e-9 (rad, rad/s) over 1000 steps of this damped arm.
     assert np.abs(value - reference).max() <= 1e-9
-    assert np.abs(reference[:4]).max() > 0.05   # the arm did move
+    assert np.abs(reference - x0).max() > 0.05   # the arm did move
 
 
 def test_fallback_above_the_joint_limit_gives_a_note():
