@@ -126,7 +126,7 @@ def test_stuck_encoder_without_reaction_diverges_and_says_so(tmp_path, capsys):
 @pytest.mark.parametrize("cut", [False, True], ids=["flag-only", "cut-feedback"])
 def test_fault_monitor_latch_and_gate_equations(cut):
     """f(k) = f(k−1) or any |r_i((k−1)T_s)| > r̄_i, latched; u_gated = (1 − f) u_fb with the cut, u_fb without."""
-    from multirate_arm.systems.fault_monitor import FaultMonitor
+    from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
 
     thresholds = np.array([1e-3, 2e-3])
     monitor = FaultMonitor(TS, thresholds, 2, cut_feedback=cut)

@@ -10,10 +10,10 @@ from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.multibody.plant import MultibodyPlant
 
 from conftest import three_joint_params
-from multirate_arm.systems.arm_plant import add_arm_plant, arm_urdf
-from multirate_arm.systems.friction_disturbance import FrictionAndDisturbance
-from multirate_arm.systems.parameters import ArmParameters, mass_matrix_table1
-from multirate_arm.systems.symbolic_plant import (MAX_SYMBOLIC_JOINTS, SymbolicArmPlant, SymbolicPlantFallback,
+from multirate_arm.systems.plant.arm_plant import add_arm_plant, arm_urdf
+from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.plant.symbolic_plant import (MAX_SYMBOLIC_JOINTS, SymbolicArmPlant, SymbolicPlantFallback,
                                                   add_symbolic_arm_plant, random_state_and_inputs,
                                                   symbolic_arm_dynamics)
 
