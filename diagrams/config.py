@@ -8,7 +8,6 @@ Every mistake raises ``UserInputError`` with one line naming the key and what is
 from __future__ import annotations
 
 import copy
-import math
 import tomllib
 from dataclasses import fields
 from importlib import resources
@@ -216,49 +215,16 @@ _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 
 
 def arm_parameters(config: ScenarioConfig, table: str = "plant"):
-    """``ArmParameters`` from ``config[table]`` (``model`` falls back to ``plant`` key by key)."""
+    """``ArmParameters`` of the simulated plant (``"plant"``) or of the controllers' model
+    (``"model"``: each [model] key set overrides the plant's, key by key)."""
     from multirate_arm.systems.plant.parameters import PER_JOINT_FIELDS, ArmParameters
 
-    values = dict(config["plant"])
-    if table != "plant":
-        values.update({k: v for k, v in config.get(table, {}).items() if k in config["plant"]})
-    values.pop("urdf", None)
-    nj = len(values["Im"])
-    for name in PER_JOINT_FIELDS + ("torque_limit",):
-        if len(values[name]) != nj:
-            raise UserInputError(f"{table}.{name} has {len(values[name])} values; the arm has {nj} "
-                                 f"joints ({table}.Im has {nj}), so it needs {nj}")
+    value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
+    nj = config.num_joints
     if nj != 2:
         raise UserInputError(f"{table}.Im has {nj} values; the Table 1 form of the configuration "
                              "describes a two-link arm (use ArmParameters from Python for other arms)")
-    others = {name: tuple(values[name]) for name in PER_JOINT_FIELDS + ("torque_limit",)}
-    others.update(friction=values["friction"], coulomb_velocity=float(values["coulomb_velocity"]),
-                  gravity=values["gravity"])
-    return ArmParameters.table1(**{k: float(values[k]) for k in _TABLE1_KEYS}, l2=float(values["l1"]),
-                                **others)
-
-
-def positive(config: ScenarioConfig, dotted: str) -> float:
-    table, key = dotted.split(".")
-    value = config[table][key]
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise UserInputError(f"{dotted} = {value!r}: must be a positive number")
-    return float(value)
-
-
-def vector(config: ScenarioConfig, dotted: str, length: int) -> list[float]:
-    table, key = dotted.split(".")
-    value = config[table][key]
-    if len(value) != length:
-        raise UserInputError(f"{dotted} has {len(value)} values; it needs {length} (one per joint)")
-    if not all(math.isfinite(v) for v in value):
-        raise UserInputError(f"{dotted} = {value!r}: values must be finite")
-    return [float(v) for v in value]
-
-
-def timing(config: ScenarioConfig) -> tuple[float, int]:
-    Ts = positive(config, "timing.Ts")
-    N = config["timing"]["N"]
-    if not (isinstance(N, int) and not isinstance(N, bool) and N > 0):
-        raise UserInputError(f"timing.N = {N!r}: must be a positive integer")
-    return Ts, N
+    vectors = {name: tuple(value(name)) for name in PER_JOINT_FIELDS + ("torque_limit",)}
+    return ArmParameters.table1(**{k: float(value(k)) for k in _TABLE1_KEYS}, l2=float(value("l1")),
+                                friction=value("friction"), coulomb_velocity=float(value("coulomb_velocity")),
+                                gravity=value("gravity"), **vectors)

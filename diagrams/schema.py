@@ -38,30 +38,11 @@ def _vector(*values):
 
 # --- the tables ----------------------------------------------------------------------------------
 class Section:
-    """Read access by key (``section["Ts"]``) beside attributes, for code written against the raw
-    tables; a key left None in [model] reads as missing (``get`` returns the default)."""
-
-    def __getitem__(self, key):
-        try:
-            return getattr(self, key)
-        except AttributeError:
-            raise KeyError(key) from None
-
-    def keys(self):
-        return [f.name for f in fields(self) if getattr(self, f.name) is not None]
+    """Base of the configuration's sections: ``items()`` lists the keys that are set (a [model]
+    key left None, "as the plant", is not)."""
 
     def items(self):
-        return [(k, getattr(self, k)) for k in self.keys()]
-
-    def __iter__(self):
-        return iter(self.keys())
-
-    def __contains__(self, key):
-        return key in self.keys()
-
-    def get(self, key, default=None):
-        value = getattr(self, key, None)
-        return default if value is None else value
+        return [(f.name, getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) is not None]
 
 
 @dataclass(frozen=True)
@@ -124,15 +105,19 @@ class TimingSection(Section):
     N: int = setting(4, "sub-inputs per frame, T_l = N T_s; must equal n/m = 4", "-", rule="positive_int")
 
 
-INTEGRATORS = ("runge_kutta2", "runge_kutta3", "runge_kutta5", "radau3", "implicit_euler", "bogacki_shampine3")
+#: Drake's integration schemes (pydrake.systems.analysis.GetIntegrationSchemes(); a test checks)
+INTEGRATORS = ("bogacki_shampine3", "cenic", "explicit_euler", "implicit_euler", "radau1", "radau3", "runge_kutta2",
+               "runge_kutta3", "runge_kutta5", "semi_explicit_euler", "velocity_implicit_euler")
 
 
 @dataclass(frozen=True)
 class SimSection(Section):
     """[sim] The simulation (Drake's Simulator, integrator settings as Drake's SimulatorConfig)."""
 
-    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; linear: the §3 model as a Drake "
-                                 "LinearSystem", allowed=("full", "linear"))
+    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; symbolic: the same equations from "
+                                 "the MultibodyPlant as a C++ SymbolicVectorSystem (faster; up to 2 joints, "
+                                 "else the MultibodyPlant with a note); linear: the §3 model as a Drake "
+                                 "LinearSystem", allowed=("full", "symbolic", "linear"))
     t_final: float = setting(2.0, "simulated time", "s", rule="positive")
     integrator: str = setting("runge_kutta3", "integration scheme", allowed=INTEGRATORS)
     fixed_step: bool = setting(True, "true: steps of exactly sim.max_step (faster and, at T_s/4, more "
@@ -296,18 +281,6 @@ SECTIONS = {
 @dataclass(frozen=True)
 class ScenarioConfig:
     """The effective configuration of one run, validated: one typed section per table."""
-
-    def __getitem__(self, table):
-        return getattr(self, table)
-
-    def keys(self):
-        return list(SECTIONS)
-
-    def items(self):
-        return [(t, getattr(self, t)) for t in SECTIONS]
-
-    def get(self, table, default=None):
-        return getattr(self, table, default)
 
     def replace(self, table: str, **values) -> "ScenarioConfig":
         """A copy with ``values`` set in ``table`` (checked like a ``--set``)."""

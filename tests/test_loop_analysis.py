@@ -236,7 +236,7 @@ def test_closed_loop_matrix_predicts_the_simulated_continuous_plant(flagship):
     config, _, loops = flagship
     plant, comp = loops["free"]
     params = cfg.arm_parameters(config, "plant")
-    lm = linear_model(params, cfg.vector(config, "model.q_star", 2))
+    lm = linear_model(params, list(config.model.q_star))
     n = lm.num_states
     continuous = LinearSystem(lm.A, lm.B, plant.C, np.zeros((plant.C.shape[0], lm.B.shape[1])))
     diagram, observer, servo = _controller_diagram(config, continuous)

@@ -152,10 +152,10 @@ def test_figure_marks_from_the_configuration():
     c = columns(t_final=2.0)
     flagship = load_config("mr_ff_observer")
     marks = figure_marks(flagship, c)
-    tr = flagship["trajectory"]
-    assert marks.disturbance_on == flagship["disturbance"]["t_on"] == 0.5
-    assert marks.move_end == pytest.approx(max(s + d for s, d in zip(tr["t_start"], tr["duration"])))
-    assert marks.frame_period == pytest.approx(flagship["timing"]["Ts"] * flagship["timing"]["N"])
+    tr = flagship.trajectory
+    assert marks.disturbance_on == flagship.disturbance.t_on == 0.5
+    assert marks.move_end == pytest.approx(max(s + d for s, d in zip(tr.t_start, tr.duration)))
+    assert marks.frame_period == pytest.approx(flagship.timing.Ts * flagship.timing.N)
     # a step after the end of the log, or no step at all, is not marked
     assert figure_marks(load_config("mr_ff_observer", sets=["disturbance.t_on=3.0"]), c).disturbance_on is None
     assert figure_marks(load_config("ptc_linear"), c).disturbance_on is None
@@ -185,7 +185,7 @@ def test_titles_say_what_the_run_is():
     # a shipped scenario run with --set names what was changed
     cli_variant = load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"])
     assert run_caption(cli_variant).endswith("(changed: observer.friction_at_rest=true)")
-    assert run_caption(load_config("mr_ff_observer")) == load_config("mr_ff_observer")["scenario"]["description"]
+    assert run_caption(load_config("mr_ff_observer")) == load_config("mr_ff_observer").scenario.description
 
 
 def test_a_diverged_run_writes_its_figures_marked_as_diverged(tmp_path):

@@ -68,3 +68,9 @@ def test_annotated_toml_round_trips_and_carries_units():
     text = schema.annotated_toml(raw)
     assert tomllib.loads(text) == raw
     assert "Ts = 0.002                # controller (sub-)sampling period T_s [s]" in text
+
+
+def test_the_integrator_choices_are_drakes_schemes():
+    from pydrake.systems.analysis import GetIntegrationSchemes
+
+    assert list(schema.INTEGRATORS) == list(GetIntegrationSchemes())

@@ -131,15 +131,11 @@ def run_caption(config: ScenarioConfig) -> str:
     if name not in scenario_names():
         return description
     shipped = load_config(name)
-    if shipped["scenario"]["description"] != description:
+    if shipped.scenario.description != description:
         return description
-    changed = []
-    for table, keys in config.items():
-        if table == "scenario":
-            continue
-        for key, value in keys.items():
-            if shipped.get(table, {}).get(key) != value:
-                changed.append(f"{table}.{key}={_toml_value(value)}")
+    ours, theirs = config.to_dict(), shipped.to_dict()
+    changed = [f"{table}.{key}={_toml_value(value)}" for table, keys in ours.items() if table != "scenario"
+               for key, value in keys.items() if theirs[table].get(key) != value]
     if not changed:
         return description
     shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")

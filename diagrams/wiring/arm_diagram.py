@@ -9,6 +9,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Saturation
 
 from multirate_arm.systems.plant.arm_plant import ArmIndices, add_arm_plant
+from multirate_arm.systems.plant.symbolic_plant import add_symbolic_arm_plant
 from multirate_arm.systems.plant.encoders import QuantizedEncoders
 from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
 from multirate_arm.systems.plant.parameters import ArmParameters
@@ -16,6 +17,7 @@ from multirate_arm.systems.plant.sensor_faults import SensorFaults
 from multirate_arm.systems.plant.torque_limit_schedule import ScheduledSaturation
 
 from .. import config as cfg
+from ..schema import ScenarioConfig
 
 
 @dataclass
@@ -33,45 +35,45 @@ class ArmHandles:
     x0: np.ndarray            # initial link-side state
 
 
-def measured_resolution(config: dict, params: ArmParameters) -> np.ndarray:
+def measured_resolution(config: ScenarioConfig, params: ArmParameters) -> np.ndarray:
     """Resolution [rad] of each encoder channel the observer measures (feedback.measurement)."""
     from multirate_arm.systems.plant.encoders import encoder_resolution
 
     nj = params.num_joints
-    res = encoder_resolution(params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"])
-    return {"motor": res[:nj], "link": res[nj:], "both": res}[config["feedback"]["measurement"]]
+    res = encoder_resolution(params, config.sensors.motor_ppr, config.sensors.link_ppr)
+    return {"motor": res[:nj], "link": res[nj:], "both": res}[config.feedback.measurement]
 
 
-def sensor_fault_factory(config: dict, nj: int):
+def sensor_fault_factory(config: ScenarioConfig, nj: int):
     """A factory of the configured ``SensorFaults`` (or None when every fault is off)."""
-    f = config["faults"]
-    stuck = (f["stuck_t"], f["stuck_channel"]) if f["stuck_t"] >= 0 else None
-    glitch = (f["glitch_t"], f["glitch_channel"], f["glitch_counts"]) if f["glitch_t"] >= 0 else None
-    noise = (f["noise_t"], f["noise_counts"], f["seed"]) if f["noise_t"] >= 0 else None
+    f = config.faults
+    stuck = (f.stuck_t, f.stuck_channel) if f.stuck_t >= 0 else None
+    glitch = (f.glitch_t, f.glitch_channel, f.glitch_counts) if f.glitch_t >= 0 else None
+    noise = (f.noise_t, f.noise_counts, f.seed) if f.noise_t >= 0 else None
     if stuck is None and glitch is None and noise is None:
         return None
-    Ts, _ = cfg.timing(config)
+    Ts = config.timing.Ts
     names = [f"motor{i + 1}" for i in range(nj)] + [f"link{i + 1}" for i in range(nj)]
-    t_final = cfg.positive(config, "sim.t_final")
+    t_final = config.sim.t_final
     return lambda resolution: SensorFaults(Ts, resolution, names, t_final, stuck, glitch, noise)
 
 
-def add_encoders(builder, config: dict, params: ArmParameters, link_side_state_port) -> QuantizedEncoders:
-    Ts, _ = cfg.timing(config)
+def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_side_state_port) -> QuantizedEncoders:
+    Ts = config.timing.Ts
     encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
-        params, config["sensors"]["motor_ppr"], config["sensors"]["link_ppr"], Ts,
+        params, config.sensors.motor_ppr, config.sensors.link_ppr, Ts,
         faults=sensor_fault_factory(config, params.num_joints)))
     builder.Connect(link_side_state_port, encoders.GetInputPort("link_side_state"))
     return encoders
 
 
-def add_torque_saturation(builder, config: dict, params: ArmParameters, actuation_port):
+def add_torque_saturation(builder, config: ScenarioConfig, params: ArmParameters, actuation_port):
     """Saturation at plant.torque_limit (and a limit drop fault); returns (input, applied) ports."""
     limit = np.asarray(params.torque_limit)
-    f = config["faults"]
-    if f["torque_limit_t"] >= 0:
+    f = config.faults
+    if f.torque_limit_t >= 0:
         sat = builder.AddNamedSystem("torque_saturation", ScheduledSaturation(
-            limit, cfg.vector(config, "faults.torque_limit", params.num_joints), f["torque_limit_t"]))
+            limit, list(config.faults.torque_limit), f.torque_limit_t))
     elif np.all(np.isinf(limit)):
         return actuation_port, None
     else:
@@ -80,21 +82,21 @@ def add_torque_saturation(builder, config: dict, params: ArmParameters, actuatio
     return sat.get_input_port(), sat.get_output_port()
 
 
-def add_simulated_arm(builder: DiagramBuilder, config: dict) -> ArmHandles:
+def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHandles:
     """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0)."""
     params = cfg.arm_parameters(config, "plant")
-    Ts, _ = cfg.timing(config)
     nj = params.num_joints
-    plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=config["plant"]["urdf"] or None)
-    d = config["disturbance"]
+    add_plant = add_symbolic_arm_plant if config.sim.plant == "symbolic" else add_arm_plant
+    plant, indices = add_plant(builder, params, name="flexible_arm", urdf_path=config.plant.urdf or None)
+    d = config.disturbance
     friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
-        params, indices, cfg.vector(config, "disturbance.torque", nj), t_on=float(d["t_on"]), side=d["side"]))
+        params, indices, list(config.disturbance.torque), t_on=float(d.t_on), side=d.side))
     builder.Connect(plant.get_state_output_port(), friction.get_input_port())
     builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
     encoders = add_encoders(builder, config, params, link_state.get_output_port())
     torque_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
-    q0 = np.asarray(cfg.vector(config, "sim.q0", nj))
+    q0 = np.asarray(list(config.sim.q0))
     x0 = np.concatenate([q0, q0, np.zeros(2 * nj)])
     return ArmHandles(params, plant, indices, friction, link_state, encoders, torque_input, applied, x0)

@@ -21,18 +21,11 @@ from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
 from multirate_arm.systems.feedforward.trajectory import PolynomialTrajectory
 
 from .. import config as cfg
+from ..schema import ScenarioConfig
 
 FEEDFORWARD_KINDS = ("multirate", "sampled_inverse", "zpetc", "none")
 FEEDBACK_KINDS = ("lqr", "passivity", "none")
 MEASUREMENTS = ("motor", "link", "both")
-
-
-def choice(config: dict, dotted: str, allowed) -> str:
-    table, key = dotted.split(".")
-    value = config[table][key]
-    if value not in allowed:
-        raise UserInputError(f"{dotted} = {value!r}; allowed: {', '.join(map(str, allowed))}")
-    return value
 
 
 @dataclass
@@ -44,85 +37,85 @@ class ControllerModel:
     M0: np.ndarray
 
 
-def controller_model(config: dict) -> ControllerModel:
+def controller_model(config: ScenarioConfig) -> ControllerModel:
     params = cfg.arm_parameters(config, "model")
-    q_star = cfg.vector(config, "model.q_star", params.num_joints)
+    q_star = list(config.model.q_star)
     return ControllerModel(params, linear_model(params, q_star), link_mass_matrix(params, q_star))
 
 
-def make_trajectory(config: dict) -> PolynomialTrajectory:
-    nj = len(config["plant"]["Im"])
-    tr = config["trajectory"]
-    q0 = cfg.vector(config, "sim.q0", nj)
-    if tr["waypoints"]:
-        points = np.asarray(tr["waypoints"], dtype=float)
+def make_trajectory(config: ScenarioConfig) -> PolynomialTrajectory:
+    nj = len(config.plant.Im)
+    tr = config.trajectory
+    q0 = list(config.sim.q0)
+    if tr.waypoints:
+        points = np.asarray(tr.waypoints, dtype=float)
         if points.ndim != 2 or points.shape[1] != nj:
             raise UserInputError(f"trajectory.waypoints must be a list of [{nj} angles] rows")
         if not np.allclose(points[0], q0):
             raise UserInputError(f"trajectory.waypoints[0] = {points[0].tolist()} must equal sim.q0 = {q0}")
-        times = np.asarray(tr["waypoint_times"], dtype=float)
+        times = np.asarray(tr.waypoint_times, dtype=float)
         if times.shape != (len(points),):
             raise UserInputError(f"trajectory.waypoint_times needs {len(points)} times, one per waypoint")
         if times[0] < 0:
             raise UserInputError(f"trajectory.waypoint_times[0] = {times[0]}: the trajectory must start at t >= 0")
-        return PolynomialTrajectory.through_waypoints(times, points, tr["profile"])
-    t_start = cfg.vector(config, "trajectory.t_start", nj)
-    duration = cfg.vector(config, "trajectory.duration", nj)
+        return PolynomialTrajectory.through_waypoints(times, points, tr.profile)
+    t_start = list(config.trajectory.t_start)
+    duration = list(config.trajectory.duration)
     if min(t_start) < 0:
         raise UserInputError(f"trajectory.t_start = {t_start}: the trajectory must start at t >= 0")
     if min(duration) <= 0:
         raise UserInputError(f"trajectory.duration = {duration}: every duration must be > 0 [s]")
-    return PolynomialTrajectory.rest_to_rest(q0, cfg.vector(config, "trajectory.amplitude", nj),
-                                             t_start, duration, tr["profile"])
+    return PolynomialTrajectory.rest_to_rest(q0, list(config.trajectory.amplitude),
+                                             t_start, duration, tr.profile)
 
 
-def check_trajectory_fits(config: dict, trajectory) -> None:
-    t_final = cfg.positive(config, "sim.t_final")
+def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
+    t_final = config.sim.t_final
     if trajectory.t_end > t_final + 1e-12:
         raise UserInputError(f"the trajectory ends at {trajectory.t_end:g} s, after sim.t_final = {t_final:g} s; "
                              f"set sim.t_final >= {trajectory.t_end:g}")
 
 
-def make_feedforward(config: dict, model: ControllerModel, trajectory) -> MultirateFeedforward:
+def make_feedforward(config: ScenarioConfig, model: ControllerModel, trajectory) -> MultirateFeedforward:
     """The multirate PTC feedforward (§4) on the controllers' model, with model compensation."""
-    Ts, N = cfg.timing(config)
+    Ts, N = config.timing.Ts, config.timing.N
     n, m = model.linear.B.shape
     if N * m != n:
         raise UserInputError(f"timing.N = {N}: the multirate design needs N = n/m = {n // m} "
                              f"({n} states, {m} inputs) so that B_l is square")
-    ff = config["feedforward"]
-    method = ff["method"]
+    ff = config.feedforward
+    method = ff.method
     if method not in (1, 2):
         raise UserInputError(f"feedforward.method = {method!r}; allowed: 1, 2")
-    reference = choice(config, "feedforward.reference", ("exact", "seed"))
-    level = choice(config, "feedforward.compensation", ("none", "friction", "full"))
-    max_cond = cfg.positive(config, "feedforward.max_condition")
+    reference = config.feedforward.reference
+    level = config.feedforward.compensation
+    max_cond = config.feedforward.max_condition
 
     def compensation(generator, Ts_, N_, frames):
         return ModelCompensation(model.params, model.linear, model.M0, trajectory, generator.states,
                                  Ts_, N_, frames, level)
 
     return MultirateFeedforward(model.linear.A, model.linear.B, Ts, N, trajectory,
-                                cfg.positive(config, "sim.t_final"), method=method, reference=reference,
+                                config.sim.t_final, method=method, reference=reference,
                                 max_cond=max_cond, compensation=None if level == "none" else compensation)
 
 
-def make_baseline_feedforward(config: dict, model: ControllerModel, trajectory):
+def make_baseline_feedforward(config: ScenarioConfig, model: ControllerModel, trajectory):
     """The single-rate baselines of §8 on the controllers' model (feedforward.kind
     "sampled_inverse" or "zpetc"); they take no model compensation (feedforward.compensation
     applies to the multirate feedforward only)."""
-    Ts, _ = cfg.timing(config)
-    ff = config["feedforward"]
-    t_final = cfg.positive(config, "sim.t_final")
-    reference = choice(config, "feedforward.reference", ("exact", "seed"))
-    if ff["kind"] == "sampled_inverse":
-        advance = ff["advance"]
+    Ts = config.timing.Ts
+    ff = config.feedforward
+    t_final = config.sim.t_final
+    reference = config.feedforward.reference
+    if ff.kind == "sampled_inverse":
+        advance = ff.advance
         if not 0 <= advance < 1:
             raise UserInputError(f"feedforward.advance = {advance!r}: must be a fraction of T_s in [0, 1) "
                                  "(0: none, 0.5: half-sample advance)")
         return SampledInverseFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final,
                                          advance=float(advance), reference=reference)
-    radius = ff["zpetc_radius"]
+    radius = ff.zpetc_radius
     if not 0 < radius <= 1:
         raise UserInputError(f"feedforward.zpetc_radius = {radius!r}: must be in (0, 1] (zeros with |z| >= it "
                              "are not cancelled)")
@@ -134,7 +127,7 @@ def make_baseline_feedforward(config: dict, model: ControllerModel, trajectory):
 REST_MODEL_MAX_RADIUS = 0.999
 
 
-def friction_at_rest_model(config: dict, model: ControllerModel, trajectory, disturbance: str, measurement: str):
+def friction_at_rest_model(config: ScenarioConfig, model: ControllerModel, trajectory, disturbance: str, measurement: str):
     """(A_a, B_a) of the observer's model with the Coulomb friction linearized at zero velocity
     (damping D + DC/ε) and the schedule of samples where the reference is at rest (§6, §8)."""
     from multirate_arm.systems.estimation.observer_design import augmented_discrete_model
@@ -143,15 +136,15 @@ def friction_at_rest_model(config: dict, model: ControllerModel, trajectory, dis
     eps = p.coulomb_velocity
     rest_params = p.replace(Dm=tuple(p.vector("Dm") + p.vector("DmC") / eps),
                             Dr=tuple(p.vector("Dr") + p.vector("DrC") / eps))
-    rest = linear_model(rest_params, cfg.vector(config, "model.q_star", p.num_joints))
-    Ts, _ = cfg.timing(config)
+    rest = linear_model(rest_params, list(config.model.q_star))
+    Ts = config.timing.Ts
     A_r, B_r, _ = augmented_discrete_model(rest, Ts, disturbance, measurement)
-    times = np.arange(int(np.ceil(cfg.positive(config, "sim.t_final") / Ts)) + 3) * Ts
+    times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
     at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
     return (A_r, B_r), at_rest
 
 
-def friction_slope_model(config: dict, model: ControllerModel, level) -> object:
+def friction_slope_model(config: ScenarioConfig, model: ControllerModel, level) -> object:
     """The §3 model with the dampings D + s DC/ε (s per joint or scalar; 0: free, 1: stuck).
 
     DC/ε is the slope of the tanh-smoothed Coulomb friction at zero velocity (≈ 950–1840 N m s/rad).
@@ -163,23 +156,23 @@ def friction_slope_model(config: dict, model: ControllerModel, level) -> object:
     eps = p.coulomb_velocity
     slope = p.replace(Dm=tuple(p.vector("Dm") + level * p.vector("DmC") / eps),
                       Dr=tuple(p.vector("Dr") + level * p.vector("DrC") / eps))
-    return linear_model(slope, cfg.vector(config, "model.q_star", p.num_joints))
+    return linear_model(slope, list(config.model.q_star))
 
 
-def design_slope(config: dict) -> float:
-    s = config["feedback"]["design_friction_slope"]
+def design_slope(config: ScenarioConfig) -> float:
+    s = config.feedback.design_friction_slope
     if not (isinstance(s, (int, float)) and 0 <= s <= 1):
         raise UserInputError(f"feedback.design_friction_slope = {s!r}: must be a fraction in [0, 1] "
                              "(0: the free arm's dampings, 1: the Coulomb slope DC/eps added in full)")
     return float(s)
 
 
-def design_model(config: dict, model: ControllerModel):
+def design_model(config: ScenarioConfig, model: ControllerModel):
     """The linear model the observer and the LQR are designed on (feedback.design_friction_slope)."""
     return friction_slope_model(config, model, design_slope(config))
 
 
-def known_response_table(config: dict, model: ControllerModel, compensation):
+def known_response_table(config: ScenarioConfig, model: ControllerModel, compensation):
     """The observer's known increments w(k) for its design model when that is not the free model
     (None otherwise: the feedforward's ``known_response`` port is then exact)."""
     s = design_slope(config)
@@ -192,24 +185,24 @@ def known_response_table(config: dict, model: ControllerModel, compensation):
                                                     [s * p.vector("DmC") / eps], [s * p.vector("DrC") / eps])
 
 
-def observer_design(config: dict, model: ControllerModel):
+def observer_design(config: ScenarioConfig, model: ControllerModel):
     """ObserverDesign of ``observer.gain`` on the design model (§6)."""
     from multirate_arm.systems.estimation.observer_design import design_disturbance_observer, design_kalman_observer
 
     from .arm_diagram import measured_resolution
 
-    Ts, _ = cfg.timing(config)
-    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
-    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
+    Ts = config.timing.Ts
+    measurement = config.feedback.measurement
+    disturbance = config.observer.disturbance
     lin = design_model(config, model)
-    if choice(config, "observer.gain", ("poles", "kalman")) == "kalman":
-        qt = config["observer"]["torque_noise"]
+    if config.observer.gain == "kalman":
+        qt = config.observer.torque_noise
         if not (isinstance(qt, (int, float)) and qt >= 0):
             raise UserInputError(f"observer.torque_noise = {qt!r}: must be >= 0 [(N m)^2 s]")
         return design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
-                                      config["observer"]["disturbance_noise"], disturbance, measurement,
+                                      config.observer.disturbance_noise, disturbance, measurement,
                                       torque_noise=float(qt))
-    return design_disturbance_observer(lin, Ts, config["observer"]["poles"] or None, disturbance, measurement)
+    return design_disturbance_observer(lin, Ts, config.observer.poles or None, disturbance, measurement)
 
 
 @dataclass
@@ -236,7 +229,7 @@ STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
 REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
 
 
-def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign | None:
+def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
     """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST) or "stuck" (STUCK_REST with
     the configured weights): the observer and servo used wherever the reference is at rest
     (before and after the move; the whole run when the reference never moves)."""
@@ -245,14 +238,14 @@ def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign 
 
     from .arm_diagram import measured_resolution
 
-    kind = choice(config, "feedback.at_rest", ("same", "certified", "stuck"))
+    kind = config.feedback.at_rest
     if kind == "same" or not model.params.friction or trajectory is None:
         return None
     if model.params.num_joints != 2 and kind == "certified":
         raise UserInputError("feedback.at_rest = \"certified\" is tuned for the two-joint arm; use \"stuck\" or \"same\"")
-    Ts, _ = cfg.timing(config)
-    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
-    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
+    Ts = config.timing.Ts
+    measurement = config.feedback.measurement
+    disturbance = config.observer.disturbance
     if kind == "certified":
         spec = CERTIFIED_REST
         Q, R = spec["weights"]
@@ -262,12 +255,12 @@ def rest_design(config: dict, model: ControllerModel, trajectory) -> RestDesign 
     lin = friction_slope_model(config, model, spec["slope"])
     obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params), spec["disturbance_noise"],
                                  disturbance, measurement, torque_noise=spec["torque_noise"])
-    times = np.arange(int(np.ceil(cfg.positive(config, "sim.t_final") / Ts)) + 3) * Ts
+    times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
     at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
     return RestDesign(obs, design_lqr_servo(lin, Ts, Q, R), lin, spec["slope"], at_rest)
 
 
-def rest_known_table(config: dict, model: ControllerModel, compensation, rest: RestDesign):
+def rest_known_table(config: ScenarioConfig, model: ControllerModel, compensation, rest: RestDesign):
     """Known increments w(k): the moving design's model while moving, the rest design's at rest."""
     p = model.params
     eps = p.coulomb_velocity
@@ -280,13 +273,13 @@ def rest_known_table(config: dict, model: ControllerModel, compensation, rest: R
         [s0 * p.vector("DrC") / eps, rest.slope * p.vector("DrC") / eps])
 
 
-def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
+def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray,
                   known_torques: bool = False, trajectory=None, known_table=None,
                   rest: RestDesign | None = None) -> DisturbanceObserver:
-    Ts, _ = cfg.timing(config)
-    measurement = choice(config, "feedback.measurement", MEASUREMENTS)
-    disturbance = choice(config, "observer.disturbance", ("link", "motor", "both"))
-    poles = config["observer"]["poles"] or None
+    Ts = config.timing.Ts
+    measurement = config.feedback.measurement
+    disturbance = config.observer.disturbance
+    poles = config.observer.poles or None
     observer = DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer_design(config, model),
                                    known_table=known_table, prior_at_start=True)
@@ -295,7 +288,7 @@ def make_observer(config: dict, model: ControllerModel, x0: np.ndarray,
         return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer.design, known_table=known_table,
                                    rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest, prior_at_start=True)
-    if config["observer"]["friction_at_rest"] and model.params.friction and trajectory is not None:
+    if config.observer.friction_at_rest and model.params.friction and trajectory is not None:
         (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
         n_a = A_r.shape[0]
         radius = max(abs(np.linalg.eigvals((np.eye(n_a) - observer.L @ observer.C_a) @ A_r)))
@@ -324,40 +317,40 @@ SETTLING_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 2e10], [1.0, 1.0])
 ROBUST_WEIGHTS = ([1e6] * 4 + [1e5] * 4 + [1e6, 1e5], [1.0, 1.0])
 
 
-def lqr_weights(config: dict, num_joints: int):
+def lqr_weights(config: ScenarioConfig, num_joints: int):
     """(Q, R) of the LQR servo from feedback.Q/R, or the named weight set when they are empty."""
     from multirate_arm.systems.feedback.lqr_design import table2_lqr_weights
 
-    fb = config["feedback"]
-    kind = choice(config, "feedback.weights", ("settling", "tuned", "table2", "robust"))
+    fb = config.feedback
+    kind = config.feedback.weights
     if kind == "table2" or num_joints != 2:
         Qd, Rd = table2_lqr_weights(num_joints)
     else:
         Qd, Rd = {"settling": SETTLING_WEIGHTS, "tuned": TUNED_WEIGHTS, "robust": ROBUST_WEIGHTS}[kind]
-    return (fb["Q"] or Qd), (fb["R"] or Rd)
+    return (fb.Q or Qd), (fb.R or Rd)
 
 
-def make_lqr(config: dict, model: ControllerModel, disturbance: str | None,
+def make_lqr(config: ScenarioConfig, model: ControllerModel, disturbance: str | None,
              rest: RestDesign | None = None) -> LqrServo:
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
 
-    Ts, _ = cfg.timing(config)
-    fb = config["feedback"]
+    Ts = config.timing.Ts
+    fb = config.feedback
     Q, R = lqr_weights(config, model.params.num_joints)
     design = design_lqr_servo(design_model(config, model), Ts, Q, R)
     return LqrServo(model.linear, Ts, Q, R, design=design,
-                    disturbance_compensation=disturbance if fb["disturbance_compensation"] else None,
+                    disturbance_compensation=disturbance if fb.disturbance_compensation else None,
                     rest_design=None if rest is None else rest.servo,
                     rest_schedule=None if rest is None else rest.at_rest)
 
 
-def make_passivity(config: dict, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
-    Ts, _ = cfg.timing(config)
-    t_final = cfg.positive(config, "sim.t_final")
+def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
+    Ts = config.timing.Ts
+    t_final = config.sim.t_final
     times = np.arange(int(np.ceil(t_final / Ts)) + 2) * Ts
     table = trajectory.evaluate(times, 2)
-    fb = config["feedback"]
-    return PassivityController(model.params, Ts, table, fb["Lambda"], fb["KD"], fb["KI"],
+    fb = config.feedback
+    return PassivityController(model.params, Ts, table, fb.Lambda, fb.KD, fb.KI,
                                feedback_only=feedback_only)
 
 
@@ -390,7 +383,7 @@ def passivity_compensator(controller: PassivityController, observer, q_rest):
     return Compensator(d.A_a, d.B_a, d.C_a, d.L, F, F_v, H, np.zeros((nj, nj)))
 
 
-def loop_compensators(config: dict, model: ControllerModel, observer, feedback, kind: str):
+def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str):
     """(moving, rest) ``loop_certificates.Compensator`` of the observer + feedback actually built,
     linearized at rest; ``rest`` is None when the run uses one design throughout (§6, §7)."""
     from multirate_arm.systems.models import loop_certificates as lc
@@ -415,7 +408,7 @@ def loop_compensators(config: dict, model: ControllerModel, observer, feedback, 
     return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, c.H, c.H_v)
 
 
-def loop_certificates(config: dict, model: ControllerModel, observer, feedback, kind: str) -> dict:
+def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str) -> dict:
     """closed_loop_spectral_radius_free / _stuck and controller_spectral_radius (loop_certificates)
     of the observer + feedback actually built, on the controllers' model at rest."""
     from multirate_arm.systems.models import loop_certificates as lc

@@ -7,14 +7,13 @@ here; the user can copy it, edit it and run it with ``simulate FILE.toml``.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.analysis import GetIntegrationSchemes
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.models.linear_model import state_names
 
-from .. import config as cfg
+from ..schema import ScenarioConfig
 from .arm_diagram import add_simulated_arm
 from .simulation import Scenario, integrator_step, internal_log_period
 
@@ -47,17 +46,16 @@ def set_arm_initial_state(scenario: Scenario, x0: np.ndarray):
     scenario.initial_state = initial_state
 
 
-def build_open_loop(config: dict) -> Scenario:
+def build_open_loop(config: ScenarioConfig) -> Scenario:
     """Constant link-side torque ``input.torque`` on the arm at rest at ``sim.q0`` (no controller)."""
-    if config["sim"]["plant"] != "full":
-        raise UserInputError(f"sim.plant = {config['sim']['plant']!r}: the open_loop scenario simulates the "
-                             "full arm only (allowed: \"full\")")
+    if config.sim.plant == "linear":
+        raise UserInputError(f"sim.plant = {config.sim.plant!r}: the open_loop scenario simulates the "
+                             "nonlinear arm only (allowed: \"full\", \"symbolic\")")
     builder = DiagramBuilder()
     scenario = Scenario(config, builder)
     scenario.arm = arm = add_simulated_arm(builder, config)
-    nj = arm.params.num_joints
     source = builder.AddNamedSystem("constant_torque",
-                                    ConstantVectorSource(cfg.vector(config, "input.torque", nj)))
+                                    ConstantVectorSource(list(config.input.torque)))
     applied = connect_torque(builder, arm, source.get_output_port())
     add_arm_logs(scenario, applied)
     set_arm_initial_state(scenario, arm.x0)
@@ -75,25 +73,20 @@ BUILDERS = {
 MAX_SAMPLES = 5_000_000
 
 
-def validate_run_settings(config: dict) -> None:
+def validate_run_settings(config: ScenarioConfig) -> None:
     """Checks of the keys every scenario uses, before anything is built or written."""
-    Ts, _ = cfg.timing(config)
-    for key in ("sim.t_final", "sim.accuracy"):
-        cfg.positive(config, key)
+    Ts = config.timing.Ts
     integrator_step(config)
-    samples = config["sim"]["t_final"] / Ts
+    samples = config.sim.t_final / Ts
     if samples > MAX_SAMPLES:
         raise UserInputError(f"sim.t_final / timing.Ts = {samples:.3g} sampling instants; at most "
                              f"{MAX_SAMPLES:,} are allowed (the design tables cover the whole run)")
     internal_log_period(config)
-    schemes = GetIntegrationSchemes()
-    if config["sim"]["integrator"] not in schemes:
-        raise UserInputError(f"sim.integrator = {config['sim']['integrator']!r}; allowed: {', '.join(schemes)}")
 
 
-def build_scenario(config: dict) -> Scenario:
+def build_scenario(config: ScenarioConfig) -> Scenario:
     """The wired, built scenario of ``config`` (every setting validated on the way)."""
-    kind = config["scenario"]["kind"]
+    kind = config.scenario.kind
     if kind not in BUILDERS:
         raise UserInputError(f"scenario.kind = {kind!r}; known kinds: {', '.join(sorted(BUILDERS))}")
     validate_run_settings(config)

@@ -21,6 +21,7 @@ from multirate_arm.systems.models.linear_model import linear_model, state_names
 
 from .. import config as cfg
 from . import controllers as ctl
+from ..schema import ScenarioConfig
 from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
 from .simulation import Scenario
 
@@ -35,7 +36,7 @@ class _LinearArm:
     def __init__(self, builder, config):
         self.params = cfg.arm_parameters(config, "plant")
         nj = self.params.num_joints
-        model = linear_model(self.params, cfg.vector(config, "model.q_star", nj))
+        model = linear_model(self.params, list(config.model.q_star))
         n = model.num_states
         self.system = builder.AddNamedSystem("linear_plant", LinearSystem(
             model.A, model.B, np.eye(n), np.zeros((n, nj))))
@@ -45,28 +46,28 @@ class _LinearArm:
             builder, config, self.params, self.system.get_input_port())
 
 
-def _residual_thresholds(config: dict, params) -> np.ndarray:
+def _residual_thresholds(config: ScenarioConfig, params) -> np.ndarray:
     """faults.residual_threshold_counts in radians of each measured encoder channel."""
-    counts = config["faults"]["residual_threshold_counts"]
+    counts = config.faults.residual_threshold_counts
     if not (isinstance(counts, (int, float)) and counts > 0):
         raise UserInputError(f"faults.residual_threshold_counts = {counts!r}: must be > 0")
     return counts * measured_resolution(config, params)
 
 
-def build_tracking(config: dict) -> Scenario:
+def build_tracking(config: ScenarioConfig) -> Scenario:
     """Feedforward (``feedforward.kind``) and feedback (``feedback.kind``) around the arm."""
-    ff_kind = ctl.choice(config, "feedforward.kind", ctl.FEEDFORWARD_KINDS)
-    fb_kind = ctl.choice(config, "feedback.kind", ctl.FEEDBACK_KINDS)
-    plant_kind = ctl.choice(config, "sim.plant", ("full", "linear"))
+    ff_kind = config.feedforward.kind
+    fb_kind = config.feedback.kind
+    plant_kind = config.sim.plant
     if ff_kind == "none" and fb_kind == "none":
         raise UserInputError("feedforward.kind and feedback.kind are both \"none\": nothing drives the arm "
                              "(use the open_loop scenario for a constant torque)")
     builder = DiagramBuilder()
     scenario = Scenario(config, builder)
-    if plant_kind == "full":
+    if plant_kind != "linear":
         arm = add_simulated_arm(builder, config)
     else:
-        if config["disturbance"]["torque"] and any(config["disturbance"]["torque"]):
+        if config.disturbance.torque and any(config.disturbance.torque):
             raise UserInputError("sim.plant = \"linear\" has no disturbance input; set disturbance.torque to zeros")
         arm = _LinearArm(builder, config)
     scenario.arm = arm
@@ -84,7 +85,7 @@ def build_tracking(config: dict) -> Scenario:
         ff = ctl.make_feedforward(config, model, trajectory)
         builder.AddNamedSystem("multirate_feedforward" if ff_kind == "multirate" else "reference_generator", ff)
     x0 = ff.x_r[0]
-    Ts, N = cfg.timing(config)
+    Ts, N = config.timing.Ts, config.timing.N
     # max_error_frames_rad at the same instants i N T_s for every kind (baselines: T_l = T_s, N = 1)
     scenario.facts.update(frame_period_s=Ts * N, sub_period_s=ff.T_s, N=ff.N, cond_Bl=ff.cond_Bl)
 
@@ -103,7 +104,7 @@ def build_tracking(config: dict) -> Scenario:
             known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
         observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
             config, model, x0, known_torques, trajectory, known_table, rest))
-        measurement = config["feedback"]["measurement"]
+        measurement = config.feedback.measurement
         if measurement == "both":
             mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
             builder.Connect(arm.encoders.GetOutputPort("motor_angles"), mux.get_input_port(0))
@@ -112,12 +113,12 @@ def build_tracking(config: dict) -> Scenario:
         else:
             builder.Connect(arm.encoders.GetOutputPort(f"{measurement}_angles"),
                             observer.GetInputPort("measured_angles"))
-        disturbance = config["observer"]["disturbance"]
+        disturbance = config.observer.disturbance
         if fb_kind == "lqr":
             feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance, rest))
             builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
-            if config["feedback"]["disturbance_compensation"]:
+            if config.feedback.disturbance_compensation:
                 builder.Connect(observer.GetOutputPort("estimated_disturbance"),
                                 feedback.GetInputPort("estimated_disturbance"))
         else:
@@ -129,7 +130,7 @@ def build_tracking(config: dict) -> Scenario:
         ctl.check_certificates(certificates)
         monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
             Ts, _residual_thresholds(config, arm.params), nj,
-            cut_feedback=ctl.choice(config, "faults.reaction", ("none", "feedforward_only")) == "feedforward_only"))
+            cut_feedback=config.faults.reaction == "feedforward_only"))
         builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))
         builder.Connect(feedback.GetOutputPort("torque"), monitor.GetInputPort("feedback_torque"))
         torques.append(monitor.GetOutputPort("gated_torque"))
