@@ -20,6 +20,10 @@ def rng():
     return np.random.default_rng(20261213)
 
 
+#: a fixed SPD link mass matrix for the 3-joint test arm (feedforward, reference, canonical form tests)
+THREE_JOINT_M = np.array([[3.0, 0.9, 0.2], [0.9, 0.8, 0.15], [0.2, 0.15, 0.09]])
+
+
 def three_joint_model():
     """The §3 model of the 3-joint test arm with a fixed SPD link mass matrix."""
     from multirate_arm.systems.models.linear_model import linear_model_from_mass_matrix

@@ -11,12 +11,10 @@ from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.models.linear_model import analytic_linear_model, linear_model_from_mass_matrix
 from multirate_arm.systems.plant.parameters import ArmParameters
 
-P3 = ArmParameters(Im=(2.45e-4, 7.62e-5, 5e-5), n=(161, 121, 101), Dm=(15.88, 6.52, 3.0),
-                   Dr=(15.88, 6.52, 3.0), DmC=(9.53, 8.48, 4.0), DrC=(18.39, 8.66, 4.0),
-                   k=(10000, 3000, 2000), dn=(15.88, 6.52, 3.0), link_length=(0.4, 0.4, 0.3),
-                   link_mass=(5, 2.5, 1.5), link_com=(0.2, 0.2, 0.15),
-                   link_inertia=(1.61, 0.32, 0.05), torque_limit=(1e3, 1e3, 1e3))
-M3 = np.array([[3.0, 0.9, 0.2], [0.9, 0.8, 0.15], [0.2, 0.15, 0.09]])
+from conftest import THREE_JOINT_M, three_joint_params
+
+P3 = three_joint_params()
+M3 = THREE_JOINT_M
 
 
 @pytest.fixture(scope="module", params=["2-joint", "3-joint"])

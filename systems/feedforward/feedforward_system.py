@@ -14,8 +14,13 @@ callback: Drake copies the state), written only by the system's own events.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..errors import UserInputError
+from .reference import MODES, REQUIRED_SMOOTHNESS
 
 
 class FeedforwardSystem(LeafSystem):
@@ -28,3 +33,25 @@ class FeedforwardSystem(LeafSystem):
         self.DeclareStateOutputPort("feedforward_torque", self._g_held)
         self.DeclareStateOutputPort("reference_state", self._g_ref)
         self.DeclareStateOutputPort("known_response", self._g_known)
+
+
+def check_feedforward_arguments(what: str, T_s, trajectory, t_final, reference: str, need_order: int | None = None):
+    """The checks every feedforward makes of its arguments (one-line ``UserInputError``): T_s > 0
+    (``None``: not checked here), a known reference mode, t_final > 0, the trajectory inside
+    [0, t_final] and smooth enough for the reference (``REQUIRED_SMOOTHNESS[reference][need_order]``)."""
+    if T_s is not None and not (isinstance(T_s, (int, float, np.floating)) and not isinstance(T_s, bool)
+            and math.isfinite(T_s) and T_s > 0):
+        raise UserInputError(f"{what} T_s = {T_s}: must be a finite number > 0 [s]")
+    if reference not in MODES:
+        raise UserInputError(f"{what} reference = {reference!r}: use one of {list(MODES)}")
+    if not (isinstance(t_final, (int, float, np.floating)) and math.isfinite(t_final) and t_final > 0):
+        raise UserInputError(f"{what} t_final = {t_final}: must be a finite number > 0 [s]")
+    if trajectory.t_start < 0:
+        raise UserInputError(f"{what}: trajectory starts at {trajectory.t_start:g} s; it must start at >= 0")
+    if trajectory.t_end > t_final:
+        raise UserInputError(f"{what}: trajectory ends at {trajectory.t_end:g} s, after t_final = "
+                             f"{t_final:g} s; use t_final >= {trajectory.t_end:g}")
+    need = REQUIRED_SMOOTHNESS[reference][0 if need_order is None else need_order]
+    if trajectory.smoothness < need:
+        raise UserInputError(f"{what} with reference '{reference}' needs a C^{need} trajectory; this one is "
+                             f"C^{trajectory.smoothness} (use a smoother profile, e.g. 'nonic')")

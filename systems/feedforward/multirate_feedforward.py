@@ -31,8 +31,8 @@ from pydrake.systems.framework import EventStatus
 from .canonical_form import canonical_form
 from ..models.discretization import check_lifted_input_matrix, check_lifting_ratio, discretize, lift
 from ..errors import UserInputError
-from .feedforward_system import FeedforwardSystem
-from .reference import MODES, REQUIRED_SMOOTHNESS, ReferenceGenerator
+from .feedforward_system import FeedforwardSystem, check_feedforward_arguments
+from .reference import ReferenceGenerator
 
 
 def ptc_feedforward(Al, Bl, x_r_frames, N: int) -> np.ndarray:
@@ -103,19 +103,7 @@ class MultirateFeedforward(FeedforwardSystem):
         N = int(N)
         if method not in (1, 2):
             raise UserInputError(f"feedforward method = {method!r}: use 1 (canonical coordinates) or 2 (physical model)")
-        if reference not in MODES:
-            raise UserInputError(f"feedforward reference = {reference!r}: use one of {list(MODES)}")
-        if not (math.isfinite(t_final) and t_final > 0):
-            raise UserInputError(f"feedforward t_final = {t_final}: must be a finite number > 0 [s]")
-        if trajectory.t_start < 0:
-            raise UserInputError(f"feedforward: trajectory starts at {trajectory.t_start:g} s; it must start at >= 0")
-        if trajectory.t_end > t_final:
-            raise UserInputError(f"feedforward: trajectory ends at {trajectory.t_end:g} s, after t_final = "
-                                 f"{t_final:g} s; use t_final >= {trajectory.t_end:g}")
-        need = REQUIRED_SMOOTHNESS[reference][0]
-        if trajectory.smoothness < need:
-            raise UserInputError(f"feedforward reference '{reference}' needs a C^{need} trajectory; this one is "
-                                 f"C^{trajectory.smoothness} (use a smoother profile)")
+        check_feedforward_arguments("feedforward", None, trajectory, t_final, reference)
         C_c = _link_output_matrix(n, m) if C_c is None else np.asarray(C_c, dtype=float)
 
         # --- design (§3, §4) --------------------------------------------------

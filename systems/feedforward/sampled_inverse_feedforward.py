@@ -32,8 +32,8 @@ from pydrake.systems.framework import EventStatus
 
 from .canonical_form import canonical_form
 from ..errors import UserInputError
-from .feedforward_system import FeedforwardSystem
-from .reference import MODES, REQUIRED_SMOOTHNESS, ReferenceGenerator
+from .feedforward_system import FeedforwardSystem, check_feedforward_arguments
+from .reference import ReferenceGenerator
 
 
 def link_output_matrix(n: int, m: int) -> np.ndarray:
@@ -41,26 +41,6 @@ def link_output_matrix(n: int, m: int) -> np.ndarray:
     C = np.zeros((m, n))
     C[:, m:2 * m] = np.eye(m)
     return C
-
-
-def check_common_arguments(what: str, T_s, trajectory, t_final, reference: str, need_order: int | None):
-    """Validation shared by the single-rate baselines (one-line ``UserInputError``)."""
-    if not (isinstance(T_s, (int, float, np.floating)) and not isinstance(T_s, bool)
-            and math.isfinite(T_s) and T_s > 0):
-        raise UserInputError(f"{what} T_s = {T_s}: must be a finite number > 0 [s]")
-    if reference not in MODES:
-        raise UserInputError(f"{what} reference = {reference!r}: use one of {list(MODES)}")
-    if not (isinstance(t_final, (int, float, np.floating)) and math.isfinite(t_final) and t_final > 0):
-        raise UserInputError(f"{what} t_final = {t_final}: must be a finite number > 0 [s]")
-    if trajectory.t_start < 0:
-        raise UserInputError(f"{what}: trajectory starts at {trajectory.t_start:g} s; it must start at >= 0")
-    if trajectory.t_end > t_final:
-        raise UserInputError(f"{what}: trajectory ends at {trajectory.t_end:g} s, after t_final = "
-                             f"{t_final:g} s; use t_final >= {trajectory.t_end:g}")
-    need = REQUIRED_SMOOTHNESS[reference][0 if need_order is None else need_order]
-    if trajectory.smoothness < need:
-        raise UserInputError(f"{what} with reference '{reference}' needs a C^{need} trajectory; this one is "
-                             f"C^{trajectory.smoothness} (use a smoother profile, e.g. 'nonic')")
 
 
 def sample_times(T_s: float, t_final: float) -> np.ndarray:
@@ -128,7 +108,7 @@ class SampledInverseFeedforward(TabulatedFeedforward):
         A_c = np.asarray(A_c, dtype=float)
         B_c = np.asarray(B_c, dtype=float).reshape(A_c.shape[0], -1)
         n, m = B_c.shape
-        check_common_arguments("sampled-inverse feedforward", T_s, trajectory, t_final, reference, 1)
+        check_feedforward_arguments("sampled-inverse feedforward", T_s, trajectory, t_final, reference, 1)
         if isinstance(advance, bool) or not (isinstance(advance, (int, float, np.floating))
                                              and math.isfinite(advance) and 0 <= advance < 1):
             raise UserInputError(f"sampled-inverse feedforward advance = {advance!r}: must be a fraction of "

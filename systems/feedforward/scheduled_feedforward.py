@@ -22,9 +22,9 @@ from pydrake.systems.framework import EventStatus
 
 from .canonical_form import canonical_form
 from ..errors import UserInputError
-from .feedforward_system import FeedforwardSystem
+from .feedforward_system import FeedforwardSystem, check_feedforward_arguments
 from .multirate_feedforward import _link_output_matrix
-from .reference import MODES, REQUIRED_SMOOTHNESS, ReferenceGenerator
+from .reference import ReferenceGenerator
 from ..models.sampling_schedule import Schedule, lifted_pairs, scheduled_ptc_feedforward
 
 
@@ -60,19 +60,7 @@ class ScheduledMultirateFeedforward(FeedforwardSystem):
         n, m = B_c.shape
         if not isinstance(schedule, Schedule):
             raise UserInputError("scheduled feedforward: schedule must be a Schedule (Schedule.from_entries)")
-        if reference not in MODES:
-            raise UserInputError(f"feedforward reference = {reference!r}: use one of {list(MODES)}")
-        if not (math.isfinite(t_final) and t_final > 0):
-            raise UserInputError(f"feedforward t_final = {t_final}: must be a finite number > 0 [s]")
-        if trajectory.t_start < 0:
-            raise UserInputError(f"feedforward: trajectory starts at {trajectory.t_start:g} s; it must start at >= 0")
-        if trajectory.t_end > t_final:
-            raise UserInputError(f"feedforward: trajectory ends at {trajectory.t_end:g} s, after t_final = "
-                                 f"{t_final:g} s; use t_final >= {trajectory.t_end:g}")
-        need = REQUIRED_SMOOTHNESS[reference][0]
-        if trajectory.smoothness < need:
-            raise UserInputError(f"feedforward reference '{reference}' needs a C^{need} trajectory; this one is "
-                                 f"C^{trajectory.smoothness} (use a smoother profile)")
+        check_feedforward_arguments("feedforward", None, trajectory, t_final, reference)
         C_c = _link_output_matrix(n, m) if C_c is None else np.asarray(C_c, dtype=float)
 
         # --- design (§3, §4, §9) --------------------------------------------------------

@@ -43,7 +43,8 @@ from .canonical_form import canonical_form
 from ..models.discretization import discretize
 from ..errors import UserInputError
 from .reference import ReferenceGenerator
-from .sampled_inverse_feedforward import (TabulatedFeedforward, check_common_arguments, link_output_matrix,
+from .feedforward_system import check_feedforward_arguments
+from .sampled_inverse_feedforward import (TabulatedFeedforward, link_output_matrix,
                                           sample_times)
 
 
@@ -200,7 +201,7 @@ class ZpetcFeedforward(TabulatedFeedforward):
         A_c = np.asarray(A_c, dtype=float)
         B_c = np.asarray(B_c, dtype=float).reshape(A_c.shape[0], -1)
         n, m = B_c.shape
-        check_common_arguments("ZPETC feedforward", T_s, trajectory, t_final, reference, None)
+        check_feedforward_arguments("ZPETC feedforward", T_s, trajectory, t_final, reference, None)
         if isinstance(radius, bool) or not (isinstance(radius, (int, float, np.floating))
                                             and math.isfinite(radius) and 0 < radius <= 1):
             raise UserInputError(f"ZPETC zero-cancellation radius = {radius!r}: must be in (0, 1] (zeros with "
