@@ -66,6 +66,10 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_sweep_arguments(sub.add_parser("sweep", help="run a scenario over the cartesian product of --vary "
                                                      "values; sweep.csv and plots in DIR"))
+    from .studies.schedule import add_arguments as add_schedule_arguments
+
+    add_schedule_arguments(sub.add_parser("schedule", help="the sampling period chosen along the path "
+                                                           "(automatic schedule, DESIGN §9): schedule.json, schedule.png"))
     from .studies.montecarlo import add_arguments as add_montecarlo_arguments
 
     add_montecarlo_arguments(sub.add_parser("montecarlo", help="model-mismatch robustness: seeded draws of "
@@ -170,6 +174,12 @@ def cmd_bench(args) -> int:
     return command(args)
 
 
+def cmd_schedule(args) -> int:
+    from .studies.schedule import command
+
+    return command(args)
+
+
 def cmd_montecarlo(args) -> int:
     from .studies.montecarlo import command
 
@@ -194,7 +204,7 @@ def cmd_animate(args) -> int:
     return command(args)
 
 
-COMMANDS = {"bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+COMMANDS = {"schedule": cmd_schedule, "bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 COMMANDS.update(analyze=cmd_analyze, animate=cmd_animate)
 

@@ -103,6 +103,18 @@ class TimingSection(Section):
 
     Ts: float = setting(0.002, "controller (sub-)sampling period T_s", "s", rule="positive")
     N: int = setting(4, "sub-inputs per frame, T_l = N T_s; must equal n/m = 4", "-", rule="positive_int")
+    # The automatic schedule along the path (§9, `multirate-arm schedule`): per window of the
+    # reference, the longest candidate whose predicted tracking error stays within the tolerance.
+    candidates: tuple = setting(((0.001, 4), (0.002, 4), (0.004, 4), (0.008, 4)),
+                                "schedule candidates [[sub-period T_s in s, N], ...]", "s, -")
+    tolerance: float = setting(2e-3, "automatic schedule: predicted max tracking error allowed per window",
+                               "rad", rule="positive")
+    min_dwell: float = setting(0.05, "automatic schedule: shortest segment (rounded up to whole frames)", "s",
+                               rule="positive")
+    model_error: float = setting(0.1, "automatic schedule: fraction of M(q) q''_ref the model may get wrong",
+                                 "-", rule="nonnegative")
+    friction_error: float = setting(0.1, "automatic schedule: fraction of the Coulomb friction the model may "
+                                         "get wrong", "-", rule="nonnegative")
 
 
 #: Drake's integration schemes (pydrake.systems.analysis.GetIntegrationSchemes(); a test checks)

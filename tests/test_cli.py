@@ -163,8 +163,7 @@ def _exit_code(argv):
 
 def test_subcommands_are_the_documented_ones():
     assert _subcommands() == ["analyze", "animate", "bench", "config", "diagram", "montecarlo", "reproduce",
-                              "scenarios", "simulate",
-                              "sweep"]
+                              "scenarios", "schedule", "simulate", "sweep"]
 
 
 @pytest.mark.parametrize("command", [None, *_subcommands()])

@@ -1,0 +1,136 @@
+"""``multirate-arm schedule``: the sampling period chosen along the path (DESIGN §9).
+
+    multirate-arm schedule SCENARIO [--config FILE] [--set KEY=VALUE]... [--out DIR]
+
+For the scenario's reference and its controllers' model, ``schedule_design.automatic_schedule``
+predicts, per window of the path and per candidate (``timing.candidates``), the tracking error:
+the PTC intersample deviation (Eq. 38's lifted outputs), and — with LQR feedback — the closed
+loop's encoder-quantisation floor (a discrete Lyapunov equation), its response to the torque the
+model may get wrong (``timing.model_error`` of M(q) q''_ref, ``timing.friction_error`` of the
+Coulomb friction) and to the scenario's disturbance step; it picks the longest candidate within
+``timing.tolerance``, segments at least ``timing.min_dwell`` long. The closed loop of the
+prediction is the observer with Table 2's poles + the configured LQR weights, one design per T_s
+(the run's rest design and Kalman gains are not modelled).
+
+Writes ``schedule.json`` (the schedule as ``[[t, T_s, N], …]``, the predicted error per window
+and candidate, controller updates per second against every fixed candidate) and
+``schedule.png`` (period against time above the path's speed and acceleration).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..schema import ScenarioConfig
+
+
+def add_arguments(p) -> None:
+    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key, the value in TOML syntax (repeatable)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO_schedule)")
+
+
+def design_schedule(config: ScenarioConfig):
+    """(ScheduleDesign, trajectory, fixed-candidate updates/s) of a configuration."""
+    from multirate_arm.systems.models.sampling_schedule import Schedule, controller_updates
+    from multirate_arm.systems.models.schedule_design import automatic_schedule, lqr_observer_loop_factory
+
+    from ..wiring import controllers as ctl
+    from ..wiring.arm_diagram import measured_resolution
+
+    model = ctl.controller_model(config)
+    trajectory = ctl.make_trajectory(config)
+    ctl.check_trajectory_fits(config, trajectory)
+    feedback = config.feedback.kind == "lqr"
+    loop = None
+    if feedback:
+        Q, R = ctl.lqr_weights(config, model.params.num_joints)
+        loop = lqr_observer_loop_factory(model.linear, measured_resolution(config, model.params), Q, R,
+                                         config.observer.poles or None, config.observer.disturbance,
+                                         config.feedback.measurement,
+                                         compensation=config.feedback.disturbance_compensation)
+    d = config.disturbance
+    disturbance = np.asarray(d.torque) if any(d.torque) and d.side == "link" else None
+    t_final = config.sim.t_final
+    design = automatic_schedule(
+        model.linear.A, model.linear.B, trajectory, t_final, candidates=[list(c) for c in config.timing.candidates],
+        tolerance=config.timing.tolerance, min_dwell=config.timing.min_dwell, closed_loop=loop,
+        params=model.params, model_error=config.timing.model_error, friction_error=config.timing.friction_error,
+        disturbance=disturbance, disturbance_time=d.t_on if disturbance is not None else None,
+        max_cond=config.feedforward.max_condition, reference=config.feedforward.reference)
+    fixed = {f"{Ts * 1e3:g} ms x {N}": controller_updates(Schedule.fixed(Ts, N), t_final, observer=feedback,
+                                                         servo=feedback).per_second
+             for Ts, N in design.candidates}
+    auto = controller_updates(design.schedule, t_final, observer=feedback, servo=feedback).per_second
+    return design, trajectory, fixed, auto
+
+
+def plot_schedule(design, trajectory, t_final: float, title: str):
+    import matplotlib.pyplot as plt
+
+    sched = design.schedule
+    t = np.linspace(0.0, t_final, 2001)
+    _, qd, qdd = trajectory.evaluate(t, 2)
+    fig, (a0, a1, a2) = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    starts = list(sched.start_times) + [t_final]
+    periods = list(sched.sub_periods)
+    a0.step(starts, [p * 1e3 for p in periods] + [periods[-1] * 1e3], where="post", color="C0", lw=2)
+    a0.set_ylabel("sub-period $T_s$ [ms]")
+    a0.set_yscale("log", base=2)
+    ticks = sorted({c[0] * 1e3 for c in design.candidates})
+    a0.set_yticks(ticks, [f"{v:g}" for v in ticks])
+    a0.set_title(title, fontsize=10)
+    for j in range(qd.shape[1]):
+        a1.plot(t, np.abs(qd[:, j]), label=f"joint {j + 1}")
+        a2.plot(t, np.abs(qdd[:, j]), label=f"joint {j + 1}")
+    a1.set_ylabel("|q'_ref| [rad/s]")
+    a2.set_ylabel("|q''_ref| [rad/s²]")
+    a2.set_xlabel("t [s]")
+    for ax in (a0, a1, a2):
+        ax.grid(alpha=0.3)
+    a1.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def command(args) -> int:
+    from ..config import load_config
+    from ..outputs.output import ResultWriter, prepare_output_dir
+
+    config = load_config(args.scenario, args.config, args.sets)
+    name = config.scenario.name
+    out = prepare_output_dir(args.out or Path("results") / f"{name}_schedule")
+    design, trajectory, fixed, auto = design_schedule(config)
+    writer = ResultWriter(out)
+    info = {
+        "scenario": name,
+        "schedule": design.schedule.entries(),
+        "tolerance_rad": design.tolerance,
+        "window_s": design.window,
+        "candidates": [[Ts, N] for Ts, N in design.candidates],
+        "window_starts_s": design.window_starts.tolist(),
+        "predicted_max_error_rad": design.predicted.tolist(),
+        "chosen_candidate": design.chosen.tolist(),
+        "within_tolerance": bool(np.all(design.met)),
+        "controller_updates_per_s": auto,
+        "fixed_controller_updates_per_s": fixed,
+    }
+    writer.path("schedule.json").write_text(json.dumps(info, indent=2) + "\n")
+    fig = plot_schedule(design, trajectory, config.sim.t_final,
+                        f"{name}: automatic schedule within {design.tolerance:.2g} rad (§9)")
+    fig.savefig(writer.path("schedule.png"), dpi=110)
+    writer.commit()
+    for row in design.schedule.entries():
+        print(f"from t = {row[0]:g} s: T_s = {row[1] * 1e3:g} ms, N = {row[2]}")
+    print(f"{auto:.0f} controller updates/s; fixed: " + ", ".join(f"{k} {v:.0f}/s" for k, v in fixed.items()))
+    if not np.all(design.met):
+        print(f"note: in {int(np.sum(~design.met))} window(s) no candidate meets timing.tolerance; "
+              "the one with the smallest predicted error is taken")
+    print(out / "schedule.json")
+    print(out / "schedule.png")
+    return 0

@@ -1,0 +1,51 @@
+"""``multirate-arm schedule``: the automatic schedule of a scenario (DESIGN §9)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from multirate_arm.diagrams.cli import main
+
+
+@pytest.fixture(scope="module")
+def flagship_schedule(tmp_path_factory):
+    out = tmp_path_factory.mktemp("schedule") / "flag"
+    assert main(["schedule", "mr_ff_observer", "--out", str(out)]) == 0
+    return json.loads((out / "schedule.json").read_text()), out
+
+
+def test_schedule_switches_on_frame_boundaries_and_meets_its_predicted_tolerance(flagship_schedule):
+    info, out = flagship_schedule
+    assert (out / "schedule.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    entries = info["schedule"]
+    assert entries[0][0] == 0.0
+    for (t0, Ts0, N0), (t1, Ts1, N1) in zip(entries, entries[1:]):
+        for frame in (Ts0 * N0, Ts1 * N1):     # a switch is a frame instant of both neighbours
+            assert abs(t1 / frame - round(t1 / frame)) < 1e-9
+        assert t1 - t0 >= 0.05 - 1e-12        # timing.min_dwell
+    chosen = np.asarray(info["chosen_candidate"])
+    predicted = np.asarray(info["predicted_max_error_rad"])
+    picked = predicted[np.arange(len(chosen)), chosen]
+    assert info["within_tolerance"] and np.all(picked <= info["tolerance_rad"])
+    # the chosen candidate is the schedule's period in each window
+    periods = np.array([c[0] for c in info["candidates"]])
+    starts = np.array([e[0] for e in entries])
+    for t, k in zip(info["window_starts_s"], chosen):
+        assert entries[int(np.searchsorted(starts, t + 1e-12)) - 1][1] == periods[k]
+
+
+def test_the_schedule_runs_slower_at_rest_and_saves_updates(flagship_schedule):
+    info, _ = flagship_schedule
+    fixed = info["fixed_controller_updates_per_s"]
+    assert info["controller_updates_per_s"] < fixed["2 ms x 4"]         # the flagship's fixed period
+    first, last = info["schedule"][0], info["schedule"][-1]
+    assert first[1] == last[1] == max(c[0] for c in info["candidates"])  # at rest: the longest period
+
+
+def test_bad_candidates_are_one_line_errors(tmp_path, capsys):
+    out = tmp_path / "bad"
+    assert main(["schedule", "ptc_linear", "--out", str(out), "--set", "timing.candidates=[[0.0015, 4], [0.002, 4]]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("multirate-arm: error: timing.candidates[1] sub-period") and "\n" not in err
+    assert not (out / "schedule.json").exists()
