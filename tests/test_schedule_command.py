@@ -49,3 +49,20 @@ def test_bad_candidates_are_one_line_errors(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("multirate-arm: error: timing.candidates[1] sub-period") and "\n" not in err
     assert not (out / "schedule.json").exists()
+
+
+@pytest.mark.parametrize("scenario, sets, per_s", [
+    # frames T_l = 8 ms (125/s) + sub-samples (500/s) of the feedforward, observer and servo at T_s
+    ("mr_ff_observer", [], 125 + 500 + 500 + 500),
+    ("mr_ff_observer", ["timing.Ts=0.004"], 62.5 + 250 + 250 + 250),
+    ("ptc_linear", [], 125 + 500),                 # feedforward only
+    ("fb_observer", [], 500 + 500),                # feedback only
+])
+def test_controller_updates_in_the_metrics(scenario, sets, per_s):
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.outputs.runner import controller_update_metrics
+
+    config = load_config(scenario, None, sets)
+    m = controller_update_metrics(config)
+    assert m["controller_updates_per_s"] == pytest.approx(per_s)
+    assert m["controller_updates"] == pytest.approx(per_s * config.sim.t_final)

@@ -19,6 +19,20 @@ def link_resolution(config: ScenarioConfig) -> float:
     return 2 * np.pi / config.sensors.link_ppr
 
 
+def controller_update_metrics(config: ScenarioConfig) -> dict:
+    """``controller_updates`` (feedforward frames and sub-samples, observer and servo updates over
+    the run) and ``controller_updates_per_s`` (§9: what a slower sampling period saves)."""
+    if config.scenario.kind != "tracking":
+        return {}
+    from multirate_arm.systems.models.sampling_schedule import Schedule, controller_updates
+
+    feedforward, feedback = config.feedforward.kind != "none", config.feedback.kind != "none"
+    N = config.timing.N if config.feedforward.kind == "multirate" else 1
+    counts = controller_updates(Schedule.fixed(config.timing.Ts, N), config.sim.t_final,
+                                feedforward=feedforward, observer=feedback, servo=feedback)
+    return {"controller_updates": counts.total, "controller_updates_per_s": counts.per_second}
+
+
 def simulate_config(config: ScenarioConfig, scenario=None):
     """Build (unless given) and run; returns (scenario, result, metrics).
 
@@ -36,7 +50,7 @@ def simulate_config(config: ScenarioConfig, scenario=None):
             add_reference_columns(err.result.columns, scenario.reference)
         raise
     metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
-               **scenario.facts, **mx.run_metrics(result)}
+               **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
