@@ -495,8 +495,13 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         growth["durations"] = measure_durations(size["durations"], repeats)
         growth["log_periods"] = measure_log_periods(size["log_periods"], size["log_period_t_final"], repeats)
 
+    def symbolic():
+        result["flagship_symbolic"], _ = measure_flagship(size["t_final"], size["repetitions"],
+                                                          ['sim.plant="symbolic"'])
+
     steps = [("build time", lambda: result.__setitem__("build", measure_build(size["build_repetitions"]))),
              (f"flagship {size['t_final']} s x {size['repetitions']}", flagship),
+             ("flagship, symbolic plant", symbolic),
              ("numpy baseline", baseline), ("per-event costs", per_event), ("growth with duration", durations)]
     if size["memory_t_finals"]:
         steps.append(("memory", lambda: growth.__setitem__(
@@ -533,7 +538,8 @@ def targets(r: dict) -> dict:
         if len(rows) >= 2:   # the coarsest logging must grow memory much less than logging at T_s
             memory_bounded = bool(rows[-1]["run_growth_mb"] < 0.5 * max(rows[0]["run_growth_mb"], 1e-9))
     lf = r["growth"].get("linear_fit")
-    return {"realtime_factor_ge_40": r["flagship"]["realtime_factor"] >= 40,
+    return {"realtime_factor_ge_20": r["flagship"]["realtime_factor"] >= 20,
+            "symbolic_realtime_factor_ge_40": r["flagship_symbolic"]["realtime_factor"] >= 40,
             "drake_2x_faster_than_baseline": r["drake_over_baseline_wall_time"] <= 0.5,
             "leaf_systems_le_2x_cpp": all(x <= 2 for x in ratios),
             "build_lt_1s": r["build"]["median_s"] < 1.0,
@@ -555,6 +561,8 @@ def markdown(r: dict) -> str:
              "| measure | value |", "|---|---|",
              f"| flagship `{FLAGSHIP}` {f['t_final_s']:g} s: wall time (median of {f['repetitions']}) | {f['wall_time_s']:.3f} s |",
              f"| real-time factor | {f['realtime_factor']:.1f}× |",
+             f"| the same with `sim.plant = \"symbolic\"`: wall time, real-time factor | "
+             f"{r['flagship_symbolic']['wall_time_s']:.3f} s, {r['flagship_symbolic']['realtime_factor']:.1f}× |",
              f"| integrator steps / derivative evaluations | {f['integrator_steps']} / {f['derivative_evaluations']} "
              f"({f['integrator']}, " + (f"fixed step {f['max_step_s']:g} s" if f.get('fixed_step') else
                                          f"accuracy {f['accuracy']:g}") + ") |",

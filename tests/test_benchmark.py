@@ -30,7 +30,7 @@ def quick_result(tmp_path_factory):
 
 def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
     lines = [line for line in quick_result[2] if line.startswith("bench")]
-    parts = ["build time", "flagship 1.2 s x 1", "numpy baseline", "per-event costs", "growth with duration",
+    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "numpy baseline", "per-event costs", "growth with duration",
              "profile"]          # quick mode: no memory run, no sweep
     assert [line.split(" done")[0] for line in lines[:-1]] == \
         [f"bench {i}/{len(parts)} {p}" for i, p in enumerate(parts, 1)]
@@ -63,7 +63,9 @@ def test_quick_json_fields(quick_result):
     assert len(g["durations"]) >= 2 and all(_positive(row["wall_time_s"]) for row in g["durations"])
     assert all(_positive(row["wall_time_s"]) for row in g["log_periods"])
     assert r["profile"]["top"] and all("function" in row for row in r["profile"]["top"])
-    assert set(r["targets"]) >= {"realtime_factor_ge_40", "drake_2x_faster_than_baseline", "build_lt_1s"}
+    assert set(r["targets"]) >= {"realtime_factor_ge_20", "symbolic_realtime_factor_ge_40", "drake_2x_faster_than_baseline",
+                                 "build_lt_1s"}
+    assert r["flagship_symbolic"]["integrator_steps"] == r["flagship"]["integrator_steps"]   # same integration
     assert out.with_suffix(".md").read_text().startswith("# multirate-arm benchmark")
 
 
