@@ -339,3 +339,16 @@ def test_disturbance_at_a_known_time(model):
     first = int(0.5 // 0.064)                                     # the window holding t = 0.5 s
     assert not np.any(dist[:first]) and np.all(dist[first] > 0)
     np.testing.assert_allclose(dist.max(axis=0), disturbance_step_peak(factory(2e-3), [5.0, 2.5], 1.5), rtol=1e-9)
+
+
+def test_the_quantisation_floor_does_not_grow_as_the_period_shrinks(model):
+    """The original formulation (§9 of the steering note) says the quantisation floor "grows as T_s
+    shrinks with poles fixed in z". With the project's loop (Table 2 poles fixed in z, the tuned
+    LQR weights, one design per T_s) it does not: at 1 ms it is the smallest of the candidates on
+    joint 1 (measured σ 8.3e-7 / 1.1e-6 / 1.2e-6 / 1.1e-6 rad at 1/2/4/8 ms). DESIGN.md §11 records
+    the correction; the schedule predictor therefore evaluates the floor per candidate."""
+    res = encoder_resolution(ArmParameters(), 8192, 1382400)[:2]
+    factory = lqr_observer_loop_factory(model, res, Q_TUNED, R_TUNED)
+    sigma = {Ts: quantization_floor(factory(Ts)) for Ts in (1e-3, 2e-3, 4e-3, 8e-3)}
+    assert sigma[1e-3][0] < sigma[2e-3][0] < sigma[4e-3][0]          # joint 1: smaller at the shorter period
+    assert not all(sigma[a][0] > sigma[b][0] for a, b in ((1e-3, 2e-3), (2e-3, 4e-3), (4e-3, 8e-3)))
