@@ -53,11 +53,13 @@ FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitio
             durations=[1.2, 10.0, 60.0], log_periods=[0.002, 0.01, 0.05], log_period_t_final=10.0,
             memory_t_finals=[10.0, 60.0], memory_log_periods=[0.0, 0.05],
             sweep_runs=8, sweep_t_final=2.0, sweep_workers=[1, 2],
-            substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000)
+            substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000,
+            accuracy_t_final=2.0)
 QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitions=1,
              durations=[1.2, 2.4], log_periods=[0.002, 0.01], log_period_t_final=1.2,
              memory_t_finals=[], memory_log_periods=[], sweep_runs=0, sweep_t_final=1.2,
-             sweep_workers=[], substep_candidates=[1, 2, 4], reference_substeps=8, event_calls=2000)
+             sweep_workers=[], substep_candidates=[1, 2, 4], reference_substeps=8, event_calls=2000,
+             accuracy_t_final=1.2)
 
 
 # --- configuration and Drake runs --------------------------------------------------------------
@@ -83,6 +85,46 @@ def drake_run(config: ScenarioConfig):
     result = run(scenario)
     result.cpu_time_s = time.process_time() - cpu   # includes collecting the log (a few ms)
     return scenario, result, build
+
+
+#: integrator options timed and certified by ``measure_integration_accuracy`` (sim.* settings)
+INTEGRATOR_OPTIONS = {
+    "RK3, fixed T_s/4 (default)": [],
+    "RK2, fixed T_s/4": ['sim.integrator="runge_kutta2"'],
+    "RK2, fixed T_s/8": ['sim.integrator="runge_kutta2"', "sim.max_step=0.00025"],
+    "RK3, fixed T_s/2": ["sim.max_step=0.001"],
+    "RK3, error control 1e-6": ["sim.fixed_step=false", "sim.accuracy=1e-6"],
+}
+#: the reference: RK5 with error control at 1e-12 (its own error is far below 0.01 count)
+REFERENCE_INTEGRATOR = ['sim.integrator="runge_kutta5"', "sim.fixed_step=false", "sim.accuracy=1e-12",
+                        "sim.max_step=0.0005"]
+#: half a link-encoder count (2π / 1,382,400 / 2 = 2.3e-6 rad): the accuracy a default must certify
+HALF_COUNT_RAD = math.pi / 1382400
+
+
+def measure_integration_accuracy(t_final: float) -> dict:
+    """Each integrator option's link-angle error on the flagship against the fine reference, with
+    500×/800× finer encoders (``numpy_baseline.FINE_ENCODERS``: a count flip of the real encoders
+    would otherwise dominate), its wall time, and the fastest option within half a count."""
+    from .numpy_baseline import FINE_ENCODERS
+
+    def link_angles(sets):
+        _, result, _ = drake_run(flagship_config(t_final, FINE_ENCODERS + sets))
+        return np.column_stack([result.columns["q1"], result.columns["q2"]]), result.wall_time_s
+
+    reference, reference_wall = link_angles(REFERENCE_INTEGRATOR)
+    options = {}
+    for name, sets in INTEGRATOR_OPTIONS.items():
+        q, wall = link_angles(sets)
+        n = min(len(q), len(reference))
+        error = float(np.abs(q[:n] - reference[:n]).max())
+        options[name] = {"sets": sets, "max_link_angle_error_rad": error, "error_counts": error / (2 * HALF_COUNT_RAD),
+                         "wall_time_s": wall, "within_half_count": error <= HALF_COUNT_RAD}
+    certified = [k for k, v in options.items() if v["within_half_count"]]
+    fastest = min(certified, key=lambda k: options[k]["wall_time_s"]) if certified else None
+    return {"t_final_s": t_final, "reference": REFERENCE_INTEGRATOR, "reference_wall_time_s": reference_wall,
+            "fine_encoders": FINE_ENCODERS, "options": options, "fastest_within_half_count": fastest,
+            "default_within_half_count": options["RK3, fixed T_s/4 (default)"]["within_half_count"]}
 
 
 def measure_flagship(t_final: float, repetitions: int, sets=()) -> dict:
@@ -509,6 +551,8 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
     if size["sweep_runs"] and size["sweep_workers"]:
         steps.append(("sweep", lambda: growth.__setitem__(
             "sweep", measure_sweep(size["sweep_runs"], size["sweep_t_final"], size["sweep_workers"]))))
+    steps.append(("integration accuracy", lambda: result.__setitem__(
+        "integration", measure_integration_accuracy(size["accuracy_t_final"]))))
     steps.append(("profile", lambda: result.__setitem__("profile", profile_flagship(size["t_final"]))))
     progress = Progress(len(steps), "bench", quiet=quiet)
     for name, measure in steps:
@@ -543,6 +587,7 @@ def targets(r: dict) -> dict:
             "drake_2x_faster_than_baseline": r["drake_over_baseline_wall_time"] <= 0.5,
             "leaf_systems_le_2x_cpp": all(x <= 2 for x in ratios),
             "build_lt_1s": r["build"]["median_s"] < 1.0,
+            "default_integration_within_half_count": r["integration"]["default_within_half_count"],
             # linear: the cost per simulated second (and per integrator step) does not grow with t_final
             "linear_in_duration": None if not lf else bool(
                 max(d["wall_time_per_simulated_s"] for d in r["growth"]["durations"])
@@ -581,6 +626,12 @@ def markdown(r: dict) -> str:
               f"| feedforward, Simulator step | {m['simulator_step_us']:.1f} | {m['cpp_simulator_step_us']:.1f} ({m['cpp_primitive']}) | {m['ratio']:.1f} |",
               f"| friction output (per derivative evaluation) | {fr['output_us']:.1f} | {fr['cpp_output_us']:.1f} ({fr['cpp_primitive']}) | {fr['ratio']:.1f} |",
               f"| MultibodyPlant derivatives (C++) | – | {pe['multibody_plant']['derivatives_us']:.1f} | – |",
+              "", f"| integrator ({r['integration']['t_final_s']:g} s, fine encoders, against RK5 at 1e-12) | "
+              "max link-angle error | [counts] | wall time |", "|---|---|---|---|"]
+    for name, o in r["integration"]["options"].items():
+        lines.append(f"| {name} | {o['max_link_angle_error_rad']:.2e} rad | {o['error_counts']:.3f} | "
+                     f"{o['wall_time_s']:.3f} s |")
+    lines += [f"| fastest within half a count | {r['integration']['fastest_within_half_count']} | | |",
               "", "| growth | wall time |", "|---|---|"]
     for row in g["durations"]:
         lines.append(f"| t_final {row['t_final_s']:g} s | {row['wall_time_s']:.3f} s ({row['realtime_factor']:.1f}× real time, "

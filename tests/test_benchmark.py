@@ -30,8 +30,8 @@ def quick_result(tmp_path_factory):
 
 def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
     lines = [line for line in quick_result[2] if line.startswith("bench")]
-    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "numpy baseline", "per-event costs", "growth with duration",
-             "profile"]          # quick mode: no memory run, no sweep
+    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "numpy baseline", "per-event costs",
+             "growth with duration", "integration accuracy", "profile"]          # quick mode: no memory run, no sweep
     assert [line.split(" done")[0] for line in lines[:-1]] == \
         [f"bench {i}/{len(parts)} {p}" for i, p in enumerate(parts, 1)]
     assert all(" elapsed, ~" in line and line.endswith(" left") for line in lines[:-1])
@@ -83,3 +83,17 @@ def test_unusable_out_is_refused_before_running(tmp_path, capsys):
     assert "is a folder" in capsys.readouterr().err
     assert main(["bench", "--quick", "--out", str(tmp_path / "missing" / "b.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_integration_accuracy_is_certified_against_the_reference(quick_result):
+    """Each option's error is measured against RK5 at 1e-12 with fine encoders; the certificate
+    is half a link-encoder count (2.3e-6 rad); the fastest certified option is one of them."""
+    _, r, _ = quick_result
+    acc = r["integration"]
+    assert set(acc["options"]) == set(benchmark.INTEGRATOR_OPTIONS)
+    for name, o in acc["options"].items():
+        assert math.isfinite(o["max_link_angle_error_rad"]) and o["max_link_angle_error_rad"] >= 0
+        assert o["within_half_count"] == (o["max_link_angle_error_rad"] <= benchmark.HALF_COUNT_RAD)
+    fastest = acc["fastest_within_half_count"]
+    assert fastest is None or acc["options"][fastest]["within_half_count"]
+    assert r["targets"]["default_integration_within_half_count"] == acc["default_within_half_count"]
