@@ -35,7 +35,6 @@ import multiprocessing
 import os
 import platform
 import pstats
-import statistics
 import subprocess
 import sys
 import time
@@ -43,9 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from multirate_arm.diagrams.schema import ScenarioConfig
+from .runs import FLAGSHIP, _median, drake_run, flagship_config
 
-FLAGSHIP = "mr_ff_observer"
 SCHEMA_VERSION = 1
 
 # Sizes of the two modes: durations in simulated seconds (the trajectory ends at 1.1 s).
@@ -63,30 +61,6 @@ QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitio
 
 
 # --- configuration and Drake runs --------------------------------------------------------------
-def flagship_config(t_final: float, sets=()) -> dict:
-    from multirate_arm.diagrams.config import load_config
-
-    return load_config(FLAGSHIP, None, [f"sim.t_final={float(t_final)!r}", *sets])
-
-
-def _median(values):
-    return float(statistics.median(values))
-
-
-def drake_run(config: ScenarioConfig):
-    """(scenario, RunResult, build seconds) of one Drake run of ``config``."""
-    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
-    from multirate_arm.diagrams.wiring.simulation import run
-
-    start = time.perf_counter()
-    scenario = build_scenario(config)
-    build = time.perf_counter() - start
-    cpu = time.process_time()
-    result = run(scenario)
-    result.cpu_time_s = time.process_time() - cpu   # includes collecting the log (a few ms)
-    return scenario, result, build
-
-
 #: integrator options timed and certified by ``measure_integration_accuracy`` (sim.* settings)
 INTEGRATOR_OPTIONS = {
     "RK3, fixed T_s/4 (default)": [],
@@ -388,7 +362,7 @@ def measure_log_periods(periods, t_final: float, repetitions: int) -> list[dict]
 
 _MEMORY_SCRIPT = """
 import json, resource, sys, tracemalloc
-from multirate_arm.benchmarks.bench import flagship_config
+from multirate_arm.benchmarks.runs import flagship_config
 from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 from multirate_arm.diagrams.wiring.simulation import run
 
@@ -429,7 +403,7 @@ def measure_memory(t_finals, log_periods) -> list[dict]:
     return rows
 
 
-def _sweep_task(config: ScenarioConfig) -> float:
+def _sweep_task(config) -> float:
     from multirate_arm.diagrams.outputs.runner import simulate_config
 
     _, result, _ = simulate_config(config)

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .bench import _median, drake_run, flagship_config
+from .runs import _median, drake_run, flagship_config
 
 # --- the hand-written numpy baseline -----------------------------------------------------------
 class NumpyBaseline:
