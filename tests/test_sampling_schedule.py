@@ -1,4 +1,4 @@
-"""Tests of systems/models/sampling_schedule.py and systems/models/schedule_design.py (DESIGN §9)."""
+"""Tests of systems/scheduling/sampling_schedule.py and systems/scheduling/schedule_design.py (DESIGN §9)."""
 
 import warnings
 
@@ -14,12 +14,12 @@ from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, disturba
 from multirate_arm.systems.estimation.observer_design import design_disturbance_observer
 from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
 from multirate_arm.systems.feedforward.reference import ReferenceGenerator
-from multirate_arm.systems.models.sampling_schedule import (Schedule, controller_updates, lifted_pairs,
+from multirate_arm.systems.scheduling.sampling_schedule import (Schedule, controller_updates, lifted_pairs,
                                                      scheduled_ptc_feedforward)
-from multirate_arm.systems.models.schedule_design import (automatic_schedule, disturbance_step_peak,
+from multirate_arm.systems.scheduling.schedule_design import (automatic_schedule, disturbance_step_peak,
                                                    lqr_observer_closed_loop, lqr_observer_loop_factory,
                                                    model_error_torques, quantization_floor, torque_response)
-from multirate_arm.systems.feedforward.scheduled_feedforward import ScheduledMultirateFeedforward
+from multirate_arm.systems.scheduling.scheduled_feedforward import ScheduledMultirateFeedforward
 from multirate_arm.systems.feedforward.trajectory import flagship_move, rest_to_rest
 
 N = 4

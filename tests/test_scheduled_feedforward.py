@@ -1,4 +1,4 @@
-"""Tests of systems/feedforward/scheduled_feedforward.py: PTC across sampling-period switches (DESIGN §9, §4)."""
+"""Tests of systems/scheduling/scheduled_feedforward.py: PTC across sampling-period switches (DESIGN §9, §4)."""
 
 import warnings
 
@@ -14,8 +14,8 @@ from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
 from multirate_arm.systems.feedforward.reference import ReferenceGenerator
-from multirate_arm.systems.models.sampling_schedule import Schedule
-from multirate_arm.systems.feedforward.scheduled_feedforward import ScheduledMultirateFeedforward
+from multirate_arm.systems.scheduling.sampling_schedule import Schedule
+from multirate_arm.systems.scheduling.scheduled_feedforward import ScheduledMultirateFeedforward
 from multirate_arm.systems.feedforward.trajectory import rest_to_rest
 
 N = 4

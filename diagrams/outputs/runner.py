@@ -24,7 +24,7 @@ def controller_update_metrics(config: ScenarioConfig) -> dict:
     the run) and ``controller_updates_per_s`` (§9: what a slower sampling period saves)."""
     if config.scenario.kind != "tracking":
         return {}
-    from multirate_arm.systems.models.sampling_schedule import Schedule, controller_updates
+    from multirate_arm.systems.scheduling.sampling_schedule import Schedule, controller_updates
 
     feedforward, feedback = config.feedforward.kind != "none", config.feedback.kind != "none"
     N = config.timing.N if config.feedforward.kind == "multirate" else 1

@@ -37,8 +37,8 @@ def add_arguments(p) -> None:
 
 def design_schedule(config: ScenarioConfig):
     """(ScheduleDesign, trajectory, fixed-candidate updates/s) of a configuration."""
-    from multirate_arm.systems.models.sampling_schedule import Schedule, controller_updates
-    from multirate_arm.systems.models.schedule_design import automatic_schedule, lqr_observer_loop_factory
+    from multirate_arm.systems.scheduling.sampling_schedule import Schedule, controller_updates
+    from multirate_arm.systems.scheduling.schedule_design import automatic_schedule, lqr_observer_loop_factory
 
     from ..wiring import controllers as ctl
     from ..wiring.arm_diagram import measured_resolution

@@ -20,12 +20,12 @@ from scipy.linalg import lapack
 
 from pydrake.systems.framework import EventStatus
 
-from .canonical_form import canonical_form
+from ..feedforward.canonical_form import canonical_form
 from ..errors import UserInputError
-from .feedforward_system import FeedforwardSystem, check_feedforward_arguments
-from .multirate_feedforward import _link_output_matrix
-from .reference import ReferenceGenerator
-from ..models.sampling_schedule import Schedule, lifted_pairs, scheduled_ptc_feedforward
+from ..feedforward.feedforward_system import FeedforwardSystem, check_feedforward_arguments
+from ..feedforward.multirate_feedforward import _link_output_matrix
+from ..feedforward.reference import ReferenceGenerator
+from .sampling_schedule import Schedule, lifted_pairs, scheduled_ptc_feedforward
 
 
 class ScheduledMultirateFeedforward(FeedforwardSystem):

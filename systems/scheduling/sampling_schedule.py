@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .discretization import check_lifted_input_matrix, check_lifting_ratio, discretize, lift
+from ..models.discretization import check_lifted_input_matrix, check_lifting_ratio, discretize, lift
 from ..errors import UserInputError
 
 #: a value counts as an integer number of ticks when within this many ticks of one.

@@ -43,9 +43,9 @@ import scipy.linalg
 import scipy.signal
 
 from ..feedforward.canonical_form import canonical_form
-from .discretization import discretize, lifted_output
+from ..models.discretization import discretize, lifted_output
 from ..errors import UserInputError
-from .loop_analysis import closed_loop_matrices, compensator_state_space, sampled_plant
+from ..models.loop_analysis import closed_loop_matrices, compensator_state_space, sampled_plant
 from ..feedforward.multirate_feedforward import _link_output_matrix
 from ..feedforward.reference import ReferenceGenerator
 from .sampling_schedule import Schedule, lifted_pair, to_ticks
