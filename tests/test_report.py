@@ -126,3 +126,27 @@ def test_reproduce_quiet_silences_the_progress_lines(argv, quiet, monkeypatch, t
     if not quiet:
         seen["progress"]("[1/18] ptc_linear: 1.0 s")
         assert capsys.readouterr().err == "[1/18] ptc_linear: 1.0 s\n"   # stderr, one line
+
+
+def test_settling_figures_from_a_log():
+    """The settling figures are the stated windows of the log: the move before the step, the peak
+    after it over |d|/k, max |e| at rest and std(u_fb) there (a synthetic log with known values)."""
+    config = load_config("mr_ff_observer")
+    t = np.arange(0, 2.0 + 1e-9, 0.002)
+    e1 = np.where(t < 0.5, 2e-5, np.where(t < 1.4, 8e-4, 3e-6))
+    e2 = np.where(t < 0.5, 1e-5, np.where(t < 1.4, 9e-4, -4e-6))
+    ref = np.where(t > 0.1, 0.5, 0.0)
+    cols = {"t": t, "q1_ref": ref, "q2_ref": ref, "q1": ref - e1, "q2": ref - e2,
+            "ufb1": np.where(t >= 1.5, np.where(np.arange(t.size) % 2, 1.0, -1.0), 50.0), "ufb2": np.zeros_like(t)}
+    metrics = {"joints": {"joint1": {"recovery_time_s": 0.2}, "joint2": {"recovery_time_s": None}},
+               "closed_loop_spectral_radius_free": 0.98}
+    f = rp.settling_figures(cols, config, metrics)
+    np.testing.assert_allclose(f["move_max_error_rad"], [2e-5, 1e-5])
+    np.testing.assert_allclose(f["peak_over_d_over_k"], [8e-4 / (5 / 1e4), 9e-4 / (2.5 / 3e3)])
+    np.testing.assert_allclose(f["rest_max_error_rad"], [3e-6, 4e-6])
+    np.testing.assert_allclose(f["rest_feedback_std_Nm"], [1.0, 0.0], atol=1e-3)
+    assert f["recovery_time_s"] == [0.2, None] and f["closed_loop_spectral_radius_free"] == 0.98
+    text = "\n".join(rp.settling_table({"mr_ff_observer": cols}, {"mr_ff_observer": config},
+                                       {"mr_ff_observer": metrics}))
+    assert "| mr_ff_observer | 2.00e-05 / 1.00e-05 | 1.60 / 1.08 | 3.00e-06 / 4.00e-06 |" in text
+    assert "0.200 / none" in text

@@ -48,6 +48,14 @@ EXPERIMENTS = [
     Experiment("mr_ff_observer_friction_at_rest", "mr_ff_observer",
                "Variant of Fig. 6 with observer.friction_at_rest = true: the observer predicts with the "
                "Coulomb friction's slope while the reference is at rest", ["observer.friction_at_rest=true"]),
+    Experiment("mr_ff_observer_gravity", "mr_ff_observer",
+               "The flagship in a vertical plane: gravity, starting at the gravity equilibrium (springs wound)",
+               ["plant.gravity=true"]),
+    Experiment("mr_ff_observer_Ts1ms", "mr_ff_observer", "The flagship at T_s = 1 ms (N = 4)", ["timing.Ts=0.001"]),
+    Experiment("mr_ff_observer_Ts4ms", "mr_ff_observer", "The flagship at T_s = 4 ms (N = 4)", ["timing.Ts=0.004"]),
+    Experiment("mr_ff_observer_table2", "mr_ff_observer",
+               "The flagship with Table 2's LQR weights (mapped, §7.1) and the same rest design",
+               ['feedback.weights="table2"']),
     Experiment("fb_observer", "fb_observer", "Fig. 7: LQR on the motor-encoder observer, no feedforward"),
     Experiment("mr_ff_link_encoder", "mr_ff_link_encoder", "Fig. 8: multirate feedforward + LQR, observer on the link encoders"),
     Experiment("passivity_observer", "passivity_observer", "Multirate feedforward + passivity-based feedback on the observer"),
@@ -58,6 +66,67 @@ EXPERIMENTS = [
 
 #: The controllers compared on one log-scale |e| figure in the report (as notebook 03 draws it).
 OVERLAY_RUNS = ("mr_ff_observer", "fb_observer", "mr_ff_link_encoder", "passivity_observer")
+#: the runs of the settling table (DESIGN §7.3): the flagship and its variants, disturbance rejection
+SETTLING_RUNS = ("mr_ff_observer", "mr_ff_observer_gravity", "mr_ff_observer_Ts1ms", "mr_ff_observer_Ts4ms",
+                 "mr_ff_observer_table2", "disturbance_rejection_lqr", "disturbance_rejection_passivity")
+#: the windows of the settling figures [s]: the move before the step, at rest after the move
+MOVE_WINDOW, REST_FROM, CHATTER_FROM = (0.1, 0.5), 1.4, 1.5
+
+
+def settling_figures(columns: dict, config: ScenarioConfig, metrics: dict) -> dict:
+    """The closed loop's settling figures from a run's log (DESIGN §7.3): max |e| during the move
+    before the disturbance step, the peak after it against |d|/k, max |e| at rest and std(u_fb)
+    there, per joint; with the recovery time and the certificates from ``metrics``."""
+    t = np.asarray(columns["t"])
+    nj = config.num_joints
+    e = np.column_stack([columns[f"q{j}_ref"] - columns[f"q{j}"] for j in range(1, nj + 1)])
+    fb = np.column_stack([columns[f"ufb{j}"] for j in range(1, nj + 1)]) if "ufb1" in columns else None
+    d = np.asarray(config.disturbance.torque, float)
+    t_on = config.disturbance.t_on if np.any(d) else None
+    move = (t >= MOVE_WINDOW[0]) & (t < min(MOVE_WINDOW[1], t_on if t_on is not None else np.inf))
+    moving = bool(np.any(np.abs(columns["q1_ref"] - columns["q1_ref"][0]) > 0))
+    out = {"move_max_error_rad": np.abs(e[move]).max(axis=0).tolist() if moving and move.any() else None,
+           "rest_max_error_rad": np.abs(e[t >= REST_FROM]).max(axis=0).tolist(),
+           "rest_feedback_std_Nm": fb[t >= CHATTER_FROM].std(axis=0).tolist() if fb is not None else None,
+           "recovery_time_s": [metrics["joints"][f"joint{j}"].get("recovery_time_s") for j in range(1, nj + 1)]}
+    if t_on is not None:
+        peak = np.abs(e[t >= t_on]).max(axis=0)
+        out["peak_over_d_over_k"] = (peak / (np.abs(d) / np.asarray(config.plant.k, float))).tolist()
+    for key in ("closed_loop_spectral_radius_free", "closed_loop_spectral_radius_stuck", "controller_spectral_radius"):
+        out[key] = metrics.get(key)
+    return out
+
+
+def settling_table(logs: dict, configs: dict, metrics: dict) -> list[str]:
+    """Markdown: the settling figures of SETTLING_RUNS beside the acceptance of the closed loop."""
+    res = 2 * np.pi / SensorsSection().link_ppr
+    lines = ["## Does the closed loop settle?", "",
+             f"From each run's log: max |e| during the move before the disturbance step ({MOVE_WINDOW[0]:g}–"
+             f"{MOVE_WINDOW[1]:g} s; target ≤ 5e-5 rad), the peak after the step against |d|/k (target ≤ 1.75), "
+             f"max |e| at rest from {REST_FROM:g} s (target ≤ 10 link-encoder counts = {10 * res:.2g} rad), "
+             f"std of the feedback torque from {CHATTER_FROM:g} s (target ≤ 2 N m), the recovery time "
+             "(target ≤ 0.3 s on the flagship, 0.4 s for disturbance rejection) and the spectral radii of "
+             "the loop linearized at rest (free arm, motors stuck) and of the compensator with its "
+             "measurement held (DESIGN §7.3).", "",
+             "| run | move max \|e\| [rad] | peak / (\|d\|/k) | rest max \|e\| [rad] | rest std u_fb [N m] | "
+             "recovery [s] | ρ free / stuck / compensator |", "|---|---|---|---|---|---|---|"]
+    for name in SETTLING_RUNS:
+        if "t" not in logs.get(name, {}) or "q1_ref" not in logs[name] or name not in metrics:
+            continue
+        f = settling_figures(logs[name], configs[name], metrics[name])
+        radii = " / ".join("–" if f[k] is None else f"{f[k]:.4f}" for k in (
+            "closed_loop_spectral_radius_free", "closed_loop_spectral_radius_stuck", "controller_spectral_radius"))
+        lines.append(f"| {name} | {_per_joint_text(f['move_max_error_rad'])} | {_per_joint_text(f.get('peak_over_d_over_k'), '.2f')} | "
+                     f"{_per_joint_text(f['rest_max_error_rad'])} | {_per_joint_text(f['rest_feedback_std_Nm'], '.2f')} | "
+                     f"{_per_joint_text(f['recovery_time_s'], '.3f', 'none')} | {radii} |")
+    return lines + [""]
+
+
+def _per_joint_text(values, fmt: str = ".2e", missing: str = "–") -> str:
+    """Per-joint values as "a / b" (``missing`` for a None value; "–" for no values)."""
+    if values is None:
+        return "–"
+    return " / ".join(missing if v is None else format(v, fmt) for v in values)
 #: The experiment whose configuration the parameter table reports.
 FLAGSHIP = "mr_ff_observer"
 
@@ -186,7 +255,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     if note and progress is not None:
         progress(note)
     logs = {e.name: read_log(out / e.name / "log.csv") for e, _ in rows
-            if e.name in OVERLAY_RUNS + (FLAGSHIP,)}
+            if e.name in OVERLAY_RUNS + SETTLING_RUNS + (FLAGSHIP,)}
     overlay = write_error_overlay(out, {n: logs[n] for n in OVERLAY_RUNS if n in logs}, config_of)
     total = time.perf_counter() - tracker.start
     text = report_markdown(rows, diagram_path.name, total, configs=config_of, series=series, logs=logs,
@@ -712,6 +781,7 @@ def report_markdown(rows, diagram_name: str, total_s: float, configs: dict | Non
     for e, m in rows:
         lines.append(f"| {e.name} | " + " | ".join(_fmt(f(m["joints"])) for _, f in COLUMNS) + " |")
     lines.append("")
+    lines += settling_table(logs or {}, configs, {e.name: m for e, m in rows})
     lines += claims_table({e.name: m for e, m in rows}, configs, series, logs)
     if overlay:
         names = ", ".join(f"`{n}`" for n in OVERLAY_RUNS if n in (logs or {}))
