@@ -52,6 +52,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     _add_config_arguments(p)
+    p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10)")
+    _add_config_arguments(p)
+    p.add_argument("--out", metavar="FILE", required=True, help="the URDF file to write")
     p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
     _add_config_arguments(p)
     p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
@@ -109,6 +112,29 @@ def cmd_config(args) -> int:
     from .config import dumps_toml, load_config
 
     print(dumps_toml(load_config(args.scenario, args.config, args.sets), annotate=True), end="")
+    return 0
+
+
+def cmd_urdf(args) -> int:
+    from multirate_arm.systems.plant.arm_plant import arm_urdf, read_user_urdf
+
+    from .config import flexible_arm, load_config
+
+    config = load_config(args.scenario, args.config, args.sets)
+    arm = flexible_arm(config, "plant")
+    if arm is not None:
+        text = arm.urdf                         # a rigid plant.urdf, converted (DESIGN §10)
+    elif config.plant.urdf:
+        text = read_user_urdf(config.plant.urdf)  # already in the flexible form
+    else:
+        from .config import arm_parameters
+
+        text = arm_urdf(arm_parameters(config, "plant"))   # the generated two-link arm
+    try:
+        Path(args.out).write_text(text)
+    except OSError as err:
+        raise UserInputError(f"--out {args.out!r}: cannot write it ({err.strerror or err})") from None
+    print(args.out)
     return 0
 
 
@@ -194,7 +220,7 @@ def cmd_animate(args) -> int:
     return command(args)
 
 
-COMMANDS = {"bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config,
+COMMANDS = {"bench": cmd_bench, "sweep": cmd_sweep, "montecarlo": cmd_montecarlo, "scenarios": cmd_scenarios, "simulate": cmd_simulate, "config": cmd_config, "urdf": cmd_urdf,
             "diagram": cmd_diagram, "reproduce": cmd_reproduce}
 COMMANDS.update(analyze=cmd_analyze, animate=cmd_animate)
 

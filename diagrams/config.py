@@ -8,6 +8,7 @@ Every mistake raises ``UserInputError`` with one line naming the key and what is
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from dataclasses import fields
 from importlib import resources
@@ -106,6 +107,9 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
         if expected == "list" and got == "number" and _per_joint(path, key):
             base[key] = value  # a scalar for a per-joint key: the schema broadcasts it to every joint
             continue
+        if key == "locked_positions" and path in ("plant.", "model.") and got == "table":
+            value = [[name, v] for name, v in value.items()]   # {joint = value} as [[joint, value], ...]
+            got = "list"
         if expected == "table":
             if got != "table":
                 raise UserInputError(f"{where} must be a table of keys, not a {got}")
@@ -162,13 +166,24 @@ def parse_set(assignment: str) -> dict:
     return table
 
 
+def _relative_urdf(table: dict, toml_path: str | None) -> dict:
+    """A relative plant.urdf / model.urdf in a TOML file is relative to that file's folder."""
+    if toml_path is None:
+        return table
+    for section in ("plant", "model"):
+        urdf = table.get(section, {}).get("urdf") if isinstance(table.get(section), dict) else None
+        if isinstance(urdf, str) and urdf and not Path(urdf).is_absolute():
+            table[section]["urdf"] = str((Path(toml_path).parent / urdf).resolve())
+    return table
+
+
 def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = ()) -> dict:
     """The raw nested table defaults ← scenario ← ``config_file`` ← each ``--set``, with keys and
     TOML types checked (values are checked by ``schema.parse``)."""
     config = defaults()
-    layers = [scenario_config(scenario)]
+    layers = [_relative_urdf(scenario_config(scenario), scenario if scenario.endswith(".toml") else None)]
     if config_file:
-        layers.append(read_toml_file(config_file))
+        layers.append(_relative_urdf(read_toml_file(config_file), config_file))
     layers += [parse_set(s) for s in sets]
     for layer in layers:
         _merge(config, layer, schema=config)
@@ -214,17 +229,46 @@ def dumps_toml(config: ScenarioConfig, annotate: bool = False) -> str:
 _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 
 
+def flexible_arm(config: ScenarioConfig, table: str = "plant"):
+    """The arm converted from ``plant.urdf`` (``urdf_arm.FlexibleArm``) of the simulated plant
+    (``"plant"``) or of the controllers' model (``"model"``: [model] keys override the
+    plant's), or None for the generated two-link arm or a URDF already in the flexible form."""
+    from multirate_arm.systems.plant.parameters import PER_JOINT_FIELDS
+    from multirate_arm.systems.plant.urdf_arm import cached_flexible_arm, is_flexible_form
+
+    value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
+    urdf = value("urdf")
+    if not urdf or is_flexible_form(urdf):
+        return None
+    limit = tuple(value("torque_limit"))
+    return cached_flexible_arm(
+        urdf, {k: tuple(value(k)) for k in PER_JOINT_FIELDS}, joints=tuple(value("joints")) or None,
+        locked_positions=tuple(value("locked_positions")) or None, base_pose=tuple(value("base_pose")),
+        torque_limit=None if all(math.isinf(v) for v in limit) else limit, friction=value("friction"),
+        coulomb_velocity=float(value("coulomb_velocity")), gravity=value("gravity"),
+        gravity_vector=tuple(value("gravity_vector")))
+
+
 def arm_parameters(config: ScenarioConfig, table: str = "plant"):
     """``ArmParameters`` of the simulated plant (``"plant"``) or of the controllers' model
-    (``"model"``: each [model] key set overrides the plant's, key by key)."""
+    (``"model"``: each [model] key set overrides the plant's, key by key).
+
+    With a rigid ``plant.urdf`` the parameters carry that URDF (``rigid_urdf``): every model
+    built from them (M(q), C, G, the §3 model) is the URDF's, and its effort limits are the
+    torque limits unless ``plant.torque_limit`` overrides them. Otherwise the Table 1 keys
+    describe the generated two-link arm (an already-flexible URDF replaces its links)."""
     from multirate_arm.systems.plant.parameters import PER_JOINT_FIELDS, ArmParameters
 
+    arm = flexible_arm(config, table)
+    if arm is not None:
+        return arm.params
     value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
     nj = config.num_joints
     if nj != 2:
-        raise UserInputError(f"{table}.Im has {nj} values; the Table 1 form of the configuration "
-                             "describes a two-link arm (use ArmParameters from Python for other arms)")
+        raise UserInputError(f"{table}.Im has {nj} values; the Table 1 keys describe the two-link arm: for "
+                             f"another arm name its URDF in plant.urdf (rigid, or with motor_i / spring_i joints)")
     vectors = {name: tuple(value(name)) for name in PER_JOINT_FIELDS + ("torque_limit",)}
     return ArmParameters.table1(**{k: float(value(k)) for k in _TABLE1_KEYS}, l2=float(value("l1")),
                                 friction=value("friction"), coulomb_velocity=float(value("coulomb_velocity")),
-                                gravity=value("gravity"), **vectors)
+                                gravity=value("gravity"), gravity_vector=tuple(value("gravity_vector")),
+                                **vectors)

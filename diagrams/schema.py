@@ -81,11 +81,25 @@ class PlantSection(Section):
     friction: bool = setting(True, "Coulomb friction on (viscous terms are always on)")
     coulomb_velocity: float = setting(0.01, "tanh smoothing velocity eps of the Coulomb friction", "rad/s",
                                       rule="positive")
-    gravity: bool = setting(False, "true: vertical plane, gravity along -y")
-    torque_limit: tuple = setting((INF, INF), "symmetric link-side torque limit", "N m",
+    gravity: bool = setting(False, "true: gravity along plant.gravity_vector (the two-link arm then moves in "
+                                   "a vertical plane; the arm starts at its gravity equilibrium, springs wound)")
+    gravity_vector: tuple = setting(_vector(0, 0, -9.81), "gravity acceleration in the world frame when "
+                                                           "plant.gravity = true", "m/s^2", rule="vector3")
+    torque_limit: tuple = setting((INF, INF), "symmetric link-side torque limit; inf everywhere: the URDF's "
+                                              "effort limits (none for the generated arm)", "N m",
                                   rule="positive_joint_vector")
-    urdf: str = setting("", "your own URDF file instead of the one generated from these parameters "
-                            "(joints motor_i / spring_i as in the shipped data/flexible_arm.urdf)")
+    urdf: str = setting("", "your arm's URDF instead of the two-link arm generated from these parameters: a "
+                            "rigid URDF (revolute joints, link inertias; converted to the flexible form, DESIGN "
+                            "§10) or one already with motor_i / spring_i joints; a relative path is relative to "
+                            "the TOML file naming it")
+    joints: tuple = setting((), "with plant.urdf: the joints to control, in order; [] = every revolute joint "
+                                "in tree order", rule="names")
+    locked_positions: tuple = setting((), "with plant.urdf: positions at which the other joints are welded, "
+                                          "{joint = value} or [[joint, value], ...]; default 0", "rad",
+                                      rule="locked")
+    base_pose: tuple = setting(_vector(0, 0, 0, 0, 0, 0), "with plant.urdf: pose of the URDF's base in the "
+                                                          "world, [x, y, z, roll, pitch, yaw]", "m, rad",
+                               rule="vector6")
 
 
 @dataclass(frozen=True)
@@ -379,11 +393,30 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
         if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
             raise UserInputError(f"{where} = {value!r}: must be a positive integer")
         return value
+    if rule in ("vector3", "vector6"):
+        size = int(rule[-1])
+        if not (isinstance(value, (list, tuple)) and len(value) == size
+                and all(_is_number(v) and math.isfinite(v) for v in value)):
+            raise UserInputError(f"{where} = {value!r}: must be {size} finite numbers")
+        return tuple(float(v) for v in value)
+    if rule == "names":
+        if not (isinstance(value, (list, tuple)) and all(isinstance(v, str) and v for v in value)):
+            raise UserInputError(f"{where} = {value!r}: must be a list of joint names (strings)")
+        return tuple(value)
+    if rule == "locked":
+        pairs = list(value.items()) if isinstance(value, dict) else value
+        if not (isinstance(pairs, (list, tuple)) and all(
+                isinstance(p, (list, tuple)) and len(p) == 2 and isinstance(p[0], str) and _is_number(p[1])
+                and math.isfinite(p[1]) for p in pairs)):
+            raise UserInputError(f"{where} = {value!r}: must be {{joint = value}} or [[joint, value], ...] with "
+                                 f"finite values [rad]")
+        return tuple((str(name), float(v)) for name, v in pairs)
     if rule.endswith("joint_vector"):
         if _is_number(value):
             value = [value] * num_joints       # a scalar is broadcast to every joint
         if len(value) != num_joints:
-            raise UserInputError(f"{where} has {len(value)} values; it needs {num_joints} (one per joint)")
+            raise UserInputError(f"{where} has {len(value)} values; it needs {num_joints} (one per joint"
+                                 f"{_COUNT_SOURCE.get('source', '')})")
         bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or v == INF))]
         if bad or (rule == "joint_vector" and not all(math.isfinite(v) for v in value)):
             raise UserInputError(f"{where} = {value!r}: values must be finite numbers")
@@ -399,8 +432,37 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
 JOINT_KEYS = ("Im", "n", "k", "Dm", "Dr", "DmC", "DrC", "dn")
 
 
+#: where the joint count came from, for the length messages (set by ``parse``)
+_COUNT_SOURCE: dict = {}
+
+
+def urdf_arm_joints(raw_plant: dict):
+    """The controlled joints of ``plant.urdf`` when it is a rigid URDF (None: no URDF, or one
+    already in the flexible form, whose joint count the per-joint vectors give)."""
+    from multirate_arm.systems.plant.urdf_arm import cached_flexible_arm, is_flexible_form
+
+    path = raw_plant.get("urdf") or ""
+    if not path:
+        return None
+    if not isinstance(path, str):
+        raise UserInputError(f"plant.urdf = {path!r}: must be a file path (a string)")
+    if is_flexible_form(path):
+        return None
+    meta = {f.name: f.metadata for f in fields(PlantSection)}
+    options = {key: _check("plant", key, raw_plant[key], meta[key], 0)
+               for key in ("joints", "locked_positions", "base_pose") if key in raw_plant}
+    arm = cached_flexible_arm(path, {"Im": 1.0, "n": 1.0, "k": 1.0}, joints=options.get("joints") or None,
+                              locked_positions=options.get("locked_positions") or None,
+                              base_pose=options.get("base_pose"))
+    return arm.joints
+
+
 def joint_count(raw: dict) -> int:
-    """The number of joints: the length of the first per-joint [plant] vector (JOINT_KEYS)."""
+    """The number of joints: the controlled joints of ``plant.urdf`` when it is a rigid URDF,
+    else the length of the first per-joint [plant] vector (JOINT_KEYS)."""
+    joints = urdf_arm_joints(raw["plant"])
+    if joints is not None:
+        return len(joints)
     for key in JOINT_KEYS:
         if isinstance(raw["plant"].get(key), list):
             return len(raw["plant"][key])
@@ -414,6 +476,10 @@ def parse(raw: dict) -> ScenarioConfig:
     ``raw`` must already have the schema's keys and TOML types (``config._merge`` checks those).
     """
     num_joints = joint_count(raw)
+    joints = urdf_arm_joints(raw["plant"]) if raw["plant"].get("urdf") else None
+    _COUNT_SOURCE.clear()
+    if joints is not None:
+        _COUNT_SOURCE["source"] = f" of plant.urdf: {', '.join(joints)}"
     sections = {}
     for table, cls in SECTIONS.items():
         values = {}
@@ -421,6 +487,14 @@ def parse(raw: dict) -> ScenarioConfig:
             if f.name not in raw[table]:
                 continue
             value = raw[table][f.name]
+            if (f.metadata["rule"].endswith("joint_vector") and isinstance(value, list) and value
+                    and len(value) != num_joints and value == _plain(f.default)
+                    and (len(set(value)) == 1 or (joints is not None and table != "plant"))):
+                # A default that is one value repeated (0, inf, ...) fits any arm; for an arm from
+                # its URDF a two-link default left unset outside [plant] (trajectory.amplitude,
+                # faults.torque_limit ...) takes its first value on every joint (README "Your own
+                # arm"); the [plant] per-joint values must be given.
+                value = value[0]
             if not (table == "model" and value is None):
                 value = _check(table, f.name, value, f.metadata, num_joints)
             values[f.name] = value

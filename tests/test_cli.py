@@ -135,7 +135,7 @@ def test_user_urdf_file(tmp_path, capsys):
     garbage = tmp_path / "garbage.urdf"
     garbage.write_text("<robot")
     assert main(["simulate", "open_loop", "--out", str(tmp_path / "no"), "--set", f'plant.urdf="{garbage}"']) == 2
-    assert "not a URDF Drake can parse" in capsys.readouterr().err
+    assert "not a URDF" in capsys.readouterr().err
     assert not (tmp_path / "no").exists()
 
 
@@ -163,8 +163,7 @@ def _exit_code(argv):
 
 def test_subcommands_are_the_documented_ones():
     assert _subcommands() == ["analyze", "animate", "bench", "config", "diagram", "montecarlo", "reproduce",
-                              "scenarios", "simulate",
-                              "sweep"]
+                              "scenarios", "simulate", "sweep", "urdf"]
 
 
 @pytest.mark.parametrize("command", [None, *_subcommands()])

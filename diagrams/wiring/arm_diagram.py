@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, Saturation
+from pydrake.systems.primitives import MatrixGain, PassThrough, Saturation
 
 from multirate_arm.systems.plant.arm_plant import ArmIndices, add_arm_plant
 from multirate_arm.systems.plant.symbolic_plant import add_symbolic_arm_plant
@@ -32,7 +32,9 @@ class ArmHandles:
     encoders: QuantizedEncoders
     torque_input: object      # input port to connect the commanded link-side torque to
     applied_torque: object    # output port of the torque actually applied (after saturation)
-    x0: np.ndarray            # initial link-side state
+    x0: np.ndarray            # initial link-side state (at rest; springs wound under gravity)
+    hold_torque: np.ndarray = None       # G(q0): the torque that holds the arm at rest at sim.q0
+    commanded_torque: object = None      # output port of the command before saturation (divergence guard)
 
 
 def measured_resolution(config: ScenarioConfig, params: ArmParameters) -> np.ndarray:
@@ -82,12 +84,40 @@ def add_torque_saturation(builder, config: ScenarioConfig, params: ArmParameters
     return sat.get_input_port(), sat.get_output_port()
 
 
+def gravity_equilibrium(plant, indices: ArmIndices, params: ArmParameters, q0) -> tuple[np.ndarray, np.ndarray]:
+    """(x0, τ_hold) at rest at link angles q0 under the plant's gravity (DESIGN §10): the springs
+    carry G(q0), K(φ0 − q0) = G(q0), and the motor torque that holds the arm is τ = G(q0).
+
+    G(q0) = −τ_g on the spring (link) coordinates, Drake's ``CalcGravityGeneralizedForces`` at
+    φ = q0, δ = 0 (the links' gravity acts on q = φ + δ). Without gravity φ0 = q0, τ_hold = 0."""
+    nj = params.num_joints
+    q0 = np.asarray(q0, dtype=float).reshape(nj)
+    context = plant.CreateDefaultContext()
+    x_rest = np.concatenate([q0, q0, np.zeros(2 * nj)])
+    plant.SetPositionsAndVelocities(context, indices.drake_state(x_rest))
+    G = -plant.CalcGravityGeneralizedForces(context)[indices.spring_velocities]
+    phi0 = q0 + G / np.asarray(params.k)
+    return np.concatenate([phi0, q0, np.zeros(2 * nj)]), G
+
+
 def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHandles:
-    """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0)."""
+    """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0).
+
+    The plant is the generated two-link arm, the flexible form of a rigid ``plant.urdf``
+    (``params.rigid_urdf``, DESIGN §10) or an already-flexible ``plant.urdf``. The command
+    passes ``commanded_torque`` (watched by the divergence guard), then the saturation at
+    ``params.torque_limit`` (the URDF's effort limits unless plant.torque_limit overrides
+    them); ``applied_torque`` is what the plant receives. ``x0``: rest at sim.q0 at the
+    gravity equilibrium, ``hold_torque`` G(q0) its holding torque."""
     params = cfg.arm_parameters(config, "plant")
     nj = params.num_joints
     add_plant = add_symbolic_arm_plant if config.sim.plant == "symbolic" else add_arm_plant
-    plant, indices = add_plant(builder, params, name="flexible_arm", urdf_path=config.plant.urdf or None)
+    urdf_path = None if params.rigid_urdf else (config.plant.urdf or None)
+    if params.rigid_urdf and config.sim.plant != "symbolic":   # the converted text `urdf` writes
+        plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=config.plant.urdf,
+                                       urdf_text=cfg.flexible_arm(config, "plant").urdf)
+    else:
+        plant, indices = add_plant(builder, params, name="flexible_arm", urdf_path=urdf_path)
     d = config.disturbance
     friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
         params, indices, list(config.disturbance.torque), t_on=float(d.t_on), side=d.side))
@@ -96,7 +126,14 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHan
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
     encoders = add_encoders(builder, config, params, link_state.get_output_port())
-    torque_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
-    q0 = np.asarray(list(config.sim.q0))
-    x0 = np.concatenate([q0, q0, np.zeros(2 * nj)])
-    return ArmHandles(params, plant, indices, friction, link_state, encoders, torque_input, applied, x0)
+    command = builder.AddNamedSystem("commanded_torque", PassThrough(nj))
+    saturation_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
+    builder.Connect(command.get_output_port(), saturation_input)
+    if hasattr(plant, "get_actuation_input_port") and hasattr(plant, "num_positions"):
+        x0, hold = gravity_equilibrium(plant, indices, params, list(config.sim.q0))
+    else:   # the symbolic plant: the same equilibrium from the MultibodyPlant of the same URDF
+        model_plant, model_indices = add_arm_plant(None, params, urdf_path=urdf_path)
+        x0, hold = gravity_equilibrium(model_plant, model_indices, params, list(config.sim.q0))
+    return ArmHandles(params, plant, indices, friction, link_state, encoders, command.get_input_port(),
+                      applied if applied is not None else command.get_output_port(), x0, hold,
+                      command.get_output_port())

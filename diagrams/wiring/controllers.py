@@ -30,16 +30,29 @@ MEASUREMENTS = ("motor", "link", "both")
 
 @dataclass
 class ControllerModel:
-    """The controllers' model of the arm: parameters, §3 linear model, M(q*)."""
+    """The controllers' model of the arm: parameters, §3 linear model, M(q*); ``rigid``: the
+    ``RigidBodyModel`` (M(q), C, G from the URDF) of an arm from its URDF, else None."""
 
     params: object
     linear: object
     M0: np.ndarray
+    rigid: object = None
 
 
 def controller_model(config: ScenarioConfig) -> ControllerModel:
+    """The controllers' model: [model] keys over the plant's (DESIGN §3, §10).
+
+    An arm from its rigid URDF: the §3 model at q* with M(q*) of a MultibodyPlant of the same
+    URDF (``RigidBodyModel``; any model.* per-joint value, model.urdf, model.joints … perturbs
+    it). The generated two-link arm: the Table 1 planar formulas of §1."""
     params = cfg.arm_parameters(config, "model")
     q_star = list(config.model.q_star)
+    arm = cfg.flexible_arm(config, "model")
+    if arm is not None:
+        from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
+
+        rigid = RigidBodyModel(arm)
+        return ControllerModel(params, rigid.linear_model(params, q_star), rigid.mass_matrix(q_star), rigid)
     return ControllerModel(params, linear_model(params, q_star), link_mass_matrix(params, q_star))
 
 

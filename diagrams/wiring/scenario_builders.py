@@ -47,15 +47,18 @@ def set_arm_initial_state(scenario: Scenario, x0: np.ndarray):
 
 
 def build_open_loop(config: ScenarioConfig) -> Scenario:
-    """Constant link-side torque ``input.torque`` on the arm at rest at ``sim.q0`` (no controller)."""
+    """Constant link-side torque G(q0) + ``input.torque`` on the arm at rest at ``sim.q0`` (no
+    controller); G(q0) holds the arm at its gravity equilibrium (0 without gravity)."""
     if config.sim.plant == "linear":
         raise UserInputError(f"sim.plant = {config.sim.plant!r}: the open_loop scenario simulates the "
                              "nonlinear arm only (allowed: \"full\", \"symbolic\")")
     builder = DiagramBuilder()
     scenario = Scenario(config, builder)
     scenario.arm = arm = add_simulated_arm(builder, config)
+    # Under gravity the arm starts at its equilibrium (springs wound) and input.torque is added
+    # to the holding torque G(q0) (DESIGN §10): a zero input.torque holds the arm still.
     source = builder.AddNamedSystem("constant_torque",
-                                    ConstantVectorSource(list(config.input.torque)))
+                                    ConstantVectorSource(np.asarray(config.input.torque) + arm.hold_torque))
     applied = connect_torque(builder, arm, source.get_output_port())
     add_arm_logs(scenario, applied)
     set_arm_initial_state(scenario, arm.x0)

@@ -73,9 +73,15 @@ class Scenario:
         from multirate_arm.systems.models.linear_model import state_names
 
         names = state_names(self.arm.params.num_joints)
+        command = getattr(self.arm, "commanded_torque", None)
+        limit = np.asarray(self.arm.params.torque_limit, dtype=float)
+        watch = command is not None and bool(np.any(np.isfinite(limit)))
         guard = self.builder.AddNamedSystem("divergence_guard", DivergenceGuard(
-            names, self.config.sim.max_abs_angle, self.config.sim.max_abs_velocity, self.config.timing.Ts))
+            names, self.config.sim.max_abs_angle, self.config.sim.max_abs_velocity, self.config.timing.Ts,
+            torque_limit=limit if watch else None))
         self.builder.Connect(self.arm.link_side_state.get_output_port(), guard.get_input_port(0))
+        if watch:
+            self.builder.Connect(command, guard.GetInputPort("commanded_torque"))
 
     def build(self):
         self._add_loggers()
@@ -107,14 +113,37 @@ def log_decimation(config: ScenarioConfig) -> int:
     return 1 if p == 0 or p <= Ts else int(round(p / Ts))
 
 
+def _urdf_step_choice(config: ScenarioConfig):
+    """``integration_step.choose_fixed_step`` for an arm from its URDF at M(sim.q0), or None."""
+    from .. import config as cfg
+
+    arm = cfg.flexible_arm(config, "plant")
+    if arm is None:
+        return None, None
+    from multirate_arm.systems.models.integration_step import choose_fixed_step
+    from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
+
+    M = RigidBodyModel(arm).mass_matrix(list(config.sim.q0))
+    return choose_fixed_step(arm.params, M, period=config.timing.Ts), (arm.params, M)
+
+
 def integrator_step(config: ScenarioConfig) -> float:
-    """sim.max_step, or T_s/4 when it is 0."""
+    """sim.max_step, or when it is 0: T_s/4, or for an arm from its URDF the fixed RK3 step of
+    its stiffest mode at sim.q0 if shorter (``integration_step.choose_fixed_step``: the Coulomb
+    slope DC/ε over the lightest link included), rounded to T_s/m. A user's fixed RK3 step
+    longer than that on such an arm: an ``IntegrationStepWarning``."""
     step = config.sim.max_step
+    if not (isinstance(step, (int, float)) and step >= 0 and math.isfinite(step)):
+        raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
+    rk3_fixed = config.sim.fixed_step and config.sim.integrator == "runge_kutta3"
+    choice, model = _urdf_step_choice(config) if rk3_fixed else (None, None)
     if step == 0:
         Ts = config.timing.Ts
-        return Ts / 4
-    if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
-        raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
+        return Ts / 4 if choice is None else min(Ts / 4, choice.step)
+    if choice is not None:
+        from multirate_arm.systems.models.integration_step import check_fixed_step
+
+        check_fixed_step(float(step), *model)
     return float(step)
 
 
@@ -160,20 +189,38 @@ class DivergenceGuard(LeafSystem):
 
     in ``link_side_state`` (4 n_j) [φ, q, φ', q'], checked by a periodic publish event at T_s
     (the controllers' period): |angle| ≤ sim.max_abs_angle, |rate| ≤ sim.max_abs_velocity, or
-    the event returns ``ReachedTermination`` with a one-line reason.
+    the event returns ``ReachedTermination`` with a one-line reason. With ``torque_limit``
+    (n_j, link side) also in ``commanded_torque`` (n_j): the command before saturation, a
+    divergence when |τ_i| > ``TORQUE_FACTOR`` × limit_i (the saturation hides it from the plant).
     """
 
-    def __init__(self, names, max_abs_angle: float, max_abs_velocity: float, period: float):
+    #: a command beyond this multiple of the torque limit is a divergence
+    TORQUE_FACTOR = 100.0
+
+    def __init__(self, names, max_abs_angle: float, max_abs_velocity: float, period: float, torque_limit=None):
         super().__init__()
         n = len(names)
         self._names = list(names)
         self._bounds = np.concatenate([np.full(n // 2, max_abs_angle), np.full(n - n // 2, max_abs_velocity)])
         self._state = self.DeclareVectorInputPort("link_side_state", n)
+        self._torque = None
+        if torque_limit is not None:
+            limit = np.asarray(torque_limit, dtype=float).ravel()
+            self._torque = self.DeclareVectorInputPort("commanded_torque", limit.size)
+            self._torque_bounds = self.TORQUE_FACTOR * limit
         self.DeclarePeriodicPublishEvent(period, 0.0, self._check)
 
     def _check(self, context):
         x = self._state.Eval(context)
         bad = ~(np.abs(x) <= self._bounds)   # also true for NaN
+        if self._torque is not None and not bad.any():
+            tau = self._torque.Eval(context)
+            over = ~(np.abs(tau) <= self._torque_bounds)
+            if over.any():
+                k = int(np.flatnonzero(over)[0])
+                return EventStatus.ReachedTermination(
+                    self, f"simulation diverged at t = {context.get_time():.6g} s: commanded torque tau{k + 1} = "
+                          f"{tau[k]:.3g} N m exceeds {self.TORQUE_FACTOR:g} x its limit {self._torque_bounds[k] / self.TORQUE_FACTOR:g} N m")
         if not bad.any():
             return EventStatus.Succeeded()
         k = int(np.flatnonzero(bad)[0])

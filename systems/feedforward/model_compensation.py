@@ -37,7 +37,7 @@ GAUSS_NODES = 8
 
 def rigid_link_torques(params: ArmParameters, q, qdot, qddot, M0: np.ndarray) -> np.ndarray:
     """−[(M(q) − M0) q'' + C(q, q') q' + G(q)] at many instants (rows), two-link closed form."""
-    if params.num_joints != 2:
+    if params.num_joints != 2 or params.rigid_urdf:   # an arm from its URDF: Drake's model of it
         return _rigid_link_torques_drake(params, q, qdot, qddot, M0)
     R, Mr1, Mr2 = params.R, params.Mr1, params.Mr2
     c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])

@@ -75,7 +75,7 @@ def decoupled_joint_models(A_c, B_c) -> tuple[list[tuple[np.ndarray, np.ndarray,
         idx = [i, m + i, 2 * m + i, 3 * m + i]
         others = [c for c in range(n) if c not in idx]
         scale = np.abs(F[i]).max()
-        if np.abs(F[i, others]).max() > 1e-8 * scale or np.abs(B[np.ix_(idx, [c for c in range(m) if c != i])]).max() > 0:
+        if np.abs(F[i, others]).max(initial=0.0) > 1e-8 * scale or np.abs(B[np.ix_(idx, [c for c in range(m) if c != i])]).max(initial=0.0) > 0:
             raise UserInputError("ZPETC: the model's joints are coupled other than through M(q*); "
                                  "the per-joint decoupling needs the §3 form")
         Ai = A[np.ix_(idx, idx)].copy()

@@ -75,10 +75,11 @@ def analytic_linear_model(params: ArmParameters, q2_star: float = 0.0) -> Linear
 
 
 def link_mass_matrix(params: ArmParameters, q_star=None) -> np.ndarray:
-    """M(q*) of the links: §1's closed form for two joints, Drake's plant for any other count."""
+    """M(q*) of the links: §1's closed form for the generated two-link arm, Drake's plant for any
+    other count or an arm from its URDF (``params.rigid_urdf``)."""
     nj = params.num_joints
     q_star = np.zeros(nj) if q_star is None else np.broadcast_to(np.asarray(q_star, float), (nj,))
-    if nj == 2:
+    if nj == 2 and not params.rigid_urdf:
         return mass_matrix_table1(params, float(q_star[1]))
     from ..plant.arm_plant import add_arm_plant
 

@@ -18,6 +18,7 @@ against the formulas. The plant is continuous (time_step = 0).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -35,7 +36,7 @@ GRAVITY = 9.81
 
 _LINK = """  <link name="rotor_{i}">
     <visual>
-      <origin xyz="0 0 -0.06" rpy="0 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder length="0.08" radius="0.045"/></geometry>
       <material name="motor"><color rgba="0.25 0.25 0.28 1"/></material>
     </visual>
@@ -44,14 +45,14 @@ _LINK = """  <link name="rotor_{i}">
     <parent link="{parent}"/>
     <child link="rotor_{i}"/>
     <origin xyz="{offset!r} 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="{Dm!r}"/>
   </joint>
   <joint name="spring_{i}" type="continuous">
     <parent link="rotor_{i}"/>
     <child link="link_{i}"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="{dn!r}"/>
   </joint>
   <link name="link_{i}">
@@ -66,7 +67,7 @@ _LINK = """  <link name="rotor_{i}">
       <material name="link_{i}"><color rgba="{rgba}"/></material>
     </visual>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder length="0.05" radius="0.03"/></geometry>
       <material name="hub_{i}"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>
@@ -93,8 +94,15 @@ def arm_urdf(params: ArmParameters) -> str:
     Only the inertia about the rotation axis (izz) matters for the planar arm; ixx and iyy
     are set to the same value so that the inertia is physically valid. Visual geometry
     (``animate``): a cylinder per link along its length with a hub at its joint, and a motor
-    drum below each joint on the rotor body; it has no effect on the simulation.
+    drum below each joint on the rotor body; it has no effect on the simulation. The joint
+    axes are world −y: the arm moves in the vertical x–z plane, so that gravity along world
+    −z (``params.gravity_vector``) acts in its plane with G(q) of §1.
+
+    With ``params.rigid_urdf`` (an arm from its URDF, DESIGN §10) the text is the flexible form
+    of that URDF with ``params``' per-joint values (``urdf_arm.flexible_arm_from_urdf``).
     """
+    if params.rigid_urdf:
+        return _converted_urdf(params)
     parts = ['<?xml version="1.0"?>',
              '<robot name="flexible_joint_arm" xmlns:drake="http://drake.mit.edu">',
              '  <link name="base"/>',
@@ -109,6 +117,15 @@ def arm_urdf(params: ArmParameters) -> str:
             Im=params.Im[j], n=params.n[j], rgba=_LINK_COLORS[j % len(_LINK_COLORS)]))
     parts.append("</robot>")
     return "\n".join(parts) + "\n"
+
+
+@functools.lru_cache(maxsize=32)
+def _converted_urdf(params: ArmParameters) -> str:
+    from .parameters import PER_JOINT_FIELDS
+    from .urdf_arm import flexible_arm_from_urdf
+
+    return flexible_arm_from_urdf(params.rigid_urdf, {k: getattr(params, k) for k in PER_JOINT_FIELDS},
+                                  joints=params.joint_names, torque_limit=params.torque_limit).urdf
 
 
 def shipped_urdf() -> str:
@@ -186,8 +203,8 @@ def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
     still comes from ``params.k``). ``urdf_text``: the same, as text (e.g. the flexible form
     that ``urdf_arm.flexible_arm_from_urdf`` converts from a rigid URDF); ``urdf_path`` is then
     only the name used in error messages. ``gravity_vector`` [m/s², world frame]: the gravity
-    acting when ``params.gravity`` is on (None: −9.81 along world y, the generated planar
-    arm's vertical plane, §1); with ``params.gravity`` off there is none.
+    acting when ``params.gravity`` is on (None: ``params.gravity_vector``, world −z by default,
+    the generated arm's vertical plane, §1); with ``params.gravity`` off there is none.
     """
     plant = MultibodyPlant(time_step=0.0)
     plant.set_name(name)
@@ -216,7 +233,7 @@ def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
     if not params.gravity:
         g.set_gravity_vector([0.0, 0.0, 0.0])
     elif gravity_vector is None:
-        g.set_gravity_vector([0.0, -GRAVITY, 0.0])
+        g.set_gravity_vector(np.asarray(params.gravity_vector, dtype=float))
     else:
         g.set_gravity_vector(np.asarray(gravity_vector, dtype=float).reshape(3))
     plant.Finalize()

@@ -58,15 +58,31 @@ class ArmParameters:
     friction: bool = True
     #: Coulomb smoothing velocity ε [rad/s].
     coulomb_velocity: float = 0.01
-    #: gravity along −y (arm in a vertical plane); off: horizontal plane, G = 0.
+    #: gravity on (along ``gravity_vector``; the generated arm's joint axes are horizontal, so
+    #: it then moves in a vertical plane); off: G = 0.
     gravity: bool = False
     #: symmetric torque limit per joint, link side [N m] (inf: none).
     torque_limit: tuple[float, ...] = (math.inf, math.inf)
+    #: gravity acceleration in the world frame when ``gravity`` is on [m/s²] (world −z).
+    gravity_vector: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    #: the arm's rigid URDF (base welded, other joints locked: ``urdf_arm.FlexibleArm.rigid_urdf``),
+    #: or "" for the arm generated from the link fields (``arm_plant.arm_urdf``). When set, the
+    #: links' inertia comes from it and the link fields only describe it (DESIGN §10).
+    rigid_urdf: str = ""
+    #: the rigid URDF's joints that are controlled, in order (with ``rigid_urdf``).
+    joint_names: tuple[str, ...] = ()
 
     def __post_init__(self):
         for name in PER_JOINT_FIELDS + LINK_FIELDS + ("torque_limit",):
             object.__setattr__(self, name, _tuple(getattr(self, name)))
+        g = tuple(float(v) for v in np.atleast_1d(np.asarray(self.gravity_vector, dtype=float)).ravel())
+        if len(g) != 3 or not all(math.isfinite(v) for v in g):
+            raise UserInputError(f"plant.gravity_vector = {list(g)}: must be 3 finite numbers [m/s², world frame]")
+        object.__setattr__(self, "gravity_vector", g)
+        object.__setattr__(self, "joint_names", tuple(str(j) for j in self.joint_names))
         nj = len(self.Im)
+        if self.rigid_urdf and len(self.joint_names) != nj:
+            raise UserInputError(f"ArmParameters: rigid_urdf needs {nj} joint_names, got {len(self.joint_names)}")
         for name in PER_JOINT_FIELDS + LINK_FIELDS + ("torque_limit",):
             if len(getattr(self, name)) != nj:
                 raise UserInputError(
@@ -80,7 +96,7 @@ class ArmParameters:
                 raise UserInputError(f"plant.{name} = {list(getattr(self, name))}: every value must be finite and >= 0")
         if not (self.coulomb_velocity > 0 and math.isfinite(self.coulomb_velocity)):
             raise UserInputError(f"plant.coulomb_velocity = {self.coulomb_velocity}: must be > 0 [rad/s]")
-        if nj == 2 and not (self.Mr1 * self.Mr2 - self.R ** 2 > 0):
+        if nj == 2 and not self.rigid_urdf and not (self.Mr1 * self.Mr2 - self.R ** 2 > 0):
             raise UserInputError("plant: Mr1·Mr2 must exceed R² for a positive definite mass matrix")
 
     # --- derived quantities -------------------------------------------------

@@ -29,6 +29,8 @@ geometry), from which ``rigid_body_model`` computes M(q), C(q, q')q', G(q) and t
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -277,7 +279,7 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
                            locked_positions: Mapping[str, float] | None = None,
                            base_pose: Sequence[float] | None = None,
                            torque_limit=None, friction: bool = True, coulomb_velocity: float = 0.01,
-                           gravity: bool = True) -> FlexibleArm:
+                           gravity: bool = True, gravity_vector=(0.0, 0.0, -9.81)) -> FlexibleArm:
     """Convert a rigid URDF (file path or text) into the flexible-joint arm of DESIGN §10.
 
     ``per_joint``: ``Im n Dm Dr DmC DrC k dn`` (link side, units of ``ArmParameters``), each a
@@ -287,7 +289,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     ``locked_positions``: {joint name: position} for joints not controlled (default 0).
     ``base_pose``: (x, y, z [m], roll, pitch, yaw [rad]) of the base in the world (default 0).
     ``torque_limit``: scalar or per joint [N m], overriding the URDF effort limits (None: the
-    URDF's, inf where it gives none). Every mistake is a one-line ``UserInputError``.
+    URDF's, inf where it gives none). ``gravity_vector`` [m/s², world]: the gravity when
+    ``gravity`` is on. Every mistake is a one-line ``UserInputError``.
     """
     text, name = _read_source(source)
     robot = _parse(text, name)
@@ -482,7 +485,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     params = ArmParameters(**values, link_length=[g[0] for g in geometry], link_mass=[g[1] for g in geometry],
                            link_com=[g[2] for g in geometry], link_inertia=[g[3] for g in geometry],
                            friction=friction, coulomb_velocity=coulomb_velocity, gravity=gravity,
-                           torque_limit=tuple(limits))
+                           torque_limit=tuple(limits), gravity_vector=tuple(gravity_vector),
+                           rigid_urdf=rigid, joint_names=tuple(selected_names))
     arm = FlexibleArm(urdf=flex, rigid_urdf=rigid, joints=tuple(selected_names),
                       links=tuple(j.child for j in selected), params=params, torque_limit=limits.copy(),
                       position_lower=np.array([j.lower for j in selected]),
@@ -562,6 +566,37 @@ def _check_loads(arm: FlexibleArm, tag: str) -> None:
     if not ok:
         raise UserInputError(f"{tag}: a controlled joint moves no inertia about its axis ({detail}); give the links "
                              f"on the controlled chain positive inertias")
+
+
+def is_flexible_form(source) -> bool:
+    """Whether a URDF (path or text) is already the flexible form (joints motor_1 and spring_1)."""
+    text, name = _read_source(source)
+    names = {el.get("name") for el in _parse(text, name).findall("joint")}
+    return "motor_1" in names and "spring_1" in names
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_arm(text: str, per_joint: tuple, joints, locked, base_pose, torque_limit, friction, coulomb_velocity,
+                gravity, gravity_vector, source_name) -> FlexibleArm:
+    arm = flexible_arm_from_urdf(text, dict(per_joint), joints=joints, locked_positions=dict(locked) if locked
+                                 else None, base_pose=base_pose, torque_limit=torque_limit, friction=friction,
+                                 coulomb_velocity=coulomb_velocity, gravity=gravity, gravity_vector=gravity_vector)
+    return dataclasses.replace(arm, source=source_name)
+
+
+def cached_flexible_arm(source, per_joint: Mapping, **options) -> FlexibleArm:
+    """``flexible_arm_from_urdf`` memoised on its inputs (the configuration converts the same
+    URDF for the plant, the controllers' model and the joint count). Options as there, as
+    hashable values (tuples; ``locked_positions`` a tuple of (name, value) pairs)."""
+    text, name = _read_source(source)
+    try:
+        return _cached_arm(text, tuple(sorted((k, tuple(np.atleast_1d(v).tolist())) for k, v in per_joint.items())),
+                           options.get("joints"), options.get("locked_positions"), options.get("base_pose"),
+                           options.get("torque_limit"), options.get("friction", True),
+                           options.get("coulomb_velocity", 0.01), options.get("gravity", True),
+                           tuple(options.get("gravity_vector", (0.0, 0.0, -9.81))), name)
+    except UserInputError as err:
+        raise UserInputError(str(err).replace("plant.urdf = '<text>'", f"plant.urdf = {name!r}")) from None
 
 
 def add_flexible_arm_plant(builder, arm: FlexibleArm, name: str = "flexible_arm", gravity_vector=None):

@@ -4,7 +4,7 @@
   <joint name="base_weld" type="fixed"><parent link="world"/><child link="base"/></joint>
   <link name="rotor_1">
     <visual>
-      <origin xyz="0 0 -0.06" rpy="0 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder length="0.08" radius="0.045"/></geometry>
       <material name="motor"><color rgba="0.25 0.25 0.28 1"/></material>
     </visual>
@@ -13,14 +13,14 @@
     <parent link="base"/>
     <child link="rotor_1"/>
     <origin xyz="0.0 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="15.88"/>
   </joint>
   <joint name="spring_1" type="continuous">
     <parent link="rotor_1"/>
     <child link="link_1"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="15.88"/>
   </joint>
   <link name="link_1">
@@ -35,7 +35,7 @@
       <material name="link_1"><color rgba="0.12 0.47 0.71 1"/></material>
     </visual>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder length="0.05" radius="0.03"/></geometry>
       <material name="hub_1"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>
@@ -52,7 +52,7 @@
 
   <link name="rotor_2">
     <visual>
-      <origin xyz="0 0 -0.06" rpy="0 0 0"/>
+      <origin xyz="0 0.06 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder length="0.08" radius="0.045"/></geometry>
       <material name="motor"><color rgba="0.25 0.25 0.28 1"/></material>
     </visual>
@@ -61,14 +61,14 @@
     <parent link="link_1"/>
     <child link="rotor_2"/>
     <origin xyz="0.4 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="6.52"/>
   </joint>
   <joint name="spring_2" type="continuous">
     <parent link="rotor_2"/>
     <child link="link_2"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
+    <axis xyz="0 -1 0"/>
     <dynamics damping="6.52"/>
   </joint>
   <link name="link_2">
@@ -83,7 +83,7 @@
       <material name="link_2"><color rgba="0.85 0.37 0.01 1"/></material>
     </visual>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder length="0.05" radius="0.03"/></geometry>
       <material name="hub_2"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>

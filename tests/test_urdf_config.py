@@ -1,0 +1,249 @@
+"""Any arm from its URDF through the configuration and the command line (DESIGN §10, issue 14).
+
+A 7-joint serial arm (``tests/data/seven_joint_arm.urdf``, rigid, with effort limits) and a
+1-joint arm are configured by TOML files naming the URDF and per-joint values, as a user would.
+"""
+
+import csv
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from multirate_arm.diagrams import config as cfg
+from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.wiring.controllers import controller_model
+from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
+from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
+from multirate_arm.systems.plant.urdf_arm import flexible_arm_from_urdf
+
+DATA = Path(__file__).parent / "data"
+SEVEN = DATA / "seven_joint_arm.urdf"
+ONE = DATA / "one_joint_arm.urdf"
+TABLE1 = DATA / "table1_arm.urdf"
+EFFORT = [320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0]   # the URDF's effort limits
+
+SEVEN_TOML = """
+[plant]
+urdf = "{urdf}"
+Im = [1.4e-4, 1.4e-4, 8e-5, 8e-5, 5e-5, 3e-5, 3e-5]
+n = [160, 160, 160, 160, 100, 160, 160]
+k = [2e4, 2e4, 1e4, 1e4, 5e3, 3e3, 3e3]
+Dm = [10, 10, 5, 5, 3, 2, 2]
+dn = [10, 10, 5, 5, 3, 2, 2]
+Dr = [5, 5, 3, 3, 2, 1, 1]
+DmC = [5, 5, 3, 3, 2, 1, 1]
+DrC = [5, 5, 3, 3, 2, 1, 1]
+{plant_extra}
+[trajectory]
+amplitude = [0.5, 0.4, 0.3, 0.3, 0.3, 0.3, 0.3]
+{extra}
+"""
+
+
+def write_toml(tmp_path, urdf=SEVEN, plant_extra="", extra="", name="my_arm.toml") -> str:
+    path = tmp_path / name
+    path.write_text(SEVEN_TOML.format(urdf=urdf, plant_extra=plant_extra, extra=extra))
+    return str(path)
+
+
+def read_log(folder) -> dict:
+    rows = list(csv.DictReader(open(Path(folder) / "log.csv")))
+    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
+
+
+def test_ptc_linear_on_the_seven_joint_arm_is_exact_at_frames(tmp_path):
+    """PTC on the nominal linear plant of the URDF's §3 model: zero error at the frames up to
+    rounding amplified by cond(B_l) (~1e7 here): 1e-9 rad is the issue's acceptance bound."""
+    out = tmp_path / "ptc"
+    assert main(["simulate", "ptc_linear", "--config", write_toml(tmp_path), "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert len(metrics["joints"]) == 7
+    for joint, m in metrics["joints"].items():
+        assert m["max_error_frames_rad"] <= 1e-9, joint
+    # the move happened: the error is small relative to a real reference, not a still arm
+    log = read_log(out)
+    assert np.max(np.abs(log["q1"])) > 0.49
+
+
+def test_open_loop_under_gravity_holds_still_at_equilibrium(tmp_path):
+    """Started at the gravity equilibrium (springs wound K(φ0 − q0) = G(q0)) with the holding
+    torque G(q0) as command, friction off: the arm stays at rest (|q̇|, |φ̇| < 1e-9 rad/s over 1 s)."""
+    q0 = [0.3, 0.5, -0.2, -1.0, 0.4, 0.6, 0.1]
+    toml = write_toml(tmp_path, plant_extra="gravity = true\nfriction = false",
+                      extra=f"[sim]\nq0 = {q0}\nt_final = 1.0\n[input]\ntorque = 0.0")
+    out = tmp_path / "hold"
+    assert main(["simulate", "open_loop", "--config", toml, "--out", str(out)]) == 0
+    log = read_log(out)
+    assert log["t"][-1] == pytest.approx(1.0)
+    rates = np.concatenate([log[f"{p}{i}"] for p in ("dq", "dphi") for i in range(1, 8)])
+    assert np.max(np.abs(rates)) < 1e-9
+    # the command is G(q0) of an independent MultibodyPlant of the rigid URDF
+    config = cfg.load_config("open_loop", toml)
+    G = RigidBodyModel(cfg.flexible_arm(config)).gravity(q0)
+    assert np.max(np.abs(G)) > 10      # gravity does load the joints
+    tau = np.array([log[f"tau{i}"][0] for i in range(1, 8)])
+    np.testing.assert_allclose(tau, G, rtol=1e-9, atol=1e-9)
+    phi0 = np.array([log[f"phi{i}"][0] for i in range(1, 8)])
+    np.testing.assert_allclose(phi0 - np.array(q0), G / np.array(config.plant.k), rtol=1e-9, atol=1e-15)
+
+
+def test_effort_limits_are_the_saturation_and_tau_logs_what_the_plant_received(tmp_path):
+    toml = write_toml(tmp_path, extra="[sim]\nt_final = 0.02\n[input]\ntorque = [0, 0, 0, 0, 0, 0, 100.0]")
+    config = cfg.load_config("open_loop", toml)
+    assert cfg.arm_parameters(config).torque_limit == tuple(EFFORT)
+    override = cfg.load_config("open_loop", toml, ["plant.torque_limit=50.0"])
+    assert cfg.arm_parameters(override).torque_limit == (50.0,) * 7
+    out = tmp_path / "sat"
+    assert main(["simulate", "open_loop", "--config", toml, "--out", str(out)]) == 0
+    log = read_log(out)
+    np.testing.assert_array_equal(log["tau7"], 40.0)          # 100 N m commanded, 40 N m applied
+    np.testing.assert_array_equal(log["tau1"], 0.0)
+
+
+def test_a_command_beyond_100_times_the_limit_is_a_divergence(tmp_path, capsys):
+    toml = write_toml(tmp_path, extra="[sim]\nt_final = 0.02\n[input]\ntorque = [0, 0, 0, 0, 0, 0, 4001.0]")
+    assert main(["simulate", "open_loop", "--config", toml, "--out", str(tmp_path / "div")]) == 3
+    assert "commanded torque tau7 = 4e+03 N m exceeds 100 x its limit 40 N m" in capsys.readouterr().err
+    ok = write_toml(tmp_path, extra="[sim]\nt_final = 0.02\n[input]\ntorque = [0, 0, 0, 0, 0, 0, 3999.0]",
+                    name="ok.toml")
+    assert main(["simulate", "open_loop", "--config", ok, "--out", str(tmp_path / "ok")]) == 0
+
+
+def test_controllers_model_comes_from_the_urdf(tmp_path):
+    """M(q*) of the controllers is the URDF plant's; on the Table 1 rigid URDF it equals §1's
+    closed form (independent), and a model.* value perturbs only the model."""
+    values = {f: getattr(ArmParameters(), f) for f in ("Im", "n", "Dm", "Dr", "DmC", "DrC", "k", "dn")}
+    lines = "\n".join(f"{k} = {list(v)}" for k, v in values.items())
+    path = tmp_path / "table1.toml"
+    path.write_text(f'[plant]\nurdf = "{TABLE1}"\n{lines}\n[model]\nq_star = [0.0, 0.7]\n')
+    config = cfg.load_config("mr_ff_observer", str(path))
+    model = controller_model(config)
+    assert model.rigid is not None
+    np.testing.assert_allclose(model.M0, mass_matrix_table1(ArmParameters(), 0.7), atol=1e-12, rtol=0)
+    perturbed = controller_model(cfg.load_config("mr_ff_observer", str(path), ["model.k=[9000.0, 2700.0]"]))
+    assert perturbed.params.k == (9000.0, 2700.0) and cfg.arm_parameters(config).k == (10000.0, 3000.0)
+    nj = 2
+    # A[motor rows, φ] = −K/J_m: the perturbed stiffness is in the model
+    np.testing.assert_allclose(-np.diag(perturbed.linear.A[2 * nj:3 * nj, :nj]) * ArmParameters().Jm,
+                               [9000.0, 2700.0], rtol=1e-12)
+
+
+def test_locked_positions_table_base_pose_and_gravity_direction(tmp_path):
+    """joint_7 welded at 0.5 rad ({joint = value} inline table): 6 controlled joints. Gravity
+    along world −z: joint_1 of the z-up arm has a vertical axis and carries no gravity torque;
+    base_pose rolled by π/2 makes it horizontal, and it then does."""
+    six = "\n".join(line for line in SEVEN_TOML.splitlines() if not line.startswith(("Im", "n ", "k ", "D", "dn")))
+    path = tmp_path / "six.toml"
+    path.write_text(six.format(urdf=SEVEN, plant_extra='Im = 1e-4\nn = 160\nk = 1e4\nDm = 1\nDr = 1\nDmC = 0\n'
+                               'DrC = 0\ndn = 1\njoints = ["joint_1", "joint_2", "joint_3", "joint_4", '
+                               '"joint_5", "joint_6"]\nlocked_positions = {joint_7 = 0.5}\ngravity = true',
+                               extra="").replace("0.3, 0.3, 0.3, 0.3, 0.3]", "0.3, 0.3, 0.3, 0.3]"))
+    config = cfg.load_config("ptc_linear", str(path))
+    assert config.num_joints == 6 and config.plant.locked_positions == (("joint_7", 0.5),)
+    arm = cfg.flexible_arm(config)
+    assert arm.joints == tuple(f"joint_{i}" for i in range(1, 7))
+    q = np.random.default_rng(3).uniform(-1, 1, 6)
+    assert abs(RigidBodyModel(arm).gravity(q)[0]) < 1e-12
+    rolled = cfg.flexible_arm(cfg.load_config("ptc_linear", str(path),
+                                              [f"plant.base_pose=[0, 0, 0, {math.pi / 2}, 0, 0]"]))
+    assert abs(RigidBodyModel(rolled).gravity(q)[0]) > 1.0
+
+
+@pytest.mark.parametrize("extra, sets, message", [
+    ("", ['plant.urdf="/nonexistent/arm.urdf"'], "plant.urdf = '/nonexistent/arm.urdf': no such file"),
+    ("", ['plant.joints=["joint_9"]'], "plant.joints: no joint named 'joint_9' in the URDF"),
+    ("", ['plant.joints=["flange_joint"]'], "plant.joints: joint 'flange_joint' is fixed, not revolute"),
+    ("", ["plant.Im=[1e-4, 1e-4, 1e-4]"],
+     "plant.Im has 3 values; it needs 7 (one per joint of plant.urdf: joint_1, joint_2, joint_3, joint_4, "
+     "joint_5, joint_6, joint_7)"),
+    ("", ["plant.k=[2e4, 2e4, 1e4, 1e4, 5e3, 3e3, -3e3]"], "plant.k = [20000.0, 20000.0, 10000.0, 10000.0, "
+                                                           "5000.0, 3000.0, -3000.0]: every value must be > 0"),
+    ("", ["plant.Im=0.0"], "plant.Im = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]: every value must be > 0"),
+    ("", ["plant.base_pose=[0, 0, 1]"], "plant.base_pose = [0, 0, 1]: must be 6 finite numbers"),
+    ("", ['plant.locked_positions=[["joint_1", 0.1]]'],
+     "plant.locked_positions: joint 'joint_1' is controlled (plant.joints); only the other joints can be locked"),
+])
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, sets, message):
+    out = tmp_path / "out"
+    args = ["simulate", "mr_ff_observer", "--config", write_toml(tmp_path, extra=extra), "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace("<robot", "<rob", 1), "not a URDF"),
+    (lambda t: t.replace("</robot>", '<link name="world"/><joint name="free" type="floating"><parent link="world"/>'
+                                     '<child link="base_link"/></joint></robot>'), "is floating; the arm needs a fixed base"),
+    (lambda t: t.replace('<mass value="', '<mass value="0" old="', 3), "has zero mass"),
+])
+def test_bad_urdf_files_are_one_line_errors(tmp_path, capsys, edit, message):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text(edit(SEVEN.read_text()))
+    out = tmp_path / "out"
+    assert main(["simulate", "mr_ff_observer", "--config", write_toml(tmp_path, urdf=bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_urdf_subcommand_writes_the_converted_arm(tmp_path, capsys):
+    toml = write_toml(tmp_path)
+    out = tmp_path / "flexible.urdf"
+    assert main(["urdf", "ptc_linear", "--config", toml, "--out", str(out)]) == 0
+    assert capsys.readouterr().out == f"{out}\n"
+    config = cfg.load_config("ptc_linear", toml)
+    assert out.read_text() == cfg.flexible_arm(config).urdf
+    assert len(re.findall(r'<joint name="motor_\d" type="revolute"', out.read_text())) == 7
+    try:
+        code = main(["urdf", "--help"])
+    except SystemExit as done:      # argparse's own exit, if main lets it through
+        code = done.code
+    assert code == 0 and capsys.readouterr().out.startswith("usage: multirate-arm urdf")
+
+
+def test_relative_urdf_path_is_relative_to_the_toml_file(tmp_path):
+    (tmp_path / "arms").mkdir()
+    (tmp_path / "arms" / "a.urdf").write_text(SEVEN.read_text())
+    config = cfg.load_config("ptc_linear", write_toml(tmp_path, urdf="arms/a.urdf"))
+    assert config.plant.urdf == str((tmp_path / "arms" / "a.urdf").resolve())
+
+
+ONE_TOML = """
+[plant]
+urdf = "{urdf}"
+Im = 1e-4
+n = 100
+k = 5000.0
+Dm = 2.0
+dn = 2.0
+Dr = 1.0
+DmC = 0.0
+DrC = 0.0
+[trajectory]
+amplitude = 0.5
+[disturbance]
+torque = 0.0
+"""
+
+
+@pytest.mark.parametrize("kind, bound", [("multirate", 1e-9), ("sampled_inverse", 1e-2), ("zpetc", 1e-2)])
+def test_one_joint_arm_through_every_feedforward_kind(tmp_path, kind, bound):
+    """Feedforward alone on the nominal linear plant of a 1-joint arm: PTC exact at frames
+    (1e-9 rad); the single-rate baselines are not exact on the flexible arm (their error here
+    is ~1e-3 rad on a 0.5 rad move): 1e-2 rad says that they run and track the move."""
+    path = tmp_path / "one.toml"
+    path.write_text(ONE_TOML.format(urdf=ONE))
+    out = tmp_path / kind
+    assert main(["simulate", "ptc_linear", "--config", str(path), "--out", str(out),
+                 "--set", f'feedforward.kind="{kind}"', "--set", "sim.t_final=1.3"]) == 0
+    joint = json.loads((out / "metrics.json").read_text())["joints"]["joint1"]
+    assert joint["max_error_frames_rad"] <= bound
+    assert np.max(np.abs(read_log(out)["q1"])) > 0.49
