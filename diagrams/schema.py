@@ -135,7 +135,9 @@ class SimSection(Section):
     t_final: float = setting(2.0, "simulated time", "s", rule="positive")
     integrator: str = setting("runge_kutta3", "integration scheme", allowed=INTEGRATORS)
     fixed_step: bool = setting(True, "true: steps of exactly sim.max_step (faster and, at T_s/4, more "
-                                     "accurate than error control here)")
+                                     "accurate than error control on the two-link arm); an arm from its "
+                                     "URDF with sim.max_step = 0 whose stiffest mode needs a shorter RK3 step "
+                                     "uses error control instead")
     accuracy: float = setting(1e-6, "integrator target accuracy (error-controlled integrators with "
                                     "fixed_step = false)", rule="positive")
     max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4", "s", rule="positive_or_zero_auto")

@@ -247,3 +247,38 @@ def test_one_joint_arm_through_every_feedforward_kind(tmp_path, kind, bound):
     joint = json.loads((out / "metrics.json").read_text())["joints"]["joint1"]
     assert joint["max_error_frames_rad"] <= bound
     assert np.max(np.abs(read_log(out)["q1"])) > 0.49
+
+
+def readme_arm_toml() -> str:
+    text = (Path(__file__).parents[1] / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Your own arm", 1)[1]
+    return section.split("```toml\n", 1)[1].split("```", 1)[0]
+
+
+def test_readme_my_arm_toml_is_a_valid_seven_joint_configuration(tmp_path):
+    (tmp_path / "tests" / "data").mkdir(parents=True)
+    (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
+    path = tmp_path / "my_arm.toml"
+    path.write_text(readme_arm_toml())
+    config = cfg.load_config("mr_ff_observer", str(path))
+    assert config.num_joints == 7 and config.plant.gravity and len(config.disturbance.torque) == 7
+    assert cfg.arm_parameters(config).torque_limit == tuple(EFFORT)
+
+
+def test_integration_for_an_arm_from_its_urdf(tmp_path):
+    """The 7-joint arm's stiffest mode (Coulomb slope DC/ε over the wrist) needs a fixed RK3
+    step far below T_s/4: the automatic setting uses error control; the two-link flagship keeps
+    fixed steps of T_s/4; a user's fixed step too coarse for the URDF arm warns."""
+    from multirate_arm.systems.models.integration_step import IntegrationStepWarning, choose_fixed_step
+    from multirate_arm.diagrams.wiring.simulation import simulator_config, uses_error_control
+
+    config = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true"])
+    arm = cfg.flexible_arm(config)
+    choice = choose_fixed_step(arm.params, RigidBodyModel(arm).mass_matrix(np.zeros(7)), period=config.timing.Ts)
+    assert choice.model == "stuck" and choice.step < config.timing.Ts / 4
+    assert uses_error_control(config) and simulator_config(config).max_step_size == config.timing.Ts / 4
+    flagship = cfg.load_config("mr_ff_observer")
+    assert not uses_error_control(flagship) and simulator_config(flagship).max_step_size == flagship.timing.Ts / 4
+    with pytest.warns(IntegrationStepWarning, match="sim.max_step = 0.0005 s is too coarse"):
+        simulator_config(cfg.load_config("ptc_linear", write_toml(tmp_path),
+                                         ["sim.fixed_step=true", "sim.max_step=0.0005"]))

@@ -128,35 +128,48 @@ def _urdf_step_choice(config: ScenarioConfig):
 
 
 def integrator_step(config: ScenarioConfig) -> float:
-    """sim.max_step, or when it is 0: T_s/4, or for an arm from its URDF the fixed RK3 step of
-    its stiffest mode at sim.q0 if shorter (``integration_step.choose_fixed_step``: the Coulomb
-    slope DC/ε over the lightest link included), rounded to T_s/m. A user's fixed RK3 step
-    longer than that on such an arm: an ``IntegrationStepWarning``."""
+    """sim.max_step, or T_s/4 when it is 0 (see ``uses_error_control`` for an arm from its URDF).
+    A user's fixed RK3 step on an arm from its URDF longer than the safe step of its stiffest
+    mode at sim.q0 (``integration_step.check_fixed_step``): an ``IntegrationStepWarning``."""
     step = config.sim.max_step
     if not (isinstance(step, (int, float)) and step >= 0 and math.isfinite(step)):
         raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
-    rk3_fixed = config.sim.fixed_step and config.sim.integrator == "runge_kutta3"
-    choice, model = _urdf_step_choice(config) if rk3_fixed else (None, None)
     if step == 0:
-        Ts = config.timing.Ts
-        return Ts / 4 if choice is None else min(Ts / 4, choice.step)
-    if choice is not None:
-        from multirate_arm.systems.models.integration_step import check_fixed_step
+        return config.timing.Ts / 4   # fixed, or with error control up to it (``uses_error_control``)
+    if config.sim.fixed_step and config.sim.integrator == "runge_kutta3":
+        choice, model = _urdf_step_choice(config)
+        if choice is not None:
+            from multirate_arm.systems.models.integration_step import check_fixed_step
 
-        check_fixed_step(float(step), *model)
+            check_fixed_step(float(step), *model)
     return float(step)
+
+
+def uses_error_control(config: ScenarioConfig) -> bool:
+    """Whether the integrator controls its error: sim.fixed_step = false, or automatically for an
+    arm from its URDF with sim.max_step = 0 whose stiffest mode (the Coulomb slope DC/ε over its
+    lightest link, ``integration_step.choose_fixed_step``) needs a fixed RK3 step below T_s/4:
+    error control at sim.accuracy is then the faster accurate choice (7-joint test arm, feedforward
+    alone with friction and gravity: the same log to 5e-10 rad as fixed RK3 at the 11.6 µs safe
+    step, 3.3x faster)."""
+    if not config.sim.fixed_step:
+        return True
+    if config.sim.max_step != 0 or config.sim.integrator != "runge_kutta3":
+        return False
+    choice, _ = _urdf_step_choice(config)
+    return choice is not None and choice.step < config.timing.Ts / 4
 
 
 def simulator_config(config: ScenarioConfig) -> SimulatorConfig:
     """The sim.* integrator keys as Drake's ``SimulatorConfig`` (applied by ``ApplySimulatorConfig``).
 
     sim.integrator → integration_scheme, sim.max_step (0: T_s/4) → max_step_size, sim.accuracy →
-    accuracy, sim.fixed_step → not use_error_control (schemes without an error estimate, e.g.
+    accuracy, ``uses_error_control`` → use_error_control (schemes without an error estimate, e.g.
     runge_kutta2, always take fixed steps of max_step_size).
     """
     return SimulatorConfig(integration_scheme=config.sim.integrator, max_step_size=integrator_step(config),
                            accuracy=float(config.sim.accuracy),
-                           use_error_control=not config.sim.fixed_step)
+                           use_error_control=uses_error_control(config))
 
 
 def make_simulator(diagram, config: ScenarioConfig):
