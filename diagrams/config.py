@@ -238,15 +238,29 @@ def flexible_arm(config: ScenarioConfig, table: str = "plant"):
 
     value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
     urdf = value("urdf")
+    scales = (tuple(config.model.mass_scale), tuple(config.model.inertia_scale)) if table == "model" else ()
+    scaled = any(v != 1.0 for v in sum(scales, ()))
     if not urdf or is_flexible_form(urdf):
+        if scaled:
+            raise UserInputError("model.mass_scale / model.inertia_scale need an arm from its rigid URDF "
+                                 "(plant.urdf); for the two-link arm set model.Mr1, model.Mr2, model.R")
         return None
     limit = tuple(value("torque_limit"))
-    return cached_flexible_arm(
-        urdf, {k: tuple(value(k)) for k in PER_JOINT_FIELDS}, joints=tuple(value("joints")) or None,
-        locked_positions=tuple(value("locked_positions")) or None, base_pose=tuple(value("base_pose")),
-        torque_limit=None if all(math.isinf(v) for v in limit) else limit, friction=value("friction"),
-        coulomb_velocity=float(value("coulomb_velocity")), gravity=value("gravity"),
-        gravity_vector=tuple(value("gravity_vector")))
+
+    def convert(source):
+        return cached_flexible_arm(
+            source, {k: tuple(value(k)) for k in PER_JOINT_FIELDS}, joints=tuple(value("joints")) or None,
+            locked_positions=tuple(value("locked_positions")) or None, base_pose=tuple(value("base_pose")),
+            torque_limit=None if all(math.isinf(v) for v in limit) else limit, friction=value("friction"),
+            coulomb_velocity=float(value("coulomb_velocity")), gravity=value("gravity"),
+            gravity_vector=tuple(value("gravity_vector")))
+
+    arm = convert(urdf)
+    if scaled:   # the model's links scaled in the URDF, so that every model built from it agrees
+        from multirate_arm.systems.plant.urdf_arm import scale_link_inertias
+
+        arm = convert(scale_link_inertias(urdf, arm.links, *scales))
+    return arm
 
 
 def arm_parameters(config: ScenarioConfig, table: str = "plant"):

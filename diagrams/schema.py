@@ -274,7 +274,14 @@ def _model_section():
     cls = make_dataclass(
         "ModelSection",
         [("q_star", tuple, setting(_vector(0, 0), "linearization configuration of the §3 model", "rad",
-                                   rule="joint_vector"))] + extra,
+                                   rule="joint_vector")),
+         ("mass_scale", tuple, setting(_vector(1, 1), "with plant.urdf: the model's mass of each controlled "
+                                                      "joint's child link, times the URDF's", "-",
+                                       rule="positive_joint_vector")),
+         ("inertia_scale", tuple, setting(_vector(1, 1), "with plant.urdf: the model's rotational inertia "
+                                                         "about the centre of mass of each controlled joint's "
+                                                         "child link, times the URDF's", "-",
+                                          rule="positive_joint_vector"))] + extra,
         bases=(Section,), frozen=True)
     cls.__module__ = __name__
     cls.__doc__ = ("[model] The controllers' and observer's model of the arm: any plant.* key set here "

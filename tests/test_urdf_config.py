@@ -282,3 +282,50 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
     with pytest.warns(IntegrationStepWarning, match="sim.max_step = 0.0005 s is too coarse"):
         simulator_config(cfg.load_config("ptc_linear", write_toml(tmp_path),
                                          ["sim.fixed_step=true", "sim.max_step=0.0005"]))
+
+
+def test_model_mass_and_inertia_scales_perturb_the_model_only(tmp_path):
+    """model.mass_scale / inertia_scale rewrite the model's URDF; its M(q) and G(q) equal those
+    of RigidBodyModel's own scaling of the plant's URDF (Drake's spatial inertias, an independent
+    path) to 1e-12, while the simulated plant keeps the URDF's."""
+    sm = [1.1, 0.9, 1.2, 1.0, 0.8, 1.3, 0.7]
+    si = [0.9, 1.1, 1.0, 1.2, 1.3, 0.8, 1.5]
+    toml = write_toml(tmp_path, plant_extra="gravity = true")
+    config = cfg.load_config("ptc_linear", toml, [f"model.mass_scale={sm}", f"model.inertia_scale={si}"])
+    model_arm, plant_arm = cfg.flexible_arm(config, "model"), cfg.flexible_arm(config, "plant")
+    reference = RigidBodyModel(plant_arm, mass_scale=sm, inertia_scale=si)
+    scaled = RigidBodyModel(model_arm)
+    for q in np.random.default_rng(5).uniform(-1.5, 1.5, (5, 7)):
+        np.testing.assert_allclose(scaled.mass_matrix(q), reference.mass_matrix(q), atol=1e-12, rtol=0)
+        np.testing.assert_allclose(scaled.gravity(q), reference.gravity(q), atol=1e-11, rtol=0)
+    M_plant = RigidBodyModel(plant_arm).mass_matrix(np.zeros(7))
+    assert np.max(np.abs(controller_model(config).M0 - M_plant)) > 1e-3
+    assert cfg.flexible_arm(cfg.load_config("ptc_linear", toml), "model") == plant_arm
+    with pytest.raises(cfg.UserInputError, match="model.mass_scale / model.inertia_scale need an arm"):
+        cfg.flexible_arm(cfg.load_config("mr_ff_observer", None, ["model.mass_scale=1.1"]), "model")
+
+
+def test_a_flexible_urdf_with_more_joints_than_configured_is_a_one_line_error(tmp_path, capsys):
+    """A URDF already in the flexible form with 7 motor_i joints and the two-link configuration."""
+    flexible = tmp_path / "flex7.urdf"
+    assert main(["urdf", "ptc_linear", "--config", write_toml(tmp_path), "--out", str(flexible)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "out"
+    assert main(["simulate", "open_loop", "--set", f'plant.urdf="{flexible}"', "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "has 7 actuated joints; the configuration describes 2" in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_a_two_joint_sub_arm_is_modelled_from_its_urdf(tmp_path):
+    """Two joints of the 7-joint arm, the others welded at 0: the controllers' M(q*) is that of
+    the URDF's plant (not Table 1's), and the simulated plant has the same links."""
+    toml = tmp_path / "sub.toml"
+    toml.write_text(f'[plant]\nurdf = "{SEVEN}"\njoints = ["joint_2", "joint_4"]\nIm = 1e-4\nn = 160\n'
+                    f'k = 1e4\nDm = 1.0\nDr = 1.0\ndn = 1.0\nDmC = 0.0\nDrC = 0.0\n[model]\nq_star = [0.3, -0.8]\n')
+    config = cfg.load_config("mr_ff_observer", str(toml))
+    model = controller_model(config)
+    rigid = RigidBodyModel(cfg.flexible_arm(config))
+    np.testing.assert_allclose(model.M0, rigid.mass_matrix([0.3, -0.8]), atol=1e-12, rtol=0)
+    assert not np.allclose(model.M0, mass_matrix_table1(ArmParameters(), -0.8), atol=1e-2)
+    assert rigid.plant.num_positions() == 2       # the base is welded, the other joints locked

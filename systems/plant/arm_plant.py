@@ -226,6 +226,10 @@ def add_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
                                      f"{params.num_joints} joints need motor_i and spring_i joints (see arm_urdf)")
         if not plant.HasJointActuatorNamed(f"motor_{j + 1}"):
             raise UserInputError(f"plant.urdf = {urdf_path!r}: joint motor_{j + 1} has no actuator (transmission)")
+    if plant.num_actuators() != params.num_joints:
+        raise UserInputError(f"plant.urdf = {urdf_path!r} has {plant.num_actuators()} actuated joints; the "
+                             f"configuration describes {params.num_joints} (give every per-joint key "
+                             f"{plant.num_actuators()} values, or name the rigid URDF)")
     for j in range(params.num_joints):
         spring = plant.GetJointByName(f"spring_{j + 1}")
         plant.AddForceElement(RevoluteSpring(spring, nominal_angle=0.0, stiffness=params.k[j]))

@@ -568,6 +568,28 @@ def _check_loads(arm: FlexibleArm, tag: str) -> None:
                              f"on the controlled chain positive inertias")
 
 
+def scale_link_inertias(source, links: Sequence[str], mass_scale, inertia_scale) -> str:
+    """URDF text with each of ``links``' mass times ``mass_scale[i]`` and its rotational inertia
+    about its centre of mass (the URDF's ``<inertia>``) times ``inertia_scale[i]``, the centre of
+    mass kept: the model-mismatch draws of ``rigid_body_model.RigidBodyModel`` as a URDF."""
+    text, name = _read_source(source)
+    robot = _parse(text, name)
+    by_name = {el.get("name"): el for el in robot.findall("link")}
+    for link, sm, si in zip(links, np.broadcast_to(mass_scale, (len(links),)),
+                            np.broadcast_to(inertia_scale, (len(links),))):
+        inertial = by_name[link].find("inertial")
+        if inertial is None:
+            continue
+        mass = inertial.find("mass")
+        if mass is not None:
+            mass.set("value", _fmt(float(mass.get("value")) * sm))
+        inertia = inertial.find("inertia")
+        if inertia is not None:
+            for key in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz"):
+                inertia.set(key, _fmt(float(inertia.get(key, 0.0)) * si))
+    return ET.tostring(robot, encoding="unicode")
+
+
 def is_flexible_form(source) -> bool:
     """Whether a URDF (path or text) is already the flexible form (joints motor_1 and spring_1)."""
     text, name = _read_source(source)
