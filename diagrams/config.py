@@ -98,9 +98,17 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
         where = f"{path}{key}"
         if path == "model." and key not in base and key in schema["plant"]:
             base[key] = copy.deepcopy(schema["plant"][key])
+        if path == "model." and key not in base:
+            from .schema import MODEL_ONLY_KEYS
+
+            if key in MODEL_ONLY_KEYS:
+                base[key] = copy.deepcopy(MODEL_ONLY_KEYS[key])
         if key not in base:
             if path:
-                valid = ", ".join(sorted(set(base) | (set(schema["plant"]) if path == "model." else set())))
+                from .schema import MODEL_ONLY_KEYS
+
+                extra = set(schema["plant"]) | set(MODEL_ONLY_KEYS) if path == "model." else set()
+                valid = ", ".join(sorted(set(base) | extra))
                 raise UserInputError(f"unknown key {where!r}; valid keys of [{path[:-1]}]: {valid}")
             raise UserInputError(f"unknown table {key!r}; valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)
@@ -238,7 +246,9 @@ def flexible_arm(config: ScenarioConfig, table: str = "plant"):
 
     value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
     urdf = value("urdf")
-    scales = (tuple(config.model.mass_scale), tuple(config.model.inertia_scale)) if table == "model" else ()
+    nj = config.num_joints
+    scales = tuple(tuple(getattr(config.model, key) or (1.0,) * nj) for key in ("mass_scale", "inertia_scale")) \
+        if table == "model" else ()
     scaled = any(v != 1.0 for v in sum(scales, ()))
     if not urdf or is_flexible_form(urdf):
         if scaled:

@@ -275,13 +275,13 @@ def _model_section():
         "ModelSection",
         [("q_star", tuple, setting(_vector(0, 0), "linearization configuration of the §3 model", "rad",
                                    rule="joint_vector")),
-         ("mass_scale", tuple, setting(_vector(1, 1), "with plant.urdf: the model's mass of each controlled "
-                                                      "joint's child link, times the URDF's", "-",
-                                       rule="positive_joint_vector")),
-         ("inertia_scale", tuple, setting(_vector(1, 1), "with plant.urdf: the model's rotational inertia "
-                                                         "about the centre of mass of each controlled joint's "
-                                                         "child link, times the URDF's", "-",
-                                          rule="positive_joint_vector"))] + extra,
+         ("mass_scale", object, setting(None, "with plant.urdf: the model's mass of each controlled joint's "
+                                              "child link, times the URDF's (unset: 1)", "-",
+                                        rule="positive_joint_vector")),
+         ("inertia_scale", object, setting(None, "with plant.urdf: the model's rotational inertia about the "
+                                                 "centre of mass of each controlled joint's child link, times "
+                                                 "the URDF's (unset: 1)", "-",
+                                           rule="positive_joint_vector"))] + extra,
         bases=(Section,), frozen=True)
     cls.__module__ = __name__
     cls.__doc__ = ("[model] The controllers' and observer's model of the arm: any plant.* key set here "
@@ -291,6 +291,8 @@ def _model_section():
 
 
 ModelSection = _model_section()
+#: [model] keys that are not [plant] keys and default to None ("unset"), with their TOML type
+MODEL_ONLY_KEYS = {"mass_scale": [1.0], "inertia_scale": [1.0]}
 
 #: table name → section class, in the order of defaults.toml
 SECTIONS = {

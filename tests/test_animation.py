@@ -78,7 +78,7 @@ def run_dir(tmp_path):
 
 
 def test_angles_map_to_the_urdf_joints():
-    # link 2's frame sits at the tip of link 1 (l1 (cos q1, sin q1)) and is turned by q1 + q2
+    # link 2's frame sits at the tip of link 1 (l1 (cos q1, 0, sin q1)) and is turned by q1 + q2
     from pydrake.geometry import Meshcat, MeshcatParams
 
     params = MeshcatParams()
@@ -91,10 +91,14 @@ def test_angles_map_to_the_urdf_joints():
     set_arm_angles(plant, context, phi, q)
     X = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("link_2"))
     l1 = arm.link_length[0]
-    np.testing.assert_allclose(X.translation(), [l1 * math.cos(q[0]), l1 * math.sin(q[0]), 0], atol=1e-12)
-    np.testing.assert_allclose(X.rotation().ToRollPitchYaw().yaw_angle(), q.sum(), atol=1e-12)
+    # the joint axes are world −y (the arm's vertical x–z plane, gravity along −z): a turn by θ
+    # about −y takes x to (cos θ, 0, sin θ)
+    from pydrake.math import RotationMatrix
+
+    np.testing.assert_allclose(X.translation(), [l1 * math.cos(q[0]), 0, l1 * math.sin(q[0])], atol=1e-12)
+    np.testing.assert_allclose(X.rotation().matrix(), RotationMatrix.MakeYRotation(-q.sum()).matrix(), atol=1e-12)
     R = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("rotor_1")).rotation()
-    assert R.ToRollPitchYaw().yaw_angle() == pytest.approx(phi[0], abs=1e-12)
+    np.testing.assert_allclose(R.matrix(), RotationMatrix.MakeYRotation(-phi[0]).matrix(), atol=1e-12)
 
 
 def test_animate_writes_a_self_contained_replay_of_the_log(run_dir, capsys):
@@ -120,13 +124,13 @@ def test_animate_writes_a_self_contained_replay_of_the_log(run_dir, capsys):
     for key in keys[::7]:
         t = key["time"] / fps
         q1 = np.interp(t, cols["t"], cols["q1"])
-        np.testing.assert_allclose(key["value"], [l1 * math.cos(q1), l1 * math.sin(q1), 0], atol=1e-9)
-    for key in tracks["link_2"][".quaternion"][::7]:   # three.js order x, y, z, w; about z by q1 + q2
+        np.testing.assert_allclose(key["value"], [l1 * math.cos(q1), 0, l1 * math.sin(q1)], atol=1e-9)
+    for key in tracks["link_2"][".quaternion"][::7]:   # three.js order x, y, z, w; about −y by q1 + q2
         t = key["time"] / fps
         theta = np.interp(t, cols["t"], cols["q1"]) + np.interp(t, cols["t"], cols["q2"])
         x, y, z, w = key["value"]
-        assert abs(x) < 1e-9 and abs(y) < 1e-9
-        assert abs((2 * math.atan2(z, w) - theta + math.pi) % (2 * math.pi) - math.pi) < 1e-9
+        assert abs(x) < 1e-9 and abs(z) < 1e-9
+        assert abs((2 * math.atan2(-y, w) - theta + math.pi) % (2 * math.pi) - math.pi) < 1e-9
 
 
 @pytest.mark.parametrize("setup, message", [
