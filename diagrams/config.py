@@ -237,6 +237,19 @@ def dumps_toml(config: ScenarioConfig, annotate: bool = False) -> str:
 _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 
 
+def _refuse_table1_keys(config: ScenarioConfig, table: str) -> None:
+    """With plant.urdf the links come from the URDF: a Table 1 key set is a mistake, not ignored."""
+    from .schema import PlantSection
+
+    defaults = {f.name: f.default for f in fields(PlantSection)}
+    for key in _TABLE1_KEYS:
+        if getattr(config.plant, key) != defaults[key] or (table == "model" and getattr(config.model, key) is not None):
+            where = "model" if table == "model" and getattr(config.model, key) is not None else "plant"
+            raise UserInputError(f"{where}.{key} describes the generated two-link arm; with plant.urdf the links' "
+                                 f"inertias come from the URDF (perturb the model with model.mass_scale / "
+                                 f"model.inertia_scale)")
+
+
 def flexible_arm(config: ScenarioConfig, table: str = "plant"):
     """The arm converted from ``plant.urdf`` (``urdf_arm.FlexibleArm``) of the simulated plant
     (``"plant"``) or of the controllers' model (``"model"``: [model] keys override the
@@ -265,6 +278,7 @@ def flexible_arm(config: ScenarioConfig, table: str = "plant"):
             coulomb_velocity=float(value("coulomb_velocity")), gravity=value("gravity"),
             gravity_vector=tuple(value("gravity_vector")))
 
+    _refuse_table1_keys(config, table)
     arm = convert(urdf)
     if scaled:   # the model's links scaled in the URDF, so that every model built from it agrees
         from multirate_arm.systems.plant.urdf_arm import scale_link_inertias

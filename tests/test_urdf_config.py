@@ -329,3 +329,11 @@ def test_a_two_joint_sub_arm_is_modelled_from_its_urdf(tmp_path):
     np.testing.assert_allclose(model.M0, rigid.mass_matrix([0.3, -0.8]), atol=1e-12, rtol=0)
     assert not np.allclose(model.M0, mass_matrix_table1(ArmParameters(), -0.8), atol=1e-2)
     assert rigid.plant.num_positions() == 2       # the base is welded, the other joints locked
+
+
+@pytest.mark.parametrize("assignment", ["plant.Mr1=2.5", "model.R=0.3"])
+def test_table1_keys_with_a_urdf_are_refused_not_ignored(tmp_path, assignment):
+    config = cfg.load_config("ptc_linear", write_toml(tmp_path), [assignment])
+    key = assignment.split("=")[0]
+    with pytest.raises(cfg.UserInputError, match=f"{key} describes the generated two-link arm"):
+        controller_model(config) if key.startswith("model") else cfg.arm_parameters(config)
