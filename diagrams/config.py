@@ -8,6 +8,7 @@ Every mistake raises ``UserInputError`` with one line naming the key and what is
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from dataclasses import fields
 from importlib import resources
@@ -97,15 +98,26 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
         where = f"{path}{key}"
         if path == "model." and key not in base and key in schema["plant"]:
             base[key] = copy.deepcopy(schema["plant"][key])
+        if path == "model." and key not in base:
+            from .schema import MODEL_ONLY_KEYS
+
+            if key in MODEL_ONLY_KEYS:
+                base[key] = copy.deepcopy(MODEL_ONLY_KEYS[key])
         if key not in base:
             if path:
-                valid = ", ".join(sorted(set(base) | (set(schema["plant"]) if path == "model." else set())))
+                from .schema import MODEL_ONLY_KEYS
+
+                extra = set(schema["plant"]) | set(MODEL_ONLY_KEYS) if path == "model." else set()
+                valid = ", ".join(sorted(set(base) | extra))
                 raise UserInputError(f"unknown key {where!r}; valid keys of [{path[:-1]}]: {valid}")
             raise UserInputError(f"unknown table {key!r}; valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)
         if expected == "list" and got == "number" and _per_joint(path, key):
             base[key] = value  # a scalar for a per-joint key: the schema broadcasts it to every joint
             continue
+        if key == "locked_positions" and path in ("plant.", "model.") and got == "table":
+            value = [[name, v] for name, v in value.items()]   # {joint = value} as [[joint, value], ...]
+            got = "list"
         if expected == "table":
             if got != "table":
                 raise UserInputError(f"{where} must be a table of keys, not a {got}")
@@ -162,13 +174,24 @@ def parse_set(assignment: str) -> dict:
     return table
 
 
+def _relative_urdf(table: dict, toml_path: str | None) -> dict:
+    """A relative plant.urdf / model.urdf in a TOML file is relative to that file's folder."""
+    if toml_path is None:
+        return table
+    for section in ("plant", "model"):
+        urdf = table.get(section, {}).get("urdf") if isinstance(table.get(section), dict) else None
+        if isinstance(urdf, str) and urdf and not Path(urdf).is_absolute():
+            table[section]["urdf"] = str((Path(toml_path).parent / urdf).resolve())
+    return table
+
+
 def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = ()) -> dict:
     """The raw nested table defaults ← scenario ← ``config_file`` ← each ``--set``, with keys and
     TOML types checked (values are checked by ``schema.parse``)."""
     config = defaults()
-    layers = [scenario_config(scenario)]
+    layers = [_relative_urdf(scenario_config(scenario), scenario if scenario.endswith(".toml") else None)]
     if config_file:
-        layers.append(read_toml_file(config_file))
+        layers.append(_relative_urdf(read_toml_file(config_file), config_file))
     layers += [parse_set(s) for s in sets]
     for layer in layers:
         _merge(config, layer, schema=config)
@@ -214,17 +237,76 @@ def dumps_toml(config: ScenarioConfig, annotate: bool = False) -> str:
 _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 
 
+def _refuse_table1_keys(config: ScenarioConfig, table: str) -> None:
+    """With plant.urdf the links come from the URDF: a Table 1 key set is a mistake, not ignored."""
+    from .schema import PlantSection
+
+    defaults = {f.name: f.default for f in fields(PlantSection)}
+    for key in _TABLE1_KEYS:
+        if getattr(config.plant, key) != defaults[key] or (table == "model" and getattr(config.model, key) is not None):
+            where = "model" if table == "model" and getattr(config.model, key) is not None else "plant"
+            raise UserInputError(f"{where}.{key} describes the generated two-link arm; with plant.urdf the links' "
+                                 f"inertias come from the URDF (perturb the model with model.mass_scale / "
+                                 f"model.inertia_scale)")
+
+
+def flexible_arm(config: ScenarioConfig, table: str = "plant"):
+    """The arm converted from ``plant.urdf`` (``urdf_arm.FlexibleArm``) of the simulated plant
+    (``"plant"``) or of the controllers' model (``"model"``: [model] keys override the
+    plant's), or None for the generated two-link arm or a URDF already in the flexible form."""
+    from multirate_arm.systems.plant.parameters import PER_JOINT_FIELDS
+    from multirate_arm.systems.plant.urdf_arm import cached_flexible_arm, is_flexible_form
+
+    value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
+    urdf = value("urdf")
+    nj = config.num_joints
+    scales = tuple(tuple(getattr(config.model, key) or (1.0,) * nj) for key in ("mass_scale", "inertia_scale")) \
+        if table == "model" else ()
+    scaled = any(v != 1.0 for v in sum(scales, ()))
+    if not urdf or is_flexible_form(urdf):
+        if scaled:
+            raise UserInputError("model.mass_scale / model.inertia_scale need an arm from its rigid URDF "
+                                 "(plant.urdf); for the two-link arm set model.Mr1, model.Mr2, model.R")
+        return None
+    limit = tuple(value("torque_limit"))
+
+    def convert(source):
+        return cached_flexible_arm(
+            source, {k: tuple(value(k)) for k in PER_JOINT_FIELDS}, joints=tuple(value("joints")) or None,
+            locked_positions=tuple(value("locked_positions")) or None, base_pose=tuple(value("base_pose")),
+            torque_limit=None if all(math.isinf(v) for v in limit) else limit, friction=value("friction"),
+            coulomb_velocity=float(value("coulomb_velocity")), gravity=value("gravity"),
+            gravity_vector=tuple(value("gravity_vector")))
+
+    _refuse_table1_keys(config, table)
+    arm = convert(urdf)
+    if scaled:   # the model's links scaled in the URDF, so that every model built from it agrees
+        from multirate_arm.systems.plant.urdf_arm import scale_link_inertias
+
+        arm = convert(scale_link_inertias(urdf, arm.links, *scales))
+    return arm
+
+
 def arm_parameters(config: ScenarioConfig, table: str = "plant"):
     """``ArmParameters`` of the simulated plant (``"plant"``) or of the controllers' model
-    (``"model"``: each [model] key set overrides the plant's, key by key)."""
+    (``"model"``: each [model] key set overrides the plant's, key by key).
+
+    With a rigid ``plant.urdf`` the parameters carry that URDF (``rigid_urdf``): every model
+    built from them (M(q), C, G, the §3 model) is the URDF's, and its effort limits are the
+    torque limits unless ``plant.torque_limit`` overrides them. Otherwise the Table 1 keys
+    describe the generated two-link arm (an already-flexible URDF replaces its links)."""
     from multirate_arm.systems.plant.parameters import PER_JOINT_FIELDS, ArmParameters
 
+    arm = flexible_arm(config, table)
+    if arm is not None:
+        return arm.params
     value = config.model_value if table == "model" else (lambda key: getattr(config.plant, key))
     nj = config.num_joints
     if nj != 2:
-        raise UserInputError(f"{table}.Im has {nj} values; the Table 1 form of the configuration "
-                             "describes a two-link arm (use ArmParameters from Python for other arms)")
+        raise UserInputError(f"{table}.Im has {nj} values; the Table 1 keys describe the two-link arm: for "
+                             f"another arm name its URDF in plant.urdf (rigid, or with motor_i / spring_i joints)")
     vectors = {name: tuple(value(name)) for name in PER_JOINT_FIELDS + ("torque_limit",)}
     return ArmParameters.table1(**{k: float(value(k)) for k in _TABLE1_KEYS}, l2=float(value("l1")),
                                 friction=value("friction"), coulomb_velocity=float(value("coulomb_velocity")),
-                                gravity=value("gravity"), **vectors)
+                                gravity=value("gravity"), gravity_vector=tuple(value("gravity_vector")),
+                                **vectors)
