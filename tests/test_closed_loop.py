@@ -121,8 +121,8 @@ def test_passivity_feedback_tracks():
 
 def test_default_flagship_settles_at_rest(flagship):
     """Acceptance: at rest after the move (t >= 1.4 s) max |e| <= 10 link counts on both joints
-    (measured 2.7e-6 / 1.5e-5 rad = 0.6 / 3.3 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
-    (measured 0.16 / 0.04 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
+    (measured 4.8e-6 / 3.0e-5 rad = 1.1 / 6.6 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
+    (measured 0.52 / 0.49 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
@@ -130,14 +130,14 @@ def test_default_flagship_settles_at_rest(flagship):
         assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT
         assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0
     assert metrics["closed_loop_spectral_radius_free"] < 1     # measured 0.980
-    assert metrics["closed_loop_spectral_radius_stuck"] < 1    # measured 0.998
+    assert metrics["closed_loop_spectral_radius_stuck"] < 1    # measured 0.9973
     assert "controller_spectral_radius" in metrics             # measured 1.55 (not reached: < 1)
 
 
 def test_default_flagship_rejects_the_step(flagship):
-    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.68e-4 /
+    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.72e-4 /
     1.02e-3 rad = 1.74 / 1.22 |d|/k; the aim 1.3 is met on joint 2 only) and back within 10
-    counts for good within 0.3 s (measured 0.212 / 0.288 s)."""
+    counts for good within 0.3 s (measured 0.210 / 0.288 s)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     bound = 1.75 * np.array([5.0, 2.5]) / np.array([10000.0, 3000.0])
@@ -149,7 +149,7 @@ def test_default_flagship_rejects_the_step(flagship):
 
 
 @pytest.mark.xfail(strict=True, reason="acceptance 5e-5 rad not met by the default without gravity: measured "
-                   "1.3e-4 / 1.1e-4 rad over 0.1-0.5 s (the earlier design: 4.6e-5 / 4.9e-5); the moving "
+                   "1.0e-4 / 7.9e-5 rad over 0.1-0.5 s (the earlier design: 4.6e-5 / 4.9e-5); the moving "
                    "compensator (spectral radius 1.55 with the measurement held) amplifies rounding, so this "
                    "figure ranges 4e-5 ... 1.5e-4 between equivalent variants")
 def test_default_flagship_move_before_the_step(flagship):
@@ -161,8 +161,8 @@ def test_default_flagship_move_before_the_step(flagship):
 
 
 def test_default_settles_at_4_ms():
-    """The at-rest criterion at T_s = 4 ms (measured 4.6e-6 / 7.5e-6 rad, std(u_fb) 0.04 / 0.03 N m).
-    At T_s = 1 ms the moving design itself is poor (max |e| 7.8e-4 / 2.9e-3 rad during the move)
+    """The at-rest criterion at T_s = 4 ms (measured 1.5e-5 / 1.7e-5 rad, std(u_fb) 0.27 / 0.22 N m).
+    At T_s = 1 ms the moving design itself is poor (max |e| 7.7e-4 / 3.0e-3 rad during the move)
     and the arm does not settle to 10 counts: not tested, see the report."""
     _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")
     col, t = result.columns, result.columns["t"]
@@ -175,9 +175,9 @@ def test_default_settles_at_4_ms():
 def test_default_flagship_under_gravity():
     """plant.gravity = true (vertical plane): the arm starts at its gravity equilibrium (springs
     wound, K(φ0 − q0) = G(q0)), the first command is the holding torque G(q0), no fault flag, and
-    the acceptance figures hold: move before the step within 5e-5 rad (measured 2.1e-5 / 2.9e-5),
+    the acceptance figures hold: move before the step within 5e-5 rad (measured 1.8e-5 / 4.2e-5),
     peak after the step <= 1.75 |d|/k (8.7e-4 / 1.02e-3), recovery <= 0.3 s (0.21 / 0.29), at rest
-    within 10 counts (2.4e-5 / 3.2e-5 rad) with std(u_fb) <= 2 N m (0.11 / 0.03)."""
+    within 10 counts (4.0e-6 / 2.1e-5 rad) with std(u_fb) <= 2 N m (0.51 / 0.50)."""
     _, result, metrics = run("mr_ff_observer", "plant.gravity=true")
     col, t = result.columns, result.columns["t"]
     g = 9.81
@@ -195,3 +195,35 @@ def test_default_flagship_under_gravity():
         assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0
     rec = joints(metrics, "recovery_time_s")
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
+
+
+@pytest.fixture(scope="module")
+def rejection():
+    return run("disturbance_rejection")
+
+
+def test_default_rest_design_recovers_from_the_step_at_rest(rejection):
+    """disturbance_rejection with the default LQR (the certified rest design is used the whole
+    run, the reference never moves): back within 10 link counts for good. Bound 0.6 s: measured
+    0.508 / 0.544 s (the previous certified rest design: 1.10 s / never); the step does push both
+    joints past 10 counts (measured peaks 2.9e-4 / 3.8e-4 rad, the unrejected deflection d/k is
+    5e-4 / 8.3e-4), and the rest design stays certified (< 1) on every held arm."""
+    _, result, metrics = rejection
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 0.6)  # noqa: E711
+    assert np.all(joints(metrics, "max_error_rad") > 10 * COUNT)
+    assert metrics["closed_loop_spectral_radius_stuck"] < 1
+    col, t = result.columns, result.columns["t"]
+    for i in (1, 2):   # and it stays there: the last 0.5 s within 10 counts, no chatter
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[t >= 1.0])) <= 10 * COUNT
+        assert np.std(col[f"ufb{i}"][t >= 1.0]) <= 2.0
+
+
+@pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met: measured 0.508 / 0.544 s with "
+                   "the certified rest design; faster rest designs found (0.27 / 0.52 s with feedback.at_rest="
+                   "\"stuck\") are unstable on the barely held arms (friction slope 0.02-0.3)")
+def test_default_rest_design_recovery_target(rejection):
+    _, _, metrics = rejection
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 0.4)  # noqa: E711

@@ -217,12 +217,17 @@ class RestDesign:
 
 
 #: feedback.at_rest = "certified": the design used wherever the reference is at rest. Kalman
-#: observer on the stuck arm's model (dampings D + DC/ε) with disturbance random walk 59.6 (N m)²/s
-#: and motor-torque noise 12.2, LQR weights below (R = I); found by a search in which every loop
-#: with the plant's friction slope s = 0.02 … 1 (from a barely held to a stuck arm) had to be
-#: stable at T_s = 1, 2 and 4 ms (worst spectral radius 0.9989), fastest on the stuck arm.
-CERTIFIED_REST = dict(slope=1.0, disturbance_noise=59.6, torque_noise=12.2,
-                      weights=([1.7e5] * 2 + [1.2e4] * 2 + [14.0] * 4 + [1.4e10, 9e8], [1.0, 1.0]))
+#: observer and LQR on the model with 0.4 of the Coulomb slope (dampings D + 0.4 DC/ε), disturbance
+#: random walk 11.9 (N m)²/s, motor-torque noise 0.416 (N m)² s, the LQR weights below (R = I).
+#: Found by a random search (log-normal steps on the 13 numbers) whose filter was the certificate:
+#: every loop with the plant's friction slope s in REST_SLOPES (a barely held to a stuck arm) at
+#: T_s = 1, 2 and 4 ms must have spectral radius < 0.9992; the objective was the time the linear
+#: stuck loop (s = 1, T_s = 2 ms) takes back within 10 link counts after the [5, 2.5] N m step.
+#: Measured (disturbance_rejection): recovery 0.508 / 0.544 s (the previous rest design 1.10 s /
+#: never); a faster design (0.27 / 0.52 s, feedback.at_rest = "stuck") is unstable on the held arms.
+CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
+                      weights=([2.8e8, 2.1e9, 1.5e6, 3.2e9, 220.0, 3.8e5, 2.3e5, 580.0, 4.3e11, 2.1e11],
+                               [1.0, 1.0]))
 #: feedback.at_rest = "stuck": Kalman (disturbance noise 1) and the configured weights on the stuck arm
 STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
 #: friction slopes s of the plant over which the rest design is certified (loop_certificates)
