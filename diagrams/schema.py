@@ -199,9 +199,9 @@ class FeedbackSection(Section):
     R: tuple = setting((), "LQR input weights: 2 values or 2x2")
     design_friction_slope: float = setting(0.0, "observer and LQR designed on the dampings D + s DC/eps (s in "
                                                 "[0, 1]; 0: free arm, 1: motors stuck)", rule="unit_closed")
-    at_rest: str = setting("certified", "LQR design wherever the reference is at rest (bumpless switch): "
-                                        "certified (certified on the held and stuck arm) | stuck (Kalman + these "
-                                        "weights on the stuck arm) | same", allowed=("certified", "stuck", "same"))
+    at_rest: str = setting("certified", "observer + feedback design wherever the reference is at rest (bumpless "
+                                        "switch; passivity: its rest gains): certified (certified on the held and "
+                                        "stuck arm) | stuck (Kalman + these weights on the stuck arm) | same", allowed=("certified", "stuck", "same"))
     disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance")
     # The passivity gains may be a diagonal or a full matrix: checked (symmetric positive definite)
     # by the controller's design, passivity_controller.positive_definite_gain.

@@ -227,3 +227,19 @@ def test_default_rest_design_recovery_target(rejection):
     _, _, metrics = rejection
     rec = joints(metrics, "recovery_time_s")
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.4)  # noqa: E711
+
+
+def test_passivity_rest_gains_recover_from_the_step_at_rest():
+    """disturbance_rejection with feedback.kind = "passivity" (the rest gains PASSIVITY_REST on the
+    certified rest observer, the whole run at rest), 2.5 s: the error returns within 10 link counts
+    and stays (bound 2.0 s: measured 0.918 / 1.406 s; joint 2 is later than the shipped 1.5 s run,
+    where recovery_time_s stays null), without chatter. The earlier design (one observer and one
+    set of gains) never came back: its error grew to 1.75e-3 / 1.83e-3 rad with 12 N m of chatter.
+    The target 0.4 s is not met."""
+    _, result, metrics = run("disturbance_rejection", 'feedback.kind="passivity"', "sim.t_final=2.5")
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 2.0)  # noqa: E711
+    assert metrics["closed_loop_spectral_radius_stuck"] < 1
+    col, t = result.columns, result.columns["t"]
+    for i in (1, 2):
+        assert np.std(col[f"ufb{i}"][t >= 2.0]) <= 2.0

@@ -180,3 +180,22 @@ def test_default_design_is_certified(Ts, free, stuck):
     # the crossed pairs (moving design on a stuck arm, rest design on a free arm) are not stable:
     # the design relies on the switch at the end of the move
     assert f["closed_loop_spectral_radius_crossed"] > 1
+
+
+HALVED = ["feedback.Lambda=[5.0, 5.0]", "feedback.KI=[100.0, 30.0]"]
+
+
+@pytest.mark.parametrize("Ts, free, stuck, free_default", [(0.001, 0.9992, 0.9988, 1.0016),
+                                                           (0.002, 0.9984, 0.9981, 1.0034),
+                                                           (0.004, 0.9970, 0.9987, 1.0070)])
+def test_passivity_rest_design_is_certified(Ts, free, stuck, free_default):
+    """feedback.kind = "passivity": at rest the certified rest observer and the rest gains
+    PASSIVITY_REST contract on every held arm (REST_SLOPES) at 1, 2, 4 ms. While moving, the
+    default gains (Λ = 10, K_I = [200, 60]) leave the free loop just outside the unit circle;
+    halved (Λ = 5, K_I = [100, 30]) it contracts too."""
+    f = facts("passivity_observer", f"timing.Ts={Ts}")
+    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4) and stuck < 1
+    assert f["closed_loop_spectral_radius_free"] == pytest.approx(free_default, abs=2e-4) and free_default > 1
+    h = facts("passivity_observer", f"timing.Ts={Ts}", *HALVED)
+    assert h["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=2e-4) and free < 1
+    assert h["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4)

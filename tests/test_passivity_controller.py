@@ -100,3 +100,39 @@ def test_feedback_only_form_is_zero_on_the_reference(rng):
         nominal = full.get_output_port().Eval(ctx_full) - ctrl.get_output_port().Eval(ctx)
         full.get_input_port().FixValue(ctx_full, x)
         np.testing.assert_allclose(nominal, full.get_output_port().Eval(ctx_full), rtol=1e-10, atol=1e-10)
+
+
+def test_rest_gains_are_used_at_rest_and_the_switch_is_bumpless(rng):
+    """rest_gains with rest_schedule: Eq. 23 with the rest gains at a rest sample, and where the
+    gain set changes from sample k to k+1 the integral is rescaled so that K_I Σ is continuous
+    (Σ_new = K_I,(k+1)⁻¹ K_I,(k) (Σ + T_s σ))."""
+    p = ArmParameters()
+    Ts, steps = 0.002, 10
+    table = rng.normal(size=(3, steps, 2))
+    moving, rest = ([30.0, 40.0], [300.0, 100.0], [2000.0, 800.0]), ([100.0, 2.0], [150.0, 400.0], [900.0, 2e4])
+    schedule = np.array([True] * 3 + [False] * 4 + [True] * 3)     # at rest k < 3 and k >= 7
+    ctrl = PassivityController(p, Ts, table, *moving, rest_gains=rest, rest_schedule=schedule)
+    plain_rest = PassivityController(p, Ts, table, *rest)
+    plain_moving = PassivityController(p, Ts, table, *moving)
+    x, integral = rng.normal(size=8), rng.normal(size=2)
+
+    def context(c, k):
+        ctx = c.CreateDefaultContext()
+        ctx.SetTime(k * Ts)
+        ctx.get_mutable_discrete_state(0).SetAtIndex(0, k)
+        ctx.get_mutable_discrete_state(1).SetFromVector(integral)
+        c.get_input_port().FixValue(ctx, x)
+        return ctx
+
+    for k, ref in ((1, plain_rest), (4, plain_moving), (8, plain_rest)):   # the gains of sample k
+        np.testing.assert_allclose(ctrl.get_output_port().Eval(context(ctrl, k)),
+                                   ref.get_output_port().Eval(context(ref, k)), rtol=1e-12, atol=1e-12)
+    for k, (KI_now, KI_next) in ((2, (rest[2], moving[2])), (6, (moving[2], rest[2]))):   # the switches
+        new = ctrl.EvalUniquePeriodicDiscreteUpdate(context(ctrl, k)).get_vector(1).get_value()
+        plain = (plain_rest if k == 2 else plain_moving)
+        summed = plain.EvalUniquePeriodicDiscreteUpdate(context(plain, k)).get_vector(1).get_value()
+        np.testing.assert_allclose(np.diag(KI_next) * new, np.diag(KI_now) * summed, rtol=1e-12)
+    # no switch: the plain sum
+    np.testing.assert_allclose(ctrl.EvalUniquePeriodicDiscreteUpdate(context(ctrl, 4)).get_vector(1).get_value(),
+                               plain_moving.EvalUniquePeriodicDiscreteUpdate(context(plain_moving, 4)).get_vector(1).get_value(),
+                               rtol=1e-12)

@@ -349,17 +349,29 @@ def make_lqr(config: ScenarioConfig, model: ControllerModel, disturbance: str | 
                     rest_schedule=None if rest is None else rest.at_rest)
 
 
-def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
+#: Passivity gains (Λ, K_D, K_I) wherever the reference is at rest (feedback.at_rest = "certified",
+#: "stuck"): the held arm (friction slope DC/ε) tolerates a stiffer loop than the free one.
+#: Found by a random search with the rest loop's certificate as filter (< 0.9992 on every held
+#: arm, REST_SLOPES, at T_s = 1, 2, 4 ms) and the linear stuck loop's return within 10 counts
+#: at 2 ms as objective. Measured (disturbance_rejection, 2.5 s): recovery 0.918 / 1.406 s.
+PASSIVITY_REST = ([108.0, 1.7], [208.0, 640.0], [300.0, 24000.0])
+
+
+def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool,
+                   rest: RestDesign | None = None) -> PassivityController:
     Ts = config.timing.Ts
     t_final = config.sim.t_final
     times = np.arange(int(np.ceil(t_final / Ts)) + 2) * Ts
     table = trajectory.evaluate(times, 2)
     fb = config.feedback
+    use_rest = rest is not None and model.params.num_joints == 2
     return PassivityController(model.params, Ts, table, fb.Lambda, fb.KD, fb.KI,
-                               feedback_only=feedback_only)
+                               feedback_only=feedback_only,
+                               rest_gains=PASSIVITY_REST if use_rest else None,
+                               rest_schedule=rest.at_rest if use_rest else None)
 
 
-def passivity_compensator(controller: PassivityController, observer, q_rest):
+def passivity_compensator(controller: PassivityController, observer, q_rest, gains=None):
     """The passivity law linearized at rest at q_rest (central differences of Eq. 23) on the observer."""
     from multirate_arm.systems.models.loop_certificates import Compensator
     from multirate_arm.systems.feedback.passivity_controller import slotine_li_torque
@@ -373,7 +385,9 @@ def passivity_compensator(controller: PassivityController, observer, q_rest):
     def law(xa, integral):
         x = xa[:n]
         return slotine_li_torque(controller.model, x[nj:2 * nj], x[3 * nj:4 * nj], q_rest, zero, zero,
-                                 integral, controller.Lam, controller.KD, controller.KI)
+                                 integral, Lam, KD, KI)
+
+    Lam, KD, KI = (controller.Lam, controller.KD, controller.KI) if gains is None else gains
 
     h = 1e-6
     base = np.concatenate([np.zeros(n), np.zeros(na - n)])
@@ -384,7 +398,7 @@ def passivity_compensator(controller: PassivityController, observer, q_rest):
         e[j] = h
         (up, sp), (um, sm) = law(base + e, zero), law(base - e, zero)
         F[:, j], H[:, j] = (up - um) / (2 * h), controller.Ts * (sp - sm) / (2 * h)
-    F_v = -controller.KI
+    F_v = -KI
     return Compensator(d.A_a, d.B_a, d.C_a, d.L, F, F_v, H, np.zeros((nj, nj)))
 
 
@@ -406,11 +420,15 @@ def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, 
     # gain, and the servo's rest gains where it has them.
     A_r, B_r, L_r = observer._models[1]
     F, F_v = c.F, c.F_v
+    H = c.H
     if kind == "lqr" and feedback._rest is not None:
         K_x, K_v = feedback._gains[1]
         r = lc.lqr_compensator(A_r, B_r, c.C_a, L_r, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
         F, F_v = r.F, r.F_v
-    return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, c.H, c.H_v)
+    elif kind == "passivity" and len(feedback._gains) > 1:
+        r = passivity_compensator(feedback, observer, config.sim.q0, feedback._gains[1])
+        F, F_v, H = r.F, r.F_v, r.H
+    return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, H, c.H_v)
 
 
 def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str) -> dict:

@@ -98,7 +98,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         # torques along the reference do over each interval, so that d̂ estimates only the
         # unknown disturbance, not friction and rigid-body terms it would follow with lag.
         known_torques = ff_kind == "multirate" and ff.compensation is not None
-        rest = ctl.rest_design(config, model, trajectory) if fb_kind == "lqr" else None
+        # the rest design: observer and feedback gains switched wherever the reference is at rest
+        rest = ctl.rest_design(config, model, trajectory)
         known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
         if rest is not None and known_torques:
             known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
@@ -123,7 +124,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                                 feedback.GetInputPort("estimated_disturbance"))
         else:
             feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
-                config, model, trajectory, feedback_only=ff_kind != "none"))
+                config, model, trajectory, feedback_only=ff_kind != "none", rest=rest))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
         certificates = ctl.loop_certificates(config, model, observer, feedback, fb_kind)
         scenario.facts.update(certificates)

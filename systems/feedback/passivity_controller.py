@@ -108,10 +108,15 @@ class PassivityController(LeafSystem):
     M̂(q_d) q_d'' + Ĉ(q_d, q_d') q_d' + D̂ q_d' + Ĝ(q_d) (precomputed), so that the output is
     zero on the reference: the form used beside the multirate feedforward, which already
     supplies the model torque.
+
+    ``rest_gains`` = (Λ_r, K_D,r, K_I,r) with ``rest_schedule`` (one bool per sample k): the
+    gains used at the samples where the reference is at rest (the stiffer loop the held arm
+    tolerates). The switch is bumpless in the integral torque: where the gain set changes from
+    sample k to k+1 the state is rescaled, Σ ← K_I,(k+1)⁻¹ K_I,(k) Σ, so K_I Σ is continuous.
     """
 
     def __init__(self, model_params: ArmParameters, Ts: float, reference_table: np.ndarray,
-                 Lam, KD, KI, feedback_only: bool = False):
+                 Lam, KD, KI, feedback_only: bool = False, rest_gains=None, rest_schedule=None):
         super().__init__()
         nj = model_params.num_joints
         if not Ts > 0:
@@ -124,6 +129,12 @@ class PassivityController(LeafSystem):
         self.Lam = positive_definite_gain(Lam, nj, "feedback.Lambda")
         self.KD = positive_definite_gain(KD, nj, "feedback.KD")
         self.KI = positive_definite_gain(KI, nj, "feedback.KI")
+        self._gains = [(self.Lam, self.KD, self.KI)]
+        self._schedule = None
+        if rest_gains is not None:
+            names = ("feedback.Lambda (rest)", "feedback.KD (rest)", "feedback.KI (rest)")
+            self._gains.append(tuple(positive_definite_gain(g, nj, n) for g, n in zip(rest_gains, names)))
+            self._schedule = np.asarray(rest_schedule, dtype=bool)
         self._qd, self._qd_dot, self._qd_ddot = table[0], table[1], table[2]
         self._last = table.shape[1] - 1
         self._nominal = np.zeros((table.shape[1], nj))
@@ -144,13 +155,19 @@ class PassivityController(LeafSystem):
         k = min(k, self._last)
         return self._qd[k], self._qd_dot[k], self._qd_ddot[k]
 
+    def gains_at(self, k: int):
+        """(Λ, K_D, K_I) used at sample k."""
+        if self._schedule is None:
+            return self._gains[0]
+        return self._gains[int(self._schedule[min(k, len(self._schedule) - 1)])]
+
     def _torque_and_sigma(self, context):
         x = self._x_port.Eval(context)
         nj = self.nj
         k = int(context.get_discrete_state(self._k_index).GetAtIndex(0))
         integral = context.get_discrete_state(self._int_index).get_value()
         u, sigma = slotine_li_torque(self.model, x[nj:2 * nj], x[3 * nj:], *self._reference(k),
-                                     integral, self.Lam, self.KD, self.KI)
+                                     integral, *self.gains_at(k))
         return u - self._nominal[min(k, self._last)], sigma
 
     def _update(self, context, discrete_state):
@@ -160,7 +177,11 @@ class PassivityController(LeafSystem):
             return  # the first event at t = 0: state already describes step 0
         _, sigma = self._torque_and_sigma(context)
         integral = context.get_discrete_state(self._int_index).get_value()
-        discrete_state.get_mutable_vector(self._int_index).SetFromVector(integral + self.Ts * sigma)
+        integral = integral + self.Ts * sigma
+        KI_now, KI_next = self.gains_at(k)[2], self.gains_at(k + 1)[2]
+        if KI_next is not KI_now:   # bumpless: K_I Σ continuous across the switch
+            integral = np.linalg.solve(KI_next, KI_now @ integral)
+        discrete_state.get_mutable_vector(self._int_index).SetFromVector(integral)
         discrete_state.get_mutable_vector(self._k_index).SetAtIndex(0, k + 1)
 
     def _calc_torque(self, context, output):
