@@ -161,9 +161,7 @@ def test_default_flagship_move_before_the_step(flagship):
 
 
 def test_default_settles_at_4_ms():
-    """The at-rest criterion at T_s = 4 ms (measured 1.5e-5 / 1.7e-5 rad, std(u_fb) 0.27 / 0.22 N m).
-    At T_s = 1 ms the moving design itself is poor (max |e| 7.7e-4 / 3.0e-3 rad during the move)
-    and the arm does not settle to 10 counts: not tested, see the report."""
+    """The at-rest criterion at T_s = 4 ms (measured 1.5e-5 / 1.7e-5 rad, std(u_fb) 0.27 / 0.22 N m)."""
     _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
@@ -243,3 +241,22 @@ def test_passivity_rest_gains_recover_from_the_step_at_rest():
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
         assert np.std(col[f"ufb{i}"][t >= 2.0]) <= 2.0
+
+
+def test_default_settles_at_1_ms():
+    """The at-rest criterion at T_s = 1 ms (N = 4): max |e| <= 10 counts for t >= 1.4 s (measured
+    6.7e-6 / 1.5e-5 rad) and std(u_fb) <= 2 N m for t >= 1.5 s (0.82 / 1.11 N m), with the default
+    observer poles mapped to Table 2's continuous-time speed (controllers.observer_poles). With
+    Table 2's poles fixed in z the moving compensator's radius is 2.56 and the arm does not settle
+    (measured 7.4e-4 / 6.6e-4 rad at rest, std(u_fb) 2.65 / 2.27 N m, no recovery): checked too."""
+    _, result, metrics = run("mr_ff_observer", "timing.Ts=0.001")
+    _, fixed, _ = run("mr_ff_observer", "timing.Ts=0.001",
+                      "observer.poles=[0.66, 0.67, 0.68, 0.69, 0.70, 0.71, 0.72, 0.73, 0.74, 0.75]")
+    for res, settles in ((result, True), (fixed, False)):
+        col, t = res.columns, res.columns["t"]
+        ok = all(np.max(np.abs((col[f"q{i}_ref"] - col[f"q{i}"])[t >= 1.4])) <= 10 * COUNT and
+                 np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0 for i in (1, 2))
+        assert ok == settles
+    rec = joints(metrics, "recovery_time_s")   # and the step acceptance holds at 1 ms too (0.208 / 0.284 s)
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
+    assert metrics["controller_spectral_radius"] < 1.5                # measured 1.28 (fixed in z: 2.56)

@@ -18,6 +18,8 @@ from multirate_arm.systems.feedback.lqr_servo import LqrServo
 from multirate_arm.systems.estimation.observer_design import augmented_discrete_model, kalman_gain
 
 EARLIER = ['feedback.weights="tuned"', 'feedback.at_rest="same"']
+#: Table 2's observer poles in z (the default maps them to Table 2's continuous-time speed below 2 ms)
+TABLE2_IN_Z = "observer.poles=[0.66, 0.67, 0.68, 0.69, 0.70, 0.71, 0.72, 0.73, 0.74, 0.75]"
 ROBUST = ['feedback.at_rest="same"', 'feedback.weights="robust"', "feedback.design_friction_slope=0.03", 'observer.gain="kalman"',
           "observer.disturbance_noise=0.01"]
 
@@ -88,7 +90,7 @@ def test_controller_matrix_is_the_closed_loop_with_the_measurement_cut():
 
 @pytest.mark.parametrize("sets, free, stuck, controller", [
     ([], 0.986, 1.094, 1.539),                                # the issue: 1.54 at T_s = 2 ms
-    (["timing.Ts=0.001"], 0.993, 1.535, 2.536),               # 2.54 at 1 ms
+    (["timing.Ts=0.001", TABLE2_IN_Z], 0.993, 1.535, 2.536),  # 2.54 at 1 ms (poles fixed in z, as then)
     (["timing.Ts=0.004"], 0.972, 1.013, 1.100),               # 1.10 at 4 ms
     (['feedback.weights="table2"'], 0.994, 1.017, 1.059),     # 1.06, stuck loop 1.02 (Table 2)
     (['feedback.measurement="link"'], 0.986, 0.9997, 1.000),  # link encoders: integral mode at 1

@@ -202,7 +202,29 @@ def observer_design(config: ScenarioConfig, model: ControllerModel):
         return design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
                                       config.observer.disturbance_noise, disturbance, measurement,
                                       torque_noise=float(qt))
-    return design_disturbance_observer(lin, Ts, config.observer.poles or None, disturbance, measurement)
+    return design_disturbance_observer(lin, Ts, observer_poles(config, lin), disturbance, measurement)
+
+
+#: the sampling period of Table 2, at which its observer poles are given
+TABLE2_PERIOD = 2e-3
+
+
+def observer_poles(config: ScenarioConfig, lin):
+    """observer.poles, or the default: Table 2's poles (0.75 − 0.01 k, §6) fixed in z for
+    T_s ≥ 2 ms and, below, mapped z = z0^(T_s / 2 ms), i.e. kept at Table 2's continuous-time
+    speed at 2 ms. Fixed in z they would be twice as fast at T_s = 1 ms: the moving compensator's
+    own spectral radius was then 2.56 and the arm did not settle (measured max |e| 7.4e-4 /
+    6.6e-4 rad for t >= 1.4 s); mapped it is 1.37 and the arm settles (7.3e-6 / 2.5e-5 rad).
+    Above 2 ms the mapped poles were worse (4 ms: joint 2 at rest 5.2e-5 rad, recovery 1.38 s)."""
+    from multirate_arm.systems.estimation.observer_design import augmented_discrete_model, table2_observer_poles
+
+    if config.observer.poles:
+        return config.observer.poles
+    Ts = config.timing.Ts
+    if Ts >= TABLE2_PERIOD:
+        return None
+    na = augmented_discrete_model(lin, Ts, config.observer.disturbance, config.feedback.measurement)[0].shape[0]
+    return table2_observer_poles(na) ** (Ts / TABLE2_PERIOD)
 
 
 @dataclass
