@@ -485,4 +485,5 @@ def check_certificates(figures: dict) -> None:
            if k.startswith("closed_loop") and not k.endswith("crossed") and not v < 1]
     if bad:
         warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
-                      "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes)", RuntimeWarning, stacklevel=2)
+                      "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
+                      "passivity: feedback.Lambda = [5.0, 5.0], feedback.KI = [100.0, 30.0] passes)", RuntimeWarning, stacklevel=2)
