@@ -18,6 +18,8 @@ from multirate_arm.systems.feedback.lqr_servo import LqrServo
 from multirate_arm.systems.estimation.observer_design import augmented_discrete_model, kalman_gain
 
 EARLIER = ['feedback.weights="tuned"', 'feedback.at_rest="same"']
+#: Table 2's observer poles in z (the default maps them to Table 2's continuous-time speed below 2 ms)
+TABLE2_IN_Z = "observer.poles=[0.66, 0.67, 0.68, 0.69, 0.70, 0.71, 0.72, 0.73, 0.74, 0.75]"
 ROBUST = ['feedback.at_rest="same"', 'feedback.weights="robust"', "feedback.design_friction_slope=0.03", 'observer.gain="kalman"',
           "observer.disturbance_noise=0.01"]
 
@@ -88,7 +90,7 @@ def test_controller_matrix_is_the_closed_loop_with_the_measurement_cut():
 
 @pytest.mark.parametrize("sets, free, stuck, controller", [
     ([], 0.986, 1.094, 1.539),                                # the issue: 1.54 at T_s = 2 ms
-    (["timing.Ts=0.001"], 0.993, 1.535, 2.536),               # 2.54 at 1 ms
+    (["timing.Ts=0.001", TABLE2_IN_Z], 0.993, 1.535, 2.536),  # 2.54 at 1 ms (poles fixed in z, as then)
     (["timing.Ts=0.004"], 0.972, 1.013, 1.100),               # 1.10 at 4 ms
     (['feedback.weights="table2"'], 0.994, 1.017, 1.059),     # 1.06, stuck loop 1.02 (Table 2)
     (['feedback.measurement="link"'], 0.986, 0.9997, 1.000),  # link encoders: integral mode at 1
@@ -169,8 +171,8 @@ def test_uncertified_design_warns_with_the_figure():
         build_scenario(load_config("mr_ff_observer", None, EARLIER))
 
 
-@pytest.mark.parametrize("Ts, free, stuck", [(0.001, 0.9901, 0.9989), (0.002, 0.9802, 0.9978),
-                                             (0.004, 0.9609, 0.9986)])
+@pytest.mark.parametrize("Ts, free, stuck", [(0.001, 0.9901, 0.9983), (0.002, 0.9802, 0.9973),
+                                             (0.004, 0.9609, 0.9979)])
 def test_default_design_is_certified(Ts, free, stuck):
     """The default (settling weights while moving, the certified design at rest): the moving loop
     on the free arm and the rest loop on every held arm (friction slope 0.02 … 1) contract."""
@@ -180,3 +182,22 @@ def test_default_design_is_certified(Ts, free, stuck):
     # the crossed pairs (moving design on a stuck arm, rest design on a free arm) are not stable:
     # the design relies on the switch at the end of the move
     assert f["closed_loop_spectral_radius_crossed"] > 1
+
+
+HALVED = ["feedback.Lambda=[5.0, 5.0]", "feedback.KI=[100.0, 30.0]"]
+
+
+@pytest.mark.parametrize("Ts, free, stuck, free_default", [(0.001, 0.9992, 0.9988, 1.0016),
+                                                           (0.002, 0.9984, 0.9981, 1.0034),
+                                                           (0.004, 0.9970, 0.9987, 1.0070)])
+def test_passivity_rest_design_is_certified(Ts, free, stuck, free_default):
+    """feedback.kind = "passivity": at rest the certified rest observer and the rest gains
+    PASSIVITY_REST contract on every held arm (REST_SLOPES) at 1, 2, 4 ms. While moving, the
+    default gains (Λ = 10, K_I = [200, 60]) leave the free loop just outside the unit circle;
+    halved (Λ = 5, K_I = [100, 30]) it contracts too."""
+    f = facts("passivity_observer", f"timing.Ts={Ts}")
+    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4) and stuck < 1
+    assert f["closed_loop_spectral_radius_free"] == pytest.approx(free_default, abs=2e-4) and free_default > 1
+    h = facts("passivity_observer", f"timing.Ts={Ts}", *HALVED)
+    assert h["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=2e-4) and free < 1
+    assert h["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4)

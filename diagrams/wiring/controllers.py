@@ -215,7 +215,29 @@ def observer_design(config: ScenarioConfig, model: ControllerModel):
         return design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
                                       config.observer.disturbance_noise, disturbance, measurement,
                                       torque_noise=float(qt))
-    return design_disturbance_observer(lin, Ts, config.observer.poles or None, disturbance, measurement)
+    return design_disturbance_observer(lin, Ts, observer_poles(config, lin), disturbance, measurement)
+
+
+#: the sampling period of Table 2, at which its observer poles are given
+TABLE2_PERIOD = 2e-3
+
+
+def observer_poles(config: ScenarioConfig, lin):
+    """observer.poles, or the default: Table 2's poles (0.75 − 0.01 k, §6) fixed in z for
+    T_s ≥ 2 ms and, below, mapped z = z0^(T_s / 2 ms), i.e. kept at Table 2's continuous-time
+    speed at 2 ms. Fixed in z they would be twice as fast at T_s = 1 ms: the moving compensator's
+    own spectral radius was then 2.56 and the arm did not settle (measured max |e| 7.4e-4 /
+    6.6e-4 rad for t >= 1.4 s); mapped it is 1.37 and the arm settles (7.3e-6 / 2.5e-5 rad).
+    Above 2 ms the mapped poles were worse (4 ms: joint 2 at rest 5.2e-5 rad, recovery 1.38 s)."""
+    from multirate_arm.systems.estimation.observer_design import augmented_discrete_model, table2_observer_poles
+
+    if config.observer.poles:
+        return config.observer.poles
+    Ts = config.timing.Ts
+    if Ts >= TABLE2_PERIOD:
+        return None
+    na = augmented_discrete_model(lin, Ts, config.observer.disturbance, config.feedback.measurement)[0].shape[0]
+    return table2_observer_poles(na) ** (Ts / TABLE2_PERIOD)
 
 
 @dataclass
@@ -230,12 +252,17 @@ class RestDesign:
 
 
 #: feedback.at_rest = "certified": the design used wherever the reference is at rest. Kalman
-#: observer on the stuck arm's model (dampings D + DC/ε) with disturbance random walk 59.6 (N m)²/s
-#: and motor-torque noise 12.2, LQR weights below (R = I); found by a search in which every loop
-#: with the plant's friction slope s = 0.02 … 1 (from a barely held to a stuck arm) had to be
-#: stable at T_s = 1, 2 and 4 ms (worst spectral radius 0.9989), fastest on the stuck arm.
-CERTIFIED_REST = dict(slope=1.0, disturbance_noise=59.6, torque_noise=12.2,
-                      weights=([1.7e5] * 2 + [1.2e4] * 2 + [14.0] * 4 + [1.4e10, 9e8], [1.0, 1.0]))
+#: observer and LQR on the model with 0.4 of the Coulomb slope (dampings D + 0.4 DC/ε), disturbance
+#: random walk 11.9 (N m)²/s, motor-torque noise 0.416 (N m)² s, the LQR weights below (R = I).
+#: Found by a random search (log-normal steps on the 13 numbers) whose filter was the certificate:
+#: every loop with the plant's friction slope s in REST_SLOPES (a barely held to a stuck arm) at
+#: T_s = 1, 2 and 4 ms must have spectral radius < 0.9992; the objective was the time the linear
+#: stuck loop (s = 1, T_s = 2 ms) takes back within 10 link counts after the [5, 2.5] N m step.
+#: Measured (disturbance_rejection): recovery 0.508 / 0.544 s (the previous rest design 1.10 s /
+#: never); a faster design (0.27 / 0.52 s, feedback.at_rest = "stuck") is unstable on the held arms.
+CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
+                      weights=([2.8e8, 2.1e9, 1.5e6, 3.2e9, 220.0, 3.8e5, 2.3e5, 580.0, 4.3e11, 2.1e11],
+                               [1.0, 1.0]))
 #: feedback.at_rest = "stuck": Kalman (disturbance noise 1) and the configured weights on the stuck arm
 STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
 #: friction slopes s of the plant over which the rest design is certified (loop_certificates)
@@ -357,17 +384,29 @@ def make_lqr(config: ScenarioConfig, model: ControllerModel, disturbance: str | 
                     rest_schedule=None if rest is None else rest.at_rest)
 
 
-def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool) -> PassivityController:
+#: Passivity gains (Λ, K_D, K_I) wherever the reference is at rest (feedback.at_rest = "certified",
+#: "stuck"): the held arm (friction slope DC/ε) tolerates a stiffer loop than the free one.
+#: Found by a random search with the rest loop's certificate as filter (< 0.9992 on every held
+#: arm, REST_SLOPES, at T_s = 1, 2, 4 ms) and the linear stuck loop's return within 10 counts
+#: at 2 ms as objective. Measured (disturbance_rejection, 2.5 s): recovery 0.918 / 1.406 s.
+PASSIVITY_REST = ([108.0, 1.7], [208.0, 640.0], [300.0, 24000.0])
+
+
+def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool,
+                   rest: RestDesign | None = None) -> PassivityController:
     Ts = config.timing.Ts
     t_final = config.sim.t_final
     times = np.arange(int(np.ceil(t_final / Ts)) + 2) * Ts
     table = trajectory.evaluate(times, 2)
     fb = config.feedback
+    use_rest = rest is not None and model.params.num_joints == 2
     return PassivityController(model.params, Ts, table, fb.Lambda, fb.KD, fb.KI,
-                               feedback_only=feedback_only)
+                               feedback_only=feedback_only,
+                               rest_gains=PASSIVITY_REST if use_rest else None,
+                               rest_schedule=rest.at_rest if use_rest else None)
 
 
-def passivity_compensator(controller: PassivityController, observer, q_rest):
+def passivity_compensator(controller: PassivityController, observer, q_rest, gains=None):
     """The passivity law linearized at rest at q_rest (central differences of Eq. 23) on the observer."""
     from multirate_arm.systems.models.loop_certificates import Compensator
     from multirate_arm.systems.feedback.passivity_controller import slotine_li_torque
@@ -381,7 +420,9 @@ def passivity_compensator(controller: PassivityController, observer, q_rest):
     def law(xa, integral):
         x = xa[:n]
         return slotine_li_torque(controller.model, x[nj:2 * nj], x[3 * nj:4 * nj], q_rest, zero, zero,
-                                 integral, controller.Lam, controller.KD, controller.KI)
+                                 integral, Lam, KD, KI)
+
+    Lam, KD, KI = (controller.Lam, controller.KD, controller.KI) if gains is None else gains
 
     h = 1e-6
     base = np.concatenate([np.zeros(n), np.zeros(na - n)])
@@ -392,7 +433,7 @@ def passivity_compensator(controller: PassivityController, observer, q_rest):
         e[j] = h
         (up, sp), (um, sm) = law(base + e, zero), law(base - e, zero)
         F[:, j], H[:, j] = (up - um) / (2 * h), controller.Ts * (sp - sm) / (2 * h)
-    F_v = -controller.KI
+    F_v = -KI
     return Compensator(d.A_a, d.B_a, d.C_a, d.L, F, F_v, H, np.zeros((nj, nj)))
 
 
@@ -414,11 +455,15 @@ def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, 
     # gain, and the servo's rest gains where it has them.
     A_r, B_r, L_r = observer._models[1]
     F, F_v = c.F, c.F_v
+    H = c.H
     if kind == "lqr" and feedback._rest is not None:
         K_x, K_v = feedback._gains[1]
         r = lc.lqr_compensator(A_r, B_r, c.C_a, L_r, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
         F, F_v = r.F, r.F_v
-    return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, c.H, c.H_v)
+    elif kind == "passivity" and len(feedback._gains) > 1:
+        r = passivity_compensator(feedback, observer, config.sim.q0, feedback._gains[1])
+        F, F_v, H = r.F, r.F_v, r.H
+    return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, H, c.H_v)
 
 
 def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str) -> dict:
@@ -453,4 +498,5 @@ def check_certificates(figures: dict) -> None:
            if k.startswith("closed_loop") and not k.endswith("crossed") and not v < 1]
     if bad:
         warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
-                      "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes)", RuntimeWarning, stacklevel=2)
+                      "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
+                      "passivity: feedback.Lambda = [5.0, 5.0], feedback.KI = [100.0, 30.0] passes)", RuntimeWarning, stacklevel=2)
