@@ -24,16 +24,11 @@ from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
 from ..progress import Progress
-from .sweep import WARNING_LIST, _CsvSink, _run_parallel, run_one
+from .sweep import WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute
 from ..schema import ScenarioConfig
 
 DRAWN = ("k", "Mr1", "Mr2", "R", "Im", "DmC", "DrC")
 STABLE_ERROR_RAD = 0.05
-
-
-class _Plan:
-    def __init__(self, configs):
-        self.configs = configs
 
 
 def draw_model_errors(config: ScenarioConfig, runs: int, spread: float, seed: int):
@@ -58,15 +53,18 @@ def draw_model_errors(config: ScenarioConfig, runs: int, spread: float, seed: in
 
 
 def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int, out: Path,
-                   config_file=None, sets=(), progress=None, quiet: bool = False, files: list | None = None) -> dict:
+                   config_file=None, sets=(), progress=None, quiet: bool = False, files: list | None = None,
+                   executor: str = "local", scheduler: str | None = None) -> dict:
     """Run the draws into ``out``; returns the summary (also written as ``summary.json``).
 
     ``progress(line)`` receives one line per finished draw and a closing one (default: no
     lines, as a library call inside other work; the command passes stderr unless --quiet);
-    ``files``, if given, is extended by the paths written.
+    ``files``, if given, is extended by the paths written; ``executor``/``scheduler``: where
+    the runs go (``sweep.execute``: local processes or Dask).
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
+    check_executor(executor, scheduler)
     base = cfg.load_config(scenario, config_file, list(sets))
     if base.scenario.kind != "tracking":
         raise UserInputError(f"montecarlo: scenario {scenario!r} has no controller model to perturb; "
@@ -79,12 +77,15 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         except UserInputError as err:
             raise UserInputError(f"{err} (in a drawn model; lower --spread)") from None
     from ..outputs.output import prepare_output_dir
-    from ..wiring.scenario_builders import build_scenario
 
-    build_scenario(configs[0])
-    out = prepare_output_dir(out)
     lead = [f"{name}_factor{j + 1}" for name in DRAWN for j in range(len(draws[0][0][name]))]
-    sink = _CsvSink(out / "montecarlo.csv", lead + ["stable"])
+    state: dict = {}
+
+    def ready() -> None:
+        """The first draw built (the design checks of the scenario): now the folder and CSV."""
+        state["out"] = prepare_output_dir(out)
+        state["sink"] = _CsvSink(state["out"] / "montecarlo.csv", lead + ["stable"])
+
     ticker = Progress(runs, "montecarlo", quiet=quiet or progress is None, write=progress)
 
     def record(row):
@@ -93,17 +94,17 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         lead_values = {f"{n}_factor{j + 1}": v for n in DRAWN for j, v in enumerate(factors[n])}
         errs = [row.get(f"joint{j}.max_error_rad") for j in (1, 2)]
         stable = row["status"] == "ok" and all(e is not None and e < STABLE_ERROR_RAD for e in errs)
-        sink.add({"run": row["run"], **lead_values, "stable": stable, **row})
+        state["sink"].add({"run": row["run"], **lead_values, "stable": stable, **row})
         ticker.step(f"draw_{row['run']:04d}", "" if stable else ("unstable" if row["status"] == "ok" else "failed"))
 
+    # the first draw is built before anything is written (bad input: one line, no folder); a
+    # later draw whose design fails is a failed row, as a diverged one
     try:
-        if jobs == 1 or runs == 1:
-            for i, c in enumerate(configs):
-                record(run_one(i, c))
-        else:
-            _run_parallel(_Plan(configs), min(jobs, runs), record)
+        execute(configs, jobs, record, ready, validate=[0], executor=executor, scheduler=scheduler)
     finally:
-        sink.finalize()
+        if "sink" in state:
+            state["sink"].finalize()
+    sink, out = state["sink"], state["out"]
     summary = summarize(sink.rows, scenario, spread, seed)
     ticker.done(f"{summary['stable_runs']} stable")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -176,6 +177,7 @@ def add_arguments(p) -> None:
     p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
                    help="override one key for every draw, the value in TOML syntax (repeatable)")
+    add_executor_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
@@ -187,7 +189,8 @@ def command(args) -> int:
     files: list[Path] = []
     summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,
                              progress=lambda line: print(line, file=sys.stderr, flush=True),
-                             quiet=getattr(args, "quiet", False), files=files)
+                             quiet=getattr(args, "quiet", False), files=files,
+                             executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None))
     for path in files:
         print(path)
     median, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]

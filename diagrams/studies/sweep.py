@@ -173,8 +173,23 @@ def flatten_metrics(metrics: dict) -> dict:
     return flat
 
 
-def run_one(index: int, config: ScenarioConfig) -> dict:
-    """Simulate one configuration; a row fragment {run, status, error, warnings, metrics...}."""
+def _typed(config) -> ScenarioConfig:
+    """A ``ScenarioConfig`` from itself or from its raw table (what the workers receive)."""
+    if isinstance(config, dict):
+        from ..schema import parse
+
+        return parse(config)
+    return config
+
+
+def _first_lines(caught) -> list[str]:
+    return list(dict.fromkeys(str(w.message).splitlines()[0] for w in caught))
+
+
+def run_one(index: int, config, scenario=None, build_warnings=()) -> dict:
+    """Simulate one configuration (a ``ScenarioConfig`` or its raw table); a row fragment
+    {run, status, error, warnings, metrics...}. ``scenario``: its diagram already built (by the
+    validation) with the warnings that build gave, ``build_warnings``."""
     from ..outputs.runner import simulate_config
     from ..wiring.simulation import SimulationDiverged
 
@@ -182,7 +197,7 @@ def run_one(index: int, config: ScenarioConfig) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            _, _, metrics = simulate_config(config)
+            _, _, metrics = simulate_config(_typed(config), scenario)
             row.update(flatten_metrics(metrics))
         except SimulationDiverged as err:
             row.update(flatten_metrics(getattr(err, "metrics", {}) or {}))
@@ -191,7 +206,7 @@ def run_one(index: int, config: ScenarioConfig) -> dict:
             text = str(err).splitlines()[0] if str(err) else ""
             row.update(status="error", error=f"{type(err).__name__}: {text}" if not isinstance(
                 err, UserInputError) else text)
-    messages = list(dict.fromkeys(str(w.message).splitlines()[0] for w in caught))
+    messages = list(dict.fromkeys([*build_warnings, *_first_lines(caught)]))
     row["warnings"] = "; ".join(messages)
     row[WARNING_LIST] = messages
     return row
@@ -199,6 +214,43 @@ def run_one(index: int, config: ScenarioConfig) -> dict:
 
 #: key of the run's warnings as a list in a row from ``run_one`` (taken out before the CSV)
 WARNING_LIST = "_warning_list"
+
+#: diagrams built by the validation and kept for their run, in this (worker) process:
+#: {token: (scenario, build warnings)}; at most CACHE_SIZE (≈ 3 MB each), the others rebuilt
+_BUILT: dict = {}
+CACHE_SIZE = 32
+
+
+def check_build(token: str, config) -> tuple[str | None, bool]:
+    """Build one configuration as ``simulate`` would (the design and wiring checks): returns
+    (the ``UserInputError`` text or None, whether the diagram was kept for ``run_built``)."""
+    from ..wiring.scenario_builders import build_scenario
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            scenario = build_scenario(_typed(config))
+        except UserInputError as err:
+            return str(err), False
+        except Exception:  # noqa: BLE001 — not bad input: the run reports it as its error row
+            return None, False
+    if len(_BUILT) >= CACHE_SIZE:
+        return None, False
+    _BUILT[token] = (scenario, _first_lines(caught))
+    return None, True
+
+
+def run_built(index: int, token: str, config) -> dict:
+    """``run_one`` on the diagram ``check_build`` kept in this process for ``token``, else built anew."""
+    scenario, messages = _BUILT.pop(token, (None, ()))
+    return run_one(index, config, scenario, messages)
+
+
+def _dask_check(token: str, config):
+    """``check_build`` on a Dask worker, with that worker's address (where the diagram stays)."""
+    from distributed import get_worker
+
+    return (*check_build(token, config), get_worker().address)
 
 
 def _worker_init():
@@ -256,23 +308,29 @@ class SweepResult:
 
 
 def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=None, sets=(),
-          progress=None, quiet: bool = False, plot_wall_time: bool = False) -> SweepResult:
+          progress=None, quiet: bool = False, plot_wall_time: bool = False, executor: str = "local",
+          scheduler: str | None = None) -> SweepResult:
     """Run the sweep into ``out`` (module doc); returns what it wrote and found.
 
     ``progress(line)`` receives the progress lines (default: stderr, none with ``quiet``):
-    one per finished run, then a closing line. On KeyboardInterrupt the pending runs are
-    cancelled, the workers stopped, the CSV keeps the finished rows, and the
-    KeyboardInterrupt is re-raised.
+    one per finished run, then a closing line. ``executor``/``scheduler``: where the runs go
+    (``execute``). On KeyboardInterrupt the pending runs are cancelled, the workers stopped,
+    the CSV keeps the finished rows, and the KeyboardInterrupt is re-raised.
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
+    check_executor(executor, scheduler)
     plan = SweepPlan(scenario, varies, config_file, sets)
-    plan.validate()
     from ..outputs.output import prepare_output_dir
 
-    out = prepare_output_dir(out)
-    (out / "config.toml").write_text(cfg.dumps_toml(plan.base))
-    sink = _CsvSink(out / "sweep.csv", plan.keys)
+    state: dict = {}
+
+    def ready() -> None:
+        """Every combination built: now the folder and the CSV."""
+        state["out"] = prepare_output_dir(out)
+        (state["out"] / "config.toml").write_text(cfg.dumps_toml(plan.base))
+        state["sink"] = _CsvSink(state["out"] / "sweep.csv", plan.keys)
+
     total = len(plan)
     ticker = Progress(total, "sweep", quiet=quiet, write=progress)
     found: dict[str, list[int]] = {}
@@ -282,7 +340,7 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
         messages = row.pop(WARNING_LIST, None) or []
         combo = plan.combinations[row["run"]]
         row = {"run": row["run"], **{k: v for k, (_, v) in zip(plan.keys, combo)}, **row}
-        sink.add(row)
+        state["sink"].add(row)
         for message in messages:
             found.setdefault(message, []).append(row["run"])
         if row["status"] != "ok":
@@ -290,14 +348,14 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
         ticker.step(f"run_{row['run']:04d}", "failed" if row["status"] != "ok" else "")
 
     try:
-        if jobs == 1 or total == 1:
-            for i, config in enumerate(plan.configs):
-                record(run_one(i, config))
-        else:
-            _run_parallel(plan, min(jobs, total), record)
+        execute(plan.configs, jobs, record, ready, validate=range(total),
+                describe=lambda i: f"in the sweep combination {plan.describe(plan.combinations[i])}",
+                executor=executor, scheduler=scheduler)
     except KeyboardInterrupt:
-        sink.finalize()
+        if "sink" in state:
+            state["sink"].finalize()
         raise
+    sink, out = state["sink"], state["out"]
     sink.finalize()
     ticker.done(f"{len(failed)} failed" if failed else "")
     for ids in found.values():
@@ -308,21 +366,11 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
 
 
 def run_sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=None, sets=(),
-              progress=None, quiet: bool = False, plot_wall_time: bool = False) -> Path:
+              progress=None, quiet: bool = False, plot_wall_time: bool = False, executor: str = "local",
+              scheduler: str | None = None) -> Path:
     """``sweep(...)``, returning only the path of ``sweep.csv``."""
-    return sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time).csv
-
-
-def _mp_context():
-    """"forkserver" with the simulation modules preloaded (imported once, ≈ 3 s, then each
-    worker is a cheap fork of that clean server process, never of this one), else "spawn"."""
-    import multiprocessing
-
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["multirate_arm.diagrams.outputs.runner"])
-        return ctx
-    return multiprocessing.get_context("spawn")
+    return sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time,
+                 executor, scheduler).csv
 
 
 #: thread-pool sizes of the numeric libraries, set to 1 for the workers unless the user set them
@@ -346,30 +394,306 @@ class _one_blas_thread_per_worker:
                 os.environ[k] = v
 
 
-def _run_parallel(plan: SweepPlan, workers: int, record) -> None:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+# --- executing the runs -------------------------------------------------------------------------
+EXECUTORS = ("local", "dask")
+DASK_EXTRA = 'pip install "multirate-arm[distributed]"'
+#: attempts of a run whose worker was lost (Dask's ``retries`` + 1; the local pool the same)
+ATTEMPTS = 3
 
-    executor = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(), initializer=_worker_init)
-    futures = {}
+
+def check_executor(executor: str, scheduler: str | None) -> None:
+    """One-line errors for ``--executor`` / ``--scheduler`` (and a missing Dask) before any work."""
+    if executor not in EXECUTORS:
+        raise UserInputError(f"--executor {executor!r}: must be one of {', '.join(EXECUTORS)}")
+    if scheduler is not None and executor != "dask":
+        raise UserInputError(f"--scheduler {scheduler}: only with --executor dask")
+    if executor == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise UserInputError(f"--executor dask needs Dask distributed, an optional extra: {DASK_EXTRA}") from None
+
+
+def execute(configs, jobs: int, record, ready, validate=(), describe=None, executor: str = "local",
+            scheduler: str | None = None) -> None:
+    """Run every configuration and hand each row to ``record`` as it arrives.
+
+    First the configurations at the indices ``validate`` are built (in the workers, in
+    parallel); the first ``UserInputError`` is raised (``describe(i)`` appended) before
+    ``ready()`` is called, i.e. before anything is written. Each worker keeps the diagrams it
+    built and runs them itself first (no second build), then takes the rest: the other
+    configurations, built where they run, and those of busy workers. ``executor``:
+    ``"local"`` (this process with ``jobs == 1``, else ``jobs`` worker processes) or
+    ``"dask"`` (a ``LocalCluster`` of ``jobs`` one-thread worker processes, or the cluster
+    of ``scheduler``); workers receive the raw configuration tables, never Drake objects,
+    and a lost worker's runs are run again elsewhere (``ATTEMPTS`` in all).
+    """
+    import uuid
+
+    sweep_id = uuid.uuid4().hex[:12]
+    tables = [c.to_dict() if hasattr(c, "to_dict") else c for c in configs]
+    tokens = [f"{sweep_id}-{i}" for i in range(len(tables))]
+    runner = _execute_dask if executor == "dask" else (
+        _execute_here if jobs == 1 or len(tables) == 1 else _execute_pool)
+    runner(tables, tokens, jobs, record, ready, sorted(set(validate)), describe or (lambda i: ""),
+           scheduler)
+
+
+def _raise_first(errors: dict, describe) -> None:
+    if errors:
+        i = min(errors)
+        note = describe(i)
+        raise UserInputError(f"{errors[i]} ({note})" if note else errors[i])
+
+
+def _execute_here(tables, tokens, jobs, record, ready, validate, describe, scheduler):
+    errors = {}
     try:
-        with _one_blas_thread_per_worker():          # workers start during the submits
-            futures = {executor.submit(run_one, i, c): i for i, c in enumerate(plan.configs)}
-        for fut in as_completed(futures):
+        for i in validate:
+            err, _ = check_build(tokens[i], tables[i])
+            if err is not None:
+                errors[i] = err
+                break
+        _raise_first(errors, describe)
+        ready()
+        for i, table in enumerate(tables):
+            record(run_built(i, tokens[i], table))
+    finally:
+        for token in tokens:
+            _BUILT.pop(token, None)
+
+
+def _mp_context():
+    """"forkserver" with the simulation modules preloaded (imported once, then each worker is
+    a cheap fork of that clean server process, never of this one), else "spawn"."""
+    import multiprocessing
+
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["multirate_arm.diagrams.outputs.runner"])
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _pool_worker(conn) -> None:
+    """A local worker process: answers ("check", token, table) and ("run", i, token, table)
+    until the pipe closes; imports once, runs many."""
+    _worker_init()
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        if message is None:
+            return
+        kind, *args = message
+        try:
+            answer = ("ok", check_build(*args) if kind == "check" else run_built(*args))
+        except Exception as err:  # noqa: BLE001
+            answer = ("exception", f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
+        conn.send(answer)
+
+
+class _RunQueue:
+    """Which run a free worker takes next: its own kept diagrams first, then the unbuilt
+    ones, then (rebuilt) the kept ones of the worker with the most left."""
+
+    def __init__(self, n: int, owner: dict):
+        self.own: dict = {}
+        for i, w in sorted(owner.items()):
+            self.own.setdefault(w, []).append(i)
+        self.free = [i for i in range(n) if i not in owner]
+        self.attempts = {i: 0 for i in range(n)}
+
+    def next_for(self, w):
+        if self.own.get(w):
+            return self.own[w].pop(0)
+        if self.free:
+            return self.free.pop(0)
+        other = max(self.own, key=lambda k: len(self.own[k]), default=None)
+        if other is not None and self.own[other]:
+            return self.own[other].pop()
+        return None
+
+    def orphan(self, w) -> None:
+        """Worker ``w`` is gone: its kept diagrams are lost, their runs go to the others."""
+        self.free = sorted(self.free + self.own.pop(w, []))
+
+    def retry(self, i) -> bool:
+        self.attempts[i] += 1
+        if self.attempts[i] < ATTEMPTS:
+            self.free.insert(0, i)
+            return True
+        return False
+
+    def left(self) -> bool:
+        return bool(self.free) or any(self.own.values())
+
+
+def _lost_row(i: int, why: str) -> dict:
+    return {"run": i, "status": "error", "error": why, "warnings": "", WARNING_LIST: []}
+
+
+def _execute_pool(tables, tokens, jobs, record, ready, validate, describe, scheduler):
+    from multiprocessing.connection import wait
+
+    ctx = _mp_context()
+    workers = min(jobs, len(tables))
+    procs, conns = [], []
+    with _one_blas_thread_per_worker():
+        for _ in range(workers):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_pool_worker, args=(child,), daemon=True)
+            proc.start()
+            child.close()
+            procs.append(proc)
+            conns.append(parent)
+    alive = set(range(workers))
+    busy: dict = {}            # worker -> index in flight
+
+    def send(w, message, i) -> bool:
+        try:
+            conns[w].send(message)
+        except (OSError, ValueError):
+            alive.discard(w)
+            return False
+        busy[w] = i
+        return True
+
+    def answers():
+        """(worker, index, answer or None when the worker died) as they arrive."""
+        for conn in wait([conns[w] for w in busy]):
+            w = conns.index(conn)
+            i = busy.pop(w)
+            try:
+                yield w, i, conn.recv()
+            except (EOFError, OSError):
+                alive.discard(w)
+                yield w, i, None
+
+    clean = False
+    try:
+        owner, errors, pending = {}, {}, list(validate)
+        while (pending and not errors) or busy:
+            for w in sorted(alive - set(busy)):
+                if pending and not errors:
+                    i = pending.pop(0)
+                    if not send(w, ("check", tokens[i], tables[i]), i):
+                        pending.insert(0, i)
+            if not busy:
+                if not alive:
+                    break          # every worker lost during the checks: the runs report it
+                continue
+            for w, i, answer in answers():
+                if answer is not None and answer[0] == "ok":
+                    err, kept = answer[1]
+                    if err is not None:
+                        errors[i] = err
+                    elif kept:
+                        owner[i] = w
+        _raise_first(errors, describe)
+        ready()
+        plan = _RunQueue(len(tables), owner)
+        for w in set(range(workers)) - alive:
+            plan.orphan(w)
+        while plan.left() or busy:
+            for w in sorted(alive - set(busy)):
+                i = plan.next_for(w)
+                if i is not None and not send(w, ("run", i, tokens[i], tables[i]), i):
+                    plan.orphan(w)
+                    plan.free.insert(0, i)
+            if not busy:
+                for i in sorted(plan.free + [j for js in plan.own.values() for j in js]):
+                    record(_lost_row(i, "every worker process died"))
+                break
+            for w, i, answer in answers():
+                if answer is None:                      # the worker died: its runs elsewhere
+                    plan.orphan(w)
+                    if not plan.retry(i):
+                        record(_lost_row(i, f"worker process died ({ATTEMPTS} attempts)"))
+                elif answer[0] == "ok":
+                    record(answer[1])
+                else:
+                    record(_lost_row(i, answer[1]))
+        clean = True
+    finally:
+        for w in alive:
+            try:
+                conns[w].send(None) if clean else None
+            except (OSError, ValueError):
+                pass
+        for proc in procs:
+            if clean:
+                proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        for conn in conns:
+            conn.close()
+
+
+def _warm() -> None:
+    import importlib
+
+    importlib.import_module("multirate_arm.diagrams.outputs.runner")
+    warnings.simplefilter("ignore")
+
+
+def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, scheduler):
+    import logging
+
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    try:
+        if scheduler is None:
+            with _one_blas_thread_per_worker():
+                cluster = LocalCluster(n_workers=min(jobs, len(tables)), threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(scheduler, timeout=10)
+            except (OSError, TimeoutError, ValueError) as err:
+                raise UserInputError(f"--scheduler {scheduler}: cannot connect to a Dask scheduler "
+                                     f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
+    except BaseException:
+        if cluster is not None:
+            cluster.close()
+        raise
+    futures = []
+    try:
+        client.run(_warm)                  # every worker imports the simulation once, now
+        owner, errors = {}, {}
+        checks = {client.submit(_dask_check, tokens[i], tables[i], key=f"check-{tokens[i]}", pure=False,
+                                retries=ATTEMPTS - 1): i for i in validate}
+        futures = list(checks)
+        for fut in as_completed(checks):
+            err, kept, address = fut.result()
+            i = checks[fut]
+            if err is not None:
+                errors[i] = err
+            elif kept:
+                owner[i] = address
+        _raise_first(errors, describe)
+        ready()
+        runs = {client.submit(run_built, i, tokens[i], tables[i], key=f"run-{tokens[i]}", pure=False,
+                              retries=ATTEMPTS - 1,
+                              **({"workers": [owner[i]], "allow_other_workers": True} if i in owner else {})): i
+                for i in range(len(tables))}
+        futures += list(runs)
+        for fut in as_completed(runs):
             try:
                 row = fut.result()
-            except Exception as err:  # noqa: BLE001 — e.g. a worker process died
-                row = {"run": futures[fut], "status": "error",
-                       "error": f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else 'worker failed'}",
-                       "warnings": ""}
+            except Exception as err:  # noqa: BLE001 — e.g. every attempt lost its worker
+                row = _lost_row(runs[fut], f"{type(err).__name__}: "
+                                           f"{str(err).splitlines()[0] if str(err) else 'worker failed'}")
             record(row)
-    except BaseException:
+    finally:
         for fut in futures:
             fut.cancel()
-        for proc in list((getattr(executor, "_processes", None) or {}).values()):
-            proc.terminate()
-        executor.shutdown(wait=False, cancel_futures=True)
-        raise
-    executor.shutdown(wait=True)
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 # --- plots -------------------------------------------------------------------------------------
@@ -538,6 +862,17 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
 
 
 # --- command line ------------------------------------------------------------------------------
+def add_executor_arguments(p) -> None:
+    """``--executor local|dask`` and ``--scheduler ADDRESS`` (``sweep`` and ``montecarlo``)."""
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="where the runs go: local worker processes (default) or Dask distributed "
+                        f"(optional extra: {DASK_EXTRA}); dask without --scheduler starts a local "
+                        "cluster of --jobs one-thread worker processes")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="with --executor dask: the address of a running Dask scheduler, e.g. "
+                        "tcp://10.0.0.5:8786 (its workers run the runs; --jobs is then unused)")
+
+
 def add_arguments(p) -> None:
     """The ``sweep`` subcommand's arguments (register with ``add_arguments(sub.add_parser("sweep"))``)."""
     p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
@@ -550,6 +885,7 @@ def add_arguments(p) -> None:
     p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
                    help="override one key for every run, the value in TOML syntax (repeatable)")
+    add_executor_arguments(p)
     p.add_argument("--plot-wall-time", action="store_true",
                    help="also plot the wall time of each run (wall_time_s.png)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -563,7 +899,8 @@ def command(args) -> int:
     out = Path(args.out or Path("results") / f"sweep_{Path(args.scenario).stem}")
     try:
         result = sweep(args.scenario, args.varies, jobs, out, args.config, args.sets,
-                       quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False))
+                       quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False),
+                       executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None))
     except KeyboardInterrupt:
         print(f"\nmultirate-arm: sweep interrupted; finished runs kept in {out / 'sweep.csv'}", file=sys.stderr)
         return 130

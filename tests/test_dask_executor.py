@@ -1,0 +1,117 @@
+"""``sweep`` / ``montecarlo`` with ``--executor dask`` (issue 16): the same rows as the local
+executor on a ``dask.distributed.LocalCluster`` of 2 workers, a lost worker's runs retried, the
+configuration checked on the workers before anything is written, a missing Dask a one-line error."""
+
+import csv
+import os
+import signal
+import sys
+
+import pytest
+
+from multirate_arm.diagrams.cli import main
+from multirate_arm.diagrams.studies import sweep as sw
+from multirate_arm.systems.errors import UserInputError
+
+FAST = ["sim.t_final=0.3", "trajectory.duration=[0.1,0.1]", "trajectory.t_start=[0.05,0.05]"]
+TIMING_COLUMNS = {"wall_time_s", "realtime_factor"}     # the only columns allowed to differ
+VARIES = ["feedforward.reference=exact,seed", "trajectory.amplitude=[1.0,0.5],[0.5,0.25]"]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    distributed = pytest.importorskip("distributed")
+    import logging
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=logging.ERROR) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def local_rows(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "s"
+    return _rows(sw.run_sweep("ptc_linear", VARIES, 1, out, sets=FAST, progress=lambda s: None))
+
+
+def test_dask_rows_equal_the_local_executor(cluster, local_rows, tmp_path):
+    # same configuration → same metrics: the workers rebuild each diagram from its raw table
+    got = _rows(sw.run_sweep("ptc_linear", VARIES, 2, tmp_path / "d", sets=FAST, progress=lambda s: None,
+                             executor="dask", scheduler=cluster.scheduler_address))
+    assert got == local_rows and len(got) == 4 and all(r["status"] == "ok" for r in got)
+    # the linear plant's errors scale with the amplitude (a check that the rows are real runs)
+    seed = {r["trajectory.amplitude"]: float(r["joint1.max_error_rad"]) for r in got
+            if r["feedforward.reference"] == "seed"}
+    assert seed["[1.0, 0.5]"] == pytest.approx(2 * seed["[0.5, 0.25]"], rel=1e-6)
+
+
+def test_a_lost_worker_is_retried_and_written_rows_kept(cluster, tmp_path):
+    from distributed import Client
+
+    with Client(cluster) as client:
+        pids = client.run(os.getpid)            # {worker address: pid}
+    written = []
+
+    def kill_one_worker(line):
+        # after the first row is written, one worker process dies mid-sweep (SIGKILL); its
+        # nanny restarts it and the scheduler reruns the runs it held (retries=)
+        if not written:
+            rows = list(csv.DictReader(open(tmp_path / "k" / "sweep.csv")))
+            written.append(rows[0])
+            os.kill(sorted(pids.values())[0], signal.SIGKILL)
+    varies = ["sim.t_final=0.3,0.31,0.32,0.33,0.34,0.35"]
+    path = sw.run_sweep("ptc_linear", varies, 2, tmp_path / "k", sets=FAST[1:], progress=kill_one_worker,
+                        executor="dask", scheduler=cluster.scheduler_address)
+    rows = list(csv.DictReader(open(path)))
+    assert [r["run"] for r in rows] == [str(i) for i in range(6)] and all(r["status"] == "ok" for r in rows)
+    kept = next(r for r in rows if r["run"] == written[0]["run"])
+    assert kept == written[0]                    # the row written before the loss is unchanged
+    # every run finished its own 0.3x s: the final time is the varied one
+    assert [float(r["sim.t_final"]) for r in rows] == [0.3, 0.31, 0.32, 0.33, 0.34, 0.35]
+
+
+def test_montecarlo_on_dask_equals_local(cluster, tmp_path):
+    from multirate_arm.diagrams.studies.montecarlo import run_montecarlo
+
+    short = ["sim.t_final=0.3", "trajectory.duration=[0.2, 0.2]", "trajectory.t_start=[0.05, 0.05]"]
+    run_montecarlo("mr_ff_observer", 3, 0.1, 2, 1, tmp_path / "l", sets=short)
+    run_montecarlo("mr_ff_observer", 3, 0.1, 2, 2, tmp_path / "d", sets=short, executor="dask",
+                   scheduler=cluster.scheduler_address)
+    local, dask = _rows(tmp_path / "l" / "montecarlo.csv"), _rows(tmp_path / "d" / "montecarlo.csv")
+    assert local == dask and len(dask) == 3 and all(r["stable"] == "true" for r in dask)
+
+
+def test_a_bad_combination_found_on_the_workers_writes_nothing(cluster, tmp_path):
+    # sim.t_final = 0.1 ends before the move: only the build (on a worker) can tell
+    with pytest.raises(UserInputError) as e:
+        sw.run_sweep("ptc_linear", ["sim.t_final=0.3,0.1"], 2, tmp_path / "b", sets=FAST,
+                     progress=lambda s: None, executor="dask", scheduler=cluster.scheduler_address)
+    assert "(in the sweep combination sim.t_final=0.1)" in str(e.value) and "\n" not in str(e.value)
+    assert not (tmp_path / "b").exists()
+
+
+def test_dask_local_cluster_from_the_command_line(tmp_path, capsys, local_rows):
+    pytest.importorskip("distributed")
+    # without --scheduler: a LocalCluster of --jobs workers started (and stopped) by the command
+    argv = ["sweep", "ptc_linear", *sum((["--vary", v] for v in VARIES), []), "--jobs", "2", "--quiet",
+            "--executor", "dask", "--out", str(tmp_path / "c"), *sum((["--set", s] for s in FAST), [])]
+    assert main(argv) == 0
+    assert _rows(tmp_path / "c" / "sweep.csv") == local_rows
+
+
+def test_missing_dask_and_misused_scheduler_are_one_line_errors(tmp_path, capsys, monkeypatch):
+    base = ["sweep", "ptc_linear", "--vary", "timing.Ts=0.002", "--out", str(tmp_path / "o")]
+    assert main(base + ["--scheduler", "tcp://127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scheduler tcp://127.0.0.1:1: only with --executor dask" in err, err
+    monkeypatch.setitem(sys.modules, "distributed", None)          # as if the extra were not installed
+    for command in (base, ["montecarlo", "mr_ff_observer", "--out", str(tmp_path / "o")]):
+        assert main(command + ["--executor", "dask"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and 'pip install "multirate-arm[distributed]"' in err, err
+    assert not (tmp_path / "o").exists()
