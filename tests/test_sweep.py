@@ -197,3 +197,39 @@ def test_sweep_plot_of_numbers_and_units():
     assert sweep.axis_label("model.k") == "model gear stiffness [N m/rad]"
     import matplotlib.pyplot as plt
     plt.close(fig)
+
+
+def test_each_combination_is_built_once(tmp_path, monkeypatch):
+    # the validation's build (the design checks) is the run's diagram: one build per run
+    from multirate_arm.diagrams.wiring import scenario_builders
+
+    built = []
+    real = scenario_builders.build_scenario
+    monkeypatch.setattr(scenario_builders, "build_scenario", lambda c: built.append(c) or real(c))
+    monkeypatch.setattr("multirate_arm.diagrams.outputs.runner.build_scenario", lambda c: built.append(c) or real(c))
+    path = run_sweep("ptc_linear", ["timing.Ts=0.001,0.002"], 1, tmp_path / "b", sets=FAST, progress=lambda s: None)
+    _, rows = _rows(path)
+    assert len(built) == 2 and [r["status"] for r in rows] == ["ok", "ok"]
+    # the build's warning (cond(B_l) > 1e7 at T_s = 1 ms) still reaches the row of its run
+    assert "cond" in rows[0]["warnings"] and rows[1]["warnings"] == ""
+    assert sweep._BUILT == {}                          # nothing left behind
+
+
+def test_bad_combination_found_by_the_workers(tmp_path):
+    # with worker processes the combinations are built there (in parallel); the error is the same
+    with pytest.raises(UserInputError) as e:
+        run_sweep("ptc_linear", ["sim.t_final=0.3,0.1,0.3"], 2, tmp_path / "out", sets=FAST, progress=lambda s: None)
+    assert "(in the sweep combination sim.t_final=0.1)" in str(e.value) and "\n" not in str(e.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_run_queue_order():
+    # worker 0 kept the diagrams of runs 0, 2; worker 1 of run 1; runs 3, 4 were not kept
+    q = sweep._RunQueue(5, {0: 0, 2: 0, 1: 1})
+    assert [q.next_for(1), q.next_for(1), q.next_for(1)] == [1, 3, 4]     # its own, then the unbuilt
+    assert q.next_for(1) == 2                                            # then steals from worker 0's end
+    assert q.next_for(0) == 0 and q.next_for(0) is None and not q.left()
+    q = sweep._RunQueue(3, {0: 0, 1: 0})
+    q.orphan(0)                                        # worker 0 lost: its runs go to the others
+    assert q.next_for(1) == 0 and q.retry(0) and q.next_for(1) == 0      # rerun first
+    assert q.retry(0) and not q.retry(0)                                 # at most ATTEMPTS = 3 in all
