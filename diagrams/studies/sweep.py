@@ -1,14 +1,19 @@
 """``multirate-arm sweep``: one scenario over the cartesian product of ``--vary`` values (DESIGN §8).
 
     multirate-arm sweep SCENARIO --vary KEY=V1,V2,... [--vary ...] [--jobs J] [--out DIR]
+                                 [--executor local|dask] [--scheduler ADDRESS]
                                  [--config FILE] [--set KEY=VALUE]...
 
 Each combination is one run exactly as ``simulate`` makes it (``load_config`` with the
 ``--set`` overrides, then the varied keys, then ``simulate_config``), without the per-run
-files. Runs go to worker processes (``ProcessPoolExecutor`` with the "forkserver" context,
-the simulation modules preloaded in the server; "spawn" where forkserver does not exist).
-Drake diagrams do not pickle, so the configuration dict is shipped and the diagram is
-built in the worker. ``--jobs 1`` runs them one after another in this process.
+files. Runs go to worker processes that import the simulation once and run many (the
+"forkserver" context with the simulation modules preloaded; "spawn" where forkserver does not
+exist), or with ``--executor dask`` to Dask distributed workers (a ``LocalCluster`` of
+``--jobs`` one-thread processes, or the cluster of ``--scheduler ADDRESS``; the optional extra
+``multirate-arm[distributed]``). Drake diagrams do not pickle: each worker receives the
+configuration's raw table and builds the diagram itself. ``--jobs 1`` runs them one after
+another in this process. Each combination is built once: the build that validates it
+(below) is kept by the worker that made it, which runs it first (``execute``).
 
 Values are TOML like ``--set`` (numbers, true/false, "strings", [lists], a bare word is a
 string), separated by top-level commas: ``--vary 'trajectory.duration=[0.5,0.5],[1.0,1.0]'``.
@@ -24,8 +29,9 @@ that key is categorical), ``wall_time_s.png`` only with ``--plot-wall-time``. A 
 diverged run is a row with its error, never a lost sweep.
 
 Every combination is built (``load_config`` + ``build_scenario``, the validation of
-``simulate``) before the first run: bad input (unknown key or a bad value in any combination,
-an unparseable value, an empty ``--vary``, ``--jobs`` < 1, no ``--vary``) is a one-line
+``simulate``, on the workers) before the first run: bad input (unknown key or a bad value in any combination,
+an unparseable value, an empty ``--vary``, ``--jobs`` < 1, no ``--vary``, ``--scheduler``
+without ``--executor dask``, ``--executor dask`` without Dask installed) is a one-line
 ``UserInputError`` and nothing is written. The command prints every file it wrote, one line
 per finished run on stderr (``--quiet``: none), and at the end the warnings of the runs
 (e.g. cond(B_l) > 1e7) and the failed runs, once each, on stderr.
