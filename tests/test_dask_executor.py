@@ -73,6 +73,9 @@ def test_a_lost_worker_is_retried_and_written_rows_kept(cluster, tmp_path):
     assert kept == written[0]                    # the row written before the loss is unchanged
     # every run finished its own 0.3x s: the final time is the varied one
     assert [float(r["sim.t_final"]) for r in rows] == [0.3, 0.31, 0.32, 0.33, 0.34, 0.35]
+    with Client(cluster) as client:
+        client.wait_for_workers(2, timeout=60)
+        assert sorted(pids.values())[0] not in client.run(os.getpid).values()   # the kill did happen
 
 
 def test_montecarlo_on_dask_equals_local(cluster, tmp_path):
