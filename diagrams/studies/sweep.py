@@ -644,6 +644,30 @@ def _warm() -> None:
     warnings.simplefilter("ignore")
 
 
+class _dask_forkserver:
+    """The local cluster's worker processes forked from a server that imported Dask and the
+    simulation once (Dask's default, "spawn", imports both in every worker: measured on 2
+    loaded cores, start + first import 6.0 s and close 1.6 s, against 3.0 s and 0.05 s)."""
+
+    def __enter__(self):
+        import multiprocessing
+
+        import dask
+
+        if "forkserver" not in multiprocessing.get_all_start_methods():
+            self.config = None
+            return
+        self.config = dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+        self.config.__enter__()
+        from distributed.utils import get_mp_context
+
+        get_mp_context().set_forkserver_preload(["distributed", "multirate_arm.diagrams.outputs.runner"])
+
+    def __exit__(self, *exc):
+        if self.config is not None:
+            self.config.__exit__(*exc)
+
+
 def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, scheduler):
     import logging
 
@@ -652,7 +676,7 @@ def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, sched
     cluster = None
     try:
         if scheduler is None:
-            with _one_blas_thread_per_worker():
+            with _one_blas_thread_per_worker(), _dask_forkserver():
                 cluster = LocalCluster(n_workers=min(jobs, len(tables)), threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
