@@ -157,3 +157,20 @@ def test_singular_Bl_names_working_range():
     assert "24.2] ms and [26.9" in msg, msg
     with pytest.raises(UserInputError, match="> 0"):
         discretize(A, B, 0.0)
+
+
+def test_an_absurd_stiffness_is_a_one_line_error_not_a_linear_algebra_failure():
+    """plant.k = 2.38e23 (found by the property test): B_l's SVD does not converge; the check
+    reports it as singular with the T_s range that works instead of raising LinAlgError."""
+    import warnings
+
+    from multirate_arm.systems.errors import UserInputError
+    from multirate_arm.systems.models.discretization import check_lifted_input_matrix
+    from multirate_arm.systems.models.linear_model import analytic_linear_model
+    from multirate_arm.systems.plant.parameters import ArmParameters
+
+    stiff = analytic_linear_model(ArmParameters().replace(k=(2.38e23, 3000.0)))
+    with warnings.catch_warnings(), pytest.raises(UserInputError) as err:
+        warnings.simplefilter("ignore")
+        check_lifted_input_matrix(stiff.A, stiff.B, 2e-3, 4)
+    assert "\n" not in str(err.value) and "B_l is" in str(err.value)

@@ -173,3 +173,17 @@ def test_no_note_within_the_limit():
         warnings.simplefilter("error")
         plant, _ = add_symbolic_arm_plant(None, ArmParameters())
     assert isinstance(plant, SymbolicArmPlant)
+
+
+def test_the_flagship_on_the_symbolic_plant_equals_the_multibody_plant_with_gravity():
+    """sim.plant = "symbolic" in a whole closed loop under gravity (the start at the gravity
+    equilibrium takes G(q0) from the MultibodyPlant of the same URDF): the logs agree to 1e-9 rad."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.outputs.runner import simulate_config
+
+    runs = {plant: simulate_config(load_config("mr_ff_observer", None, [f'sim.plant="{plant}"', "plant.gravity=true",
+                                                                        "sim.t_final=1.2"]))[1]
+            for plant in ("full", "symbolic")}
+    for column in ("q1", "q2", "phi1", "phi2", "tau1", "tau2"):
+        np.testing.assert_allclose(runs["symbolic"].columns[column], runs["full"].columns[column], rtol=0,
+                                   atol=1e-9 if column[0] != "t" else 1e-6)

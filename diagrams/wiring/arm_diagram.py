@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, PassThrough, Saturation
 
@@ -129,7 +130,7 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHan
     command = builder.AddNamedSystem("commanded_torque", PassThrough(nj))
     saturation_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
     builder.Connect(command.get_output_port(), saturation_input)
-    if hasattr(plant, "get_actuation_input_port") and hasattr(plant, "num_positions"):
+    if isinstance(plant, MultibodyPlant):
         x0, hold = gravity_equilibrium(plant, indices, params, list(config.sim.q0))
     else:   # the symbolic plant: the same equilibrium from the MultibodyPlant of the same URDF
         model_plant, model_indices = add_arm_plant(None, params, urdf_path=urdf_path)

@@ -117,10 +117,14 @@ def check_lifting_ratio(n: int, m: int, N: int) -> None:
 
 
 def lifted_input_condition(A, B, T_s, N: int) -> float:
-    """cond₂(B_l) of the lifted model at sample period T_s (∞ if B_l is singular)."""
+    """cond₂(B_l) of the lifted model at sample period T_s (∞ if B_l is singular, or so badly
+    scaled that its SVD does not converge, e.g. an absurd stiffness)."""
     Bl = lift(*discretize(A, B, T_s), N)[1]
     with np.errstate(all="ignore"):
-        c = np.linalg.cond(Bl)
+        try:
+            c = np.linalg.cond(Bl)
+        except np.linalg.LinAlgError:
+            return math.inf
     return float(c) if np.isfinite(c) else math.inf
 
 
