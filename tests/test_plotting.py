@@ -182,6 +182,7 @@ def test_titles_say_what_the_run_is():
     captions = {e.name: run_caption(experiment_config(e)) for e in EXPERIMENTS}
     assert captions == {e.name: e.caption for e in EXPERIMENTS}
     assert captions["mr_ff_observer_friction_at_rest"] != captions["mr_ff_observer"]
+    assert captions["mr_ff_observer_single_design"] != captions["mr_ff_observer"]
     # a shipped scenario run with --set names what was changed
     cli_variant = load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"])
     assert run_caption(cli_variant).endswith("(changed: observer.friction_at_rest=true)")

@@ -45,9 +45,13 @@ EXPERIMENTS = [
                "(Eq. 43–46, V1 dropped): not perfect tracking", ['feedforward.reference="seed"']),
     Experiment("ff_only", "ff_only", "Multirate feedforward alone on the full plant: friction and a disturbance step"),
     Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6: multirate feedforward + LQR on the motor-encoder observer"),
+    Experiment("mr_ff_observer_single_design", "mr_ff_observer",
+               "Variant of Fig. 6 with one observer + LQR design for the whole run (feedback.at_rest = "
+               "\"same\", the paper's loop): it hunts at rest in stick-slip", ['feedback.at_rest="same"']),
     Experiment("mr_ff_observer_friction_at_rest", "mr_ff_observer",
-               "Variant of Fig. 6 with observer.friction_at_rest = true: the observer predicts with the "
-               "Coulomb friction's slope while the reference is at rest", ["observer.friction_at_rest=true"]),
+               "Variant of Fig. 6 with one design and observer.friction_at_rest = true: the observer predicts "
+               "with the Coulomb friction's slope while the reference is at rest",
+               ['feedback.at_rest="same"', "observer.friction_at_rest=true"]),
     Experiment("mr_ff_observer_gravity", "mr_ff_observer",
                "The flagship in a vertical plane: gravity, starting at the gravity equilibrium (springs wound)",
                ["plant.gravity=true"]),
@@ -68,7 +72,10 @@ EXPERIMENTS = [
 OVERLAY_RUNS = ("mr_ff_observer", "fb_observer", "mr_ff_link_encoder", "passivity_observer")
 #: the runs of the settling table (DESIGN §7.3): the flagship and its variants, disturbance rejection
 SETTLING_RUNS = ("mr_ff_observer", "mr_ff_observer_gravity", "mr_ff_observer_Ts1ms", "mr_ff_observer_Ts4ms",
-                 "mr_ff_observer_table2", "disturbance_rejection_lqr", "disturbance_rejection_passivity")
+                 "mr_ff_observer_table2", "mr_ff_observer_single_design", "mr_ff_observer_friction_at_rest",
+                 "disturbance_rejection_lqr", "disturbance_rejection_passivity")
+#: fewer samples than this in a window: no figure for it (a run that ends there)
+MIN_WINDOW_SAMPLES = 50
 #: the windows of the settling figures [s]: the move before the step, at rest after the move
 MOVE_WINDOW, REST_FROM, CHATTER_FROM = (0.1, 0.5), 1.4, 1.5
 
@@ -85,9 +92,12 @@ def settling_figures(columns: dict, config: ScenarioConfig, metrics: dict) -> di
     t_on = config.disturbance.t_on if np.any(d) else None
     move = (t >= MOVE_WINDOW[0]) & (t < min(MOVE_WINDOW[1], t_on if t_on is not None else np.inf))
     moving = bool(np.any(np.abs(columns["q1_ref"] - columns["q1_ref"][0]) > 0))
+    rest, chatter = t >= REST_FROM, t >= CHATTER_FROM
     out = {"move_max_error_rad": np.abs(e[move]).max(axis=0).tolist() if moving and move.any() else None,
-           "rest_max_error_rad": np.abs(e[t >= REST_FROM]).max(axis=0).tolist(),
-           "rest_feedback_std_Nm": fb[t >= CHATTER_FROM].std(axis=0).tolist() if fb is not None else None,
+           "rest_max_error_rad": (np.abs(e[rest]).max(axis=0).tolist()
+                                  if rest.sum() >= MIN_WINDOW_SAMPLES else None),
+           "rest_feedback_std_Nm": (fb[chatter].std(axis=0).tolist()
+                                    if fb is not None and chatter.sum() >= MIN_WINDOW_SAMPLES else None),
            "recovery_time_s": [metrics["joints"][f"joint{j}"].get("recovery_time_s") for j in range(1, nj + 1)]}
     if t_on is not None:
         peak = np.abs(e[t >= t_on]).max(axis=0)
