@@ -260,3 +260,21 @@ def test_default_settles_at_1_ms():
     rec = joints(metrics, "recovery_time_s")   # and the step acceptance holds at 1 ms too (0.208 / 0.284 s)
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
     assert metrics["controller_spectral_radius"] < 1.5                # measured 1.28 (fixed in z: 2.56)
+
+
+def test_the_rest_design_is_used_only_where_it_is_certified(recwarn):
+    """At T_s = 8 ms the certified rest design's loop on the held arm is unstable (ρ ≈ 1.24): it is
+    not switched in (one-line warning) and the run keeps the moving design; on the linear plant
+    (no Coulomb friction, nothing sticks) there is no rest design and no stuck certificate."""
+    import warnings
+
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scenario = build_scenario(load_config("sr_ff_observer", None, ["timing.Ts=0.008"]))
+    assert any("not used at timing.Ts = 0.008 s" in str(w.message) for w in caught)
+    assert scenario.diagram.GetSubsystemByName("disturbance_observer")._models is None
+    linear = build_scenario(load_config("mr_ff_observer", None, ['sim.plant="linear"', "disturbance.torque=[0.0, 0.0]"]))
+    assert linear.diagram.GetSubsystemByName("disturbance_observer")._models is None
+    assert "closed_loop_spectral_radius_stuck" not in linear.facts and linear.facts["closed_loop_spectral_radius_free"] < 1

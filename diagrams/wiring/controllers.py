@@ -279,7 +279,8 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     from .arm_diagram import measured_resolution
 
     kind = config.feedback.at_rest
-    if kind == "same" or not model.params.friction or trajectory is None:
+    # the linear plant (sim.plant = "linear") has no Coulomb friction to hold it: nothing sticks
+    if kind == "same" or not model.params.friction or trajectory is None or config.sim.plant == "linear":
         return None
     if model.params.num_joints != 2 and kind == "certified":
         raise UserInputError("feedback.at_rest = \"certified\" is tuned for the two-joint arm; use \"stuck\" or \"same\"")
@@ -297,7 +298,31 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
                                  disturbance, measurement, torque_noise=spec["torque_noise"])
     times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
     at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
-    return RestDesign(obs, design_lqr_servo(lin, Ts, Q, R), lin, spec["slope"], at_rest)
+    servo = design_lqr_servo(lin, Ts, Q, R)
+    radius = rest_loop_radius(config, model, obs, servo)
+    if not radius < 1:
+        import warnings
+
+        warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
+                      f"the held arm has spectral radius {radius:.4f} (needs < 1; it is certified at T_s = 1, 2 "
+                      "and 4 ms); the moving design runs throughout", RuntimeWarning, stacklevel=2)
+        return None
+    return RestDesign(obs, servo, lin, spec["slope"], at_rest)
+
+
+def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo) -> float:
+    """The largest spectral radius of the rest design's loop (its own observer and servo) on the
+    held arms (REST_SLOPES of the Coulomb slope, loop_certificates): < 1 is its certificate."""
+    from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    Ts = config.timing.Ts
+    G_d = (disturbance_compensation_matrix(config.observer.disturbance, model.params.num_joints)
+           if config.feedback.disturbance_compensation else None)
+    c = lc.lqr_compensator(observer.A_a, observer.B_a, observer.C_a, observer.L, servo.K_x, servo.K_v,
+                           servo.C_i, Ts, G_d)
+    return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, s), Ts), c))
+               for s in REST_SLOPES)
 
 
 def rest_known_table(config: ScenarioConfig, model: ControllerModel, compensation, rest: RestDesign):

@@ -127,6 +127,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                 config, model, trajectory, feedback_only=ff_kind != "none", rest=rest))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
         certificates = ctl.loop_certificates(config, model, observer, feedback, fb_kind)
+        if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
+            certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)
         ctl.check_certificates(certificates)
         monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
