@@ -17,6 +17,8 @@ from pathlib import Path
 
 from multirate_arm.systems.errors import UserInputError
 
+from .config import add_config_arguments
+
 from .wiring.simulation import SimulationDiverged
 
 PROG = "multirate-arm"
@@ -25,13 +27,6 @@ PROG = "multirate-arm"
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse prints usage too by default)
         raise UserInputError(f"{message} (see '{self.prog} --help')")
-
-
-def _add_config_arguments(p):
-    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
-    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
-    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                   help="override one key, the value in TOML syntax (repeatable)")
 
 
 def package_version() -> str:
@@ -48,15 +43,15 @@ def make_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     sub.add_parser("scenarios", help="list the shipped scenarios")
     p = sub.add_parser("simulate", help="run one scenario; writes log.csv, metrics.json, config.toml, figures")
-    _add_config_arguments(p)
+    add_config_arguments(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
-    _add_config_arguments(p)
+    add_config_arguments(p)
     p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10)")
-    _add_config_arguments(p)
+    add_config_arguments(p)
     p.add_argument("--out", metavar="FILE", required=True, help="the URDF file to write")
     p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
-    _add_config_arguments(p)
+    add_config_arguments(p)
     p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
                                                  "FILE.dot (default: SCENARIO.svg)")
     p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")

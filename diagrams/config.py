@@ -148,6 +148,14 @@ def _per_joint(path: str, key: str) -> bool:
     return bool(meta) and meta["rule"].endswith("joint_vector")
 
 
+def add_config_arguments(p) -> None:
+    """The arguments every command that loads a configuration takes: SCENARIO, --config, --set."""
+    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
+    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
+                   help="override one key, the value in TOML syntax (repeatable)")
+
+
 def parse_set(assignment: str) -> dict:
     """``KEY=VALUE`` (dotted key, value in TOML syntax) as a nested table."""
     if "=" not in assignment:

@@ -37,10 +37,9 @@ ANALYZED = ("lqr", "passivity")
 
 
 def add_arguments(p) -> None:
-    p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
-    p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
-    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                   help="override one key, the value in TOML syntax (repeatable)")
+    from ..config import add_config_arguments
+
+    add_config_arguments(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
 
 
