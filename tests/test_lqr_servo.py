@@ -255,7 +255,8 @@ def test_rest_design_switch_is_bumpless(model):
         ctx.SetDiscreteState(0, v)
         servo.GetInputPort("reference_state").FixValue(ctx, np.zeros(8))
         servo.GetInputPort("estimated_state").FixValue(ctx, e)
-        v_new = servo.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).CopyToVector()
+        update = servo.EvalUniquePeriodicDiscreteUpdate(ctx)
+        v_new = update.get_vector(0).CopyToVector()
         v_plain = v + T * servo.C_i @ e
         if switch:
             np.testing.assert_allclose(-rest.K_x @ e - rest.K_v @ v_new, -servo.K_x @ e - servo.K_v @ v_plain,
@@ -263,5 +264,7 @@ def test_rest_design_switch_is_bumpless(model):
         else:
             np.testing.assert_allclose(v_new, v_plain, rtol=1e-12)
         K_x, K_v = (rest.K_x, rest.K_v) if schedule[k] else (servo.K_x, servo.K_v)
-        ctx.SetDiscreteState(0, v_new)
+        ctx.SetDiscreteState(update)      # the state after the event: v(k) and the design of interval k
+        np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -K_x @ e - K_v @ v_new, rtol=1e-12)
+        ctx.SetTime((k + 0.7) * T)        # within the interval the output does not follow the time
         np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -K_x @ e - K_v @ v_new, rtol=1e-12)

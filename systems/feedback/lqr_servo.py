@@ -76,7 +76,9 @@ class LqrServo(LeafSystem):
                 raise UserInputError("lqr rest_design must have the shapes of (K_x, K_v)")
             self._rest = np.asarray(rest_schedule, dtype=bool)
             self._gains = ((self.K_x, self.K_v), (rest_design.K_x, rest_design.K_v))
-            tickets.add(self.time_ticket())
+            # the design in use over the current interval, set by the update at k T_s (a discrete
+            # state, so the output is cached between events instead of following the time)
+            self._mode_index = self.DeclareDiscreteState(BasicVector([float(self._mode(0))]))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareVectorOutputPort("torque", m, self._calc_torque, prerequisites_of_calc=tickets)
 
@@ -89,6 +91,11 @@ class LqrServo(LeafSystem):
             return self.K_x, self.K_v
         return self._gains[self._mode(int(np.floor(time / self.period + 1e-6)))]
 
+    def _gains_in_use(self, context):
+        if self._rest is None:
+            return self.K_x, self.K_v
+        return self._gains[int(context.get_discrete_state(self._mode_index).value()[0])]
+
     def _update(self, context, discrete_state):
         v = context.get_discrete_state(self._v_index).value()
         e = self._est.Eval(context) - self._ref.Eval(context)
@@ -99,11 +106,12 @@ class LqrServo(LeafSystem):
             if k > 0 and old != new:
                 (Kx0, Kv0), (Kx1, Kv1) = self._gains[old], self._gains[new]
                 v = np.linalg.solve(Kv1, (Kx0 - Kx1) @ e + Kv0 @ v)
+            discrete_state.get_mutable_vector(self._mode_index).SetFromVector([float(new)])
         discrete_state.get_mutable_vector(self._v_index).SetFromVector(v)
 
     def _calc_torque(self, context, output):
         e = self._est.Eval(context) - self._ref.Eval(context)
-        K_x, K_v = self.gains_at(context.get_time())
+        K_x, K_v = self._gains_in_use(context)
         u = -(K_x @ e) - K_v @ context.get_discrete_state(self._v_index).value()
         if self._dist is not None:
             u -= self.G_d @ self._dist.Eval(context)
