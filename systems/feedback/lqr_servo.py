@@ -85,12 +85,6 @@ class LqrServo(LeafSystem):
     def _mode(self, k: int) -> int:
         return int(self._rest[min(max(k, 0), len(self._rest) - 1)])
 
-    def gains_at(self, time: float):
-        """(K_x, K_v) used over the sampling interval containing ``time``."""
-        if self._rest is None:
-            return self.K_x, self.K_v
-        return self._gains[self._mode(int(np.floor(time / self.period + 1e-6)))]
-
     def _gains_in_use(self, context):
         if self._rest is None:
             return self.K_x, self.K_v

@@ -72,13 +72,18 @@ _LINK = """  <link name="rotor_{i}">
       <material name="hub_{i}"><color rgba="0.6 0.6 0.62 1"/></material>
     </visual>
   </link>
-  <transmission name="transmission_{i}">
+"""
+
+
+#: the actuator of motor i: its rotor inertia Im and gear ratio n (Drake's URDF extensions), as
+#: text; shared by the generated arm and the conversion of a rigid URDF (urdf_arm)
+TRANSMISSION = """  <transmission name="transmission_{i}">
     <type>transmission_interface/SimpleTransmission</type>
     <joint name="motor_{i}"><hardwareInterface>EffortJointInterface</hardwareInterface></joint>
     <actuator name="motor_{i}">
       <hardwareInterface>EffortJointInterface</hardwareInterface>
-      <drake:rotor_inertia value="{Im!r}"/>
-      <drake:gear_ratio value="{n!r}"/>
+      <drake:rotor_inertia value="{Im}"/>
+      <drake:gear_ratio value="{n}"/>
     </actuator>
   </transmission>
 """
@@ -114,7 +119,8 @@ def arm_urdf(params: ArmParameters) -> str:
             offset=0.0 if j == 0 else params.link_length[j - 1],
             Dm=params.Dm[j], dn=params.dn[j], lc=params.link_com[j], m=params.link_mass[j],
             I=I, Ixx=I, Iyy=I, half=params.link_length[j] / 2, length=params.link_length[j],
-            Im=params.Im[j], n=params.n[j], rgba=_LINK_COLORS[j % len(_LINK_COLORS)]))
+            rgba=_LINK_COLORS[j % len(_LINK_COLORS)])
+            + TRANSMISSION.format(i=j + 1, Im=repr(params.Im[j]), n=repr(params.n[j])))
     parts.append("</robot>")
     return "\n".join(parts) + "\n"
 

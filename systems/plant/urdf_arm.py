@@ -41,7 +41,7 @@ import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from .arm_plant import add_arm_plant
+from .arm_plant import TRANSMISSION, add_arm_plant
 from ..errors import UserInputError
 from .parameters import PER_JOINT_FIELDS, ArmParameters
 
@@ -263,15 +263,6 @@ _MOTOR = """  <link name="rotor_{i}"/>
     <axis xyz="{axis}"/>
     <dynamics damping="{dn}"/>
   </joint>
-  <transmission name="transmission_{i}">
-    <type>transmission_interface/SimpleTransmission</type>
-    <joint name="motor_{i}"><hardwareInterface>EffortJointInterface</hardwareInterface></joint>
-    <actuator name="motor_{i}">
-      <hardwareInterface>EffortJointInterface</hardwareInterface>
-      <drake:rotor_inertia value="{Im}"/>
-      <drake:gear_ratio value="{n}"/>
-    </actuator>
-  </transmission>
 """
 
 
@@ -471,8 +462,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
             flex_joints.append(_MOTOR.format(
                 i=i, type=j.type, parent=j.parent, child=j.child, xyz=_fmt3(xyz), rpy=_fmt3(rpy),
                 axis=_fmt3(j.axis), limit=_limit_xml(j, limits[i - 1]),
-                Dm=_fmt(values["Dm"][i - 1]), dn=_fmt(values["dn"][i - 1]),
-                Im=_fmt(values["Im"][i - 1]), n=_fmt(values["n"][i - 1])))
+                Dm=_fmt(values["Dm"][i - 1]), dn=_fmt(values["dn"][i - 1]))
+                + TRANSMISSION.format(i=i, Im=_fmt(values["Im"][i - 1]), n=_fmt(values["n"][i - 1])))
         else:
             fixed = joint_xml(j, xyz, rpy, "fixed")
             rigid_joints.append(fixed)
