@@ -46,3 +46,20 @@ def test_readings_are_quantized_samples_held_between_samples():
         true = traj.value(max(last, 0.0)).ravel()[:4]
         expected = np.floor(true / res) * res
         np.testing.assert_allclose(held[:, k], expected, atol=1e-15, err_msg=f"t={tk}")
+
+
+def test_too_many_ticks_per_revolution_is_a_one_line_error():
+    """13,338,408 pulses/rev × n = 161 exceeds RotaryEncoders' 32-bit tick count (found by the
+    property test): a one-line error naming the key, not a pybind TypeError."""
+    import pytest
+
+    from multirate_arm.systems.errors import UserInputError
+    from multirate_arm.systems.plant.encoders import MAX_TICKS, encoder_ticks
+    from multirate_arm.systems.plant.parameters import ArmParameters
+
+    with pytest.raises(UserInputError, match=r"sensors.motor_ppr · plant.n\[0\] = 2147483688 ticks") as err:
+        encoder_ticks(ArmParameters(), 13338408, 1382400)
+    assert "\n" not in str(err.value)
+    with pytest.raises(UserInputError, match="sensors.link_ppr"):
+        encoder_ticks(ArmParameters(), 8192, MAX_TICKS + 1)
+    assert encoder_ticks(ArmParameters(), 8192, MAX_TICKS)[-1] == MAX_TICKS

@@ -20,6 +20,10 @@ from ..errors import UserInputError
 from .parameters import ArmParameters
 
 
+#: the largest tick count per revolution RotaryEncoders takes (a C++ int)
+MAX_TICKS = 2**31 - 1
+
+
 def encoder_ticks(params: ArmParameters, motor_ppr: int, link_ppr: int) -> np.ndarray:
     """Ticks per link-side revolution: motor channels ppr_motor·n_i, link channels ppr_link."""
     for name, v in (("sensors.motor_ppr", motor_ppr), ("sensors.link_ppr", link_ppr)):
@@ -30,6 +34,11 @@ def encoder_ticks(params: ArmParameters, motor_ppr: int, link_ppr: int) -> np.nd
         if abs(t - round(t)) > 1e-9:
             raise UserInputError(
                 f"sensors.motor_ppr · plant.n[{j}] = {t}: must be a whole number of ticks per link revolution")
+    for j, t in enumerate(ticks):
+        if round(t) > MAX_TICKS:
+            what = f"sensors.motor_ppr · plant.n[{j}]" if j < params.num_joints else "sensors.link_ppr"
+            raise UserInputError(f"{what} = {round(t)} ticks per link revolution: at most {MAX_TICKS} "
+                                 "(Drake's RotaryEncoders counts in a 32-bit integer)")
     return np.array([int(round(t)) for t in ticks])
 
 
