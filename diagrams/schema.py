@@ -230,6 +230,9 @@ class FeedbackSection(Section):
     at_rest: str = setting("certified", "observer + feedback design wherever the reference is at rest (bumpless "
                                         "switch; passivity: its rest gains): certified (certified on the held and "
                                         "stuck arm) | stuck (Kalman + these weights on the stuck arm) | same", allowed=("certified", "stuck", "same"))
+    rest_speed: float = setting(1.0, "the rest design runs wherever every joint's reference speed is <= this "
+                                     "times plant.coulomb_velocity (the steep part of the Coulomb law; 0: only "
+                                     "where the reference is exactly at rest)", rule="nonnegative")
     disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance")
     # The passivity gains may be a diagonal or a full matrix: checked (symmetric positive definite)
     # by the controller's design, passivity_controller.positive_definite_gain.
@@ -247,10 +250,11 @@ class ObserverSection(Section):
                                "[] = Table 2 + 0.66, 0.67")
     disturbance: str = setting("link", "where the observer's constant disturbance acts: link | motor | both",
                                allowed=("link", "motor", "both"))
-    gain: str = setting("poles", "poles (placed at observer.poles) | kalman (encoder quantization D^2/12, "
-                                 "disturbance_noise)", allowed=("poles", "kalman"))
-    disturbance_noise: float = setting(1.0, "kalman: random-walk intensity of each disturbance", "(N m)^2/s",
-                                       rule="positive")
+    gain: str = setting("kalman", "kalman (encoder quantization D^2/12, disturbance_noise; unique) | poles "
+                                  "(placed at observer.poles; Table 2's clustered poles leave the gain set by "
+                                  "rounding, DESIGN §6)", allowed=("kalman", "poles"))
+    disturbance_noise: tuple = setting(_vector(45.0, 20.0), "kalman: random-walk intensity of each joint's "
+                                       "disturbance", "(N m)^2/s", rule="positive_joint_vector")
     torque_noise: float = setting(0.0, "kalman: unmodelled motor torque, process covariance Ts*q*B*B' on the "
                                        "plant states", "(N m)^2 s", rule="nonnegative")
     friction_at_rest: bool = setting(False, "true: while the reference is at rest, predict with the Coulomb "

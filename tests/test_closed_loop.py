@@ -11,7 +11,7 @@ from multirate_arm.diagrams.outputs.runner import simulate_config
 
 COUNT = 2 * np.pi / 1_382_400  # one link-encoder count [rad]
 #: the earlier default design (one observer + LQR for the whole run, the tuned weights)
-EARLIER = ('feedback.weights="tuned"', 'feedback.at_rest="same"')
+EARLIER = ('feedback.weights="tuned"', 'feedback.at_rest="same"', 'observer.gain="poles"')
 
 
 def run(scenario, *sets):
@@ -121,8 +121,8 @@ def test_passivity_feedback_tracks():
 
 def test_default_flagship_settles_at_rest(flagship):
     """Acceptance: at rest after the move (t >= 1.4 s) max |e| <= 10 link counts on both joints
-    (measured 4.8e-6 / 3.0e-5 rad = 1.1 / 6.6 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
-    (measured 0.52 / 0.49 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
+    (measured 3.5e-6 / 7.2e-6 rad = 0.8 / 1.6 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
+    (measured 0.65 / 0.63 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
@@ -135,9 +135,10 @@ def test_default_flagship_settles_at_rest(flagship):
 
 
 def test_default_flagship_rejects_the_step(flagship):
-    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.72e-4 /
-    1.02e-3 rad = 1.74 / 1.22 |d|/k; the aim 1.3 is met on joint 2 only) and back within 10
-    counts for good within 0.3 s (measured 0.210 / 0.288 s)."""
+    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.53e-4 /
+    1.04e-3 rad = 1.71 / 1.25 |d|/k; the aim 1.3 is met on joint 2 only; with the joint-1
+    integral weight at 1e11 instead of 2e11 it was 8.88e-4, over the bound) and back within 10
+    counts for good within 0.3 s (measured 0.212 / 0.286 s)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     bound = 1.75 * np.array([5.0, 2.5]) / np.array([10000.0, 3000.0])
@@ -148,16 +149,44 @@ def test_default_flagship_rejects_the_step(flagship):
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
 
 
-@pytest.mark.xfail(strict=True, reason="acceptance 5e-5 rad not met by the default without gravity: measured "
-                   "1.0e-4 / 7.9e-5 rad over 0.1-0.5 s (the earlier design: 4.6e-5 / 4.9e-5); the moving "
-                   "compensator (spectral radius 1.55 with the measurement held) amplifies rounding, so this "
-                   "figure ranges 4e-5 ... 1.5e-4 between equivalent variants")
 def test_default_flagship_move_before_the_step(flagship):
+    """Acceptance: max |e| <= 5e-5 rad during the move before the disturbance step (0.1-0.5 s;
+    measured 1.4e-5 / 1.9e-5 rad). The rest design runs while the reference creeps below ε at the
+    start of the move (feedback.rest_speed = 1); with it only where the reference is exactly at
+    rest (rest_speed = 0), the moving design met the motors still held by friction and the error
+    was 1.07e-4 / 7.9e-5 rad (test_rest_design_while_the_reference_creeps)."""
     _, result, _ = flagship
     col, t = result.columns, result.columns["t"]
     during = (t >= 0.1) & (t < 0.5)
     for i in (1, 2):
         assert np.max(np.abs((col[f"q{i}_ref"] - col[f"q{i}"])[during])) <= 5e-5
+
+
+def test_rest_design_while_the_reference_creeps():
+    """feedback.rest_speed: the rest design's samples are those where every joint's reference
+    speed is <= rest_speed x ε (checked against the septic profile's own derivative), and using
+    it only where the reference is exactly at rest leaves the moving design facing motors held by
+    friction at the start of the move (measured 1.07e-4 / 7.9e-5 rad over 0.1-0.5 s, against
+    1.4e-5 / 1.9e-5 with the default)."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+
+    config = load_config("mr_ff_observer", None, [])
+    model = ctl.controller_model(config)
+    trajectory = ctl.make_trajectory(config)
+    at_rest = ctl.reference_at_rest(config, model, trajectory)
+    Ts, eps = config.timing.Ts, model.params.coulomb_velocity
+    t = np.arange(at_rest.size) * Ts
+    # septic rest-to-rest profile: q'(t) = A/T * 140 s^3 (1 - s)^3, s = (t - t0)/T
+    A, t0, T = np.array(config.trajectory.amplitude), 0.1, 1.0
+    s_ = np.clip((t - t0) / T, 0, 1)[:, None]
+    speed = np.abs(A / T * 140 * s_ ** 3 * (1 - s_) ** 3)
+    np.testing.assert_array_equal(at_rest, np.all(speed <= eps, axis=1))
+    assert 5 < np.sum(at_rest & (t > t0) & (t < 0.5)) < 100   # the creeping start of the move
+    _, exact, _ = run("mr_ff_observer", "feedback.rest_speed=0")
+    col, t = exact.columns, exact.columns["t"]
+    during = (t >= 0.1) & (t < 0.5)
+    worst = max(np.max(np.abs((col[f"q{i}_ref"] - col[f"q{i}"])[during])) for i in (1, 2))
+    assert worst > 5e-5
 
 
 def test_default_settles_at_4_ms():
@@ -250,7 +279,7 @@ def test_default_settles_at_1_ms():
     Table 2's poles fixed in z the moving compensator's radius is 2.56 and the arm does not settle
     (measured 7.4e-4 / 6.6e-4 rad at rest, std(u_fb) 2.65 / 2.27 N m, no recovery): checked too."""
     _, result, metrics = run("mr_ff_observer", "timing.Ts=0.001")
-    _, fixed, _ = run("mr_ff_observer", "timing.Ts=0.001",
+    _, fixed, _ = run("mr_ff_observer", "timing.Ts=0.001", 'observer.gain="poles"',
                       "observer.poles=[0.66, 0.67, 0.68, 0.69, 0.70, 0.71, 0.72, 0.73, 0.74, 0.75]")
     for res, settles in ((result, True), (fixed, False)):
         col, t = res.columns, res.columns["t"]

@@ -141,3 +141,28 @@ def test_unobservable_both_disturbance_direction(model):
     xa = np.concatenate([[0, 0], -dm / K, [0, 0, 0, 0], -dm, dm])
     np.testing.assert_allclose(A_a @ xa, xa, atol=1e-12)
     np.testing.assert_allclose(C_a @ xa, 0, atol=0)
+
+
+def test_table2_placement_is_set_by_rounding_and_the_kalman_gain_is_not(model):
+    """Why the default observer gain is a Kalman filter (DESIGN §6, §11): Table 2's ten clustered
+    poles seen through two motor encoders leave the placed gain L free in many directions, and
+    YT's choice among them follows rounding. Relative perturbations of 1e-15 in A_a (the size of
+    a different BLAS summation order) changed L by 3-11 % (measured), so the paper's loop differs
+    from machine to machine. The Kalman gain is the unique stabilizing Riccati solution: the same
+    perturbations move it by ~1e-14 (measured)."""
+    from multirate_arm.systems.estimation.observer_design import kalman_gain, quantization_noise
+
+    A_a, _, C_a = augmented_discrete_model(model, T, "link", "motor")
+    poles = table2_observer_poles(A_a.shape[0])
+    W = np.zeros_like(A_a)
+    W[8:, 8:] = np.eye(2) * 30.0 * T
+    V = quantization_noise([1.9e-6, 1.9e-6])
+    rng = np.random.default_rng(1)
+    placed0, kalman0 = observer_gain(A_a, C_a, poles), kalman_gain(A_a, C_a, W, V)
+    placed_change, kalman_change = [], []
+    for _ in range(4):
+        A = A_a * (1 + 1e-15 * rng.normal(size=A_a.shape))
+        placed_change.append(np.abs(observer_gain(A, C_a, poles) - placed0).max() / np.abs(placed0).max())
+        kalman_change.append(np.abs(kalman_gain(A, C_a, W, V) - kalman0).max() / np.abs(kalman0).max())
+    assert max(placed_change) > 1e-3       # measured 3e-2 ... 1.1e-1
+    assert max(kalman_change) < 1e-10      # measured ~2e-14

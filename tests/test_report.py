@@ -35,9 +35,12 @@ def test_parameter_table_reads_the_values_used_from_the_configuration():
     assert _row(lines, "sampling time T_s")[2] == "2 ms"
     from multirate_arm.systems.estimation.observer_design import table2_observer_poles
 
-    poles = _row(lines, "poles of the observer")
-    assert poles[2] == "≠ " + ", ".join(f"{p:g}" for p in table2_observer_poles(10))
-    assert "0.66, 0.67" in poles[4]
+    poles = _row(lines, "poles of the observer")       # the default: a Kalman gain (DESIGN §6)
+    assert poles[2].startswith("≠ Kalman gain") and poles[3] == "`observer.gain`"
+    placed = _row(rp.parameter_table(load_config("mr_ff_observer", sets=['observer.gain="poles"'])),
+                  "poles of the observer")
+    assert placed[2] == "≠ " + ", ".join(f"{p:g}" for p in table2_observer_poles(10))
+    assert "0.66, 0.67" in placed[4]
 
 
 def test_parameter_table_explains_the_lqr_weights_with_computed_poles():

@@ -94,9 +94,10 @@ def test_feedforward_bad_input(sets, needle, capsys, tmp_path):
 
 
 @pytest.mark.parametrize("sets,needle", [
-    (["observer.poles=[0.5, 0.5, 0.5, 0.6, 0.6, 0.7, 0.7, 0.8, 0.8, 0.9]"], "repeat"),
-    (["observer.poles=[1.2, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9]"], "every discrete pole needs |p| < 1"),
-    (["observer.poles=[0.5, 0.6]"], "10"),
+    (['observer.gain="poles"', "observer.poles=[0.5, 0.5, 0.5, 0.6, 0.6, 0.7, 0.7, 0.8, 0.8, 0.9]"], "repeat"),
+    (['observer.gain="poles"', "observer.poles=[1.2, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9]"], "every discrete pole needs |p| < 1"),
+    (['observer.gain="poles"', "observer.poles=[0.5, 0.6]"], "10"),
+    (["observer.poles=[0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95]"], 'set observer.gain = "poles"'),
     (["feedback.Q=[1.0, 2.0]"], "Q"),
     (["feedback.Q=[-1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]"], "Q"),
     (["feedback.R=[0.0, 1.0]"], "R"),

@@ -47,11 +47,11 @@ EXPERIMENTS = [
     Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6: multirate feedforward + LQR on the motor-encoder observer"),
     Experiment("mr_ff_observer_single_design", "mr_ff_observer",
                "Variant of Fig. 6 with one observer + LQR design for the whole run (feedback.at_rest = "
-               "\"same\", the paper's loop): it hunts at rest in stick-slip", ['feedback.at_rest="same"']),
+               "\"same\", the paper's loop): it hunts at rest in stick-slip", ['feedback.at_rest="same"', 'observer.gain="poles"']),
     Experiment("mr_ff_observer_friction_at_rest", "mr_ff_observer",
                "Variant of Fig. 6 with one design and observer.friction_at_rest = true: the observer predicts "
                "with the Coulomb friction's slope while the reference is at rest",
-               ['feedback.at_rest="same"', "observer.friction_at_rest=true"]),
+               ['feedback.at_rest="same"', 'observer.gain="poles"', "observer.friction_at_rest=true"]),
     Experiment("mr_ff_observer_gravity", "mr_ff_observer",
                "The flagship in a vertical plane: gravity, starting at the gravity equilibrium (springs wound)",
                ["plant.gravity=true"]),
@@ -474,6 +474,28 @@ def _num(v) -> str:
     return f"{v:.6g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
 
 
+def _observer_poles_row(config, observer) -> str:
+    """The parameter table's row for Table 2's observer poles against the design this run uses."""
+    paper = _nums(PAPER_OBSERVER_POLES)
+    if observer is None:
+        return f"| poles of the observer | {paper} | not used in this run | `observer.poles` | |"
+    poles = np.asarray(observer.design.poles, complex)
+    if config.observer.gain == "kalman":   # the error poles the Kalman gain gives, as |z|
+        return (f"| poles of the observer | {paper} | ≠ Kalman gain, \\|z\\| = {_nums(np.round(np.sort(np.abs(poles)), 3))} "
+                "| `observer.gain` | unique, unlike a placement of these clustered poles (DESIGN §6); "
+                "`observer.gain = \"poles\"` places them |")
+    used = np.sort(np.real_if_close(poles))
+    extra = [v for v in used if not np.any(np.isclose(v, PAPER_OBSERVER_POLES, rtol=0, atol=1e-12))]
+    if _same(PAPER_OBSERVER_POLES, used):
+        note = ""
+    elif len(used) - len(extra) == len(PAPER_OBSERVER_POLES):
+        note = (f"the augmented model [x; d] has {len(used)} states: Table 2's {len(PAPER_OBSERVER_POLES)} poles "
+                f"and {_nums(extra)} (DESIGN §6)")
+    else:
+        note = "set in this run's configuration"
+    return f"| poles of the observer | {paper} | {'' if not note else '≠ '}{_nums(used)} | `observer.poles` | {note} |"
+
+
 def _nums(values) -> str:
     return ", ".join(_num(float(v)) for v in values)
 
@@ -540,22 +562,7 @@ def parameter_table(config: ScenarioConfig, diagram=None) -> list[str]:
     lines.append(f"| frame period T_l = N T_s | {PAPER_TL_MS:g} ms (printed as a second \"Ts\") | "
                  f"{'' if _same(PAPER_TL_MS, 1e3 * N * Ts) else '≠ '}{_num(1e3 * N * Ts)} ms (N = {N}) | "
                  "`timing.N` | the second \"Sampling time Ts\" row is the frame period |")
-    observer = _subsystem(diagram, "disturbance_observer")
-    if observer is None:
-        lines.append(f"| poles of the observer | {_nums(PAPER_OBSERVER_POLES)} | not used in this run | `observer.poles` | |")
-    else:
-        used = np.sort(np.real_if_close(np.asarray(observer.design.poles)))
-        extra = [v for v in used if not np.any(np.isclose(v, PAPER_OBSERVER_POLES, rtol=0, atol=1e-12))]
-        contains = len(used) - len(extra) == len(PAPER_OBSERVER_POLES)
-        if _same(PAPER_OBSERVER_POLES, used):
-            note = ""
-        elif contains:
-            note = (f"the augmented model [x; d] has {len(used)} states: Table 2's {len(PAPER_OBSERVER_POLES)} poles "
-                    f"and {_nums(extra)} (DESIGN §6)")
-        else:
-            note = "set in this run's configuration"
-        lines.append(f"| poles of the observer | {_nums(PAPER_OBSERVER_POLES)} | {'' if not note else '≠ '}"
-                     f"{_nums(used)} | `observer.poles` | {note} |")
+    lines.append(_observer_poles_row(config, _subsystem(diagram, "disturbance_observer")))
     servo = _subsystem(diagram, "lqr_servo")
     if servo is None:
         lines.append(f"| LQR Q, R | diag({_nums(PAPER_Q)}), diag({_nums(PAPER_R)}) | not used in this run | "

@@ -140,6 +140,18 @@ def make_baseline_feedforward(config: ScenarioConfig, model: ControllerModel, tr
 REST_MODEL_MAX_RADIUS = 0.999
 
 
+def reference_at_rest(config: ScenarioConfig, model: ControllerModel, trajectory) -> np.ndarray:
+    """Per sample k T_s (k = 0 … t_final/T_s + 2): true where every joint's reference speed is at most
+    feedback.rest_speed × ε, the Coulomb law's smoothing velocity, i.e. where a motor that follows the
+    reference sits on the steep part of its friction law and behaves as held (§7.3). At the start
+    and end of a move the reference creeps at a fraction of ε for several samples; the rest design
+    runs there too."""
+    Ts = config.timing.Ts
+    times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
+    speed = np.abs(trajectory.evaluate(times, 1)[1])
+    return np.all(speed <= config.feedback.rest_speed * model.params.coulomb_velocity, axis=1)
+
+
 def friction_at_rest_model(config: ScenarioConfig, model: ControllerModel, trajectory, disturbance: str, measurement: str):
     """(A_a, B_a) of the observer's model with the Coulomb friction linearized at zero velocity
     (damping D + DC/ε) and the schedule of samples where the reference is at rest (§6, §8)."""
@@ -208,6 +220,9 @@ def observer_design(config: ScenarioConfig, model: ControllerModel):
     measurement = config.feedback.measurement
     disturbance = config.observer.disturbance
     lin = design_model(config, model)
+    if config.observer.gain == "kalman" and config.observer.poles:
+        raise UserInputError("observer.poles is set but observer.gain = \"kalman\" does not use poles; "
+                             "set observer.gain = \"poles\" to place them")
     if config.observer.gain == "kalman":
         qt = config.observer.torque_noise
         if not (isinstance(qt, (int, float)) and qt >= 0):
@@ -296,8 +311,7 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     lin = friction_slope_model(config, model, spec["slope"])
     obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params), spec["disturbance_noise"],
                                  disturbance, measurement, torque_noise=spec["torque_noise"])
-    times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
-    at_rest = np.all(trajectory.evaluate(times, 1)[1] == 0.0, axis=1)
+    at_rest = reference_at_rest(config, model, trajectory)
     servo = design_lqr_servo(lin, Ts, Q, R)
     radius = rest_loop_radius(config, model, obs, servo)
     if not radius < 1:
@@ -375,7 +389,7 @@ def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray
 TUNED_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 1e10], [1.0, 1.0])
 #: The default: TUNED_WEIGHTS with the joint-2 integral weight doubled (1e10 → 2e10): joint 2
 #: then returns within 10 link counts 0.29 s after the flagship's disturbance step (0.40 s before).
-SETTLING_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 2e10], [1.0, 1.0])
+SETTLING_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [2e11, 2.5e10], [1.0, 1.0])
 #: Slow weights whose loop is certified on the free and the stuck arm at T_s = 1, 2, 4 ms
 #: with feedback.design_friction_slope = 0.03 and a Kalman observer (disturbance_noise 0.01):
 #: angles 1e6, rates 1e5, integrals 1e6 / 1e5, R = 1 (loop_certificates; see README).

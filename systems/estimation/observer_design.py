@@ -227,7 +227,12 @@ def design_kalman_observer(model: LinearModel, period: float, resolution, distur
     A_a, B_a, C_a = augmented_discrete_model(model, period, disturbance, measurement)
     n = model.num_states
     na = A_a.shape[0]
-    q = np.broadcast_to(np.asarray(disturbance_noise, float), (na - n,))
+    q = np.asarray(disturbance_noise, float).ravel()
+    if q.size and (na - n) % q.size == 0:   # one value, one per joint (tiled for "both"), or per channel
+        q = np.tile(q, (na - n) // q.size)
+    if q.size != na - n:
+        raise UserInputError(f"observer.disturbance_noise has {q.size} values; it needs 1, one per joint or "
+                             f"{na - n} (one per disturbance channel)")
     if not np.all(np.isfinite(q)) or np.any(q <= 0):
         raise UserInputError(f"observer.disturbance_noise = {q.tolist()}: every value must be > 0 [(N m)^2/s]")
     W = np.zeros((na, na))
