@@ -129,6 +129,14 @@ class TimingSection(Section):
                                  "-", rule="nonnegative")
     friction_error: float = setting(0.1, "automatic schedule: fraction of the Coulomb friction the model may "
                                          "get wrong", "-", rule="nonnegative")
+    # A run on a sampling schedule (§9): every discrete system follows it; [] is the fixed (Ts, N) above.
+    schedule: tuple = setting((), "sampling schedule of the run: [] (the fixed timing.Ts, timing.N), [[start "
+                                  "time, sub-period T_s, N], ...] (first start 0, switches on frame boundaries of "
+                                  "both neighbours) or \"auto\" (the automatic schedule from timing.candidates)",
+                              "s, s, -", rule="schedule")
+    base_tick: float = setting(0.0, "controller clock of a schedule, every period a whole multiple of it; 0: the "
+                                    "smallest sub-period of the schedule (or of timing.candidates with \"auto\")",
+                               "s", rule="positive_or_zero_auto")
 
 
 #: Drake's integration schemes (pydrake.systems.analysis.GetIntegrationSchemes(); a test checks)
@@ -412,6 +420,8 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
                     "unit_closed": "a fraction in [0, 1]"}[rule]
             raise UserInputError(f"{where} = {value!r}: must be {what}")
         return float(value)
+    if rule == "schedule":
+        return _check_schedule(where, value)
     if rule == "positive_int":
         if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
             raise UserInputError(f"{where} = {value!r}: must be a positive integer")
@@ -449,6 +459,24 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
             raise UserInputError(f"{where} = {value!r}: every value must be >= 0")
         return tuple(float(v) for v in value)
     return _as_tuple(value)
+
+
+def _check_schedule(where: str, value):
+    """timing.schedule: "auto", [] or rows [start time, sub-period, N] of numbers (the rules that
+    need the periods together — ticks, frame boundaries, increasing times — are the Schedule's)."""
+    if value == "auto":
+        return value
+    if not isinstance(value, (list, tuple)):
+        raise UserInputError(f"{where} = {value!r}: must be \"auto\", [] (the fixed timing.Ts, timing.N) or "
+                             "[[start time s, sub-period s, N], ...]")
+    rows = []
+    for k, row in enumerate(value):
+        if not (isinstance(row, (list, tuple)) and len(row) == 3
+                and all(_is_number(v) and math.isfinite(v) for v in row)):
+            raise UserInputError(f"{where}[{k}] = {_plain(row)!r}: must be [start time s, sub-period s, N], "
+                                 "three finite numbers")
+        rows.append(tuple(row))
+    return tuple(rows)
 
 
 #: per-joint [plant] keys, any of which fixes the number of joints (the others may be scalars)

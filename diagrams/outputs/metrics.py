@@ -35,17 +35,24 @@ def run_metrics(result) -> dict:
 
 
 def tracking_metrics(columns: dict, frame_period: float, link_resolution: float,
-                     disturbance_t_on: float | None = None, move_window=None) -> dict:
+                     disturbance_t_on: float | None = None, move_window=None, frame_times=None) -> dict:
     """Per-joint tracking figures of DESIGN §8, from the true link angles and q_d.
 
     e = q_d − q at every logged instant (the log may be finer than T_s); ``max_error_frames_rad``
     uses only the frame instants i T_l; counts are link-encoder counts (``link_resolution`` rad).
     ``recovery_time_s`` (with ``disturbance_t_on``): time after the step until |e| stays below
     10 counts for the rest of the run (0 if it never exceeds, None if it has not recovered).
+    ``frame_times`` (a sampling schedule, §9): the frame instants [s] instead of the i T_l grid.
     """
     t = columns["t"]
     nj = joint_count(columns)
-    frames = np.abs(t / frame_period - np.round(t / frame_period)) < 1e-6
+    if frame_times is None:
+        frames = np.abs(t / frame_period - np.round(t / frame_period)) < 1e-6
+    else:
+        frame_times = np.asarray(frame_times, dtype=float)
+        near = np.clip(np.searchsorted(frame_times, t), 1, max(len(frame_times) - 1, 1))
+        gap = np.minimum(np.abs(t - frame_times[near - 1]), np.abs(t - frame_times[np.minimum(near, len(frame_times) - 1)]))
+        frames = gap < 1e-9
     joints = {}
     for i in range(1, nj + 1):
         e = columns[f"q{i}_ref"] - columns[f"q{i}"]

@@ -19,16 +19,26 @@ def link_resolution(config: ScenarioConfig) -> float:
     return 2 * np.pi / config.sensors.link_ppr
 
 
-def controller_update_metrics(config: ScenarioConfig) -> dict:
+def run_schedule(config: ScenarioConfig, facts: dict | None = None):
+    """The run's sampling schedule: the built scenario's (``facts["schedule"]``, §9) or the fixed
+    (timing.Ts, N) (N = 1 for the single-rate baselines)."""
+    from multirate_arm.systems.scheduling.sampling_schedule import Schedule
+
+    if facts and facts.get("schedule"):
+        return Schedule.from_entries(facts["schedule"], facts["base_tick_s"])
+    N = config.timing.N if config.feedforward.kind == "multirate" else 1
+    return Schedule.fixed(config.timing.Ts, N)
+
+
+def controller_update_metrics(config: ScenarioConfig, facts: dict | None = None) -> dict:
     """``controller_updates`` (feedforward frames and sub-samples, observer and servo updates over
     the run) and ``controller_updates_per_s`` (§9: what a slower sampling period saves)."""
     if config.scenario.kind != "tracking":
         return {}
-    from multirate_arm.systems.scheduling.sampling_schedule import Schedule, controller_updates
+    from multirate_arm.systems.scheduling.sampling_schedule import controller_updates
 
     feedforward, feedback = config.feedforward.kind != "none", config.feedback.kind != "none"
-    N = config.timing.N if config.feedforward.kind == "multirate" else 1
-    counts = controller_updates(Schedule.fixed(config.timing.Ts, N), config.sim.t_final,
+    counts = controller_updates(run_schedule(config, facts), config.sim.t_final,
                                 feedforward=feedforward, observer=feedback, servo=feedback)
     return {"controller_updates": counts.total, "controller_updates_per_s": counts.per_second}
 
@@ -50,7 +60,7 @@ def simulate_config(config: ScenarioConfig, scenario=None):
             add_reference_columns(err.result.columns, scenario.reference)
         raise
     metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
-               **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config)}
+               **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config, scenario.facts)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
@@ -58,8 +68,13 @@ def simulate_config(config: ScenarioConfig, scenario=None):
         d = config.disturbance
         t_on = float(d.t_on) if any(d.torque) and d.t_on < result.t_final else None
         tr = scenario.reference
+        frame_times = None
+        if scenario.facts.get("schedule"):
+            sch = run_schedule(config, scenario.facts)
+            frame_times = sch.frame_instants(result.t_final + 1e-9) * sch.base_tick
         metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
-                                                link_resolution(config), t_on, (tr.t_start, tr.t_end))
+                                                link_resolution(config), t_on, (tr.t_start, tr.t_end),
+                                                frame_times)
         if "residual1" in result.columns:
             metrics.update(fault_detection(config, result.columns))
     return scenario, result, metrics

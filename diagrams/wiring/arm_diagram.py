@@ -61,11 +61,13 @@ def sensor_fault_factory(config: ScenarioConfig, nj: int):
     return lambda resolution: SensorFaults(Ts, resolution, names, t_final, stuck, glitch, noise)
 
 
-def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_side_state_port) -> QuantizedEncoders:
+def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_side_state_port,
+                 sample_hold=None) -> QuantizedEncoders:
+    """``sample_hold``: the sampler factory of a schedule (``QuantizedEncoders``), default a ZOH at T_s."""
     Ts = config.timing.Ts
     encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
         params, config.sensors.motor_ppr, config.sensors.link_ppr, Ts,
-        faults=sensor_fault_factory(config, params.num_joints)))
+        faults=sensor_fault_factory(config, params.num_joints), sample_hold=sample_hold))
     builder.Connect(link_side_state_port, encoders.GetInputPort("link_side_state"))
     return encoders
 
@@ -101,7 +103,7 @@ def gravity_equilibrium(plant, indices: ArmIndices, params: ArmParameters, q0) -
     return np.concatenate([phi0, q0, np.zeros(2 * nj)]), G
 
 
-def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHandles:
+def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_hold=None) -> ArmHandles:
     """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0).
 
     The plant is the generated two-link arm, the flexible form of a rigid ``plant.urdf``
@@ -109,7 +111,8 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHan
     passes ``commanded_torque`` (watched by the divergence guard), then the saturation at
     ``params.torque_limit`` (the URDF's effort limits unless plant.torque_limit overrides
     them); ``applied_torque`` is what the plant receives. ``x0``: rest at sim.q0 at the
-    gravity equilibrium, ``hold_torque`` G(q0) its holding torque."""
+    gravity equilibrium, ``hold_torque`` G(q0) its holding torque. ``sample_hold``: see
+    :func:`add_encoders`."""
     params = cfg.arm_parameters(config, "plant")
     nj = params.num_joints
     add_plant = add_symbolic_arm_plant if config.sim.plant == "symbolic" else add_arm_plant
@@ -126,7 +129,7 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig) -> ArmHan
     builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
-    encoders = add_encoders(builder, config, params, link_state.get_output_port())
+    encoders = add_encoders(builder, config, params, link_state.get_output_port(), sample_hold)
     command = builder.AddNamedSystem("commanded_torque", PassThrough(nj))
     saturation_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
     builder.Connect(command.get_output_port(), saturation_input)

@@ -6,7 +6,8 @@
     encoders ─▶ DisturbanceObserver ─x̂, d̂─▶ LqrServo | PassivityController ─u_fb─┘
 
 ``sim.plant = "linear"`` replaces the arm by the §3 model as a continuous Drake
-``LinearSystem`` (the nominal plant of perfect tracking).
+``LinearSystem`` (the nominal plant of perfect tracking). With ``timing.schedule`` every
+discrete system is its scheduled version (``scheduled``, DESIGN §9), on the same wiring.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from multirate_arm.systems.models.linear_model import linear_model, state_names
 
 from .. import config as cfg
 from . import controllers as ctl
+from . import scheduled as sched
 from ..schema import ScenarioConfig
 from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
 from .simulation import Scenario
@@ -33,7 +35,7 @@ def _columns(prefix: str, count: int, suffix: str = "") -> list[str]:
 class _LinearArm:
     """The §3 linear model standing in for the arm, with the same encoder and torque ports."""
 
-    def __init__(self, builder, config):
+    def __init__(self, builder, config, sample_hold=None):
         self.params = cfg.arm_parameters(config, "plant")
         nj = self.params.num_joints
         model = linear_model(self.params, list(config.model.q_star))
@@ -41,7 +43,7 @@ class _LinearArm:
         self.system = builder.AddNamedSystem("linear_plant", LinearSystem(
             model.A, model.B, np.eye(n), np.zeros((n, nj))))
         self.link_side_state = self.system
-        self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port())
+        self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port(), sample_hold)
         self.torque_input, self.applied_torque = add_torque_saturation(
             builder, config, self.params, self.system.get_input_port())
 
@@ -63,31 +65,45 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         raise UserInputError("feedforward.kind and feedback.kind are both \"none\": nothing drives the arm "
                              "(use the open_loop scenario for a constant torque)")
     builder = DiagramBuilder()
-    scenario = Scenario(config, builder)
+    trajectory = ctl.make_trajectory(config)
+    ctl.check_trajectory_fits(config, trajectory)
+    model = ctl.controller_model(config)
+    # A sampling schedule (§9): the simulation's clock is its base tick, the systems follow it.
+    schedule = sched.run_schedule(config, model, trajectory)
+    timing = sample_hold = None
+    run_config = config
+    if schedule is not None:
+        timing = sched.scheduled_timing(config, model, trajectory, schedule, fb_kind != "none")
+        run_config = sched.clock_config(config, schedule)
+        from multirate_arm.systems.scheduling.scheduled_observer import ScheduledSampleHold
+
+        sample_hold = lambda size: ScheduledSampleHold(timing.clock, size)  # noqa: E731
+    scenario = Scenario(run_config, builder)
     if plant_kind != "linear":
-        arm = add_simulated_arm(builder, config)
+        arm = add_simulated_arm(builder, run_config, sample_hold)
     else:
         if config.disturbance.torque and any(config.disturbance.torque):
             raise UserInputError("sim.plant = \"linear\" has no disturbance input; set disturbance.torque to zeros")
-        arm = _LinearArm(builder, config)
+        arm = _LinearArm(builder, run_config, sample_hold)
     scenario.arm = arm
     nj = arm.params.num_joints
-    trajectory = ctl.make_trajectory(config)
-    ctl.check_trajectory_fits(config, trajectory)
     scenario.reference = trajectory
-    model = ctl.controller_model(config)
 
     # Reference (and feedforward torque): the MultirateFeedforward's tables serve both.
     if ff_kind in ("sampled_inverse", "zpetc"):
         ff = ctl.make_baseline_feedforward(config, model, trajectory)
         builder.AddNamedSystem(f"{ff_kind}_feedforward", ff)
     else:
-        ff = ctl.make_feedforward(config, model, trajectory)
+        ff = (ctl.make_feedforward(config, model, trajectory) if schedule is None
+              else sched.make_scheduled_feedforward(config, model, trajectory, schedule))
         builder.AddNamedSystem("multirate_feedforward" if ff_kind == "multirate" else "reference_generator", ff)
     x0 = ff.x_r[0]
     Ts, N = config.timing.Ts, config.timing.N
     # max_error_frames_rad at the same instants i N T_s for every kind (baselines: T_l = T_s, N = 1)
     scenario.facts.update(frame_period_s=Ts * N, sub_period_s=ff.T_s, N=ff.N, cond_Bl=ff.cond_Bl)
+    if schedule is not None:   # the longest frame, the shortest sub-period; the segments themselves
+        scenario.facts.update(frame_period_s=float(max(schedule.frame_periods)), schedule=schedule.entries(),
+                              base_tick_s=schedule.base_tick)
 
     torques = []
     if ff_kind != "none":
@@ -99,12 +115,17 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         # unknown disturbance, not friction and rigid-body terms it would follow with lag.
         known_torques = ff_kind == "multirate" and ff.compensation is not None
         # the rest design: observer and feedback gains switched wherever the reference is at rest
-        rest = ctl.rest_design(config, model, trajectory)
-        known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
-        if rest is not None and known_torques:
-            known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
-        observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
-            config, model, x0, known_torques, trajectory, known_table, rest))
+        if schedule is None:
+            rest = ctl.rest_design(config, model, trajectory)
+            known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
+            if rest is not None and known_torques:
+                known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
+            observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
+                config, model, x0, known_torques, trajectory, known_table, rest))
+        else:
+            known_table = sched.known_table(config, model, ff, timing) if known_torques else None
+            observer = builder.AddNamedSystem("disturbance_observer", sched.make_scheduled_observer(
+                config, model, x0, timing, known_table))
         measurement = config.feedback.measurement
         if measurement == "both":
             mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
@@ -116,7 +137,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                             observer.GetInputPort("measured_angles"))
         disturbance = config.observer.disturbance
         if fb_kind == "lqr":
-            feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance, rest))
+            feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance, rest)
+                                              if schedule is None else sched.make_scheduled_lqr(config, model, timing, observer))
             builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
             if config.feedback.disturbance_compensation:
@@ -124,16 +146,18 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                                 feedback.GetInputPort("estimated_disturbance"))
         else:
             feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
-                config, model, trajectory, feedback_only=ff_kind != "none", rest=rest))
+                config, model, trajectory, feedback_only=ff_kind != "none", rest=rest) if schedule is None
+                else sched.make_scheduled_passivity(config, model, trajectory, timing, ff_kind != "none"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
-        certificates = ctl.loop_certificates(config, model, observer, feedback, fb_kind)
+        certificates = (ctl.loop_certificates(config, model, observer, feedback, fb_kind) if schedule is None
+                        else sched.scheduled_certificates(config, model, observer, fb_kind))
         if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
             certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)
         ctl.check_certificates(certificates)
         monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
             Ts, _residual_thresholds(config, arm.params), nj,
-            cut_feedback=config.faults.reaction == "feedforward_only"))
+            cut_feedback=config.faults.reaction == "feedforward_only", clock=None if timing is None else timing.clock))
         builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))
         builder.Connect(feedback.GetOutputPort("torque"), monitor.GetInputPort("feedback_torque"))
         torques.append(monitor.GetOutputPort("gated_torque"))

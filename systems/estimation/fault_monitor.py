@@ -16,6 +16,10 @@ A small Diagram, so that Python runs once per sample and only for the check: the
 LeafSystem with one periodic update at T_s (offset 0) and its flag as a state output port
 (no Python call); the gate is a C++ ``PassThrough`` when the feedback is never cut, else a
 Python output of the latch recomputed only when the feedback torque or the flag changes.
+
+With a sampling schedule (``clock``, a ``scheduling.SampleClock``, DESIGN §9) the latch's update
+runs at the base tick and checks only at the schedule's sample instants t_k: the flag at t_k uses
+the residual of the observer's update at t_{k−1}.
 """
 
 from __future__ import annotations
@@ -28,8 +32,11 @@ from pydrake.systems.primitives import PassThrough
 class FaultLatch(LeafSystem):
     """f(k) of the module doc as discrete state (update at T_s); with ``num_torques`` also the cut gate."""
 
-    def __init__(self, Ts: float, thresholds, num_torques: int | None = None):
+    def __init__(self, Ts: float, thresholds, num_torques: int | None = None, clock=None):
         super().__init__()
+        self._clock = clock
+        if clock is not None:
+            Ts = clock.base_tick
         self._threshold = np.asarray(thresholds, dtype=float).ravel()
         self._residual = self.DeclareVectorInputPort("residual", self._threshold.size)
         self._flag = self.DeclareDiscreteState(BasicVector([0.0]))
@@ -42,6 +49,8 @@ class FaultLatch(LeafSystem):
                                          prerequisites_of_calc={self._torque.ticket(), self.xd_ticket()})
 
     def _update(self, context, discrete_state):
+        if self._clock is not None and self._clock.index_at(context.get_time()) is None:
+            return
         if context.get_discrete_state(self._flag).GetAtIndex(0) > 0.5:
             return
         if np.any(np.abs(self._residual.Eval(context)) > self._threshold):
@@ -57,11 +66,12 @@ class FaultLatch(LeafSystem):
 class FaultMonitor(Diagram):
     """The fault flag and the gated feedback torque of the module doc (ports as documented there)."""
 
-    def __init__(self, Ts: float, thresholds, num_torques: int, cut_feedback: bool):
+    def __init__(self, Ts: float, thresholds, num_torques: int, cut_feedback: bool, clock=None):
         super().__init__()
         self._cut = bool(cut_feedback)
         builder = DiagramBuilder()
-        self.latch = builder.AddNamedSystem("latch", FaultLatch(Ts, thresholds, num_torques if self._cut else None))
+        self.latch = builder.AddNamedSystem("latch", FaultLatch(Ts, thresholds, num_torques if self._cut else None,
+                                                                   clock))
         if self._cut:
             torque_input, gated = self.latch.GetInputPort("feedback_torque"), self.latch.GetOutputPort("gated_torque")
         else:

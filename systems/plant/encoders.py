@@ -50,9 +50,13 @@ def encoder_resolution(params: ArmParameters, motor_ppr: int, link_ppr: int) -> 
 class QuantizedEncoders(Diagram):
     """Motor and link encoders: quantized by RotaryEncoders, sampled by a ZeroOrderHold at T_s."""
 
-    def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float, faults=None):
+    def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float, faults=None,
+                 sample_hold=None):
         """``faults``: an optional factory f(resolution) of a ``SensorFaults`` system that is
-        inserted after the quantizer (everything downstream reads the faulty readings)."""
+        inserted after the quantizer (everything downstream reads the faulty readings).
+        ``sample_hold``: an optional factory f(size) of the sampler (one vector input, one
+        output), default ``ZeroOrderHold(Ts, size)``; a sampling schedule passes one that holds
+        the readings of its own sample instants (DESIGN §9)."""
         super().__init__()
         nj = params.num_joints
         ticks = encoder_ticks(params, motor_ppr, link_ppr)
@@ -64,7 +68,8 @@ class QuantizedEncoders(Diagram):
             fault_system = builder.AddNamedSystem("sensor_faults", faults(2 * np.pi / ticks))
             builder.Connect(readings, fault_system.get_input_port())
             readings = fault_system.get_output_port()
-        hold = builder.AddNamedSystem("sample_and_hold", ZeroOrderHold(Ts, 2 * nj))
+        hold = builder.AddNamedSystem("sample_and_hold", ZeroOrderHold(Ts, 2 * nj) if sample_hold is None
+                                      else sample_hold(2 * nj))
         split = builder.AddNamedSystem("split", Demultiplexer([nj, nj]))
         split_held = builder.AddNamedSystem("split_held", Demultiplexer([nj, nj]))
         builder.Connect(readings, hold.get_input_port())

@@ -244,16 +244,20 @@ def lifted_pairs(schedule: Schedule, A_c, B_c, max_cond: float = 1e9,
     return out
 
 
-def scheduled_ptc_feedforward(schedule: Schedule, pairs: dict, x_r_at, t_final: float):
-    """Eq. 41 frame by frame across switches (§9): u_f(i) = B_l,i⁻¹ (x_r(i+1) − A_l,i x_r(i)).
+def scheduled_ptc_feedforward(schedule: Schedule, pairs: dict, x_r_at, t_final: float, w_at=None):
+    """Eq. 41 frame by frame across switches (§9): u_f(i) = B_l,i⁻¹ (x_r(i+1) − A_l,i x_r(i) − w(i)).
 
     x_r_at: function of an integer tick array → reference states (len, n) at those ticks
     (e.g. ``lambda k: generator.states(k * T_b)``); x_r(i+1) is taken at the next frame instant
-    of frame i's own segment (the next segment's first frame instant at a switch).
+    of frame i's own segment (the next segment's first frame instant at a switch). w_at: None
+    (w = 0) or a function (start ticks, end ticks) → (len, n) known forced responses over the
+    frames (§4.2, :func:`composed_response`).
     Returns (start ticks (F,), segment indices (F,), list of F arrays u_f(i) of shape (N_i, m)).
     """
     start, end, seg = schedule.frames(t_final)
     X0, X1 = x_r_at(start), x_r_at(end)
+    if w_at is not None:
+        X1 = X1 - w_at(start, end)
     U = [None] * len(start)
     for key, pair in pairs.items():
         idx = np.flatnonzero([(schedule.segments[s].Ts, schedule.segments[s].N) == key for s in seg])
@@ -264,6 +268,21 @@ def scheduled_ptc_feedforward(schedule: Schedule, pairs: dict, x_r_at, t_final: 
         for i, u in zip(idx, sol):
             U[i] = u.reshape(pair.N, -1)
     return start, seg, U
+
+
+def composed_response(w_tick, A_tick, starts, ends) -> np.ndarray:
+    """Forced response over [a, b) ticks from the per-tick responses w_b(j) (§4.2, §9):
+    w(a, b) = Σ_{j=a}^{b−1} A_b^{b−1−j} w_b(j), A_b = e^{A T_b} (exact: ZOH intervals compose).
+    Ticks at or past the table's end use its last row (the reference at rest)."""
+    w_tick = np.asarray(w_tick, dtype=float)
+    last = len(w_tick) - 1
+    out = np.zeros((len(starts), w_tick.shape[1]))
+    for i, (a, b) in enumerate(zip(starts, ends)):
+        w = np.zeros(w_tick.shape[1])
+        for j in range(int(a), int(b)):
+            w = A_tick @ w + w_tick[min(j, last)]
+        out[i] = w
+    return out
 
 
 @dataclass(frozen=True)
@@ -295,3 +314,58 @@ def controller_updates(schedule: Schedule, t_final: float, feedforward: bool = T
     S = len(schedule.subsample_instants(t_final))
     return ControllerUpdates(F if feedforward else 0, S if feedforward else 0,
                              S if observer else 0, S if servo else 0, float(t_final))
+
+
+class SampleClock:
+    """The sample instants t_k of a schedule, numbered k = 0, 1, … (DESIGN §9).
+
+    Every discrete system that follows a schedule runs one periodic event at the base tick T_b
+    and acts only where :meth:`index` is not None, with the matrices of sample k's segment. The
+    interval k → k+1 lies in the segment of t_k (a switch is a frame boundary, hence a sample
+    instant, of both neighbours), so it lasts ``period(k)`` ticks.
+    """
+
+    def __init__(self, schedule: Schedule):
+        self.schedule, self.base_tick = schedule, schedule.base_tick
+        self._starts = [s.start for s in schedule.segments]
+        self._Ts = [s.Ts for s in schedule.segments]
+        counts = [0]
+        for a, b in zip(schedule.segments[:-1], schedule.segments[1:]):
+            counts.append(counts[-1] + (b.start - a.start) // a.Ts)
+        self._counts = counts
+
+    def tick_at(self, t: float) -> int:
+        """The tick of a Drake event time t (event times are offset + k·period: rounding)."""
+        return int(round(t / self.base_tick))
+
+    def segment(self, tick: int) -> int:
+        import bisect
+
+        return bisect.bisect_right(self._starts, int(tick)) - 1
+
+    def index(self, tick: int):
+        """k when ``tick`` is the sample instant t_k, else None."""
+        s = self.segment(tick)
+        off = int(tick) - self._starts[s]
+        if off % self._Ts[s]:
+            return None
+        return self._counts[s] + off // self._Ts[s]
+
+    def index_at(self, t: float):
+        """k when the event time t is a sample instant, else None."""
+        return self.index(self.tick_at(t))
+
+    def ticks(self, k) -> np.ndarray:
+        """t_k in ticks for an array of sample numbers k ≥ 0."""
+        k = np.asarray(k, dtype=np.int64)
+        s = np.searchsorted(self._counts, k, side="right") - 1
+        return np.asarray(self._starts)[s] + (k - np.asarray(self._counts)[s]) * np.asarray(self._Ts)[s]
+
+    def periods(self, k) -> np.ndarray:
+        """Length in ticks of the interval k → k+1 (the T_s of t_k's segment)."""
+        k = np.asarray(k, dtype=np.int64)
+        return np.asarray(self._Ts)[np.searchsorted(self._counts, k, side="right") - 1]
+
+    def count(self, t_final: float) -> int:
+        """Number of sample instants in [0, t_final)."""
+        return len(self.schedule.subsample_instants(t_final))

@@ -1,0 +1,307 @@
+"""The controllers of a run on a sampling schedule, made from its configuration (DESIGN §9).
+
+``timing.schedule`` = [] keeps the fixed (timing.Ts, timing.N) and none of this is used. A list
+of [t, T_s, N] rows or ``"auto"`` (``automatic_schedule`` over ``timing.candidates``) gives a
+``Schedule``; then every discrete system follows it on the base tick: the multirate feedforward
+(with model compensation), the encoders' sampling, the observer and the LQR servo (one design
+per distinct T_s and mode, each made by the fixed-rate functions of ``controllers`` at that
+T_s), the passivity controller and the fault monitor. The simulation clock (loggers, integrator
+step T_b/4, divergence guard) is the base tick (:func:`clock_config`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.scheduling.sampling_schedule import SampleClock, Schedule, composed_response
+
+from ..schema import ScenarioConfig
+from . import controllers as ctl
+
+
+def uses_schedule(config: ScenarioConfig) -> bool:
+    return bool(config.timing.schedule)
+
+
+def base_tick(config: ScenarioConfig):
+    return config.timing.base_tick or None
+
+
+def automatic_design(config: ScenarioConfig, model=None, trajectory=None):
+    """The ``ScheduleDesign`` of ``automatic_schedule`` for this configuration (§9): the scenario's
+    reference, its controllers' model and — with LQR feedback — the sampled loop of the run's own
+    moving observer and servo at each candidate T_s (``controllers.observer_design``, the LQR on
+    ``controllers.design_model``), the model-error torques and the scenario's disturbance step."""
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, disturbance_compensation_matrix
+    from multirate_arm.systems.scheduling.schedule_design import automatic_schedule, lqr_observer_closed_loop
+
+    from .arm_diagram import measured_resolution
+
+    model = model or ctl.controller_model(config)
+    if trajectory is None:
+        trajectory = ctl.make_trajectory(config)
+        ctl.check_trajectory_fits(config, trajectory)
+    loop = None
+    if config.feedback.kind == "lqr":
+        Q, R = ctl.lqr_weights(config, model.params.num_joints)
+        resolution = measured_resolution(config, model.params)
+        G_d = (disturbance_compensation_matrix(config.observer.disturbance, model.params.num_joints)
+               if config.feedback.disturbance_compensation else None)
+
+        def loop(Ts: float):
+            at = config.replace("timing", Ts=Ts)
+            observer = ctl.observer_design(at, model)
+            servo = design_lqr_servo(ctl.design_model(at, model), Ts, Q, R)
+            return lqr_observer_closed_loop(model.linear, observer, servo, resolution, G_d)
+    d = config.disturbance
+    disturbance = np.asarray(d.torque) if any(d.torque) and d.side == "link" else None
+    return automatic_schedule(
+        model.linear.A, model.linear.B, trajectory, config.sim.t_final,
+        candidates=[list(c) for c in config.timing.candidates], tolerance=config.timing.tolerance,
+        min_dwell=config.timing.min_dwell, base_tick=base_tick(config), closed_loop=loop, params=model.params,
+        model_error=config.timing.model_error, friction_error=config.timing.friction_error,
+        disturbance=disturbance, disturbance_time=d.t_on if disturbance is not None else None,
+        max_cond=config.feedforward.max_condition, reference=config.feedforward.reference,
+        feedback=config.feedback.kind != "none")
+
+
+def run_schedule(config: ScenarioConfig, model=None, trajectory=None) -> Schedule | None:
+    """The run's ``Schedule`` (None without ``timing.schedule``); bad entries are one-line errors."""
+    entries = config.timing.schedule
+    if not entries:
+        return None
+    if config.feedforward.kind not in ("multirate", "none"):
+        raise UserInputError(f"timing.schedule with feedforward.kind = {config.feedforward.kind!r}: a schedule "
+                             "runs the multirate feedforward (or none); the single-rate baselines take the fixed "
+                             "timing.Ts")
+    if config.observer.friction_at_rest:
+        raise UserInputError("timing.schedule with observer.friction_at_rest = true: not supported; the default "
+                             "feedback.at_rest = \"certified\" rest design follows the schedule")
+    if entries == "auto":
+        chosen = automatic_design(config, model, trajectory).schedule
+        if base_tick(config) is None:      # the clock of the periods actually chosen, when it divides them
+            try:
+                return Schedule.from_entries(chosen.entries())
+            except UserInputError:
+                pass
+        return chosen
+    return Schedule.from_entries([list(e) for e in entries], base_tick(config))
+
+
+def clock_config(config: ScenarioConfig, schedule: Schedule) -> ScenarioConfig:
+    """The configuration the simulation reads its clock from: timing.Ts = the base tick (loggers
+    at T_b unless sim.log_period says otherwise, fixed step T_b/4, divergence guard at T_b)."""
+    return config.replace("timing", Ts=schedule.base_tick)
+
+
+def _periods(schedule: Schedule) -> list[int]:
+    """Distinct sub-periods (ticks) in order of first use."""
+    return list(dict.fromkeys(s.Ts for s in schedule.segments))
+
+
+def _entry(schedule: Schedule, Ts_ticks: int) -> str:
+    k = next(i for i, s in enumerate(schedule.segments) if s.Ts == Ts_ticks)
+    return f"timing.schedule[{k}] (T_s = {Ts_ticks * schedule.base_tick * 1e3:.6g} ms)"
+
+
+@dataclass
+class ScheduledTiming:
+    """Per sample instant t_k of the run (k < K): its period's index, its mode, its design."""
+
+    schedule: Schedule
+    clock: SampleClock
+    periods: list            # distinct T_s [ticks]
+    ticks: np.ndarray        # t_k [ticks] (K,)
+    period_index: np.ndarray  # (K,) index into periods
+    at_rest: np.ndarray      # (K,) the reference at rest at t_k
+    mode: np.ndarray         # (K,) 1 where the rest design runs (at rest and certified at that T_s)
+    rest: list               # per period: RestDesign or None
+    design: np.ndarray       # (K,) 2·period_index + mode
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.ticks * self.schedule.base_tick
+
+
+def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedule, feedback: bool) -> ScheduledTiming:
+    """The sample instants up to t_final plus two of the longest frames, and, with feedback, the
+    rest design at each distinct T_s (``controllers.rest_design``; where it is not certified at a
+    T_s the moving design runs at rest in that T_s's segments, with a one-line warning)."""
+    clock = SampleClock(schedule)
+    Tl_max = max(s.Tl for s in schedule.segments) * schedule.base_tick
+    K = clock.count(config.sim.t_final + 2 * Tl_max) + 1
+    ticks = clock.ticks(np.arange(K))
+    periods = _periods(schedule)
+    period_index = np.array([periods.index(p) for p in clock.periods(np.arange(K))])
+    at_rest = np.all(trajectory.evaluate(ticks * schedule.base_tick, 1)[1] == 0.0, axis=1)
+    rest = [None] * len(periods)
+    if feedback:
+        for i, p in enumerate(periods):
+            at = config.replace("timing", Ts=p * schedule.base_tick)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                try:
+                    rest[i] = ctl.rest_design(at, model, trajectory)
+                except UserInputError as exc:
+                    raise UserInputError(f"{_entry(schedule, p)}: {exc}") from None
+            if caught and rest[i] is None and config.feedback.at_rest != "same":
+                warnings.warn(f"feedback.at_rest = {config.feedback.at_rest!r} not certified at "
+                              f"{_entry(schedule, p)}: the moving design runs at rest in its segments",
+                              RuntimeWarning, stacklevel=2)
+    available = np.array([r is not None for r in rest])
+    mode = (at_rest & available[period_index]).astype(int)
+    return ScheduledTiming(schedule, clock, periods, ticks, period_index, at_rest, mode, rest,
+                           2 * period_index + mode)
+
+
+# --- the systems ------------------------------------------------------------------------------------
+def make_scheduled_feedforward(config: ScenarioConfig, model, trajectory, schedule: Schedule):
+    """``ScheduledMultirateFeedforward`` (§9) with the configured model compensation (§4.2) on the
+    base-tick grid; N·m = n and cond(B_l) ≤ feedforward.max_condition per distinct (T_s, N)."""
+    from multirate_arm.systems.feedforward.model_compensation import ModelCompensation
+    from multirate_arm.systems.scheduling.scheduled_feedforward import ScheduledMultirateFeedforward
+
+    if config.feedforward.method != 2:
+        raise UserInputError(f"timing.schedule with feedforward.method = {config.feedforward.method}: the "
+                             "scheduled feedforward is Method 2 (physical coordinates) only")
+    level = config.feedforward.compensation
+
+    def compensation(generator, T_b, ticks):
+        return ModelCompensation(model.params, model.linear, model.M0, trajectory, generator.states,
+                                 T_b, 1, ticks, level)
+
+    ff = ScheduledMultirateFeedforward(model.linear.A, model.linear.B, schedule, trajectory, config.sim.t_final,
+                                       reference=config.feedforward.reference,
+                                       max_cond=config.feedforward.max_condition,
+                                       compensation=None if level == "none" else compensation)
+    ff.T_s = float(min(schedule.sub_periods))
+    ff.N = int(max(s.N for s in schedule.segments))
+    return ff
+
+
+def known_table(config: ScenarioConfig, model, ff, timing: ScheduledTiming):
+    """w(k) over each sample interval k → k+1 for the observer's prediction model of that interval
+    (the moving design model, or the rest design's where it runs), composed from the base-tick
+    responses (``ModelCompensation.scheduled_interval_response``); None without compensation."""
+    from scipy.linalg import expm
+
+    comp = ff.compensation
+    if comp is None:
+        return None
+    p = model.params
+    eps = p.coulomb_velocity
+    s0 = ctl.design_slope(config)
+    rest = next((r for r in timing.rest if r is not None), None)
+    models = [ctl.design_model(config, model)] + ([rest.model] if rest is not None else [])
+    slopes = [s0] + ([rest.slope] if rest is not None else [])
+    K_ticks = comp.interval_response.shape[0]
+    per_tick = np.zeros(K_ticks, dtype=int)
+    starts, ends = timing.ticks[:-1], timing.ticks[1:]
+    for a, b, mode in zip(starts, ends, timing.mode[:-1]):
+        per_tick[min(a, K_ticks):min(b, K_ticks)] = mode
+    w_tick = comp.scheduled_interval_response(models, per_tick, [s * p.vector("DmC") / eps for s in slopes],
+                                              [s * p.vector("DrC") / eps for s in slopes])
+    T_b = timing.schedule.base_tick
+    out = np.zeros((len(starts), w_tick.shape[1]))
+    for mode, lin in enumerate(models):
+        rows = np.flatnonzero(timing.mode[:-1] == mode)
+        if rows.size:
+            out[rows] = composed_response(w_tick, expm(np.asarray(lin.A, float) * T_b), starts[rows], ends[rows])
+    return out
+
+
+def _designs(config: ScenarioConfig, model, timing: ScheduledTiming):
+    """[(observer design, servo design or None)] per design index 2·period + mode."""
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
+
+    Q, R = ctl.lqr_weights(config, model.params.num_joints)
+    out = []
+    for i, p in enumerate(timing.periods):
+        Ts = p * timing.schedule.base_tick
+        at = config.replace("timing", Ts=Ts)
+        try:
+            observer = ctl.observer_design(at, model)
+            servo = design_lqr_servo(ctl.design_model(at, model), Ts, Q, R) if config.feedback.kind == "lqr" else None
+        except UserInputError as exc:
+            raise UserInputError(f"{_entry(timing.schedule, p)}: {exc}") from None
+        rest = timing.rest[i]
+        out.append((observer, servo))
+        out.append((rest.observer, rest.servo) if rest is not None else (observer, servo))
+    return out
+
+
+def make_scheduled_observer(config: ScenarioConfig, model, x0, timing: ScheduledTiming, known=None):
+    """``ScheduledDisturbanceObserver``: one design per (T_s, mode); the prediction over interval
+    k−1 → k with sample k−1's design, the correction at t_k with sample k's."""
+    from multirate_arm.systems.scheduling.scheduled_observer import ScheduledDisturbanceObserver
+
+    designs = _designs(config, model, timing)
+    obs = [(d.A_a, d.B_a, d.L) for d, _ in designs]
+    first = designs[0][0]
+    predict = np.concatenate([[timing.design[0]], timing.design[:-1]])
+    xa0 = np.concatenate([x0, np.zeros(first.num_augmented_states - first.num_states)])
+    observer = ScheduledDisturbanceObserver(timing.clock, obs, predict, timing.design, first.C_a,
+                                            first.num_states, xa0, known)
+    observer.design = first
+    observer.scheduled_designs = designs
+    return observer
+
+
+def make_scheduled_lqr(config: ScenarioConfig, model, timing: ScheduledTiming, observer):
+    from multirate_arm.systems.scheduling.scheduled_feedback import ScheduledLqrServo
+
+    designs = observer.scheduled_designs
+    gains = [(s.K_x, s.K_v) for _, s in designs]
+    fb = config.feedback
+    return ScheduledLqrServo(timing.clock, gains, timing.design, timing.mode, designs[0][1].C_i,
+                             model.linear.num_states,
+                             config.observer.disturbance if fb.disturbance_compensation else None)
+
+
+def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: ScheduledTiming, feedback_only: bool):
+    from multirate_arm.systems.scheduling.scheduled_feedback import ScheduledPassivityController
+
+    table = trajectory.evaluate(timing.times, 2)
+    fb = config.feedback
+    use_rest = bool(timing.mode.any()) and model.params.num_joints == 2
+    return ScheduledPassivityController(model.params, timing.clock, table, fb.Lambda, fb.KD, fb.KI,
+                                        feedback_only=feedback_only,
+                                        rest_gains=ctl.PASSIVITY_REST if use_rest else None,
+                                        rest_schedule=timing.mode.astype(bool) if use_rest else None)
+
+
+def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str) -> dict:
+    """The §7.3 certificates of each distinct T_s's loop, frozen at that T_s, the largest over the
+    periods (LQR only; a switched loop has no single spectral radius)."""
+    from multirate_arm.systems.models import loop_certificates as lc
+    from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
+
+    if kind != "lqr":
+        return {}
+    G_d = (disturbance_compensation_matrix(config.observer.disturbance, model.params.num_joints)
+           if config.feedback.disturbance_compensation else None)
+    n = model.linear.num_states
+    designs = observer.scheduled_designs
+    stuck_model = ctl.linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
+    periods = list(dict.fromkeys(d[0].period for d in designs))
+    free = stuck = ctrl = 0.0
+    for i, Ts in enumerate(periods):
+        (o, s), (o_r, s_r) = designs[2 * i], designs[2 * i + 1]
+        comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
+        free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
+        ctrl = max(ctrl, lc.spectral_radius(lc.controller_matrix(comp, n)))
+        if o_r is not o:
+            comp_r = lc.lqr_compensator(o_r.A_a, o_r.B_a, o_r.C_a, o_r.L, s_r.K_x, s_r.K_v, s_r.C_i, Ts, G_d)
+            for slope in ctl.REST_SLOPES:
+                pl = lc.plant_pair(ctl.friction_slope_model(config, model, slope), Ts)
+                stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp_r)))
+            ctrl = max(ctrl, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
+        else:
+            pl = lc.plant_pair(stuck_model, Ts)
+            stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
+    return {"closed_loop_spectral_radius_free": free, "closed_loop_spectral_radius_stuck": stuck,
+            "controller_spectral_radius": ctrl}
