@@ -9,8 +9,8 @@ loop's encoder-quantisation floor (a discrete Lyapunov equation), its response t
 model may get wrong (``timing.model_error`` of M(q) q''_ref, ``timing.friction_error`` of the
 Coulomb friction) and to the scenario's disturbance step; it picks the longest candidate within
 ``timing.tolerance``, segments at least ``timing.min_dwell`` long. The closed loop of the
-prediction is the observer with Table 2's poles + the configured LQR weights, one design per T_s
-(the run's rest design and Kalman gains are not modelled).
+prediction is the run's moving observer and LQR servo at each candidate T_s (the rest design and
+its Kalman gains are not modelled). It is the schedule a run with ``timing.schedule = "auto"`` uses.
 
 Writes ``schedule.json`` (the schedule as ``[[t, T_s, N], …]``, the predicted error per window
 and candidate, controller updates per second against every fixed candidate) and
@@ -35,33 +35,20 @@ def add_arguments(p) -> None:
 
 
 def design_schedule(config: ScenarioConfig):
-    """(ScheduleDesign, trajectory, fixed-candidate updates/s) of a configuration."""
+    """(ScheduleDesign, trajectory, fixed-candidate updates/s, schedule updates/s) of a
+    configuration: the design a run with ``timing.schedule = "auto"`` uses
+    (``wiring.scheduled.automatic_design``)."""
     from multirate_arm.systems.scheduling.sampling_schedule import Schedule, controller_updates
-    from multirate_arm.systems.scheduling.schedule_design import automatic_schedule, lqr_observer_loop_factory
 
     from ..wiring import controllers as ctl
-    from ..wiring.arm_diagram import measured_resolution
+    from ..wiring.scheduled import automatic_design
 
     model = ctl.controller_model(config)
     trajectory = ctl.make_trajectory(config)
     ctl.check_trajectory_fits(config, trajectory)
-    feedback = config.feedback.kind == "lqr"
-    loop = None
-    if feedback:
-        Q, R = ctl.lqr_weights(config, model.params.num_joints)
-        loop = lqr_observer_loop_factory(model.linear, measured_resolution(config, model.params), Q, R,
-                                         config.observer.poles or None, config.observer.disturbance,
-                                         config.feedback.measurement,
-                                         compensation=config.feedback.disturbance_compensation)
-    d = config.disturbance
-    disturbance = np.asarray(d.torque) if any(d.torque) and d.side == "link" else None
+    feedback = config.feedback.kind != "none"
+    design = automatic_design(config, model, trajectory)
     t_final = config.sim.t_final
-    design = automatic_schedule(
-        model.linear.A, model.linear.B, trajectory, t_final, candidates=[list(c) for c in config.timing.candidates],
-        tolerance=config.timing.tolerance, min_dwell=config.timing.min_dwell, closed_loop=loop,
-        params=model.params, model_error=config.timing.model_error, friction_error=config.timing.friction_error,
-        disturbance=disturbance, disturbance_time=d.t_on if disturbance is not None else None,
-        max_cond=config.feedforward.max_condition, reference=config.feedforward.reference)
     fixed = {f"{Ts * 1e3:g} ms x {N}": controller_updates(Schedule.fixed(Ts, N), t_final, observer=feedback,
                                                          servo=feedback).per_second
              for Ts, N in design.candidates}
