@@ -59,6 +59,15 @@ def automatic_design(config: ScenarioConfig, model=None, trajectory=None):
             return lqr_observer_closed_loop(model.linear, observer, servo, resolution, G_d)
     d = config.disturbance
     disturbance = np.asarray(d.torque) if any(d.torque) and d.side == "link" else None
+    with warnings.catch_warnings():   # a candidate's cond(B_l) warning: the run's feedforward warns if it uses it
+        warnings.filterwarnings("ignore", message="lifted input matrix")
+        return _automatic(config, model, trajectory, loop, disturbance)
+
+
+def _automatic(config, model, trajectory, loop, disturbance):
+    from multirate_arm.systems.scheduling.schedule_design import automatic_schedule
+
+    d = config.disturbance
     return automatic_schedule(
         model.linear.A, model.linear.B, trajectory, config.sim.t_final,
         candidates=[list(c) for c in config.timing.candidates], tolerance=config.timing.tolerance,
@@ -66,7 +75,34 @@ def automatic_design(config: ScenarioConfig, model=None, trajectory=None):
         model_error=config.timing.model_error, friction_error=config.timing.friction_error,
         disturbance=disturbance, disturbance_time=d.t_on if disturbance is not None else None,
         max_cond=config.feedforward.max_condition, reference=config.feedforward.reference,
-        feedback=config.feedback.kind != "none")
+        feedback=config.feedback.kind != "none", allowed=rest_certified_mask(config, model, trajectory))
+
+
+def rest_certified_mask(config: ScenarioConfig, model, trajectory):
+    """For ``automatic_schedule``: with feedback and a rest design (§7.3), a candidate T_s whose rest
+    design is not certified (``controllers.rest_design`` returns None) is not allowed in a window
+    where the reference is at rest at some instant (the rest design would run there: at 8 ms the
+    moving design would hold the arm instead, and its stuck loop is not stable). None otherwise."""
+    if config.feedback.kind == "none" or config.feedback.at_rest == "same" or config.sim.plant == "linear" \
+            or not model.params.friction:
+        return None
+    certified = []
+    for Ts, _ in config.timing.candidates:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            certified.append(ctl.rest_design(config.replace("timing", Ts=float(Ts)), model, trajectory) is not None)
+    certified = np.array(certified)
+
+    def allowed(starts, window):
+        fine = min(Ts for Ts, _ in config.timing.candidates)
+        out = np.ones((len(starts), len(certified)), dtype=bool)
+        for w, t0 in enumerate(starts):
+            t = t0 + np.arange(int(round(window / fine))) * fine
+            if np.any(np.all(trajectory.evaluate(t, 1)[1] == 0.0, axis=1)):
+                out[w] = certified
+        return out
+
+    return allowed
 
 
 def run_schedule(config: ScenarioConfig, model=None, trajectory=None) -> Schedule | None:
@@ -148,7 +184,8 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
                     rest[i] = ctl.rest_design(at, model, trajectory)
                 except UserInputError as exc:
                     raise UserInputError(f"{_entry(schedule, p)}: {exc}") from None
-            if caught and rest[i] is None and config.feedback.at_rest != "same":
+            used_at_rest = bool(np.any(at_rest & (period_index == i)))
+            if caught and rest[i] is None and config.feedback.at_rest != "same" and used_at_rest:
                 warnings.warn(f"feedback.at_rest = {config.feedback.at_rest!r} not certified at "
                               f"{_entry(schedule, p)}: the moving design runs at rest in its segments",
                               RuntimeWarning, stacklevel=2)
@@ -274,9 +311,10 @@ def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: 
                                         rest_schedule=timing.mode.astype(bool) if use_rest else None)
 
 
-def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str) -> dict:
+def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming) -> dict:
     """The §7.3 certificates of each distinct T_s's loop, frozen at that T_s, the largest over the
-    periods (LQR only; a switched loop has no single spectral radius)."""
+    periods (LQR only; a switched loop has no single spectral radius): free for every period, stuck
+    for the periods that run where the reference is at rest (their rest design, or the moving one)."""
     from multirate_arm.systems.models import loop_certificates as lc
     from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
 
@@ -291,9 +329,12 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str) -
     free = stuck = ctrl = 0.0
     for i, Ts in enumerate(periods):
         (o, s), (o_r, s_r) = designs[2 * i], designs[2 * i + 1]
+        at_rest_here = bool(np.any(timing.at_rest & (timing.period_index == i)))
         comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
         free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
         ctrl = max(ctrl, lc.spectral_radius(lc.controller_matrix(comp, n)))
+        if not at_rest_here:
+            continue
         if o_r is not o:
             comp_r = lc.lqr_compensator(o_r.A_a, o_r.B_a, o_r.C_a, o_r.L, s_r.K_x, s_r.K_v, s_r.C_i, Ts, G_d)
             for slope in ctl.REST_SLOPES:

@@ -150,7 +150,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                 else sched.make_scheduled_passivity(config, model, trajectory, timing, ff_kind != "none"))
             builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
         certificates = (ctl.loop_certificates(config, model, observer, feedback, fb_kind) if schedule is None
-                        else sched.scheduled_certificates(config, model, observer, fb_kind))
+                        else sched.scheduled_certificates(config, model, observer, fb_kind, timing))
         if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
             certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)

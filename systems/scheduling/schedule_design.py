@@ -29,7 +29,9 @@ inequality, ignoring the cross-window history of a switch), the noise adds as k_
 
 Each window takes the candidate with the fewest controller updates per second (for equal N:
 the longest period) whose prediction is within ``tolerance``; where none is, the one with the
-smallest prediction (``met`` is False there). Equal neighbours merge into one segment.
+smallest prediction (``met`` is False there). ``allowed`` (windows × candidates, optional) excludes
+candidates from windows, e.g. a period whose rest design is not certified from the windows where
+the reference is at rest (the caller knows its loops). Equal neighbours merge into one segment.
 """
 
 from __future__ import annotations
@@ -250,7 +252,7 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
                        disturbance_horizon: float = 1.0, disturbance_time: float | None = None,
                        k_sigma: float = 3.0, max_cond: float = 1e9,
                        warn_cond: float = 1e7, reference: str = "exact", C_c=None, oversample: int = 8,
-                       feedback: bool | None = None, mass_matrix=None) -> ScheduleDesign:
+                       feedback: bool | None = None, mass_matrix=None, allowed=None) -> ScheduleDesign:
     """Choose per window the cheapest candidate whose predicted error ≤ tolerance (module docstring).
 
     A_c, B_c: nominal continuous model; trajectory: y_d; t_final [s]; candidates
@@ -260,7 +262,8 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
     friction_error: fractions ≥ 0; disturbance: link-side step (m) [N m] or None, counted in
     every window with its peak over ``disturbance_horizon`` [s], or from ``disturbance_time`` [s] on;
     k_sigma: multiple of σ counted for quantisation. ``feedback`` (updates counted per
-    second: observer and servo too) defaults to ``closed_loop is not None``.
+    second: observer and servo too) defaults to ``closed_loop is not None``. ``allowed``: a function
+    (window start times [s], window length [s]) → bool array (windows, candidates), or None.
     """
     A_c = np.asarray(A_c, dtype=float)
     B_c = np.asarray(B_c, dtype=float).reshape(A_c.shape[0], -1)
@@ -327,10 +330,15 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
     order = np.argsort(cost, kind="stable")                      # cheapest first
     chosen = np.empty(nwin, dtype=int)
     met = np.zeros(nwin, dtype=bool)
+    mask = np.ones((nwin, len(cands)), dtype=bool)
+    if allowed is not None:
+        mask = np.asarray(allowed(np.arange(nwin) * W * T_b, W * T_b), dtype=bool).reshape(nwin, len(cands))
+        if not mask.any(axis=1).all():
+            raise UserInputError("automatic schedule: no candidate is allowed in some window (timing.candidates)")
     for w in range(nwin):
-        ok = [c for c in order if total[w, c] <= tolerance]
+        ok = [c for c in order if total[w, c] <= tolerance and mask[w, c]]
         met[w] = bool(ok)
-        chosen[w] = ok[0] if ok else int(np.argmin(total[w]))
+        chosen[w] = ok[0] if ok else int(np.argmin(np.where(mask[w], total[w], np.inf)))
     entries = []
     for w in range(nwin):
         if w == 0 or chosen[w] != chosen[w - 1]:

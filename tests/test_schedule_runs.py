@@ -1,0 +1,142 @@
+"""Runs on a sampling schedule through the configuration key timing.schedule (DESIGN §9): perfect
+tracking across switches, the automatic schedule against fixed periods, a one-segment schedule
+against the fixed-rate run, and the bad entries (one line, exit status 2, nothing written)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import multirate_arm as mra
+from multirate_arm.diagrams.cli import main
+
+#: 5 switches among 1, 2, 4, 8 ms sub-periods (N = 4), each on both neighbours' frame grids,
+#: across the flagship move (0.1 … 1.1 s)
+ENTRIES = [[0.0, 8e-3, 4], [0.096, 1e-3, 4], [0.192, 4e-3, 4], [0.32, 2e-3, 4], [0.48, 8e-3, 4],
+           [0.64, 1e-3, 4]]
+
+
+def _toml(rows) -> str:
+    return "[" + ", ".join("[" + ", ".join(repr(v) for v in r) + "]" for r in rows) + "]"
+
+
+def _error(run):
+    return {j: np.abs(run[f"q{j}_ref"] - run[f"q{j}"]) for j in (1, 2)}
+
+
+@pytest.mark.filterwarnings("ignore:lifted input matrix")
+def test_perfect_tracking_across_switches_in_a_run():
+    """§9 acceptance (a), the full diagram through the key: on the nominal linear plant the error
+    at every frame instant, including the frames on both sides of each switch, is ≤ 1e-9 rad
+    (PTC is exact there up to rounding and the integrator's error control, sim.accuracy)."""
+    run = mra.simulate("ptc_linear", **{"timing.schedule": ENTRIES, "sim.t_final": 1.2})
+    t, e = run.t, _error(run)
+    frames = []
+    for k, (t0, Ts, N) in enumerate(ENTRIES):
+        end = ENTRIES[k + 1][0] if k + 1 < len(ENTRIES) else 1.2
+        frames.extend(np.arange(t0, end - 1e-12, Ts * N))
+    frames = np.array(frames)
+    rows = np.array([int(np.argmin(np.abs(t - f))) for f in frames])
+    assert np.max(np.abs(t[rows] - frames)) < 1e-9
+    for j in (1, 2):
+        assert np.max(e[j][rows]) <= 1e-9
+    # both sides of each switch are among them: the last frame before and the first two after
+    for k in range(1, len(ENTRIES)):
+        ts, Tl_old, Tl_new = ENTRIES[k][0], ENTRIES[k - 1][1] * 4, ENTRIES[k][1] * 4
+        for f in (ts - Tl_old, ts, ts + Tl_new):
+            assert np.min(np.abs(frames - f)) < 1e-9
+    assert run.metrics["joints"]["joint1"]["max_error_frames_rad"] <= 1e-9
+    # between frames the error is not zero (the check is not vacuous): 32 ms frames leave ~1e-7 rad
+    assert np.max(e[1]) > 1e-8
+    assert run.metrics["schedule"] == ENTRIES
+
+
+@pytest.mark.filterwarnings("ignore:lifted input matrix")
+def test_fast_move_automatic_schedule_in_a_run():
+    """§9 acceptance (b) through the key: 1 rad / 0.5 rad in 0.3 s on the nominal linear plant,
+    feedforward only, τ = 1e-6 rad. The fixed 8 ms sub-period misses τ, 4 ms meets it; the
+    automatic schedule meets it with fewer controller updates than fixed 4 ms (errors from the log
+    at T_b/8 = 0.125 ms, between frames too)."""
+    common = {"trajectory.duration": [0.3, 0.3], "sim.t_final": 0.6, "sim.log_period": 1.25e-4}
+    err, updates = {}, {}
+    for name, extra in (("8ms", {"timing.Ts": 8e-3}), ("4ms", {"timing.Ts": 4e-3}),
+                        ("auto", {"timing.schedule": "auto", "timing.tolerance": 1e-6, "timing.min_dwell": 0.064})):
+        run = mra.simulate("ptc_linear", **common, **extra)
+        err[name] = max(np.max(e) for e in _error(run).values())
+        updates[name] = run.metrics["controller_updates"]
+    assert err["8ms"] > 1e-6 and err["4ms"] <= 1e-6
+    assert err["auto"] <= 1e-6
+    assert updates["auto"] < updates["4ms"]
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_one_segment_schedule_equals_the_fixed_run_closed_loop():
+    """A schedule of one segment at (2 ms, 4) is the fixed run: the flagship closed loop (observer,
+    LQR servo, model compensation) on the linear plant. The schedule computes w and x_r's offset on
+    its own grid, so the two differ by rounding, until a rounding difference flips an encoder
+    reading (first at 0.17 s): before 0.15 s they agree to 1e-10 rad and 1e-6 N m; over the whole
+    run with encoders 1000x finer (Δ = 4.8e-9 rad, a flip moves the loop by about that) the link
+    angles to 5e-8 rad."""
+    sets = {"sim.plant": "linear", "disturbance.torque": [0.0, 0.0]}
+    for fine in (False, True):
+        extra = {"sensors.motor_ppr": 8192000} if fine else {}
+        fixed = mra.simulate("mr_ff_observer", **sets, **extra)
+        sched = mra.simulate("mr_ff_observer", **sets, **extra, **{"timing.schedule": [[0.0, 2e-3, 4]]})
+        assert fixed.columns == sched.columns
+        rows = slice(None) if fine else fixed.t < 0.15
+        for c in ("q1", "q2") if fine else ("q1", "q2", "q1_hat", "q2_hat"):
+            np.testing.assert_allclose(sched[c][rows], fixed[c][rows], rtol=0, atol=5e-8 if fine else 1e-10)
+        if not fine:
+            for c in ("ufb1", "ufb2", "tau1", "d1_hat"):
+                np.testing.assert_allclose(sched[c][rows], fixed[c][rows], rtol=0, atol=1e-6)
+            assert np.max(np.abs(fixed["ufb1"][rows])) > 1.0          # the feedback does act
+        assert sched.metrics["controller_updates"] == fixed.metrics["controller_updates"]
+
+
+@pytest.mark.parametrize("sets, needle", [
+    (["timing.schedule=[[0.0, 0.002, 4], [0.096, 0.003, 4]]", "timing.base_tick=0.002"],
+     "timing.schedule[1] sub-period = 3 ms is not an integer multiple of the base tick"),
+    (["timing.schedule=[[0.0, 0.002, 4], [0.1, 0.001, 4]]"],
+     "timing.schedule[1] switch time 0.1 s is not a frame boundary of the previous segment"),
+    (["timing.schedule=[[0.0, 0.002, 4], [0.096, 0.001, 4], [0.08, 0.002, 4]]"],
+     "timing.schedule[2] start time 0.08 s is not after timing.schedule[1]'s 0.096 s"),
+    (["timing.schedule=[[]]"], "timing.schedule[0] = []: must be [start time s, sub-period s, N]"),
+    (["timing.schedule=[[0.0, 0.002]]"], "timing.schedule[0] = [0.0, 0.002]: must be [start time s"),
+    (["timing.schedule=\"fast\""], "timing.schedule = 'fast': must be \"auto\""),
+    (["timing.schedule=[[0.0, 0.001, 4]]", "feedforward.max_condition=1e7"], "timing.schedule[0]: "),
+    (["timing.schedule=\"auto\"", "feedforward.max_condition=1e7"], "timing.candidates[0]"),
+    (["timing.schedule=[[0.0, 0.002, 4], [0.096, 0.004, 4]]", "observer.poles=[0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]"],
+     "timing.schedule[0] (T_s = 2 ms): "),
+    (["timing.schedule=[[0.0, 0.002, 4]]", "feedforward.kind=\"zpetc\""], "timing.schedule with feedforward.kind"),
+])
+def test_bad_schedules_are_one_line_errors(tmp_path, capsys, sets, needle):
+    out = tmp_path / "run"
+    args = ["simulate", "mr_ff_observer", "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("multirate-arm: error: ") and "\n" not in err, err
+    assert needle in err, err
+    assert not out.exists()
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_scheduled_observer_scenario(tmp_path):
+    """The shipped scenario: the flagship with the automatic schedule. At rest (before 0.1 s, after
+    1.1 s) it never takes 8 ms, where the rest design is not certified; it runs fastest just after the
+    disturbance step (t_on = 0.5 s); it costs fewer controller updates than fixed 2 ms (1625/s) and
+    its max error stays within 10 % of the fixed 2 ms run's (1.04e-3 rad, README)."""
+    out = tmp_path / "s"
+    assert main(["simulate", "scheduled_observer", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    rows = m["schedule"]
+    starts = np.array([r[0] for r in rows])
+
+    def period_at(t):
+        return rows[int(np.searchsorted(starts, t, side="right")) - 1][1]
+
+    assert period_at(0.05) <= 4e-3 and period_at(1.5) <= 4e-3
+    assert period_at(0.52) == min(r[1] for r in rows) < max(r[1] for r in rows)
+    assert m["controller_updates_per_s"] < 1625
+    assert max(j["max_error_rad"] for j in m["joints"].values()) < 1.1 * 1.04e-3
