@@ -112,7 +112,7 @@ def test_progress_lines_estimate_the_rest_from_the_weights():
     assert lines == ["[1/3] a: 1.0 s; 1 s elapsed, about 3 s left",      # 1 s per unit, 3 units left
                      "[2/3] b: 1.0 s (detail); 2 s elapsed, about 2 s left",
                      "[3/3] c: 2.0 s; 4 s elapsed, done"]
-    assert len(rp.step_weights([load_config("ptc_linear")] * 10, 2.0, 2)) == 10 + 4 + 4
+    assert len(rp.step_weights([load_config("ptc_linear")] * 10, 2.0, 2)) == 10 + 4 + 4 + 2
 
 
 @pytest.mark.parametrize("argv,quiet", [(["reproduce"], False), (["reproduce", "--quiet"], True)])

@@ -140,3 +140,36 @@ def test_scheduled_observer_scenario(tmp_path):
     assert period_at(0.52) == min(r[1] for r in rows) < max(r[1] for r in rows)
     assert m["controller_updates_per_s"] < 1625
     assert max(j["max_error_rad"] for j in m["joints"].values()) < 1.1 * 1.04e-3
+
+
+def test_pareto_front_and_its_log_log_interpolation():
+    from multirate_arm.diagrams.studies.schedule_pareto import front_at, pareto_front
+
+    # (updates/s, error): the 1 ms point is dominated by 2 ms (more updates, larger error)
+    points = [(3250, 1.08e-3), (1625, 1.04e-3), (812, 1.44e-3), (406, 2.84e-3)]
+    assert pareto_front(points) == [(406, 2.84e-3), (812, 1.44e-3), (1625, 1.04e-3)]
+    front = pareto_front(points)
+    mid = np.sqrt(812 * 1625)                         # halfway on a log axis: the geometric mean
+    assert front_at(front, mid) == pytest.approx(np.sqrt(1.44e-3 * 1.04e-3), rel=1e-12)
+    assert front_at(front, 5000) == pytest.approx(1.04e-3)  # held flat past the end
+
+
+@pytest.mark.filterwarnings("ignore:lifted input matrix")
+def test_automatic_schedule_respects_the_allowed_mask(model):
+    """``allowed`` excludes a candidate from windows: with 8 ms forbidden in the first window it
+    takes the cheapest allowed candidate within the tolerance there."""
+    from multirate_arm.systems.feedforward.trajectory import rest_to_rest
+    from multirate_arm.systems.scheduling.schedule_design import automatic_schedule
+
+    move = rest_to_rest([0.0, 0.0], [1.0, 0.5], 0.2, 0.3)
+    free = automatic_schedule(model.A, model.B, move, 0.7, tolerance=1e-6, min_dwell=0.064)
+    assert free.schedule.sub_periods[0] == 8e-3
+
+    def allowed(starts, window):
+        out = np.ones((len(starts), 4), dtype=bool)
+        out[0, 3] = False                            # no 8 ms in the first window (at rest)
+        return out
+
+    masked = automatic_schedule(model.A, model.B, move, 0.7, tolerance=1e-6, min_dwell=0.064, allowed=allowed)
+    assert masked.schedule.sub_periods[0] == 4e-3 and masked.met.all()
+    assert masked.schedule.entries()[1][0] == pytest.approx(masked.window)

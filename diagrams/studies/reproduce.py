@@ -212,6 +212,7 @@ def step_weights(configs, sweep_t_final: float, jobs: int) -> list[float]:
     weights = [2 * c.sim.t_final + 2.5 for c in configs]
     weights += [len(COMPARISON_FRAME_PERIODS) * sweep_t_final * n / jobs for n in (3, 3, 3, 1)]
     weights += [1.8 * ROBUSTNESS_RUNS * sweep_t_final / jobs] * (len(ROBUSTNESS_SCENARIOS) * len(ROBUSTNESS_SPREADS))
+    weights += [4 * 7 * 0.6, 4 * 7 * sweep_t_final]   # the schedule's Pareto cases: 7 runs each, in-process
     return weights
 
 
@@ -253,6 +254,9 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
                              f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad)")
     comparison, series = sampling_period_comparison(out / "comparison", tracker, jobs)
     robustness = robustness_section(out / "robustness", tracker, jobs)
+    from .schedule_pareto import pareto_section
+
+    pareto = pareto_section(out, tracker)
     config_of = {e.name: c for e, c in configs}
     flagship_config = config_of.get(FLAGSHIP, load_config(FLAGSHIP))
     flagship = build_scenario(flagship_config)
@@ -270,7 +274,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     total = time.perf_counter() - tracker.start
     text = report_markdown(rows, diagram_path.name, total, configs=config_of, series=series, logs=logs,
                            overlay=overlay, diagram_note=note, flagship_diagram=flagship.diagram)
-    (out / "report.md").write_text(text + comparison + robustness)
+    (out / "report.md").write_text(text + comparison + robustness + pareto)
     (out / "metrics.json").write_text(json.dumps({e.name: m for e, m in rows}, indent=2) + "\n")
     if progress is not None:
         progress(f"wrote {out / 'report.md'} ({total:.1f} s)")
