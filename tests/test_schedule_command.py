@@ -40,7 +40,10 @@ def test_the_schedule_runs_slower_at_rest_and_saves_updates(flagship_schedule):
     fixed = info["fixed_controller_updates_per_s"]
     assert info["controller_updates_per_s"] < fixed["2 ms x 4"]         # the flagship's fixed period
     first, last = info["schedule"][0], info["schedule"][-1]
-    assert first[1] == last[1] == max(c[0] for c in info["candidates"])  # at rest: the longest period
+    # at rest the longest period with a certified rest design (4 ms; not 8 ms, DESIGN §7.3, §9) …
+    assert first[1] == last[1] == 4e-3
+    # … and the longest candidate where the move is smooth
+    assert max(row[1] for row in info["schedule"]) == max(c[0] for c in info["candidates"])
 
 
 def test_bad_candidates_are_one_line_errors(tmp_path, capsys):
