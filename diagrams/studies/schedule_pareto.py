@@ -93,10 +93,10 @@ def plot_pareto(data: dict):
             front = pareto_front([(p[0], p[1]) for p in fx])
             ax.plot([p[0] for p in front], [p[1] for p in front], "--", color="C0", alpha=0.4, lw=3,
                     label="fixed Pareto front")
-            for p in d["auto"]:
+            for i, p in enumerate(d["auto"]):
                 ax.plot(p["updates_per_s"], p[key], "s", color="C3", ms=8)
                 ax.annotate(f"auto τ={p['tolerance']:.2g}", (p["updates_per_s"], p[key]), textcoords="offset points",
-                            xytext=(4, -10), fontsize=8, color="C3")
+                            xytext=(6, -12 - 11 * i), fontsize=8, color="C3")   # stacked: points may coincide
             ax.plot([], [], "s", color="C3", label="automatic schedule")
             ax.set_xscale("log")
             ax.set_yscale("log")
