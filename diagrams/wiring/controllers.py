@@ -140,15 +140,16 @@ def make_baseline_feedforward(config: ScenarioConfig, model: ControllerModel, tr
 REST_MODEL_MAX_RADIUS = 0.999
 
 
-def reference_at_rest(config: ScenarioConfig, model: ControllerModel, trajectory) -> np.ndarray:
-    """Per sample k T_s (k = 0 … t_final/T_s + 2): true where every joint's reference speed is at most
+def reference_at_rest(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> np.ndarray:
+    """Per sample k T_s (k = 0 … t_final/T_s + 2; or at ``times``): true where every joint's reference speed is at most
     feedback.rest_speed × ε, the Coulomb law's smoothing velocity, i.e. where a motor that follows the
     reference sits on the steep part of its friction law and behaves as held (§7.3). At the start
     and end of a move the reference creeps at a fraction of ε for several samples; the rest design
     runs there too."""
-    Ts = config.timing.Ts
-    times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
-    speed = np.abs(trajectory.evaluate(times, 1)[1])
+    if times is None:
+        Ts = config.timing.Ts
+        times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
+    speed = np.abs(trajectory.evaluate(np.asarray(times, float), 1)[1])
     return np.all(speed <= config.feedback.rest_speed * model.params.coulomb_velocity, axis=1)
 
 

@@ -98,7 +98,7 @@ def rest_certified_mask(config: ScenarioConfig, model, trajectory):
         out = np.ones((len(starts), len(certified)), dtype=bool)
         for w, t0 in enumerate(starts):
             t = t0 + np.arange(int(round(window / fine))) * fine
-            if np.any(np.all(trajectory.evaluate(t, 1)[1] == 0.0, axis=1)):
+            if np.any(ctl.reference_at_rest(config, model, trajectory, t)):
                 out[w] = certified
         return out
 
@@ -173,7 +173,7 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
     ticks = clock.ticks(np.arange(K))
     periods = _periods(schedule)
     period_index = np.array([periods.index(p) for p in clock.periods(np.arange(K))])
-    at_rest = np.all(trajectory.evaluate(ticks * schedule.base_tick, 1)[1] == 0.0, axis=1)
+    at_rest = ctl.reference_at_rest(config, model, trajectory, ticks * schedule.base_tick)
     rest = [None] * len(periods)
     if feedback:
         for i, p in enumerate(periods):
