@@ -261,9 +261,9 @@ class ObserverSection(Section):
     gain: str = setting("kalman", "kalman (encoder quantization D^2/12, disturbance_noise; unique) | poles "
                                   "(placed at observer.poles; Table 2's clustered poles leave the gain set by "
                                   "rounding, DESIGN §6)", allowed=("kalman", "poles"))
-    disturbance_noise: tuple = setting(_vector(45.0, 20.0), "kalman: random-walk intensity of each joint's "
+    disturbance_noise: tuple = setting(_vector(300.0, 40.0), "kalman: random-walk intensity of each joint's "
                                        "disturbance", "(N m)^2/s", rule="positive_joint_vector")
-    torque_noise: float = setting(0.0, "kalman: unmodelled motor torque, process covariance Ts*q*B*B' on the "
+    torque_noise: float = setting(0.001, "kalman: unmodelled motor torque, process covariance Ts*q*B*B' on the "
                                        "plant states", "(N m)^2 s", rule="nonnegative")
     friction_at_rest: bool = setting(False, "true: while the reference is at rest, predict with the Coulomb "
                                             "friction's slope DC/eps (the large damping near zero velocity)")

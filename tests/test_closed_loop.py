@@ -121,24 +121,24 @@ def test_passivity_feedback_tracks():
 
 def test_default_flagship_settles_at_rest(flagship):
     """Acceptance: at rest after the move (t >= 1.4 s) max |e| <= 10 link counts on both joints
-    (measured 3.5e-6 / 7.2e-6 rad = 0.8 / 1.6 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
-    (measured 0.65 / 0.63 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
+    (measured 2.8e-6 / 1.4e-6 rad = 0.6 / 0.3 counts) and std(u_fb) <= 2 N m over t >= 1.5 s
+    (measured 0.66 / 0.62 N m; the earlier design: 60 / 15 N m of stick-slip chatter)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
         e = col[f"q{i}_ref"] - col[f"q{i}"]
         assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT
         assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0
-    assert metrics["closed_loop_spectral_radius_free"] < 1     # measured 0.980
+    assert metrics["closed_loop_spectral_radius_free"] < 1     # measured 0.978
     assert metrics["closed_loop_spectral_radius_stuck"] < 1    # measured 0.9973
-    assert "controller_spectral_radius" in metrics             # measured 1.55 (not reached: < 1)
+    assert "controller_spectral_radius" in metrics             # measured 1.61 (not reached: < 1)
 
 
 def test_default_flagship_rejects_the_step(flagship):
-    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.53e-4 /
-    1.04e-3 rad = 1.71 / 1.25 |d|/k; the aim 1.3 is met on joint 2 only; with the joint-1
-    integral weight at 1e11 instead of 2e11 it was 8.88e-4, over the bound) and back within 10
-    counts for good within 0.3 s (measured 0.212 / 0.286 s)."""
+    """Acceptance: peak |e| after the [5, 2.5] N m step <= 1.75 |d_i|/k_i (measured 8.59e-4 /
+    9.69e-4 rad = 1.72 / 1.16 |d|/k; the aim 1.3 is met on joint 2 only; every robust design
+    tried gave 1.71-1.73 on joint 1, DESIGN §7.3) and back within 10 counts for good within
+    0.3 s (measured 0.208 / 0.276 s)."""
     _, result, metrics = flagship
     col, t = result.columns, result.columns["t"]
     bound = 1.75 * np.array([5.0, 2.5]) / np.array([10000.0, 3000.0])
@@ -151,7 +151,7 @@ def test_default_flagship_rejects_the_step(flagship):
 
 def test_default_flagship_move_before_the_step(flagship):
     """Acceptance: max |e| <= 5e-5 rad during the move before the disturbance step (0.1-0.5 s;
-    measured 1.4e-5 / 1.9e-5 rad). The rest design runs while the reference creeps below ε at the
+    measured 1.4e-5 / 1.5e-5 rad). The rest design runs while the reference creeps below ε at the
     start of the move (feedback.rest_speed = 1); with it only where the reference is exactly at
     rest (rest_speed = 0), the moving design met the motors still held by friction and the error
     was 1.07e-4 / 7.9e-5 rad (test_rest_design_while_the_reference_creeps)."""
@@ -190,7 +190,7 @@ def test_rest_design_while_the_reference_creeps():
 
 
 def test_default_settles_at_4_ms():
-    """The at-rest criterion at T_s = 4 ms (measured 1.5e-5 / 1.7e-5 rad, std(u_fb) 0.27 / 0.22 N m)."""
+    """The at-rest criterion at T_s = 4 ms (measured 3.1e-6 / 1.2e-5 rad, std(u_fb) 0.39 / 0.21 N m)."""
     _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")
     col, t = result.columns, result.columns["t"]
     for i in (1, 2):
@@ -202,9 +202,9 @@ def test_default_settles_at_4_ms():
 def test_default_flagship_under_gravity():
     """plant.gravity = true (vertical plane): the arm starts at its gravity equilibrium (springs
     wound, K(φ0 − q0) = G(q0)), the first command is the holding torque G(q0), no fault flag, and
-    the acceptance figures hold: move before the step within 5e-5 rad (measured 1.8e-5 / 4.2e-5),
-    peak after the step <= 1.75 |d|/k (8.7e-4 / 1.02e-3), recovery <= 0.3 s (0.21 / 0.29), at rest
-    within 10 counts (4.0e-6 / 2.1e-5 rad) with std(u_fb) <= 2 N m (0.51 / 0.50)."""
+    the acceptance figures hold: move before the step within 5e-5 rad (measured 1.5e-5 / 2.3e-5),
+    peak after the step <= 1.75 |d|/k (8.6e-4 / 9.6e-4), recovery <= 0.3 s (0.21 / 0.28), at rest
+    within 10 counts (3.6e-6 / 1.1e-5 rad) with std(u_fb) <= 2 N m (0.71 / 0.56)."""
     _, result, metrics = run("mr_ff_observer", "plant.gravity=true")
     col, t = result.columns, result.columns["t"]
     g = 9.81
@@ -274,8 +274,8 @@ def test_passivity_rest_gains_recover_from_the_step_at_rest():
 
 def test_default_settles_at_1_ms():
     """The at-rest criterion at T_s = 1 ms (N = 4): max |e| <= 10 counts for t >= 1.4 s (measured
-    6.7e-6 / 1.5e-5 rad) and std(u_fb) <= 2 N m for t >= 1.5 s (0.82 / 1.11 N m), with the default
-    observer poles mapped to Table 2's continuous-time speed (controllers.observer_poles). With
+    6.3e-6 / 3.6e-6 rad) and std(u_fb) <= 2 N m for t >= 1.5 s (0.62 / 1.66 N m), with the default
+    Kalman observer designed at 1 ms. With the paper's observer (observer.gain = "poles") and
     Table 2's poles fixed in z the moving compensator's radius is 2.56 and the arm does not settle
     (measured 7.4e-4 / 6.6e-4 rad at rest, std(u_fb) 2.65 / 2.27 N m, no recovery): checked too."""
     _, result, metrics = run("mr_ff_observer", "timing.Ts=0.001")
@@ -286,9 +286,9 @@ def test_default_settles_at_1_ms():
         ok = all(np.max(np.abs((col[f"q{i}_ref"] - col[f"q{i}"])[t >= 1.4])) <= 10 * COUNT and
                  np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0 for i in (1, 2))
         assert ok == settles
-    rec = joints(metrics, "recovery_time_s")   # and the step acceptance holds at 1 ms too (0.208 / 0.284 s)
+    rec = joints(metrics, "recovery_time_s")   # and the step acceptance holds at 1 ms too (0.206 / 0.274 s)
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.3)  # noqa: E711
-    assert metrics["controller_spectral_radius"] < 1.5                # measured 1.28 (fixed in z: 2.56)
+    assert metrics["controller_spectral_radius"] < 1.5                # measured 1.32 (fixed in z: 2.56)
 
 
 def test_the_rest_design_is_used_only_where_it_is_certified(recwarn):

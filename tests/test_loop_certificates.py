@@ -174,8 +174,8 @@ def test_uncertified_design_warns_with_the_figure():
         build_scenario(load_config("mr_ff_observer", None, EARLIER))
 
 
-@pytest.mark.parametrize("Ts, free, stuck", [(0.001, 0.9901, 0.9983), (0.002, 0.9802, 0.9973),
-                                             (0.004, 0.9609, 0.9979)])
+@pytest.mark.parametrize("Ts, free, stuck", [(0.001, 0.9889, 0.9983), (0.002, 0.9779, 0.9973),
+                                             (0.004, 0.9564, 0.9979)])
 def test_default_design_is_certified(Ts, free, stuck):
     """The default (settling weights while moving, the certified design at rest): the moving loop
     on the free arm and the rest loop on every held arm (friction slope 0.02 … 1) contract."""

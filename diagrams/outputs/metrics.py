@@ -89,3 +89,32 @@ def recovery_time(t, e, t_on: float, threshold: float):
     if last == len(t) - 1:
         return None  # still above the threshold at the end of the run
     return float(t[last + 1] - t_on)
+
+
+#: the at-rest window starts this long after the reference stops (the issue's criterion: max |e|
+#: from 0.3 s after the move, the feedback torque's spread from 0.4 s)
+REST_ERROR_AFTER_S, REST_TORQUE_AFTER_S = 0.3, 0.4
+
+
+def rest_metrics(columns: dict, move_end: float, stiffness_ratio) -> dict:
+    """Per joint, after the reference stops at ``move_end`` (DESIGN §8.2): ``rest_max_error_rad``
+    (max |e| from move_end + 0.3 s), ``rest_feedback_torque_std_Nm`` (std u_fb from move_end +
+    0.4 s), and the floor a motor-encoder observer cannot get under when its model's stiffness
+    is wrong: it reads the link as φ − τ_s/k_model while the link sits at φ − τ_s/k, so at rest
+    e → δ (1 − k/k_model), δ = φ − q the gear's deflection (``rest_stiffness_error_floor_rad``, the
+    mean over the window; ``stiffness_ratio`` = k/k_model per joint), and max |e − floor|
+    (``rest_max_error_from_floor_rad``). Empty when the run ends less than 0.4 s after the move."""
+    t = columns["t"]
+    window, torque_window = t >= move_end + REST_ERROR_AFTER_S, t >= move_end + REST_TORQUE_AFTER_S
+    if not np.any(torque_window) or "ufb1" not in columns:
+        return {}
+    out = {}
+    for i in range(1, joint_count(columns) + 1):
+        e = (columns[f"q{i}_ref"] - columns[f"q{i}"])[window]
+        floor = float(np.mean((columns[f"phi{i}"] - columns[f"q{i}"])[window]) * (1 - stiffness_ratio[i - 1]))
+        out[f"joint{i}"] = {"rest_max_error_rad": float(np.max(np.abs(e))),
+                            "rest_feedback_torque_std_Nm": float(np.std(columns[f"ufb{i}"][torque_window])),
+                            "rest_stiffness_error_floor_rad": floor,
+                            "rest_max_error_from_floor_rad": float(np.max(np.abs(e - floor)))}
+    return out
+

@@ -75,6 +75,10 @@ def simulate_config(config: ScenarioConfig, scenario=None):
         metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
                                                 link_resolution(config), t_on, (tr.t_start, tr.t_end),
                                                 frame_times)
+        if tr.t_end > tr.t_start:     # a move: how the loop holds the arm after it
+            ratio = np.asarray(config.plant.k, float) / np.asarray(config.model_value("k"), float)
+            for joint, values in mx.rest_metrics(result.columns, tr.t_end, ratio).items():
+                metrics["joints"][joint].update(values)
         if "residual1" in result.columns:
             metrics.update(fault_detection(config, result.columns))
     return scenario, result, metrics

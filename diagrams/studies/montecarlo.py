@@ -105,7 +105,9 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         if "sink" in state:
             state["sink"].finalize()
     sink, out = state["sink"], state["out"]
-    summary = summarize(sink.rows, scenario, spread, seed)
+    from ..outputs.runner import link_resolution
+
+    summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
     ticker.done(f"{summary['stable_runs']} stable")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     figure = plot_distribution(sink.rows, summary, out / "montecarlo.png")
@@ -157,14 +159,37 @@ def distribution_figure(rows, summary: dict):
     return fig
 
 
-def summarize(rows, scenario: str, spread: float, seed: int) -> dict:
+#: at rest (DESIGN §8.2): |e| within this many link counts (of 0, or of the stiffness-error floor)
+#: and a feedback torque spread below REST_TORQUE_STD_NM
+REST_COUNTS, REST_TORQUE_STD_NM = 10, 2.0
+
+
+def settled(row: dict, count: float, from_floor: bool) -> bool:
+    """The at-rest criterion on every joint of a finished draw: max |e| (or max |e − floor| with
+    ``from_floor``) <= 10 link counts after the move and std(u_fb) <= 2 N m; False when the run
+    has no at-rest window or failed."""
+    key = "rest_max_error_from_floor_rad" if from_floor else "rest_max_error_rad"
+    joints = sorted({k.split(".")[0] for k in row if k.endswith(".rest_max_error_rad")})
+    return row["status"] == "ok" and bool(joints) and all(
+        row.get(f"{j}.{key}") is not None and float(row[f"{j}.{key}"]) <= REST_COUNTS * count
+        and float(row[f"{j}.rest_feedback_torque_std_Nm"]) <= REST_TORQUE_STD_NM for j in joints)
+
+
+def summarize(rows, scenario: str, spread: float, seed: int, count: float | None = None) -> dict:
+    """Counts of stable and settled draws and the max errors. ``settled_runs``: the at-rest
+    criterion (``settled``); ``settled_at_floor_runs``: the same around the floor a motor-encoder
+    observer with a wrong stiffness cannot get under (|e| → δ (1 − k/k_model), DESIGN §8.2)."""
     worst = [max(r.get("joint1.max_error_rad") or np.inf, r.get("joint2.max_error_rad") or np.inf)
              if r["status"] == "ok" else np.inf for r in rows]
     finite = [w for w in worst if np.isfinite(w)]
-    return {"scenario": scenario, "spread": spread, "seed": seed, "runs": len(rows),
-            "stable_runs": int(sum(bool(r["stable"]) for r in rows)),
-            "median_max_error_rad": float(np.median(finite)) if finite else None,
-            "worst_max_error_rad": float(max(worst)) if finite and len(finite) == len(worst) else None}
+    out = {"scenario": scenario, "spread": spread, "seed": seed, "runs": len(rows),
+           "stable_runs": int(sum(bool(r["stable"]) for r in rows)),
+           "median_max_error_rad": float(np.median(finite)) if finite else None,
+           "worst_max_error_rad": float(max(worst)) if finite and len(finite) == len(worst) else None}
+    if count is not None and any(k.endswith(".rest_max_error_rad") for r in rows for k in r):
+        out["settled_runs"] = int(sum(settled(r, count, False) for r in rows))
+        out["settled_at_floor_runs"] = int(sum(settled(r, count, True) for r in rows))
+    return out
 
 
 def add_arguments(p) -> None:
@@ -197,4 +222,8 @@ def command(args) -> int:
     print(f"{summary['stable_runs']}/{summary['runs']} stable, median max error "
           f"{'–' if median is None else f'{median:.3g}'} rad, worst "
           + ("– (a draw failed)" if worst is None else f"{worst:.3g} rad") + " (both joints)")
+    if "settled_runs" in summary:
+        print(f"at rest: {summary['settled_runs']}/{summary['runs']} within {REST_COUNTS} link counts with std(u_fb) <= "
+              f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
+              "counts of the floor a wrong model stiffness leaves (motor encoders)")
     return 0

@@ -281,6 +281,10 @@ CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
                                [1.0, 1.0]))
 #: feedback.at_rest = "stuck": Kalman (disturbance noise 1) and the configured weights on the stuck arm
 STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
+#: the rest observer's disturbance intensity is scaled by these in turn until its loop certifies
+#: on the model at hand: with the controllers' model off by ±10 % (montecarlo), 3 of 32 draws
+#: failed at 1 (radius up to 1.0028) and all certified at 0.5 (0.9968-0.9976)
+REST_SOFTENING = (1.0, 0.5, 0.25)
 #: friction slopes s of the plant over which the rest design is certified (loop_certificates)
 REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
 
@@ -310,19 +314,22 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
         spec = STUCK_REST
         Q, R = lqr_weights(config, model.params.num_joints)
     lin = friction_slope_model(config, model, spec["slope"])
-    obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params), spec["disturbance_noise"],
-                                 disturbance, measurement, torque_noise=spec["torque_noise"])
     at_rest = reference_at_rest(config, model, trajectory)
     servo = design_lqr_servo(lin, Ts, Q, R)
-    radius = rest_loop_radius(config, model, obs, servo)
-    if not radius < 1:
-        import warnings
+    radii = []
+    for softer in REST_SOFTENING:   # the first whose loop certifies on this model's held arms
+        obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
+                                     spec["disturbance_noise"] * softer, disturbance, measurement,
+                                     torque_noise=spec["torque_noise"])
+        radii.append(rest_loop_radius(config, model, obs, servo))
+        if radii[-1] < 1:
+            return RestDesign(obs, servo, lin, spec["slope"], at_rest)
+    import warnings
 
-        warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
-                      f"the held arm has spectral radius {radius:.4f} (needs < 1; it is certified at T_s = 1, 2 "
-                      "and 4 ms); the moving design runs throughout", RuntimeWarning, stacklevel=2)
-        return None
-    return RestDesign(obs, servo, lin, spec["slope"], at_rest)
+    warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
+                  f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; it is certified at T_s = "
+                  "1, 2 and 4 ms on Table 1's arm); the moving design runs throughout", RuntimeWarning, stacklevel=2)
+    return None
 
 
 def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo) -> float:
