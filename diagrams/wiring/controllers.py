@@ -327,8 +327,8 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     import warnings
 
     warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
-                  f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; it is certified at T_s = "
-                  "1, 2 and 4 ms on Table 1's arm); the moving design runs throughout", RuntimeWarning, stacklevel=2)
+                  f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; it is certified for motor "
+                  "encoders on Table 1's arm at T_s = 1, 2 and 4 ms); the moving design runs throughout", RuntimeWarning, stacklevel=2)
     return None
 
 
