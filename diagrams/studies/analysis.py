@@ -31,6 +31,7 @@ from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
 from ..schema import ScenarioConfig
+from ..wiring.simulation import controller_system
 
 #: feedback kinds analyze linearizes
 ANALYZED = ("lqr", "passivity")
@@ -72,8 +73,8 @@ def loop_systems(config: ScenarioConfig, scenario=None):
         raise UserInputError(f"feedback.kind = {kind!r}: analyze covers a feedback loop around the observer "
                              f"(allowed: {', '.join(repr(k) for k in ANALYZED)})")
     scenario = scenario or build_scenario(config)
-    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
-    feedback = scenario.diagram.GetSubsystemByName("lqr_servo" if kind == "lqr" else "passivity_controller")
+    observer = controller_system(scenario.diagram, "disturbance_observer")
+    feedback = controller_system(scenario.diagram, "lqr_servo" if kind == "lqr" else "passivity_controller")
     moving, rest = ctl.loop_compensators(config, ctl.controller_model(config), observer, feedback, kind)
     n = observer.design.num_states
     Ts = observer.period
@@ -118,7 +119,7 @@ def analyze_config(config: ScenarioConfig, scenario=None) -> tuple[dict, dict]:
     from multirate_arm.systems.models import loop_analysis as la
 
     scenario, fb, loops = loop_systems(config, scenario)
-    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
+    observer = controller_system(scenario.diagram, "disturbance_observer")
     Ts = observer.period
     results, analyses = {}, {}
     hz = 1 / (2 * math.pi)

@@ -585,10 +585,9 @@ def parameter_table(config: ScenarioConfig, diagram=None) -> list[str]:
 
 
 def _subsystem(diagram, name: str):
-    try:
-        return diagram.GetSubsystemByName(name)
-    except RuntimeError:
-        return None
+    from ..wiring.simulation import controller_system
+
+    return controller_system(diagram, name)
 
 
 def _joints(metrics: dict | None, key: str):

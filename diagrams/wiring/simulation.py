@@ -43,6 +43,7 @@ class Scenario:
     initial_state: callable = None              # f(diagram, context) setting the initial state
     reference: object = None                    # trajectory y_d(t) for metrics, or None
     diagram: object = None
+    controllers: dict = field(default_factory=dict)   # name → the per-block controller systems (designs)
 
     _pending: list = field(default_factory=list)   # (port, columns, held) until build()
 
@@ -89,6 +90,18 @@ class Scenario:
         self.diagram = self.builder.Build()
         self.diagram.set_name(self.config.scenario.name or self.config.scenario.kind or "scenario")
         return self.diagram
+
+
+def controller_system(diagram, name: str):
+    """The per-block controller system ``name`` ("disturbance_observer", "lqr_servo",
+    "multirate_feedforward", …) of a scenario's diagram: its subsystem, or with sim.controller =
+    "fused" the reference system its ``FusedController`` was made from (which holds the same
+    design); None if the scenario has none."""
+    if diagram.HasSubsystemNamed(name):
+        return diagram.GetSubsystemByName(name)
+    if diagram.HasSubsystemNamed("fused_controller"):
+        return diagram.GetSubsystemByName("fused_controller").reference_systems.get(name)
+    return None
 
 
 def internal_log_period(config: ScenarioConfig) -> float:

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, LinearSystem, Multiplexer
+from pydrake.systems.primitives import Adder, Demultiplexer, LinearSystem, Multiplexer
 
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
+from multirate_arm.systems.feedback.fused_controller import FusedController, fused_loop
 from multirate_arm.systems.models.linear_model import linear_model, state_names
 
 from .. import config as cfg
@@ -54,6 +55,33 @@ def _residual_thresholds(config: ScenarioConfig, params) -> np.ndarray:
     return counts * measured_resolution(config, params)
 
 
+def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool):
+    """The ``FusedController`` of the per-block systems (DESIGN §7.4); they stay its reference."""
+    loop = fused_loop(ff, observer, servo, thresholds, cut)
+    if not with_feedforward:
+        loop.U[:] = 0.0
+    return FusedController(loop, {s.get_name(): s for s in (ff, observer, servo)})
+
+
+def _fused_signals(builder, fused, nj: int) -> dict:
+    """The logged parts of the fused controller's state (a C++ Demultiplexer of its state port)."""
+    s = fused.slices
+    n = s["xa"].start + 4 * nj
+    names = ["x_hat", "d_hat", "v", "r", "u_ff", "u_fb", "flag"]
+    sizes = [4 * nj, s["xa"].stop - n, s["v"].stop - s["v"].start, s["r"].stop - s["r"].start, nj, nj, 1]
+    split = builder.AddNamedSystem("fused_signals", Demultiplexer(sizes))
+    builder.Connect(fused.GetOutputPort("signals"), split.get_input_port())
+    return {name: split.get_output_port(i) for i, name in enumerate(names)}
+
+
+def _log_feedback(scenario, nj: int, x_hat, d_hat, u_fb, residual, flag) -> None:
+    scenario.log(x_hat, [f"{name}_hat" for name in state_names(nj)], held=True)
+    scenario.log(d_hat, _columns("d", d_hat.size(), "_hat"), held=True)
+    scenario.log(u_fb, _columns("ufb", nj), held=True)
+    scenario.log(residual, _columns("residual", residual.size()), held=True)
+    scenario.log(flag, ["fault_flag"], held=True)
+
+
 def build_tracking(config: ScenarioConfig) -> Scenario:
     """Feedforward (``feedforward.kind``) and feedback (``feedback.kind``) around the arm."""
     ff_kind = config.feedforward.kind
@@ -80,19 +108,17 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     # Reference (and feedforward torque): the MultirateFeedforward's tables serve both.
     if ff_kind in ("sampled_inverse", "zpetc"):
         ff = ctl.make_baseline_feedforward(config, model, trajectory)
-        builder.AddNamedSystem(f"{ff_kind}_feedforward", ff)
     else:
         ff = ctl.make_feedforward(config, model, trajectory)
-        builder.AddNamedSystem("multirate_feedforward" if ff_kind == "multirate" else "reference_generator", ff)
+    ff.set_name("multirate_feedforward" if ff_kind == "multirate" else
+                "reference_generator" if ff_kind == "none" else f"{ff_kind}_feedforward")
     x0 = ff.x_r[0]
     Ts, N = config.timing.Ts, config.timing.N
     # max_error_frames_rad at the same instants i N T_s for every kind (baselines: T_l = T_s, N = 1)
     scenario.facts.update(frame_period_s=Ts * N, sub_period_s=ff.T_s, N=ff.N, cond_Bl=ff.cond_Bl)
 
     torques = []
-    if ff_kind != "none":
-        torques.append(ff.GetOutputPort("feedforward_torque"))
-    observer = feedback = None
+    observer = feedback = monitor = fused = None
     if fb_kind != "none":
         # With the feedforward's model compensation the observer is told what the known model
         # torques along the reference do over each interval, so that d̂ estimates only the
@@ -103,42 +129,60 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
         if rest is not None and known_torques:
             known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
-        observer = builder.AddNamedSystem("disturbance_observer", ctl.make_observer(
-            config, model, x0, known_torques, trajectory, known_table, rest))
-        measurement = config.feedback.measurement
-        if measurement == "both":
-            mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
-            builder.Connect(arm.encoders.GetOutputPort("motor_angles"), mux.get_input_port(0))
-            builder.Connect(arm.encoders.GetOutputPort("link_angles"), mux.get_input_port(1))
-            builder.Connect(mux.get_output_port(), observer.GetInputPort("measured_angles"))
-        else:
-            builder.Connect(arm.encoders.GetOutputPort(f"{measurement}_angles"),
-                            observer.GetInputPort("measured_angles"))
+        observer = ctl.make_observer(config, model, x0, known_torques, trajectory, known_table, rest)
+        observer.set_name("disturbance_observer")
         disturbance = config.observer.disturbance
         if fb_kind == "lqr":
-            feedback = builder.AddNamedSystem("lqr_servo", ctl.make_lqr(config, model, disturbance, rest))
-            builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
-            builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
-            if config.feedback.disturbance_compensation:
-                builder.Connect(observer.GetOutputPort("estimated_disturbance"),
-                                feedback.GetInputPort("estimated_disturbance"))
+            feedback = ctl.make_lqr(config, model, disturbance, rest)
+            feedback.set_name("lqr_servo")
         else:
-            feedback = builder.AddNamedSystem("passivity_controller", ctl.make_passivity(
-                config, model, trajectory, feedback_only=ff_kind != "none", rest=rest))
-            builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+            feedback = ctl.make_passivity(config, model, trajectory, feedback_only=ff_kind != "none", rest=rest)
+            feedback.set_name("passivity_controller")
         certificates = ctl.loop_certificates(config, model, observer, feedback, fb_kind)
         if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
             certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)
         ctl.check_certificates(certificates)
-        monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
-            Ts, _residual_thresholds(config, arm.params), nj,
-            cut_feedback=config.faults.reaction == "feedforward_only"))
-        builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))
-        builder.Connect(feedback.GetOutputPort("torque"), monitor.GetInputPort("feedback_torque"))
-        torques.append(monitor.GetOutputPort("gated_torque"))
+        thresholds = _residual_thresholds(config, arm.params)
+        cut = config.faults.reaction == "feedforward_only"
+        measurement = config.feedback.measurement
+        if measurement == "both":
+            mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
+            builder.Connect(arm.encoders.GetOutputPort("motor_angles"), mux.get_input_port(0))
+            builder.Connect(arm.encoders.GetOutputPort("link_angles"), mux.get_input_port(1))
+            measured = mux.get_output_port()
+        else:
+            measured = arm.encoders.GetOutputPort(f"{measurement}_angles")
+        if config.sim.controller == "fused" and fb_kind == "lqr" and hasattr(ff, "held_tables"):
+            fused = builder.AddNamedSystem("fused_controller", _fused_controller(
+                ff, observer, feedback, thresholds, cut, with_feedforward=ff_kind != "none"))
+            builder.Connect(measured, fused.GetInputPort("measured_angles"))
+        else:
+            builder.AddSystem(ff)
+            builder.AddSystem(observer)
+            builder.AddSystem(feedback)
+            builder.Connect(measured, observer.GetInputPort("measured_angles"))
+            if fb_kind == "lqr":
+                builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
+                builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+                if config.feedback.disturbance_compensation:
+                    builder.Connect(observer.GetOutputPort("estimated_disturbance"),
+                                    feedback.GetInputPort("estimated_disturbance"))
+            else:
+                builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+            monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(Ts, thresholds, nj, cut_feedback=cut))
+            builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))
+            builder.Connect(feedback.GetOutputPort("torque"), monitor.GetInputPort("feedback_torque"))
+            torques.append(monitor.GetOutputPort("gated_torque"))
+    else:
+        builder.AddSystem(ff)
+    if ff_kind != "none" and fused is None:
+        torques.insert(0, ff.GetOutputPort("feedforward_torque"))
+    scenario.controllers = {s.get_name(): s for s in (ff, observer, feedback) if s is not None}
 
-    if len(torques) == 1:
+    if fused is not None:
+        command = fused.GetOutputPort("command")
+    elif len(torques) == 1:
         command = torques[0]
     else:
         adder = builder.AddNamedSystem("torque_sum", Adder(len(torques), nj))
@@ -148,7 +192,9 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     builder.Connect(command, arm.torque_input)
     applied = arm.applied_torque if arm.applied_torque is not None else command
 
-    if observer is not None:
+    if fused is not None:
+        builder.Connect(applied, fused.GetInputPort("torque"))
+    elif observer is not None:
         builder.Connect(applied, observer.GetInputPort("torque"))
         if known_torques and known_table is None:
             builder.Connect(ff.GetOutputPort("known_response"), observer.GetInputPort("known_response"))
@@ -158,17 +204,19 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     scenario.log(applied, _columns("tau", nj), held=True)
     scenario.log(arm.encoders.GetOutputPort("held_motor_angles"), _columns("enc_motor", nj), held=True)
     scenario.log(arm.encoders.GetOutputPort("held_link_angles"), _columns("enc_link", nj), held=True)
-    if ff_kind != "none":
-        scenario.log(ff.GetOutputPort("feedforward_torque"), _columns("uff", nj), held=True)
-    if observer is not None:
-        scenario.log(observer.GetOutputPort("estimated_state"),
-                     [f"{name}_hat" for name in state_names(nj)], held=True)
-        nd = observer.GetOutputPort("estimated_disturbance").size()
-        scenario.log(observer.GetOutputPort("estimated_disturbance"), _columns("d", nd, "_hat"), held=True)
-        scenario.log(monitor.GetOutputPort("gated_torque"), _columns("ufb", nj), held=True)
-        scenario.log(observer.GetOutputPort("residual"),
-                     _columns("residual", observer.GetOutputPort("residual").size()), held=True)
-        scenario.log(monitor.GetOutputPort("fault_flag"), ["fault_flag"], held=True)
+    if fused is not None:
+        signals = _fused_signals(builder, fused, nj)
+        if ff_kind != "none":
+            scenario.log(signals["u_ff"], _columns("uff", nj), held=True)
+        _log_feedback(scenario, nj, signals["x_hat"], signals["d_hat"], signals["u_fb"], signals["r"],
+                      signals["flag"])
+    else:
+        if ff_kind != "none":
+            scenario.log(ff.GetOutputPort("feedforward_torque"), _columns("uff", nj), held=True)
+        if observer is not None:
+            _log_feedback(scenario, nj, observer.GetOutputPort("estimated_state"),
+                          observer.GetOutputPort("estimated_disturbance"), monitor.GetOutputPort("gated_torque"),
+                          observer.GetOutputPort("residual"), monitor.GetOutputPort("fault_flag"))
 
     def initial_state(diagram, context):
         if plant_kind == "linear":

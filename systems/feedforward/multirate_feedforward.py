@@ -202,6 +202,16 @@ class MultirateFeedforward(FeedforwardSystem):
         return EventStatus.Succeeded()
 
     # --- convenience -------------------------------------------------------------
+    def held_tables(self, K: int):
+        """(u_f, x_r, w) held on [k T_s, (k+1) T_s) for k = 0 … K−1, (K × m), (K × n), (K × n):
+        what the events release, computed as they do (``_frame_inputs`` per frame; beyond the
+        tables the last entries)."""
+        k = np.arange(K)
+        frames = np.array([self._frame_inputs(i) for i in range((K - 1) // self.N + 1)])
+        U = frames.reshape(len(frames), self.N, self.m)[k // self.N, k % self.N]
+        kc = np.minimum(k, self._last)
+        return U, self.x_r[kc], self.known_response[kc]
+
     def feedforward_table(self) -> np.ndarray:
         """u_f(i, j) for every frame of the table, (frames, N, m): exactly what the events
         release (same per-frame solve; ``ptc_feedforward`` is the batch equivalent)."""

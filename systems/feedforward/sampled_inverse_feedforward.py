@@ -87,6 +87,11 @@ class TabulatedFeedforward(FeedforwardSystem):
         self._set_sample(discrete_state, int(math.floor(context.get_time() / self.T_s + 1e-9)))
         return EventStatus.Succeeded()
 
+    def held_tables(self, K: int):
+        """(u, x_r, w = 0) held on [k T_s, (k+1) T_s) for k = 0 … K−1 (beyond the table: the last entry)."""
+        k = np.minimum(np.arange(K), self._last)
+        return self.u_table[k], self.x_r[k], np.zeros((K, self.n))
+
     def feedforward_table(self) -> np.ndarray:
         """u(k) for every sample of the table, shape (K, 1, m) (the (frames, N, m) layout of
         ``MultirateFeedforward.feedforward_table`` with N = 1)."""

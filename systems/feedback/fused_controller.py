@@ -1,0 +1,243 @@
+"""The feedforward, observer, LQR servo and fault latch of a scenario in one discrete update (DESIGN §7.4).
+
+The per-block systems (``MultirateFeedforward`` or a tabulated baseline, ``DisturbanceObserver``,
+``LqrServo``, ``FaultMonitor``) stay the reference: each has its update equation tested on its
+own. Wired as blocks they cost 6–8 Python callbacks per sample T_s (events and output
+calculations). ``FusedController`` runs their equations as **one** periodic update at T_s, with
+the command and the logged signals as state output ports (no Python call between events). At
+sample k, from the values held before the event (the per-block systems' pre-update context):
+
+    x̂a⁻ = A_a x̂a + B_a u(k−1) (+ [w; 0]),  r = y(k) − C_a x̂a⁻,  x̂a ← x̂a⁻ + L r        (observer, §6)
+    v ← v + T_s C_i (x̂ − x_r(k−1))   (bumpless reset where the design changes)          (servo, §7.1)
+    f ← f or |r_prev| > r̄,   u_fb = −K_x (x̂ − x_r(k)) − K_v v − G_d d̂  (0 from f on with cut)
+    u_ff = u_f(k),   u_cmd = u_ff + u_fb
+
+with each block's schedule (the observer's prediction model of interval k−1 and gain of sample k,
+the servo's design of sample k, the first event's pure correction) and tables (u_f, x_r, the
+known increments w) as the blocks use them. The operations are the blocks' own, in their order,
+so a fused run is bit-identical to the per-block run (tests/test_fused_controller.py).
+
+Ports: in ``torque`` (m) the applied torque u(k−1) (after any saturation), in ``measured_angles``
+(p) y(k); out ``command`` (m) u_ff + u_fb, ``signals`` (the state [x̂a, v, r, u_ff, u_fb, f];
+``FusedLoop.slices`` names its parts).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..errors import UserInputError
+
+#: the parts of the fused state, in order (``u_cmd`` is a discrete state group of its own)
+PARTS = ("xa", "v", "r", "u_ff", "u_fb", "flag", "u_cmd")
+
+
+@dataclass
+class FusedLoop:
+    """The designs and tables of the per-block systems, per sample k = 0 … K−1 (K past the end of
+    every table and schedule: beyond it every entry is constant, so k ≥ K uses k = K − 1 exactly).
+
+    Observer: ``models`` [(A_a, B_a, L)] (the moving design first), ``pred[k]`` the prediction
+    model of interval k−1 → k (−1: the first event's pure correction x̂a⁻ = x̂a), ``gain[k]`` the
+    gain of sample k, ``C_a``, ``known[k]`` (K × n) the known increment added to x̂⁻ at k and
+    ``has_known[k]`` whether one is added, ``xa0`` the prior. Servo: ``gains`` [(K_x, K_v)],
+    ``mode[k]`` its design at sample k, ``switch[k]`` a bumpless reset at k (from ``mode[k−1]``),
+    ``TC`` = T_s C_i, ``G_d`` (or None), ``v0``. Feedforward: ``U`` (K × m), ``X`` (K × n) held on
+    [kT_s, (k+1)T_s). Fault latch: ``thresholds`` (p) and ``cut_feedback``.
+    """
+
+    period: float
+    models: list
+    pred: np.ndarray
+    gain: np.ndarray
+    C_a: np.ndarray
+    known: np.ndarray
+    has_known: np.ndarray
+    xa0: np.ndarray
+    gains: list
+    mode: np.ndarray
+    switch: np.ndarray
+    TC: np.ndarray
+    G_d: np.ndarray | None
+    v0: np.ndarray
+    U: np.ndarray
+    X: np.ndarray
+    thresholds: np.ndarray
+    cut_feedback: bool
+    sizes: dict = field(init=False)
+
+    def __post_init__(self):
+        na, p = self.models[0][0].shape[0], self.C_a.shape[0]
+        n, m = self.X.shape[1], self.U.shape[1]
+        self.sizes = dict(xa=na, v=self.TC.shape[0], r=p, u_ff=m, u_fb=m, flag=1, u_cmd=m)
+        self.num_states = n
+        K = len(self.U)
+        for name in ("pred", "gain", "known", "has_known", "mode", "switch", "X"):
+            if len(getattr(self, name)) != K:
+                raise UserInputError(f"FusedLoop: {name} has {len(getattr(self, name))} samples, U has {K}")
+
+    @property
+    def num_samples(self) -> int:
+        return len(self.U)
+
+    def slices(self) -> dict:
+        """name → slice of the stacked state [xa, v, r, u_ff, u_fb, flag, u_cmd]."""
+        out, start = {}, 0
+        for name in PARTS:
+            out[name] = slice(start, start + self.sizes[name])
+            start += self.sizes[name]
+        return out
+
+    def torque(self, xa, v, x_ref, mode: int) -> np.ndarray:
+        """u_fb of ``LqrServo._calc_torque``: −K_x (x̂ − x_r) − K_v v − G_d d̂."""
+        n = self.num_states
+        K_x, K_v = self.gains[mode]
+        u = -(K_x @ (xa[:n] - x_ref)) - K_v @ v
+        if self.G_d is not None:
+            u -= self.G_d @ xa[n:]
+        return u
+
+    def initial_state(self) -> np.ndarray:
+        """The state before the first event: the priors, the tables' first entries and the servo's
+        torque on them (what the per-block systems' outputs hold at t = 0 before any event)."""
+        s = self.slices()
+        z = np.zeros(s["u_cmd"].stop)
+        z[s["xa"]], z[s["v"]] = self.xa0, self.v0
+        u_fb = self.torque(self.xa0, self.v0, self.X[0], int(self.mode[0]))
+        z[s["u_ff"]], z[s["u_fb"]], z[s["u_cmd"]] = self.U[0], u_fb, self.U[0] + u_fb
+        return z
+
+
+class FusedController(LeafSystem):
+    """One periodic update at T_s of the equations of the module doc (ports as documented there)."""
+
+    def __init__(self, loop: FusedLoop, reference_systems: dict | None = None):
+        super().__init__()
+        self.loop = loop
+        #: the per-block systems it was made from (their designs: analysis, certificates, bench)
+        self.reference_systems = dict(reference_systems or {})
+        self.period = float(loop.period)
+        self.slices = s = loop.slices()
+        n = loop.num_states
+        self._n = n
+        # per sample, as plain Python lists (cheaper to index than numpy arrays in the event)
+        self._pred = [None if c < 0 else loop.models[c][:2] for c in loop.pred]
+        self._gain = [loop.models[c][2] for c in loop.gain]
+        self._known = [w if has else None for w, has in zip(loop.known, loop.has_known)]
+        self._servo = [(loop.gains[int(mode)], loop.gains[int(old)] if sw else None)
+                       for mode, old, sw in zip(loop.mode, np.roll(loop.mode, 1), loop.switch)]
+        self._U, self._X = loop.U, loop.X
+        self._x_pre = loop.X[np.maximum(np.arange(loop.num_samples) - 1, 0)]
+        self._last = loop.num_samples - 1
+        self._C_a, self._TC, self._G_d = loop.C_a, loop.TC, loop.G_d
+        self._thresholds = np.asarray(loop.thresholds, dtype=float)
+        self._cut = bool(loop.cut_feedback)
+        self._sl = (s["xa"], s["v"], s["r"], s["u_ff"], s["u_fb"], s["flag"].start)
+        z0 = loop.initial_state()
+        end = s["u_cmd"].start
+        self._internal = self.DeclareDiscreteState(BasicVector(z0[:end]))
+        self._command = self.DeclareDiscreteState(BasicVector(z0[end:]))
+        self._buffer = np.zeros(end)
+        m, p = loop.sizes["u_ff"], loop.sizes["r"]
+        self._torque = self.DeclareVectorInputPort("torque", m)
+        self._measured = self.DeclareVectorInputPort("measured_angles", p)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclareStateOutputPort("command", self._command)
+        self.DeclareStateOutputPort("signals", self._internal)
+
+    def _update(self, context, discrete_state):
+        k = int(round(context.get_time() / self.period))
+        if k > self._last:
+            k = self._last
+        n = self._n
+        s_xa, s_v, s_r, s_ff, s_fb, i_flag = self._sl
+        z = context.get_discrete_state(self._internal).get_value()
+        xa, v = z[s_xa], z[s_v]
+        # observer (DisturbanceObserver._update)
+        model = self._pred[k]
+        if model is None:
+            xp = xa.copy()
+        else:
+            u = self._torque.Eval(context)
+            xp = model[0] @ xa + model[1] @ u
+            w = self._known[k]
+            if w is not None:
+                xp[:n] += w
+        r = self._measured.Eval(context) - self._C_a @ xp
+        xa_new = xp + self._gain[k] @ r
+        # servo integral (LqrServo._update): pre-event estimate and reference
+        (Kx1, Kv1), old = self._servo[k]
+        e = xa[:n] - self._x_pre[k]
+        v_new = v + self._TC @ e
+        if old is not None:
+            Kx0, Kv0 = old
+            v_new = np.linalg.solve(Kv1, (Kx0 - Kx1) @ e + Kv0 @ v_new)
+        # fault latch (FaultLatch._update): the residual of the previous update
+        flag = z[i_flag]
+        if flag <= 0.5 and np.any(np.abs(z[s_r]) > self._thresholds):
+            flag = 1.0
+        # torque on [k T_s, (k+1) T_s) (LqrServo._calc_torque, the gate, the torque sum)
+        if flag > 0.5 and self._cut:
+            u_fb = np.zeros(len(self._U[k]))
+        else:
+            u_fb = -(Kx1 @ (xa_new[:n] - self._X[k])) - Kv1 @ v_new
+            if self._G_d is not None:
+                u_fb -= self._G_d @ xa_new[n:]
+        out = self._buffer
+        out[s_xa], out[s_v], out[s_r], out[s_ff], out[s_fb], out[i_flag] = xa_new, v_new, r, self._U[k], u_fb, flag
+        discrete_state.get_mutable_vector(self._internal).SetFromVector(out)
+        discrete_state.get_mutable_vector(self._command).SetFromVector(self._U[k] + u_fb)
+
+
+def fused_loop(feedforward, observer, servo, thresholds, cut_feedback: bool) -> FusedLoop:
+    """The ``FusedLoop`` of the per-block systems ``feedforward`` (with ``held_tables``),
+    ``observer`` (``DisturbanceObserver``), ``servo`` (``LqrServo``) and the fault latch's
+    ``thresholds`` / ``cut_feedback``: their designs, schedules and tables exactly as their own
+    events use them (``DisturbanceObserver._update``, ``LqrServo._update``)."""
+    Ts = observer.period
+    if abs(servo.period - Ts) > 1e-15 * Ts or abs(feedforward.T_s - Ts) > 1e-15 * Ts:
+        raise UserInputError("fused controller: the feedforward, observer and servo must share T_s")
+    rest_obs = observer._rest if observer._models is not None else None
+    rest_servo = servo._rest
+    table = observer._known_table
+    lengths = [feedforward._last + 1, 0 if table is None else len(table) + 1,
+               0 if rest_obs is None else len(rest_obs), 0 if rest_servo is None else len(rest_servo)]
+    K = max(lengths) + 2
+    k = np.arange(K)
+    U, X, W = feedforward.held_tables(K)
+    n = observer._n
+    # observer: prediction model of interval k−1 → k and gain of sample k (its _update)
+    if rest_obs is None:
+        models = [(observer.A_a, observer.B_a, observer.L)]
+        pred, gain = np.zeros(K, int), np.zeros(K, int)
+    else:
+        models = list(observer._models)
+        kc = np.minimum(k, len(rest_obs) - 1)
+        pred = rest_obs[np.maximum(kc - 1, 0)].astype(int)
+        gain = rest_obs[kc].astype(int)
+    known, has_known = np.zeros((K, n)), np.zeros(K, bool)
+    if observer._prior_at_start:
+        pred[0] = -1
+    if table is not None:
+        has_known = (k >= 1) & (k <= len(table))
+        known[has_known] = table[k[has_known] - 1]
+    elif observer._known is not None:
+        known[:], has_known[:] = W[np.maximum(k - 1, 0)], True
+    # servo: gains of sample k and the bumpless reset where the design changes (its _update)
+    if rest_servo is None:
+        gains = [(servo.K_x, servo.K_v)]
+        mode, switch = np.zeros(K, int), np.zeros(K, bool)
+    else:
+        gains = list(servo._gains)
+        mode = rest_servo[np.clip(k, 0, len(rest_servo) - 1)].astype(int)
+        old = rest_servo[np.clip(k - 1, 0, len(rest_servo) - 1)].astype(int)
+        switch = (k > 0) & (old != mode)
+    xa0 = observer.CreateDefaultContext().get_discrete_state(observer._state_index).CopyToVector()
+    v0 = servo.CreateDefaultContext().get_discrete_state(servo._v_index).CopyToVector()
+    return FusedLoop(period=Ts, models=models, pred=pred, gain=gain, C_a=observer.C_a, known=known,
+                     has_known=has_known, xa0=xa0,
+                     gains=gains, mode=mode, switch=switch, TC=servo._TC, G_d=servo.G_d, v0=v0, U=U, X=X,
+                     thresholds=np.asarray(thresholds, dtype=float), cut_feedback=bool(cut_feedback))
