@@ -12,8 +12,9 @@ of §3); ``friction = False`` removes the Coulomb terms only. The disturbance d 
 constant: zero before ``t_on``, ``torque`` from then on, on the link or the motor side.
 
 It is a small Diagram, because the friction is evaluated at every derivative evaluation of
-the integrator: the friction law is a C++ ``SymbolicVectorSystem`` (its expressions compiled
-once), the disturbance a ``DisturbanceStep`` whose output is a discrete state switched by a
+the integrator: the friction law is a C++ ``SymbolicVectorSystem`` of the 2 n_j link-side rates
+(a ``MatrixGain`` selects them from the plant state; on the full state its evaluation cost about
+twice as much), the disturbance a ``DisturbanceStep`` whose output is a discrete state switched by a
 timed event at ``t_on`` (so the integrator steps exactly onto the discontinuity, and the
 value is cached between events), and an ``Adder`` sums them.
 
@@ -25,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.symbolic import Variable, tanh
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Adder, SymbolicVectorSystem
+from pydrake.systems.primitives import Adder, MatrixGain, SymbolicVectorSystem
 
 from .arm_plant import ArmIndices
 from ..errors import UserInputError
@@ -68,6 +69,13 @@ def friction_expressions(params: ArmParameters, indices: ArmIndices, state_varia
     """Q = G [f_φ; f_q] of the friction laws as symbolic expressions of the plant state."""
     nj = params.num_joints
     v = _linear(indices.link_side_map()[2 * nj:, :], state_variables)   # [φ'; q'] from [q_d; v_d]
+    return velocity_friction_expressions(params, indices, v)
+
+
+def velocity_friction_expressions(params: ArmParameters, indices: ArmIndices, v):
+    """Q = G [f_φ; f_q] of the friction laws as symbolic expressions of the link-side rates
+    v = [φ'; q'] (2 n_j)."""
+    nj = params.num_joints
     coulomb = np.concatenate([params.vector("DmC"), params.vector("DrC")]) if params.friction else np.zeros(2 * nj)
     viscous = np.concatenate([np.zeros(nj), params.vector("Dr")])
     inv_eps = 1.0 / params.coulomb_velocity
@@ -91,16 +99,19 @@ class FrictionAndDisturbance(Diagram):
             raise UserInputError(f"disturbance.t_on = {t_on}: must be >= 0 [s]")
         step = np.zeros(2 * nj)
         step[(0 if side == "motor" else nj) + np.arange(nj)] = d
-        nx = indices.num_positions + indices.num_velocities
-        x = [Variable(f"s{i}") for i in range(nx)]
+        v = [Variable(f"v{i}") for i in range(2 * nj)]
         dummy = Variable("unused")  # Drake 1.51's SymbolicVectorSystem needs a state to be evaluated
         builder = DiagramBuilder()
+        # the law on the 2 n_j link-side rates only (a C++ MatrixGain selects them): its symbolic
+        # evaluation, at every derivative evaluation, then binds 2 n_j + 1 variables instead of 4 n_j + 1
+        rates = builder.AddNamedSystem("link_side_rates", MatrixGain(indices.link_side_map()[2 * nj:, :]))
         law = builder.AddNamedSystem("friction_law", SymbolicVectorSystem(
-            state=[dummy], input=x, dynamics=[0.0 * dummy], output=friction_expressions(params, indices, x)))
+            state=[dummy], input=v, dynamics=[0.0 * dummy], output=velocity_friction_expressions(params, indices, v)))
+        builder.Connect(rates.get_output_port(), law.get_input_port())
         self.step = builder.AddNamedSystem("disturbance_step", DisturbanceStep(indices.link_force_map() @ step, t_on))
         total = builder.AddNamedSystem("sum", Adder(2, indices.num_velocities))
         builder.Connect(law.get_output_port(), total.get_input_port(0))
         builder.Connect(self.step.get_output_port(), total.get_input_port(1))
-        builder.ExportInput(law.get_input_port(), "plant_state")
+        builder.ExportInput(rates.get_input_port(), "plant_state")
         builder.ExportOutput(total.get_output_port(), "generalized_force")
         builder.BuildInto(self)
