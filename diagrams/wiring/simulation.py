@@ -78,7 +78,7 @@ class Scenario:
         limit = np.asarray(self.arm.params.torque_limit, dtype=float)
         watch = command is not None and bool(np.any(np.isfinite(limit)))
         guard = self.builder.AddNamedSystem("divergence_guard", DivergenceGuard(
-            names, self.config.sim.max_abs_angle, self.config.sim.max_abs_velocity, self.config.timing.Ts,
+            names, self.config.sim.max_abs_angle, self.config.sim.max_abs_velocity, guard_period(self.config),
             torque_limit=limit if watch else None))
         self.builder.Connect(self.arm.link_side_state.get_output_port(), guard.get_input_port(0))
         if watch:
@@ -102,6 +102,12 @@ def controller_system(diagram, name: str):
     if diagram.HasSubsystemNamed("fused_controller"):
         return diagram.GetSubsystemByName("fused_controller").reference_systems.get(name)
     return None
+
+
+def guard_period(config: ScenarioConfig) -> float:
+    """The divergence guard's period: the frame period T_l = N T_s (a Python check at every T_s
+    cost about 8 % of a flagship run; a diverging arm leaves its bounds within milliseconds anyway)."""
+    return config.timing.Ts * max(1, int(config.timing.N))
 
 
 def internal_log_period(config: ScenarioConfig) -> float:
@@ -213,8 +219,8 @@ class SimulationDiverged(RuntimeError):
 class DivergenceGuard(LeafSystem):
     """Stops the simulation when the arm's state is non-finite or out of bounds.
 
-    in ``link_side_state`` (4 n_j) [φ, q, φ', q'], checked by a periodic publish event at T_s
-    (the controllers' period): |angle| ≤ sim.max_abs_angle, |rate| ≤ sim.max_abs_velocity, or
+    in ``link_side_state`` (4 n_j) [φ, q, φ', q'], checked by a periodic publish event every
+    ``period`` (the scenarios: the frame period T_l = N T_s, ``guard_period``): |angle| ≤ sim.max_abs_angle, |rate| ≤ sim.max_abs_velocity, or
     the event returns ``ReachedTermination`` with a one-line reason. With ``torque_limit``
     (n_j, link side) also in ``commanded_torque`` (n_j): the command before saturation, a
     divergence when |τ_i| > ``TORQUE_FACTOR`` × limit_i (the saturation hides it from the plant).

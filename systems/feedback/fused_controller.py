@@ -111,6 +111,12 @@ class FusedLoop:
         return z
 
 
+def _matvec(M: np.ndarray):
+    """x ↦ M @ x: ``M.dot`` for a C-contiguous M (BLAS gemv, equal to ``M @ x`` bit for bit and
+    cheaper to call), else ``M @ x`` itself (for other strides the two may round differently)."""
+    return M.dot if M.flags["C_CONTIGUOUS"] else M.__matmul__
+
+
 class FusedController(LeafSystem):
     """One periodic update at T_s of the equations of the module doc (ports as documented there)."""
 
@@ -129,18 +135,24 @@ class FusedController(LeafSystem):
         self._known = [w if has else None for w, has in zip(loop.known, loop.has_known)]
         self._servo = [(loop.gains[int(mode)], loop.gains[int(old)] if sw else None)
                        for mode, old, sw in zip(loop.mode, np.roll(loop.mode, 1), loop.switch)]
+        # bound matrix-vector products (``_matvec``)
+        self._pred = [None if m is None else (_matvec(m[0]), _matvec(m[1])) for m in self._pred]
+        self._gain = [_matvec(L) for L in self._gain]
+        self._servo_mv = [((_matvec(Kx), _matvec(Kv)), old) for (Kx, Kv), old in self._servo]
         self._U, self._X = loop.U, loop.X
         self._x_pre = loop.X[np.maximum(np.arange(loop.num_samples) - 1, 0)]
         self._last = loop.num_samples - 1
-        self._C_a, self._TC, self._G_d = loop.C_a, loop.TC, loop.G_d
+        self._C_a, self._TC = _matvec(loop.C_a), _matvec(loop.TC)
+        self._G_d = None if loop.G_d is None else _matvec(loop.G_d)
         self._thresholds = np.asarray(loop.thresholds, dtype=float)
+        self._threshold_list = self._thresholds.tolist()
         self._cut = bool(loop.cut_feedback)
+        self._zero = np.zeros(loop.sizes["u_fb"])
         self._sl = (s["xa"], s["v"], s["r"], s["u_ff"], s["u_fb"], s["flag"].start)
         z0 = loop.initial_state()
         end = s["u_cmd"].start
         self._internal = self.DeclareDiscreteState(BasicVector(z0[:end]))
         self._command = self.DeclareDiscreteState(BasicVector(z0[end:]))
-        self._buffer = np.zeros(end)
         m, p = loop.sizes["u_ff"], loop.sizes["r"]
         self._torque = self.DeclareVectorInputPort("torque", m)
         self._measured = self.DeclareVectorInputPort("measured_angles", p)
@@ -149,47 +161,51 @@ class FusedController(LeafSystem):
         self.DeclareStateOutputPort("signals", self._internal)
 
     def _update(self, context, discrete_state):
+        # The per-block systems' operations in their order; a matrix-vector product is ``M.dot``
+        # where that is ``M @ x`` bit for bit (C-contiguous M, half the Python cost), else ``M @ x``.
         k = int(round(context.get_time() / self.period))
         if k > self._last:
             k = self._last
         n = self._n
         s_xa, s_v, s_r, s_ff, s_fb, i_flag = self._sl
         z = context.get_discrete_state(self._internal).get_value()
-        xa, v = z[s_xa], z[s_v]
+        xa = z[s_xa]
         # observer (DisturbanceObserver._update)
         model = self._pred[k]
         if model is None:
             xp = xa.copy()
         else:
-            u = self._torque.Eval(context)
-            xp = model[0] @ xa + model[1] @ u
+            xp = model[0](xa) + model[1](self._torque.Eval(context))
             w = self._known[k]
             if w is not None:
                 xp[:n] += w
-        r = self._measured.Eval(context) - self._C_a @ xp
-        xa_new = xp + self._gain[k] @ r
+        r = self._measured.Eval(context) - self._C_a(xp)
+        xa_new = xp + self._gain[k](r)
         # servo integral (LqrServo._update): pre-event estimate and reference
-        (Kx1, Kv1), old = self._servo[k]
+        (Kx1, Kv1), old = self._servo_mv[k]
         e = xa[:n] - self._x_pre[k]
-        v_new = v + self._TC @ e
+        v_new = z[s_v] + self._TC(e)
         if old is not None:
-            Kx0, Kv0 = old
-            v_new = np.linalg.solve(Kv1, (Kx0 - Kx1) @ e + Kv0 @ v_new)
+            (Kx0, Kv0), (Kx1_, Kv1_) = old, self._servo[k][0]
+            v_new = np.linalg.solve(Kv1_, (Kx0 - Kx1_) @ e + Kv0 @ v_new)
         # fault latch (FaultLatch._update): the residual of the previous update
         flag = z[i_flag]
-        if flag <= 0.5 and np.any(np.abs(z[s_r]) > self._thresholds):
-            flag = 1.0
+        if flag <= 0.5:
+            for value, bound in zip(z[s_r].tolist(), self._threshold_list):
+                if abs(value) > bound:
+                    flag = 1.0
+                    break
         # torque on [k T_s, (k+1) T_s) (LqrServo._calc_torque, the gate, the torque sum)
+        u_ff = self._U[k]
         if flag > 0.5 and self._cut:
-            u_fb = np.zeros(len(self._U[k]))
+            u_fb = self._zero
         else:
-            u_fb = -(Kx1 @ (xa_new[:n] - self._X[k])) - Kv1 @ v_new
+            u_fb = -(Kx1(xa_new[:n] - self._X[k])) - Kv1(v_new)
             if self._G_d is not None:
-                u_fb -= self._G_d @ xa_new[n:]
-        out = self._buffer
-        out[s_xa], out[s_v], out[s_r], out[s_ff], out[s_fb], out[i_flag] = xa_new, v_new, r, self._U[k], u_fb, flag
-        discrete_state.get_mutable_vector(self._internal).SetFromVector(out)
-        discrete_state.get_mutable_vector(self._command).SetFromVector(self._U[k] + u_fb)
+                u_fb -= self._G_d(xa_new[n:])
+        discrete_state.get_mutable_vector(self._internal).SetFromVector(
+            np.concatenate((xa_new, v_new, r, u_ff, u_fb, (flag,))))
+        discrete_state.get_mutable_vector(self._command).SetFromVector(u_ff + u_fb)
 
 
 def fused_loop(feedforward, observer, servo, thresholds, cut_feedback: bool) -> FusedLoop:
