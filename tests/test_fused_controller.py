@@ -1,0 +1,156 @@
+"""FusedController (DESIGN §7.4): one update per T_s equal to the per-block systems' updates.
+
+Equality is exact (bit for bit), not to a tolerance: the fused update performs the per-block
+systems' own floating-point operations in their order, and the closed loop amplifies any
+rounding difference through the encoder quantization (a difference of 1e-16 at t = 0.1 s
+reaches 1e-5 rad by the end of the move), so only bit-identical updates keep the runs equal.
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from multirate_arm.diagrams.config import load_config
+from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+from multirate_arm.diagrams.wiring.simulation import SimulationDiverged, controller_system, run
+
+
+def _run(name, *sets):
+    scenario = build_scenario(load_config(name, None, ["sim.t_final=1.2", *sets]))
+    try:
+        return scenario, run(scenario)
+    except SimulationDiverged as err:
+        return scenario, err.result
+
+
+@pytest.mark.parametrize("name, sets", [
+    ("mr_ff_observer", []),                                                  # moving + rest design, known table
+    ("zpetc_observer", ['feedback.at_rest="same"']),                         # a tabulated baseline, one design
+    ("mr_ff_link_encoder", []),
+    ("mr_ff_observer", ["faults.stuck_t=0.3", 'faults.reaction="feedforward_only"',
+                            "plant.torque_limit=[200.0, 50.0]"]),            # the flag cuts u_fb; saturation
+    ("mr_ff_observer", ['feedback.measurement="both"', 'observer.disturbance="both"',
+                        'feedback.at_rest="same"', "feedforward.compensation=\"friction\""]),  # known port
+])
+def test_fused_run_is_bit_identical_to_the_per_block_run(name, sets):
+    fused_scenario, fused = _run(name, 'sim.controller="fused"', *sets)
+    blocks_scenario, blocks = _run(name, 'sim.controller="systems"', *sets)
+    assert fused_scenario.diagram.HasSubsystemNamed("fused_controller")
+    assert not blocks_scenario.diagram.HasSubsystemNamed("fused_controller")
+    assert list(fused.columns) == list(blocks.columns)
+    for column, values in blocks.columns.items():
+        assert np.array_equal(fused.columns[column], values), column
+    if "faults.stuck_t=0.3" in sets:   # the cut did happen in both
+        assert fused.columns["fault_flag"][-1] == 1 and np.all(fused.columns["ufb1"][-10:] == 0)
+
+
+def test_the_passivity_controller_keeps_its_own_system():
+    scenario = build_scenario(load_config("passivity_observer", None, ["sim.t_final=1.2"]))
+    assert not scenario.diagram.HasSubsystemNamed("fused_controller")
+    assert scenario.diagram.HasSubsystemNamed("passivity_controller")
+
+
+def _update(system, context):
+    """The system's periodic update handler on ``context`` (Drake's buffer starts as a copy)."""
+    state = system.AllocateDiscreteVariables()
+    state.SetFrom(context.get_discrete_state())
+    system._update(context, state)
+    return state
+
+
+def test_one_update_equals_the_per_block_updates(rng):
+    """From random states and inputs at samples before, at and after a design switch, at k = 0
+    (the pure correction) and beyond the tables: the fused update's x̂a, v, r, u_ff, u_fb and
+    command equal DisturbanceObserver's and LqrServo's updates and LqrServo's torque on them."""
+    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2"]))
+    fused = scenario.diagram.GetSubsystemByName("fused_controller")
+    loop, s = fused.loop, fused.slices
+    observer = controller_system(scenario.diagram, "disturbance_observer")
+    servo = controller_system(scenario.diagram, "lqr_servo")
+    n, m, Ts = loop.num_states, loop.sizes["u_ff"], loop.period
+    switches = np.flatnonzero(loop.switch)
+    assert len(switches) == 2   # onto the moving design at the start of the move, back at its end
+    for k in [0, 1, 7, *switches, *(switches - 1), *(switches + 1), 300, loop.num_samples + 50]:
+        xa, v, r = rng.normal(size=s["xa"].stop), rng.normal(size=2), rng.normal(size=2) * 1e-5
+        u, y = rng.normal(size=m) * 10, rng.normal(size=2)
+        kc = min(k, loop.num_samples - 1)
+        # the per-block systems
+        oc = observer.CreateDefaultContext()
+        oc.SetTime(k * Ts)
+        oc.get_mutable_discrete_state(0).SetFromVector(xa)
+        observer.GetInputPort("torque").FixValue(oc, u)
+        observer.GetInputPort("measured_angles").FixValue(oc, y)
+        o = _update(observer, oc)
+        xa_new, r_new = o.get_vector(0).CopyToVector(), o.get_vector(1).CopyToVector()
+        sc = servo.CreateDefaultContext()
+        sc.SetTime(k * Ts)
+        sc.get_mutable_discrete_state(0).SetFromVector(v)
+        sc.get_mutable_discrete_state(1).SetFromVector([float(loop.mode[max(kc - 1, 0)])])
+        servo.GetInputPort("reference_state").FixValue(sc, loop.X[max(kc - 1, 0)])
+        servo.GetInputPort("estimated_state").FixValue(sc, xa[:n])
+        servo.GetInputPort("estimated_disturbance").FixValue(sc, xa[n:])
+        q = _update(servo, sc)
+        v_new = q.get_vector(0).CopyToVector()
+        after = servo.CreateDefaultContext()
+        after.SetTime(k * Ts)
+        after.get_mutable_discrete_state(0).SetFromVector(v_new)
+        after.get_mutable_discrete_state(1).SetFromVector(q.get_vector(1).CopyToVector())
+        servo.GetInputPort("reference_state").FixValue(after, loop.X[kc])
+        servo.GetInputPort("estimated_state").FixValue(after, xa_new[:n])
+        servo.GetInputPort("estimated_disturbance").FixValue(after, xa_new[n:])
+        u_fb = servo.GetOutputPort("torque").Eval(after)
+        # the fused system
+        fc = fused.CreateDefaultContext()
+        fc.SetTime(k * Ts)
+        z = fc.get_discrete_state(0).CopyToVector()
+        z[s["xa"]], z[s["v"]], z[s["r"]] = xa, v, r
+        fc.get_mutable_discrete_state(0).SetFromVector(z)
+        fused.GetInputPort("torque").FixValue(fc, u)
+        fused.GetInputPort("measured_angles").FixValue(fc, y)
+        f = _update(fused, fc)
+        z_new, command = f.get_vector(0).CopyToVector(), f.get_vector(1).CopyToVector()
+        assert np.array_equal(z_new[s["xa"]], xa_new) and np.array_equal(z_new[s["r"]], r_new), k
+        assert np.array_equal(z_new[s["v"]], v_new) and np.array_equal(z_new[s["u_fb"]], u_fb), k
+        assert np.array_equal(z_new[s["u_ff"]], loop.U[kc]) and np.array_equal(command, loop.U[kc] + u_fb), k
+        assert z_new[s["flag"]][0] == 0.0   # |r| below the threshold
+
+
+def test_the_flag_latches_on_the_previous_residual():
+    """f(k) = 1 once |r(k−1)| exceeds the threshold (FaultLatch), and stays 1."""
+    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2",
+                                                                   'faults.reaction="feedforward_only"']))
+    fused = scenario.diagram.GetSubsystemByName("fused_controller")
+    s = fused.slices
+    fc = fused.CreateDefaultContext()
+    fc.SetTime(0.3)
+    fused.GetInputPort("torque").FixValue(fc, np.zeros(2))
+    fused.GetInputPort("measured_angles").FixValue(fc, np.zeros(2))
+    z = fc.get_discrete_state(0).CopyToVector()
+    z[s["r"]] = 1.01 * fused.loop.thresholds * np.array([0.0, 1.0]) + [0.0, 0.0]
+    fc.get_mutable_discrete_state(0).SetFromVector(z)
+    f = _update(fused, fc)
+    z_new = f.get_vector(0).CopyToVector()
+    assert z_new[s["flag"]][0] == 1.0 and np.all(z_new[s["u_fb"]] == 0)
+    assert np.array_equal(f.get_vector(1).CopyToVector(), z_new[s["u_ff"]])   # the feedforward alone
+
+
+@pytest.mark.parametrize("name", ["mr_ff_observer", "sr_ff_observer"])
+def test_held_tables_are_what_the_feedforward_releases(name):
+    """held_tables(K) equals the feedforward's held outputs at every sample of a simulation of it
+    alone (logged after each event), including past the end of its tables."""
+    config = load_config(name, None, ["sim.t_final=1.2", 'sim.controller="systems"'])
+    scenario = build_scenario(config)
+    ff = scenario.controllers["multirate_feedforward" if name.startswith("mr") else "sampled_inverse_feedforward"]
+    K = ff._last + 12
+    U, X, W = ff.held_tables(K)
+    simulator = Simulator(ff)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    Ts = ff.T_s
+    for k in list(range(0, 40)) + list(range(K - 30, K)):
+        simulator.AdvanceTo((k + 0.5) * Ts)   # the events at k T_s have run
+        assert np.array_equal(ff.GetOutputPort("feedforward_torque").Eval(context), U[k]), k
+        assert np.array_equal(ff.GetOutputPort("reference_state").Eval(context), X[k]), k
+        assert np.array_equal(ff.GetOutputPort("known_response").Eval(context), W[k]), k
