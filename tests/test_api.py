@@ -94,7 +94,7 @@ def test_bad_key_is_the_cli_error(capsys):
 def test_build_drives_the_same_simulation(run):
     built = mra.build("mr_ff_observer", **SHORT)
     diagram, context, scenario, config = built
-    assert diagram.GetSubsystemByName("lqr_servo") is not None and config.sim.t_final == 0.5
+    assert diagram.GetSubsystemByName("fused_controller") is not None and config.sim.t_final == 0.5
     sim = built.simulator()
     sim.Initialize()
     sim.AdvanceTo(0.2)

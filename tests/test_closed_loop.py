@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from multirate_arm.diagrams.config import load_config
+from multirate_arm.diagrams.wiring.simulation import controller_system
 from multirate_arm.diagrams.outputs.runner import simulate_config
 
 COUNT = 2 * np.pi / 1_382_400  # one link-encoder count [rad]
@@ -274,7 +275,7 @@ def test_the_rest_design_is_used_only_where_it_is_certified(recwarn):
         warnings.simplefilter("always")
         scenario = build_scenario(load_config("sr_ff_observer", None, ["timing.Ts=0.008"]))
     assert any("not used at timing.Ts = 0.008 s" in str(w.message) for w in caught)
-    assert scenario.diagram.GetSubsystemByName("disturbance_observer")._models is None
+    assert controller_system(scenario.diagram, "disturbance_observer")._models is None
     linear = build_scenario(load_config("mr_ff_observer", None, ['sim.plant="linear"', "disturbance.torque=[0.0, 0.0]"]))
-    assert linear.diagram.GetSubsystemByName("disturbance_observer")._models is None
+    assert controller_system(linear.diagram, "disturbance_observer")._models is None
     assert "closed_loop_spectral_radius_stuck" not in linear.facts and linear.facts["closed_loop_spectral_radius_free"] < 1

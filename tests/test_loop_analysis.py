@@ -13,6 +13,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
 
 from multirate_arm.diagrams import config as cfg
 from multirate_arm.diagrams.wiring import controllers as ctl
+from multirate_arm.diagrams.wiring.simulation import controller_system
 from multirate_arm.diagrams.studies.analysis import loop_systems
 from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.config import load_config
@@ -123,8 +124,8 @@ def _compare_poles(poles, reference, tol=1e-9):
 
 def test_closed_loop_poles_equal_the_independent_loop(flagship):
     config, scenario, loops = flagship
-    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
-    servo = scenario.diagram.GetSubsystemByName("lqr_servo")
+    observer = controller_system(scenario.diagram, "disturbance_observer")
+    servo = controller_system(scenario.diagram, "lqr_servo")
     for name, (plant, comp) in loops.items():   # the moving design on the free arm, the rest design stuck
         poles = np.linalg.eigvals(la.closed_loop_matrices(plant, comp))
         _compare_poles(poles, _independent_closed_loop(observer, servo, plant.A, plant.B, int(name == "stuck")))
@@ -298,8 +299,8 @@ def test_passivity_linearization_is_the_slotine_li_law_at_rest():
     scenario, fb, loops = loop_systems(config)
     q_d = np.array(fb["linearized_at_q"])
     assert q_d.tolist() == [0.3, 0.7]              # at rest at sim.q0
-    observer = scenario.diagram.GetSubsystemByName("disturbance_observer")
-    controller = scenario.diagram.GetSubsystemByName("passivity_controller")
+    observer = controller_system(scenario.diagram, "disturbance_observer")
+    controller = controller_system(scenario.diagram, "passivity_controller")
     c, _ = ctl.loop_compensators(config, ctl.controller_model(config), observer, controller, "passivity")
     params = cfg.arm_parameters(config, "model")
     Lam, KD, KI = (np.diag(getattr(config.feedback, k)) for k in ("Lambda", "KD", "KI"))

@@ -11,6 +11,7 @@ import numpy as np
 
 from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
 from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.models.design_cache import memoize
 from multirate_arm.systems.models.linear_model import link_mass_matrix, linear_model
 from multirate_arm.systems.feedback.lqr_servo import LqrServo
 from multirate_arm.systems.feedforward.model_compensation import ModelCompensation
@@ -89,6 +90,10 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
                              f"set sim.t_final >= {trajectory.t_end:g}")
 
 
+#: the model-compensation tables, cached per process on their inputs (design_cache)
+_model_compensation = memoize(ModelCompensation)
+
+
 def make_feedforward(config: ScenarioConfig, model: ControllerModel, trajectory) -> MultirateFeedforward:
     """The multirate PTC feedforward (§4) on the controllers' model, with model compensation."""
     Ts, N = config.timing.Ts, config.timing.N
@@ -105,8 +110,8 @@ def make_feedforward(config: ScenarioConfig, model: ControllerModel, trajectory)
     max_cond = config.feedforward.max_condition
 
     def compensation(generator, Ts_, N_, frames):
-        return ModelCompensation(model.params, model.linear, model.M0, trajectory, generator.states,
-                                 Ts_, N_, frames, level)
+        return _model_compensation(model.params, model.linear, model.M0, trajectory, generator.states,
+                                   Ts_, N_, frames, level)
 
     return MultirateFeedforward(model.linear.A, model.linear.B, Ts, N, trajectory,
                                 config.sim.t_final, method=method, reference=reference,

@@ -35,6 +35,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..models.discretization import discretize
 from ..errors import UserInputError
+from ..models.design_cache import memoize
 from ..models.linear_model import LinearModel
 
 DISTURBANCE_MODELS = ("link", "motor", "both")
@@ -217,6 +218,7 @@ def quantization_noise(resolution) -> np.ndarray:
     return np.diag(np.asarray(resolution, float) ** 2 / 12.0)
 
 
+@memoize
 def design_kalman_observer(model: LinearModel, period: float, resolution, disturbance_noise,
                            disturbance: str = "link", measurement: str = "motor",
                            torque_noise: float = 0.0) -> "ObserverDesign":
@@ -273,6 +275,7 @@ class ObserverDesign:
         return (np.eye(self.num_augmented_states) - self.L @ self.C_a) @ self.A_a
 
 
+@memoize
 def design_disturbance_observer(model: LinearModel, period: float = 2e-3, poles=None,
                                 disturbance: str = "link", measurement: str = "motor",
                                 tolerance: float = 1e-3) -> ObserverDesign:

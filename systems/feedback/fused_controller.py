@@ -130,15 +130,19 @@ class FusedController(LeafSystem):
         n = loop.num_states
         self._n = n
         # per sample, as plain Python lists (cheaper to index than numpy arrays in the event)
-        self._pred = [None if c < 0 else loop.models[c][:2] for c in loop.pred]
-        self._gain = [loop.models[c][2] for c in loop.gain]
-        self._known = [w if has else None for w, has in zip(loop.known, loop.has_known)]
-        self._servo = [(loop.gains[int(mode)], loop.gains[int(old)] if sw else None)
-                       for mode, old, sw in zip(loop.mode, np.roll(loop.mode, 1), loop.switch)]
-        # bound matrix-vector products (``_matvec``)
-        self._pred = [None if m is None else (_matvec(m[0]), _matvec(m[1])) for m in self._pred]
-        self._gain = [_matvec(L) for L in self._gain]
-        self._servo_mv = [((_matvec(Kx), _matvec(Kv)), old) for (Kx, Kv), old in self._servo]
+        # bound matrix-vector products (``_matvec``) of each design, indexed per sample
+        predictions = [(_matvec(A), _matvec(B)) for A, B, _ in loop.models]
+        gains = [_matvec(L) for _, _, L in loop.models]
+        servos = [(_matvec(K_x), _matvec(K_v)) for K_x, K_v in loop.gains]
+        self._pred = [None if c < 0 else predictions[c] for c in loop.pred.tolist()]
+        self._gain = [gains[c] for c in loop.gain.tolist()]
+        self._known = [w if has else None for w, has in zip(loop.known, loop.has_known.tolist())]
+        old_modes = np.roll(loop.mode, 1).tolist()
+        self._servo = [(loop.gains[mode], loop.gains[old] if sw else None)
+                       for mode, old, sw in zip(loop.mode.tolist(), old_modes, loop.switch.tolist())]
+        self._servo_mv = [(servos[mode], old if sw else None)
+                          for (mode, old, sw), (_, old) in zip(zip(loop.mode.tolist(), old_modes, loop.switch.tolist()),
+                                                               self._servo)]
         self._U, self._X = loop.U, loop.X
         self._x_pre = loop.X[np.maximum(np.arange(loop.num_samples) - 1, 0)]
         self._last = loop.num_samples - 1

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import UserInputError
+from ..models.design_cache import memoize
 from ..models.linear_model import LinearModel
 from ..estimation.observer_design import (DISTURBANCE_MODELS, PBH_TOLERANCE, _choice, _fmt, check_period, zoh)
 
@@ -137,6 +138,7 @@ class LqrServoDesign:
         return np.hstack([self.K_x, self.K_v])
 
 
+@memoize
 def design_lqr_servo(model: LinearModel, period: float = 2e-3, Q=None, R=None,
                      integral_output=None) -> LqrServoDesign:
     """ZOH-discretize ``model`` at T_s and design the servo (§7).

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..errors import UserInputError
+from ..models.design_cache import memoize
 from ..plant.parameters import ArmParameters
 
 LEVELS = ("none", "friction", "full")
@@ -147,6 +148,7 @@ class ModelCompensation:
         w_sub = w_sub.reshape(num_frames, N, n)
         self.lifted_input = sum(w_sub[:, j] @ powers[j].T for j in range(N))
 
+    @memoize
     def scheduled_interval_response(self, models, index, motor_slopes, link_slopes) -> np.ndarray:
         """w_s(k) for an observer that predicts interval k with the linear model ``models[index[k]]``
         whose dampings include the friction slopes S_m = ``motor_slopes[index[k]]``,

@@ -24,6 +24,7 @@ import numpy as np
 
 from .canonical_form import CanonicalForm, canonical_form
 from ..errors import UserInputError
+from ..models.design_cache import memoize
 
 MODES = ("exact", "seed")
 #: smoothness of y_d needed per mode: (for states, for inputs)
@@ -137,6 +138,7 @@ class ReferenceGenerator:
         return out
 
     # --- public evaluation ----------------------------------------------------
+    @memoize
     def canonical_states(self, times) -> np.ndarray:
         """z_r(t) (Method 1 reference), shape (len, n)."""
         Z = self.flat_outputs(times, self.N - 1)           # (N, len, m)

@@ -14,6 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import UserInputError
+from .design_cache import memoize
 
 #: log grid of T_s scanned to tell the user which sample periods give a usable B_l.
 TS_SCAN_GRID = np.geomspace(1e-4, 5e-2, 61)
@@ -31,6 +32,7 @@ def _zoh_pair(A: np.ndarray, B: np.ndarray, t: float) -> tuple[np.ndarray, np.nd
     return E[:n, :n], E[:n, n:]
 
 
+@memoize
 def discretize(A, B, T) -> tuple[np.ndarray, np.ndarray]:
     """ZOH model at period T: A_s = e^{A T}, B_s = ∫_0^T e^{A τ} B dτ (§3, Eq. 32)."""
     A = np.asarray(A, dtype=float)

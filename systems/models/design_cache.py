@@ -1,0 +1,123 @@
+"""A per-process cache of design computations keyed on their inputs (DESIGN §7.4).
+
+A sweep or a Monte Carlo run builds one diagram per combination, and most combinations share
+their designs (a sweep over the disturbance or the friction of the plant leaves the controllers'
+model alone): pole placement, the model-compensation tables, the reference table, Riccati and
+Kalman designs cost 0.3–0.5 s per build. ``memoize`` keeps the results of a design function per
+process for inputs equal value for value: numpy arrays by dtype, shape and bytes, numbers and
+strings as they are, tuples, lists, dicts, dataclasses and plain objects (``__dict__``) field by
+field, bound methods by their function and object. An input it cannot key (e.g. a Drake system)
+bypasses the cache. Cached results are shared between callers: the numpy arrays they hold are
+made read-only, so that a caller that would modify one fails instead of changing another run's
+design; the warnings the design gave are given again on every hit. ``clear()`` empties the cache; ``MULTIRATE_ARM_DESIGN_CACHE=0`` turns it off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import warnings
+from collections import OrderedDict
+
+import numpy as np
+
+#: designs kept per function (least recently used dropped first)
+MAX_ENTRIES = 32
+
+_caches: list[OrderedDict] = []
+_stats = {"hits": 0, "misses": 0, "bypassed": 0}
+
+
+class _Unkeyable(Exception):
+    pass
+
+
+def _key(value, depth: int = 0):
+    if depth > 12:
+        raise _Unkeyable
+    if value is None or isinstance(value, (bool, int, float, complex, str, bytes)):
+        return (type(value).__name__, value)
+    if isinstance(value, np.generic):
+        return ("np", value.dtype.str, value.item())
+    if isinstance(value, np.ndarray):
+        if value.dtype == object:
+            raise _Unkeyable
+        return ("nd", value.dtype.str, value.shape, np.ascontiguousarray(value).tobytes())
+    if isinstance(value, (tuple, list)):
+        return (type(value).__name__, tuple(_key(v, depth + 1) for v in value))
+    if isinstance(value, dict):
+        return ("dict", tuple(sorted((repr(k), _key(v, depth + 1)) for k, v in value.items())))
+    if callable(value) and hasattr(value, "__self__") and hasattr(value, "__func__"):
+        return ("method", value.__func__.__qualname__, _key(value.__self__, depth + 1))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value).__qualname__,
+                tuple((f.name, _key(getattr(value, f.name), depth + 1)) for f in dataclasses.fields(value)))
+    if type(value).__module__.startswith("multirate_arm.") and hasattr(value, "__dict__"):
+        return (type(value).__qualname__, tuple((k, _key(v, depth + 1)) for k, v in sorted(vars(value).items())))
+    raise _Unkeyable
+
+
+def _freeze(value, depth: int = 0):
+    """Make the numpy arrays of a cached result read-only (in place)."""
+    if depth > 6:
+        return
+    if isinstance(value, np.ndarray):
+        value.flags.writeable = False
+    elif isinstance(value, (tuple, list)):
+        for v in value:
+            _freeze(v, depth + 1)
+    elif hasattr(value, "__dict__") and type(value).__module__.startswith("multirate_arm."):
+        for v in vars(value).values():
+            _freeze(v, depth + 1)
+
+
+def enabled() -> bool:
+    return os.environ.get("MULTIRATE_ARM_DESIGN_CACHE", "1") != "0"
+
+
+def memoize(function):
+    """``function`` with its results cached per process on the value of its arguments."""
+    cache: OrderedDict = OrderedDict()
+    _caches.append(cache)
+
+    @functools.wraps(function)
+    def cached(*args, **kwargs):
+        if not enabled():
+            return function(*args, **kwargs)
+        try:
+            key = (_key(args), _key(sorted(kwargs.items())))
+        except _Unkeyable:
+            _stats["bypassed"] += 1
+            return function(*args, **kwargs)
+        if key in cache:
+            cache.move_to_end(key)
+            _stats["hits"] += 1
+            result, caught = cache[key]
+            for w in caught:   # the warnings of the design, as the first call gave them
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+            return result
+        _stats["misses"] += 1
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = function(*args, **kwargs)
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        _freeze(result)
+        cache[key] = (result, list(caught))
+        if len(cache) > MAX_ENTRIES:
+            cache.popitem(last=False)
+        return result
+
+    cached.uncached = function
+    return cached
+
+
+def clear() -> None:
+    for cache in _caches:
+        cache.clear()
+
+
+def statistics() -> dict:
+    """Hits, misses and bypassed calls since the process started (for the benchmark)."""
+    return dict(_stats)
