@@ -44,7 +44,10 @@ import numpy as np
 
 from .runs import FLAGSHIP, _median, drake_run, flagship_config
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+
+#: the per-block controller systems instead of their fused update (DESIGN §7.4)
+SYSTEMS = ['sim.controller="systems"']
 
 # Sizes of the two modes: durations in simulated seconds (the trajectory ends at 1.1 s).
 FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitions=3,
@@ -52,12 +55,12 @@ FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitio
             memory_t_finals=[10.0, 60.0], memory_log_periods=[0.0, 0.05],
             sweep_runs=8, sweep_t_final=2.0, sweep_workers=[1, 2],
             substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000,
-            accuracy_t_final=2.0)
+            accuracy_t_final=2.0, sweep_command_runs=32, sweep_command_jobs=[1, 2])
 QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitions=1,
              durations=[1.2, 2.4], log_periods=[0.002, 0.01], log_period_t_final=1.2,
              memory_t_finals=[], memory_log_periods=[], sweep_runs=0, sweep_t_final=1.2,
              sweep_workers=[], substep_candidates=[1, 2, 4], reference_substeps=8, event_calls=2000,
-             accuracy_t_final=1.2)
+             accuracy_t_final=1.2, sweep_command_runs=0, sweep_command_jobs=[])
 
 
 # --- configuration and Drake runs --------------------------------------------------------------
@@ -66,6 +69,7 @@ INTEGRATOR_OPTIONS = {
     "RK3, fixed T_s/4 (default)": [],
     "RK2, fixed T_s/4": ['sim.integrator="runge_kutta2"'],
     "RK2, fixed T_s/8": ['sim.integrator="runge_kutta2"', "sim.max_step=0.00025"],
+    "RK3, fixed T_s/3": ["sim.max_step=0.000666666666666667"],
     "RK3, fixed T_s/2": ["sim.max_step=0.001"],
     "RK3, error control 1e-6": ["sim.fixed_step=false", "sim.accuracy=1e-6"],
 }
@@ -434,6 +438,78 @@ def measure_sweep(runs: int, t_final: float, workers_list) -> list[dict]:
     return rows
 
 
+_SWEEP_COMMAND = "import sys; from multirate_arm.diagrams.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def measure_sweep_command(runs: int, t_final: float, jobs: int, executor: str) -> dict:
+    """Runs per second of ``multirate-arm sweep`` end to end (a fresh process: imports, worker
+    start, builds, runs, CSV and plots): ``runs`` flagship runs of ``t_final`` s varying the
+    disturbance step time (the designs are the same for every run)."""
+    import tempfile
+
+    values = ",".join(f"{0.3 + 0.5 * i / runs:.4f}" for i in range(runs))
+    with tempfile.TemporaryDirectory() as out:
+        command = [sys.executable, "-c", _SWEEP_COMMAND, "sweep", FLAGSHIP, "--vary", f"disturbance.t_on={values}",
+                   "--set", f"sim.t_final={t_final!r}", "--jobs", str(jobs), "--out", out, "--quiet"]
+        if executor == "dask":
+            command += ["--executor", "dask"]
+        start = time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True)
+        wall = time.perf_counter() - start
+    return {"executor": executor, "jobs": jobs, "runs": runs, "t_final_s": t_final, "wall_time_s": wall,
+            "runs_per_s": runs / wall, "exit_status": done.returncode,
+            "stderr_tail": done.stderr.strip().splitlines()[-3:] if done.returncode else []}
+
+
+def acceptance(r: dict) -> list[dict]:
+    """The issue's acceptance figures, each with its goal and PASS / MISS (None: not measured)."""
+    rows = []
+
+    def row(name, value, goal, ok, unit=""):
+        rows.append({"measure": name, "value": value, "goal": goal, "unit": unit,
+                     "result": None if ok is None else ("PASS" if ok else "MISS")})
+
+    integ = r.get("integration", {})
+    options = integ.get("options", {})
+    default = options.get(next(iter(INTEGRATOR_OPTIONS)), {})
+    f, fs = r["flagship"], r["flagship_symbolic"]
+    row("integration error of the default integrator", default.get("error_counts"), "<= 0.5 count",
+        default.get("within_half_count"), "counts")
+    row(f"flagship {f['t_final_s']:g} s, MultibodyPlant, default integrator", f["realtime_factor"], ">= 20",
+        f["realtime_factor"] >= 20, "x real time")
+    row(f"flagship {fs['t_final_s']:g} s, symbolic plant, default integrator", fs["realtime_factor"], ">= 40",
+        fs["realtime_factor"] >= 40, "x real time")
+    for key, goal, what in (("flagship_fastest_certified", 20, "MultibodyPlant"),
+                            ("flagship_symbolic_fastest_certified", 40, "symbolic plant")):
+        if key in r:
+            x = r[key]
+            option = x.get("integrator_option")
+            error = options.get(option, {}).get("error_counts")
+            row(f"flagship, {what}, {option} ({error:.3f} count)" if error is not None else f"flagship, {what}",
+                x["realtime_factor"], f">= {goal}", x["realtime_factor"] >= goal, "x real time")
+    if "flagship_systems" in r:
+        row("flagship, per-block systems (sim.controller = \"systems\")", r["flagship_systems"]["realtime_factor"],
+            "(reference)", None, "x real time")
+    b = r.get("baseline")
+    if b:
+        speedup = 1.0 / b["drake_over_baseline_wall_time"]
+        row("Drake flagship against the numpy loop", speedup, ">= 2 (faster)", speedup >= 2, "x")
+    sweep = r.get("sweep_command", [])
+    local = {s["jobs"]: s for s in sweep if s["executor"] == "local" and s["exit_status"] == 0}
+    for s in sweep:
+        if s["executor"] == "local":
+            goal = ">= 8" if s["jobs"] == 2 else "(for reference)"
+            row(f"sweep --jobs {s['jobs']}, {s['runs']} flagship runs of {s['t_final_s']:g} s, end to end",
+                s["runs_per_s"], goal, (s["runs_per_s"] >= 8 and s["exit_status"] == 0) if s["jobs"] == 2 else None,
+                "runs/s")
+        else:
+            ref = local.get(s["jobs"])
+            share = s["runs_per_s"] / ref["runs_per_s"] if ref else None
+            row(f"sweep --executor dask (LocalCluster, {s['jobs']} workers) against local", share, ">= 0.8",
+                None if share is None else (share >= 0.8 and s["exit_status"] == 0), "of local")
+    return rows
+
+
 # --- profile ---------------------------------------------------------------------------------
 def profile_flagship(t_final: float, top: int = 12) -> dict:
     from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
@@ -504,8 +580,37 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
 
     def per_event():
-        result["per_event"] = measure_per_event(build_scenario(flagship_config(size["t_final"])),
+        # the per-block systems (sim.controller = "systems"), and the fused update that replaces them
+        result["per_event"] = measure_per_event(build_scenario(flagship_config(size["t_final"], SYSTEMS)),
                                                 size["event_calls"])
+        fused = build_scenario(flagship_config(size["t_final"])).diagram.GetSubsystemByName("fused_controller")
+        result["per_event"]["fused_controller"] = {
+            "update_us": _periodic_update_cost(fused, _fixed_context(fused), size["event_calls"]),
+            "replaces": "observer update, LQR update and torque output, feedforward events, fault latch"}
+
+    def systems_path():
+        result["flagship_systems"], _ = measure_flagship(size["t_final"], size["repetitions"], SYSTEMS)
+
+    def certified():
+        # the flagship with the fastest integrator certified within half a count, both plants
+        fastest = result["integration"]["fastest_within_half_count"]
+        sets = INTEGRATOR_OPTIONS.get(fastest, []) if fastest else []
+        result["flagship_fastest_certified"], _ = measure_flagship(size["t_final"], size["repetitions"], sets)
+        result["flagship_symbolic_fastest_certified"], _ = measure_flagship(
+            size["t_final"], size["repetitions"], [*sets, 'sim.plant="symbolic"'])
+        for key in ("flagship_fastest_certified", "flagship_symbolic_fastest_certified"):
+            result[key]["integrator_option"] = fastest
+
+    def sweeps():
+        rows = [measure_sweep_command(size["sweep_command_runs"], size["sweep_t_final"], jobs, "local")
+                for jobs in size["sweep_command_jobs"]]
+        try:
+            import distributed  # noqa: F401
+            rows.append(measure_sweep_command(size["sweep_command_runs"], size["sweep_t_final"],
+                                              max(size["sweep_command_jobs"]), "dask"))
+        except ImportError:
+            pass
+        result["sweep_command"] = rows
 
     def durations():
         growth["durations"] = measure_durations(size["durations"], repeats)
@@ -517,7 +622,7 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
 
     steps = [("build time", lambda: result.__setitem__("build", measure_build(size["build_repetitions"]))),
              (f"flagship {size['t_final']} s x {size['repetitions']}", flagship),
-             ("flagship, symbolic plant", symbolic),
+             ("flagship, symbolic plant", symbolic), ("flagship, per-block systems", systems_path),
              ("numpy baseline", baseline), ("per-event costs", per_event), ("growth with duration", durations)]
     if size["memory_t_finals"]:
         steps.append(("memory", lambda: growth.__setitem__(
@@ -527,6 +632,9 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
             "sweep", measure_sweep(size["sweep_runs"], size["sweep_t_final"], size["sweep_workers"]))))
     steps.append(("integration accuracy", lambda: result.__setitem__(
         "integration", measure_integration_accuracy(size["accuracy_t_final"]))))
+    steps.append(("flagship, fastest certified integrator", certified))
+    if size["sweep_command_runs"]:
+        steps.append(("sweep command", sweeps))
     steps.append(("profile", lambda: result.__setitem__("profile", profile_flagship(size["t_final"]))))
     progress = Progress(len(steps), "bench", quiet=quiet)
     for name, measure in steps:
@@ -539,6 +647,7 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
     result["growth"] = {k: growth[k] for k in ("durations", "log_periods", "memory", "sweep", "linear_fit")
                         if k in growth}
     result["targets"] = targets(result)
+    result["acceptance"] = acceptance(result)
     result["benchmark_wall_time_s"] = time.perf_counter() - started
     progress.done()
     return result
@@ -620,6 +729,13 @@ def markdown(r: dict) -> str:
     for row in g.get("sweep", []):
         lines.append(f"| sweep, {row['processes']} process(es), {row['runs']} runs of {row['t_final_s']:g} s | "
                      f"{row['runs_per_s']:.2f} runs/s ({row['runs_per_s_including_start']:.2f} with pool start) |")
+    lines += ["", "| acceptance (issue) | measured | goal | |", "|---|---|---|---|"]
+    for a in r.get("acceptance", []):
+        value = "–" if a["value"] is None else f"{a['value']:.3g} {a['unit']}".strip()
+        lines.append(f"| {a['measure']} | {value} | {a['goal']} | {a['result'] or ''} |")
+    pf = pe.get("fused_controller")
+    if pf:
+        lines += ["", f"Fused controller update (one per T_s, replacing {pf['replaces']}): {pf['update_us']:.1f} µs."]
     lines += ["", "| target | met |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in r["targets"].items()]
     lines += ["", "Top Python hot spots (cProfile, tottime):", "",

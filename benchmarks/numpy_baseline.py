@@ -53,9 +53,11 @@ class NumpyBaseline:
         self.t_on = float(d.t_on)
         self.d_side = d.side
         # --- design objects from the built scenario ---
-        ff = diagram.GetSubsystemByName("multirate_feedforward")
-        obs = diagram.GetSubsystemByName("disturbance_observer")
-        lqr = diagram.GetSubsystemByName("lqr_servo")
+        from multirate_arm.diagrams.wiring.simulation import controller_system
+
+        ff = controller_system(diagram, "multirate_feedforward")
+        obs = controller_system(diagram, "disturbance_observer")
+        lqr = controller_system(diagram, "lqr_servo")
         self.u_ff = ff.feedforward_table().reshape(-1, nj)           # u_f(k) per sub-sample k
         self.x_r = np.asarray(ff.x_r)
         self.known = np.asarray(ff.known_response)
@@ -181,8 +183,9 @@ def dynamics_check(scenario, baseline: NumpyBaseline, samples: int = 5, seed: in
     context = diagram.CreateDefaultContext()
     plant_context = arm.plant.GetMyMutableContextFromRoot(context)
     T = arm.indices.link_side_map()
-    torque_port = arm.applied_torque if arm.applied_torque is not None else \
-        diagram.GetSubsystemByName("torque_sum").get_output_port()
+    torque_port = arm.applied_torque if arm.applied_torque is not None else (
+        diagram.GetSubsystemByName("fused_controller").GetOutputPort("command")
+        if diagram.HasSubsystemNamed("fused_controller") else diagram.GetSubsystemByName("torque_sum").get_output_port())
     torque_context = torque_port.get_system().GetMyContextFromRoot(context)
     rng = np.random.default_rng(seed)
     worst = 0.0

@@ -30,12 +30,28 @@ def quick_result(tmp_path_factory):
 
 def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
     lines = [line for line in quick_result[2] if line.startswith("bench")]
-    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "numpy baseline", "per-event costs",
-             "growth with duration", "integration accuracy", "profile"]          # quick mode: no memory run, no sweep
+    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "flagship, per-block systems",
+             "numpy baseline", "per-event costs", "growth with duration", "integration accuracy",
+             "flagship, fastest certified integrator", "profile"]          # quick mode: no memory run, no sweep
     assert [line.split(" done")[0] for line in lines[:-1]] == \
         [f"bench {i}/{len(parts)} {p}" for i, p in enumerate(parts, 1)]
     assert all(" elapsed, ~" in line and line.endswith(" left") for line in lines[:-1])
     assert lines[-1].startswith(f"bench: {len(parts)}/{len(parts)} done in ")
+
+
+def test_acceptance_rows_say_pass_or_miss_against_the_issue_goals(quick_result):
+    """Each acceptance row holds its measured value and goal; PASS exactly when the value meets
+    the goal (the real-time factors against 20 and 40, the numpy speed-up against 2)."""
+    _, r, _ = quick_result
+    rows = {a["measure"]: a for a in r["acceptance"]}
+    f = rows[f"flagship {r['flagship']['t_final_s']:g} s, MultibodyPlant, default integrator"]
+    assert f["value"] == r["flagship"]["realtime_factor"] and f["result"] == ("PASS" if f["value"] >= 20 else "MISS")
+    s = rows[f"flagship {r['flagship']['t_final_s']:g} s, symbolic plant, default integrator"]
+    assert s["result"] == ("PASS" if s["value"] >= 40 else "MISS")
+    d = rows["Drake flagship against the numpy loop"]
+    assert d["value"] == pytest.approx(1 / r["drake_over_baseline_wall_time"])
+    assert r["per_event"]["fused_controller"]["update_us"] > 0
+    assert r["flagship_fastest_certified"]["integrator_option"] == r["integration"]["fastest_within_half_count"]
 
 
 def test_quick_json_fields(quick_result):
