@@ -179,7 +179,12 @@ def cmd_diagram(args) -> int:
     from .outputs.graphviz import export_diagram
     from .wiring.scenario_builders import build_scenario
 
-    config = load_config(args.scenario, args.config, args.sets)
+    # the per-block controller systems (sim.controller = "systems") unless asked otherwise: the
+    # diagram explains the loop; a run fuses them into one update (DESIGN §7.4)
+    sets = list(args.sets)
+    if not any(s.split("=")[0].strip() == "sim.controller" for s in sets):
+        sets.append('sim.controller="systems"')
+    config = load_config(args.scenario, args.config, sets)
     scenario = build_scenario(config)
     path, note = export_diagram(scenario.diagram, args.out or f"{Path(args.scenario).stem}.svg", args.depth,
                                 loggers=args.loggers, renderer=None if args.renderer == "auto" else args.renderer)

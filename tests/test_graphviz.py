@@ -21,7 +21,7 @@ CONTROLLERS = ("multirate_feedforward", "disturbance_observer", "lqr_servo", "fa
 
 @pytest.fixture(scope="module")
 def flagship():
-    return build_scenario(load_config("mr_ff_observer")).diagram
+    return build_scenario(load_config("mr_ff_observer", sets=['sim.controller="systems"'])).diagram
 
 
 def _png_size(data: bytes) -> tuple[int, int]:

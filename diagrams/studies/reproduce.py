@@ -255,7 +255,8 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     robustness = robustness_section(out / "robustness", tracker, jobs)
     config_of = {e.name: c for e, c in configs}
     flagship_config = config_of.get(FLAGSHIP, load_config(FLAGSHIP))
-    flagship = build_scenario(flagship_config)
+    # the diagram shows the per-block controller systems (its runs fuse them, DESIGN §7.4)
+    flagship = build_scenario(flagship_config.replace("sim", controller="systems"))
     try:
         diagram_path, note = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.svg")
         export_diagram(flagship.diagram, out / f"{FLAGSHIP}_controller.svg", loggers=False)
