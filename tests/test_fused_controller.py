@@ -29,6 +29,7 @@ def _run(name, *sets):
     ("mr_ff_observer", []),                                                  # moving + rest design, known table
     ("zpetc_observer", ['feedback.at_rest="same"']),                         # a tabulated baseline, one design
     ("mr_ff_link_encoder", []),
+    ("fb_observer", []),                                                     # no feedforward: u_cmd = u_fb
     ("mr_ff_observer", ["faults.stuck_t=0.3", 'faults.reaction="feedforward_only"',
                             "plant.torque_limit=[200.0, 50.0]"]),            # the flag cuts u_fb; saturation
     ("mr_ff_observer", ['feedback.measurement="both"', 'observer.disturbance="both"',
@@ -40,8 +41,8 @@ def test_fused_run_is_bit_identical_to_the_per_block_run(name, sets):
     assert fused_scenario.diagram.HasSubsystemNamed("fused_controller")
     assert not blocks_scenario.diagram.HasSubsystemNamed("fused_controller")
     assert list(fused.columns) == list(blocks.columns)
-    for column, values in blocks.columns.items():
-        assert np.array_equal(fused.columns[column], values), column
+    for column, values in blocks.columns.items():   # bit for bit, the sign of a zero included
+        assert fused.columns[column].tobytes() == values.tobytes(), column
     if "faults.stuck_t=0.3" in sets:   # the cut did happen in both
         assert fused.columns["fault_flag"][-1] == 1 and np.all(fused.columns["ufb1"][-10:] == 0)
 
@@ -113,7 +114,7 @@ def test_one_update_equals_the_per_block_updates(rng):
         z_new, command = f.get_vector(0).CopyToVector(), f.get_vector(1).CopyToVector()
         assert np.array_equal(z_new[s["xa"]], xa_new) and np.array_equal(z_new[s["r"]], r_new), k
         assert np.array_equal(z_new[s["v"]], v_new) and np.array_equal(z_new[s["u_fb"]], u_fb), k
-        assert np.array_equal(z_new[s["u_ff"]], loop.U[kc]) and np.array_equal(command, loop.U[kc] + u_fb), k
+        assert np.array_equal(z_new[s["u_ff"]], loop.U[kc]) and np.array_equal(command, 0.0 + loop.U[kc] + u_fb), k
         assert z_new[s["flag"]][0] == 0.0   # |r| below the threshold
 
 

@@ -60,6 +60,7 @@ def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforwa
     loop = fused_loop(ff, observer, servo, thresholds, cut)
     if not with_feedforward:
         loop.U[:] = 0.0
+        loop.feedforward = False
     return FusedController(loop, {s.get_name(): s for s in (ff, observer, servo)})
 
 

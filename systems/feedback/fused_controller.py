@@ -67,6 +67,7 @@ class FusedLoop:
     X: np.ndarray
     thresholds: np.ndarray
     cut_feedback: bool
+    feedforward: bool = True   # False: no feedforward torque (U = 0), the command is u_fb itself
     sizes: dict = field(init=False)
 
     def __post_init__(self):
@@ -107,7 +108,8 @@ class FusedLoop:
         z = np.zeros(s["u_cmd"].stop)
         z[s["xa"]], z[s["v"]] = self.xa0, self.v0
         u_fb = self.torque(self.xa0, self.v0, self.X[0], int(self.mode[0]))
-        z[s["u_ff"]], z[s["u_fb"]], z[s["u_cmd"]] = self.U[0], u_fb, self.U[0] + u_fb
+        z[s["u_ff"]], z[s["u_fb"]] = self.U[0], u_fb
+        z[s["u_cmd"]] = 0.0 + self.U[0] + u_fb if self.feedforward else u_fb
         return z
 
 
@@ -129,20 +131,19 @@ class FusedController(LeafSystem):
         self.slices = s = loop.slices()
         n = loop.num_states
         self._n = n
-        # per sample, as plain Python lists (cheaper to index than numpy arrays in the event)
-        # bound matrix-vector products (``_matvec``) of each design, indexed per sample
+        # per sample, as plain Python lists (cheaper to index than numpy arrays in the event), of
+        # bound matrix-vector products (``_matvec``) of each design
         predictions = [(_matvec(A), _matvec(B)) for A, B, _ in loop.models]
         gains = [_matvec(L) for _, _, L in loop.models]
         servos = [(_matvec(K_x), _matvec(K_v)) for K_x, K_v in loop.gains]
         self._pred = [None if c < 0 else predictions[c] for c in loop.pred.tolist()]
         self._gain = [gains[c] for c in loop.gain.tolist()]
         self._known = [w if has else None for w, has in zip(loop.known, loop.has_known.tolist())]
-        old_modes = np.roll(loop.mode, 1).tolist()
-        self._servo = [(loop.gains[mode], loop.gains[old] if sw else None)
-                       for mode, old, sw in zip(loop.mode.tolist(), old_modes, loop.switch.tolist())]
-        self._servo_mv = [(servos[mode], old if sw else None)
-                          for (mode, old, sw), (_, old) in zip(zip(loop.mode.tolist(), old_modes, loop.switch.tolist()),
-                                                               self._servo)]
+        # the servo: products of the design of sample k, and at a switch the gain matrices of the
+        # designs before and after (the bumpless reset is computed on the matrices themselves)
+        modes, previous = loop.mode.tolist(), np.roll(loop.mode, 1).tolist()
+        self._servo_mv = [(servos[mode], (loop.gains[old], loop.gains[mode]) if switch else None)
+                          for mode, old, switch in zip(modes, previous, loop.switch.tolist())]
         self._U, self._X = loop.U, loop.X
         self._x_pre = loop.X[np.maximum(np.arange(loop.num_samples) - 1, 0)]
         self._last = loop.num_samples - 1
@@ -152,6 +153,7 @@ class FusedController(LeafSystem):
         self._threshold_list = self._thresholds.tolist()
         self._cut = bool(loop.cut_feedback)
         self._zero = np.zeros(loop.sizes["u_fb"])
+        self._feedforward = bool(loop.feedforward)
         self._sl = (s["xa"], s["v"], s["r"], s["u_ff"], s["u_fb"], s["flag"].start)
         z0 = loop.initial_state()
         end = s["u_cmd"].start
@@ -190,7 +192,7 @@ class FusedController(LeafSystem):
         e = xa[:n] - self._x_pre[k]
         v_new = z[s_v] + self._TC(e)
         if old is not None:
-            (Kx0, Kv0), (Kx1_, Kv1_) = old, self._servo[k][0]
+            (Kx0, Kv0), (Kx1_, Kv1_) = old
             v_new = np.linalg.solve(Kv1_, (Kx0 - Kx1_) @ e + Kv0 @ v_new)
         # fault latch (FaultLatch._update): the residual of the previous update
         flag = z[i_flag]
@@ -209,7 +211,9 @@ class FusedController(LeafSystem):
                 u_fb -= self._G_d(xa_new[n:])
         discrete_state.get_mutable_vector(self._internal).SetFromVector(
             np.concatenate((xa_new, v_new, r, u_ff, u_fb, (flag,))))
-        discrete_state.get_mutable_vector(self._command).SetFromVector(u_ff + u_fb)
+        # the diagram's torque sum: Drake's Adder starts from zeros (0 + u_ff + u_fb, also in the sign of a zero)
+        discrete_state.get_mutable_vector(self._command).SetFromVector(
+            self._zero + u_ff + u_fb if self._feedforward else u_fb)
 
 
 def fused_loop(feedforward, observer, servo, thresholds, cut_feedback: bool) -> FusedLoop:
