@@ -55,6 +55,19 @@ def _residual_thresholds(config: ScenarioConfig, params) -> np.ndarray:
     return counts * measured_resolution(config, params)
 
 
+def _fusable(ff, observer, feedback) -> bool:
+    """Whether ``FusedController`` reproduces these systems: exactly the per-block classes whose
+    updates it performs (a subclass, e.g. one following a sampling schedule, keeps its systems)."""
+    from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
+    from multirate_arm.systems.feedback.lqr_servo import LqrServo
+    from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
+    from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
+    from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
+
+    return (type(observer) is DisturbanceObserver and type(feedback) is LqrServo
+            and type(ff) in (MultirateFeedforward, SampledInverseFeedforward, ZpetcFeedforward))
+
+
 def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool):
     """The ``FusedController`` of the per-block systems (DESIGN §7.4); they stay its reference."""
     loop = fused_loop(ff, observer, servo, thresholds, cut)
@@ -154,7 +167,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
             measured = mux.get_output_port()
         else:
             measured = arm.encoders.GetOutputPort(f"{measurement}_angles")
-        if config.sim.controller == "fused" and fb_kind == "lqr" and hasattr(ff, "held_tables"):
+        if config.sim.controller == "fused" and _fusable(ff, observer, feedback):
             fused = builder.AddNamedSystem("fused_controller", _fused_controller(
                 ff, observer, feedback, thresholds, cut, with_feedforward=ff_kind != "none"))
             builder.Connect(measured, fused.GetInputPort("measured_angles"))
