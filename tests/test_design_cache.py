@@ -1,0 +1,76 @@
+"""The per-process design cache (systems/models/design_cache.py, DESIGN §7.4)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from multirate_arm.systems.models import design_cache as dc
+
+
+def _counting():
+    calls = []
+
+    @dc.memoize
+    def design(A, weights, mode="x"):
+        calls.append(1)
+        if mode == "warn":
+            warnings.warn("design warning", RuntimeWarning)
+        return {"K": A @ np.asarray(weights, float)}["K"]
+
+    return design, calls
+
+
+def test_equal_inputs_hit_and_other_inputs_miss():
+    design, calls = _counting()
+    A = np.arange(4.0).reshape(2, 2)
+    first = design(A, [1.0, 2.0])
+    again = design(A.copy(), [1.0, 2.0])                               # equal values, new objects
+    assert again is first and len(calls) == 1
+    design(A + 1e-15, [1.0, 2.0])                                      # one bit off: a new design
+    design(A, [1.0, 2.0], mode="y")                                    # another keyword value
+    design(A.astype(np.float32), [1.0, 2.0])                           # another dtype
+    assert len(calls) == 4
+
+
+def test_cached_arrays_are_read_only_and_warnings_are_given_again():
+    design, calls = _counting()
+    A = np.eye(2)
+    with pytest.warns(RuntimeWarning, match="design warning"):
+        K = design(A, [1.0, 1.0], mode="warn")
+    with pytest.raises(ValueError):
+        K[0] = 5.0                                                      # shared: must not be changed
+    with pytest.warns(RuntimeWarning, match="design warning"):          # the hit warns as the first call
+        assert design(A, [1.0, 1.0], mode="warn") is K
+    assert len(calls) == 1
+
+
+def test_an_unkeyable_input_bypasses_and_the_switch_turns_it_off(monkeypatch):
+    design, calls = _counting()
+    A = np.eye(2)
+    w = np.array([object(), object()], dtype=object)
+    with pytest.raises(TypeError):
+        design(A, w)                                                   # called (bypassed), then fails inside
+    monkeypatch.setenv("MULTIRATE_ARM_DESIGN_CACHE", "0")
+    design(A, [1.0, 2.0]); design(A, [1.0, 2.0])
+    assert len(calls) == 3
+
+
+def test_a_second_build_with_another_disturbance_reuses_the_designs_and_runs_the_same():
+    """The sweep case: another disturbance value needs no new design (every design call hits),
+    and a run from cached designs is bit-identical to one designed afresh."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.simulation import run
+
+    sets = ["sim.t_final=1.2"]
+    dc.clear()
+    build_scenario(load_config("mr_ff_observer", None, sets))
+    before = dc.statistics()
+    cached = build_scenario(load_config("mr_ff_observer", None, [*sets, "disturbance.torque=[4.0, 2.0]"]))
+    after = dc.statistics()
+    assert after["misses"] == before["misses"] and after["hits"] > before["hits"]
+    dc.clear()
+    fresh = build_scenario(load_config("mr_ff_observer", None, [*sets, "disturbance.torque=[4.0, 2.0]"]))
+    a, b = run(cached).columns, run(fresh).columns
+    assert all(a[k].tobytes() == b[k].tobytes() for k in b)
