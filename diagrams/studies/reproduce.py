@@ -259,7 +259,8 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     pareto = pareto_section(out, tracker)
     config_of = {e.name: c for e, c in configs}
     flagship_config = config_of.get(FLAGSHIP, load_config(FLAGSHIP))
-    flagship = build_scenario(flagship_config)
+    # the diagram shows the per-block controller systems (its runs fuse them, DESIGN §7.4)
+    flagship = build_scenario(flagship_config.replace("sim", controller="systems"))
     try:
         diagram_path, note = export_diagram(flagship.diagram, out / f"{FLAGSHIP}_diagram.svg")
         export_diagram(flagship.diagram, out / f"{FLAGSHIP}_controller.svg", loggers=False)
@@ -596,10 +597,9 @@ def parameter_table(config: ScenarioConfig, diagram=None) -> list[str]:
 
 
 def _subsystem(diagram, name: str):
-    try:
-        return diagram.GetSubsystemByName(name)
-    except RuntimeError:
-        return None
+    from ..wiring.simulation import controller_system
+
+    return controller_system(diagram, name)
 
 
 def _joints(metrics: dict | None, key: str):
