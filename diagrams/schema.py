@@ -26,7 +26,8 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
 
     rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
     ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``positive_int``, ``joint_vector``
-    (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``, ``time``
+    (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``,
+    ``optional_positive_joint_vector`` ([] or a positive joint vector), ``time``
     (a start time; negative means off) or ``""`` (type only).
     """
     return field(default=default, metadata={"doc": doc, "unit": unit, "allowed": tuple(allowed), "rule": rule})
@@ -227,9 +228,12 @@ class FeedbackSection(Section):
     kind: str = setting("lqr", "lqr | passivity | none", allowed=("lqr", "passivity", "none"))
     measurement: str = setting("motor", "what the observer measures: motor | link | both (encoders)",
                                allowed=("motor", "link", "both"))
-    weights: str = setting("settling", "LQR weights when Q/R are empty: settling (tuned, joint-2 integral "
-                                       "2e10) | tuned (earlier default) | table2 (Table 2, mapped) | robust "
-                                       "(slow, certified)", allowed=("settling", "tuned", "table2", "robust"))
+    weights: str = setting("auto", "LQR weights when Q/R are empty: auto (settling on a two-joint arm, "
+                                   "stiffness on any other) | stiffness (the rule for any arm: errors weighed as "
+                                   "the gear spring's torque k_i e, DESIGN §7.1) | settling (two joints: tuned, "
+                                   "integrals 2e11, 2.5e10) | tuned (earlier default) | table2 (Table 2, mapped) "
+                                   "| robust (slow, certified)",
+                           allowed=("auto", "stiffness", "settling", "tuned", "table2", "robust"))
     Q: tuple = setting((), "LQR weights on [phi, q, phi', q' errors (8); integral of q error (2)]: "
                            "10 values (diagonal) or 10x10")
     R: tuple = setting((), "LQR input weights: 2 values or 2x2")
@@ -261,8 +265,10 @@ class ObserverSection(Section):
     gain: str = setting("kalman", "kalman (encoder quantization D^2/12, disturbance_noise; unique) | poles "
                                   "(placed at observer.poles; Table 2's clustered poles leave the gain set by "
                                   "rounding, DESIGN §6)", allowed=("kalman", "poles"))
-    disturbance_noise: tuple = setting(_vector(45.0, 20.0), "kalman: random-walk intensity of each joint's "
-                                       "disturbance", "(N m)^2/s", rule="positive_joint_vector")
+    disturbance_noise: tuple = setting((), "kalman: random-walk intensity of each joint's disturbance; [] = "
+                                           "[45, 20] on a two-joint arm, on any other the friction rule "
+                                           "(DmC + DrC)^2 / 16 s per joint (DESIGN §6)", "(N m)^2/s",
+                                       rule="optional_positive_joint_vector")
     torque_noise: float = setting(0.0, "kalman: unmodelled motor torque, process covariance Ts*q*B*B' on the "
                                        "plant states", "(N m)^2 s", rule="nonnegative")
     friction_at_rest: bool = setting(False, "true: while the reference is at rest, predict with the Coulomb "
@@ -448,6 +454,10 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
             raise UserInputError(f"{where} = {value!r}: must be {{joint = value}} or [[joint, value], ...] with "
                                  f"finite values [rad]")
         return tuple((str(name), float(v)) for name, v in pairs)
+    if rule.startswith("optional_"):            # [] leaves the value to a rule of the design
+        if isinstance(value, (list, tuple)) and not value:
+            return ()
+        rule = rule[len("optional_"):]
     if rule.endswith("joint_vector"):
         if _is_number(value):
             value = [value] * num_joints       # a scalar is broadcast to every joint

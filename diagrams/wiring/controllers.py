@@ -229,9 +229,25 @@ def observer_design(config: ScenarioConfig, model: ControllerModel):
         if not (isinstance(qt, (int, float)) and qt >= 0):
             raise UserInputError(f"observer.torque_noise = {qt!r}: must be >= 0 [(N m)^2 s]")
         return design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
-                                      config.observer.disturbance_noise, disturbance, measurement,
+                                      disturbance_noise(config, model.params), disturbance, measurement,
                                       torque_noise=float(qt))
     return design_disturbance_observer(lin, Ts, observer_poles(config, lin), disturbance, measurement)
+
+
+#: observer.disturbance_noise = [] on a two-joint arm: the intensities chosen on the flagship (§6)
+TWO_JOINT_DISTURBANCE_NOISE = (45.0, 20.0)
+
+
+def disturbance_noise(config: ScenarioConfig, params) -> tuple:
+    """observer.disturbance_noise, or for [] (the default) the intensities of §6: on a two-joint
+    arm TWO_JOINT_DISTURBANCE_NOISE, on any other the friction rule (DmC_i + DrC_i)²/16 s."""
+    from multirate_arm.systems.estimation.observer_design import friction_disturbance_noise
+
+    if config.observer.disturbance_noise:
+        return config.observer.disturbance_noise
+    if params.num_joints == 2:
+        return TWO_JOINT_DISTURBANCE_NOISE
+    return tuple(friction_disturbance_noise(params.vector("DmC"), params.vector("DrC")))
 
 
 #: the sampling period of Table 2, at which its observer poles are given
@@ -283,6 +299,16 @@ CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
 STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
 #: friction slopes s of the plant over which the rest design is certified (loop_certificates)
 REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
+#: feedback.at_rest = "certified" on an arm with other than two joints (§7.3): Kalman observer and
+#: LQR on the model with 0.1 of the Coulomb slope, the disturbance intensities of the friction rule
+#: (§6) times 1/4, an unmodelled motor torque of 1/10 of them per joint, the stiffness weights
+#: (§7.1). Chosen on the Table 1 arm and the README's 7-joint arm, where it certifies (< 0.9992 on
+#: every held arm) at T_s = 1, 2 and 4 ms; on the Table 1 arm the disturbance intensity is 12.2
+#: (CERTIFIED_REST's search found 11.9).
+NJOINT_REST = dict(slope=0.1, disturbance_scale=0.25, torque_scale=0.1)
+#: the softer variants tried in turn when NJOINT_REST does not certify on an arm: (torque-noise
+#: factor, LQR weight factor) on the NJOINT_REST observer and the stiffness weights
+NJOINT_REST_VARIANTS = ((1.0, 1.0), (3.0, 1.0), (10.0, 1.0), (10.0, 0.1), (30.0, 0.01))
 
 
 def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
@@ -299,7 +325,7 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     if kind == "same" or not model.params.friction or trajectory is None or config.sim.plant == "linear":
         return None
     if model.params.num_joints != 2 and kind == "certified":
-        raise UserInputError("feedback.at_rest = \"certified\" is tuned for the two-joint arm; use \"stuck\" or \"same\"")
+        return njoint_rest_design(config, model, trajectory)
     Ts = config.timing.Ts
     measurement = config.feedback.measurement
     disturbance = config.observer.disturbance
@@ -308,7 +334,7 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
         Q, R = spec["weights"]
     else:
         spec = STUCK_REST
-        Q, R = lqr_weights(config, model.params.num_joints)
+        Q, R = lqr_weights(config, model.params)
     lin = friction_slope_model(config, model, spec["slope"])
     obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params), spec["disturbance_noise"],
                                  disturbance, measurement, torque_noise=spec["torque_noise"])
@@ -323,6 +349,40 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
                       "and 4 ms); the moving design runs throughout", RuntimeWarning, stacklevel=2)
         return None
     return RestDesign(obs, servo, lin, spec["slope"], at_rest)
+
+
+def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
+    """The certified rest design for any joint count (NJOINT_REST, §7.3): its certificate
+    (rest_loop_radius < 1) is checked here, at this arm and T_s; when it fails the softer variants
+    NJOINT_REST_VARIANTS are tried in turn; when none passes, a one-line warning and None (the
+    moving design throughout)."""
+    from multirate_arm.systems.estimation.observer_design import design_kalman_observer, friction_disturbance_noise
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, stiffness_lqr_weights
+
+    from .arm_diagram import measured_resolution
+
+    p = model.params
+    Ts = config.timing.Ts
+    spec = NJOINT_REST
+    lin = friction_slope_model(config, model, spec["slope"])
+    rule = friction_disturbance_noise(p.vector("DmC"), p.vector("DrC"))
+    Q, R = stiffness_lqr_weights(p.vector("k"))
+    tried = []
+    for torque_factor, weight_factor in NJOINT_REST_VARIANTS:
+        obs = design_kalman_observer(lin, Ts, measured_resolution(config, p), spec["disturbance_scale"] * rule,
+                                     config.observer.disturbance, config.feedback.measurement,
+                                     torque_noise=spec["torque_scale"] * torque_factor * rule)
+        servo = design_lqr_servo(lin, Ts, weight_factor * Q, R)
+        radius = rest_loop_radius(config, model, obs, servo)
+        if radius < 1:
+            return RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory))
+        tried.append(f"{radius:.4f}")
+    import warnings
+
+    warnings.warn(f"feedback.at_rest = \"certified\" not used at timing.Ts = {Ts:g} s: the rest design's loop on the "
+                  f"held arm has spectral radius {', '.join(tried)} for its {len(tried)} variants (needs < 1); the "
+                  "moving design runs throughout", RuntimeWarning, stacklevel=2)
+    return None
 
 
 def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo) -> float:
@@ -397,16 +457,36 @@ SETTLING_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [2e11, 2.5e10], [1.0, 1.0])
 ROBUST_WEIGHTS = ([1e6] * 4 + [1e5] * 4 + [1e6, 1e5], [1.0, 1.0])
 
 
-def lqr_weights(config: ScenarioConfig, num_joints: int):
-    """(Q, R) of the LQR servo from feedback.Q/R, or the named weight set when they are empty."""
-    from multirate_arm.systems.feedback.lqr_design import table2_lqr_weights
+#: the weight sets searched on the two-joint Table 1 arm (feedback.weights)
+TWO_JOINT_WEIGHTS = {"settling": SETTLING_WEIGHTS, "tuned": TUNED_WEIGHTS, "robust": ROBUST_WEIGHTS}
+
+
+def weights_name(config: ScenarioConfig, num_joints: int) -> str:
+    """feedback.weights with "auto" resolved: "settling" on a two-joint arm, "stiffness" (the rule
+    of §7.1) on any other; a two-joint set on another joint count is a one-line error."""
+    kind = config.feedback.weights
+    if kind == "auto":
+        return "settling" if num_joints == 2 else "stiffness"
+    if kind in TWO_JOINT_WEIGHTS and num_joints != 2:
+        raise UserInputError(f"feedback.weights = {kind!r} is a set for two joints; this arm has {num_joints}: "
+                             "use \"auto\" or \"stiffness\" (the rule for any arm), \"table2\", or feedback.Q/R")
+    return kind
+
+
+def lqr_weights(config: ScenarioConfig, params):
+    """(Q, R) of the LQR servo from feedback.Q/R, or the named weight set when they are empty
+    (§7.1; ``params``: the controllers' ArmParameters, whose stiffnesses the rule scales by)."""
+    from multirate_arm.systems.feedback.lqr_design import stiffness_lqr_weights, table2_lqr_weights
 
     fb = config.feedback
-    kind = config.feedback.weights
-    if kind == "table2" or num_joints != 2:
+    num_joints = params.num_joints
+    kind = weights_name(config, num_joints)
+    if kind == "table2":
         Qd, Rd = table2_lqr_weights(num_joints)
+    elif kind == "stiffness":
+        Qd, Rd = stiffness_lqr_weights(params.vector("k"))
     else:
-        Qd, Rd = {"settling": SETTLING_WEIGHTS, "tuned": TUNED_WEIGHTS, "robust": ROBUST_WEIGHTS}[kind]
+        Qd, Rd = TWO_JOINT_WEIGHTS[kind]
     return (fb.Q or Qd), (fb.R or Rd)
 
 
@@ -416,7 +496,7 @@ def make_lqr(config: ScenarioConfig, model: ControllerModel, disturbance: str | 
 
     Ts = config.timing.Ts
     fb = config.feedback
-    Q, R = lqr_weights(config, model.params.num_joints)
+    Q, R = lqr_weights(config, model.params)
     design = design_lqr_servo(design_model(config, model), Ts, Q, R)
     return LqrServo(model.linear, Ts, Q, R, design=design,
                     disturbance_compensation=disturbance if fb.disturbance_compensation else None,

@@ -47,7 +47,7 @@ def automatic_design(config: ScenarioConfig, model=None, trajectory=None):
         ctl.check_trajectory_fits(config, trajectory)
     loop = None
     if config.feedback.kind == "lqr":
-        Q, R = ctl.lqr_weights(config, model.params.num_joints)
+        Q, R = ctl.lqr_weights(config, model.params)
         resolution = measured_resolution(config, model.params)
         G_d = (disturbance_compensation_matrix(config.observer.disturbance, model.params.num_joints)
                if config.feedback.disturbance_compensation else None)
@@ -255,7 +255,7 @@ def _designs(config: ScenarioConfig, model, timing: ScheduledTiming):
     """[(observer design, servo design or None)] per design index 2·period + mode."""
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
 
-    Q, R = ctl.lqr_weights(config, model.params.num_joints)
+    Q, R = ctl.lqr_weights(config, model.params)
     out = []
     for i, p in enumerate(timing.periods):
         Ts = p * timing.schedule.base_tick

@@ -217,13 +217,30 @@ def quantization_noise(resolution) -> np.ndarray:
     return np.diag(np.asarray(resolution, float) ** 2 / 12.0)
 
 
+#: the friction rule's time [s]: joint i's disturbance random walk reaches its Coulomb friction
+#: DmC_i + DrC_i (one standard deviation) in this time (§6)
+FRICTION_WALK_TIME = 16.0
+
+
+def friction_disturbance_noise(DmC, DrC) -> np.ndarray:
+    """Random-walk intensities q_i = (DmC_i + DrC_i)² / 16 s [(N m)²/s] of the friction rule (§6):
+    the unknown torque the observer follows is mostly friction the model compensation gets wrong,
+    so each joint's walk reaches its own Coulomb friction level in FRICTION_WALK_TIME. For Table 1
+    [48.7, 18.4] (the two-joint default, chosen on the flagship: [45, 20])."""
+    level = np.asarray(DmC, float).ravel() + np.asarray(DrC, float).ravel()
+    if not np.all(level > 0):
+        raise UserInputError(f"observer.disturbance_noise = []: the friction rule needs DmC + DrC > 0 on every "
+                             f"joint (got {level.tolist()} N m); give one intensity per joint [(N m)^2/s]")
+    return level ** 2 / FRICTION_WALK_TIME
+
+
 def design_kalman_observer(model: LinearModel, period: float, resolution, disturbance_noise,
                            disturbance: str = "link", measurement: str = "motor",
-                           torque_noise: float = 0.0) -> "ObserverDesign":
+                           torque_noise=0.0) -> "ObserverDesign":
     """Augmented model (§6) with a Kalman gain: measurement noise Δ²/12 from the encoder
     resolution, the disturbance a random walk of intensity ``disturbance_noise`` [(N m)²/s]
-    per disturbance channel (process covariance T_s q on d) and, with ``torque_noise`` q_t, an
-    unmodelled motor torque (T_s q_t B Bᵀ on the plant states)."""
+    per disturbance channel (process covariance T_s q on d) and, with ``torque_noise`` q_t (one
+    value or one per joint), an unmodelled motor torque (T_s B diag(q_t) Bᵀ on the plant states)."""
     A_a, B_a, C_a = augmented_discrete_model(model, period, disturbance, measurement)
     n = model.num_states
     na = A_a.shape[0]
@@ -237,8 +254,13 @@ def design_kalman_observer(model: LinearModel, period: float, resolution, distur
         raise UserInputError(f"observer.disturbance_noise = {q.tolist()}: every value must be > 0 [(N m)^2/s]")
     W = np.zeros((na, na))
     W[n:, n:] = np.diag(q) * period
-    if torque_noise:  # unmodelled torque at the motors: T_s q_t B Bᵀ on the plant states
+    qt = np.broadcast_to(np.asarray(torque_noise, float), (model.num_inputs,))
+    if not np.all(np.isfinite(qt)) or np.any(qt < 0):
+        raise UserInputError(f"observer.torque_noise = {qt.tolist()}: every value must be >= 0 [(N m)^2 s]")
+    if np.ndim(torque_noise) == 0 and torque_noise:  # unmodelled motor torque: T_s q_t B Bᵀ on the plant states
         W[:n, :n] += float(torque_noise) * period * (model.B @ model.B.T)
+    elif np.any(qt):                                  # one intensity per joint: T_s B diag(q_t) Bᵀ
+        W[:n, :n] += period * (model.B @ np.diag(qt) @ model.B.T)
     res = np.asarray(resolution, float).ravel()
     if res.size != C_a.shape[0] or np.any(res <= 0):
         raise UserInputError(f"observer: need {C_a.shape[0]} positive encoder resolutions, got {res.tolist()}")

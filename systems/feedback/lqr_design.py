@@ -13,6 +13,11 @@ Table 2 weights. Q = diag(1e4, 1e4, 1e4, 1, 1, 1, 1, 5e8, 5e7) has 9 entries for
 For other joint counts: 1e4 per angle, 1 per rate, integrals 5e8 then 5e7 for each further
 integrated output, R = 1e2 I. (Reading the print the other way — three angle weights 1e4 and
 five rate weights 1 — moves the closed-loop poles by 2.9e-5; see tests/test_lqr_design.py.)
+
+Stiffness rule (any number of joints, §7.1): every error is weighed as the torque of joint i's
+gear spring for it, with R = I: an angle error e as k_i e, a rate error e' as k_i τ_r e', the
+integral v as k_i v / τ_v (τ_r = 10 ms, τ_v = 1/√2000 s ≈ 22 ms). For the Table 1 arm this is
+the settling set's joint-1 weights on both joints.
 """
 
 from __future__ import annotations
@@ -32,6 +37,26 @@ def table2_lqr_weights(num_joints: int = 2, num_integrals: int | None = None):
     p = num_joints if num_integrals is None else int(num_integrals)
     q = [1e4] * (2 * num_joints) + [1.0] * (2 * num_joints) + ([5e8] + [5e7] * (p - 1))[:p]
     return np.asarray(q), np.full(num_joints, 1e2)
+
+
+#: the stiffness rule's rate time τ_r [s]: a rate error e' weighs as the torque k τ_r e'
+STIFFNESS_RATE_TIME = 0.01
+#: the stiffness rule's integral weight per k² [1/s²] (1/τ_v², τ_v ≈ 22 ms): 2e3 k_1² = the
+#: settling set's joint-1 integral weight 2e11 for Table 1's k_1 = 1e4 N m/rad
+STIFFNESS_INTEGRAL = 2e3
+
+
+def stiffness_lqr_weights(stiffness, num_integrals: int | None = None):
+    """Diagonals (Q, R) of the stiffness rule (module docstring, §7.1) for the gear stiffnesses
+    k_i [N m/rad]: Q = [k², k², (τ_r k)², (τ_r k)², 2e3 k²] on [φ, q, φ', q', v], R = I."""
+    k = np.asarray(stiffness, float).ravel()
+    if k.size == 0 or not np.all(np.isfinite(k)) or np.any(k <= 0):
+        raise UserInputError(f"feedback.weights = \"stiffness\" needs a positive stiffness per joint, got {k.tolist()}")
+    p = k.size if num_integrals is None else int(num_integrals)
+    if p != k.size:
+        raise UserInputError(f"feedback.weights = \"stiffness\" integrates one output per joint ({k.size}), not {p}")
+    angle, rate = k ** 2, (STIFFNESS_RATE_TIME * k) ** 2
+    return np.concatenate([angle, angle, rate, rate, STIFFNESS_INTEGRAL * k ** 2]), np.ones(k.size)
 
 
 def _weight(W, size: int, what: str, definite: bool) -> np.ndarray:
