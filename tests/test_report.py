@@ -50,7 +50,7 @@ def test_parameter_table_explains_the_lqr_weights_with_computed_poles():
     config = load_config("mr_ff_observer")
     q = _row(rp.parameter_table(config), "LQR Q")
     model = controller_model(config).linear
-    Q, R = lqr_weights(config, 2)
+    Q, R = lqr_weights(config, controller_model(config).params)
     slow = np.abs(design_lqr_servo(model, 0.002, Q, R).closed_loop_poles).max()
     slow2 = np.abs(design_lqr_servo(model, 0.002, *table2_lqr_weights(2)).closed_loop_poles).max()
     assert q[2].startswith("≠ diag(")

@@ -536,7 +536,7 @@ def parameter_table(config: ScenarioConfig, diagram=None) -> list[str]:
     """Markdown: Table 1 and Table 2 of the paper beside the values this configuration uses
     (read from the configuration, ``ArmParameters`` and the designs in ``diagram``); a
     difference is marked ≠ with the reason."""
-    from ..wiring.controllers import controller_model
+    from ..wiring.controllers import controller_model, weights_name
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, table2_lqr_weights
 
     diagram = diagram if diagram is not None else build_scenario(config).diagram
@@ -583,11 +583,13 @@ def parameter_table(config: ScenarioConfig, diagram=None) -> list[str]:
             slow2 = np.abs(design_lqr_servo(model, Ts, Q2, R2).closed_loop_poles).max()
             slow = np.abs(servo.design.closed_loop_poles).max()
             note_r = "see Q"
+            resolved = weights_name(config, len(R))
             note_q = (f"`feedback.weights = \"{config.feedback.weights}\"`"
-                               + (" with `feedback.Q`/`R` set" if config.feedback.Q or config.feedback.R else "")
-                               + f": the slowest closed-loop servo pole is at \\|z\\| = {slow:.4f}; with Table 2's "
-                               f"weights (mapped to the 10 servo states: {_diag(Q2)}, {_diag(R2)}) it would be at "
-                               f"\\|z\\| = {slow2:.4f} (DESIGN §7)")
+                      + ("" if resolved == config.feedback.weights else f" ({resolved})")
+                      + (" with `feedback.Q`/`R` set" if config.feedback.Q or config.feedback.R else "")
+                      + f": the slowest closed-loop servo pole is at \\|z\\| = {slow:.4f}; with Table 2's "
+                      f"weights (mapped to the 10 servo states: {_diag(Q2)}, {_diag(R2)}) it would be at "
+                      f"\\|z\\| = {slow2:.4f} (DESIGN §7)")
         lines.append(f"| LQR Q | diag({_nums(PAPER_Q)}) | {'≠ ' if not _same(Q, Q2) else ''}{_diag(Q)} | "
                      f"`feedback.weights`, `feedback.Q` | {note_q} |")
         lines.append(f"| LQR R | diag({_nums(PAPER_R)}) | {'≠ ' if not _same(R, R2) else ''}{_diag(R)} | "
