@@ -129,3 +129,38 @@ def test_user_errors(model, kwargs, message):
 def test_unstabilizable_servo_is_rejected(model, C_i):
     with pytest.raises(UserInputError, match="not stabilizable"):
         design_lqr_servo(model, integral_output=C_i)
+
+
+def test_stiffness_rule_weighs_errors_as_gear_spring_torques():
+    """§7.1's rule: Q = [k², k², (τ_r k)², (τ_r k)², 2e3 k²] on [φ, q, φ', q', v], R = I. Its
+    constants are the settling set's joint-1 weights for Table 1's k_1 = 1e4 N m/rad (exactly:
+    1e8, 1e4, 2e11); joint 2 (k = 3e3) gets the same per-torque weights, i.e. 1/k_2² less."""
+    from multirate_arm.diagrams.wiring.controllers import SETTLING_WEIGHTS
+    from multirate_arm.systems.feedback.lqr_design import STIFFNESS_RATE_TIME, stiffness_lqr_weights
+
+    k = np.array([2e4, 1e4, 5e3, 3e3, 3e3])
+    Q, R = stiffness_lqr_weights(k)
+    nj = k.size
+    np.testing.assert_array_equal(R, np.ones(nj))
+    np.testing.assert_allclose(Q[:nj], k ** 2, rtol=1e-15)
+    np.testing.assert_allclose(Q[nj:2 * nj], k ** 2, rtol=1e-15)
+    np.testing.assert_allclose(Q[2 * nj:4 * nj], np.tile((STIFFNESS_RATE_TIME * k) ** 2, 2), rtol=1e-15)
+    np.testing.assert_allclose(Q[4 * nj:], 2e3 * k ** 2, rtol=1e-15)
+    table1, _ = stiffness_lqr_weights(ArmParameters().vector("k"))
+    settling = np.asarray(SETTLING_WEIGHTS[0])
+    np.testing.assert_allclose(table1[[0, 2, 4, 6, 8]], settling[[0, 2, 4, 6, 8]], rtol=1e-12)
+    # a gear twice as stiff: every weight ×4, so the same servo per unit of spring torque
+    np.testing.assert_allclose(stiffness_lqr_weights(2 * k)[0], 4 * Q, rtol=1e-15)
+    with pytest.raises(UserInputError, match="positive stiffness per joint"):
+        stiffness_lqr_weights([1e4, 0.0])
+
+
+def test_stiffness_rule_servo_on_the_table1_model_is_stable(model):
+    """The rule designs a stabilizing servo on the Table 1 model (every closed-loop pole inside
+    the unit circle; design_lqr_servo refuses otherwise) faster than Table 2's: its slowest pole
+    is nearer the origin."""
+    from multirate_arm.systems.feedback.lqr_design import stiffness_lqr_weights
+
+    rule = design_lqr_servo(model, T, *stiffness_lqr_weights(ArmParameters().vector("k")))
+    table2 = design_lqr_servo(model, T, *table2_lqr_weights(2))
+    assert np.abs(rule.closed_loop_poles).max() < np.abs(table2.closed_loop_poles).max() < 1

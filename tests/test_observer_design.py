@@ -166,3 +166,35 @@ def test_table2_placement_is_set_by_rounding_and_the_kalman_gain_is_not(model):
         kalman_change.append(np.abs(kalman_gain(A, C_a, W, V) - kalman0).max() / np.abs(kalman0).max())
     assert max(placed_change) > 1e-3       # measured 3e-2 ... 1.1e-1
     assert max(kalman_change) < 1e-10      # measured ~2e-14
+
+
+def test_friction_rule_intensities():
+    """§6's rule: q_i = (DmC_i + DrC_i)² / 16 s; for Table 1 within 10 % of the two-joint
+    default [45, 20] chosen on the flagship (48.7 and 18.4)."""
+    from multirate_arm.diagrams.wiring.controllers import TWO_JOINT_DISTURBANCE_NOISE
+    from multirate_arm.systems.estimation.observer_design import FRICTION_WALK_TIME, friction_disturbance_noise
+
+    p = ArmParameters()
+    q = friction_disturbance_noise(p.vector("DmC"), p.vector("DrC"))
+    np.testing.assert_allclose(q, (p.vector("DmC") + p.vector("DrC")) ** 2 / FRICTION_WALK_TIME, rtol=1e-15)
+    np.testing.assert_allclose(q, TWO_JOINT_DISTURBANCE_NOISE, rtol=0.1)
+    with pytest.raises(UserInputError, match="needs DmC \\+ DrC > 0 on every joint"):
+        friction_disturbance_noise([1.0, 0.0], [2.0, 0.0])
+
+
+def test_per_joint_torque_noise(model):
+    """torque_noise per joint: T_s B diag(q_t) Bᵀ. Equal values give the scalar design's gain (to
+    rounding, 1e-9: the two covariances differ by rounding only); noise on joint 1 alone gives a
+    gain that differs from both none and noise on both (by more than 0.1 % of the largest gain)."""
+    from multirate_arm.systems.estimation.observer_design import design_kalman_observer
+
+    res = [4.8e-6, 6.3e-6]
+    scalar = design_kalman_observer(model, 2e-3, res, [45, 20], torque_noise=0.4)
+    vector = design_kalman_observer(model, 2e-3, res, [45, 20], torque_noise=[0.4, 0.4])
+    np.testing.assert_allclose(vector.L, scalar.L, rtol=1e-9, atol=1e-12 * np.abs(scalar.L).max())
+    none = design_kalman_observer(model, 2e-3, res, [45, 20])
+    one = design_kalman_observer(model, 2e-3, res, [45, 20], torque_noise=[0.4, 0.0])
+    assert np.abs(one.L - none.L).max() > 1e-3 * np.abs(none.L).max()
+    assert np.abs(one.L - scalar.L).max() > 1e-3 * np.abs(none.L).max()
+    with pytest.raises(UserInputError, match="observer.torque_noise"):
+        design_kalman_observer(model, 2e-3, res, [45, 20], torque_noise=[0.4, -1.0])

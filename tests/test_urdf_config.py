@@ -337,3 +337,92 @@ def test_table1_keys_with_a_urdf_are_refused_not_ignored(tmp_path, assignment):
     key = assignment.split("=")[0]
     with pytest.raises(cfg.UserInputError, match=f"{key} describes the generated two-link arm"):
         controller_model(config) if key.startswith("model") else cfg.arm_parameters(config)
+
+
+def test_weights_and_observer_intensities_for_n_joints_follow_the_rules(tmp_path, capsys):
+    """feedback.weights = "auto" and observer.disturbance_noise = [] (the defaults) are the
+    stiffness rule (§7.1) and the friction rule (§6) on the 7-joint arm; a two-joint weight set
+    there is a one-line error (exit 2, nothing written); explicit intensities are used as given."""
+    from multirate_arm.diagrams.wiring.controllers import disturbance_noise, lqr_weights
+    from multirate_arm.systems.estimation.observer_design import friction_disturbance_noise
+    from multirate_arm.systems.feedback.lqr_design import stiffness_lqr_weights
+
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 1.0")
+    config = cfg.load_config("mr_ff_observer", toml)
+    params = controller_model(config).params
+    assert config.feedback.weights == "auto" and config.observer.disturbance_noise == ()
+    Q, R = lqr_weights(config, params)
+    rule_Q, rule_R = stiffness_lqr_weights(params.vector("k"))
+    np.testing.assert_array_equal(Q, rule_Q)
+    np.testing.assert_array_equal(R, rule_R)
+    np.testing.assert_array_equal(disturbance_noise(config, params),
+                                  friction_disturbance_noise(params.vector("DmC"), params.vector("DrC")))
+    given = cfg.load_config("mr_ff_observer", toml, ["observer.disturbance_noise=3.0"])
+    assert disturbance_noise(given, params) == (3.0,) * 7
+    out = tmp_path / "settling"
+    assert main(["simulate", "mr_ff_observer", "--config", toml, "--set", 'feedback.weights="settling"',
+                 "--out", str(out)]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("multirate-arm: error")]
+    assert errors == ["multirate-arm: error: feedback.weights = 'settling' is a set for two joints; this arm has 7: "
+                      "use \"auto\" or \"stiffness\" (the rule for any arm), \"table2\", or feedback.Q/R"]
+    assert not out.exists()
+
+
+def test_n_joint_rest_design_is_certified_or_softened_or_refused(tmp_path):
+    """feedback.at_rest = "certified" on 7 joints (NJOINT_REST, §7.3): at T_s = 2 ms the first
+    design certifies (rest_loop_radius < 0.9992, the bound the two-joint search used); at 8 ms only
+    the last softer variant does (LQR weights × 0.01); at 16 ms none does: a one-line warning and
+    the moving design throughout (None)."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+    from multirate_arm.systems.feedback.lqr_design import stiffness_lqr_weights
+
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 1.0")
+
+    def rest_at(Ts):
+        config = cfg.load_config("mr_ff_observer", toml, [f"timing.Ts={Ts}"])
+        model = controller_model(config)
+        return config, model, ctl.rest_design(config, model, ctl.make_trajectory(config))
+
+    Q = np.diag(stiffness_lqr_weights(cfg.arm_parameters(cfg.load_config("mr_ff_observer", toml)).vector("k"))[0])
+    config, model, rest = rest_at(0.002)
+    assert ctl.rest_loop_radius(config, model, rest.observer, rest.servo) < 0.9992
+    np.testing.assert_array_equal(rest.servo.Q, Q)
+    assert rest.slope == ctl.NJOINT_REST["slope"] and rest.at_rest[0] and not rest.at_rest.all()
+    config, model, rest = rest_at(0.008)
+    assert ctl.rest_loop_radius(config, model, rest.observer, rest.servo) < 1
+    np.testing.assert_allclose(rest.servo.Q, ctl.NJOINT_REST_VARIANTS[-1][1] * Q, rtol=1e-15)
+    with pytest.warns(RuntimeWarning, match=r"not used at timing.Ts = 0.016 s: .* for its 4 variants"):
+        assert rest_at(0.016)[2] is None
+
+
+@pytest.mark.slow
+def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsys):
+    """Issue 14's acceptance, the README's my_arm.toml as it is: `multirate-arm simulate
+    mr_ff_observer --config my_arm.toml` on the 7-joint arm with gravity, Coulomb friction and a
+    disturbance step during the move tracks within 1e-3 rad on every joint and is settled at rest
+    (t >= 0.3 s after the move ends: max |e| <= 10 link-encoder counts, std(u_fb) <= 2 N m), with
+    both closed-loop certificates < 1."""
+    (tmp_path / "tests" / "data").mkdir(parents=True)
+    (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
+    path = tmp_path / "my_arm.toml"
+    path.write_text(readme_arm_toml())
+    config = cfg.load_config("mr_ff_observer", str(path))
+    assert config.plant.gravity and config.plant.friction and min(np.abs(config.disturbance.torque)) > 0
+    out = tmp_path / "run"
+    assert main(["simulate", "mr_ff_observer", "--config", str(path), "--out", str(out)]) == 0
+    # the one warning is B_l's conditioning on this arm: the rest design is certified (no warning)
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "lifted input matrix B_l has cond 1.7e+07" in warnings[0]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["closed_loop_spectral_radius_free"] < 1 and metrics["closed_loop_spectral_radius_stuck"] < 1
+    log = read_log(out)
+    t = log["t"]
+    t_end = max(np.add(config.trajectory.t_start, config.trajectory.duration))
+    assert t_end + 0.3 < t[-1] and config.disturbance.t_on < t_end
+    rest = t >= t_end + 0.3
+    count = 2 * math.pi / config.sensors.link_ppr
+    for i in range(1, 8):
+        e = log[f"q{i}_ref"] - log[f"q{i}"]
+        assert np.max(np.abs(e)) <= 1e-3, i
+        assert np.max(np.abs(e[rest])) <= 10 * count, i
+        assert np.std(log[f"ufb{i}"][rest]) <= 2.0, i

@@ -308,7 +308,7 @@ REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
 NJOINT_REST = dict(slope=0.1, disturbance_scale=0.25, torque_scale=0.1)
 #: the softer variants tried in turn when NJOINT_REST does not certify on an arm: (torque-noise
 #: factor, LQR weight factor) on the NJOINT_REST observer and the stiffness weights
-NJOINT_REST_VARIANTS = ((1.0, 1.0), (3.0, 1.0), (10.0, 1.0), (10.0, 0.1), (30.0, 0.01))
+NJOINT_REST_VARIANTS = ((1.0, 1.0), (10.0, 1.0), (10.0, 0.1), (30.0, 0.01))
 
 
 def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
