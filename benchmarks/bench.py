@@ -52,12 +52,12 @@ FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitio
             memory_t_finals=[10.0, 60.0], memory_log_periods=[0.0, 0.05],
             sweep_runs=8, sweep_t_final=2.0, sweep_workers=[1, 2],
             substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000,
-            accuracy_t_final=2.0)
+            accuracy_t_final=2.0, seven_joint_t_final=2.0)
 QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitions=1,
              durations=[1.2, 2.4], log_periods=[0.002, 0.01], log_period_t_final=1.2,
              memory_t_finals=[], memory_log_periods=[], sweep_runs=0, sweep_t_final=1.2,
              sweep_workers=[], substep_candidates=[1, 2, 4], reference_substeps=8, event_calls=2000,
-             accuracy_t_final=1.2)
+             accuracy_t_final=1.2, seven_joint_t_final=0.0)
 
 
 # --- configuration and Drake runs --------------------------------------------------------------
@@ -121,6 +121,40 @@ def measure_flagship(t_final: float, repetitions: int, sets=()) -> dict:
             "derivative_evaluations": last.derivative_evaluations,
             "steps_per_Ts": last.integrator_steps / (t_final / config.timing.Ts),
             "us_per_derivative_evaluation_all_in": wall / last.derivative_evaluations * 1e6}, result_columns(last)
+
+
+#: the README's 7-joint arm ("Your own arm"), from a source checkout (None where it is absent)
+REPO = Path(__file__).resolve().parents[1]
+SEVEN_JOINT_URDF = REPO / "tests" / "data" / "seven_joint_arm.urdf"
+
+
+def measure_seven_joint(t_final: float) -> dict | None:
+    """The README's my_arm.toml (7 joints from a rigid URDF, gravity, friction, a disturbance
+    step) under the flagship scenario, default design: one run after its build, as the flagship's
+    fields, plus the build time (issue 14's real-time target is >= 5×)."""
+    import tempfile
+
+    from multirate_arm.diagrams.config import load_config
+
+    readme = REPO / "README.md"
+    if not (SEVEN_JOINT_URDF.exists() and readme.exists()):
+        return None
+    text = readme.read_text(encoding="utf-8").split("## Your own arm", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "my_arm.toml"
+        path.write_text(text.replace('"tests/data/seven_joint_arm.urdf"', json.dumps(str(SEVEN_JOINT_URDF))))
+        config = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}"])
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")      # B_l's conditioning on this arm
+        _, result, build = drake_run(config)
+    return {"scenario": FLAGSHIP, "config": "README my_arm.toml", "joints": config.num_joints, "t_final_s": t_final,
+            "wall_time_s": result.wall_time_s, "realtime_factor": t_final / result.wall_time_s,
+            "cpu_time_s": result.cpu_time_s, "build_s": build, "integrator_steps": result.integrator_steps,
+            "derivative_evaluations": result.derivative_evaluations,
+            "steps_per_Ts": result.integrator_steps / (t_final / config.timing.Ts),
+            "us_per_derivative_evaluation_all_in": result.wall_time_s / result.derivative_evaluations * 1e6}
 
 
 def result_columns(result) -> dict:
@@ -525,6 +559,9 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
     if size["sweep_runs"] and size["sweep_workers"]:
         steps.append(("sweep", lambda: growth.__setitem__(
             "sweep", measure_sweep(size["sweep_runs"], size["sweep_t_final"], size["sweep_workers"]))))
+    if size["seven_joint_t_final"]:
+        steps.append(("seven-joint arm", lambda: result.__setitem__(
+            "seven_joint", measure_seven_joint(size["seven_joint_t_final"]))))
     steps.append(("integration accuracy", lambda: result.__setitem__(
         "integration", measure_integration_accuracy(size["accuracy_t_final"]))))
     steps.append(("profile", lambda: result.__setitem__("profile", profile_flagship(size["t_final"]))))
@@ -569,7 +606,9 @@ def targets(r: dict) -> dict:
             "cost_per_step_constant": None if not lf else bool(
                 max(d["us_per_integrator_step"] for d in r["growth"]["durations"])
                 <= 1.25 * min(d["us_per_integrator_step"] for d in r["growth"]["durations"])),
-            "memory_bounded_by_log_period": memory_bounded}
+            "memory_bounded_by_log_period": memory_bounded,
+            "seven_joint_realtime_factor_ge_5": None if not r.get("seven_joint") else
+            bool(r["seven_joint"]["realtime_factor"] >= 5)}
 
 
 def markdown(r: dict) -> str:
@@ -592,6 +631,10 @@ def markdown(r: dict) -> str:
              f"{b['link_angle_error_vs_reference_rad'][str(b['substeps_per_Ts'])]:.2e} rad |",
              f"| max link-angle difference Drake vs baseline | {b['max_link_angle_difference_drake_vs_baseline_rad']:.2e} rad |",
              f"| build (load_config + build_scenario), median / first | {r['build']['median_s']:.3f} / {r['build']['first_s']:.3f} s |",
+             *([] if not r.get("seven_joint") else [
+                 f"| 7-joint arm (README my_arm.toml) {r['seven_joint']['t_final_s']:g} s: wall time, real-time factor, "
+                 f"steps/T_s, build | {r['seven_joint']['wall_time_s']:.2f} s, {r['seven_joint']['realtime_factor']:.2f}×, "
+                 f"{r['seven_joint']['steps_per_Ts']:.0f}, {r['seven_joint']['build_s']:.1f} s |"]),
              "", "| per event [µs] | project system | C++ primitive | ratio |", "|---|---|---|---|"]
     o, q, m, fr = pe["disturbance_observer"], pe["lqr_servo"], pe["multirate_feedforward"], pe["friction_and_disturbance"]
     lines += [f"| observer update | {o['update_us']:.1f} | {o['cpp_update_us']:.1f} ({o['cpp_primitive']}) | {o['ratio']:.1f} |",
