@@ -58,6 +58,8 @@ def test_quick_json_fields(quick_result):
     assert _positive(pe["multirate_feedforward"]["simulator_step_us"])
     assert _positive(pe["friction_and_disturbance"]["output_us"]) and _positive(pe["friction_and_disturbance"]["cpp_output_us"])
     assert _positive(pe["multibody_plant"]["derivatives_us"])
+    # the 7-joint closed loop is timed in full mode only
+    assert "seven_joint" not in r and r["targets"]["seven_joint_realtime_factor_ge_5"] is None
     assert _positive(r["build"]["median_s"]) and _positive(r["build"]["first_s"])
     g = r["growth"]
     assert len(g["durations"]) >= 2 and all(_positive(row["wall_time_s"]) for row in g["durations"])

@@ -393,6 +393,12 @@ def test_n_joint_rest_design_is_certified_or_softened_or_refused(tmp_path):
     np.testing.assert_allclose(rest.servo.Q, ctl.NJOINT_REST_VARIANTS[-1][1] * Q, rtol=1e-15)
     with pytest.warns(RuntimeWarning, match=r"not used at timing.Ts = 0.016 s: .* for its 4 variants"):
         assert rest_at(0.016)[2] is None
+    # the passivity controller's rest gains are the two-joint arm's: refused, as before
+    from multirate_arm.systems.errors import UserInputError
+
+    passive = cfg.load_config("mr_ff_observer", toml, ['feedback.kind="passivity"'])
+    with pytest.raises(UserInputError, match="with feedback.kind = \"passivity\" is tuned for the two-joint arm"):
+        ctl.rest_design(passive, controller_model(passive), ctl.make_trajectory(passive))
 
 
 @pytest.mark.slow

@@ -325,6 +325,9 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     if kind == "same" or not model.params.friction or trajectory is None or config.sim.plant == "linear":
         return None
     if model.params.num_joints != 2 and kind == "certified":
+        if config.feedback.kind == "passivity":   # PASSIVITY_REST's gains are the two-joint arm's
+            raise UserInputError("feedback.at_rest = \"certified\" with feedback.kind = \"passivity\" is tuned for the "
+                                 "two-joint arm; use \"stuck\" or \"same\" (or feedback.kind = \"lqr\")")
         return njoint_rest_design(config, model, trajectory)
     Ts = config.timing.Ts
     measurement = config.feedback.measurement
