@@ -110,7 +110,7 @@ def test_default_design_is_robust_to_the_drawn_model_errors():
         config = load_config("mr_ff_observer", None, sets)
         model = ctl.controller_model(config)
         obs = ctl.observer_design(config, model)
-        servo = design_lqr_servo(ctl.design_model(config, model), Ts, *ctl.lqr_weights(config, 2))
+        servo = design_lqr_servo(ctl.design_model(config, model), Ts, *ctl.lqr_weights(config, model.params))
         c = lc.lqr_compensator(obs.A_a, obs.B_a, obs.C_a, obs.L, servo.K_x, servo.K_v, servo.C_i, Ts, G_d)
         moving.append(lc.spectral_radius(lc.closed_loop_matrix(*free, c)))
         r = ctl.rest_design(config, model, trajectory)
