@@ -21,11 +21,12 @@ def link_resolution(config: ScenarioConfig) -> float:
 
 def run_schedule(config: ScenarioConfig, facts: dict | None = None):
     """The run's sampling schedule: the built scenario's (``facts["schedule"]``, §9) or the fixed
-    (timing.Ts, N) (N = 1 for the single-rate baselines)."""
-    from multirate_arm.systems.scheduling.sampling_schedule import Schedule
+    (timing.Ts, N) (N = 1 for the single-rate baselines, on a schedule too: T_s per segment)."""
+    from multirate_arm.systems.scheduling.sampling_schedule import Schedule, single_rate
 
     if facts and facts.get("schedule"):
-        return Schedule.from_entries(facts["schedule"], facts["base_tick_s"])
+        schedule = Schedule.from_entries(facts["schedule"], facts["base_tick_s"])
+        return schedule if config.feedforward.kind in ("multirate", "none") else single_rate(schedule)
     N = config.timing.N if config.feedforward.kind == "multirate" else 1
     return Schedule.fixed(config.timing.Ts, N)
 
@@ -70,7 +71,10 @@ def simulate_config(config: ScenarioConfig, scenario=None):
         tr = scenario.reference
         frame_times = None
         if scenario.facts.get("schedule"):
-            sch = run_schedule(config, scenario.facts)
+            # the schedule's own frame instants for the baselines too (the same instants as a multirate run)
+            from multirate_arm.systems.scheduling.sampling_schedule import Schedule
+
+            sch = Schedule.from_entries(scenario.facts["schedule"], scenario.facts["base_tick_s"])
             frame_times = sch.frame_instants(result.t_final + 1e-9) * sch.base_tick
         metrics["joints"] = mx.tracking_metrics(result.columns, scenario.facts["frame_period_s"],
                                                 link_resolution(config), t_on, (tr.t_start, tr.t_end),

@@ -127,18 +127,26 @@ def make_baseline_feedforward(config: ScenarioConfig, model: ControllerModel, tr
     t_final = config.sim.t_final
     reference = config.feedforward.reference
     if ff.kind == "sampled_inverse":
+        return SampledInverseFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final,
+                                         advance=baseline_option(config), reference=reference)
+    return ZpetcFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final, radius=baseline_option(config),
+                            reference=reference)
+
+
+def baseline_option(config: ScenarioConfig) -> float:
+    """The baseline's one option, checked: feedforward.advance (sampled inverse) or feedforward.zpetc_radius."""
+    ff = config.feedforward
+    if ff.kind == "sampled_inverse":
         advance = ff.advance
         if not 0 <= advance < 1:
             raise UserInputError(f"feedforward.advance = {advance!r}: must be a fraction of T_s in [0, 1) "
                                  "(0: none, 0.5: half-sample advance)")
-        return SampledInverseFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final,
-                                         advance=float(advance), reference=reference)
+        return float(advance)
     radius = ff.zpetc_radius
     if not 0 < radius <= 1:
         raise UserInputError(f"feedforward.zpetc_radius = {radius!r}: must be in (0, 1] (zeros with |z| >= it "
                              "are not cancelled)")
-    return ZpetcFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final, radius=float(radius),
-                            reference=reference)
+    return float(radius)
 
 
 #: the at-rest prediction model is used only when the observer gain contracts its error this fast

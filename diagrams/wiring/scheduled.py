@@ -3,7 +3,7 @@
 ``timing.schedule`` = [] keeps the fixed (timing.Ts, timing.N) and none of this is used. A list
 of [t, T_s, N] rows or ``"auto"`` (``automatic_schedule`` over ``timing.candidates``) gives a
 ``Schedule``; then every discrete system follows it on the base tick: the multirate feedforward
-(with model compensation), the encoders' sampling, the observer and the LQR servo (one design
+(with model compensation) or a single-rate baseline (each row's T_s, N = 1), the encoders' sampling, the observer and the LQR servo (one design
 per distinct T_s and mode, each made by the fixed-rate functions of ``controllers`` at that
 T_s), the passivity controller and the fault monitor. The simulation clock (loggers, integrator
 step T_b/4, divergence guard) is the base tick (:func:`clock_config`).
@@ -110,10 +110,6 @@ def run_schedule(config: ScenarioConfig, model=None, trajectory=None) -> Schedul
     entries = config.timing.schedule
     if not entries:
         return None
-    if config.feedforward.kind not in ("multirate", "none"):
-        raise UserInputError(f"timing.schedule with feedforward.kind = {config.feedforward.kind!r}: a schedule "
-                             "runs the multirate feedforward (or none); the single-rate baselines take the fixed "
-                             "timing.Ts")
     if config.observer.friction_at_rest:
         raise UserInputError("timing.schedule with observer.friction_at_rest = true: not supported; the default "
                              "feedback.at_rest = \"certified\" rest design follows the schedule")
@@ -218,6 +214,19 @@ def make_scheduled_feedforward(config: ScenarioConfig, model, trajectory, schedu
     ff.T_s = float(min(schedule.sub_periods))
     ff.N = int(max(s.N for s in schedule.segments))
     return ff
+
+
+def make_scheduled_baseline(config: ScenarioConfig, model, trajectory, schedule: Schedule):
+    """The single-rate baseline of feedforward.kind on the schedule (§9, §8.1): each row's T_s with
+    N = 1, one design per distinct T_s, on the schedule's sample instants."""
+    from multirate_arm.systems.scheduling.scheduled_baselines import (ScheduledSampledInverseFeedforward,
+                                                                      ScheduledZpetcFeedforward)
+
+    ff = config.feedforward
+    cls, key = ((ScheduledSampledInverseFeedforward, "advance") if ff.kind == "sampled_inverse"
+                else (ScheduledZpetcFeedforward, "radius"))
+    return cls(model.linear.A, model.linear.B, schedule, trajectory, config.sim.t_final,
+               reference=ff.reference, **{key: ctl.baseline_option(config)})
 
 
 def known_table(config: ScenarioConfig, model, ff, timing: ScheduledTiming):

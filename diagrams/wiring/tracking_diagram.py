@@ -133,7 +133,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
 
     # Reference (and feedforward torque): the MultirateFeedforward's tables serve both.
     if ff_kind in ("sampled_inverse", "zpetc"):
-        ff = ctl.make_baseline_feedforward(config, model, trajectory)
+        ff = (ctl.make_baseline_feedforward(config, model, trajectory) if schedule is None
+              else sched.make_scheduled_baseline(config, model, trajectory, schedule))
     else:
         ff = (ctl.make_feedforward(config, model, trajectory) if schedule is None
               else sched.make_scheduled_feedforward(config, model, trajectory, schedule))

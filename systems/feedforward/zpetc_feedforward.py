@@ -184,6 +184,30 @@ def zpetc_design(A_s, B_s, C, T_s: float, radius: float = 1.0) -> ZpetcDesign:
                        Apoly, Ba, Bu, num, Ba, int(at_one.sum()))
 
 
+def zpetc_table(designs, trajectory, T_s: float, count: int) -> tuple[np.ndarray, float]:
+    """u(k) (count, m) for k = 0 … count−1 on the grid k T_s, joint i by ``designs[i]``, each filter
+    started at rest before t = 0 (far enough for its preview and its order); and the largest |u|
+    the filters asked for before t = 0 (dropped: the table starts at k = 0)."""
+    u = np.zeros((count, len(designs)))
+    dropped = 0.0
+    for i, dz in enumerate(designs):
+        pre = dz.preview + len(dz.num)                    # start at rest this far before t = 0
+        k = np.arange(-pre, count)
+        y = trajectory.evaluate((k + dz.preview) * T_s, 0)[0][:, i]
+        ui = dz.filter(y, float(trajectory.evaluate([0.0], 0)[0, 0, i]))
+        dropped = max(dropped, float(np.abs(ui[:pre]).max()))
+        u[:, i] = ui[pre:]
+    return u, dropped
+
+
+def warn_dropped_preinput(dropped: float, u: np.ndarray, preview: int) -> None:
+    """One-line RuntimeWarning when the preview asked for inputs before t = 0 (the move starts too early)."""
+    if dropped > 1e-9 * max(np.abs(u).max(), 1e-300):
+        warnings.warn(f"ZPETC feedforward: the move starts within the {preview}-sample preview after "
+                      f"t = 0; inputs due before t = 0 (up to {dropped:.3g} N m) are dropped",
+                      RuntimeWarning, stacklevel=3)
+
+
 class ZpetcFeedforward(TabulatedFeedforward):
     """Per-joint ZPETC feedforward at T_s on the decoupled ZOH models (§8; see module doc).
 
@@ -216,19 +240,8 @@ class ZpetcFeedforward(TabulatedFeedforward):
                         for Ai, Bi, Ci in self.joint_models]
         self.preview = max(dz.preview for dz in self.designs)
         times = sample_times(T_s, float(t_final))
-        u = np.zeros((len(times), m))
-        self.dropped_preinput = 0.0
-        for i, dz in enumerate(self.designs):
-            pre = dz.preview + len(dz.num)                    # start at rest this far before t = 0
-            k = np.arange(-pre, len(times))
-            y = trajectory.evaluate((k + dz.preview) * T_s, 0)[0][:, i]
-            ui = dz.filter(y, float(trajectory.evaluate([0.0], 0)[0, 0, i]))
-            self.dropped_preinput = max(self.dropped_preinput, float(np.abs(ui[:pre]).max()))
-            u[:, i] = ui[pre:]
-        if self.dropped_preinput > 1e-9 * max(np.abs(u).max(), 1e-300):
-            warnings.warn(f"ZPETC feedforward: the move starts within the {self.preview}-sample preview after "
-                          f"t = 0; inputs due before t = 0 (up to {self.dropped_preinput:.3g} N m) are dropped",
-                          RuntimeWarning, stacklevel=2)
+        u, self.dropped_preinput = zpetc_table(self.designs, trajectory, T_s, len(times))
+        warn_dropped_preinput(self.dropped_preinput, u, self.preview)
         C_c = link_output_matrix(n, m)
         model = type("Model", (), dict(A=A_c, B=B_c, C=C_c))
         self.reference_mode = reference

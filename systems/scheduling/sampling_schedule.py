@@ -196,6 +196,12 @@ class Schedule:
         return f, self.frame_end(f), self.segment_at(f)
 
 
+def single_rate(schedule: Schedule) -> Schedule:
+    """The schedule with N = 1 in every segment: the single-rate baselines' timing (§9; T_s per
+    segment, one input per sample; the same sample instants, a switch stays on the T_s grid)."""
+    return Schedule(schedule.base_tick, tuple(Segment(s.start, s.Ts, 1) for s in schedule.segments))
+
+
 @dataclass(frozen=True)
 class LiftedPair:
     """Lifted model of one (T_s, N) (§3, Eq. 36) with B_l's LU factorisation."""
