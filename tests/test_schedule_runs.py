@@ -107,7 +107,10 @@ def test_one_segment_schedule_equals_the_fixed_run_closed_loop():
     (["timing.schedule=\"auto\"", "feedforward.max_condition=1e7"], "timing.candidates[0]"),
     (["timing.schedule=[[0.0, 0.002, 4], [0.096, 0.004, 4]]", "observer.poles=[0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9]"],
      "timing.schedule[0] (T_s = 2 ms): "),
-    (["timing.schedule=[[0.0, 0.002, 4]]", "feedforward.kind=\"zpetc\""], "timing.schedule with feedforward.kind"),
+    # the baselines take a schedule (tests/test_scheduled_baselines.py), checked on the rows' N (the
+    # multirate run's frame grid, so that the two compare on the same schedule)
+    (["timing.schedule=[[0.0, 0.002, 4], [0.1, 0.004, 4]]", "feedforward.kind=\"zpetc\""],
+     "timing.schedule[1] switch time 0.1 s is not a frame boundary of the previous segment"),
 ])
 def test_bad_schedules_are_one_line_errors(tmp_path, capsys, sets, needle):
     out = tmp_path / "run"
