@@ -93,6 +93,14 @@ def test_switching_schedule_through_the_cli(tmp_path, kind):
         np.testing.assert_allclose([log["uff1"][row][0], log["uff2"][row][0]],
                                    before.u_table[int(round(ts / old)) - 1], rtol=1e-15, atol=1e-12)
     assert np.max(np.abs(log["ufb1"])) > 1.0                       # the feedback acts
+    # max_error_frames_rad at the rows' own frame instants (N = 4: every 8 / 16 ms), as a multirate run
+    sch = Schedule.from_entries(ENTRIES)
+    frames = sch.frame_instants(config.sim.t_final + 1e-9) * sch.base_tick
+    rows = _rows(t, frames)
+    assert len(rows) < len(SampleClock(sch).ticks(np.arange(samples)))
+    for j in (1, 2):
+        e = np.abs(log[f"q{j}_ref"] - log[f"q{j}"])
+        assert metrics["joints"][f"joint{j}"]["max_error_frames_rad"] == pytest.approx(np.max(e[rows]), rel=1e-12)
 
 
 def test_zpetc_update_after_a_switch_is_its_difference_equation(model, traj):
