@@ -138,3 +138,26 @@ def test_single_rate_keeps_the_sample_instants():
     k = np.arange(a.count(1.2))
     np.testing.assert_array_equal(a.ticks(k), b.ticks(k))
     assert [s.N for s in single_rate(schedule).segments] == [1, 1, 1]
+
+
+def test_release_only_at_sample_instants_and_start_at_any_time(model, traj):
+    """The periodic event at the base tick (2 ms) acts at the t_k only (every 4 ms after 0.4 s); an
+    initialization at t0 between samples holds the sample at or before t0."""
+    from multirate_arm.systems.scheduling.scheduled_baselines import ScheduledSampledInverseFeedforward
+
+    ff = ScheduledSampledInverseFeedforward(model.A, model.B, Schedule.from_entries(ENTRIES), traj, 1.5, advance=0.5)
+    k = int(np.flatnonzero(ff.ticks == 202)[0])             # t_k = 0.404 s, in the 4 ms segment
+    for t, acts in ((0.404, True), (0.406, False)):
+        ctx = ff.CreateDefaultContext()
+        ctx.SetTime(t)
+        new = ff.EvalUniquePeriodicDiscreteUpdate(ctx)           # from the default state (sample 0)
+        expected = ff.u_table[k] if acts else ff.u_table[0]
+        np.testing.assert_array_equal(new.get_vector(0).value(), expected)
+    assert np.abs(ff.u_table[k] - ff.u_table[0]).max() > 1.0    # the two cases differ
+    from pydrake.systems.analysis import Simulator
+
+    sim = Simulator(ff)
+    sim.get_mutable_context().SetTime(0.406)
+    sim.Initialize()
+    np.testing.assert_array_equal(ff.GetOutputPort("feedforward_torque").Eval(sim.get_context()), ff.u_table[k])
+    np.testing.assert_array_equal(ff.GetOutputPort("reference_state").Eval(sim.get_context()), ff.x_r[k])
