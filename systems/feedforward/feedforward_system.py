@@ -34,6 +34,12 @@ class FeedforwardSystem(LeafSystem):
         self.DeclareStateOutputPort("reference_state", self._g_ref)
         self.DeclareStateOutputPort("known_response", self._g_known)
 
+    def _set_sample(self, discrete_state, k: int) -> None:
+        """Hold row k of ``u_table`` and ``x_r`` (clamped to the tables) as the outputs (tabulated kinds)."""
+        k = min(max(k, 0), self._last)
+        discrete_state.get_mutable_vector(self._g_held).SetFromVector(self.u_table[k])
+        discrete_state.get_mutable_vector(self._g_ref).SetFromVector(self.x_r[k])
+
 
 def check_feedforward_arguments(what: str, T_s, trajectory, t_final, reference: str, need_order: int | None = None):
     """The checks every feedforward makes of its arguments (one-line ``UserInputError``): T_s > 0

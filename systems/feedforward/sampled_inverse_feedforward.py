@@ -73,11 +73,6 @@ class TabulatedFeedforward(FeedforwardSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_s, 0.0, self._on_sample)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
 
-    def _set_sample(self, discrete_state, k: int) -> None:
-        k = min(max(k, 0), self._last)
-        discrete_state.get_mutable_vector(self._g_held).SetFromVector(self.u_table[k])
-        discrete_state.get_mutable_vector(self._g_ref).SetFromVector(self.x_r[k])
-
     def _on_sample(self, context, discrete_state):
         self._set_sample(discrete_state, int(round(context.get_time() / self.T_s)))
         return EventStatus.Succeeded()

@@ -70,11 +70,6 @@ class ScheduledTabulatedFeedforward(FeedforwardSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self.base_tick, 0.0, self._on_tick)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
 
-    def _set_sample(self, discrete_state, k: int) -> None:
-        k = min(max(k, 0), self._last)
-        discrete_state.get_mutable_vector(self._g_held).SetFromVector(self.u_table[k])
-        discrete_state.get_mutable_vector(self._g_ref).SetFromVector(self.x_r[k])
-
     def _on_tick(self, context, discrete_state):
         k = self.clock.index_at(context.get_time())
         if k is None:
