@@ -3,7 +3,7 @@
 import json
 import string
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from multirate_arm.diagrams.cli import main
@@ -56,6 +56,7 @@ _VALUES = st.one_of(
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(sets=st.lists(st.tuples(st.sampled_from(_KEYS), _VALUES), min_size=1, max_size=3),
        scenario=st.sampled_from(["mr_ff_observer", "ptc_linear", "open_loop", "passivity_observer"]))
+@example(sets=[("plant.Mr1", "419999999999.0")], scenario="mr_ff_observer")   # found: M(q*) printed on two lines
 def test_random_overrides_end_in_a_build_or_a_one_line_error(sets, scenario, tmp_path, capsys):
     args = ["diagram", scenario, "--out", str(tmp_path / "d.dot")]
     for key, value in sets:

@@ -52,7 +52,7 @@ def linear_model_from_mass_matrix(params: ArmParameters, M0: np.ndarray) -> Line
     M0 = np.asarray(M0, dtype=float).reshape(nj, nj)
     Jinv = np.diag(1.0 / params.Jm)
     if not np.all(np.isfinite(M0)) or np.linalg.cond(M0) > 1e12:
-        raise UserInputError(f"the link mass matrix M(q*) = {np.array2string(M0, precision=4)} is singular or "
+        raise UserInputError(f"the link mass matrix M(q*) = {np.array2string(M0, precision=4, max_line_width=10**6).replace(chr(10), '')} is singular or "
                              "ill-conditioned (cond > 1e12): check the inertia parameters")
     Minv = np.linalg.inv(M0)
     K, Dm, Dr, Dn = (np.diag(params.vector(f)) for f in ("k", "Dm", "Dr", "dn"))
