@@ -346,7 +346,7 @@ def sampling_period_comparison(out: Path, progress: "Progress | None" = None, jo
              "The nominal linear plant with the feedforward alone (`ptc_linear`), the same with LQR + "
              "motor-encoder observer feedback, and the full plant with friction and the disturbance step "
              "with that feedback (`mr_ff_observer`): the same feedback and disturbance for every "
-             "feedforward. T_s = T_l/4; observer poles fixed in z (their bandwidth scales with 1/T_s). "
+             "feedforward. T_s = T_l/4; the default Kalman observer and servo designed at each T_s. "
              "Max link tracking error over both joints [rad], at frame instants i·T_l in brackets. In the "
              "figure each feedforward has its own marker and line style, and its points are shifted "
              "slightly in T_l (a few per cent) so that equal values do not hide one another; the ticks "
