@@ -34,6 +34,14 @@ class FeedforwardSystem(LeafSystem):
         self.DeclareStateOutputPort("reference_state", self._g_ref)
         self.DeclareStateOutputPort("known_response", self._g_known)
 
+    def _declare_tables(self, u_table, x_r) -> None:
+        """The tabulated kinds: keep u_table (K, m) and x_r (K, n), held from their first rows."""
+        self.u_table = np.ascontiguousarray(u_table, dtype=float)
+        self.x_r = np.ascontiguousarray(x_r, dtype=float)
+        self._last = len(self.x_r) - 1
+        self.n, self.m = self.x_r.shape[1], self.u_table.shape[1]
+        self._declare_held_outputs(self.u_table[0], self.x_r[0], np.zeros(self.n))
+
     def _set_sample(self, discrete_state, k: int) -> None:
         """Hold row k of ``u_table`` and ``x_r`` (clamped to the tables) as the outputs (tabulated kinds)."""
         k = min(max(k, 0), self._last)

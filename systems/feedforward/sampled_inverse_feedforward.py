@@ -64,12 +64,8 @@ class TabulatedFeedforward(FeedforwardSystem):
         self.T_s, self.N, self.T_l = float(T_s), 1, float(T_s)
         self.cond_Bl = float("nan")
         self.compensation = None
-        self.u_table = np.ascontiguousarray(u_table, dtype=float)
-        self.x_r = np.ascontiguousarray(x_r, dtype=float)
+        self._declare_tables(u_table, x_r)
         self.times = np.arange(len(self.x_r)) * self.T_s
-        self._last = len(self.x_r) - 1
-        self.n, self.m = self.x_r.shape[1], self.u_table.shape[1]
-        self._declare_held_outputs(self.u_table[0], self.x_r[0], np.zeros(self.n))
         self.DeclarePeriodicDiscreteUpdateEvent(self.T_s, 0.0, self._on_sample)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
 

@@ -62,11 +62,7 @@ class ScheduledTabulatedFeedforward(FeedforwardSystem):
         self.T_s = float(min(clock.schedule.sub_periods))
         self.T_l = float(max(clock.schedule.sub_periods))
         self.N, self.cond_Bl, self.compensation = 1, float("nan"), None
-        self.u_table = np.ascontiguousarray(u_table, dtype=float)
-        self.x_r = np.ascontiguousarray(x_r, dtype=float)
-        self._last = len(self.x_r) - 1
-        self.n, self.m = self.x_r.shape[1], self.u_table.shape[1]
-        self._declare_held_outputs(self.u_table[0], self.x_r[0], np.zeros(self.n))
+        self._declare_tables(u_table, x_r)
         self.DeclarePeriodicDiscreteUpdateEvent(self.base_tick, 0.0, self._on_tick)
         self.DeclareInitializationDiscreteUpdateEvent(self._on_initialize)
 
