@@ -161,6 +161,62 @@ def measure_seven_joint(t_final: float) -> dict | None:
             "us_per_derivative_evaluation_all_in": result.wall_time_s / result.derivative_evaluations * 1e6}
 
 
+def measure_plant_floor(t_final: float, repetitions: int, sets=()) -> dict:
+    """Lower bounds on the flagship's wall time, on its plant and integrator for ``t_final`` s:
+    ``plant``, the plant system alone with constant inputs (the MultibodyPlant without the friction
+    system; the symbolic plant with the friction law in its equations), and ``arm``, the arm
+    diagram (plant, friction, disturbance step, saturation, encoders) with a constant zero torque.
+    Neither has a controller, logger or guard: their real-time factors bound every flagship run on
+    that plant and integrator from above, since the derivative evaluations are the part no
+    controller implementation removes."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from multirate_arm.diagrams import config as cfg
+    from multirate_arm.diagrams.wiring.arm_diagram import add_simulated_arm
+    from multirate_arm.diagrams.wiring.simulation import make_simulator
+    from multirate_arm.systems.plant.arm_plant import add_arm_plant
+    from multirate_arm.systems.plant.friction_disturbance import friction_expressions
+    from multirate_arm.systems.plant.symbolic_plant import add_symbolic_arm_plant
+
+    config = flagship_config(t_final, sets)
+    params = cfg.arm_parameters(config, "plant")
+    nj = params.num_joints
+
+    def plant_alone(builder):
+        if config.sim.plant == "symbolic":
+            plant, indices = add_symbolic_arm_plant(builder, params, friction=friction_expressions)
+        else:
+            plant, indices = add_arm_plant(builder, params)
+        for port, size in ((plant.get_actuation_input_port(), nj),
+                           (plant.get_applied_generalized_force_input_port(), indices.num_velocities)):
+            builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(size))).get_output_port(), port)
+        return plant, indices, np.concatenate([list(config.sim.q0), list(config.sim.q0), np.zeros(2 * nj)])
+
+    def arm(builder):
+        handles = add_simulated_arm(builder, config)
+        builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(nj))).get_output_port(), handles.torque_input)
+        return handles.plant, handles.indices, handles.x0
+
+    out = {"sets": list(sets), "t_final_s": t_final}
+    for name, wire in (("plant", plant_alone), ("arm", arm)):
+        walls = []
+        for _ in range(repetitions):
+            builder = DiagramBuilder()
+            plant, indices, x0 = wire(builder)
+            simulator = make_simulator(builder.Build(), config)
+            plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
+                                            indices.drake_state(x0))
+            simulator.Initialize()
+            start = time.perf_counter()
+            simulator.AdvanceTo(t_final)
+            walls.append(time.perf_counter() - start)
+        wall, evaluations = _median(walls), simulator.get_integrator().get_num_derivative_evaluations()
+        out[name] = {"wall_time_s": wall, "realtime_factor": t_final / wall, "derivative_evaluations": evaluations,
+                     "us_per_derivative_evaluation": wall / evaluations * 1e6}
+    return out
+
+
 def result_columns(result) -> dict:
     return {k: np.asarray(v) for k, v in result.columns.items()}
 
@@ -513,6 +569,13 @@ def acceptance(r: dict) -> list[dict]:
         f["realtime_factor"] >= 20, "x real time")
     row(f"flagship {fs['t_final_s']:g} s, symbolic plant, default integrator", fs["realtime_factor"], ">= 40",
         fs["realtime_factor"] >= 40, "x real time")
+    for name, goal in (("MultibodyPlant", 20), ("symbolic", 40)):
+        floor = r.get("plant_floor", {}).get(name)
+        if floor:
+            for part, what in (("plant", "plant system alone"), ("arm", "arm diagram (plant, friction, sensors)")):
+                row(f"upper bound: the {name} {what}, default integrator, no controller",
+                    floor[part]["realtime_factor"], f">= {goal} possible?", floor[part]["realtime_factor"] >= goal,
+                    "x real time")
     for key, goal, what in (("flagship_fastest_certified", 20, "MultibodyPlant"),
                             ("flagship_symbolic_fastest_certified", 40, "symbolic plant")):
         if key in r:
@@ -620,7 +683,12 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         fused = build_scenario(flagship_config(size["t_final"])).diagram.GetSubsystemByName("fused_controller")
         result["per_event"]["fused_controller"] = {
             "update_us": _periodic_update_cost(fused, _fixed_context(fused), size["event_calls"]),
-            "replaces": "observer update, LQR update and torque output, feedforward events, fault latch"}
+            "replaces": "observer update, LQR update and torque output, feedforward events, fault latch",
+            "system": type(fused).__name__}
+        fused_reference = build_scenario(flagship_config(size["t_final"], ['sim.controller="fused"'])).diagram \
+            .GetSubsystemByName("fused_controller")
+        result["per_event"]["fused_controller"]["fused_update_us"] = _periodic_update_cost(
+            fused_reference, _fixed_context(fused_reference), size["event_calls"])
 
     def systems_path():
         result["flagship_systems"], _ = measure_flagship(size["t_final"], size["repetitions"], SYSTEMS)
@@ -654,9 +722,14 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         result["flagship_symbolic"], _ = measure_flagship(size["t_final"], size["repetitions"],
                                                           ['sim.plant="symbolic"'])
 
+    def floors():
+        result["plant_floor"] = {name: measure_plant_floor(size["t_final"], size["repetitions"], sets)
+                                 for name, sets in (("MultibodyPlant", []), ("symbolic", ['sim.plant="symbolic"']))}
+
     steps = [("build time", lambda: result.__setitem__("build", measure_build(size["build_repetitions"]))),
              (f"flagship {size['t_final']} s x {size['repetitions']}", flagship),
-             ("flagship, symbolic plant", symbolic), ("flagship, per-block systems", systems_path),
+             ("flagship, symbolic plant", symbolic), ("plant alone (floor)", floors),
+             ("flagship, per-block systems", systems_path),
              ("numpy baseline", baseline), ("per-event costs", per_event), ("growth with duration", durations)]
     if size["memory_t_finals"]:
         steps.append(("memory", lambda: growth.__setitem__(
@@ -778,7 +851,9 @@ def markdown(r: dict) -> str:
         lines.append(f"| {a['measure']} | {value} | {a['goal']} | {a['result'] or ''} |")
     pf = pe.get("fused_controller")
     if pf:
-        lines += ["", f"Fused controller update (one per T_s, replacing {pf['replaces']}): {pf['update_us']:.1f} µs."]
+        lines += ["", f"Controller update ({pf.get('system', 'FusedController')}, one per T_s, replacing {pf['replaces']}): "
+                      f"{pf['update_us']:.1f} µs" + (f"; FusedController (bit-identical to the blocks) "
+                                                     f"{pf['fused_update_us']:.1f} µs." if 'fused_update_us' in pf else ".")]
     lines += ["", "| target | met |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in r["targets"].items()]
     lines += ["", "Top Python hot spots (cProfile, tottime):", "",

@@ -154,10 +154,12 @@ class SimSection(Section):
                                  "else the MultibodyPlant with a note); linear: the §3 model as a Drake "
                                  "LinearSystem", allowed=("full", "symbolic", "linear"))
     t_final: float = setting(2.0, "simulated time", "s", rule="positive")
-    controller: str = setting("fused", "fused: the feedforward, observer, LQR servo and fault latch as one "
+    controller: str = setting("affine", "fused: the feedforward, observer, LQR servo and fault latch as one "
                                        "discrete update per T_s (FusedController, DESIGN §7.4; the passivity "
                                        "controller always runs as its own system); systems: one LeafSystem per "
-                                       "block (the reference)", allowed=("fused", "systems"))
+                                       "block (the reference); affine: the fused equations as one affine map "
+                                       "per sample (one matrix-vector product, equal to fused to rounding)",
+                                 allowed=("fused", "affine", "systems"))
     integrator: str = setting("runge_kutta3", "integration scheme", allowed=INTEGRATORS)
     fixed_step: bool = setting(True, "true: steps of exactly sim.max_step (faster and, at T_s/4, more "
                                      "accurate than error control on the two-link arm); an arm from its "

@@ -30,7 +30,8 @@ def quick_result(tmp_path_factory):
 
 def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
     lines = [line for line in quick_result[2] if line.startswith("bench")]
-    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "flagship, per-block systems",
+    parts = ["build time", "flagship 1.2 s x 1", "flagship, symbolic plant", "plant alone (floor)",
+             "flagship, per-block systems",
              "numpy baseline", "per-event costs", "growth with duration", "integration accuracy",
              "flagship, fastest certified integrator", "profile"]          # quick mode: no memory run, no sweep
     assert [line.split(" done")[0] for line in lines[:-1]] == \
@@ -52,6 +53,23 @@ def test_acceptance_rows_say_pass_or_miss_against_the_issue_goals(quick_result):
     assert d["value"] == pytest.approx(1 / r["drake_over_baseline_wall_time"])
     assert r["per_event"]["fused_controller"]["update_us"] > 0
     assert r["flagship_fastest_certified"]["integrator_option"] == r["integration"]["fastest_within_half_count"]
+
+
+def test_plant_floor_runs_the_flagships_integrator(quick_result):
+    """The floors run the flagship's plant on its integrator: fixed RK3 steps of T_s/4 over the
+    run, 3 derivative evaluations each, for the plant alone and the arm diagram; each bound has
+    its acceptance row."""
+    _, r, _ = quick_result
+    rows = {a["measure"]: a for a in r["acceptance"]}
+    steps = r["plant_floor"]["MultibodyPlant"]["t_final_s"] / (0.002 / 4)
+    for name, goal in (("MultibodyPlant", 20), ("symbolic", 40)):
+        for part in ("plant", "arm"):
+            floor = r["plant_floor"][name][part]
+            assert floor["derivative_evaluations"] == pytest.approx(3 * steps, rel=1e-3)
+            assert _positive(floor["realtime_factor"])
+        row = rows[f"upper bound: the {name} plant system alone, default integrator, no controller"]
+        assert row["value"] == r["plant_floor"][name]["plant"]["realtime_factor"]
+        assert row["result"] == ("PASS" if row["value"] >= goal else "MISS")
 
 
 def test_quick_json_fields(quick_result):

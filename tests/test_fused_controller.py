@@ -65,7 +65,7 @@ def test_one_update_equals_the_per_block_updates(rng):
     """From random states and inputs at samples before, at and after a design switch, at k = 0
     (the pure correction) and beyond the tables: the fused update's x̂a, v, r, u_ff, u_fb and
     command equal DisturbanceObserver's and LqrServo's updates and LqrServo's torque on them."""
-    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2"]))
+    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2", 'sim.controller="fused"']))
     fused = scenario.diagram.GetSubsystemByName("fused_controller")
     loop, s = fused.loop, fused.slices
     observer = controller_system(scenario.diagram, "disturbance_observer")
@@ -120,7 +120,7 @@ def test_one_update_equals_the_per_block_updates(rng):
 
 def test_the_flag_latches_on_the_previous_residual():
     """f(k) = 1 once |r(k−1)| exceeds the threshold (FaultLatch), and stays 1."""
-    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2",
+    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2", 'sim.controller="fused"',
                                                                    'faults.reaction="feedforward_only"']))
     fused = scenario.diagram.GetSubsystemByName("fused_controller")
     s = fused.slices

@@ -28,8 +28,10 @@ SWITCHES = [(0.4, 0.004), (0.8, 0.002)]
 def test_one_segment_schedule_equals_the_fixed_run(kind):
     """[[0, 2 ms, 4]] on the base tick 2 ms: the baseline's tables are the fixed ones (same floats,
     t_k = k·T_s), the observer and servo the fixed designs, so the closed loop on the full plant
-    (friction, disturbance step) logs the same numbers bit for bit."""
-    fixed = mra.simulate(SCENARIOS[kind])
+    (friction, disturbance step) logs the same numbers bit for bit (against the fixed run's fused
+    update, bit-identical to the per-block systems a schedule runs; the default affine update
+    equals them to rounding only)."""
+    fixed = mra.simulate(SCENARIOS[kind], **{"sim.controller": "fused"})
     sched = mra.simulate(SCENARIOS[kind], **{"timing.schedule": [[0.0, 2e-3, 4]]})
     assert fixed.columns == sched.columns
     for c in fixed.columns:

@@ -11,7 +11,7 @@ from pydrake.multibody.plant import MultibodyPlant
 
 from conftest import three_joint_params
 from multirate_arm.systems.plant.arm_plant import add_arm_plant, arm_urdf
-from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance, friction_expressions
 from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
 from multirate_arm.systems.plant.symbolic_plant import (MAX_SYMBOLIC_JOINTS, SymbolicArmPlant, SymbolicPlantFallback,
                                                   add_symbolic_arm_plant, random_state_and_inputs,
@@ -140,6 +140,28 @@ def test_open_loop_run_equals_the_multibody_plants():
     # scale stay within 1e-9 (rad, rad/s) over 1000 steps of this damped arm.
     assert np.abs(value - reference).max() <= 1e-9
     assert np.abs(reference - x0).max() > 0.05   # the arm did move
+
+
+@pytest.mark.parametrize("name", ["2-joint", "2-joint-gravity"])
+def test_friction_inside_the_equations_equals_the_friction_system(name, rng):
+    """The symbolic plant with the friction law in its equations (the arm diagram's symbolic
+    plant) has the derivatives of the plant closed by FrictionAndDisturbance, at random states
+    (velocities across the Coulomb regularisation, ±50 ε) and inputs, to 1e-12 of their scale."""
+    params = ARMS[name]
+    plain, idx = add_symbolic_arm_plant(None, params)
+    merged, _ = add_symbolic_arm_plant(None, params, friction=friction_expressions)
+    assert merged.includes_friction and not plain.includes_friction
+    law = FrictionAndDisturbance(params, idx)
+    law_context = law.CreateDefaultContext()
+    a, b = plain.CreateDefaultContext(), merged.CreateDefaultContext()
+    for _ in range(40):
+        x = np.concatenate([rng.uniform(-1, 1, 4), rng.uniform(-50, 50, 4) * params.coulomb_velocity])
+        u, Q = rng.normal(size=2) * 50, rng.normal(size=4) * 5
+        law.get_input_port().FixValue(law_context, x)
+        friction = law.get_output_port().Eval(law_context)
+        reference = derivatives(plain, a, x, u, Q + friction)
+        value = derivatives(merged, b, x, u, Q)
+        assert np.abs(value - reference).max() <= 1e-12 * np.abs(reference).max()
 
 
 def test_fallback_above_the_joint_limit_gives_a_note():

@@ -12,7 +12,7 @@ from pydrake.systems.primitives import MatrixGain, PassThrough, Saturation
 from multirate_arm.systems.plant.arm_plant import ArmIndices, add_arm_plant
 from multirate_arm.systems.plant.symbolic_plant import add_symbolic_arm_plant
 from multirate_arm.systems.plant.encoders import QuantizedEncoders
-from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
+from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance, friction_expressions
 from multirate_arm.systems.plant.parameters import ArmParameters
 from multirate_arm.systems.plant.sensor_faults import SensorFaults
 from multirate_arm.systems.plant.torque_limit_schedule import ScheduledSaturation
@@ -120,12 +120,17 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     if params.rigid_urdf and config.sim.plant != "symbolic":   # the converted text `urdf` writes
         plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=config.plant.urdf,
                                        urdf_text=cfg.flexible_arm(config, "plant").urdf)
+    elif config.sim.plant == "symbolic":   # the friction law inside the plant's equations
+        plant, indices = add_symbolic_arm_plant(builder, params, name="flexible_arm", urdf_path=urdf_path,
+                                                friction=friction_expressions)
     else:
         plant, indices = add_plant(builder, params, name="flexible_arm", urdf_path=urdf_path)
     d = config.disturbance
     friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
-        params, indices, list(config.disturbance.torque), t_on=float(d.t_on), side=d.side))
-    builder.Connect(plant.get_state_output_port(), friction.get_input_port())
+        params, indices, list(config.disturbance.torque), t_on=float(d.t_on), side=d.side,
+        friction=not getattr(plant, "includes_friction", False)))
+    if friction.num_input_ports():
+        builder.Connect(plant.get_state_output_port(), friction.get_input_port())
     builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())

@@ -18,7 +18,7 @@ from pydrake.systems.primitives import Adder, Demultiplexer, LinearSystem, Multi
 
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
-from multirate_arm.systems.feedback.fused_controller import FusedController, fused_loop
+from multirate_arm.systems.feedback.fused_controller import AffineFusedController, FusedController, fused_loop
 from multirate_arm.systems.models.linear_model import linear_model, state_names
 
 from .. import config as cfg
@@ -70,13 +70,15 @@ def _fusable(ff, observer, feedback) -> bool:
             and type(ff) in (MultirateFeedforward, SampledInverseFeedforward, ZpetcFeedforward))
 
 
-def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool):
-    """The ``FusedController`` of the per-block systems (DESIGN §7.4); they stay its reference."""
+def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool, kind: str = "fused"):
+    """The ``FusedController`` (``kind`` "fused") or ``AffineFusedController`` ("affine") of the
+    per-block systems (DESIGN §7.4); they stay its reference."""
     loop = fused_loop(ff, observer, servo, thresholds, cut)
     if not with_feedforward:
         loop.U[:] = 0.0
         loop.feedforward = False
-    return FusedController(loop, {s.get_name(): s for s in (ff, observer, servo)})
+    system = AffineFusedController if kind == "affine" else FusedController
+    return system(loop, {s.get_name(): s for s in (ff, observer, servo)})
 
 
 def _fused_signals(builder, fused, nj: int) -> dict:
@@ -192,9 +194,10 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
             measured = mux.get_output_port()
         else:
             measured = arm.encoders.GetOutputPort(f"{measurement}_angles")
-        if config.sim.controller == "fused" and schedule is None and _fusable(ff, observer, feedback):
+        if config.sim.controller in ("fused", "affine") and schedule is None and _fusable(ff, observer, feedback):
             fused = builder.AddNamedSystem("fused_controller", _fused_controller(
-                ff, observer, feedback, thresholds, cut, with_feedforward=ff_kind != "none"))
+                ff, observer, feedback, thresholds, cut, with_feedforward=ff_kind != "none",
+                kind=config.sim.controller))
             builder.Connect(measured, fused.GetInputPort("measured_angles"))
         else:
             builder.AddSystem(ff)

@@ -265,3 +265,156 @@ def fused_loop(feedforward, observer, servo, thresholds, cut_feedback: bool) -> 
                      has_known=has_known, xa0=xa0,
                      gains=gains, mode=mode, switch=switch, TC=servo._TC, G_d=servo.G_d, v0=v0, U=U, X=X,
                      thresholds=np.asarray(thresholds, dtype=float), cut_feedback=bool(cut_feedback))
+
+
+def affine_update_tables(loop: FusedLoop):
+    """The fused update of ``loop`` as one affine map per sample (DESIGN §7.4):
+
+        [x̂a⁺; v⁺; r; u_ff; u_fb; u_cmd] = W_j(k) [x̂a; v; u(k−1); y(k)] + c(k)
+
+    (the fault flag apart). Returns (W, index, c): the distinct matrices ``W`` (a list), per
+    sample k the index of its matrix and the affine term ``c`` (K × rows), the same equations as
+    ``FusedController._update`` with the fault latch open, every product expanded. The matrix
+    depends on the observer's prediction model and gain and the servo's design at k (a bumpless
+    reset at a switch); the affine term on the tables u_f(k), x_r(k), x_r(k−1) and w(k)."""
+    s = loop.slices()
+    n, na, nv = loop.num_states, loop.sizes["xa"], loop.sizes["v"]
+    p, m = loop.sizes["r"], loop.sizes["u_ff"]
+    K = loop.num_samples
+    I = np.eye(na)
+    E = np.zeros((n, na))
+    E[:, :n] = np.eye(n)
+    F = np.zeros((na - n, na))
+    F[:, n:] = np.eye(na - n)
+    rows = s["u_cmd"].stop - 1            # the flag has no row
+    rx = slice(0, na)
+    rv = slice(na, na + nv)
+    rr = slice(rv.stop, rv.stop + p)
+    rff = slice(rr.stop, rr.stop + m)
+    rfb = slice(rff.stop, rff.stop + m)
+    rcmd = slice(rfb.stop, rfb.stop + m)
+    cols = na + nv + m + p
+    cx, cv, cu, cy = slice(0, na), slice(na, na + nv), slice(na + nv, na + nv + m), slice(na + nv + m, cols)
+    previous_mode = np.roll(loop.mode, 1)
+    keys = list(zip(loop.pred.tolist(), loop.gain.tolist(), loop.mode.tolist(), loop.switch.tolist(),
+                    previous_mode.tolist()))
+    matrices, index, seen = [], np.zeros(K, int), {}
+    # per sample: the affine parts that multiply the tables, per matrix
+    parts = []
+    for k, key in enumerate(keys):
+        if key not in seen:
+            pred, gain, mode, switch, old = key
+            if pred < 0:
+                P, Q = I, np.zeros((na, m))
+            else:
+                P, Q = loop.models[pred][0], loop.models[pred][1]
+            L = loop.models[gain][2]
+            G = I - L @ loop.C_a
+            Kx1, Kv1 = loop.gains[mode]
+            if switch:
+                Kx0, Kv0 = loop.gains[old]
+                Vv = np.linalg.solve(Kv1, Kv0)
+                Ve = np.linalg.solve(Kv1, (Kx0 - Kx1) + Kv0 @ loop.TC)
+            else:
+                Vv, Ve = np.eye(nv), loop.TC
+            Kfb = Kx1 @ E + (0.0 if loop.G_d is None else loop.G_d @ F)
+            W = np.zeros((rows, cols))
+            W[rx, cx], W[rx, cu], W[rx, cy] = G @ P, G @ Q, L
+            W[rv, cx], W[rv, cv] = Ve @ E, Vv
+            W[rr, cx], W[rr, cu], W[rr, cy] = -loop.C_a @ P, -loop.C_a @ Q, np.eye(p)
+            W[rfb] = -Kfb @ W[rx] - Kv1 @ W[rv]
+            W[rcmd] = W[rfb]
+            # the affine term: c = Cw w(k) + Cxp x_r(k−1) + Cx x_r(k) + Cu u_f(k)
+            Sw = np.zeros((na, n))
+            Sw[:n] = np.eye(n)
+            Sw = Sw if pred >= 0 else np.zeros((na, n))     # the pure correction adds no w
+            Cw = np.zeros((rows, n))
+            Cw[rx], Cw[rr] = G @ Sw, -loop.C_a @ Sw
+            Cxp = np.zeros((rows, n))
+            Cxp[rv] = -Ve
+            Cw[rfb] = -Kfb @ Cw[rx]
+            Cxp[rfb] = -Kv1 @ Cxp[rv]
+            Cx = np.zeros((rows, n))
+            Cx[rfb] = Kx1
+            Cw[rcmd], Cxp[rcmd], Cx[rcmd] = Cw[rfb], Cxp[rfb], Cx[rfb]
+            seen[key] = len(matrices)
+            matrices.append(np.ascontiguousarray(W))
+            parts.append((Cw, Cxp, Cx))
+        index[k] = seen[key]
+    X_pre = loop.X[np.maximum(np.arange(K) - 1, 0)]
+    known = np.where(loop.has_known[:, None], loop.known, 0.0)
+    c = np.zeros((K, rows))
+    for j, (Cw, Cxp, Cx) in enumerate(parts):
+        at = index == j
+        c[at] = known[at] @ Cw.T + X_pre[at] @ Cxp.T + loop.X[at] @ Cx.T
+    c[:, rff] += loop.U
+    if loop.feedforward:
+        c[:, rcmd] += loop.U
+    return matrices, index, c
+
+
+class AffineFusedController(LeafSystem):
+    """The equations of ``FusedController`` as one affine map per sample T_s (DESIGN §7.4):
+    z⁺ = W_j(k) [x̂a; v; u(k−1); y(k)] + c(k) (``affine_update_tables``), then the fault latch
+    f ← f or |r_prev| > r̄ (with the cut: u_fb = 0, u_cmd = u_ff). One matrix-vector product per
+    event instead of the blocks' dozen operations: equal to ``FusedController`` to rounding, not
+    bit for bit. Same ports, state layout, ``loop``, ``slices`` and ``reference_systems``."""
+
+    def __init__(self, loop: FusedLoop, reference_systems: dict | None = None):
+        super().__init__()
+        self.loop = loop
+        self.reference_systems = dict(reference_systems or {})
+        self.period = float(loop.period)
+        self.slices = s = loop.slices()
+        matrices, index, c = affine_update_tables(loop)
+        self._W = [W.dot for W in matrices]
+        self._index = index.tolist()
+        self._c = c
+        self._last = loop.num_samples - 1
+        self._core = s["v"].stop                       # [x̂a; v]: the part the map reads
+        self._flag = s["flag"].start
+        self._r = s["r"]
+        self._thresholds = loop.thresholds.tolist()
+        self._cut = bool(loop.cut_feedback)
+        self._ff, self._fb = s["u_ff"], s["u_fb"]
+        self._end = s["u_cmd"].start
+        assert self._flag == self._end - 1           # the flag closes the internal state
+        m, p = loop.sizes["u_ff"], loop.sizes["r"]
+        core = self._core
+        self._s_core, self._s_torque, self._s_measured = slice(0, core), slice(core, core + m), slice(core + m, core + m + p)
+        self._input = np.zeros(core + m + p)          # [x̂a; v; u(k−1); y(k)], reused by every event
+        self._internal_value = np.zeros(self._end)
+        z0 = loop.initial_state()
+        self._internal = self.DeclareDiscreteState(BasicVector(z0[:self._end]))
+        self._command = self.DeclareDiscreteState(BasicVector(z0[self._end:]))
+        self._torque = self.DeclareVectorInputPort("torque", m)
+        self._measured = self.DeclareVectorInputPort("measured_angles", p)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclareStateOutputPort("command", self._command)
+        self.DeclareStateOutputPort("signals", self._internal)
+
+    def _update(self, context, discrete_state):
+        k = int(round(context.get_time() / self.period))
+        if k > self._last:
+            k = self._last
+        z = context.get_discrete_state(self._internal).get_value()
+        x = self._input
+        x[self._s_core] = z[self._s_core]
+        x[self._s_torque] = self._torque.Eval(context)
+        x[self._s_measured] = self._measured.Eval(context)
+        out = self._W[self._index[k]](x)
+        out += self._c[k]
+        flag = z[self._flag]
+        if flag <= 0.5:
+            for value, bound in zip(z[self._r].tolist(), self._thresholds):
+                if abs(value) > bound:
+                    flag = 1.0
+                    break
+        internal, end = self._internal_value, self._end
+        if flag > 0.5 and self._cut:
+            out[self._fb] = 0.0
+            out[end - 1:] = out[self._ff]
+        internal[:-1] = out[:end - 1]
+        internal[-1] = flag
+        discrete_state.get_mutable_vector(self._internal).SetFromVector(internal)
+        discrete_state.get_mutable_vector(self._command).SetFromVector(out[end - 1:])

@@ -87,7 +87,9 @@ class FrictionAndDisturbance(Diagram):
     """Coulomb/viscous friction and a step disturbance, as plant generalized forces (§1)."""
 
     def __init__(self, params: ArmParameters, indices: ArmIndices,
-                 disturbance=None, t_on: float = 0.0, side: str = "link"):
+                 disturbance=None, t_on: float = 0.0, side: str = "link", friction: bool = True):
+        """``friction = False``: the disturbance step alone, no input (a plant whose equations
+        include the friction law, ``SymbolicArmPlant``)."""
         super().__init__()
         nj = params.num_joints
         if side not in ("link", "motor"):
@@ -99,9 +101,14 @@ class FrictionAndDisturbance(Diagram):
             raise UserInputError(f"disturbance.t_on = {t_on}: must be >= 0 [s]")
         step = np.zeros(2 * nj)
         step[(0 if side == "motor" else nj) + np.arange(nj)] = d
+        builder = DiagramBuilder()
+        if not friction:
+            self.step = builder.AddNamedSystem("disturbance_step", DisturbanceStep(indices.link_force_map() @ step, t_on))
+            builder.ExportOutput(self.step.get_output_port(), "generalized_force")
+            builder.BuildInto(self)
+            return
         v = [Variable(f"v{i}") for i in range(2 * nj)]
         dummy = Variable("unused")  # Drake 1.51's SymbolicVectorSystem needs a state to be evaluated
-        builder = DiagramBuilder()
         # the law on the 2 n_j link-side rates only (a C++ MatrixGain selects them): its symbolic
         # evaluation, at every derivative evaluation, then binds 2 n_j + 1 variables instead of 4 n_j + 1
         rates = builder.AddNamedSystem("link_side_rates", MatrixGain(indices.link_side_map()[2 * nj:, :]))

@@ -443,15 +443,25 @@ class SymbolicArmPlant(Diagram):
     diagrams call (``SetPositionsAndVelocities``, ``num_positions`` …).
     """
 
-    def __init__(self, dynamics: SymbolicArmDynamics):
+    def __init__(self, dynamics: SymbolicArmDynamics, friction=None):
+        """``friction``: the generalized friction forces Q_f(x) (2n expressions of the state,
+        ``friction_disturbance.friction_expressions``) evaluated inside the equations, Q = Q_f(x)
+        + Q_ext: ``applied_generalized_force`` is then the external force Q_ext alone (one C++
+        system on the derivative path instead of the friction diagram's four)."""
         super().__init__()
         self.dynamics = dynamics
         self.indices = dynamics.indices
         nj, nv = len(dynamics.actuation), len(dynamics.generalized_force)
         self._nq, self._nv, self._nu = dynamics.indices.num_positions, nv, nj
+        self.includes_friction = friction is not None
+        derivatives = dynamics.derivatives
+        if friction is not None:
+            total = {q: Expression(q) + f for q, f in zip(dynamics.generalized_force, friction)}
+            derivatives = np.array([e.Substitute(total) for e in derivatives])
+        self.derivatives = derivatives
         builder = DiagramBuilder()
         self.equations = builder.AddNamedSystem("equations_of_motion", SymbolicVectorSystem(
-            state=dynamics.state, input=dynamics.inputs, dynamics=dynamics.derivatives, output=dynamics.state))
+            state=dynamics.state, input=dynamics.inputs, dynamics=derivatives, output=dynamics.state))
         mux = builder.AddNamedSystem("inputs", Multiplexer([nj, nv]))
         builder.Connect(mux.get_output_port(), self.equations.get_input_port())
         self._actuation = builder.ExportInput(mux.get_input_port(0), "actuation")
@@ -486,12 +496,13 @@ class SymbolicArmPlant(Diagram):
 
 
 def add_symbolic_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
-                           name: str = "flexible_arm", urdf_path: str | None = None):
+                           name: str = "flexible_arm", urdf_path: str | None = None, friction=None):
     """The arm as a ``SymbolicArmPlant``, or the MultibodyPlant with a ``SymbolicPlantFallback`` warning.
 
     Same arguments and return value as ``arm_plant.add_arm_plant``: (plant, ``ArmIndices``).
     Falls back above ``MAX_SYMBOLIC_JOINTS`` joints and for a URDF without the motor/spring
-    structure; the warning's one line says which.
+    structure; the warning's one line says which. ``friction``: a function (params, indices,
+    state variables) → Q_f of the friction law the equations then include (``SymbolicArmPlant``).
     """
     reason = None
     if params.num_joints > MAX_SYMBOLIC_JOINTS:
@@ -506,7 +517,8 @@ def add_symbolic_arm_plant(builder: DiagramBuilder | None, params: ArmParameters
     if reason is not None:
         warnings.warn(reason, SymbolicPlantFallback, stacklevel=2)
         return add_arm_plant(builder, params, name=name, urdf_path=urdf_path)
-    plant = SymbolicArmPlant(dynamics)
+    plant = SymbolicArmPlant(dynamics, None if friction is None else
+                             friction(params, dynamics.indices, dynamics.state))
     plant.set_name(name)
     if builder is not None:
         builder.AddSystem(plant)
