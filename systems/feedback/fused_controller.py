@@ -119,6 +119,27 @@ def _matvec(M: np.ndarray):
     return M.dot if M.flags["C_CONTIGUOUS"] else M.__matmul__
 
 
+def _declare_state_and_ports(system, loop: FusedLoop) -> None:
+    """A fused controller's state (``_internal`` [x̂a, v, r, u_ff, u_fb, f] and ``_command``, from
+    ``loop.initial_state()``), its input ports ``torque`` and ``measured_angles``, its periodic
+    update ``system._update`` at T_s and the state output ports ``command`` and ``signals``."""
+    z0 = loop.initial_state()
+    end = loop.slices()["u_cmd"].start
+    system._internal = system.DeclareDiscreteState(BasicVector(z0[:end]))
+    system._command = system.DeclareDiscreteState(BasicVector(z0[end:]))
+    system._torque = system.DeclareVectorInputPort("torque", loop.sizes["u_ff"])
+    system._measured = system.DeclareVectorInputPort("measured_angles", loop.sizes["r"])
+    system.DeclarePeriodicDiscreteUpdateEvent(system.period, 0.0, system._update)
+    system.DeclareStateOutputPort("command", system._command)
+    system.DeclareStateOutputPort("signals", system._internal)
+
+
+def _sample(system, context) -> int:
+    """The sample index k = t / T_s of the event, at most the tables' last (constant beyond)."""
+    k = int(round(context.get_time() / system.period))
+    return k if k <= system._last else system._last
+
+
 class FusedController(LeafSystem):
     """One periodic update at T_s of the equations of the module doc (ports as documented there)."""
 
@@ -155,23 +176,12 @@ class FusedController(LeafSystem):
         self._zero = np.zeros(loop.sizes["u_fb"])
         self._feedforward = bool(loop.feedforward)
         self._sl = (s["xa"], s["v"], s["r"], s["u_ff"], s["u_fb"], s["flag"].start)
-        z0 = loop.initial_state()
-        end = s["u_cmd"].start
-        self._internal = self.DeclareDiscreteState(BasicVector(z0[:end]))
-        self._command = self.DeclareDiscreteState(BasicVector(z0[end:]))
-        m, p = loop.sizes["u_ff"], loop.sizes["r"]
-        self._torque = self.DeclareVectorInputPort("torque", m)
-        self._measured = self.DeclareVectorInputPort("measured_angles", p)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        self.DeclareStateOutputPort("command", self._command)
-        self.DeclareStateOutputPort("signals", self._internal)
+        _declare_state_and_ports(self, loop)
 
     def _update(self, context, discrete_state):
         # The per-block systems' operations in their order; a matrix-vector product is ``M.dot``
         # where that is ``M @ x`` bit for bit (C-contiguous M, half the Python cost), else ``M @ x``.
-        k = int(round(context.get_time() / self.period))
-        if k > self._last:
-            k = self._last
+        k = _sample(self, context)
         n = self._n
         s_xa, s_v, s_r, s_ff, s_fb, i_flag = self._sl
         z = context.get_discrete_state(self._internal).get_value()
@@ -384,19 +394,10 @@ class AffineFusedController(LeafSystem):
         self._s_core, self._s_torque, self._s_measured = slice(0, core), slice(core, core + m), slice(core + m, core + m + p)
         self._input = np.zeros(core + m + p)          # [x̂a; v; u(k−1); y(k)], reused by every event
         self._internal_value = np.zeros(self._end)
-        z0 = loop.initial_state()
-        self._internal = self.DeclareDiscreteState(BasicVector(z0[:self._end]))
-        self._command = self.DeclareDiscreteState(BasicVector(z0[self._end:]))
-        self._torque = self.DeclareVectorInputPort("torque", m)
-        self._measured = self.DeclareVectorInputPort("measured_angles", p)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        self.DeclareStateOutputPort("command", self._command)
-        self.DeclareStateOutputPort("signals", self._internal)
+        _declare_state_and_ports(self, loop)
 
     def _update(self, context, discrete_state):
-        k = int(round(context.get_time() / self.period))
-        if k > self._last:
-            k = self._last
+        k = _sample(self, context)
         z = context.get_discrete_state(self._internal).get_value()
         x = self._input
         x[self._s_core] = z[self._s_core]
