@@ -119,6 +119,16 @@ def _matvec(M: np.ndarray):
     return M.dot if M.flags["C_CONTIGUOUS"] else M.__matmul__
 
 
+def _keep_loop(system, loop: FusedLoop, reference_systems) -> dict:
+    """Keep ``loop``, its period and slices and the per-block ``reference_systems`` it was made
+    from (their designs: analysis, certificates, bench) on a fused controller; returns the slices."""
+    system.loop = loop
+    system.reference_systems = dict(reference_systems or {})
+    system.period = float(loop.period)
+    system.slices = loop.slices()
+    return system.slices
+
+
 def _declare_state_and_ports(system, loop: FusedLoop) -> None:
     """A fused controller's state (``_internal`` [x̂a, v, r, u_ff, u_fb, f] and ``_command``, from
     ``loop.initial_state()``), its input ports ``torque`` and ``measured_angles``, its periodic
@@ -145,11 +155,7 @@ class FusedController(LeafSystem):
 
     def __init__(self, loop: FusedLoop, reference_systems: dict | None = None):
         super().__init__()
-        self.loop = loop
-        #: the per-block systems it was made from (their designs: analysis, certificates, bench)
-        self.reference_systems = dict(reference_systems or {})
-        self.period = float(loop.period)
-        self.slices = s = loop.slices()
+        s = _keep_loop(self, loop, reference_systems)
         n = loop.num_states
         self._n = n
         # per sample, as plain Python lists (cheaper to index than numpy arrays in the event), of
@@ -372,10 +378,7 @@ class AffineFusedController(LeafSystem):
 
     def __init__(self, loop: FusedLoop, reference_systems: dict | None = None):
         super().__init__()
-        self.loop = loop
-        self.reference_systems = dict(reference_systems or {})
-        self.period = float(loop.period)
-        self.slices = s = loop.slices()
+        s = _keep_loop(self, loop, reference_systems)
         matrices, index, c = affine_update_tables(loop)
         self._W = [W.dot for W in matrices]
         self._index = index.tolist()
