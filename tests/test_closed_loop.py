@@ -249,8 +249,10 @@ def test_default_rest_design_recovers_from_the_step_at_rest(rejection):
 
 
 @pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met: measured 0.508 / 0.544 s with "
-                   "the certified rest design; faster rest designs found (0.27 / 0.52 s with feedback.at_rest="
-                   "\"stuck\") are unstable on the barely held arms (friction slope 0.02-0.3)")
+                   "the certified rest design (its disturbance estimate reaches 3.7 of 5 N m 0.3 s after the step: "
+                   "the stuck motor shows the link through its creep only, DESIGN §7.3); feedback.at_rest="
+                   "\"stuck\" (0.27 / 0.52 s with the earlier observer) is not certified (stuck-arm radius 1.22) "
+                   "and now hunts at rest")
 def test_default_rest_design_recovery_target(rejection):
     _, _, metrics = rejection
     rec = joints(metrics, "recovery_time_s")

@@ -45,9 +45,7 @@ class DisturbanceStep(LeafSystem):
         self._index = self.DeclareDiscreteState(BasicVector(value if t_on <= 0 else np.zeros_like(value)))
         if t_on > 0 and np.any(value != 0):
             self.DeclarePeriodicDiscreteUpdateEvent(_NEVER, float(t_on), self._switch_on)
-        self.DeclareVectorOutputPort("generalized_force", value.size,
-                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._index).get_value()),
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareStateOutputPort("generalized_force", self._index)
 
     def _switch_on(self, context, discrete_state):
         discrete_state.get_mutable_vector(self._index).SetFromVector(self._value)
