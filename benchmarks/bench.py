@@ -591,6 +591,10 @@ def acceptance(r: dict) -> list[dict]:
     if b:
         speedup = 1.0 / b["drake_over_baseline_wall_time"]
         row("Drake flagship against the numpy loop", speedup, ">= 2 (faster)", speedup >= 2, "x")
+        scalar = b.get("scalar_python")
+        if scalar:
+            row("Drake flagship against the scalar-Python loop of the same equations",
+                1.0 / scalar["drake_over_scalar_wall_time"], "(reference)", None, "x")
     sweep = r.get("sweep_command", [])
     local = {s["jobs"]: s for s in sweep if s["executor"] == "local" and s["exit_status"] == 0}
     for s in sweep:
@@ -809,6 +813,12 @@ def markdown(r: dict) -> str:
              f"| numpy baseline (RK4, {b['substeps_per_Ts']} substeps/T_s): wall time | {b['wall_time_s']:.3f} s |",
              f"| Drake / baseline wall time (CPU time) | {b['drake_over_baseline_wall_time']:.2f} "
              f"({b['drake_over_baseline_cpu_time']:.2f}) |",
+             *([] if "scalar_python" not in b else [
+                 f"| scalar-Python loop (same loop, the plant's RK4 in Python floats): wall time; Drake / scalar, "
+                 f"numpy / scalar | {b['scalar_python']['wall_time_s']:.3f} s; "
+                 f"{b['scalar_python']['drake_over_scalar_wall_time']:.2f}, "
+                 f"{b['scalar_python']['numpy_over_scalar_wall_time']:.2f} (trajectories equal to "
+                 f"{b['scalar_python']['max_link_angle_difference_vs_numpy_rad']:.1e} rad) |"]),
              f"| link-angle error vs reference: Drake / baseline | {b['drake_link_angle_error_vs_reference_rad']:.2e} / "
              f"{b['link_angle_error_vs_reference_rad'][str(b['substeps_per_Ts'])]:.2e} rad |",
              f"| max link-angle difference Drake vs baseline | {b['max_link_angle_difference_drake_vs_baseline_rad']:.2e} rad |",

@@ -177,6 +177,55 @@ class NumpyBaseline:
                 "derivative_evaluations": evaluations}
 
 
+class ScalarBaseline(NumpyBaseline):
+    """The same loop with the plant integrated in plain Python floats: ``scalar_derivatives`` is
+    ``NumpyBaseline.derivatives`` written out per component (``math.tanh`` for ``np.tanh``) and
+    RK4 runs on tuples, so the per-evaluation cost is Python arithmetic rather than numpy calls on
+    2-vectors. The controller part per T_s is the numpy loop's."""
+
+    def scalar_derivatives(self, x, tau, d_motor, d_link):
+        phi1, phi2, q1, q2, dphi1, dphi2, dq1, dq2 = x
+        k1, k2 = self._k
+        dn1, dn2 = self._dn
+        s1 = k1 * (phi1 - q1) + dn1 * (dphi1 - dq1)
+        s2 = k2 * (phi2 - q2) + dn2 * (dphi2 - dq2)
+        e = self.inv_eps
+        (dm1, dm2), (dmc1, dmc2), (jm1, jm2) = self._Dm, self._DmC, self._Jm
+        ddphi1 = (tau[0] - dm1 * dphi1 - dmc1 * math.tanh(dphi1 * e) - s1 + d_motor[0]) / jm1
+        ddphi2 = (tau[1] - dm2 * dphi2 - dmc2 * math.tanh(dphi2 * e) - s2 + d_motor[1]) / jm2
+        c2, sn2 = math.cos(q2), math.sin(q2)
+        h = self.R * sn2
+        (dr1, dr2), (drc1, drc2) = self._Dr, self._DrC
+        r1 = s1 - dr1 * dq1 - drc1 * math.tanh(dq1 * e) + d_link[0] + h * dq2 * (2.0 * dq1 + dq2)
+        r2 = s2 - dr2 * dq2 - drc2 * math.tanh(dq2 * e) + d_link[1] - h * dq1 * dq1
+        if self.g1 or self.g2:
+            c12 = math.cos(q1 + q2)
+            r1 -= self.g1 * math.cos(q1) + self.g2 * c12
+            r2 -= self.g2 * c12
+        m11, m12, m22 = self.Mr1 + self.Mr2 + 2.0 * self.R * c2, self.Mr2 + self.R * c2, self.Mr2
+        det = m11 * m22 - m12 * m12
+        return (dphi1, dphi2, dq1, dq2, ddphi1, ddphi2, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
+
+    def __init__(self, scenario):
+        super().__init__(scenario)
+        self._k, self._dn, self._Dm, self._DmC, self._Jm, self._Dr, self._DrC = (
+            tuple(float(v) for v in a) for a in (self.K, self.Dn, self.Dm, self.DmC, self.Jm, self.Dr, self.DrC))
+
+    def _rk4(self, x, tau, dist, h, steps):
+        f = self.scalar_derivatives
+        tau = tuple(float(v) for v in tau)
+        dm, dl = (tuple(float(v) for v in d) for d in dist)
+        x = tuple(float(v) for v in x)
+        half, sixth = 0.5 * h, h / 6.0
+        for _ in range(steps):
+            k1 = f(x, tau, dm, dl)
+            k2 = f(tuple(a + half * b for a, b in zip(x, k1)), tau, dm, dl)
+            k3 = f(tuple(a + half * b for a, b in zip(x, k2)), tau, dm, dl)
+            k4 = f(tuple(a + h * b for a, b in zip(x, k3)), tau, dm, dl)
+            x = tuple(a + sixth * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4))
+        return np.array(x)
+
+
 def dynamics_check(scenario, baseline: NumpyBaseline, samples: int = 5, seed: int = 1) -> float:
     """max |ẋ_numpy − ẋ_Drake| (link side) at random states, torques from the diagram."""
     diagram, arm = scenario.diagram, scenario.arm
@@ -265,17 +314,20 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
         if converged is None and whole[str(s)] < 1e-8:
             converged = s
 
-    def timed(substeps):
-        baseline.simulate(substeps, min(t_final, 0.2))        # warm-up
+    def timed(substeps, loop=baseline):
+        loop.simulate(substeps, min(t_final, 0.2))        # warm-up
         walls, cpus = [], []
         for _ in range(max(1, repetitions)):
             start, cpu = time.perf_counter(), time.process_time()
-            baseline.simulate(substeps, t_final)
+            loop.simulate(substeps, t_final)
             walls.append(time.perf_counter() - start)
             cpus.append(time.process_time() - cpu)
         return _median(walls), walls, _median(cpus)
 
     wall, walls, cpu = timed(chosen)
+    scalar = ScalarBaseline(scenario)
+    scalar_wall, _, scalar_cpu = timed(chosen, scalar)
+    scalar_difference = float(np.abs(scalar.simulate(chosen, t_final)["x"][:, 2:4] - sims[chosen]["x"][:, 2:4]).max())
     diff = np.abs(q_drake - sims[chosen]["x"][:n, 2:4])
     out = {"t_final_s": t_final, "method": "fixed-step RK4 inside each T_s (numpy)", "substeps_per_Ts": chosen,
            "reference_substeps_per_Ts": reference_substeps,
@@ -297,7 +349,13 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
            "wall_time_s": wall, "wall_times_s": walls, "realtime_factor": t_final / wall, "cpu_time_s": cpu,
            "derivative_evaluations": sims[chosen]["derivative_evaluations"],
            "drake_over_baseline_wall_time": drake_wall / wall,
-           "drake_over_baseline_cpu_time": drake_cpu / cpu}
+           "drake_over_baseline_cpu_time": drake_cpu / cpu,
+           "scalar_python": {"method": "the same loop, the plant's RK4 in Python floats (ScalarBaseline)",
+                             "wall_time_s": scalar_wall, "cpu_time_s": scalar_cpu,
+                             "realtime_factor": t_final / scalar_wall,
+                             "drake_over_scalar_wall_time": drake_wall / scalar_wall,
+                             "numpy_over_scalar_wall_time": wall / scalar_wall,
+                             "max_link_angle_difference_vs_numpy_rad": scalar_difference}}
     if converged is not None and converged != chosen:
         cwall, _, ccpu = timed(converged)
         out["converged"] = {"substeps_per_Ts": converged, "wall_time_s": cwall, "cpu_time_s": ccpu,

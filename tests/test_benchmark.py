@@ -133,3 +133,16 @@ def test_integration_accuracy_is_certified_against_the_reference(quick_result):
     fastest = acc["fastest_within_half_count"]
     assert fastest is None or acc["options"][fastest]["within_half_count"]
     assert r["targets"]["default_integration_within_half_count"] == acc["default_within_half_count"]
+
+
+def test_scalar_python_loop_is_timed_beside_the_numpy_loop(quick_result):
+    """The scalar-Python loop runs the numpy loop's trajectory (same equations) and is timed in
+    the same run; its ratio to Drake has a reference row."""
+    _, r, _ = quick_result
+    s = r["baseline"]["scalar_python"]
+    assert _positive(s["wall_time_s"]) and _positive(s["realtime_factor"])
+    assert s["max_link_angle_difference_vs_numpy_rad"] <= 1e-12
+    assert s["numpy_over_scalar_wall_time"] == pytest.approx(r["baseline"]["wall_time_s"] / s["wall_time_s"])
+    rows = {a["measure"]: a for a in r["acceptance"]}
+    row = rows["Drake flagship against the scalar-Python loop of the same equations"]
+    assert row["value"] == pytest.approx(1 / s["drake_over_scalar_wall_time"]) and row["result"] is None
