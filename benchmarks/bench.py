@@ -152,8 +152,29 @@ def measure_seven_joint(t_final: float) -> dict | None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")      # B_l's conditioning on this arm
-        _, result, build = drake_run(config)
+        scenario, result, build = drake_run(config)
+    # the plant's own cost: one MultibodyPlant derivative evaluation after a state change; at the
+    # default step T_s/4 with RK3 (12 evaluations per T_s), even an arm without a stiff mode and
+    # with nothing else in the diagram could run at most Ts / (12 × that cost) × real time
+    plant = scenario.arm.plant
+    context = plant.CreateDefaultContext()
+    plant.get_actuation_input_port().FixValue(context, np.zeros(plant.num_actuated_dofs()))
+    plant.get_applied_generalized_force_input_port().FixValue(context, np.zeros(plant.num_velocities()))
+    derivatives = plant.AllocateTimeDerivatives()
+    bump = {"v": 0.0}
+
+    def touch():
+        bump["v"] += 1e-9
+        context.get_mutable_continuous_state_vector().SetAtIndex(0, bump["v"])
+
+    def touch_and_calc():
+        touch()
+        plant.CalcTimeDerivatives(context, derivatives)
+
+    derivative_us = max(0.0, _time_calls(touch_and_calc, 2000) - _time_calls(touch, 2000))
     return {"scenario": FLAGSHIP, "config": "README my_arm.toml", "joints": config.num_joints, "t_final_s": t_final,
+            "plant_derivative_us": derivative_us,
+            "realtime_bound_rk3_Ts_over_4": config.timing.Ts / (12 * derivative_us * 1e-6) if derivative_us else None,
             "wall_time_s": result.wall_time_s, "realtime_factor": t_final / result.wall_time_s,
             "cpu_time_s": result.cpu_time_s, "build_s": build, "integrator_steps": result.integrator_steps,
             "derivative_evaluations": result.derivative_evaluations,
@@ -584,6 +605,14 @@ def acceptance(r: dict) -> list[dict]:
             error = options.get(option, {}).get("error_counts")
             row(f"flagship, {what}, {option} ({error:.3f} count)" if error is not None else f"flagship, {what}",
                 x["realtime_factor"], f">= {goal}", x["realtime_factor"] >= goal, "x real time")
+    seven = r.get("seven_joint")
+    if seven:
+        row(f"7-joint flagship (README my_arm.toml), {seven['t_final_s']:g} s", seven["realtime_factor"], ">= 5",
+            seven["realtime_factor"] >= 5, "x real time")
+        bound = seven.get("realtime_bound_rk3_Ts_over_4")
+        if bound:
+            row("upper bound: its MultibodyPlant's derivatives alone at 12 per T_s (RK3 at T_s/4, no stiff mode)",
+                bound, ">= 5 possible?", bound >= 5, "x real time")
     if "flagship_systems" in r:
         row("flagship, per-block systems (sim.controller = \"systems\")", r["flagship_systems"]["realtime_factor"],
             "(reference)", None, "x real time")
@@ -826,7 +855,10 @@ def markdown(r: dict) -> str:
              *([] if not r.get("seven_joint") else [
                  f"| 7-joint arm (README my_arm.toml) {r['seven_joint']['t_final_s']:g} s: wall time, real-time factor, "
                  f"steps/T_s, build | {r['seven_joint']['wall_time_s']:.2f} s, {r['seven_joint']['realtime_factor']:.2f}×, "
-                 f"{r['seven_joint']['steps_per_Ts']:.0f}, {r['seven_joint']['build_s']:.1f} s |"]),
+                 f"{r['seven_joint']['steps_per_Ts']:.0f}, {r['seven_joint']['build_s']:.1f} s |",
+                 f"| 7-joint MultibodyPlant: one derivative evaluation; the real-time bound at 12 evaluations per T_s "
+                 f"(RK3 at T_s/4, no stiff mode, nothing else in the diagram) | {r['seven_joint']['plant_derivative_us']:.1f} µs; "
+                 f"{r['seven_joint']['realtime_bound_rk3_Ts_over_4']:.2f}× |"]),
              "", "| per event [µs] | project system | C++ primitive | ratio |", "|---|---|---|---|"]
     o, q, m, fr = pe["disturbance_observer"], pe["lqr_servo"], pe["multirate_feedforward"], pe["friction_and_disturbance"]
     lines += [f"| observer update | {o['update_us']:.1f} | {o['cpp_update_us']:.1f} ({o['cpp_primitive']}) | {o['ratio']:.1f} |",

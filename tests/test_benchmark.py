@@ -146,3 +146,11 @@ def test_scalar_python_loop_is_timed_beside_the_numpy_loop(quick_result):
     rows = {a["measure"]: a for a in r["acceptance"]}
     row = rows["Drake flagship against the scalar-Python loop of the same equations"]
     assert row["value"] == pytest.approx(1 / s["drake_over_scalar_wall_time"]) and row["result"] is None
+
+
+def test_seven_joint_bound_is_the_plant_derivative_cost():
+    """The 7-joint measurement's bound is T_s / (12 × its plant's derivative cost) (run in a short
+    form: 1.2 s, against the full bench's 2 s)."""
+    r = benchmark.measure_seven_joint(1.2)
+    assert _positive(r["plant_derivative_us"]) and _positive(r["realtime_factor"])
+    assert r["realtime_bound_rk3_Ts_over_4"] == pytest.approx(0.002 / (12 * r["plant_derivative_us"] * 1e-6))
