@@ -590,11 +590,13 @@ def acceptance(r: dict) -> list[dict]:
         f["realtime_factor"] >= 20, "x real time")
     row(f"flagship {fs['t_final_s']:g} s, symbolic plant, default integrator", fs["realtime_factor"], ">= 40",
         fs["realtime_factor"] >= 40, "x real time")
-    for name, goal in (("MultibodyPlant", 20), ("symbolic", 40)):
+    for name, goal in (("MultibodyPlant", 20), ("symbolic", 40), ("MultibodyPlant, RK2", 20), ("symbolic, RK2", 40)):
         floor = r.get("plant_floor", {}).get(name)
         if floor:
+            plant, _, scheme = name.partition(", ")
+            scheme = "RK2 at T_s/4" if scheme else "default integrator"
             for part, what in (("plant", "plant system alone"), ("arm", "arm diagram (plant, friction, sensors)")):
-                row(f"upper bound: the {name} {what}, default integrator, no controller",
+                row(f"upper bound: the {plant} {what}, {scheme}, no controller",
                     floor[part]["realtime_factor"], f">= {goal} possible?", floor[part]["realtime_factor"] >= goal,
                     "x real time")
     for key, goal, what in (("flagship_fastest_certified", 20, "MultibodyPlant"),
@@ -756,8 +758,11 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
                                                           ['sim.plant="symbolic"'])
 
     def floors():
+        rk2 = INTEGRATOR_OPTIONS["RK2, fixed T_s/4"]
         result["plant_floor"] = {name: measure_plant_floor(size["t_final"], size["repetitions"], sets)
-                                 for name, sets in (("MultibodyPlant", []), ("symbolic", ['sim.plant="symbolic"']))}
+                                 for name, sets in (("MultibodyPlant", []), ("symbolic", ['sim.plant="symbolic"']),
+                                                    ("MultibodyPlant, RK2", rk2),
+                                                    ("symbolic, RK2", [*rk2, 'sim.plant="symbolic"']))}
 
     steps = [("build time", lambda: result.__setitem__("build", measure_build(size["build_repetitions"]))),
              (f"flagship {size['t_final']} s x {size['repetitions']}", flagship),

@@ -57,16 +57,17 @@ def test_acceptance_rows_say_pass_or_miss_against_the_issue_goals(quick_result):
 
 def test_plant_floor_runs_the_flagships_integrator(quick_result):
     """The floors run the flagship's plant on its integrator: fixed RK3 steps of T_s/4 over the
-    run, 3 derivative evaluations each, for the plant alone and the arm diagram; each bound has
-    its acceptance row."""
+    run, 3 derivative evaluations each (RK2: 2), for the plant alone and the arm diagram; each
+    bound has its acceptance row."""
     _, r, _ = quick_result
     rows = {a["measure"]: a for a in r["acceptance"]}
     steps = r["plant_floor"]["MultibodyPlant"]["t_final_s"] / (0.002 / 4)
-    for name, goal in (("MultibodyPlant", 20), ("symbolic", 40)):
+    for name, stages in (("MultibodyPlant", 3), ("symbolic", 3), ("MultibodyPlant, RK2", 2), ("symbolic, RK2", 2)):
         for part in ("plant", "arm"):
             floor = r["plant_floor"][name][part]
-            assert floor["derivative_evaluations"] == pytest.approx(3 * steps, rel=1e-3)
+            assert floor["derivative_evaluations"] == pytest.approx(stages * steps, rel=1e-3)
             assert _positive(floor["realtime_factor"])
+    for name, goal in (("MultibodyPlant", 20), ("symbolic", 40)):
         row = rows[f"upper bound: the {name} plant system alone, default integrator, no controller"]
         assert row["value"] == r["plant_floor"][name]["plant"]["realtime_factor"]
         assert row["result"] == ("PASS" if row["value"] >= goal else "MISS")
