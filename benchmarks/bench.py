@@ -132,21 +132,22 @@ REPO = Path(__file__).resolve().parents[1]
 SEVEN_JOINT_URDF = REPO / "tests" / "data" / "seven_joint_arm.urdf"
 
 
-def measure_seven_joint(t_final: float) -> dict | None:
+def measure_seven_joint(t_final: float, repo: Path = REPO) -> dict | None:
     """The README's my_arm.toml (7 joints from a rigid URDF, gravity, friction, a disturbance
     step) under the flagship scenario, default design: one run after its build, as the flagship's
-    fields, plus the build time (issue 14's real-time target is >= 5×)."""
+    fields, plus the build time (issue 14's real-time target is >= 5×). ``repo``: the folder with
+    README.md and tests/data (None when they are not there, e.g. from an installed package)."""
     import tempfile
 
     from multirate_arm.diagrams.config import load_config
 
-    readme = REPO / "README.md"
-    if not (SEVEN_JOINT_URDF.exists() and readme.exists()):
+    readme, urdf = repo / "README.md", repo / SEVEN_JOINT_URDF.relative_to(REPO)
+    if not (urdf.exists() and readme.exists()):
         return None
     text = readme.read_text(encoding="utf-8").split("## Your own arm", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "my_arm.toml"
-        path.write_text(text.replace('"tests/data/seven_joint_arm.urdf"', json.dumps(str(SEVEN_JOINT_URDF))))
+        path.write_text(text.replace('"tests/data/seven_joint_arm.urdf"', json.dumps(str(urdf))))
         config = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}"])
     import warnings
 

@@ -152,6 +152,6 @@ def test_scalar_python_loop_is_timed_beside_the_numpy_loop(quick_result):
 def test_seven_joint_bound_is_the_plant_derivative_cost():
     """The 7-joint measurement's bound is T_s / (12 × its plant's derivative cost) (run in a short
     form: 1.2 s, against the full bench's 2 s)."""
-    r = benchmark.measure_seven_joint(1.2)
+    r = benchmark.measure_seven_joint(1.2, Path(__file__).resolve().parents[1])   # this checkout's README
     assert _positive(r["plant_derivative_us"]) and _positive(r["realtime_factor"])
     assert r["realtime_bound_rk3_Ts_over_4"] == pytest.approx(0.002 / (12 * r["plant_derivative_us"] * 1e-6))
