@@ -149,17 +149,18 @@ INTEGRATORS = ("bogacki_shampine3", "cenic", "explicit_euler", "implicit_euler",
 class SimSection(Section):
     """[sim] The simulation (Drake's Simulator, integrator settings as Drake's SimulatorConfig)."""
 
-    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; symbolic: the same equations from "
+    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; symbolic: the same equations (and the friction law) from "
                                  "the MultibodyPlant as a C++ SymbolicVectorSystem (faster; up to 2 joints, "
                                  "else the MultibodyPlant with a note); linear: the §3 model as a Drake "
                                  "LinearSystem", allowed=("full", "symbolic", "linear"))
     t_final: float = setting(2.0, "simulated time", "s", rule="positive")
-    controller: str = setting("affine", "fused: the feedforward, observer, LQR servo and fault latch as one "
-                                       "discrete update per T_s (FusedController, DESIGN §7.4; the passivity "
-                                       "controller always runs as its own system); systems: one LeafSystem per "
-                                       "block (the reference); affine: the fused equations as one affine map "
-                                       "per sample (one matrix-vector product, equal to fused to rounding)",
-                                 allowed=("fused", "affine", "systems"))
+    controller: str = setting("affine", "affine: the feedforward, observer, LQR servo and fault latch as one "
+                                        "affine map per T_s, one matrix-vector product (AffineFusedController, "
+                                        "DESIGN §7.4; equal to fused to rounding); fused: the same equations as "
+                                        "the blocks' own operations in their order (FusedController, bit-identical "
+                                        "to systems); systems: one LeafSystem per block (the reference); the "
+                                        "passivity controller and a sampling schedule run their own systems",
+                                 allowed=("affine", "fused", "systems"))
     integrator: str = setting("runge_kutta3", "integration scheme", allowed=INTEGRATORS)
     fixed_step: bool = setting(True, "true: steps of exactly sim.max_step (faster and, at T_s/4, more "
                                      "accurate than error control on the two-link arm); an arm from its "
