@@ -149,8 +149,9 @@ INTEGRATORS = ("bogacki_shampine3", "cenic", "explicit_euler", "implicit_euler",
 class SimSection(Section):
     """[sim] The simulation (Drake's Simulator, integrator settings as Drake's SimulatorConfig)."""
 
-    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; symbolic: the same equations (and the friction law) from "
-                                 "the MultibodyPlant as a C++ SymbolicVectorSystem (faster; up to 2 joints, "
+    plant: str = setting("full", "full: the Drake MultibodyPlant of §1; symbolic: the same equations (and "
+                                 "the friction law) from the MultibodyPlant as a C++ SymbolicVectorSystem "
+                                 "(faster; up to 2 joints, "
                                  "else the MultibodyPlant with a note); linear: the §3 model as a Drake "
                                  "LinearSystem", allowed=("full", "symbolic", "linear"))
     t_final: float = setting(2.0, "simulated time", "s", rule="positive")

@@ -394,7 +394,8 @@ class AffineFusedController(LeafSystem):
         assert self._flag == self._end - 1           # the flag closes the internal state
         m, p = loop.sizes["u_ff"], loop.sizes["r"]
         core = self._core
-        self._s_core, self._s_torque, self._s_measured = slice(0, core), slice(core, core + m), slice(core + m, core + m + p)
+        self._s_core, self._s_torque = slice(0, core), slice(core, core + m)
+        self._s_measured = slice(core + m, core + m + p)
         self._input = np.zeros(core + m + p)          # [x̂a; v; u(k−1); y(k)], reused by every event
         self._internal_value = np.zeros(self._end)
         _declare_state_and_ports(self, loop)
