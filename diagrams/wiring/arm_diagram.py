@@ -115,7 +115,6 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     :func:`add_encoders`."""
     params = cfg.arm_parameters(config, "plant")
     nj = params.num_joints
-    add_plant = add_symbolic_arm_plant if config.sim.plant == "symbolic" else add_arm_plant
     urdf_path = None if params.rigid_urdf else (config.plant.urdf or None)
     if params.rigid_urdf and config.sim.plant != "symbolic":   # the converted text `urdf` writes
         plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=config.plant.urdf,
@@ -124,7 +123,7 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
         plant, indices = add_symbolic_arm_plant(builder, params, name="flexible_arm", urdf_path=urdf_path,
                                                 friction=friction_expressions)
     else:
-        plant, indices = add_plant(builder, params, name="flexible_arm", urdf_path=urdf_path)
+        plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=urdf_path)
     d = config.disturbance
     friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
         params, indices, list(config.disturbance.torque), t_on=float(d.t_on), side=d.side,
