@@ -248,6 +248,28 @@ def test_default_rest_design_recovers_from_the_step_at_rest(rejection):
         assert np.std(col[f"ufb{i}"][t >= 1.0]) <= 2.0
 
 
+def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
+    """At T_s = 4 ms the unsoftened rest design certifies (stuck radius 0.9979, a slow mode of
+    1.9 s) but under disturbance_rejection joint 2 drifted through ±30 counts for seconds; the
+    design softened by 0.5 decays within REST_DECAY_TIME (|z| < exp(−T_s / 1.5 s)) and is taken.
+    Measured: recovery 0.66 / 0.57 s, the last second within 0.9 / 0.9 counts, std(u_fb)
+    0.21 / 0.28 N m; bounds: 10 counts over the last second, 2 N m, the radius below the margin.
+    At 2 ms the unsoftened design (0.9973, 0.74 s) is kept."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+
+    built, result, metrics = run("disturbance_rejection", "timing.Ts=0.004", "sim.t_final=4.0")
+    margin = np.exp(-0.004 / ctl.REST_DECAY_TIME)
+    assert metrics["closed_loop_spectral_radius_stuck"] < margin < 0.9979
+    col, t = result.columns, result.columns["t"]
+    for i in (1, 2):
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[t >= 3.0])) <= 10 * COUNT, i
+        assert np.std(col[f"ufb{i}"][t >= 3.0]) <= 2.0, i
+    _, _, at_2ms = run("disturbance_rejection", "sim.t_final=1.2")
+    radius = at_2ms["closed_loop_spectral_radius_stuck"]
+    assert radius < np.exp(-0.002 / ctl.REST_DECAY_TIME) and abs(radius - 0.9973) < 1e-4   # the unsoftened one
+
+
 @pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met: measured 0.508 / 0.544 s with "
                    "the certified rest design (its disturbance estimate reaches 3.7 of 5 N m 0.3 s after the step: "
                    "the stuck motor shows the link through its creep only, DESIGN §7.3); feedback.at_rest="

@@ -174,8 +174,10 @@ def test_uncertified_design_warns_with_the_figure():
         build_scenario(load_config("mr_ff_observer", None, EARLIER))
 
 
+# at 4 ms the rest design is the variant softened by 0.5 (REST_DECAY_TIME: the unsoftened one,
+# 0.9979, decays in 1.9 s and let joint 2 drift under a constant disturbance)
 @pytest.mark.parametrize("Ts, free, stuck", [(0.001, 0.9889, 0.9983), (0.002, 0.9779, 0.9973),
-                                             (0.004, 0.9564, 0.9979)])
+                                             (0.004, 0.9564, 0.9965)])
 def test_default_design_is_certified(Ts, free, stuck):
     """The default (settling weights while moving, the certified design at rest): the moving loop
     on the free arm and the rest loop on every held arm (friction slope 0.02 … 1) contract."""
@@ -192,7 +194,7 @@ HALVED = ["feedback.Lambda=[5.0, 5.0]", "feedback.KI=[100.0, 30.0]"]
 
 @pytest.mark.parametrize("Ts, free, stuck, free_default", [(0.001, 0.9992, 0.9988, 1.0016),
                                                            (0.002, 0.9984, 0.9981, 1.0034),
-                                                           (0.004, 0.9970, 0.9987, 1.0070)])
+                                                           (0.004, 0.9970, 0.99755, 1.0070)])   # softened rest observer
 def test_passivity_rest_design_is_certified(Ts, free, stuck, free_default):
     """feedback.kind = "passivity": at rest the certified rest observer and the rest gains
     PASSIVITY_REST contract on every held arm (REST_SLOPES) at 1, 2, 4 ms. While moving, the

@@ -5,6 +5,7 @@ Every function validates the keys it reads and raises ``UserInputError`` on a mi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -314,6 +315,12 @@ STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
 #: on the model at hand: with the controllers' model off by ±10 % (montecarlo), 3 of 32 draws
 #: failed at 1 (radius up to 1.0028) and all certified at 0.5 (0.9968-0.9976)
 REST_SOFTENING = (1.0, 0.5, 0.25)
+#: … and preferred, among them, the first whose slowest mode on the held arms decays with a time
+#: constant of at most this (|z| < exp(−T_s / it)): at T_s = 4 ms the unsoftened design certifies
+#: with |z| = 0.9979 (1.9 s) but joint 2 drifts through ±30 counts for seconds under a constant
+#: disturbance; the design softened by 0.5 (|z| = 0.9965, 1.1 s) settles. At 1 and 2 ms the
+#: unsoftened design decays within 0.6 / 0.7 s and is kept.
+REST_DECAY_TIME = 1.5
 #: friction slopes s of the plant over which the rest design is certified (loop_certificates)
 REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
 #: feedback.at_rest = "certified" on an arm with other than two joints (§7.3): Kalman observer and
@@ -358,13 +365,18 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     lin = friction_slope_model(config, model, spec["slope"])
     at_rest = reference_at_rest(config, model, trajectory)
     servo = design_lqr_servo(lin, Ts, Q, R)
-    radii = []
-    for softer in REST_SOFTENING:   # the first whose loop certifies on this model's held arms
+    radii, designs = [], []
+    margin = math.exp(-Ts / REST_DECAY_TIME)
+    for softer in REST_SOFTENING:   # the first whose loop certifies on this model's held arms …
         obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
                                      spec["disturbance_noise"] * softer, disturbance, measurement,
                                      torque_noise=spec["torque_noise"])
         radii.append(rest_loop_radius(config, model, obs, servo))
-        if radii[-1] < 1:
+        designs.append(obs)
+        if radii[-1] < margin:       # … with its slowest mode decaying within REST_DECAY_TIME
+            return RestDesign(obs, servo, lin, spec["slope"], at_rest)
+    for obs, radius in zip(designs, radii):   # else the first that certifies at all
+        if radius < 1:
             return RestDesign(obs, servo, lin, spec["slope"], at_rest)
     import warnings
 
