@@ -157,22 +157,7 @@ def measure_seven_joint(t_final: float, repo: Path = REPO) -> dict | None:
     # the plant's own cost: one MultibodyPlant derivative evaluation after a state change; at the
     # default step T_s/4 with RK3 (12 evaluations per T_s), even an arm without a stiff mode and
     # with nothing else in the diagram could run at most Ts / (12 × that cost) × real time
-    plant = scenario.arm.plant
-    context = plant.CreateDefaultContext()
-    plant.get_actuation_input_port().FixValue(context, np.zeros(plant.num_actuated_dofs()))
-    plant.get_applied_generalized_force_input_port().FixValue(context, np.zeros(plant.num_velocities()))
-    derivatives = plant.AllocateTimeDerivatives()
-    bump = {"v": 0.0}
-
-    def touch():
-        bump["v"] += 1e-9
-        context.get_mutable_continuous_state_vector().SetAtIndex(0, bump["v"])
-
-    def touch_and_calc():
-        touch()
-        plant.CalcTimeDerivatives(context, derivatives)
-
-    derivative_us = max(0.0, _time_calls(touch_and_calc, 2000) - _time_calls(touch, 2000))
+    derivative_us = _derivative_cost(scenario.arm.plant, 2000)
     return {"scenario": FLAGSHIP, "config": "README my_arm.toml", "joints": config.num_joints, "t_final_s": t_final,
             "plant_derivative_us": derivative_us,
             "realtime_bound_rk3_Ts_over_4": config.timing.Ts / (12 * derivative_us * 1e-6) if derivative_us else None,
@@ -281,6 +266,24 @@ def _fixed_context(system, values: dict | None = None, time_s: float = 0.0):
         value = (values or {}).get(port.get_name())
         port.FixValue(context, rng.normal(size=port.size()) * 1e-3 if value is None else value)
     return context
+
+
+def _derivative_cost(plant, calls: int) -> float:
+    """µs of one ``CalcTimeDerivatives`` of ``plant`` (inputs fixed by ``_fixed_context``) after a
+    state change, minus the change itself (a change invalidates the plant's cached dynamics)."""
+    context = _fixed_context(plant)
+    derivatives = plant.AllocateTimeDerivatives()
+    bump = {"v": 0.0}
+
+    def touch():
+        bump["v"] += 1e-9
+        context.get_mutable_continuous_state_vector().SetAtIndex(0, bump["v"])   # get_mutable invalidates
+
+    def touch_and_calc():
+        touch()
+        plant.CalcTimeDerivatives(context, derivatives)
+
+    return max(0.0, _time_calls(touch_and_calc, calls) - _time_calls(touch, calls))
 
 
 def _periodic_update_cost(system, context, calls: int) -> float:
@@ -426,20 +429,7 @@ def measure_per_event(scenario, calls: int) -> dict:
         "matrix_gain_4x8_output_us": _output_cost(mg, _fixed_context(mg), calls)}
 
     # The plant itself: one derivative evaluation of the MultibodyPlant (C++), for scale.
-    plant = arm.plant
-    pctx = _fixed_context(plant)
-    derivs = plant.AllocateTimeDerivatives()
-    bump = {"v": 0.0}
-
-    def touch():                       # a state change invalidates the plant's cached dynamics
-        bump["v"] += 1e-9
-        pctx.get_mutable_continuous_state_vector().SetAtIndex(0, bump["v"])   # get_mutable invalidates
-
-    def touch_and_calc():
-        touch()
-        plant.CalcTimeDerivatives(pctx, derivs)
-
-    out["multibody_plant"] = {"derivatives_us": max(0.0, _time_calls(touch_and_calc, calls) - _time_calls(touch, calls)),
+    out["multibody_plant"] = {"derivatives_us": _derivative_cost(arm.plant, calls),
                               "note": "CalcTimeDerivatives after a state change, minus the change"}
     return out
 

@@ -458,7 +458,6 @@ class SymbolicArmPlant(Diagram):
         if friction is not None:
             total = {q: Expression(q) + f for q, f in zip(dynamics.generalized_force, friction)}
             derivatives = np.array([e.Substitute(total) for e in derivatives])
-        self.derivatives = derivatives
         builder = DiagramBuilder()
         self.equations = builder.AddNamedSystem("equations_of_motion", SymbolicVectorSystem(
             state=dynamics.state, input=dynamics.inputs, dynamics=derivatives, output=dynamics.state))
