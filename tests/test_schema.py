@@ -51,6 +51,7 @@ def test_parse_returns_typed_sections_with_the_effective_values():
     ("disturbance.torque=[1.0]", "disturbance.torque has 1 values; it needs 2 (one per joint)"),
     ("feedforward.advance=1.0", "feedforward.advance = 1.0: must be a fraction in [0, 1)"),
     ("sim.max_step=-1.0", "sim.max_step = -1.0: must be 0 (automatic) or a positive number"),
+    ("sim.controller=\"cpp\"", "sim.controller = 'cpp'; allowed: affine, fused, systems"),
 ])
 def test_bad_values_are_rejected_once_in_one_line(assignment, message):
     with pytest.raises(UserInputError) as err:
