@@ -268,9 +268,12 @@ def test_readme_my_arm_toml_is_a_valid_seven_joint_configuration(tmp_path):
 def test_integration_for_an_arm_from_its_urdf(tmp_path):
     """The 7-joint arm's stiffest mode (Coulomb slope DC/ε over the wrist) needs a fixed RK3
     step far below T_s/4: the automatic setting uses error control; the two-link flagship keeps
-    fixed steps of T_s/4; a user's fixed step too coarse for the URDF arm warns."""
+    fixed steps of T_s/4; a user's fixed step too coarse for the URDF arm warns; an implicit
+    scheme at fixed steps gets sim.accuracy as its Newton tolerance (Drake's ApplySimulatorConfig
+    leaves it NaN without error control)."""
     from multirate_arm.systems.models.integration_step import IntegrationStepWarning, choose_fixed_step
-    from multirate_arm.diagrams.wiring.simulation import simulator_config, uses_error_control
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+    from multirate_arm.diagrams.wiring.simulation import make_simulator, simulator_config, uses_error_control
 
     config = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true"])
     arm = cfg.flexible_arm(config)
@@ -282,6 +285,38 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
     with pytest.warns(IntegrationStepWarning, match="sim.max_step = 0.0005 s is too coarse"):
         simulator_config(cfg.load_config("ptc_linear", write_toml(tmp_path),
                                          ["sim.fixed_step=true", "sim.max_step=0.0005"]))
+    radau = cfg.load_config("ptc_linear", write_toml(tmp_path), ['sim.integrator="radau3"', "sim.fixed_step=true",
+                                                                   "sim.max_step=0.0005", "sim.accuracy=1e-7"])
+    integrator = make_simulator(build_scenario(radau).diagram, radau).get_integrator()
+    assert integrator.get_fixed_step_mode() and integrator.get_target_accuracy() == 1e-7
+    default = make_simulator(build_scenario(config).diagram, config).get_integrator()
+    assert not default.get_fixed_step_mode() and default.get_target_accuracy() == config.sim.accuracy
+
+
+@pytest.mark.slow
+def test_stiff_arm_default_integration_is_within_a_tenth_of_a_count(tmp_path):
+    """Issue 14: the default integrator keeps the integration error <= 0.1 link-encoder count.
+    The 7-joint flagship with gravity, friction, a fast move (0.15 s) and the disturbance step
+    at 0.1 s, 0.3 s with fine encoders (so that both runs read the same): the default (RK3 with
+    error control at 1e-6, this arm's stiffest mode being too stiff for fixed T_s/4) against RK5
+    at 1e-10. Measured: 0.035 count; Radau3 at fixed T_s/4, 3.9x faster on the README's slower
+    move (0.03 count there), is 3.8 counts off here (DESIGN §10)."""
+    from multirate_arm.diagrams.outputs.runner import simulate_config
+
+    fine = ["sensors.motor_ppr=4194304", "sensors.link_ppr=1073741824", "sim.t_final=0.3", "disturbance.t_on=0.1",
+            "trajectory.t_start=0.05", "trajectory.duration=0.15",
+            "disturbance.torque=[5.0, 5.0, 2.0, 2.0, 1.0, 0.5, 0.5]"]
+    toml = write_toml(tmp_path, plant_extra="gravity = true")
+    runs = {}
+    for name, sets in (("default", []),
+                       ("reference", ['sim.integrator="runge_kutta5"', "sim.fixed_step=false", "sim.accuracy=1e-10"])):
+        config = cfg.load_config("mr_ff_observer", toml, fine + sets)
+        with pytest.warns(RuntimeWarning):   # B_l's conditioning on this arm
+            _, result, _ = simulate_config(config)
+        runs[name] = np.column_stack([result.columns[f"q{i}"] for i in range(1, 8)])
+    count = 2 * math.pi / cfg.load_config("mr_ff_observer").sensors.link_ppr   # the default link encoder
+    error = np.max(np.abs(runs["default"] - runs["reference"]))
+    assert error <= 0.1 * count, error / count
 
 
 def test_model_mass_and_inertia_scales_perturb_the_model_only(tmp_path):

@@ -191,10 +191,22 @@ def simulator_config(config: ScenarioConfig) -> SimulatorConfig:
                            use_error_control=uses_error_control(config))
 
 
+#: schemes that solve each step by Newton iterations (at fixed steps their tolerance is sim.accuracy)
+IMPLICIT_SCHEMES = ("implicit_euler", "radau1", "radau3", "velocity_implicit_euler")
+
+
 def make_simulator(diagram, config: ScenarioConfig):
-    """A Simulator with the configured integrator (settings validated in build_scenario)."""
+    """A Simulator with the configured integrator (settings validated in build_scenario).
+
+    An implicit scheme at fixed steps gets sim.accuracy as its Newton tolerance: Drake's
+    ApplySimulatorConfig sets the accuracy only with error control and leaves it NaN otherwise
+    (a loose default; on the 7-joint flagship Radau3's error then did not shrink with the step,
+    1.8e-7 rad at T_s/4 and 5.1e-7 at T_s/8; with the tolerance, 1.3e-7 and 8.2e-8, DESIGN §10)."""
     simulator = Simulator(diagram)
-    ApplySimulatorConfig(simulator_config(config), simulator)
+    settings = simulator_config(config)
+    ApplySimulatorConfig(settings, simulator)
+    if settings.integration_scheme in IMPLICIT_SCHEMES and not settings.use_error_control:
+        simulator.get_mutable_integrator().set_target_accuracy(settings.accuracy)
     return simulator
 
 
