@@ -155,3 +155,6 @@ def test_seven_joint_bound_is_the_plant_derivative_cost():
     r = benchmark.measure_seven_joint(1.2, Path(__file__).resolve().parents[1])   # this checkout's README
     assert _positive(r["plant_derivative_us"]) and _positive(r["realtime_factor"])
     assert r["realtime_bound_rk3_Ts_over_4"] == pytest.approx(0.002 / (12 * r["plant_derivative_us"] * 1e-6))
+    # the Radau3 option runs the same 1.2 s at fixed steps of T_s/4
+    assert r["radau3_fixed"]["steps_per_Ts"] == pytest.approx(4, abs=0.01) and _positive(r["radau3_fixed"]["realtime_factor"])
+    assert r["steps_per_Ts"] > 4   # the default's error control takes more (62 per T_s when measured)
