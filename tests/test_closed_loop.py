@@ -281,6 +281,33 @@ def test_default_rest_design_recovery_target(rejection):
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.4)  # noqa: E711
 
 
+def test_motor_encoders_see_the_step_at_rest_late(rejection):
+    """Why the recovery target is hard (DESIGN §7.3): at rest both the motor and the link sit on
+    the steep part of the friction law, so the [5, 2.5] N m step at 0.2 s reaches the motor
+    encoders only through the motor's creep. Measured: motor 1's reading first changes 26 ms after
+    the step, motor 2's 38 ms after it, when the links are already 14 / 22 link counts off; 50 ms
+    after the step the motors have moved 2.7 / 1.0 of their counts. Bounds: first change after
+    at least 15 ms, links then at least 8 counts off, motors at most 4 counts 50 ms after."""
+    from multirate_arm.diagrams.config import arm_parameters
+
+    _, result, _ = rejection
+    config = load_config("disturbance_rejection", None, [])
+    gear = arm_parameters(config, "plant").n
+    col, t = result.columns, result.columns["t"]
+    t_on = config.disturbance.t_on
+    step = np.searchsorted(t, t_on)
+    link_count = 2 * np.pi / config.sensors.link_ppr
+    for i in (1, 2):
+        reading = col[f"enc_motor{i}"]
+        motor_count = 2 * np.pi / (config.sensors.motor_ppr * gear[i - 1])   # link-side units
+        assert np.all(reading[:step + 1] == reading[step])            # still before the step
+        first = step + 1 + np.flatnonzero(reading[step + 1:] != reading[step])[0]
+        assert t[first] - t_on >= 0.015, (i, t[first] - t_on)
+        assert abs(col[f"q{i}_ref"][first] - col[f"q{i}"][first]) >= 8 * link_count, i
+        later = np.searchsorted(t, t_on + 0.05)
+        assert abs(col[f"phi{i}"][later] - col[f"phi{i}"][step]) <= 4 * motor_count, i
+
+
 def test_passivity_rest_gains_recover_from_the_step_at_rest():
     """disturbance_rejection with feedback.kind = "passivity" (the rest gains PASSIVITY_REST on the
     certified rest observer, the whole run at rest), 2.5 s: the error returns within 10 link counts
