@@ -132,17 +132,17 @@ REPO = Path(__file__).resolve().parents[1]
 SEVEN_JOINT_URDF = REPO / "tests" / "data" / "seven_joint_arm.urdf"
 
 
-#: the faster option for the 7-joint arm's smooth moves (DESIGN §10): Radau3 at fixed T_s/4
-SEVEN_JOINT_IMPLICIT = ['sim.integrator="radau3"', "sim.fixed_step=true", "sim.max_step=0.0005"]
+#: the faster option for the 7-joint arm's smooth moves (DESIGN §10): Radau3 at fixed steps (of T_s/4)
+SEVEN_JOINT_IMPLICIT = ['sim.integrator="radau3"', "sim.fixed_step=true"]
 
 
-def measure_seven_joint(t_final: float, repo: Path = REPO, implicit: bool = True) -> dict | None:
+def measure_seven_joint(t_final: float, repo: Path = REPO) -> dict | None:
     """The README's my_arm.toml (7 joints from a rigid URDF, gravity, friction, a disturbance
     step) under the flagship scenario, default design: one run after its build, as the flagship's
-    fields, plus the build time (issue 14's real-time target is >= 5×); with ``implicit`` also the
-    same run with SEVEN_JOINT_IMPLICIT (``radau3_fixed``: wall time, real-time factor, steps per
-    T_s). ``repo``: the folder with README.md and tests/data (None when they are not there, e.g.
-    from an installed package)."""
+    fields, plus the build time (issue 14's real-time target is >= 5×); then the same run with
+    SEVEN_JOINT_IMPLICIT at T_s/4 (``radau3_fixed``: wall time, real-time factor, steps per T_s).
+    ``repo``: the folder with README.md and tests/data (None when they are not there, e.g. from an
+    installed package)."""
     import tempfile
 
     from multirate_arm.diagrams.config import load_config
@@ -155,13 +155,14 @@ def measure_seven_joint(t_final: float, repo: Path = REPO, implicit: bool = True
         path = Path(folder) / "my_arm.toml"
         path.write_text(text.replace('"tests/data/seven_joint_arm.urdf"', json.dumps(str(urdf))))
         config = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}"])
-        radau = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}", *SEVEN_JOINT_IMPLICIT])
+        radau = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}", *SEVEN_JOINT_IMPLICIT,
+                                                  f"sim.max_step={config.timing.Ts / 4!r}"])
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")      # B_l's conditioning on this arm
         scenario, result, build = drake_run(config)
-        implicit_run = drake_run(radau)[1] if implicit else None
+        implicit_run = drake_run(radau)[1]
     # the plant's own cost: one MultibodyPlant derivative evaluation after a state change; at the
     # default step T_s/4 with RK3 (12 evaluations per T_s), even an arm without a stiff mode and
     # with nothing else in the diagram could run at most Ts / (12 × that cost) × real time
@@ -174,8 +175,9 @@ def measure_seven_joint(t_final: float, repo: Path = REPO, implicit: bool = True
             "derivative_evaluations": result.derivative_evaluations,
             "steps_per_Ts": result.integrator_steps / (t_final / config.timing.Ts),
             "us_per_derivative_evaluation_all_in": result.wall_time_s / result.derivative_evaluations * 1e6,
-            "radau3_fixed": None if implicit_run is None else {
-                "sets": SEVEN_JOINT_IMPLICIT, "wall_time_s": implicit_run.wall_time_s,
+            "radau3_fixed": {
+                "sets": SEVEN_JOINT_IMPLICIT + [f"sim.max_step={config.timing.Ts / 4!r}"],
+                "wall_time_s": implicit_run.wall_time_s,
                 "realtime_factor": t_final / implicit_run.wall_time_s,
                 "steps_per_Ts": implicit_run.integrator_steps / (t_final / config.timing.Ts)}}
 
