@@ -55,12 +55,14 @@ FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitio
             memory_t_finals=[10.0, 60.0], memory_log_periods=[0.0, 0.05],
             sweep_runs=8, sweep_t_final=2.0, sweep_workers=[1, 2],
             substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000,
-            accuracy_t_final=2.0, sweep_command_runs=32, sweep_command_jobs=[1, 2], seven_joint_t_final=2.0)
+            accuracy_t_final=2.0, sweep_command_runs=32, sweep_command_jobs=[1, 2], sweep_command_repetitions=2,
+            seven_joint_t_final=2.0)
 QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitions=1,
              durations=[1.2, 2.4], log_periods=[0.002, 0.01], log_period_t_final=1.2,
              memory_t_finals=[], memory_log_periods=[], sweep_runs=0, sweep_t_final=1.2,
              sweep_workers=[], substep_candidates=[1, 2, 4], reference_substeps=8, event_calls=2000,
-             accuracy_t_final=1.2, sweep_command_runs=0, sweep_command_jobs=[], seven_joint_t_final=0.0)
+             accuracy_t_final=1.2, sweep_command_runs=0, sweep_command_jobs=[], sweep_command_repetitions=1,
+             seven_joint_t_final=0.0)
 
 
 # --- configuration and Drake runs --------------------------------------------------------------
@@ -577,6 +579,22 @@ def measure_sweep_command(runs: int, t_final: float, jobs: int, executor: str) -
             "stderr_tail": done.stderr.strip().splitlines()[-3:] if done.returncode else []}
 
 
+def fastest_of(rows: list[dict]) -> dict:
+    """One ``measure_sweep_command`` row from repetitions of the same command: the one with the
+    least wall time among those that exited 0 (else the first), with every repetition's wall time
+    and exit status beside it (``wall_times_s``, ``exit_statuses``)."""
+    ok = [row for row in rows if row["exit_status"] == 0]
+    best = dict(min(ok, key=lambda row: row["wall_time_s"]) if ok else rows[0])
+    best.update(repetitions=len(rows), wall_times_s=[row["wall_time_s"] for row in rows],
+                exit_statuses=[row["exit_status"] for row in rows])
+    return best
+
+
+def _rounds(row: dict) -> str:
+    n = row.get("repetitions", 1)
+    return "" if n == 1 else f", fastest of {n} rounds"
+
+
 def acceptance(r: dict) -> list[dict]:
     """The issue's acceptance figures, each with its goal and PASS / MISS (None: not measured)."""
     rows = []
@@ -636,13 +654,14 @@ def acceptance(r: dict) -> list[dict]:
     for s in sweep:
         if s["executor"] == "local":
             goal = ">= 8" if s["jobs"] == 2 else "(for reference)"
-            row(f"sweep --jobs {s['jobs']}, {s['runs']} flagship runs of {s['t_final_s']:g} s, end to end",
+            row(f"sweep --jobs {s['jobs']}, {s['runs']} flagship runs of {s['t_final_s']:g} s, end to end"
+                f"{_rounds(s)}",
                 s["runs_per_s"], goal, (s["runs_per_s"] >= 8 and s["exit_status"] == 0) if s["jobs"] == 2 else None,
                 "runs/s")
         else:
             ref = local.get(s["jobs"])
             share = s["runs_per_s"] / ref["runs_per_s"] if ref else None
-            row(f"sweep --executor dask (LocalCluster, {s['jobs']} workers) against local", share, ">= 0.8",
+            row(f"sweep --executor dask (LocalCluster, {s['jobs']} workers) against local{_rounds(s)}", share, ">= 0.8",
                 None if share is None else (share >= 0.8 and s["exit_status"] == 0), "of local")
     return rows
 
@@ -744,15 +763,20 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
             result[key]["integrator_option"] = fastest
 
     def sweeps():
-        rows = [measure_sweep_command(size["sweep_command_runs"], size["sweep_t_final"], jobs, "local")
-                for jobs in size["sweep_command_jobs"]]
+        # every command once per round, rounds repeated: the executors compared under the same
+        # conditions (a single pair of runs moved the Dask / local ratio between 0.73 and 0.93)
+        commands = [(jobs, "local") for jobs in size["sweep_command_jobs"]]
         try:
             import distributed  # noqa: F401
-            rows.append(measure_sweep_command(size["sweep_command_runs"], size["sweep_t_final"],
-                                              max(size["sweep_command_jobs"]), "dask"))
+            commands.append((max(size["sweep_command_jobs"]), "dask"))
         except ImportError:
             pass
-        result["sweep_command"] = rows
+        runs = {command: [] for command in commands}
+        for _ in range(size["sweep_command_repetitions"]):
+            for jobs, executor in commands:
+                runs[(jobs, executor)].append(measure_sweep_command(size["sweep_command_runs"], size["sweep_t_final"],
+                                                                    jobs, executor))
+        result["sweep_command"] = [fastest_of(rows) for rows in runs.values()]
 
     def durations():
         growth["durations"] = measure_durations(size["durations"], repeats)

@@ -158,3 +158,18 @@ def test_seven_joint_bound_is_the_plant_derivative_cost():
     # the Radau3 option runs the same 1.2 s at fixed steps of T_s/4
     assert r["radau3_fixed"]["steps_per_Ts"] == pytest.approx(4, abs=0.01) and _positive(r["radau3_fixed"]["realtime_factor"])
     assert r["steps_per_Ts"] > 4   # the default's error control takes more (62 per T_s when measured)
+
+
+def test_repeated_sweep_commands_keep_the_fastest_successful_run():
+    """bench runs each sweep command once per round: the row kept is the least wall time among
+    the runs that exited 0, with every round's time and status beside it; when none exited 0,
+    the first (its failure is what the acceptance row reports)."""
+    def row(wall, status=0):
+        return {"executor": "dask", "jobs": 2, "runs": 32, "t_final_s": 2.0, "wall_time_s": wall,
+                "runs_per_s": 32 / wall, "exit_status": status, "stderr_tail": []}
+
+    best = benchmark.fastest_of([row(14.0), row(3.0, status=1), row(12.0)])
+    assert best["wall_time_s"] == 12.0 and best["runs_per_s"] == 32 / 12.0 and best["exit_status"] == 0
+    assert best["wall_times_s"] == [14.0, 3.0, 12.0] and best["exit_statuses"] == [0, 1, 0] and best["repetitions"] == 3
+    failed = benchmark.fastest_of([row(5.0, status=2), row(4.0, status=1)])
+    assert failed["exit_status"] == 2 and failed["wall_time_s"] == 5.0
