@@ -157,8 +157,8 @@ def measure_seven_joint(t_final: float, repo: Path = REPO) -> dict | None:
         path = Path(folder) / "my_arm.toml"
         path.write_text(text.replace('"tests/data/seven_joint_arm.urdf"', json.dumps(str(urdf))))
         config = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}"])
-        radau = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}", *SEVEN_JOINT_IMPLICIT,
-                                                  f"sim.max_step={config.timing.Ts / 4!r}"])
+        radau_sets = [*SEVEN_JOINT_IMPLICIT, f"sim.max_step={config.timing.Ts / 4!r}"]
+        radau = load_config(FLAGSHIP, str(path), [f"sim.t_final={float(t_final)!r}", *radau_sets])
     import warnings
 
     with warnings.catch_warnings():
@@ -178,7 +178,7 @@ def measure_seven_joint(t_final: float, repo: Path = REPO) -> dict | None:
             "steps_per_Ts": result.integrator_steps / (t_final / config.timing.Ts),
             "us_per_derivative_evaluation_all_in": result.wall_time_s / result.derivative_evaluations * 1e6,
             "radau3_fixed": {
-                "sets": SEVEN_JOINT_IMPLICIT + [f"sim.max_step={config.timing.Ts / 4!r}"],
+                "sets": radau_sets,
                 "wall_time_s": implicit_run.wall_time_s,
                 "realtime_factor": t_final / implicit_run.wall_time_s,
                 "steps_per_Ts": implicit_run.integrator_steps / (t_final / config.timing.Ts)}}
@@ -580,19 +580,34 @@ def measure_sweep_command(runs: int, t_final: float, jobs: int, executor: str) -
 
 
 def fastest_of(rows: list[dict]) -> dict:
-    """One ``measure_sweep_command`` row from repetitions of the same command: the one with the
-    least wall time among those that exited 0 (else the first), with every repetition's wall time
-    and exit status beside it (``wall_times_s``, ``exit_statuses``)."""
+    """One ``measure_sweep_command`` row from repetitions of the same command: the timing of the
+    one with the least wall time among those that exited 0, the exit status of the first that did
+    not (0 when none failed: a command that failed once does not pass), and every repetition's
+    wall time and exit status (``wall_times_s``, ``exit_statuses``)."""
     ok = [row for row in rows if row["exit_status"] == 0]
+    failed = [row for row in rows if row["exit_status"] != 0]
     best = dict(min(ok, key=lambda row: row["wall_time_s"]) if ok else rows[0])
     best.update(repetitions=len(rows), wall_times_s=[row["wall_time_s"] for row in rows],
-                exit_statuses=[row["exit_status"] for row in rows])
+                exit_statuses=[row["exit_status"] for row in rows],
+                exit_status=failed[0]["exit_status"] if failed else 0)
     return best
+
+
+def paired_shares(local: list[dict], dask: list[dict]) -> list[float]:
+    """Dask's runs per second over local's, round by round (the same machine state)."""
+    return [d["runs_per_s"] / l["runs_per_s"] for l, d in zip(local, dask)]
+
+
+def round_order(commands: list, index: int) -> list:
+    """The commands of round ``index``: as given, reversed every other round (no command always last)."""
+    return list(commands) if index % 2 == 0 else list(reversed(commands))
 
 
 def _rounds(row: dict) -> str:
     n = row.get("repetitions", 1)
-    return "" if n == 1 else f", fastest of {n} rounds"
+    if n == 1:
+        return ""
+    return f", median of {n} rounds' shares" if row.get("share_of_local_per_round") else f", fastest of {n} rounds"
 
 
 def acceptance(r: dict) -> list[dict]:
@@ -660,7 +675,8 @@ def acceptance(r: dict) -> list[dict]:
                 "runs/s")
         else:
             ref = local.get(s["jobs"])
-            share = s["runs_per_s"] / ref["runs_per_s"] if ref else None
+            paired = s.get("share_of_local_per_round")
+            share = _median(paired) if paired else (s["runs_per_s"] / ref["runs_per_s"] if ref else None)
             row(f"sweep --executor dask (LocalCluster, {s['jobs']} workers) against local{_rounds(s)}", share, ">= 0.8",
                 None if share is None else (share >= 0.8 and s["exit_status"] == 0), "of local")
     return rows
@@ -772,11 +788,15 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         except ImportError:
             pass
         runs = {command: [] for command in commands}
-        for _ in range(size["sweep_command_repetitions"]):
-            for jobs, executor in commands:
+        for index in range(size["sweep_command_repetitions"]):
+            for jobs, executor in round_order(commands, index):
                 runs[(jobs, executor)].append(measure_sweep_command(size["sweep_command_runs"], size["sweep_t_final"],
                                                                     jobs, executor))
-        result["sweep_command"] = [fastest_of(rows) for rows in runs.values()]
+        rows = {command: fastest_of(done) for command, done in runs.items()}
+        for (jobs, executor), row in rows.items():
+            if executor == "dask" and (jobs, "local") in runs:
+                row["share_of_local_per_round"] = paired_shares(runs[(jobs, "local")], runs[(jobs, "dask")])
+        result["sweep_command"] = list(rows.values())
 
     def durations():
         growth["durations"] = measure_durations(size["durations"], repeats)

@@ -168,8 +168,8 @@ class SimSection(Section):
                                      "URDF with sim.max_step = 0 whose stiffest mode needs a shorter RK3 step "
                                      "uses error control instead")
     accuracy: float = setting(1e-6, "integrator target accuracy (error-controlled integrators with "
-                                    "fixed_step = false; the Newton tolerance of an implicit scheme at "
-                                    "fixed steps)", rule="positive")
+                                    "fixed_step = false; the Newton tolerance of implicit_euler, radau1, "
+                                    "radau3 and velocity_implicit_euler at fixed steps)", rule="positive")
     max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4", "s", rule="positive_or_zero_auto")
     max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this", "rad",
                                    rule="positive")

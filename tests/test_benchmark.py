@@ -157,19 +157,36 @@ def test_seven_joint_bound_is_the_plant_derivative_cost():
     assert r["realtime_bound_rk3_Ts_over_4"] == pytest.approx(0.002 / (12 * r["plant_derivative_us"] * 1e-6))
     # the Radau3 option runs the same 1.2 s at fixed steps of T_s/4
     assert r["radau3_fixed"]["steps_per_Ts"] == pytest.approx(4, abs=0.01) and _positive(r["radau3_fixed"]["realtime_factor"])
-    assert r["steps_per_Ts"] > 4   # the default's error control takes more (62 per T_s when measured)
+    assert r["steps_per_Ts"] > 20   # the default's error control takes far more (62 per T_s when measured)
 
 
-def test_repeated_sweep_commands_keep_the_fastest_successful_run():
-    """bench runs each sweep command once per round: the row kept is the least wall time among
-    the runs that exited 0, with every round's time and status beside it; when none exited 0,
-    the first (its failure is what the acceptance row reports)."""
+def test_repeated_sweep_commands_keep_the_fastest_time_and_any_failure():
+    """fastest_of, the rule that makes one row of a command's rounds: the least wall time among
+    the rounds that exited 0, every round's time and status beside it, and the exit status of
+    the first round that failed (a command that failed once does not pass the acceptance)."""
     def row(wall, status=0):
         return {"executor": "dask", "jobs": 2, "runs": 32, "t_final_s": 2.0, "wall_time_s": wall,
                 "runs_per_s": 32 / wall, "exit_status": status, "stderr_tail": []}
 
-    best = benchmark.fastest_of([row(14.0), row(3.0, status=1), row(12.0)])
+    best = benchmark.fastest_of([row(14.0), row(12.0)])
     assert best["wall_time_s"] == 12.0 and best["runs_per_s"] == 32 / 12.0 and best["exit_status"] == 0
+    best = benchmark.fastest_of([row(14.0), row(3.0, status=1), row(12.0)])
+    assert best["wall_time_s"] == 12.0 and best["exit_status"] == 1
     assert best["wall_times_s"] == [14.0, 3.0, 12.0] and best["exit_statuses"] == [0, 1, 0] and best["repetitions"] == 3
     failed = benchmark.fastest_of([row(5.0, status=2), row(4.0, status=1)])
     assert failed["exit_status"] == 2 and failed["wall_time_s"] == 5.0
+
+
+def test_dask_share_is_paired_round_by_round():
+    """The Dask / local share is taken within each round (the same machine state), its median
+    the acceptance figure; the order of the commands is reversed every other round."""
+    def row(executor, wall):
+        return {"executor": executor, "jobs": 2, "runs": 32, "t_final_s": 2.0, "wall_time_s": wall,
+                "runs_per_s": 32 / wall, "exit_status": 0, "stderr_tail": []}
+
+    local = [row("local", 10.0), row("local", 14.0)]
+    dask = [row("dask", 12.0), row("dask", 14.0)]
+    shares = benchmark.paired_shares(local, dask)
+    assert shares == pytest.approx([10.0 / 12.0, 1.0], rel=1e-15)
+    assert benchmark.round_order(["a", "b", "c"], 0) == ["a", "b", "c"]
+    assert benchmark.round_order(["a", "b", "c"], 1) == ["c", "b", "a"]

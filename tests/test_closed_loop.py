@@ -289,21 +289,22 @@ def test_motor_encoders_see_the_step_at_rest_late(rejection):
     after the step the motors have moved 2.7 / 1.0 of their counts. Bounds: first change after
     at least 15 ms, links then at least 8 counts off, motors at most 4 counts 50 ms after."""
     from multirate_arm.diagrams.config import arm_parameters
+    from multirate_arm.systems.plant.encoders import encoder_resolution
 
     _, result, _ = rejection
     config = load_config("disturbance_rejection", None, [])
-    gear = arm_parameters(config, "plant").n
+    motor_counts = encoder_resolution(arm_parameters(config, "plant"), config.sensors.motor_ppr,
+                                      config.sensors.link_ppr)[:2]   # link-side units
     col, t = result.columns, result.columns["t"]
     t_on = config.disturbance.t_on
     step = np.searchsorted(t, t_on)
-    link_count = 2 * np.pi / config.sensors.link_ppr
     for i in (1, 2):
         reading = col[f"enc_motor{i}"]
-        motor_count = 2 * np.pi / (config.sensors.motor_ppr * gear[i - 1])   # link-side units
+        motor_count = motor_counts[i - 1]
         assert np.all(reading[:step + 1] == reading[step])            # still before the step
         first = step + 1 + np.flatnonzero(reading[step + 1:] != reading[step])[0]
         assert t[first] - t_on >= 0.015, (i, t[first] - t_on)
-        assert abs(col[f"q{i}_ref"][first] - col[f"q{i}"][first]) >= 8 * link_count, i
+        assert abs(col[f"q{i}_ref"][first] - col[f"q{i}"][first]) >= 8 * COUNT, i
         later = np.searchsorted(t, t_on + 0.05)
         assert abs(col[f"phi{i}"][later] - col[f"phi{i}"][step]) <= 4 * motor_count, i
 

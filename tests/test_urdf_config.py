@@ -289,8 +289,9 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
                                                                    "sim.max_step=0.0005", "sim.accuracy=1e-7"])
     integrator = make_simulator(build_scenario(radau).diagram, radau).get_integrator()
     assert integrator.get_fixed_step_mode() and integrator.get_target_accuracy() == 1e-7
-    default = make_simulator(build_scenario(config).diagram, config).get_integrator()
-    assert not default.get_fixed_step_mode() and default.get_target_accuracy() == config.sim.accuracy
+    rk3 = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true", "sim.max_step=0.00001"])
+    explicit = make_simulator(build_scenario(rk3).diagram, rk3).get_integrator()
+    assert explicit.get_fixed_step_mode() and math.isnan(explicit.get_target_accuracy())   # left alone
 
 
 @pytest.mark.slow
@@ -306,7 +307,10 @@ def test_stiff_arm_default_integration_is_within_a_tenth_of_a_count(tmp_path):
     fine = ["sensors.motor_ppr=4194304", "sensors.link_ppr=1073741824", "sim.t_final=0.3", "disturbance.t_on=0.1",
             "trajectory.t_start=0.05", "trajectory.duration=0.15",
             "disturbance.torque=[5.0, 5.0, 2.0, 2.0, 1.0, 0.5, 0.5]"]
+    from multirate_arm.diagrams.wiring.simulation import uses_error_control
+
     toml = write_toml(tmp_path, plant_extra="gravity = true")
+    assert uses_error_control(cfg.load_config("mr_ff_observer", toml, fine))   # the default chosen for this arm
     runs = {}
     for name, sets in (("default", []),
                        ("reference", ['sim.integrator="runge_kutta5"', "sim.fixed_step=false", "sim.accuracy=1e-10"])):
@@ -314,7 +318,7 @@ def test_stiff_arm_default_integration_is_within_a_tenth_of_a_count(tmp_path):
         with pytest.warns(RuntimeWarning):   # B_l's conditioning on this arm
             _, result, _ = simulate_config(config)
         runs[name] = np.column_stack([result.columns[f"q{i}"] for i in range(1, 8)])
-    count = 2 * math.pi / cfg.load_config("mr_ff_observer").sensors.link_ppr   # the default link encoder
+    count = 2 * math.pi / 1_382_400   # one count of the default link encoder (sensors.link_ppr)
     error = np.max(np.abs(runs["default"] - runs["reference"]))
     assert error <= 0.1 * count, error / count
 
