@@ -169,19 +169,20 @@ def measure_seven_joint(t_final: float, repo: Path = REPO) -> dict | None:
     # default step T_s/4 with RK3 (12 evaluations per T_s), even an arm without a stiff mode and
     # with nothing else in the diagram could run at most Ts / (12 × that cost) × real time
     derivative_us = _derivative_cost(scenario.arm.plant, 2000)
+    samples = t_final / config.timing.Ts
     return {"scenario": FLAGSHIP, "config": "README my_arm.toml", "joints": config.num_joints, "t_final_s": t_final,
             "plant_derivative_us": derivative_us,
             "realtime_bound_rk3_Ts_over_4": config.timing.Ts / (12 * derivative_us * 1e-6) if derivative_us else None,
             "wall_time_s": result.wall_time_s, "realtime_factor": t_final / result.wall_time_s,
             "cpu_time_s": result.cpu_time_s, "build_s": build, "integrator_steps": result.integrator_steps,
             "derivative_evaluations": result.derivative_evaluations,
-            "steps_per_Ts": result.integrator_steps / (t_final / config.timing.Ts),
+            "steps_per_Ts": result.integrator_steps / samples,
             "us_per_derivative_evaluation_all_in": result.wall_time_s / result.derivative_evaluations * 1e6,
             "radau3_fixed": {
                 "sets": radau_sets,
                 "wall_time_s": implicit_run.wall_time_s,
                 "realtime_factor": t_final / implicit_run.wall_time_s,
-                "steps_per_Ts": implicit_run.integrator_steps / (t_final / config.timing.Ts)}}
+                "steps_per_Ts": implicit_run.integrator_steps / samples}}
 
 
 def measure_plant_floor(t_final: float, repetitions: int, sets=()) -> dict:

@@ -315,19 +315,19 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
             converged = s
 
     def timed(substeps, loop=baseline):
+        """(median wall, walls, median CPU, the last run's result) of ``repetitions`` runs."""
         loop.simulate(substeps, min(t_final, 0.2))        # warm-up
         walls, cpus = [], []
         for _ in range(max(1, repetitions)):
             start, cpu = time.perf_counter(), time.process_time()
-            loop.simulate(substeps, t_final)
+            run = loop.simulate(substeps, t_final)
             walls.append(time.perf_counter() - start)
             cpus.append(time.process_time() - cpu)
-        return _median(walls), walls, _median(cpus)
+        return _median(walls), walls, _median(cpus), run
 
-    wall, walls, cpu = timed(chosen)
-    scalar = ScalarBaseline(scenario)
-    scalar_wall, _, scalar_cpu = timed(chosen, scalar)
-    scalar_difference = float(np.abs(scalar.simulate(chosen, t_final)["x"][:, 2:4] - sims[chosen]["x"][:, 2:4]).max())
+    wall, walls, cpu, _ = timed(chosen)
+    scalar_wall, _, scalar_cpu, scalar_run = timed(chosen, ScalarBaseline(scenario))
+    scalar_difference = float(np.abs(scalar_run["x"][:, 2:4] - sims[chosen]["x"][:, 2:4]).max())
     diff = np.abs(q_drake - sims[chosen]["x"][:n, 2:4])
     out = {"t_final_s": t_final, "method": "fixed-step RK4 inside each T_s (numpy)", "substeps_per_Ts": chosen,
            "reference_substeps_per_Ts": reference_substeps,
@@ -357,7 +357,7 @@ def measure_baseline(t_final: float, drake_columns: dict, drake_wall: float, can
                              "numpy_over_scalar_wall_time": wall / scalar_wall,
                              "max_link_angle_difference_vs_numpy_rad": scalar_difference}}
     if converged is not None and converged != chosen:
-        cwall, _, ccpu = timed(converged)
+        cwall, _, ccpu, _ = timed(converged)
         out["converged"] = {"substeps_per_Ts": converged, "wall_time_s": cwall, "cpu_time_s": ccpu,
                             "drake_over_baseline_wall_time": drake_wall / cwall,
                             "drake_over_baseline_cpu_time": drake_cpu / ccpu}
