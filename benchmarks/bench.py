@@ -55,7 +55,7 @@ FULL = dict(t_final=10.0, repetitions=5, build_repetitions=5, baseline_repetitio
             memory_t_finals=[10.0, 60.0], memory_log_periods=[0.0, 0.05],
             sweep_runs=8, sweep_t_final=2.0, sweep_workers=[1, 2],
             substep_candidates=[1, 2, 3, 4, 6, 8], reference_substeps=32, event_calls=20000,
-            accuracy_t_final=2.0, sweep_command_runs=32, sweep_command_jobs=[1, 2], sweep_command_repetitions=2,
+            accuracy_t_final=2.0, sweep_command_runs=32, sweep_command_jobs=[1, 2], sweep_command_repetitions=3,
             seven_joint_t_final=2.0)
 QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitions=1,
              durations=[1.2, 2.4], log_periods=[0.002, 0.01], log_period_t_final=1.2,

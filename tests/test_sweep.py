@@ -147,6 +147,42 @@ def test_bad_sweep_from_the_command_line_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_sweep_of_failed_runs_only_exits_3_and_keeps_their_rows(tmp_path, capsys):
+    # a divergence guard of 0.5 rad trips in every run (joint 1 moves 1 rad): nothing to compare,
+    # so the command does not exit 0; the CSV is still written, with every run's error
+    from multirate_arm.diagrams.cli import main
+
+    out = tmp_path / "all_failed"
+    code = main(["sweep", "ptc_linear", "--vary", "sim.max_abs_angle=0.5,0.4", "--out", str(out), "--jobs", "1",
+                 "--quiet", *sum((["--set", s] for s in FAST), [])])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 3, err
+    assert err[-1] == f"multirate-arm: sweep: every run failed (2 of 2); their errors are in {out / 'sweep.csv'}"
+    _, rows = _rows(out / "sweep.csv")
+    assert [r["status"] for r in rows] == ["error", "error"] and all("diverged" in r["error"] for r in rows)
+    # one run of two succeeding is a result: exit 0
+    assert main(["sweep", "ptc_linear", "--vary", "sim.max_abs_angle=0.5,20.0", "--out", str(tmp_path / "one"),
+                 "--jobs", "1", "--quiet", *sum((["--set", s] for s in FAST), [])]) == 0
+
+
+def test_worker_server_starts_once_and_only_where_workers_fork(monkeypatch):
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    started = []
+    monkeypatch.setattr(forkserver, "ensure_running", lambda: started.append(
+        list(forkserver._forkserver._preload_modules)))
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["fork", "spawn", "forkserver"])
+    assert not sweep.start_worker_server("local", None, 1)             # one job: runs in this process
+    assert not sweep.start_worker_server("dask", "tcp://host:8786", 2)  # a remote cluster's own workers
+    assert sweep.start_worker_server("local", None, 2)
+    assert sweep.start_worker_server("dask", None, 1)                   # a local cluster of one worker
+    assert started == [["multirate_arm.diagrams.outputs.runner"],
+                       ["distributed", "multirate_arm.diagrams.outputs.runner"]]
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    assert not sweep.start_worker_server("local", None, 2)             # no forkserver here: spawn
+
+
 def _plan(varies):
     return sweep.SweepPlan("ptc_linear", varies, None, FAST)
 

@@ -24,7 +24,8 @@ from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
 from ..progress import Progress
-from .sweep import WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute
+from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute,
+                    start_worker_server)
 from ..schema import ScenarioConfig
 
 DRAWN = ("k", "Mr1", "Mr2", "R", "Im", "DmC", "DrC")
@@ -69,6 +70,8 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     if base.scenario.kind != "tracking":
         raise UserInputError(f"montecarlo: scenario {scenario!r} has no controller model to perturb; "
                              "use a tracking scenario (e.g. mr_ff_observer)")
+    if runs > 1:
+        start_worker_server(executor, scheduler, jobs)   # its imports overlap the draws' parsing
     draws = draw_model_errors(base, runs, spread, seed)
     configs = []
     for factors, extra in draws:

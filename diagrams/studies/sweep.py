@@ -34,7 +34,9 @@ an unparseable value, an empty ``--vary``, ``--jobs`` < 1, no ``--vary``, ``--sc
 without ``--executor dask``, ``--executor dask`` without Dask installed) is a one-line
 ``UserInputError`` and nothing is written. The command prints every file it wrote, one line
 per finished run on stderr (``--quiet``: none), and at the end the warnings of the runs
-(e.g. cond(B_l) > 1e7) and the failed runs, once each, on stderr.
+(e.g. cond(B_l) > 1e7) and the failed runs, once each, on stderr. Its exit status is 0 when at
+least one run succeeded and 3 when every run failed (diverged or raised): the CSV is still
+written, with every run's error.
 """
 
 from __future__ import annotations
@@ -326,6 +328,7 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
     check_executor(executor, scheduler)
+    start_worker_server(executor, scheduler, jobs)   # its imports overlap the plan's parsing
     plan = SweepPlan(scenario, varies, config_file, sets)
     from ..outputs.output import prepare_output_dir
 
@@ -469,15 +472,38 @@ def _execute_here(tables, tokens, jobs, record, ready, validate, describe, sched
             _BUILT.pop(token, None)
 
 
+#: what the forkserver of the worker processes imports before it forks them, per executor
+_PRELOAD = {"local": ["multirate_arm.diagrams.outputs.runner"],
+            "dask": ["distributed", "multirate_arm.diagrams.outputs.runner"]}
+
+
+def start_worker_server(executor: str = "local", scheduler: str | None = None, jobs: int = 2) -> bool:
+    """Start, now, the forkserver that the worker processes of ``execute`` fork from, with the
+    simulation (and, for ``"dask"``, Dask) preloaded: its imports then run on the second core
+    while this process parses the configurations and imports Dask, instead of after. Nothing
+    for one local job (the runs go in this process), a remote scheduler, or where there is no
+    forkserver; a server already running is kept. True when a server runs. The server inherits this process's environment: one BLAS thread per worker
+    (``_one_blas_thread_per_worker``)."""
+    import multiprocessing
+
+    if ((executor == "local" and jobs < 2) or scheduler is not None
+            or "forkserver" not in multiprocessing.get_all_start_methods()):
+        return False
+    from multiprocessing import forkserver
+
+    with _one_blas_thread_per_worker():
+        multiprocessing.get_context("forkserver").set_forkserver_preload(_PRELOAD[executor])
+        forkserver.ensure_running()
+    return True
+
+
 def _mp_context():
     """"forkserver" with the simulation modules preloaded (imported once, then each worker is
     a cheap fork of that clean server process, never of this one), else "spawn"."""
     import multiprocessing
 
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["multirate_arm.diagrams.outputs.runner"])
-        return ctx
+    if start_worker_server("local"):
+        return multiprocessing.get_context("forkserver")
     return multiprocessing.get_context("spawn")
 
 
@@ -644,33 +670,41 @@ def _warm() -> None:
     warnings.simplefilter("ignore")
 
 
+#: the local cluster's periodic bookkeeping, thinned out: its scheduler and nannies share the
+#: two cores with the workers (measured on a 32-run sweep of 2 s runs: this process used
+#: 0.43–0.53 s of CPU during the runs with Dask's defaults, 0.23–0.29 s with these), and the
+#: workers' statistical profiler (a sample of the running thread's stack every 10 ms) is off
+_QUIET_CLUSTER = {"distributed.worker.profile.enabled": False,
+                  "distributed.admin.system-monitor.interval": "2s",
+                  "distributed.worker.memory.monitor-interval": "1s",
+                  "distributed.admin.tick.interval": "500ms"}
+
+
 class _dask_forkserver:
     """The local cluster's worker processes forked from a server that imported Dask and the
     simulation once (Dask's default, "spawn", imports both in every worker: measured on 2
-    loaded cores, start + first import 6.0 s and close 1.6 s, against 3.0 s and 0.05 s)."""
+    loaded cores, start + first import 6.0 s and close 1.6 s, against 3.0 s and 0.05 s). The
+    server starts before this process imports Dask, so that both imports run at once."""
 
     def __enter__(self):
-        import multiprocessing
-
+        forked = start_worker_server("dask")
         import dask
+        import distributed  # noqa: F401  (its configuration defaults, before they are set here)
 
-        if "forkserver" not in multiprocessing.get_all_start_methods():
-            self.config = None
-            return
-        self.config = dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
+        settings = dict(_QUIET_CLUSTER)
+        if forked:
+            settings["distributed.worker.multiprocessing-method"] = "forkserver"
+        self.config = dask.config.set(settings)
         self.config.__enter__()
-        from distributed.utils import get_mp_context
-
-        get_mp_context().set_forkserver_preload(["distributed", "multirate_arm.diagrams.outputs.runner"])
 
     def __exit__(self, *exc):
-        if self.config is not None:
-            self.config.__exit__(*exc)
+        self.config.__exit__(*exc)
 
 
 def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, scheduler):
     import logging
 
+    start_worker_server("dask", scheduler)   # before Dask's import here: both imports at once
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -922,7 +956,8 @@ def add_arguments(p) -> None:
 
 
 def command(args) -> int:
-    """Run the ``sweep`` subcommand; 0 on success (even with failed runs), 130 on Ctrl-C.
+    """Run the ``sweep`` subcommand; 0 on success (even with some failed runs), 3 when every
+    run failed, 130 on Ctrl-C.
 
     Prints every file written (stdout), then the warnings and failed runs (stderr)."""
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
@@ -938,4 +973,8 @@ def command(args) -> int:
         print(path)
     for line in result.summary_lines():
         print(line, file=sys.stderr)
+    if result.rows and len(result.failed) == len(result.rows):
+        print(f"multirate-arm: sweep: every run failed ({len(result.rows)} of {len(result.rows)}); "
+              f"their errors are in {result.csv}", file=sys.stderr)
+        return 3
     return 0
