@@ -271,10 +271,10 @@ def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
 
 
 @pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met: measured 0.508 / 0.544 s with "
-                   "the certified rest design (its disturbance estimate reaches 3.7 of 5 N m 0.3 s after the step: "
-                   "the stuck motor shows the link through its creep only, DESIGN §7.3); feedback.at_rest="
-                   "\"stuck\" (0.27 / 0.52 s with the earlier observer) is not certified (stuck-arm radius 1.22) "
-                   "and now hunts at rest")
+                   "the certified rest design, whose linear observer keeps the stuck arm's damping when the feedback "
+                   "breaks the motor free (DESIGN §7.3: a prototype predicting through the friction law recovered in "
+                   "0.136 / 0.186 s but not yet at the move boundaries at 1 and 4 ms nor under gravity); "
+                   "feedback.at_rest=\"stuck\" is not certified (stuck-arm radius 1.22) and hunts at rest")
 def test_default_rest_design_recovery_target(rejection):
     _, _, metrics = rejection
     rec = joints(metrics, "recovery_time_s")
@@ -282,9 +282,9 @@ def test_default_rest_design_recovery_target(rejection):
 
 
 def test_motor_encoders_see_the_step_at_rest_late(rejection):
-    """Why the recovery target is hard (DESIGN §7.3): at rest both the motor and the link sit on
-    the steep part of the friction law, so the [5, 2.5] N m step at 0.2 s reaches the motor
-    encoders only through the motor's creep. Measured: motor 1's reading first changes 26 ms after
+    """What a linear rest observer has to work with (DESIGN §7.3): at rest both the motor and the
+    link sit on the steep part of the friction law, so the [5, 2.5] N m step at 0.2 s reaches the
+    motor encoders, while the motors stay held, only through their creep. Measured: motor 1's reading first changes 26 ms after
     the step, motor 2's 38 ms after it, when the links are already 14 / 22 link counts off; 50 ms
     after the step the motors have moved 2.7 / 1.0 of their counts. Bounds: first change after
     at least 15 ms, links then at least 8 counts off, motors at most 4 counts 50 ms after."""
