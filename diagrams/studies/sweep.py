@@ -482,7 +482,8 @@ def start_worker_server(executor: str = "local", scheduler: str | None = None, j
     simulation (and, for ``"dask"``, Dask) preloaded: its imports then run on the second core
     while this process parses the configurations and imports Dask, instead of after. Nothing
     for one local job (the runs go in this process), a remote scheduler, or where there is no
-    forkserver; a server already running is kept. True when a server runs. The server inherits this process's environment: one BLAS thread per worker
+    forkserver; a server already running is kept (its preload then stays what it was). True
+    when a server runs. It inherits this process's environment with one BLAS thread per worker
     (``_one_blas_thread_per_worker``)."""
     import multiprocessing
 
