@@ -684,16 +684,19 @@ _QUIET_CLUSTER = {"distributed.worker.profile.enabled": False,
 class _dask_forkserver:
     """The local cluster's worker processes forked from a server that imported Dask and the
     simulation once (Dask's default, "spawn", imports both in every worker: measured on 2
-    loaded cores, start + first import 6.0 s and close 1.6 s, against 3.0 s and 0.05 s). The
-    server starts before this process imports Dask, so that both imports run at once."""
+    loaded cores, start + first import 6.0 s and close 1.6 s, against 3.0 s and 0.05 s).
+    ``forked``: whether ``start_worker_server`` runs that server (started by the caller before
+    it imports Dask, so that both imports run at once)."""
+
+    def __init__(self, forked: bool):
+        self.forked = forked
 
     def __enter__(self):
-        forked = start_worker_server("dask")
         import dask
         import distributed  # noqa: F401  (its configuration defaults, before they are set here)
 
         settings = dict(_QUIET_CLUSTER)
-        if forked:
+        if self.forked:
             settings["distributed.worker.multiprocessing-method"] = "forkserver"
         self.config = dask.config.set(settings)
         self.config.__enter__()
@@ -705,13 +708,13 @@ class _dask_forkserver:
 def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, scheduler):
     import logging
 
-    start_worker_server("dask", scheduler)   # before Dask's import here: both imports at once
+    forked = start_worker_server("dask", scheduler)   # before Dask's import here: both imports at once
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     try:
         if scheduler is None:
-            with _one_blas_thread_per_worker(), _dask_forkserver():
+            with _one_blas_thread_per_worker(), _dask_forkserver(forked):
                 cluster = LocalCluster(n_workers=min(jobs, len(tables)), threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
