@@ -250,7 +250,10 @@ class FeedbackSection(Section):
                                                 "[0, 1]; 0: free arm, 1: motors stuck)", rule="unit_closed")
     at_rest: str = setting("certified", "observer + feedback design wherever the reference is at rest (bumpless "
                                         "switch; passivity: its rest gains): certified (certified on the held and "
-                                        "stuck arm) | stuck (Kalman + these weights on the stuck arm) | same", allowed=("certified", "stuck", "same"))
+                                        "stuck arm) | friction (predicts through the Coulomb law, gains scheduled on the "
+                                        "estimate's friction slope; two-joint arm, LQR; passivity: as certified) | stuck "
+                                        "(Kalman + these weights on the stuck arm) | same",
+                           allowed=("certified", "friction", "stuck", "same"))
     rest_speed: float = setting(1.0, "the rest design runs wherever every joint's reference speed is <= this "
                                      "times plant.coulomb_velocity (the steep part of the Coulomb law; 0: only "
                                      "where the reference is exactly at rest)", rule="nonnegative")

@@ -295,6 +295,8 @@ class RestDesign:
     model: object           # its §3 design model
     slope: float            # its fraction of the Coulomb slope
     at_rest: np.ndarray     # per sample: the reference at rest
+    friction: object = None  # SlopeScheduledRest (feedback.at_rest = "friction"), else None
+    frozen: dict = None      # friction: grid key → (observer, servo, model) designed so far
 
 
 #: feedback.at_rest = "certified": the design used wherever the reference is at rest. Kalman
@@ -309,6 +311,16 @@ class RestDesign:
 CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
                       weights=([2.8e8, 2.1e9, 1.5e6, 3.2e9, 220.0, 3.8e5, 2.3e5, 580.0, 4.3e11, 2.1e11],
                                [1.0, 1.0]))
+#: feedback.at_rest = "friction" (§7.5): the observer predicts through the Coulomb law and, at rest,
+#: the Kalman gain and LQR gains are those designed at the estimate's friction slope (a grid,
+#: friction_rest_design). Kalman: disturbance random walk per joint [(N m)²/s], unmodelled motor
+#: torque per joint [(N m)² s]; LQR weights on [φ, q, φ', q', ∫q] (R = I). Found by an evolution
+#: strategy on a one-joint-per-axis surrogate with the friction law, then checked on the full
+#: plant: disturbance_rejection recovered in 0.124 / 0.194 s at T_s = 2 ms (certified: 0.508 /
+#: 0.544 s), 0.126 / 0.183 s at 1 ms, 0.120 / 0.176 s at 4 ms.
+FRICTION_REST = dict(disturbance_noise=(5.95, 11.32), torque_noise=(7.05e-4, 2.218e-4),
+                     weights=([6.65e7, 1.529e7, 2.63e7, 5.17e8, 1.19e3, 6.935e5, 4.27e6, 1.322e4, 3.37e13, 4.537e12],
+                              [1.0, 1.0]))
 #: feedback.at_rest = "stuck": Kalman (disturbance noise 1) and the configured weights on the stuck arm
 STUCK_REST = dict(slope=1.0, disturbance_noise=1.0, torque_noise=0.0)
 #: the rest observer's disturbance intensity is scaled by these in turn until its loop certifies
@@ -336,9 +348,11 @@ NJOINT_REST_VARIANTS = ((1.0, 1.0), (10.0, 1.0), (10.0, 0.1), (30.0, 0.01))
 
 
 def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
-    """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST) or "stuck" (STUCK_REST with
-    the configured weights): the observer and servo used wherever the reference is at rest
-    (before and after the move; the whole run when the reference never moves)."""
+    """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST), "friction" (FRICTION_REST: the
+    friction-law design, §7.5; with passivity feedback, or on an arm other than the two-joint one,
+    "certified") or "stuck" (STUCK_REST with the configured weights): the observer and servo used
+    wherever the reference is at rest (before and after the move; the whole run when the reference
+    never moves)."""
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
     from multirate_arm.systems.estimation.observer_design import design_kalman_observer
 
@@ -348,11 +362,21 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     # the linear plant (sim.plant = "linear") has no Coulomb friction to hold it: nothing sticks
     if kind == "same" or not model.params.friction or trajectory is None or config.sim.plant == "linear":
         return None
+    if kind == "friction" and config.feedback.kind == "passivity":
+        kind = "certified"        # the friction design's gains are an LQR's; passivity keeps its rest gains
+    if kind == "friction" and model.params.num_joints != 2:
+        import warnings
+
+        warnings.warn(f"feedback.at_rest = \"friction\" is tuned for the two-joint arm; this arm has "
+                      f"{model.params.num_joints} joints, so the certified rest design runs", RuntimeWarning, stacklevel=2)
+        kind = "certified"
     if model.params.num_joints != 2 and kind == "certified":
         if config.feedback.kind == "passivity":   # PASSIVITY_REST's gains are the two-joint arm's
             raise UserInputError("feedback.at_rest = \"certified\" with feedback.kind = \"passivity\" is tuned for the "
                                  "two-joint arm; use \"stuck\" or \"same\" (or feedback.kind = \"lqr\")")
         return njoint_rest_design(config, model, trajectory)
+    if kind == "friction":
+        return friction_rest(config, model, trajectory)
     Ts = config.timing.Ts
     measurement = config.feedback.measurement
     disturbance = config.observer.disturbance
@@ -384,6 +408,42 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
                   f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; it is certified for motor "
                   "encoders on Table 1's arm at T_s = 1, 2 and 4 ms); the moving design runs throughout", RuntimeWarning, stacklevel=2)
     return None
+
+
+def friction_rest(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign:
+    """feedback.at_rest = "friction" (FRICTION_REST, §7.5): the RestDesign whose ``friction`` is the
+    SlopeScheduledRest; its ``observer`` and ``servo`` are the design at the stuck arm (slope 1),
+    the compensator of a motor that sits still."""
+    from multirate_arm.systems.estimation.observer_design import design_kalman_observer, disturbance_input_matrix
+    from multirate_arm.systems.feedback.friction_rest_design import SlopeScheduledRest
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
+
+    from .arm_diagram import measured_resolution
+
+    p = model.params
+    Ts = config.timing.Ts
+    spec = FRICTION_REST
+    Q, R = spec["weights"]
+    resolution = measured_resolution(config, p)
+    designs = {}
+
+    def design_at(key):
+        lin = friction_slope_model(config, model, np.asarray(key))
+        obs = design_kalman_observer(lin, Ts, resolution, spec["disturbance_noise"], config.observer.disturbance,
+                                     config.feedback.measurement, torque_noise=spec["torque_noise"])
+        servo = design_lqr_servo(lin, Ts, Q, R)
+        designs[key] = (obs, servo, lin)
+        return obs.L, servo.K_x, servo.K_v
+
+    free = model.linear
+    scheduled = SlopeScheduledRest(design_at, free.A, free.B, free.E,
+                                   disturbance_input_matrix(free, config.observer.disturbance),
+                                   p.vector("DmC"), p.vector("DrC"), p.coulomb_velocity, Ts)
+    stuck = (1.0,) * p.num_joints
+    scheduled.gains(stuck)
+    obs, servo, lin = designs[stuck]
+    return RestDesign(obs, servo, lin, 1.0, reference_at_rest(config, model, trajectory), friction=scheduled,
+                      frozen=designs)
 
 
 def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
@@ -436,7 +496,10 @@ def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, s
 
 
 def rest_known_table(config: ScenarioConfig, model: ControllerModel, compensation, rest: RestDesign):
-    """Known increments w(k): the moving design's model while moving, the rest design's at rest."""
+    """Known increments w(k): the moving design's model while moving, the rest design's at rest;
+    with the friction-law rest design only the rigid-body terms (its prediction has the friction)."""
+    if rest.friction is not None:
+        return compensation.rigid_interval_response(model.linear)
     p = model.params
     eps = p.coulomb_velocity
     K = compensation.interval_response.shape[0]
@@ -462,7 +525,8 @@ def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray
         r = rest.observer
         return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer.design, known_table=known_table,
-                                   rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest, prior_at_start=True)
+                                   rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest, prior_at_start=True,
+                                   friction_rest=rest.friction)
     if config.observer.friction_at_rest and model.params.friction and trajectory is not None:
         (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
         n_a = A_r.shape[0]
@@ -536,7 +600,16 @@ def make_lqr(config: ScenarioConfig, model: ControllerModel, disturbance: str | 
     return LqrServo(model.linear, Ts, Q, R, design=design,
                     disturbance_compensation=disturbance if fb.disturbance_compensation else None,
                     rest_design=None if rest is None else rest.servo,
-                    rest_schedule=None if rest is None else rest.at_rest)
+                    rest_schedule=None if rest is None else rest.at_rest,
+                    rest_gains=None if rest is None or rest.friction is None else _scheduled_servo_gains(rest.friction))
+
+
+def _scheduled_servo_gains(scheduled):
+    """x̂ → (K_x, K_v) of the friction-law rest design at the estimate's slope."""
+    def gains(x_est):
+        _, K_x, K_v = scheduled.gains(scheduled.key(x_est))
+        return K_x, K_v
+    return gains
 
 
 #: Passivity gains (Λ, K_D, K_I) wherever the reference is at rest (feedback.at_rest = "certified",
@@ -633,6 +706,8 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     n = observer.design.num_states
     if c_rest is None:
         return lc.certificates(plants, [c], n)
+    if getattr(observer, "_friction", None) is not None:
+        return friction_rest_certificates(config, model, observer, feedback, c, c_rest, plants)
     # the moving design is judged on the free arm, the rest design on the stuck arm and on the
     # barely held ones (REST_SLOPES); the crossed pairs are reported too.
     held = [lc.plant_pair(friction_slope_model(config, model, s), Ts) for s in REST_SLOPES]
@@ -640,6 +715,35 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     return {
         "closed_loop_spectral_radius_free": rho(c, plants["free"]),
         "closed_loop_spectral_radius_stuck": max(rho(c_rest, pl) for pl in held),
+        "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
+        "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
+    }
+
+
+def friction_rest_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, c, c_rest,
+                               plants) -> dict:
+    """The friction-law rest design's certificates (§7.5): the moving design on the free arm; at
+    rest, every grid point's frozen loop (its observer and servo on the arm with that friction
+    slope) — ``closed_loop_spectral_radius_stuck`` is the worst of them; the compensator alone is
+    the stuck-arm design's (where a held encoder leaves the estimate)."""
+    from multirate_arm.systems.estimation.observer_design import augmented_discrete_model
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    Ts = config.timing.Ts
+    scheduled = observer._friction
+    n = observer.design.num_states
+    G_d = feedback.G_d
+    rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
+    frozen = []
+    for key in scheduled.grid_keys():
+        L, K_x, K_v = scheduled.gains(key)
+        lin = friction_slope_model(config, model, np.asarray(key))
+        A_a, B_a, C_a = augmented_discrete_model(lin, Ts, config.observer.disturbance, config.feedback.measurement)
+        comp = lc.lqr_compensator(A_a, B_a, C_a, L, K_x, K_v, feedback.C_i, Ts, G_d)
+        frozen.append(rho(comp, lc.plant_pair(lin, Ts)))
+    return {
+        "closed_loop_spectral_radius_free": rho(c, plants["free"]),
+        "closed_loop_spectral_radius_stuck": max(frozen),
         "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
         "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
     }

@@ -66,6 +66,8 @@ def _fusable(ff, observer, feedback) -> bool:
     from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
     from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
 
+    if getattr(observer, "_friction", None) is not None:   # the friction-law prediction is not affine
+        return False
     return (type(observer) is DisturbanceObserver and type(feedback) is LqrServo
             and type(ff) in (MultirateFeedforward, SampledInverseFeedforward, ZpetcFeedforward))
 

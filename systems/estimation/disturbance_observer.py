@@ -10,6 +10,10 @@ Ports
                                  interval (``known_response=True`` and no ``known_table``)
 ``known_table`` (K × n), optional: the same increments as a table w(0 … K−1) held by the
 observer itself (for a design model other than the feedforward's, see ``model_compensation``).
+``friction_rest`` (a :class:`~multirate_arm.systems.feedback.friction_rest_design.SlopeScheduledRest`),
+optional: every prediction after the first runs through the Coulomb friction law and, where the
+reference is at rest (``rest_schedule``), the gain is the one designed at the estimate's slope
+(DESIGN §7.5); ``known_table`` then carries only the rigid-body terms along the reference.
 
 One periodic discrete update at T_s (offset 0): x̂a ← x̂a⁻ + L (y − C_a x̂a⁻) with
 x̂a⁻ = A_a x̂a + B_a u (+ [w; 0]) (see :mod:`observer_design`). The initial discrete state is the prior
@@ -48,7 +52,8 @@ class DisturbanceObserver(LeafSystem):
     def __init__(self, model: LinearModel, period: float = 2e-3, poles=None, disturbance: str = "link",
                  measurement: str = "motor", initial_state=None, initial_disturbance=None,
                  design: ObserverDesign | None = None, known_response: bool = False,
-                 rest_model=None, rest_schedule=None, known_table=None, prior_at_start: bool = False):
+                 rest_model=None, rest_schedule=None, known_table=None, prior_at_start: bool = False,
+                 friction_rest=None):
         super().__init__()
         if design is None:
             design = design_disturbance_observer(model, period, poles, disturbance, measurement)
@@ -75,6 +80,9 @@ class DisturbanceObserver(LeafSystem):
                 raise UserInputError("observer rest_model must have the shapes of (A_a, B_a[, L])")
             self._rest = np.asarray(rest_schedule, dtype=bool)
             self._models = ((self.A_a, self.B_a, self.L), (A_r, B_r, L_r))
+        self._friction = friction_rest
+        if friction_rest is not None and self._models is None:
+            raise UserInputError("observer friction_rest needs a rest_model and its rest_schedule")
         # known_table (K × n): the known increments w(k) of the scheduled models, used instead of
         # the known_response port (x̂⁻ at event k adds w(k−1)).
         self._known_table = None if known_table is None else np.asarray(known_table, dtype=float)
@@ -118,6 +126,8 @@ class DisturbanceObserver(LeafSystem):
         u = self._torque.Eval(context)
         y = self._measured.Eval(context)
         A_a, B_a, L = self.A_a, self.B_a, self.L
+        if self._friction is not None and context.get_time() >= 0.5 * self.period:
+            return self._friction_update(context, discrete_state, xa, u, y)
         if self._models is not None:
             # the prediction over interval k−1 → k with that interval's model, the correction at k
             # with sample k's gain
@@ -133,6 +143,21 @@ class DisturbanceObserver(LeafSystem):
                 xp[:self._n] += self._known_table[k - 1]
         elif self._known is not None:
             xp[:self._n] += self._known.Eval(context)
+        r = y - self.C_a @ xp
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
+        discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
+
+    def _friction_update(self, context, discrete_state, xa, u, y):
+        """x̂a⁻ through the friction law (+ w(k−1) of the rigid-body terms); at rest the gain at
+        the slope of x̂(k−1), while moving the moving design's gain (§7.5)."""
+        k = int(round(context.get_time() / self.period))
+        xp = self._friction.predict(xa, u)
+        if self._known_table is not None and 1 <= k <= len(self._known_table):
+            xp[:self._n] += self._known_table[k - 1]
+        if self._rest[min(k, len(self._rest) - 1)]:
+            L = self._friction.gains(self._friction.key(xa[:self._n]))[0]
+        else:
+            L = self.L
         r = y - self.C_a @ xp
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
         discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)

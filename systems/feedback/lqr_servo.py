@@ -44,7 +44,8 @@ class LqrServo(LeafSystem):
 
     def __init__(self, model: LinearModel, period: float = 2e-3, Q=None, R=None, integral_output=None,
                  disturbance_compensation: str | None = None, design: LqrServoDesign | None = None,
-                 initial_integral=None, rest_design: LqrServoDesign | None = None, rest_schedule=None):
+                 initial_integral=None, rest_design: LqrServoDesign | None = None, rest_schedule=None,
+                 rest_gains=None):
         super().__init__()
         if design is None:
             design = design_lqr_servo(model, period, Q, R, integral_output)
@@ -79,6 +80,11 @@ class LqrServo(LeafSystem):
             # the design in use over the current interval, set by the update at k T_s (a discrete
             # state, so the output is cached between events instead of following the time)
             self._mode_index = self.DeclareDiscreteState(BasicVector([float(self._mode(0))]))
+        # rest_gains(x̂) → (K_x, K_v): rest gains scheduled on the estimate (the friction-law rest
+        # design, DESIGN §7.5) instead of rest_design's fixed ones
+        self._rest_gains = rest_gains
+        if rest_gains is not None and self._rest is None:
+            raise UserInputError("lqr rest_gains needs a rest_design and its rest_schedule")
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareVectorOutputPort("torque", m, self._calc_torque, prerequisites_of_calc=tickets)
 
@@ -88,17 +94,24 @@ class LqrServo(LeafSystem):
     def _gains_in_use(self, context):
         if self._rest is None:
             return self.K_x, self.K_v
-        return self._gains[int(context.get_discrete_state(self._mode_index).value()[0])]
+        return self._gains_of(int(context.get_discrete_state(self._mode_index).value()[0]),
+                              self._est.Eval(context))
+
+    def _gains_of(self, mode: int, x_est):
+        if mode and self._rest_gains is not None:
+            return self._rest_gains(x_est)
+        return self._gains[mode]
 
     def _update(self, context, discrete_state):
         v = context.get_discrete_state(self._v_index).value()
-        e = self._est.Eval(context) - self._ref.Eval(context)
+        x_est = self._est.Eval(context)
+        e = x_est - self._ref.Eval(context)
         v = v + self._TC @ e
         if self._rest is not None:
             k = int(round(context.get_time() / self.period))
             old, new = self._mode(k - 1), self._mode(k)
             if k > 0 and old != new:
-                (Kx0, Kv0), (Kx1, Kv1) = self._gains[old], self._gains[new]
+                (Kx0, Kv0), (Kx1, Kv1) = self._gains_of(old, x_est), self._gains_of(new, x_est)
                 v = np.linalg.solve(Kv1, (Kx0 - Kx1) @ e + Kv0 @ v)
             discrete_state.get_mutable_vector(self._mode_index).SetFromVector([float(new)])
         discrete_state.get_mutable_vector(self._v_index).SetFromVector(v)

@@ -175,6 +175,21 @@ class ModelCompensation:
             out[rows] = np.einsum("gab,kgb->ka", Phi, g)
         return out
 
+    def rigid_interval_response(self, model) -> np.ndarray:
+        """w_s(k) of the rigid-body terms alone, ∫_0^{T_s} e^{A(T_s − s)} E f_rigid(t_k + s) ds with
+        f_rigid = f_q + F_r(q_r'), i.e. without the Coulomb terms: the known input of an observer
+        that predicts through the friction law itself (DESIGN §7.5). Returns (K, n)."""
+        K, n = self.interval_response.shape
+        if self.level == "none":
+            return np.zeros((K, n))
+        s, wq, _, fq, _, q_rate = self._nodes
+        p = self.params
+        f_rigid = fq + (p.vector("DrC") * np.tanh(q_rate / p.coulomb_velocity) if p.friction else 0.0)
+        Ts = self.times[1]
+        A, E = np.asarray(model.A, float), np.asarray(model.E, float)
+        Phi = np.stack([expm(A * (Ts - sj)) @ E * wj for sj, wj in zip(s, wq)])
+        return np.einsum("gab,kgb->ka", Phi, f_rigid)
+
     def motor_torques(self, phi_rate) -> np.ndarray:
         p = self.params
         if not p.friction:
