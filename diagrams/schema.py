@@ -251,8 +251,8 @@ class FeedbackSection(Section):
     at_rest: str = setting("certified", "observer + feedback design wherever the reference is at rest (bumpless "
                                         "switch; passivity: its rest gains): certified (certified on the held and "
                                         "stuck arm) | friction (predicts through the Coulomb law, gains scheduled on the "
-                                        "estimate's friction slope, DESIGN §7.5; two-joint arm, LQR; passivity: as "
-                                        "certified) | stuck "
+                                        "estimate's friction slope, DESIGN §7.5: fast on the nominal model, not robust "
+                                        "to its errors; two-joint arm, LQR; passivity: as certified) | stuck "
                                         "(Kalman + these weights on the stuck arm) | same",
                            allowed=("certified", "friction", "stuck", "same"))
     rest_speed: float = setting(1.0, "the rest design runs wherever every joint's reference speed is <= this "

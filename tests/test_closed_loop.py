@@ -230,18 +230,13 @@ def rejection():
     return run("disturbance_rejection")
 
 
-@pytest.fixture(scope="module")
-def certified_rejection():
-    return run("disturbance_rejection", 'feedback.at_rest="certified"')
-
-
-def test_certified_rest_design_recovers_from_the_step_at_rest(certified_rejection):
-    """disturbance_rejection with feedback.at_rest = "certified" (the flagship's rest design, used
-    the whole run: the reference never moves): back within 10 link counts for good. Bound 0.6 s:
+def test_default_rest_design_recovers_from_the_step_at_rest(rejection):
+    """disturbance_rejection with the default LQR (the certified rest design is used the whole
+    run, the reference never moves): back within 10 link counts for good. Bound 0.6 s:
     measured 0.508 / 0.544 s (the previous certified rest design: 1.10 s / never); the step does
     push both joints past 10 counts (measured peaks 2.9e-4 / 3.8e-4 rad, the unrejected deflection
     d/k is 5e-4 / 8.3e-4), and the rest design stays certified (< 1) on every held arm."""
-    _, result, metrics = certified_rejection
+    _, result, metrics = rejection
     rec = joints(metrics, "recovery_time_s")
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.6)  # noqa: E711
     assert np.all(joints(metrics, "max_error_rad") > 10 * COUNT)
@@ -262,8 +257,7 @@ def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
     At 2 ms the unsoftened design (0.9973, 0.74 s) is kept."""
     from multirate_arm.diagrams.wiring import controllers as ctl
 
-    certified = 'feedback.at_rest="certified"'
-    built, result, metrics = run("disturbance_rejection", certified, "timing.Ts=0.004", "sim.t_final=4.0")
+    built, result, metrics = run("disturbance_rejection", "timing.Ts=0.004", "sim.t_final=4.0")
     margin = np.exp(-0.004 / ctl.REST_DECAY_TIME)
     assert metrics["closed_loop_spectral_radius_stuck"] < margin < 0.9979
     col, t = result.columns, result.columns["t"]
@@ -271,34 +265,48 @@ def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
         e = col[f"q{i}_ref"] - col[f"q{i}"]
         assert np.max(np.abs(e[t >= 3.0])) <= 10 * COUNT, i
         assert np.std(col[f"ufb{i}"][t >= 3.0]) <= 2.0, i
-    _, _, at_2ms = run("disturbance_rejection", certified, "sim.t_final=1.2")
+    _, _, at_2ms = run("disturbance_rejection", "sim.t_final=1.2")
     radius = at_2ms["closed_loop_spectral_radius_stuck"]
     assert radius < np.exp(-0.002 / ctl.REST_DECAY_TIME) and abs(radius - 0.9973) < 1e-4   # the unsoftened one
 
 
-#: disturbance_rejection with its default rest design (feedback.at_rest = "friction", DESIGN §7.5).
+@pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met by the default: measured 0.508 / 0.544 s "
+                   "with the certified rest design, whose linear observer keeps the stuck arm's damping when the feedback "
+                   "breaks the motor free; feedback.at_rest=\"friction\" (DESIGN §7.5) meets it on the nominal model "
+                   "(0.124 / 0.192 s) but not with the model ±10 % off (montecarlo, 16 draws: one diverged, 10 of the "
+                   "others hunt above 2 N m; the certified design: none), "
+                   "so it is not the default")
+def test_default_rest_design_recovery_target(rejection):
+    _, _, metrics = rejection
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 0.4)  # noqa: E711
+
+
+#: disturbance_rejection with feedback.at_rest = "friction" (DESIGN §7.5).
 #: Measured (recovery s; peak, max |e| over t >= 1 s in link counts; std u_fb over t >= 1 s N m):
 #: 2 ms 0.124 / 0.192, 27.8 / 34.6, 0.83 / 1.61, 1.22 / 1.51; 1 ms 0.126 / 0.183, 27.9 / 34.0,
 #: 0.84 / 1.24, 1.27 / 1.31; 4 ms 0.120 / 0.196, 29.1 / 41.4, 1.32 / 6.88, 1.39 / 2.30;
 #: plant.gravity = true (2 ms) 0.138 / 0.180, 27.5 / 31.9, 0.45 / 1.34, 1.26 / 1.49.
+FRICTION = 'feedback.at_rest="friction"'
 FRICTION_REST_CASES = {
-    "2ms": ((), 2.0),
-    "1ms": (("timing.Ts=0.001", "sim.t_final=1.2"), 2.0),
-    "4ms": (("timing.Ts=0.004", "sim.t_final=1.2"), 3.0),      # joint 2: 2.30 N m at 4 ms
-    "gravity": (("plant.gravity=true", "sim.t_final=1.2"), 2.0),
+    "2ms": ((FRICTION,), 2.0),
+    "1ms": ((FRICTION, "timing.Ts=0.001", "sim.t_final=1.2"), 2.0),
+    "4ms": ((FRICTION, "timing.Ts=0.004", "sim.t_final=1.2"), 3.0),      # joint 2: 2.30 N m at 4 ms
+    "gravity": ((FRICTION, "plant.gravity=true", "sim.t_final=1.2"), 2.0),
 }
 
 
 @pytest.mark.parametrize("case", sorted(FRICTION_REST_CASES))
-def test_friction_rest_design_recovers_within_the_target(case, rejection):
+def test_friction_rest_design_recovers_within_the_target(case):
     """The acceptance of issue 11 for disturbance_rejection with the LQR servo: recovery_time_s
     <= 0.4 s on both joints (the certified design: 0.508 / 0.544 s), the step does push the links
     past 10 counts (so the recovery is real), they stay within 10 counts from t = 1 s with no
     chatter (std u_fb bound per case above, from the figures measured), the peak below 1.3 |d|/k
     (the aim of the issue; measured about 0.25 / 0.19 |d|/k), no fault flag, and the design's
-    certificates: the moving loop on the free arm and every frozen-slope rest loop < 1."""
+    certificates: the moving loop on the free arm and every frozen-slope rest loop < 1. On the
+    nominal model only: with the model ±10 % off it hunts (DESIGN §7.5), so it is not the default."""
     sets, std_bound = FRICTION_REST_CASES[case]
-    _, result, metrics = rejection if case == "2ms" else run("disturbance_rejection", *sets)
+    _, result, metrics = run("disturbance_rejection", *sets)
     rec = joints(metrics, "recovery_time_s")
     assert np.all(rec != None) and np.all(rec.astype(float) <= 0.4), rec  # noqa: E711
     assert metrics["closed_loop_spectral_radius_free"] < 1
@@ -316,7 +324,7 @@ def test_friction_rest_design_recovers_within_the_target(case, rejection):
         assert np.std(col[f"ufb{i}"][t >= 1.0]) <= std_bound, i
 
 
-def test_motor_encoders_see_the_step_at_rest_late(certified_rejection):
+def test_motor_encoders_see_the_step_at_rest_late(rejection):
     """What a linear rest observer has to work with (DESIGN §7.3): at rest both the motor and the
     link sit on the steep part of the friction law, so the [5, 2.5] N m step at 0.2 s reaches the
     motor encoders, while the motors stay held, only through their creep. Measured: motor 1's reading first changes 26 ms after
@@ -326,7 +334,7 @@ def test_motor_encoders_see_the_step_at_rest_late(certified_rejection):
     from multirate_arm.diagrams.config import arm_parameters
     from multirate_arm.systems.plant.encoders import encoder_resolution
 
-    _, result, _ = certified_rejection
+    _, result, _ = rejection
     config = load_config("disturbance_rejection", None, [])
     motor_counts = encoder_resolution(arm_parameters(config, "plant"), config.sensors.motor_ppr,
                                       config.sensors.link_ppr)[:2]   # link-side units

@@ -20,8 +20,8 @@ T = 2e-3
 
 @pytest.fixture(scope="module")
 def design():
-    """(config, controller model, RestDesign) of disturbance_rejection's default rest design."""
-    config = load_config("disturbance_rejection", None, [])
+    """(config, controller model, RestDesign) of disturbance_rejection with feedback.at_rest = "friction"."""
+    config = load_config("disturbance_rejection", None, ['feedback.at_rest="friction"'])
     model = ctl.controller_model(config)
     rest = ctl.rest_design(config, model, ctl.make_trajectory(config))
     return config, model, rest
@@ -207,7 +207,7 @@ def test_certificates_are_every_frozen_loop_and_the_separation_principle_holds(d
 def test_passivity_keeps_its_certified_rest_gains(design):
     """The friction design's gains are an LQR's: with passivity feedback the certified rest design
     (and PASSIVITY_REST) runs instead."""
-    config = load_config("disturbance_rejection", None, ['feedback.kind="passivity"'])
+    config = load_config("disturbance_rejection", None, ['feedback.at_rest="friction"', 'feedback.kind="passivity"'])
     model = ctl.controller_model(config)
     rest = ctl.rest_design(config, model, ctl.make_trajectory(config))
     assert rest is not None and rest.friction is None and rest.slope == ctl.CERTIFIED_REST["slope"]

@@ -63,12 +63,11 @@ EXPERIMENTS = [
     Experiment("fb_observer", "fb_observer", "Fig. 7: LQR on the motor-encoder observer, no feedforward"),
     Experiment("mr_ff_link_encoder", "mr_ff_link_encoder", "Fig. 8: multirate feedforward + LQR, observer on the link encoders"),
     Experiment("passivity_observer", "passivity_observer", "Multirate feedforward + passivity-based feedback on the observer"),
-    Experiment("disturbance_rejection_lqr", "disturbance_rejection",
-               "At rest, disturbance step: LQR servo with the friction-law rest design (the scenario's "
-               "feedback.at_rest = \"friction\", §7.5)"),
-    Experiment("disturbance_rejection_lqr_certified", "disturbance_rejection",
-               "At rest, disturbance step: LQR servo with the flagship's certified rest design",
-               ['feedback.at_rest="certified"']),
+    Experiment("disturbance_rejection_lqr", "disturbance_rejection", "At rest, disturbance step: LQR servo"),
+    Experiment("disturbance_rejection_lqr_friction", "disturbance_rejection",
+               "At rest, disturbance step: LQR servo with the friction-law rest design (feedback.at_rest = "
+               "\"friction\", §7.5; fast on the nominal model, not robust to its errors)",
+               ['feedback.at_rest="friction"']),
     Experiment("disturbance_rejection_passivity", "disturbance_rejection", "At rest, disturbance step: passivity feedback",
                ['feedback.kind="passivity"']),
 ]
@@ -78,7 +77,7 @@ OVERLAY_RUNS = ("mr_ff_observer", "fb_observer", "mr_ff_link_encoder", "passivit
 #: the runs of the settling table (DESIGN §7.3): the flagship and its variants, disturbance rejection
 SETTLING_RUNS = ("mr_ff_observer", "mr_ff_observer_gravity", "mr_ff_observer_Ts1ms", "mr_ff_observer_Ts4ms",
                  "mr_ff_observer_table2", "mr_ff_observer_single_design", "mr_ff_observer_friction_at_rest",
-                 "disturbance_rejection_lqr", "disturbance_rejection_lqr_certified", "disturbance_rejection_passivity")
+                 "disturbance_rejection_lqr", "disturbance_rejection_lqr_friction", "disturbance_rejection_passivity")
 #: fewer samples than this in a window: no figure for it (a run that ends there)
 MIN_WINDOW_SAMPLES = 50
 #: the windows of the settling figures [s]: the move before the step, at rest after the move
