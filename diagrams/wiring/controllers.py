@@ -296,7 +296,6 @@ class RestDesign:
     slope: float            # its fraction of the Coulomb slope
     at_rest: np.ndarray     # per sample: the reference at rest
     friction: object = None  # SlopeScheduledRest (feedback.at_rest = "friction"), else None
-    frozen: dict = None      # friction: grid key → (observer, servo, model) designed so far
 
 
 #: feedback.at_rest = "certified": the design used wherever the reference is at rest. Kalman
@@ -317,7 +316,8 @@ CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
 #: torque per joint [(N m)² s]; LQR weights on [φ, q, φ', q', ∫q] (R = I). Found by an evolution
 #: strategy on a one-joint-per-axis surrogate with the friction law, then checked on the full
 #: plant: disturbance_rejection recovers in 0.124 / 0.192 s at T_s = 2 ms (certified: 0.508 /
-#: 0.544 s), 0.126 / 0.183 s at 1 ms, 0.120 / 0.196 s at 4 ms.
+#: 0.544 s), 0.126 / 0.183 s at 1 ms, 0.120 / 0.196 s at 4 ms; with the controllers' model ±10 %
+#: off it hunts (§7.5), so it is opt-in.
 FRICTION_REST = dict(disturbance_noise=(5.95, 11.32), torque_noise=(7.05e-4, 2.218e-4),
                      weights=([6.65e7, 1.529e7, 2.63e7, 5.17e8, 1.19e3, 6.935e5, 4.27e6, 1.322e4, 3.37e13, 4.537e12],
                               [1.0, 1.0]))
@@ -442,8 +442,7 @@ def friction_rest(config: ScenarioConfig, model: ControllerModel, trajectory) ->
     stuck = (1.0,) * p.num_joints
     scheduled.gains(stuck)
     obs, servo, lin = designs[stuck]
-    return RestDesign(obs, servo, lin, 1.0, reference_at_rest(config, model, trajectory), friction=scheduled,
-                      frozen=designs)
+    return RestDesign(obs, servo, lin, 1.0, reference_at_rest(config, model, trajectory), friction=scheduled)
 
 
 def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
