@@ -91,11 +91,11 @@ class LqrServo(LeafSystem):
     def _mode(self, k: int) -> int:
         return int(self._rest[min(max(k, 0), len(self._rest) - 1)])
 
-    def _gains_in_use(self, context):
+    def _gains_in_use(self, context, x_est):
+        """(K_x, K_v) over the current interval (the design set by the last update)."""
         if self._rest is None:
             return self.K_x, self.K_v
-        return self._gains_of(int(context.get_discrete_state(self._mode_index).value()[0]),
-                              self._est.Eval(context))
+        return self._gains_of(int(context.get_discrete_state(self._mode_index).value()[0]), x_est)
 
     def _gains_of(self, mode: int, x_est):
         if mode and self._rest_gains is not None:
@@ -117,8 +117,9 @@ class LqrServo(LeafSystem):
         discrete_state.get_mutable_vector(self._v_index).SetFromVector(v)
 
     def _calc_torque(self, context, output):
-        e = self._est.Eval(context) - self._ref.Eval(context)
-        K_x, K_v = self._gains_in_use(context)
+        x_est = self._est.Eval(context)
+        e = x_est - self._ref.Eval(context)
+        K_x, K_v = self._gains_in_use(context, x_est)
         u = -(K_x @ e) - K_v @ context.get_discrete_state(self._v_index).value()
         if self._dist is not None:
             u -= self.G_d @ self._dist.Eval(context)
