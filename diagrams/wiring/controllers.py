@@ -705,47 +705,38 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     n = observer.design.num_states
     if c_rest is None:
         return lc.certificates(plants, [c], n)
-    if getattr(observer, "_friction", None) is not None:
-        return friction_rest_certificates(config, model, observer, feedback, c, c_rest, plants)
-    # the moving design is judged on the free arm, the rest design on the stuck arm and on the
-    # barely held ones (REST_SLOPES); the crossed pairs are reported too.
-    held = [lc.plant_pair(friction_slope_model(config, model, s), Ts) for s in REST_SLOPES]
     rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
+    if getattr(observer, "_friction", None) is not None:   # §7.5: every frozen-slope loop
+        rest_radius = max(frozen_slope_radii(config, model, observer._friction, feedback))
+    else:
+        # the moving design is judged on the free arm, the rest design on the stuck arm and on the
+        # barely held ones (REST_SLOPES); the crossed pairs are reported too.
+        rest_radius = max(rho(c_rest, lc.plant_pair(friction_slope_model(config, model, s), Ts)) for s in REST_SLOPES)
     return {
         "closed_loop_spectral_radius_free": rho(c, plants["free"]),
-        "closed_loop_spectral_radius_stuck": max(rho(c_rest, pl) for pl in held),
+        "closed_loop_spectral_radius_stuck": rest_radius,
         "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
         "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
     }
 
 
-def friction_rest_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, c, c_rest,
-                               plants) -> dict:
-    """The friction-law rest design's certificates (§7.5): the moving design on the free arm; at
-    rest, every grid point's frozen loop (its observer and servo on the arm with that friction
-    slope) — ``closed_loop_spectral_radius_stuck`` is the worst of them; the compensator alone is
-    the stuck-arm design's (where a held encoder leaves the estimate)."""
+def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled, feedback) -> list:
+    """The friction-law rest design's certificate (§7.5): the spectral radius of every grid
+    point's frozen loop, its observer and servo on the arm with that friction slope (the
+    compensator alone is judged at the stuck-arm design, where a held encoder leaves the
+    estimate: ``loop_certificates``)."""
     from multirate_arm.systems.estimation.observer_design import augmented_discrete_model
     from multirate_arm.systems.models import loop_certificates as lc
 
     Ts = config.timing.Ts
-    scheduled = observer._friction
-    n = observer.design.num_states
-    G_d = feedback.G_d
-    rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
-    frozen = []
+    radii = []
     for key in scheduled.grid_keys():
         L, K_x, K_v = scheduled.gains(key)
         lin = friction_slope_model(config, model, np.asarray(key))
         A_a, B_a, C_a = augmented_discrete_model(lin, Ts, config.observer.disturbance, config.feedback.measurement)
-        comp = lc.lqr_compensator(A_a, B_a, C_a, L, K_x, K_v, feedback.C_i, Ts, G_d)
-        frozen.append(rho(comp, lc.plant_pair(lin, Ts)))
-    return {
-        "closed_loop_spectral_radius_free": rho(c, plants["free"]),
-        "closed_loop_spectral_radius_stuck": max(frozen),
-        "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
-        "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
-    }
+        comp = lc.lqr_compensator(A_a, B_a, C_a, L, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
+        radii.append(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(lin, Ts), comp)))
+    return radii
 
 
 def check_certificates(figures: dict) -> None:

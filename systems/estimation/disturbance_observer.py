@@ -125,9 +125,17 @@ class DisturbanceObserver(LeafSystem):
         xa = context.get_discrete_state(self._state_index).value()
         u = self._torque.Eval(context)
         y = self._measured.Eval(context)
-        A_a, B_a, L = self.A_a, self.B_a, self.L
         if self._friction is not None and context.get_time() >= 0.5 * self.period:
-            return self._friction_update(context, discrete_state, xa, u, y)
+            xp, L = self._friction_prediction(context, xa, u)
+        else:
+            xp, L = self._linear_prediction(context, xa, u)
+        r = y - self.C_a @ xp
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
+        discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
+
+    def _linear_prediction(self, context, xa, u):
+        """(x̂a⁻, L): the linear model of the interval (and the known increments), sample k's gain."""
+        A_a, B_a, L = self.A_a, self.B_a, self.L
         if self._models is not None:
             # the prediction over interval k−1 → k with that interval's model, the correction at k
             # with sample k's gain
@@ -143,13 +151,11 @@ class DisturbanceObserver(LeafSystem):
                 xp[:self._n] += self._known_table[k - 1]
         elif self._known is not None:
             xp[:self._n] += self._known.Eval(context)
-        r = y - self.C_a @ xp
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
-        discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
+        return xp, L
 
-    def _friction_update(self, context, discrete_state, xa, u, y):
-        """x̂a⁻ through the friction law (+ w(k−1) of the rigid-body terms); at rest the gain at
-        the slope of x̂(k−1), while moving the moving design's gain (§7.5)."""
+    def _friction_prediction(self, context, xa, u):
+        """(x̂a⁻, L): through the friction law (+ w(k−1) of the rigid-body terms); at rest the gain
+        at the slope of x̂(k−1), while moving the moving design's gain (§7.5)."""
         k = int(round(context.get_time() / self.period))
         xp = self._friction.predict(xa, u)
         if self._known_table is not None and 1 <= k <= len(self._known_table):
@@ -158,9 +164,7 @@ class DisturbanceObserver(LeafSystem):
             L = self._friction.gains(self._friction.key(xa[:self._n]))[0]
         else:
             L = self.L
-        r = y - self.C_a @ xp
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(xp + L @ r)
-        discrete_state.get_mutable_vector(self._residual_index).SetFromVector(r)
+        return xp, L
 
     def _calc_state(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._state_index).value()[:self._n])

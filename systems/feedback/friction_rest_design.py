@@ -17,7 +17,7 @@ estimate sits at:
   the joint's larger slope), and the grid had 5^(2 n_j) points instead of 5^n_j.
 
 Frozen at any grid point the loop is an LQG design on its own model, stable by construction;
-the spectral radii of those frozen loops are its certificate (``controllers.friction_rest_certificates``).
+the spectral radii of those frozen loops are its certificate (``controllers.frozen_slope_radii``).
 """
 
 from __future__ import annotations

@@ -69,6 +69,11 @@ def _rigid_link_torques_drake(params, q, qdot, qddot, M0):
     return out
 
 
+def _interval_kernels(A, M, nodes, weights, Ts) -> np.ndarray:
+    """e^{A (T_s − s_j)} M w_j at the Gauss nodes s_j of one T_s interval: (G, n, columns of M)."""
+    return np.stack([expm(A * (Ts - sj)) @ M * wj for sj, wj in zip(nodes, weights)])
+
+
 class ModelCompensation:
     """Known torques along a reference and what they add to the PTC feedforward.
 
@@ -139,7 +144,7 @@ class ModelCompensation:
         # 3. forced response over each T_s interval and over each frame.
         A = np.asarray(model.A, float)
         BE = np.hstack([model.B, model.E])
-        Phi = np.stack([expm(A * (Ts - sj)) @ BE * wj for sj, wj in zip(s, wq)])   # (G, n, 2nj)
+        Phi = _interval_kernels(A, BE, s, wq, Ts)                                  # (G, n, 2nj)
         g = np.concatenate([fphi_nodes, fq_nodes], axis=2)                        # (K, G, 2nj)
         w_sub = np.einsum("gab,kgb->ka", Phi, g)                                  # (K, n)
         As = expm(A * Ts)
@@ -168,7 +173,7 @@ class ModelCompensation:
         for lev in np.unique(index):
             A = np.asarray(models[lev].A, float)
             BE = np.hstack([models[lev].B, models[lev].E])
-            Phi = np.stack([expm(A * (Ts - sj)) @ BE * wj for sj, wj in zip(s, wq)])
+            Phi = _interval_kernels(A, BE, s, wq, Ts)
             rows = np.flatnonzero(index == lev)
             g = np.concatenate([fphi[rows] + np.asarray(motor_slopes[lev]) * phi_rate[rows],
                                 fq[rows] + np.asarray(link_slopes[lev]) * q_rate[rows]], axis=2)
@@ -187,7 +192,7 @@ class ModelCompensation:
         f_rigid = fq + (p.vector("DrC") * np.tanh(q_rate / p.coulomb_velocity) if p.friction else 0.0)
         Ts = self.times[1]
         A, E = np.asarray(model.A, float), np.asarray(model.E, float)
-        Phi = np.stack([expm(A * (Ts - sj)) @ E * wj for sj, wj in zip(s, wq)])
+        Phi = _interval_kernels(A, E, s, wq, Ts)
         return np.einsum("gab,kgb->ka", Phi, f_rigid)
 
     def motor_torques(self, phi_rate) -> np.ndarray:
