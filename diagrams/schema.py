@@ -258,13 +258,17 @@ class FeedbackSection(Section):
     rest_speed: float = setting(1.0, "the rest design runs wherever every joint's reference speed is <= this "
                                      "times plant.coulomb_velocity (the steep part of the Coulomb law; 0: only "
                                      "where the reference is exactly at rest)", rule="nonnegative")
-    disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance")
+    disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance "
+                                                   "(LQR and passivity)")
     # The passivity gains may be a diagonal or a full matrix: checked (symmetric positive definite)
     # by the controller's design, passivity_controller.positive_definite_gain.
-    Lambda: tuple = setting(_vector(10, 10), "passivity: sliding-surface gain (diagonal or matrix)", "1/s")
-    KD: tuple = setting(_vector(50, 15), "passivity: damping gain (diagonal or matrix)", "N m s/rad")
-    KI: tuple = setting(_vector(200, 60), "passivity: integral (disturbance-estimate) gain (diagonal or matrix)",
+    Lambda: tuple = setting(_vector(8, 11), "passivity: sliding-surface gain (diagonal or matrix)", "1/s")
+    KD: tuple = setting(_vector(330, 70), "passivity: damping gain (diagonal or matrix)", "N m s/rad")
+    KI: tuple = setting(_vector(4000, 2000), "passivity: integral (disturbance-estimate) gain (diagonal or matrix)",
                         "N m/rad")
+    passivity_rates: str = setting("motor", "passivity: the rates in the law: motor (the link reference's rate plus "
+                                            "the motor's rate error, collocated damping; DESIGN §7.2) | link (the "
+                                            "estimated link rates, the paper's law)", allowed=("motor", "link"))
 
 
 @dataclass(frozen=True)

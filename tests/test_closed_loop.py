@@ -114,8 +114,52 @@ def test_disturbance_step_with_friction_at_rest():
 
 def test_passivity_feedback_tracks():
     _, _, m = run("passivity_observer", "plant.friction=false", "disturbance.torque=[0.0, 0.0]")
-    # Untuned gains on a flexible arm (rigid-model design): measured 2.7e-5 / 1.6e-5 rad.
+    # Without friction and disturbance, beside the multirate feedforward: measured 5.9e-6 / 7.1e-6 rad.
     assert np.all(joints(m, "max_error_rad") < 1e-4)
+
+
+#: passivity_observer at the at-rest criterion of the closed-loop issue: the cases and their
+#: measured figures (max |e| from 1.4 s in counts; recovery_time_s)
+PASSIVITY_CASES = {
+    "2ms": (),                      # 0.9 / 4.6 counts, recovery 0.202 / 0.208 s
+    "1ms": ("timing.Ts=0.001",),    # 1.4 / 5.9 counts, 0.202 / 0.209 s
+    "4ms": ("timing.Ts=0.004",),    # 5.5 / 2.4 counts, 0.704 / 0.208 s
+    "gravity": ("plant.gravity=true",),   # 0.9 / 5.3 counts, 0.200 / 0.210 s
+}
+
+
+@pytest.mark.parametrize("case", sorted(PASSIVITY_CASES))
+def test_passivity_flagship_settles(case):
+    """passivity_observer with the default passivity design (DESIGN §7.2: motor rates, disturbance
+    compensation, the searched gains; §7.3 the certified rest design): certified free and held, no
+    certificate warning, the move before the step within 5e-5 rad, back within 10 link counts after the step
+    and at rest from 1.4 s within 10 counts with std(u_fb) <= 2 N m from 1.5 s, at 1, 2 and 4 ms and
+    under gravity. The bound on recovery is 1.0 s (at 4 ms joint 1 comes back at 0.7 s; elsewhere
+    0.2 s). The paper's law (link rates, its gains) is run too: it never settles (3.1e-3 rad on
+    joint 2 at rest, 680 counts)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        _, result, metrics = run("passivity_observer", *PASSIVITY_CASES[case])
+    assert not [w for w in caught if "not certified" in str(w.message)]
+    assert metrics["closed_loop_spectral_radius_free"] < 1 and metrics["closed_loop_spectral_radius_stuck"] < 1
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 1.0), rec  # noqa: E711
+    assert metrics.get("fault_flag_time_s") is None
+    col, t = result.columns, result.columns["t"]
+    for i in (1, 2):
+        e = col[f"q{i}_ref"] - col[f"q{i}"]
+        assert np.max(np.abs(e[(t >= 0.1) & (t < 0.5)])) <= 5e-5, i
+        assert np.max(np.abs(e[t >= 1.4])) <= 10 * COUNT, i
+        assert np.std(col[f"ufb{i}"][t >= 1.5]) <= 2.0, i
+    if case == "2ms":
+        from test_loop_certificates import PAPER_PASSIVITY
+
+        _, paper, paper_metrics = run("passivity_observer", *PAPER_PASSIVITY)
+        assert paper_metrics["closed_loop_spectral_radius_free"] > 1
+        e = paper.columns["q2_ref"] - paper.columns["q2"]
+        assert np.max(np.abs(e[paper.columns["t"] >= 1.4])) > 100 * COUNT
 
 
 # --- the default design settles (issue: the flagship closed loop must settle) ---------------------
@@ -354,9 +398,9 @@ def test_motor_encoders_see_the_step_at_rest_late(rejection):
 
 def test_passivity_rest_gains_recover_from_the_step_at_rest():
     """disturbance_rejection with feedback.kind = "passivity" (the rest gains PASSIVITY_REST on the
-    certified rest observer, the whole run at rest), 2.5 s: the error returns within 10 link counts
-    and stays (bound 2.0 s: measured 0.918 / 1.406 s; joint 2 is later than the shipped 1.5 s run,
-    where recovery_time_s stays null), without chatter. The earlier design (one observer and one
+    certified rest observer, the whole run at rest, the observer's d̂ subtracted), 2.5 s: the error
+    returns within 10 link counts and stays (bound 2.0 s: measured 1.36 / 1.30 s; without the
+    disturbance compensation 0.918 / 1.406 s), without chatter. The earlier design (one observer and one
     set of gains) never came back: its error grew to 1.75e-3 / 1.83e-3 rad with 12 N m of chatter.
     The target 0.4 s is not met."""
     _, result, metrics = run("disturbance_rejection", 'feedback.kind="passivity"', "sim.t_final=2.5")

@@ -287,15 +287,22 @@ def test_analyze_rejects_a_loop_without_feedback(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 
-def test_passivity_linearization_is_the_slotine_li_law_at_rest():
-    # At rest u = −M̂(q_d) Λ q̂' − (D̂ + K_D) Λ q̃ − K_D q̂' − K_I I, I(k) = I(k−1) + T_s (Λ q̃ + q̂')(k−1)
-    # (DESIGN §7; no gravity), M̂ = M(q_d) + J_m (§1 closed form): the finite differences of the
+@pytest.mark.parametrize("rates", ["link", "motor"])
+def test_passivity_linearization_is_the_slotine_li_law_at_rest(rates):
+    # At rest u = −M̂(q_d) Λ ṙ − (D̂ + K_D) Λ q̃ − K_D ṙ − K_I I − G_d d̂, I(k) = I(k−1) + T_s (Λ q̃ + ṙ)(k−1)
+    # (DESIGN §7.2; no gravity), M̂ = M(q_d) + J_m (§1 closed form), with the rate ṙ = q̂' (the
+    # paper's law, here without disturbance compensation) or φ̂' (the default: the motor's rate
+    # error, the reference at rest; d̂ subtracted, G_d = I): the finite differences of the
     # LeafSystem must give exactly these matrices.
     from multirate_arm.systems.plant.parameters import mass_matrix_table1
 
     from multirate_arm.diagrams.wiring import controllers as ctl
 
-    config = load_config("passivity_observer", sets=["sim.q0=[0.3, 0.7]", "trajectory.amplitude=[0.0, 0.0]"])
+    sets = ["sim.q0=[0.3, 0.7]", "trajectory.amplitude=[0.0, 0.0]", f'feedback.passivity_rates="{rates}"']
+    if rates == "link":
+        sets += ["feedback.disturbance_compensation=false", "feedback.Lambda=[10.0, 10.0]",
+                 "feedback.KD=[50.0, 15.0]", "feedback.KI=[200.0, 60.0]"]   # the paper's gains
+    config = load_config("passivity_observer", sets=sets)
     scenario, fb, loops = loop_systems(config)
     q_d = np.array(fb["linearized_at_q"])
     assert q_d.tolist() == [0.3, 0.7]              # at rest at sim.q0
@@ -306,13 +313,23 @@ def test_passivity_linearization_is_the_slotine_li_law_at_rest():
     Lam, KD, KI = (np.diag(getattr(config.feedback, k)) for k in ("Lambda", "KD", "KI"))
     M_hat = mass_matrix_table1(params, q_d[1]) + np.diag(params.Jm)
     D_hat = np.diag(params.vector("Dm") + params.vector("Dr"))
-    Z = np.zeros((2, 2))
+    Z, I = np.zeros((2, 2)), np.eye(2)
     n = 8
-    K_x = np.hstack([Z, (D_hat + KD) @ Lam, Z, M_hat @ Lam + KD])
+    rate_gain, rate_sum = (M_hat @ Lam + KD, I)
+    if rates == "link":
+        K_x = np.hstack([Z, (D_hat + KD) @ Lam, Z, rate_gain])
+        H = np.hstack([Z, Lam, Z, rate_sum])
+    else:
+        K_x = np.hstack([Z, (D_hat + KD) @ Lam, rate_gain, Z])
+        H = np.hstack([Z, Lam, rate_sum, Z])
     np.testing.assert_allclose(-c.F[:, :n], K_x, rtol=1e-7, atol=1e-6)
-    np.testing.assert_allclose(c.F[:, n:], 0.0, atol=1e-9)        # no disturbance compensation
+    np.testing.assert_allclose(-c.F[:, n:], 0.0 if rates == "link" else I, atol=1e-9)
     np.testing.assert_allclose(-c.F_v, KI, rtol=1e-7, atol=1e-6)
-    np.testing.assert_allclose(c.H[:, :n] / config.timing.Ts, np.hstack([Z, Lam, Z, np.eye(2)]), rtol=1e-7, atol=1e-8)
-    assert fb["G_d"] is None
-    # the loop on the nominal plant has a growing 10.8 Hz mode (ρ > 1): see the report
-    assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) > 1
+    np.testing.assert_allclose(c.H[:, :n] / config.timing.Ts, H, rtol=1e-7, atol=1e-8)
+    assert (fb["G_d"] is None) == (rates == "link")
+    # with the link rates the loop on the nominal plant has a growing 10.8 Hz mode (ρ > 1, see
+    # the report); with the motor's (collocated) rates it contracts
+    rho = la.spectral_radius(la.closed_loop_matrices(*loops["free"]))
+    assert (rho > 1) if rates == "link" else (rho < 1)
+
+

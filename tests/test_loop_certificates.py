@@ -189,20 +189,23 @@ def test_default_design_is_certified(Ts, free, stuck):
     assert f["closed_loop_spectral_radius_crossed"] > 1
 
 
-HALVED = ["feedback.Lambda=[5.0, 5.0]", "feedback.KI=[100.0, 30.0]"]
+#: the paper's passivity law: link rates, its gains, no disturbance compensation (DESIGN §7.2)
+PAPER_PASSIVITY = ['feedback.passivity_rates="link"', "feedback.disturbance_compensation=false",
+                   "feedback.Lambda=[10.0, 10.0]", "feedback.KD=[50.0, 15.0]", "feedback.KI=[200.0, 60.0]"]
 
 
-@pytest.mark.parametrize("Ts, free, stuck, free_default", [(0.001, 0.9992, 0.9988, 1.0016),
-                                                           (0.002, 0.9984, 0.9981, 1.0034),
-                                                           (0.004, 0.9970, 0.99755, 1.0070)])   # softened rest observer
-def test_passivity_rest_design_is_certified(Ts, free, stuck, free_default):
-    """feedback.kind = "passivity": at rest the certified rest observer and the rest gains
-    PASSIVITY_REST contract on every held arm (REST_SLOPES) at 1, 2, 4 ms. While moving, the
-    default gains (Λ = 10, K_I = [200, 60]) leave the free loop just outside the unit circle;
-    halved (Λ = 5, K_I = [100, 30]) it contracts too."""
+@pytest.mark.parametrize("Ts, free, stuck, free_paper, stuck_paper", [(0.001, 0.99205, 0.99907, 1.00163, 0.99878),
+                                                                      (0.002, 0.98416, 0.99874, 1.00336, 0.99813),
+                                                                      (0.004, 0.96852, 0.99882, 1.00699, 0.99755)])
+def test_passivity_design_is_certified(Ts, free, stuck, free_paper, stuck_paper):
+    """feedback.kind = "passivity" (DESIGN §7.2, §7.3): with the default motor (collocated) rates and
+    gains the moving loop contracts on the free arm at 1, 2, 4 ms, and at rest the certified rest
+    observer and the rest gains PASSIVITY_REST contract on every held arm (REST_SLOPES; 4 ms: the
+    softened rest observer). The paper's law (link rates, its gains) leaves the free loop just
+    outside the unit circle at every period."""
     f = facts("passivity_observer", f"timing.Ts={Ts}")
+    assert f["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=2e-4) and free < 1
     assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4) and stuck < 1
-    assert f["closed_loop_spectral_radius_free"] == pytest.approx(free_default, abs=2e-4) and free_default > 1
-    h = facts("passivity_observer", f"timing.Ts={Ts}", *HALVED)
-    assert h["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=2e-4) and free < 1
-    assert h["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4)
+    p = facts("passivity_observer", f"timing.Ts={Ts}", *PAPER_PASSIVITY)
+    assert p["closed_loop_spectral_radius_free"] == pytest.approx(free_paper, abs=2e-4) and free_paper > 1
+    assert p["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck_paper, abs=2e-4) and stuck_paper < 1

@@ -136,3 +136,62 @@ def test_rest_gains_are_used_at_rest_and_the_switch_is_bumpless(rng):
     np.testing.assert_allclose(ctrl.EvalUniquePeriodicDiscreteUpdate(context(ctrl, 4)).get_vector(1).get_value(),
                                plain_moving.EvalUniquePeriodicDiscreteUpdate(context(plain_moving, 4)).get_vector(1).get_value(),
                                rtol=1e-12)
+
+
+def test_motor_rates_and_disturbance_compensation_follow_the_law(rng):
+    """rates = "motor" (§7.2): Eq. 23 with q' replaced by q_d' + (φ̂' − φ_r') everywhere (ξ'', Ĉ, σ),
+    the integral summing that σ; disturbance compensation subtracts d̂ (G_d = I, link model).
+    Checked against the "link" controller fed the substituted rate, and against the formula."""
+    p = ArmParameters()
+    Ts, steps, k = 0.002, 10, 3
+    table = rng.normal(size=(3, steps, 2))
+    gains = ([30.0, 40.0], [300.0, 100.0], [2000.0, 800.0])
+    motor = PassivityController(p, Ts, table, *gains, rates="motor", disturbance_compensation="link")
+    link = PassivityController(p, Ts, table, *gains)
+    assert motor.HasInputPort("reference_state") and not link.HasInputPort("reference_state")
+    x, x_ref, d_hat, integral = rng.normal(size=8), rng.normal(size=8), rng.normal(size=2), rng.normal(size=2)
+    rate = table[1, k] + x[4:6] - x_ref[4:6]
+    substituted = np.concatenate([x[:6], rate])
+
+    def context(c, x_in):
+        ctx = c.CreateDefaultContext()
+        ctx.SetTime(k * Ts)
+        ctx.get_mutable_discrete_state(0).SetAtIndex(0, k)
+        ctx.get_mutable_discrete_state(1).SetFromVector(integral)
+        c.GetInputPort("estimated_state").FixValue(ctx, x_in)
+        if c.HasInputPort("reference_state"):
+            c.GetInputPort("reference_state").FixValue(ctx, x_ref)
+            c.GetInputPort("estimated_disturbance").FixValue(ctx, d_hat)
+        return ctx
+
+    ctx_m, ctx_l = context(motor, x), context(link, substituted)
+    np.testing.assert_allclose(motor.get_output_port().Eval(ctx_m), link.get_output_port().Eval(ctx_l) - d_hat,
+                               rtol=1e-12, atol=1e-12)
+    Lam = np.diag(gains[0])
+    sigma = rate - (table[1, k] - Lam @ (x[2:4] - table[0, k]))
+    np.testing.assert_allclose(motor.EvalUniquePeriodicDiscreteUpdate(ctx_m).get_vector(1).get_value(),
+                               integral + Ts * sigma, rtol=1e-12, atol=1e-14)
+    with pytest.raises(UserInputError, match="feedback.passivity_rates = 'joint': must be one of motor, link"):
+        PassivityController(p, Ts, table, *gains, rates="joint")
+
+
+def test_rest_gains_use_the_link_rates(rng):
+    """With rest gains the law at a rest sample uses q̂' whatever ``rates`` says (§7.2: the held
+    motor's rate shows nothing of the link)."""
+    p = ArmParameters()
+    Ts, table = 0.002, rng.normal(size=(3, 6, 2))
+    rest = ([100.0, 2.0], [150.0, 400.0], [900.0, 2e4])
+    schedule = np.array([True, True, True, False, False, False])
+    ctrl = PassivityController(p, Ts, table, 30.0, 300.0, 1000.0, rest_gains=rest, rest_schedule=schedule,
+                               rates="motor")
+    plain = PassivityController(p, Ts, table, *rest)
+    x = rng.normal(size=8)
+    for c in (ctrl, plain):
+        ctx = c.CreateDefaultContext()
+        ctx.SetTime(Ts)
+        ctx.get_mutable_discrete_state(0).SetAtIndex(0, 1)
+        c.GetInputPort("estimated_state").FixValue(ctx, x)
+        if c.HasInputPort("reference_state"):
+            c.GetInputPort("reference_state").FixValue(ctx, rng.normal(size=8))
+        c.out = c.get_output_port().Eval(ctx)
+    np.testing.assert_allclose(ctrl.out, plain.out, rtol=1e-12, atol=1e-12)

@@ -29,7 +29,8 @@ def test_same_configuration_gives_identical_results(tmp_path):
 
 def test_diverging_run_exits_3_and_keeps_its_log(tmp_path, capsys):
     out = tmp_path / "div"
-    code = main(["simulate", "passivity_observer", "--out", str(out), "--set", "feedback.Lambda=[40.0, 40.0]",
+    code = main(["simulate", "passivity_observer", "--out", str(out), "--set", 'feedback.passivity_rates="link"',
+                 "--set", "feedback.Lambda=[40.0, 40.0]",
                  "--set", "feedback.KD=[600.0, 150.0]", "--set", "feedback.KI=[6000.0, 1500.0]"])
     err = capsys.readouterr().err
     lines = err.splitlines()

@@ -630,7 +630,9 @@ def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, f
     return PassivityController(model.params, Ts, table, fb.Lambda, fb.KD, fb.KI,
                                feedback_only=feedback_only,
                                rest_gains=PASSIVITY_REST if use_rest else None,
-                               rest_schedule=rest.at_rest if use_rest else None)
+                               rest_schedule=rest.at_rest if use_rest else None,
+                               disturbance_compensation=config.observer.disturbance if fb.disturbance_compensation else None,
+                               rates=fb.passivity_rates)
 
 
 def passivity_compensator(controller: PassivityController, observer, q_rest, gains=None):
@@ -646,8 +648,9 @@ def passivity_compensator(controller: PassivityController, observer, q_rest, gai
 
     def law(xa, integral):
         x = xa[:n]
-        return slotine_li_torque(controller.model, x[nj:2 * nj], x[3 * nj:4 * nj], q_rest, zero, zero,
-                                 integral, Lam, KD, KI)
+        u, sigma = controller.law(x, q_rest, zero, zero, integral, Lam, KD, KI,
+                                  rates=controller.rates_of(controller._gains[0] if gains is None else gains))
+        return (u if controller.G_d is None else u - controller.G_d @ xa[n:]), sigma
 
     Lam, KD, KI = (controller.Lam, controller.KD, controller.KI) if gains is None else gains
 
@@ -748,4 +751,4 @@ def check_certificates(figures: dict) -> None:
     if bad:
         warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
                       "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
-                      "passivity: feedback.Lambda = [5.0, 5.0], feedback.KI = [100.0, 30.0] passes)", RuntimeWarning, stacklevel=2)
+                      "passivity: the default gains with feedback.passivity_rates = \"motor\" pass)", RuntimeWarning, stacklevel=2)

@@ -317,7 +317,10 @@ def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: 
     return ScheduledPassivityController(model.params, timing.clock, table, fb.Lambda, fb.KD, fb.KI,
                                         feedback_only=feedback_only,
                                         rest_gains=ctl.PASSIVITY_REST if use_rest else None,
-                                        rest_schedule=timing.mode.astype(bool) if use_rest else None)
+                                        rest_schedule=timing.mode.astype(bool) if use_rest else None,
+                                        disturbance_compensation=(config.observer.disturbance
+                                                                  if fb.disturbance_compensation else None),
+                                        rates=fb.passivity_rates)
 
 
 def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming) -> dict:

@@ -206,14 +206,12 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
             builder.AddSystem(observer)
             builder.AddSystem(feedback)
             builder.Connect(measured, observer.GetInputPort("measured_angles"))
-            if fb_kind == "lqr":
+            if fb_kind == "lqr" or feedback.HasInputPort("reference_state"):
                 builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))
-                builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
-                if config.feedback.disturbance_compensation:
-                    builder.Connect(observer.GetOutputPort("estimated_disturbance"),
-                                    feedback.GetInputPort("estimated_disturbance"))
-            else:
-                builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+            builder.Connect(observer.GetOutputPort("estimated_state"), feedback.GetInputPort("estimated_state"))
+            if config.feedback.disturbance_compensation:
+                builder.Connect(observer.GetOutputPort("estimated_disturbance"),
+                                feedback.GetInputPort("estimated_disturbance"))
             monitor = builder.AddNamedSystem("fault_monitor", FaultMonitor(
                 Ts, thresholds, nj, cut_feedback=cut, clock=None if timing is None else timing.clock))
             builder.Connect(observer.GetOutputPort("residual"), monitor.GetInputPort("residual"))

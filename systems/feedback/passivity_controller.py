@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from .lqr_design import disturbance_compensation_matrix
 from ..plant.arm_plant import add_arm_plant
 from ..errors import UserInputError
 from ..plant.parameters import ArmParameters
@@ -95,10 +96,15 @@ def slotine_li_torque(model: RigidArmModel, q, qdot, qd, qd_dot, qd_ddot, integr
     return u, sigma
 
 
+#: The rates in the passivity law (§7.2): the estimated link rates, or the motor's (collocated).
+PASSIVITY_RATES = ("motor", "link")
+
+
 class PassivityController(LeafSystem):
     """Slotine–Li feedback at T_s on estimated link states (§7).
 
-    Ports: input ``estimated_state`` (x̂ = [φ, q, φ', q'], n); output ``torque`` (m). Period T_s.
+    Ports: input ``estimated_state`` (x̂ = [φ, q, φ', q'], n), with ``disturbance_compensation``
+    also ``estimated_disturbance`` (d̂); output ``torque`` (m). Period T_s.
     Discrete state: the step counter k and Σσ T_s. The desired trajectory is given as tables
     of q_d, q_d', q_d'' at the instants k T_s (precomputed; the last row holds afterwards).
     The torque during [kT_s, (k+1)T_s) uses x̂(k) (the observer's post-update estimate) and
@@ -113,10 +119,22 @@ class PassivityController(LeafSystem):
     gains used at the samples where the reference is at rest (the stiffer loop the held arm
     tolerates). The switch is bumpless in the integral torque: where the gain set changes from
     sample k to k+1 the state is rescaled, Σ ← K_I,(k+1)⁻¹ K_I,(k) Σ, so K_I Σ is continuous.
+
+    ``disturbance_compensation`` (the observer's disturbance model, ``"link"``, ``"motor"`` or
+    ``"both"``; None: off) subtracts the observer's estimate, u −= G_d d̂ with G_d of
+    ``lqr_design.disturbance_compensation_matrix``, as the LQR servo does (§7.2): the integral
+    term then carries only what the observer does not see.
+
+    ``rates``: ``"link"`` (the paper's law) puts the estimated link rates q̂' wherever the law
+    has q'; ``"motor"`` puts q_d' + (φ̂' − φ_r') there, the link reference's rate plus the
+    motor's rate error against the reference state x_r (input ``reference_state``, from the
+    feedforward): the same law on the rigid model (φ = q), but its damping acts on the motor,
+    where the torque acts (collocated, §7.2). The rest gains always use the link rates.
     """
 
     def __init__(self, model_params: ArmParameters, Ts: float, reference_table: np.ndarray,
-                 Lam, KD, KI, feedback_only: bool = False, rest_gains=None, rest_schedule=None):
+                 Lam, KD, KI, feedback_only: bool = False, rest_gains=None, rest_schedule=None,
+                 disturbance_compensation: str | None = None, rates: str = "link"):
         super().__init__()
         nj = model_params.num_joints
         if not Ts > 0:
@@ -144,12 +162,39 @@ class PassivityController(LeafSystem):
                 self._nominal[k] = slotine_li_torque(self.model, table[0, k], table[1, k], table[0, k],
                                                      table[1, k], table[2, k], zero, self.Lam, self.KD, self.KI)[0]
         self._x_port = self.DeclareVectorInputPort("estimated_state", 4 * nj)
+        self.G_d = self._dist = None
+        prerequisites = {self._x_port.ticket(), self.xd_ticket()}
+        if rates not in PASSIVITY_RATES:
+            raise UserInputError(f"feedback.passivity_rates = {rates!r}: must be one of {', '.join(PASSIVITY_RATES)}")
+        self.rates = rates
+        self._ref_port = None
+        if rates == "motor":
+            self._ref_port = self.DeclareVectorInputPort("reference_state", 4 * nj)
+            prerequisites.add(self._ref_port.ticket())
+        if disturbance_compensation is not None:
+            self.G_d = disturbance_compensation_matrix(disturbance_compensation, nj)
+            self._dist = self.DeclareVectorInputPort("estimated_disturbance", self.G_d.shape[1])
+            prerequisites.add(self._dist.ticket())
         self._k_index = self.DeclareDiscreteState(BasicVector([0.0]))
         self._int_index = self.DeclareDiscreteState(BasicVector(np.zeros(nj)))
         self.DeclarePeriodicDiscreteUpdateEvent(self.Ts, 0.0, self._update)
         self.DeclareVectorOutputPort("torque", nj, self._calc_torque,
-                                     prerequisites_of_calc={self._x_port.ticket(), self.xd_ticket()})
+                                     prerequisites_of_calc=prerequisites)
         self._initialized = False
+
+    def rates_of(self, gains) -> str:
+        """The rates the law uses with this gain set: the rest gains always the link's (§7.2)."""
+        return "link" if len(self._gains) > 1 and gains is self._gains[1] else self.rates
+
+    def law(self, x, qd, qd_dot, qd_ddot, integral, Lam, KD, KI, x_ref=None, rates: str = "link"):
+        """(u, σ) of Eq. 23 at the estimate x̂ = [φ, q, φ', q'] with the rates ``rates``:
+        ``"link"`` q̂', ``"motor"`` q_d' + (φ̂' − φ_r') (φ_r' from ``x_ref``; φ̂' without it)."""
+        nj = self.nj
+        if rates == "motor":
+            rate = x[2 * nj:3 * nj] if x_ref is None else qd_dot + x[2 * nj:3 * nj] - x_ref[2 * nj:3 * nj]
+        else:
+            rate = x[3 * nj:]
+        return slotine_li_torque(self.model, x[nj:2 * nj], rate, qd, qd_dot, qd_ddot, integral, Lam, KD, KI)
 
     def _reference(self, k: int):
         k = min(k, self._last)
@@ -166,9 +211,13 @@ class PassivityController(LeafSystem):
         nj = self.nj
         k = int(context.get_discrete_state(self._k_index).GetAtIndex(0))
         integral = context.get_discrete_state(self._int_index).get_value()
-        u, sigma = slotine_li_torque(self.model, x[nj:2 * nj], x[3 * nj:], *self._reference(k),
-                                     integral, *self.gains_at(k))
-        return u - self._nominal[min(k, self._last)], sigma
+        x_ref = None if self._ref_port is None else self._ref_port.Eval(context)
+        gains = self.gains_at(k)
+        u, sigma = self.law(x, *self._reference(k), integral, *gains, x_ref=x_ref, rates=self.rates_of(gains))
+        u = u - self._nominal[min(k, self._last)]
+        if self._dist is not None:
+            u = u - self.G_d @ self._dist.Eval(context)
+        return u, sigma
 
     def _update(self, context, discrete_state):
         # At t = k T_s the context holds x̂(k−1), k−1 and Σ_{j<k−1}: advance to k.

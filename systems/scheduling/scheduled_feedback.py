@@ -113,10 +113,10 @@ class ScheduledPassivityController(PassivityController):
     """
 
     def __init__(self, model_params, clock: SampleClock, reference_table, Lam, KD, KI, feedback_only=False,
-                 rest_gains=None, rest_schedule=None):
+                 rest_gains=None, rest_schedule=None, disturbance_compensation=None, rates="link"):
         self.clock = clock
         super().__init__(model_params, clock.base_tick, reference_table, Lam, KD, KI, feedback_only,
-                         rest_gains, rest_schedule)
+                         rest_gains, rest_schedule, disturbance_compensation, rates)
 
     def _update(self, context, discrete_state):
         k = self.clock.index_at(context.get_time())
