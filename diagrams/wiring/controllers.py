@@ -615,7 +615,8 @@ def _scheduled_servo_gains(scheduled):
 #: "stuck"): the held arm (friction slope DC/ε) tolerates a stiffer loop than the free one.
 #: Found by a random search with the rest loop's certificate as filter (< 0.9992 on every held
 #: arm, REST_SLOPES, at T_s = 1, 2, 4 ms) and the linear stuck loop's return within 10 counts
-#: at 2 ms as objective. Measured (disturbance_rejection, 2.5 s): recovery 0.918 / 1.406 s.
+#: at 2 ms as objective, the link rates in the law (§7.2). Measured (disturbance_rejection, 2.5 s, the
+#: observer's d̂ subtracted): recovery 1.36 / 1.30 s (without d̂ 0.918 / 1.406 s).
 PASSIVITY_REST = ([108.0, 1.7], [208.0, 640.0], [300.0, 24000.0])
 
 
