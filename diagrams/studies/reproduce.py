@@ -77,7 +77,7 @@ OVERLAY_RUNS = ("mr_ff_observer", "fb_observer", "mr_ff_link_encoder", "passivit
 #: the runs of the settling table (DESIGN §7.3): the flagship and its variants, disturbance rejection
 SETTLING_RUNS = ("mr_ff_observer", "mr_ff_observer_gravity", "mr_ff_observer_Ts1ms", "mr_ff_observer_Ts4ms",
                  "mr_ff_observer_table2", "mr_ff_observer_single_design", "mr_ff_observer_friction_at_rest",
-                 "disturbance_rejection_lqr", "disturbance_rejection_lqr_friction", "disturbance_rejection_passivity")
+                 "passivity_observer", "disturbance_rejection_lqr", "disturbance_rejection_lqr_friction", "disturbance_rejection_passivity")
 #: fewer samples than this in a window: no figure for it (a run that ends there)
 MIN_WINDOW_SAMPLES = 50
 #: the windows of the settling figures [s]: the move before the step, at rest after the move
