@@ -250,7 +250,8 @@ class FeedbackSection(Section):
                                                 "[0, 1]; 0: free arm, 1: motors stuck)", rule="unit_closed")
     at_rest: str = setting("certified", "observer + feedback design wherever the reference is at rest (bumpless "
                                         "switch; passivity: its rest gains): certified (certified on the held and "
-                                        "stuck arm) | friction (predicts through the Coulomb law, gains scheduled on the "
+                                        "stuck arm; passivity on an arm of other than two joints: its moving "
+                                        "design throughout, judged on the held arms) | friction (predicts through the Coulomb law, gains scheduled on the "
                                         "estimate's friction slope, DESIGN §7.5: fast on the nominal model, not robust "
                                         "to its errors; two-joint arm, LQR; passivity: as certified) | stuck "
                                         "(Kalman + these weights on the stuck arm) | same",
@@ -260,12 +261,15 @@ class FeedbackSection(Section):
                                      "where the reference is exactly at rest)", rule="nonnegative")
     disturbance_compensation: bool = setting(True, "subtract the observer's estimate of the unknown disturbance "
                                                    "(LQR and passivity)")
-    # The passivity gains may be a diagonal or a full matrix: checked (symmetric positive definite)
-    # by the controller's design, passivity_controller.positive_definite_gain.
-    Lambda: tuple = setting(_vector(8, 11), "passivity: sliding-surface gain (diagonal or matrix)", "1/s")
-    KD: tuple = setting(_vector(330, 70), "passivity: damping gain (diagonal or matrix)", "N m s/rad")
-    KI: tuple = setting(_vector(4000, 2000), "passivity: integral (disturbance-estimate) gain (diagonal or matrix)",
-                        "N m/rad")
+    # The passivity gains, one per joint (the diagonal; a full matrix through the Python API,
+    # passivity_controller.positive_definite_gain): an arm from its URDF takes the first value on
+    # every joint unless given.
+    Lambda: tuple = setting(_vector(8, 11), "passivity: sliding-surface gain per joint", "1/s",
+                            rule="positive_joint_vector")
+    KD: tuple = setting(_vector(330, 70), "passivity: damping gain per joint", "N m s/rad",
+                        rule="positive_joint_vector")
+    KI: tuple = setting(_vector(4000, 2000), "passivity: integral (disturbance-estimate) gain per joint",
+                        "N m/rad", rule="positive_joint_vector")
     passivity_rates: str = setting("motor", "passivity: the rates in the law: motor (the link reference's rate plus "
                                             "the motor's rate error, collocated damping; DESIGN §7.2) | link (the "
                                             "estimated link rates, the paper's law)", allowed=("motor", "link"))

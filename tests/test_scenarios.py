@@ -103,8 +103,8 @@ def test_feedforward_bad_input(sets, needle, capsys, tmp_path):
     (["feedback.R=[0.0, 1.0]"], "R"),
     (['feedback.kind="pid"'], "feedback.kind = 'pid'; allowed: lqr, passivity, none"),
     (['feedback.measurement="eyes"'], "feedback.measurement = 'eyes'; allowed: motor, link, both"),
-    (['feedback.kind="passivity"', "feedback.KD=[-1.0, 1.0]"], "feedback.KD must be positive definite"),
-    (['feedback.kind="passivity"', "feedback.Lambda=[1.0, 2.0, 3.0]"], "feedback.Lambda has 3 values"),
+    (['feedback.kind="passivity"', "feedback.KD=[-1.0, 1.0]"], "feedback.KD = [-1.0, 1.0]: every value must be > 0"),
+    (['feedback.kind="passivity"', "feedback.Lambda=[1.0, 2.0, 3.0]"], "feedback.Lambda has 3 values; it needs 2"),
 ])
 def test_feedback_bad_input(sets, needle, capsys, tmp_path):
     assert_rejected("mr_ff_observer", sets, needle, capsys, tmp_path)

@@ -432,21 +432,26 @@ def test_n_joint_rest_design_is_certified_or_softened_or_refused(tmp_path):
     np.testing.assert_allclose(rest.servo.Q, ctl.NJOINT_REST_VARIANTS[-1][1] * Q, rtol=1e-15)
     with pytest.warns(RuntimeWarning, match=r"not used at timing.Ts = 0.016 s: .* for its 4 variants"):
         assert rest_at(0.016)[2] is None
-    # the passivity controller's rest gains are the two-joint arm's: refused, as before
-    from multirate_arm.systems.errors import UserInputError
-
+    # the passivity controller's rest gains are the two-joint arm's: on 7 joints its moving design
+    # runs at rest too, judged on every held arm (the closed loop: the README test below)
     passive = cfg.load_config("mr_ff_observer", toml, ['feedback.kind="passivity"'])
-    with pytest.raises(UserInputError, match="with feedback.kind = \"passivity\" is tuned for the two-joint arm"):
-        ctl.rest_design(passive, controller_model(passive), ctl.make_trajectory(passive))
+    model = controller_model(passive)
+    assert ctl.rest_design(passive, model, ctl.make_trajectory(passive)) is None
+    assert ctl.held_arms_judge_the_moving_design(passive, model)
+    assert passive.feedback.Lambda == (8.0,) * 7 and passive.feedback.KD == (330.0,) * 7
 
 
 @pytest.mark.slow
-def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsys):
+@pytest.mark.parametrize("kind", ["lqr", "passivity"])
+def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsys, kind):
     """Issue 14's acceptance, the README's my_arm.toml as it is: `multirate-arm simulate
     mr_ff_observer --config my_arm.toml` on the 7-joint arm with gravity, Coulomb friction and a
     disturbance step during the move tracks within 1e-3 rad on every joint and is settled at rest
     (t >= 0.3 s after the move ends: max |e| <= 10 link-encoder counts, std(u_fb) <= 2 N m), with
-    both closed-loop certificates < 1."""
+    both closed-loop certificates < 1. The same with `--set feedback.kind="passivity"` (DESIGN
+    §7.2: the two-link default gains' first values on every joint, the moving design judged on
+    every held arm; measured max |e| <= 6.9e-4 rad, at rest <= 1.2 counts, std(u_fb) <= 0.64 N m,
+    certificates 0.985 / 0.998)."""
     (tmp_path / "tests" / "data").mkdir(parents=True)
     (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
     path = tmp_path / "my_arm.toml"
@@ -454,7 +459,8 @@ def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsy
     config = cfg.load_config("mr_ff_observer", str(path))
     assert config.plant.gravity and config.plant.friction and min(np.abs(config.disturbance.torque)) > 0
     out = tmp_path / "run"
-    assert main(["simulate", "mr_ff_observer", "--config", str(path), "--out", str(out)]) == 0
+    assert main(["simulate", "mr_ff_observer", "--config", str(path), "--out", str(out),
+                 "--set", f'feedback.kind="{kind}"']) == 0
     # the one warning is B_l's conditioning on this arm: the rest design is certified (no warning)
     warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "lifted input matrix B_l has cond 1.7e+07" in warnings[0]

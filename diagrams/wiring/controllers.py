@@ -371,9 +371,10 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
                       f"{model.params.num_joints} joints, so the certified rest design runs", RuntimeWarning, stacklevel=2)
         kind = "certified"
     if model.params.num_joints != 2 and kind == "certified":
-        if config.feedback.kind == "passivity":   # PASSIVITY_REST's gains are the two-joint arm's
-            raise UserInputError("feedback.at_rest = \"certified\" with feedback.kind = \"passivity\" is tuned for the "
-                                 "two-joint arm; use \"stuck\" or \"same\" (or feedback.kind = \"lqr\")")
+        if config.feedback.kind == "passivity":
+            # PASSIVITY_REST's gains are the two-joint arm's; with the motor rates (§7.2) the moving
+            # design itself is certified on every held arm (loop_certificates judges it there)
+            return None
         return njoint_rest_design(config, model, trajectory)
     if kind == "friction":
         return friction_rest(config, model, trajectory)
@@ -707,6 +708,10 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     stuck = linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
     n = observer.design.num_states
+    if c_rest is None and held_arms_judge_the_moving_design(config, model):
+        # one design at rest and moving: at rest it is judged on every held arm (REST_SLOPES)
+        plants["stuck"] = max((lc.plant_pair(friction_slope_model(config, model, s), Ts) for s in REST_SLOPES),
+                              key=lambda pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, c)))
     if c_rest is None:
         return lc.certificates(plants, [c], n)
     rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
@@ -722,6 +727,13 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
         "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
         "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
     }
+
+
+def held_arms_judge_the_moving_design(config: ScenarioConfig, model: ControllerModel) -> bool:
+    """Passivity feedback on an arm other than the two-joint one with feedback.at_rest = "certified":
+    no rest design, the moving design runs at rest too and is certified on every held arm (§7.3)."""
+    return (config.feedback.kind == "passivity" and config.feedback.at_rest == "certified"
+            and model.params.num_joints != 2 and model.params.friction and config.sim.plant != "linear")
 
 
 def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled, feedback) -> list:
