@@ -272,7 +272,8 @@ class FeedbackSection(Section):
                         "N m/rad", rule="positive_joint_vector")
     passivity_rates: str = setting("motor", "passivity: the rates in the law: motor (the link reference's rate plus "
                                             "the motor's rate error, collocated damping; DESIGN §7.2) | link (the "
-                                            "estimated link rates, the paper's law)", allowed=("motor", "link"))
+                                            "estimated link rates, as the paper's law; with the paper's "
+                                            "gains Lambda = 10, KD = [50, 15], KI = [200, 60])", allowed=("motor", "link"))
 
 
 @dataclass(frozen=True)

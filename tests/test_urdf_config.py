@@ -439,6 +439,14 @@ def test_n_joint_rest_design_is_certified_or_softened_or_refused(tmp_path):
     assert ctl.rest_design(passive, model, ctl.make_trajectory(passive)) is None
     assert ctl.held_arms_judge_the_moving_design(passive, model)
     assert passive.feedback.Lambda == (8.0,) * 7 and passive.feedback.KD == (330.0,) * 7
+    # "friction" is "certified" for passivity; the automatic schedule has no rest design to restrict
+    from multirate_arm.diagrams.wiring import scheduled as sched
+
+    friction = cfg.load_config("mr_ff_observer", toml, ['feedback.kind="passivity"', 'feedback.at_rest="friction"'])
+    assert ctl.held_arms_judge_the_moving_design(friction, controller_model(friction))
+    assert sched.rest_certified_mask(passive, model, ctl.make_trajectory(passive)) is None
+    lqr = cfg.load_config("mr_ff_observer", toml)
+    assert sched.rest_certified_mask(lqr, controller_model(lqr), ctl.make_trajectory(lqr)) is not None
 
 
 @pytest.mark.slow

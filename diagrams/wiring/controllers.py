@@ -730,9 +730,10 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
 
 
 def held_arms_judge_the_moving_design(config: ScenarioConfig, model: ControllerModel) -> bool:
-    """Passivity feedback on an arm other than the two-joint one with feedback.at_rest = "certified":
-    no rest design, the moving design runs at rest too and is certified on every held arm (§7.3)."""
-    return (config.feedback.kind == "passivity" and config.feedback.at_rest == "certified"
+    """Passivity feedback on an arm other than the two-joint one with feedback.at_rest = "certified"
+    (or "friction", which is "certified" for passivity): no rest design, the moving design runs at
+    rest too and is certified on every held arm (§7.3)."""
+    return (config.feedback.kind == "passivity" and config.feedback.at_rest in ("certified", "friction")
             and model.params.num_joints != 2 and model.params.friction and config.sim.plant != "linear")
 
 
@@ -764,4 +765,5 @@ def check_certificates(figures: dict) -> None:
     if bad:
         warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
                       "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
-                      "passivity: the default gains with feedback.passivity_rates = \"motor\" pass)", RuntimeWarning, stacklevel=2)
+                      "passivity: the defaults (feedback.at_rest = \"certified\", the default gains and "
+                      "feedback.passivity_rates = \"motor\") pass)", RuntimeWarning, stacklevel=2)

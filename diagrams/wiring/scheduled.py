@@ -82,9 +82,11 @@ def rest_certified_mask(config: ScenarioConfig, model, trajectory):
     """For ``automatic_schedule``: with feedback and a rest design (§7.3), a candidate T_s whose rest
     design is not certified (``controllers.rest_design`` returns None) is not allowed in a window
     where the reference is at rest at some instant (the rest design would run there: at 8 ms the
-    moving design would hold the arm instead, and its stuck loop is not stable). None otherwise."""
+    moving design would hold the arm instead, and its stuck loop is not stable). None otherwise, and
+    for passivity on an arm of other than two joints, which has no rest design (its moving design
+    runs at rest too, ``controllers.held_arms_judge_the_moving_design``)."""
     if config.feedback.kind == "none" or config.feedback.at_rest == "same" or config.sim.plant == "linear" \
-            or not model.params.friction:
+            or not model.params.friction or ctl.held_arms_judge_the_moving_design(config, model):
         return None
     certified = []
     for Ts, _ in config.timing.candidates:
