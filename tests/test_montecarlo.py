@@ -140,3 +140,18 @@ def test_rest_error_floor_of_a_wrong_model_stiffness():
     assert floor == pytest.approx(-2.5 / 3000 * (1 - 1 / 1.1), rel=0.02)
     e = col["q2_ref"] - col["q2"]
     assert abs(np.mean(e[t >= 2.7]) - floor) <= 2 * link_resolution(config)
+
+
+@pytest.mark.slow
+def test_passivity_design_is_robust_to_the_drawn_model_errors(tmp_path):
+    """passivity_observer (DESIGN §7.2) over the 16 draws of `montecarlo --spread 0.1` (seed 0) on
+    the full arm: every run stable, none hunting at rest (std(u_fb) <= 2 N m from 1.5 s on both
+    joints; measured at most 1.07 N m), every design certified on its own model (free and held).
+    The paper's law with its gains hunted in 4 of the 16 (std(u_fb) up to 5.4 N m)."""
+    mc.run_montecarlo("passivity_observer", 16, 0.1, 0, 2, tmp_path / "mc", quiet=True)
+    rows = list(csv.DictReader(open(tmp_path / "mc" / "montecarlo.csv")))
+    assert len(rows) == 16 and all(r["stable"] == "true" and r["status"] == "ok" for r in rows)
+    for r in rows:
+        for j in (1, 2):
+            assert float(r[f"joint{j}.rest_feedback_torque_std_Nm"]) <= 2.0, (r["run"], j)
+        assert float(r["closed_loop_spectral_radius_free"]) < 1 and float(r["closed_loop_spectral_radius_stuck"]) < 1
