@@ -103,8 +103,9 @@ PASSIVITY_RATES = ("motor", "link")
 class PassivityController(LeafSystem):
     """Slotine–Li feedback at T_s on estimated link states (§7).
 
-    Ports: input ``estimated_state`` (x̂ = [φ, q, φ', q'], n), with ``disturbance_compensation``
-    also ``estimated_disturbance`` (d̂); output ``torque`` (m). Period T_s.
+    Ports: input ``estimated_state`` (x̂ = [φ, q, φ', q'], n), with ``rates = "motor"`` also
+    ``reference_state`` (x_r, n), with ``disturbance_compensation`` also ``estimated_disturbance``
+    (d̂); output ``torque`` (m). Period T_s.
     Discrete state: the step counter k and Σσ T_s. The desired trajectory is given as tables
     of q_d, q_d', q_d'' at the instants k T_s (precomputed; the last row holds afterwards).
     The torque during [kT_s, (k+1)T_s) uses x̂(k) (the observer's post-update estimate) and
