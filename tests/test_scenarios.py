@@ -108,3 +108,13 @@ def test_feedforward_bad_input(sets, needle, capsys, tmp_path):
 ])
 def test_feedback_bad_input(sets, needle, capsys, tmp_path):
     assert_rejected("mr_ff_observer", sets, needle, capsys, tmp_path)
+
+
+@pytest.mark.parametrize("sets,needle", [
+    (["plant.l1=1.3407807929942597e+154"], "not finite numbers (a value far out of range)"),  # l1² overflows
+    (["plant.Mr1=0.5"], "plant: Mr1 = 0.5 is below m2·l1² + m1·lc1²"),
+])
+def test_table1_geometry_bad_input(sets, needle, capsys, tmp_path):
+    """Table 1's inertial parameters that imply no physical arm: one line, exit 2 (the first case a
+    property test found as an OverflowError traceback)."""
+    assert_rejected("mr_ff_observer", sets, needle, capsys, tmp_path)

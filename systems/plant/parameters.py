@@ -149,9 +149,16 @@ class ArmParameters:
         for name, v in dict(Mr1=Mr1, Mr2=Mr2, R=R, l1=l1, lc2=lc2, m1=m1).items():
             if not (v > 0):
                 raise UserInputError(f"plant.{name} = {v}: must be > 0")
-        m2 = R / (l1 * lc2)
-        I2 = Mr2 - m2 * lc2 ** 2
-        I1 = Mr1 - m2 * l1 ** 2 - m1 * lc1 ** 2
+        try:
+            m2 = R / (l1 * lc2)
+            I2 = Mr2 - m2 * lc2 ** 2
+            I1 = Mr1 - m2 * l1 ** 2 - m1 * lc1 ** 2
+        except (OverflowError, ZeroDivisionError):
+            I1 = I2 = m2 = math.nan
+        if not all(math.isfinite(v) for v in (m2, I1, I2)):
+            raise UserInputError(f"plant: the link masses and inertias implied by Mr1 = {Mr1:g}, Mr2 = {Mr2:g}, "
+                                 f"R = {R:g}, l1 = {l1:g}, lc1 = {lc1:g}, lc2 = {lc2:g}, m1 = {m1:g} are not finite "
+                                 "numbers (a value far out of range)")
         if I2 < 0:
             raise UserInputError(f"plant: Mr2 = {Mr2} is below m2·lc2² = {m2 * lc2 ** 2:g} implied by R, l1, lc2")
         if I1 < 0:
