@@ -708,19 +708,22 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     stuck = linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
     n = observer.design.num_states
-    if c_rest is None and held_arms_judge_the_moving_design(config, model):
-        # one design at rest and moving: at rest it is judged on every held arm (REST_SLOPES)
-        plants["stuck"] = max((lc.plant_pair(friction_slope_model(config, model, s), Ts) for s in REST_SLOPES),
-                              key=lambda pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, c)))
-    if c_rest is None:
-        return lc.certificates(plants, [c], n)
     rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
+
+    def worst_held_arm(comp):   # the stuck arm and the barely held ones (REST_SLOPES)
+        return max(rho(comp, lc.plant_pair(friction_slope_model(config, model, s), Ts)) for s in REST_SLOPES)
+
+    if c_rest is None:
+        figures = lc.certificates(plants, [c], n)
+        if held_arms_judge_the_moving_design(config, model):   # one design, at rest judged on every held arm
+            figures["closed_loop_spectral_radius_stuck"] = worst_held_arm(c)
+        return figures
     if getattr(observer, "_friction", None) is not None:   # §7.5: every frozen-slope loop
         rest_radius = max(frozen_slope_radii(config, model, observer._friction, feedback))
     else:
-        # the moving design is judged on the free arm, the rest design on the stuck arm and on the
-        # barely held ones (REST_SLOPES); the crossed pairs are reported too.
-        rest_radius = max(rho(c_rest, lc.plant_pair(friction_slope_model(config, model, s), Ts)) for s in REST_SLOPES)
+        # the moving design is judged on the free arm, the rest design on the held arms; the
+        # crossed pairs are reported too.
+        rest_radius = worst_held_arm(c_rest)
     return {
         "closed_loop_spectral_radius_free": rho(c, plants["free"]),
         "closed_loop_spectral_radius_stuck": rest_radius,
