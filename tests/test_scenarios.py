@@ -105,6 +105,8 @@ def test_feedforward_bad_input(sets, needle, capsys, tmp_path):
     (['feedback.measurement="eyes"'], "feedback.measurement = 'eyes'; allowed: motor, link, both"),
     (['feedback.kind="passivity"', "feedback.KD=[-1.0, 1.0]"], "feedback.KD = [-1.0, 1.0]: every value must be > 0"),
     (['feedback.kind="passivity"', "feedback.Lambda=[1.0, 2.0, 3.0]"], "feedback.Lambda has 3 values; it needs 2"),
+    (['feedback.kind="passivity"', 'feedback.passivity_rates="joint"'],
+     "feedback.passivity_rates = 'joint'; allowed: motor, link"),
 ])
 def test_feedback_bad_input(sets, needle, capsys, tmp_path):
     assert_rejected("mr_ff_observer", sets, needle, capsys, tmp_path)
