@@ -118,6 +118,53 @@ def test_progress_lines_estimate_the_rest_from_the_weights():
     assert len(rp.step_weights([load_config("ptc_linear")] * 10, 2.0, 2)) == 10 + 4 + 4 + 2
 
 
+def _without_timing(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "realtime_factor", "controller_updates_per_s")}
+
+
+def test_experiments_on_two_workers_write_what_one_process_writes(tmp_path):
+    """reproduce's experiments run on 2 worker processes (each draws its own runs' figures): the
+    same metrics, log.csv and figure files as in one process, in the experiments' order, one
+    progress line per experiment, and each run's warning raised again with its experiment's name
+    (experiment b, ptc_linear at T_s = 1 ms: cond B_l 1.5e7 > 1e7)."""
+    experiments = [Experiment("a", "ptc_linear", "the nominal case"),
+                   Experiment("b", "ptc_linear", "at 1 ms", ["timing.Ts=0.001"])]
+    configs = [(e, rp.experiment_config(e)) for e in experiments]
+    runs = {}
+    for jobs in (1, 2):
+        lines = []
+        out = tmp_path / f"jobs{jobs}"
+        out.mkdir()
+        with pytest.warns(RuntimeWarning, match="cond") as caught:
+            runs[jobs] = rp.run_experiments(configs, out, Progress([1, 1], write=lines.append), jobs)
+        labels = [line.split(":")[0].split() for line in lines]     # in the order the runs finish
+        assert [c for c, _ in labels] == ["[1/2]", "[2/2]"] and sorted(n for _, n in labels) == ["a", "b"]
+        if jobs == 2:
+            assert any(str(w.message).startswith("b: lifted input matrix B_l has cond") for w in caught)
+    assert [e.name for e, _ in runs[2]] == ["a", "b"]
+    for (_, one), (_, two) in zip(runs[1], runs[2]):
+        assert _without_timing(one) == _without_timing(two)
+    for name in ("a", "b"):
+        one, two = tmp_path / "jobs1" / name, tmp_path / "jobs2" / name
+        assert sorted(p.name for p in one.iterdir()) == sorted(p.name for p in two.iterdir())
+        assert (one / "log.csv").read_bytes() == (two / "log.csv").read_bytes()
+        assert {"angles.png", "angles.svg", "error.png", "control.svg"} <= {p.name for p in two.iterdir()}
+
+
+def test_a_diverged_experiment_on_a_worker_stops_reproduce_with_its_name(tmp_path):
+    """A worker's divergence is raised here as SimulationDiverged (the command's exit status 3),
+    named by its experiment, and the log up to the stop is kept (the bound 0.1 rad is crossed
+    during the 1 rad move)."""
+    from multirate_arm.diagrams.wiring.simulation import SimulationDiverged
+
+    experiments = [Experiment("fine", "ptc_linear", "fine"),
+                   Experiment("bounded", "ptc_linear", "too tight a bound", ["sim.max_abs_angle=0.1"])]
+    configs = [(e, rp.experiment_config(e)) for e in experiments]
+    with pytest.raises(SimulationDiverged, match=r"^bounded: simulation diverged at t = "):
+        rp.run_experiments(configs, tmp_path, Progress([1, 1], write=None), 2)
+    assert (tmp_path / "bounded" / "log.csv").is_file()
+
+
 @pytest.mark.parametrize("argv,quiet", [(["reproduce"], False), (["reproduce", "--quiet"], True)])
 def test_reproduce_quiet_silences_the_progress_lines(argv, quiet, monkeypatch, tmp_path, capsys):
     from multirate_arm.diagrams.cli import main

@@ -13,6 +13,7 @@ import json
 import platform
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -122,7 +123,7 @@ def settling_table(logs: dict, configs: dict, metrics: dict) -> list[str]:
              "(target ≤ 0.3 s on the flagship, 0.4 s for disturbance rejection) and the spectral radii of "
              "the loop linearized at rest (free arm, motors stuck) and of the compensator with its "
              "measurement held (DESIGN §7.3).", "",
-             "| run | move max \|e\| [rad] | peak / (\|d\|/k) | rest max \|e\| [rad] | rest std u_fb [N m] | "
+             r"| run | move max \|e\| [rad] | peak / (\|d\|/k) | rest max \|e\| [rad] | rest std u_fb [N m] | "
              "recovery [s] | ρ free / stuck / compensator |", "|---|---|---|---|---|---|---|"]
     for name in SETTLING_RUNS:
         if "t" not in logs.get(name, {}) or "q1_ref" not in logs[name] or name not in metrics:
@@ -210,10 +211,10 @@ class Progress:
 
 def step_weights(configs, sweep_t_final: float, jobs: int) -> list[float]:
     """Relative cost of reproduce's steps, for the progress estimate: an experiment 2 units per
-    simulated second plus 2.5 for its figures (PNG + SVG), a sweep run its simulated seconds over
-    the processes, a Monte Carlo run 1.8 times that (worker start included); proportions taken
+    simulated second plus 2.5 for its figures (PNG + SVG) over the processes, a sweep run its
+    simulated seconds over the processes, a Monte Carlo run 1.8 times that (worker start included); proportions taken
     from one reproduce run."""
-    weights = [2 * c.sim.t_final + 2.5 for c in configs]
+    weights = [(2 * c.sim.t_final + 2.5) / jobs for c in configs]   # the experiments in parallel too
     weights += [len(COMPARISON_FRAME_PERIODS) * sweep_t_final * n / jobs for n in (3, 3, 3, 1)]
     weights += [1.8 * ROBUSTNESS_RUNS * sweep_t_final / jobs] * (len(ROBUSTNESS_SCENARIOS) * len(ROBUSTNESS_SPREADS))
     weights += [4 * 7 * 0.6, 4 * 7 * sweep_t_final]   # the schedule's Pareto cases: 7 runs each, in-process
@@ -242,20 +243,16 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     None: silent), one line per step with the elapsed time and an estimate of the rest."""
 
     configs = [(e, experiment_config(e)) for e in experiments]
-    for e, config in configs:  # validate everything before writing anything
-        build_scenario(config)
-    out = prepare_output_dir(out)
     jobs = 2
+    for e, config in configs:  # validate everything before writing anything
+        with warnings.catch_warnings():
+            if jobs > 1:   # the workers' runs raise them again, each with its experiment's name
+                warnings.simplefilter("ignore")
+            build_scenario(config)
+    out = prepare_output_dir(out)
     tracker = Progress(step_weights([c for _, c in configs], load_config("mr_ff_observer").sim.t_final, jobs),
                        progress)
-    rows = []
-    for e, config in configs:
-        run_dir = out / e.name
-        run_dir.mkdir(exist_ok=True)
-        _, metrics = simulate_and_write(config, run_dir, e.name)
-        rows.append((e, metrics))
-        tracker.done(e.name, f" (max |e| = {metrics['joints']['joint1']['max_error_rad']:.2e}, "
-                             f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad)")
+    rows = run_experiments(configs, out, tracker, jobs)
     comparison, series = sampling_period_comparison(out / "comparison", tracker, jobs)
     robustness = robustness_section(out / "robustness", tracker, jobs)
     from .schedule_pareto import pareto_section
@@ -284,6 +281,71 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     if progress is not None:
         progress(f"wrote {out / 'report.md'} ({total:.1f} s)")
     return out / "report.md"
+
+
+def _experiment_done(tracker: "Progress", name: str, metrics: dict) -> None:
+    tracker.done(name, f" (max |e| = {metrics['joints']['joint1']['max_error_rad']:.2e}, "
+                       f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad)")
+
+
+def run_experiments(configs, out: Path, tracker: "Progress", jobs: int) -> list:
+    """Simulate each (experiment, configuration) into ``out``/<name>/ (log, metrics, figures) on
+    ``jobs`` worker processes (one: here, in order); returns [(experiment, metrics)] in the
+    experiments' order. Drawing the figures takes most of an experiment's time (the flagship's
+    six files 2.5 s, its run 0.3 s), so each worker draws its own runs'. A worker's warnings are
+    raised again here as its run finishes, prefixed with the experiment's name; a divergence
+    stops the rest (exit status 3, as in one process)."""
+    if jobs < 2 or len(configs) < 2:
+        rows = []
+        for e, config in configs:
+            run_dir = out / e.name
+            run_dir.mkdir(exist_ok=True)
+            _, metrics = simulate_and_write(config, run_dir, e.name)
+            rows.append((e, metrics))
+            _experiment_done(tracker, e.name, metrics)
+        return rows
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from ..wiring.simulation import SimulationDiverged
+    from .sweep import _mp_context, _one_blas_thread_per_worker, _worker_init
+
+    results = {}
+    with _one_blas_thread_per_worker():
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_mp_context(), initializer=_worker_init)
+        try:
+            pending = {pool.submit(_experiment_in_worker, config.to_dict(), str(out / e.name), e.name): k
+                       for k, (e, config) in enumerate(configs)}
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    k = pending.pop(future)
+                    metrics, caught, diverged = future.result()
+                    for message, category in caught:
+                        warnings.warn(f"{configs[k][0].name}: {message}", category, stacklevel=2)
+                    if diverged is not None:
+                        raise SimulationDiverged(f"{configs[k][0].name}: {diverged}", None)
+                    results[k] = metrics
+                    _experiment_done(tracker, configs[k][0].name, metrics)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return [(e, results[k]) for k, (e, _) in enumerate(configs)]
+
+
+def _experiment_in_worker(table: dict, run_dir: str, name: str):
+    """``simulate_and_write`` of one experiment in a worker process: (metrics, its warnings as
+    (text, category), the divergence's one line or None)."""
+    from ..schema import parse
+    from ..wiring.simulation import SimulationDiverged
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        Path(run_dir).mkdir(exist_ok=True)
+        try:
+            _, metrics = simulate_and_write(parse(table), Path(run_dir), name)
+            diverged = None
+        except SimulationDiverged as err:
+            metrics, diverged = None, str(err)
+    return metrics, list(dict.fromkeys((str(w.message), w.category) for w in caught)), diverged
 
 
 def write_error_overlay(out: Path, logs: dict, configs: dict) -> str | None:
