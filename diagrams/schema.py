@@ -25,7 +25,8 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
     """A configuration field.
 
     rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
-    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``positive_int``, ``joint_vector``
+    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``positive_int``,
+    ``nonnegative_int`` (a seed), ``joint_vector``
     (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``,
     ``optional_positive_joint_vector`` ([] or a positive joint vector), ``time``
     (a start time; negative means off) or ``""`` (type only).
@@ -308,7 +309,7 @@ class FaultsSection(Section):
     glitch_counts: float = setting(200.0, "size of the glitch", "encoder counts")
     noise_t: float = setting(-1.0, "Gaussian measurement noise on every encoder from this time", "s", rule="time")
     noise_counts: float = setting(1.0, "noise standard deviation", "encoder counts", rule="nonnegative")
-    seed: int = setting(0, "noise seed (same seed, same run)")
+    seed: int = setting(0, "noise seed (same seed, same run)", rule="nonnegative_int")
     torque_limit_t: float = setting(-1.0, "the torque limit drops to faults.torque_limit at this time", "s",
                                     rule="time")
     torque_limit: tuple = setting(_vector(60, 20), "the dropped limit", "N m", rule="positive_joint_vector")
@@ -454,9 +455,10 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
         return float(value)
     if rule == "schedule":
         return _check_schedule(where, value)
-    if rule == "positive_int":
-        if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
-            raise UserInputError(f"{where} = {value!r}: must be a positive integer")
+    if rule in ("positive_int", "nonnegative_int"):
+        low = 1 if rule == "positive_int" else 0
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+            raise UserInputError(f"{where} = {value!r}: must be {'a positive integer' if low else 'an integer >= 0'}")
         return value
     if rule in ("vector3", "vector6"):
         size = int(rule[-1])

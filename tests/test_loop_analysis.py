@@ -287,6 +287,21 @@ def test_analyze_rejects_a_loop_without_feedback(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 
+@pytest.mark.parametrize("argv,message", [
+    (["open_loop"], "scenario 'open_loop' has scenario.kind = 'open_loop': analyze covers a feedback loop"),
+    (["scheduled_observer"], "timing.schedule = 'auto': analyze covers the loop at one sampling period"),
+    (["mr_ff_observer", "--set", "timing.schedule=[[0.0, 0.002, 4], [0.4, 0.004, 4]]"],
+     "timing.schedule = [[0.0, 0.002, 4], [0.4, 0.004, 4]]: analyze covers the loop at one sampling period"),
+])
+def test_analyze_rejects_what_has_no_single_loop(argv, message, tmp_path, capsys):
+    """An open-loop scenario and a scheduled run (several periods): one line, exit 2, nothing written
+    (they raised AttributeError tracebacks)."""
+    out = tmp_path / "bad"
+    assert main(["analyze", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not out.exists()
+
+
 @pytest.mark.parametrize("rates", ["link", "motor"])
 def test_passivity_linearization_is_the_slotine_li_law_at_rest(rates):
     # At rest u = −M̂(q_d) Λ ṙ − (D̂ + K_D) Λ q̃ − K_D ṙ − K_I I − G_d d̂, I(k) = I(k−1) + T_s (Λ q̃ + ṙ)(k−1)

@@ -79,6 +79,7 @@ def test_montecarlo_quiet(tmp_path, capsys):
     (["--runs", "0"], "--runs 0: must be a whole number >= 1"),
     (["--spread", "1.5"], "--spread 1.5: must be a fraction in (0, 0.9)"),
     (["--jobs", "0"], "--jobs 0: must be a whole number >= 1"),
+    (["--seed", "-1"], "--seed -1: must be a whole number >= 0"),   # was numpy's ValueError traceback
 ])
 def test_bad_input(args, needle, tmp_path, capsys):
     assert main(["montecarlo", "mr_ff_observer", "--out", str(tmp_path / "o"), *args]) == 2

@@ -113,6 +113,14 @@ def test_feedback_bad_input(sets, needle, capsys, tmp_path):
 
 
 @pytest.mark.parametrize("sets,needle", [
+    (["faults.seed=-1", "faults.noise_t=0.1"], "faults.seed = -1: must be an integer >= 0"),   # was numpy's traceback
+    (["faults.seed=0.5"], "faults.seed = 0.5: must be a whole number"),
+])
+def test_faults_bad_input(sets, needle, capsys, tmp_path):
+    assert_rejected("mr_ff_observer", sets, needle, capsys, tmp_path)
+
+
+@pytest.mark.parametrize("sets,needle", [
     (["plant.l1=1.3407807929942597e+154"], "not finite numbers (a value far out of range)"),  # l1² overflows
     (["plant.Mr1=0.5"], "plant: Mr1 = 0.5 is below m2·l1² + m1·lc1²"),
 ])

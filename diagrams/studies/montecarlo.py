@@ -65,6 +65,8 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UserInputError(f"--seed {seed!r}: must be a whole number >= 0")
     check_executor(executor, scheduler)
     base = cfg.load_config(scenario, config_file, list(sets))
     if base.scenario.kind != "tracking":
