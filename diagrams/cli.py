@@ -120,7 +120,12 @@ def cmd_urdf(args) -> int:
 
     from .config import flexible_arm, load_config
 
+    out = Path(args.out)
+    if out.suffix.lower() != ".urdf":
+        raise UserInputError(f"--out {args.out!r}: the flexible arm is written as a .urdf file")
     config = load_config(args.scenario, args.config, args.sets)
+    if config.plant.urdf and out.exists() and out.resolve() == Path(config.plant.urdf).resolve():
+        raise UserInputError(f"--out {args.out!r} is plant.urdf, the URDF it is converted from; give another file name")
     arm = flexible_arm(config, "plant")
     if arm is not None:
         text = arm.urdf                         # a rigid plant.urdf, converted (DESIGN §10)
@@ -131,7 +136,7 @@ def cmd_urdf(args) -> int:
 
         text = arm_urdf(arm_parameters(config, "plant"))   # the generated two-link arm
     try:
-        Path(args.out).write_text(text)
+        out.write_text(text)
     except OSError as err:
         raise UserInputError(f"--out {args.out!r}: cannot write it ({err.strerror or err})") from None
     print(args.out)

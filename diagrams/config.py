@@ -59,7 +59,11 @@ def scenario_config(name_or_path: str) -> dict:
             raise UserInputError(f"scenario file {name_or_path!r} does not exist (shipped scenarios: "
                                  f"{', '.join(scenario_names())})")
         table = read_toml_file(name_or_path)
-        table.setdefault("scenario", {}).setdefault("kind", Path(name_or_path).stem)
+        kind = table.get("scenario", {}).get("kind") if isinstance(table.get("scenario"), dict) else None
+        if not kind:
+            raise UserInputError(f"scenario file {name_or_path!r} has no scenario.kind; set it under [scenario] to "
+                                 "\"tracking\" (a controlled run) or \"open_loop\" (start from a copy of a shipped "
+                                 "scenario: 'multirate-arm config mr_ff_observer > my_scenario.toml')")
         return table
     names = scenario_names()
     if name_or_path not in names:
@@ -127,7 +131,7 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
             _merge(base[key], value, where + ".", schema if schema is not None else base)
             continue
         if got != expected:
-            raise UserInputError(f"{where} = {value!r}: must be a {expected} (like {base[key]!r})")
+            raise UserInputError(f"{where} = {value!r}: must be a {expected} (like {_toml_value(base[key])})")
         if expected == "number" and isinstance(base[key], int) and not isinstance(base[key], bool) \
                 and isinstance(value, float):
             if not value.is_integer():

@@ -438,7 +438,7 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
     where = f"{table}.{key}"
     rule, allowed = meta["rule"], meta["allowed"]
     if allowed and value not in allowed:
-        raise UserInputError(f"{where} = {value!r}; allowed: {', '.join(map(str, allowed))}")
+        raise UserInputError(f"{where} = {value!r}; allowed: {', '.join(str(a) for a in allowed if a != '')}")
     if rule in ("positive", "nonnegative", "positive_or_zero_auto", "fraction", "unit_interval", "unit_closed",
                 "time"):
         if not (_is_number(value) and math.isfinite(value)):

@@ -25,6 +25,31 @@ def test_a_missing_scenario_file_is_not_reported_as_a_missing_config_file(capsys
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("text", ['[scenario]\nname = "mine"\n', "", '[disturbance]\ntorque = [0.0, 0.0]\n'])
+def test_a_scenario_file_without_a_kind_says_what_to_set(text, capsys, tmp_path):
+    """It said `scenario.kind = 'mine'; allowed: , open_loop, tracking` (the file's stem as the kind)."""
+    path = tmp_path / "mine.toml"
+    path.write_text(text)
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "has no scenario.kind; set it under [scenario] to \"tracking\"" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("sets,needle", [
+    (["plant.friction=True"], "plant.friction = 'True': must be a bool (like true)"),   # TOML's spelling
+    (['sim.integrator=3'], 'sim.integrator = 3: must be a string (like "runge_kutta3")'),
+    (['scenario.kind="closed"'], "scenario.kind = 'closed'; allowed: open_loop, tracking"),
+])
+def test_a_value_of_the_wrong_type_is_shown_the_toml_spelling(sets, needle, capsys, tmp_path):
+    args = ["simulate", "mr_ff_observer", "--out", str(tmp_path / "out")]
+    for s in sets:
+        args += ["--set", s]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
+
+
 def test_config_prints_units_and_docs_and_stays_valid_toml():
     out = subprocess.run([sys.executable, "-m", "multirate_arm.diagrams", "config", "mr_ff_observer",
                           "--set", "timing.Ts=0.001"], capture_output=True, text=True, check=True).stdout

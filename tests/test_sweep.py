@@ -50,6 +50,17 @@ def test_csv_rows_columns_and_plots(tmp_path):
     names = sorted(p.name for p in (tmp_path / "s").iterdir())
     # one PNG per metric (both joints on one y-scale), no wall-time plot unless asked
     assert names == ["config.toml", "max_error_rad.png", "rms_error_rad.png", "sweep.csv"]
+    # the CSV has the mode of the other files (the umask's), not the temporary file's 0600
+    modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / "s").iterdir()}
+    assert modes["sweep.csv"] == modes["config.toml"] == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def test_failing_combination_is_an_error_row(tmp_path):

@@ -209,6 +209,23 @@ def test_urdf_subcommand_writes_the_converted_arm(tmp_path, capsys):
     assert code == 0 and capsys.readouterr().out.startswith("usage: multirate-arm urdf")
 
 
+def test_urdf_subcommand_refuses_to_overwrite_other_files(tmp_path, capsys):
+    """--out must be a .urdf file other than plant.urdf (it overwrote the configuration file and
+    any other file given as --out): one line, exit 2, the file untouched."""
+    toml = write_toml(tmp_path)
+    source = tmp_path / "arm.urdf"
+    source.write_text(SEVEN.read_text())
+    own = write_toml(tmp_path, urdf=source, name="own.toml")
+    for config, out, message in ((toml, toml, "the flexible arm is written as a .urdf file"),
+                                 (toml, tmp_path / "notes.txt", "the flexible arm is written as a .urdf file"),
+                                 (own, source, "is plant.urdf, the URDF it is converted from")):
+        before = Path(out).read_bytes() if Path(out).exists() else None
+        assert main(["urdf", "ptc_linear", "--config", str(config), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+        assert (Path(out).read_bytes() if Path(out).exists() else None) == before
+
+
 def test_relative_urdf_path_is_relative_to_the_toml_file(tmp_path):
     (tmp_path / "arms").mkdir()
     (tmp_path / "arms" / "a.urdf").write_text(SEVEN.read_text())

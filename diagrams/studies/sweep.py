@@ -267,6 +267,16 @@ def _worker_init():
 
 
 # --- the CSV, appended as rows arrive ---------------------------------------------------------
+def _file_mode() -> int:
+    """The mode of a new file under this process's umask (0644 under the usual 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_UMASKED_FILE_MODE = _file_mode()
+
+
 class _CsvSink:
     def __init__(self, path: Path, lead: list[str]):
         self.path = path
@@ -289,6 +299,7 @@ class _CsvSink:
 
     def _rewrite(self, rows) -> None:
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".sweep-", suffix=".csv")
+        os.chmod(tmp, _UMASKED_FILE_MODE)   # mkstemp's 0600 would make the CSV private to its owner
         with os.fdopen(fd, "w", newline="") as f:
             w = csv.DictWriter(f, self.fields, restval="")
             w.writeheader()
