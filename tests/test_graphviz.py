@@ -129,7 +129,13 @@ def test_command_line_without_system_dot(tmp_path):
     r = _cli_without_system_dot(tmp_path, "ptc_linear", "--out", str(tmp_path / "d.svg"))
     assert r.returncode == 0 and "(graphviz-pure)" in (tmp_path / "d.svg").read_text(), r.stderr
     assert "name=log_continuous" in _svg_texts(tmp_path / "d.svg")
+    # a format or renderer this installation lacks is a request to change: exit 2 (it was 1)
     r = _cli_without_system_dot(tmp_path, "ptc_linear", "--out", str(tmp_path / "d.pdf"))
-    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.startswith("multirate-arm: error: cannot render .pdf") and ".svg, .png, .dot" in r.stderr
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.startswith("multirate-arm: error: cannot render .pdf: it needs Graphviz's dot on PATH")
+    assert ".svg, .png, .dot" in r.stderr
     assert not (tmp_path / "d.pdf").exists() and not (tmp_path / "d.dot").exists()
+    r = _cli_without_system_dot(tmp_path, "ptc_linear", "--renderer", "dot", "--out", str(tmp_path / "e.svg"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "cannot render .svg with --renderer dot: Graphviz's dot is not on PATH" in r.stderr
+    assert not (tmp_path / "e.svg").exists()

@@ -54,6 +54,15 @@ def test_bad_candidates_are_one_line_errors(tmp_path, capsys):
     assert not (out / "schedule.json").exists()
 
 
+def test_schedule_of_an_open_loop_scenario_is_a_one_line_error(tmp_path, capsys):
+    """It said the trajectory ends after sim.t_final (open_loop has none); the folder is not made."""
+    out = tmp_path / "ol"
+    assert main(["schedule", "open_loop", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "scenario 'open_loop' has scenario.kind = 'open_loop': schedule chooses" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("scenario, sets, per_s", [
     # frames T_l = 8 ms (125/s) + sub-samples (500/s) of the feedforward, observer and servo at T_s
     ("mr_ff_observer", [], 125 + 500 + 500 + 500),

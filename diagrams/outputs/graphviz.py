@@ -2,8 +2,9 @@
 
 Renderers, in order of preference: Graphviz's own ``dot`` on PATH, else ``graphviz-pure`` (a
 dependency of this package: a self-contained, dot-compatible program installed by pip). The
-``.dot`` text needs neither. A format no available renderer writes is a ``RenderError``
-naming the format and what is available (the command line exits 1).
+``.dot`` text needs neither. A format no available renderer writes is a ``FormatUnavailable``
+naming the format and what is available (the command line exits 2: the user asked for what
+this installation cannot do); a renderer that fails is a ``RenderError`` (exit 1).
 
 ``loggers=False`` leaves out the ``VectorLogSink`` systems and their edges: the wired
 controller as a reader wants to see it, without the 10 or so logging blocks.
@@ -28,7 +29,11 @@ RENDERERS = tuple(RENDERER_FORMATS)
 
 
 class RenderError(RuntimeError):
-    """No renderer can write the requested format, or the renderer failed (not a user mistake)."""
+    """The renderer failed (not a user mistake), or (``FormatUnavailable``) none writes the format."""
+
+
+class FormatUnavailable(RenderError, UserInputError):
+    """No renderer here writes the requested format: a request to change (exit status 2)."""
 
 
 def find_graphviz_pure() -> str | None:
@@ -130,12 +135,16 @@ def _choose_renderer(suffix: str, forced: str | None) -> tuple[str, str]:
     can = sorted({s for n in present for s in RENDERER_FORMATS[n]} | {".dot"}, key=FORMATS.index)
     have = ", ".join(present) or "neither Graphviz's dot nor graphviz-pure"
     if forced and forced not in present:
-        why = f"{forced} is not installed"
-    elif forced:
+        why = (f"--renderer {forced}: Graphviz's dot is not on PATH (the bundled graphviz-pure writes .svg and "
+               ".png: --renderer auto)" if forced == "dot" else f"--renderer {forced}: {forced} is not installed")
+        raise FormatUnavailable(f"cannot render {suffix} with {why}")
+    if forced:
         why = f"{forced} does not write {suffix}"
+    elif suffix == ".pdf":
+        why = "it needs Graphviz's dot on PATH (graphviz-pure writes .svg and .png)"
     else:
         why = f"no renderer for it (found: {have})"
-    raise RenderError(f"cannot render {suffix}: {why}; available formats: {', '.join(can)}")
+    raise FormatUnavailable(f"cannot render {suffix}: {why}; available formats: {', '.join(can)}")
 
 
 def render(dot_text: str, suffix: str, program: str) -> bytes:

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multirate_arm.systems.errors import UserInputError
+
 from ..schema import ScenarioConfig
 
 
@@ -90,8 +92,11 @@ def command(args) -> int:
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
+    if config.scenario.kind != "tracking":
+        raise UserInputError(f"scenario {name!r} has scenario.kind = {config.scenario.kind!r}: schedule chooses the "
+                             "sampling period along a tracking scenario's reference (e.g. mr_ff_observer)")
+    design, trajectory, fixed, auto = design_schedule(config)   # before any folder is made
     out = prepare_output_dir(args.out or Path("results") / f"{name}_schedule")
-    design, trajectory, fixed, auto = design_schedule(config)
     writer = ResultWriter(out)
     info = {
         "scenario": name,
