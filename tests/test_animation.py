@@ -135,13 +135,16 @@ def test_animate_writes_a_self_contained_replay_of_the_log(run_dir, capsys):
 
 @pytest.mark.parametrize("setup, message", [
     ("missing", "does not exist"),
+    ("file", "is a file, not a folder"),
     ("no_log", "has no log.csv"),
     ("no_config", "has no config.toml"),
     ("bad_log", "not a log.csv of numbers"),
 ])
 def test_bad_run_dir(tmp_path, capsys, setup, message):
     folder = tmp_path / "run"
-    if setup != "missing":
+    if setup == "file":
+        folder.write_text("not a run")
+    elif setup != "missing":
         folder.mkdir()
         if setup != "no_config":
             (folder / "config.toml").write_text(dumps_toml(load_config("mr_ff_observer")))
@@ -155,9 +158,83 @@ def test_bad_run_dir(tmp_path, capsys, setup, message):
     assert not (folder / "animation.html").exists()
 
 
+def test_an_out_that_cannot_be_written(run_dir, capsys, monkeypatch):
+    """--out an existing folder, or a file system that refuses the write (a read-only mount): one
+    line, exit 2, no hidden temporary file left (they were IsADirectoryError / OSError tracebacks)."""
+    import errno
+    from pathlib import Path
+
+    folder, _ = run_dir
+    (folder / "y.html").mkdir()
+    assert main(["animate", str(folder), "--out", str(folder / "y.html")]) == 2
+    err = capsys.readouterr().err
+    assert "is a folder; give a file name ending in .html" in err and err.count("\n") == 1
+
+    def refuse(self, target):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(Path, "replace", refuse)
+    assert main(["animate", str(folder), "--out", str(folder / "a.html")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write it (Read-only file system)" in err and err.count("\n") == 1
+    assert sorted(p.name for p in folder.iterdir()) == ["config.toml", "log.csv", "y.html"]
+
+
 def test_log_without_the_angles(run_dir, capsys):
     folder, _ = run_dir
     (folder / "log.csv").write_text("t,tau1\n0,1\n0.002,1\n")
     assert main(["animate", str(folder)]) == 2
     assert "log.csv lacks the column(s) phi1, phi2, q1, q2" in capsys.readouterr().err
     assert read_run(folder)[1]["tau1"].tolist() == [1.0, 1.0]
+
+
+def test_a_rigid_vendor_urdf_without_its_meshes_is_drawn_as_a_stick_figure(tmp_path, capsys):
+    """The README's 7-joint arm (a rigid URDF whose package:// meshes do not exist): animate drew
+    nothing and failed on the unknown package. Now its flexible form is animated with a sphere at
+    each link frame and a rod along each joint offset; the recorded pose of the last link is the
+    forward kinematics of the flexible plant at the logged angles (to 1e-9 m)."""
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from multirate_arm.diagrams.config import flexible_arm
+    from test_urdf_config import SEVEN, write_toml
+
+    config = load_config("ff_only", write_toml(tmp_path), ["disturbance.torque=0.0"])
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "config.toml").write_text(dumps_toml(config))
+    t = np.arange(0, 0.302, 0.002)
+    cols = {"t": t}
+    for j in range(7):
+        cols[f"phi{j + 1}"] = cols[f"q{j + 1}"] = 0.4 * np.sin(2 * np.pi * t + j)
+    write_csv(folder / "log.csv", cols)
+    assert main(["animate", str(folder)]) == 0
+    commands = _commands((folder / "animation.html").read_text())
+    (anim,) = [c for c in commands if c["type"] == "set_animation"]
+    tracks = {a["path"].rsplit("/", 1)[-1]: {tr["name"]: tr["keys"] for tr in a["clip"]["tracks"]}
+              for a in anim["animations"]}
+    fps = anim["animations"][0]["clip"]["fps"]
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(flexible_arm(config).urdf, "urdf")
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    for key in tracks["link_7"][".position"][::5]:
+        time = key["time"] / fps
+        q = np.array([np.interp(time, t, cols[f"q{j + 1}"]) for j in range(7)])
+        set_arm_angles(plant, context, q, q)
+        expected = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("link_7")).translation()
+        np.testing.assert_allclose(key["value"], expected, atol=1e-9)
+    geometry = [c for c in commands if c["type"] == "set_object"]
+    kinds = {c["object"]["geometries"][0]["type"] for c in geometry if c["object"].get("geometries")}
+    assert {"SphereGeometry", "CylinderGeometry"} <= kinds, kinds
+    assert SEVEN.read_text().count("package://seven_joint_arm/meshes/") > 0   # the meshes it names are absent
+
+
+def test_the_rigid_urdf_visuals_go_to_the_flexible_links():
+    from multirate_arm.diagrams.outputs.animation import with_visuals
+
+    rigid = ('<robot name="r"><link name="a"><visual><geometry><box size="1 2 3"/></geometry></visual></link>'
+             '<link name="b"/></robot>')
+    flexible = '<robot name="r"><link name="a"/><link name="rotor_1"/><link name="b"/></robot>'
+    out = with_visuals(flexible, rigid)
+    assert out.count("<visual>") == 1 and '<link name="a"><visual><geometry><box size="1 2 3" />' in out

@@ -9,6 +9,10 @@ simulated — and sets the plant's positions frame by frame (motor_i = φ_i, spr
 at the visualizer's frame rate (linear interpolation of the log) while Meshcat records. The
 recording is saved as Meshcat's static HTML (its JavaScript inlined: it opens offline).
 Default output: ``RUN_DIR/animation.html``. The simulation itself never carries geometry.
+A rigid ``plant.urdf`` (§10) is drawn in its flexible form with the rigid file's visuals (the
+meshes of ``package://`` URIs found through a ``package.xml`` above the file or on
+ROS_PACKAGE_PATH), or, where they do not load, as a stick figure (a sphere at each link frame,
+a rod along each joint offset).
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ def read_run(run_dir) -> tuple[dict, dict]:
 
     run = Path(run_dir)
     if not run.is_dir():
-        raise UserInputError(f"run folder {str(run)!r} does not exist (give a folder written by 'simulate')")
+        what = "is a file, not a folder" if run.exists() else "does not exist"
+        raise UserInputError(f"run folder {str(run)!r} {what} (give a folder written by 'simulate')")
     log, conf = run / "log.csv", run / "config.toml"
     for path in (log, conf):
         if not path.is_file():
@@ -102,17 +107,103 @@ def visualization_diagram(config: ScenarioConfig, meshcat):
 
     params = cfg.arm_parameters(config, "plant")
     urdf = config.plant.urdf
-    text = read_user_urdf(urdf) if urdf else arm_urdf(params)
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    arm = cfg.flexible_arm(config, "plant") if urdf else None
+    if arm is not None:   # a rigid URDF: its flexible form, with the rigid file's visuals where they load
+        text = with_visuals(arm.urdf, read_user_urdf(urdf))
+    else:
+        text = read_user_urdf(urdf) if urdf else arm_urdf(params)
+
+    def parsed(text):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        parser = Parser(plant)
+        if urdf:
+            add_packages_upward(parser.package_map(), Path(urdf))
+        parser.AddModelsFromString(text, "urdf")
+        return builder, plant, scene_graph
+
     try:
-        Parser(plant).AddModelsFromString(text, "urdf")
+        builder, plant, scene_graph = parsed(text)
     except RuntimeError as err:
-        raise UserInputError(f"plant.urdf = {urdf!r}: not a URDF Drake can parse ({str(err).splitlines()[0][:160]})") from None
+        if arm is None:
+            raise UserInputError(f"plant.urdf = {urdf!r}: not a URDF Drake can parse "
+                                 f"({str(err).splitlines()[0][:160]})") from None
+        # meshes that are not there (or in no package found upward of the file): drawn as
+        # spheres at the link frames and rods along the joint offsets instead
+        builder, plant, scene_graph = parsed(with_stick_figure(arm.urdf))
     plant.Finalize()
     vis_params = MeshcatVisualizerParams()
     visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, vis_params)
     return builder.Build(), plant, visualizer, vis_params.publish_period, params
+
+
+#: how many folders above a URDF file are searched for the package.xml its package:// meshes need
+PACKAGE_SEARCH_DEPTH = 4
+
+
+def add_packages_upward(package_map, urdf_path: Path) -> None:
+    """Register the ROS packages a vendor URDF's ``package://`` URIs name: the ``package.xml``
+    files in the URDF's folder and up to ``PACKAGE_SEARCH_DEPTH`` folders above it (a ROS
+    description package keeps its URDF in a subfolder), and ROS_PACKAGE_PATH."""
+    folder = urdf_path.resolve().parent
+    for candidate in [folder, *folder.parents][:PACKAGE_SEARCH_DEPTH + 1]:
+        xml = candidate / "package.xml"
+        if xml.is_file():
+            try:
+                package_map.AddPackageXml(str(xml))
+            except RuntimeError:   # a package of that name is known already, or the file is not one
+                pass
+    package_map.PopulateFromRosPackagePath()
+
+
+def with_visuals(flexible: str, rigid: str) -> str:
+    """The flexible URDF text with each link's ``<visual>`` elements copied from the rigid URDF
+    of the same link name (the conversion drops them: the plant needs no geometry, §10)."""
+    import xml.etree.ElementTree as ET
+
+    visuals = {link.get("name"): link.findall("visual") for link in ET.fromstring(rigid).findall("link")}
+    root = ET.fromstring(flexible)
+    for link in root.findall("link"):
+        for visual in visuals.get(link.get("name"), ()):
+            link.append(visual)
+    return ET.tostring(root, encoding="unicode")
+
+
+#: the stick figure of an arm without loadable meshes [m]: sphere and rod radii
+STICK_JOINT_RADIUS, STICK_ROD_RADIUS = 0.035, 0.018
+
+
+def with_stick_figure(flexible: str) -> str:
+    """The flexible URDF text with every ``<visual>`` replaced by a stick figure: a sphere at each
+    link frame with mass and a rod from each joint's parent frame to the joint's origin."""
+    import xml.etree.ElementTree as ET
+
+    from pydrake.math import RollPitchYaw, RotationMatrix
+
+    root = ET.fromstring(flexible)
+    links = {link.get("name"): link for link in root.findall("link")}
+    for link in links.values():
+        for visual in link.findall("visual"):
+            link.remove(visual)
+
+    def add(link, geometry: str, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)):
+        link.append(ET.fromstring(f'<visual><origin xyz="{" ".join(map(repr, map(float, xyz)))}" '
+                                  f'rpy="{" ".join(map(repr, map(float, rpy)))}"/><geometry>{geometry}</geometry>'
+                                  '<material name="stick"><color rgba="0.55 0.6 0.7 1"/></material></visual>'))
+
+    for link in links.values():
+        if link.find("inertial") is not None:
+            add(link, f'<sphere radius="{STICK_JOINT_RADIUS}"/>')
+    for joint in root.findall("joint"):   # the robot's joints (not a transmission's references)
+        parent = links.get(joint.find("parent").get("link"))
+        origin = joint.find("origin")
+        offset = np.array([float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()])
+        length = float(np.linalg.norm(offset))
+        if parent is None or length < 1e-6:
+            continue
+        rpy = RollPitchYaw(RotationMatrix.MakeFromOneVector(offset / length, 2)).vector()
+        add(parent, f'<cylinder radius="{STICK_ROD_RADIUS}" length="{length!r}"/>', offset / 2, rpy)
+    return ET.tostring(root, encoding="unicode")
 
 
 def set_arm_angles(plant, plant_context, phi, q) -> None:
@@ -159,12 +250,18 @@ def write_animation(run_dir, out=None) -> Path:
     out = Path(out) if out else Path(run_dir) / "animation.html"
     if out.suffix.lower() != ".html":
         raise UserInputError(f"--out {str(out)!r}: the animation is an .html file")
+    if out.is_dir():
+        raise UserInputError(f"--out {str(out)!r} is a folder; give a file name ending in .html")
     if not out.parent.is_dir():
         raise UserInputError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     html = animation_html(config, columns)
     tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(html)
-    tmp.replace(out)
+    try:
+        tmp.write_text(html)
+        tmp.replace(out)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise UserInputError(f"--out {str(out)!r}: cannot write it ({err.strerror or err})") from None
     return out
 
 
