@@ -12,7 +12,8 @@ systems and design functions in :mod:`multirate_arm.systems`, the scenario wirin
 command line in :mod:`multirate_arm.diagrams`.
 """
 
-__all__ = ["simulate", "build", "analyze", "configure", "Run", "Built", "UserInputError", "__version__"]
+__all__ = ["simulate", "build", "analyze", "configure", "Run", "Built", "UserInputError", "SimulationDiverged",
+           "__version__"]
 
 _API = {"simulate", "build", "analyze", "configure", "Run", "Built"}
 
@@ -26,6 +27,10 @@ def __getattr__(name):
         from multirate_arm.systems.errors import UserInputError
 
         return UserInputError
+    if name == "SimulationDiverged":   # a run that left its bounds (the command line's exit status 3)
+        from multirate_arm.diagrams.wiring.simulation import SimulationDiverged
+
+        return SimulationDiverged
     if name == "__version__":
         from importlib.metadata import PackageNotFoundError, version
 

@@ -138,3 +138,12 @@ def test_version_and_lazy_import():
     assert out == [version("multirate-arm"), "False", "False"]
     with pytest.raises(AttributeError):
         mra.no_such_function
+
+
+def test_a_diverging_run_raises_the_exported_simulation_diverged():
+    """README: a diverging run raises mra.SimulationDiverged (it was not exported) with the partial
+    Run as its run attribute (the 0.1 rad bound is crossed during the 1 rad move)."""
+    with pytest.raises(mra.SimulationDiverged, match="simulation diverged at t = ") as err:
+        mra.simulate("ptc_linear", **{"sim.max_abs_angle": 0.1})
+    assert 0 < err.value.run.t[-1] < 1.1 and "SimulationDiverged" in mra.__all__
+

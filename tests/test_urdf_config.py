@@ -282,6 +282,28 @@ def test_readme_my_arm_toml_is_a_valid_seven_joint_configuration(tmp_path):
     assert cfg.arm_parameters(config).torque_limit == tuple(EFFORT)
 
 
+def test_readme_my_arm_commands_build_as_written(tmp_path):
+    """Every `multirate-arm simulate … --config my_arm.toml …` line of the README's own-arm section
+    builds (the ptc_linear line failed: the linear plant has no disturbance input and my_arm.toml
+    sets one)."""
+    import shlex
+
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+
+    (tmp_path / "tests" / "data").mkdir(parents=True)
+    (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
+    path = tmp_path / "my_arm.toml"
+    path.write_text(readme_arm_toml())
+    section = (Path(__file__).parents[1] / "README.md").read_text(encoding="utf-8").split("## Your own arm", 1)[1]
+    lines = [line.split("#", 1)[0].strip() for line in section.splitlines()
+             if line.strip().startswith("multirate-arm simulate") and "--config my_arm.toml" in line]
+    assert len(lines) == 3, lines
+    for line in lines:
+        words = shlex.split(line)[2:]
+        scenario, sets = words[0], [words[k + 1] for k, w in enumerate(words) if w == "--set"]
+        build_scenario(cfg.load_config(scenario, str(path), sets))
+
+
 def test_integration_for_an_arm_from_its_urdf(tmp_path):
     """The 7-joint arm's stiffest mode (Coulomb slope DC/ε over the wrist) needs a fixed RK3
     step far below T_s/4: the automatic setting uses error control; the two-link flagship keeps
