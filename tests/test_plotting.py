@@ -58,6 +58,26 @@ def test_angles_without_an_observer_has_one_row():
     plotting.plt.close(fig)
 
 
+def test_seven_joints_wrap_into_two_rows_of_panels():
+    """A 7-joint arm's figures: joints 1-4 side by side, 5-7 below them (one row of 7 panels was
+    4991 px wide and unreadable); the angle and estimation-error panels of a joint stay stacked,
+    and the lowest panel of each column carries the time axis."""
+    t = np.arange(0, 0.2 + 1e-9, 0.002)
+    c = {"t": t}
+    for i in range(1, 8):
+        c[f"q{i}"], c[f"q{i}_ref"], c[f"q{i}_hat"] = np.sin(t * i), np.sin(t * i) + 1e-5, np.sin(t * i) - 1e-6
+    fig = plotting.plot_angles(c, "seven", RES)
+    axes = _main_axes(fig)
+    assert len(axes) == 14 and fig.get_size_inches()[0] == pytest.approx(4 * 5.5)
+    place = {ax.get_title(): (ax.get_subplotspec().rowspan.start, ax.get_subplotspec().colspan.start)
+             for ax in axes if ":" not in ax.get_title()}          # the angle panels, "joint i"
+    assert place["joint 1"] == (0, 0) and place["joint 4"] == (0, 3)
+    assert place["joint 5"] == (2, 0) and place["joint 7"] == (2, 2)      # below joints 1-3
+    labelled = sorted(ax.get_title().split(":")[0] for ax in axes if ax.get_xlabel() == "time [s]")
+    assert labelled == ["joint 4", "joint 5", "joint 6", "joint 7"]        # joint 4: nothing below it
+    plotting.plt.close(fig)
+
+
 def test_error_axes_name_the_quantity_on_the_counts_axis():
     c = columns()
     fig = plotting.plot_error(c, "run", RES)

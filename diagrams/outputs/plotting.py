@@ -107,15 +107,35 @@ def _suptitle(fig, title: str, marks: Marks) -> None:
         fig.suptitle(text, fontsize=10)
 
 
-def _grid(nrows: int, nj: int, height: float = 3.6):
-    fig, axes = plt.subplots(nrows, nj, figsize=(5.5 * nj, height * nrows), sharex="col", squeeze=False)
+#: per-joint panels side by side up to this many joints; more wrap into further rows of panels
+MAX_JOINT_COLUMNS = 4
+
+
+def _grid(nrows: int, nj: int, height: float = 3.6, width: float = 5.5):
+    """A figure of ``nrows`` stacked panels per joint; returns (fig, axes) with ``axes[r, j]`` panel
+    r of joint j. Up to ``MAX_JOINT_COLUMNS`` joints side by side, the rest wrapped into further
+    rows (a 7-joint arm: two rows of 4 and 3 joints, not one unreadable row of 7)."""
+    cols = min(nj, MAX_JOINT_COLUMNS)
+    blocks = -(-nj // cols)
+    fig, real = plt.subplots(nrows * blocks, cols, figsize=(width * cols, height * nrows * blocks),
+                             sharex="col", squeeze=False)
+    axes = np.empty((nrows, nj), dtype=object)
+    for j in range(nj):
+        for r in range(nrows):
+            axes[r, j] = real[(j // cols) * nrows + r, j % cols]
+    for j in range(nj, blocks * cols):   # the last row of panels is not full
+        for r in range(nrows):
+            fig.delaxes(real[(j // cols) * nrows + r, j % cols])
+    fig.time_axes = [axes[nrows - 1, j] for j in range(nj) if j + cols >= nj]   # the lowest of each column
+    for ax in fig.time_axes:
+        ax.xaxis.set_tick_params(labelbottom=True)
     return fig, axes
 
 
 def plot_open_loop(columns: dict, title: str, marks: Marks = NO_MARKS):
     nj = joint_count(columns)
     t = columns["t"]
-    fig, axes = plt.subplots(3, nj, figsize=(5 * nj, 7.5), sharex=True, squeeze=False)
+    fig, axes = _grid(3, nj, height=2.5, width=5.0)
     for j in range(nj):
         i = j + 1
         ax = axes[0, j]
@@ -158,7 +178,7 @@ def _finish(fig, axes, title: str, marks: Marks):
     bottom row, the title, and one legend below the axes."""
     for ax in axes:
         ax.grid(alpha=0.3)
-        if ax.get_subplotspec().is_last_row():
+        if ax in getattr(fig, "time_axes", ()) or ax.get_subplotspec().is_last_row():
             ax.set_xlabel("time [s]")
     _suptitle(fig, title, marks)
     _figure_legend(fig, axes)

@@ -160,7 +160,8 @@ def distribution_figure(rows, summary: dict):
                  f"{summary['runs']} draws (seed {summary['seed']}), {summary['stable_runs']} stable"
                  + (f", {failed} failed (not shown)" if failed else ""), fontsize=9)
     ax.grid(True, which="both", axis="y", alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    # below the axes, off the data (inside, "best" still sat on the median bars)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, frameon=False)
     return fig
 
 
