@@ -88,6 +88,17 @@ def test_bad_input(args, needle, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_every_draw_failing_is_exit_status_3_as_in_sweep(tmp_path, capsys):
+    """All draws stopped (a 0.01 rad bound the 1 rad move crosses): the files are written, the
+    summary counts the failures, and the status is 3 with one line saying so (it was 0)."""
+    out = tmp_path / "mc"
+    assert main(["montecarlo", "mr_ff_observer", "--runs", "2", "--out", str(out), "--quiet",
+                 "--set", "sim.max_abs_angle=0.01"]) == 3
+    err = capsys.readouterr().err
+    assert f"montecarlo: every draw failed (2 of 2); their errors are in {out / 'montecarlo.csv'}" in err
+    assert json.loads((out / "summary.json").read_text())["failed_runs"] == 2
+
+
 def test_default_design_is_robust_to_the_drawn_model_errors():
     """The loop designed on each of 32 models drawn within ±10 % (the draws of `montecarlo`),
     closed around the true arm (Table 1): the moving design on the free arm and the rest design

@@ -190,6 +190,7 @@ def summarize(rows, scenario: str, spread: float, seed: int, count: float | None
     finite = [w for w in worst if np.isfinite(w)]
     out = {"scenario": scenario, "spread": spread, "seed": seed, "runs": len(rows),
            "stable_runs": int(sum(bool(r["stable"]) for r in rows)),
+           "failed_runs": int(sum(r["status"] != "ok" for r in rows)),
            "median_max_error_rad": float(np.median(finite)) if finite else None,
            "worst_max_error_rad": float(max(worst)) if finite and len(finite) == len(worst) else None}
     if count is not None and any(k.endswith(".rest_max_error_rad") for r in rows for k in r):
@@ -232,4 +233,9 @@ def command(args) -> int:
         print(f"at rest: {summary['settled_runs']}/{summary['runs']} within {REST_COUNTS} link counts with std(u_fb) <= "
               f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
               "counts of the floor a wrong model stiffness leaves (motor encoders)")
+    failed = summary.get("failed_runs", 0)
+    if summary["runs"] and failed == summary["runs"]:   # as sweep: nothing finished is exit status 3
+        print(f"multirate-arm: montecarlo: every draw failed ({failed} of {summary['runs']}); their errors are in "
+              f"{out / 'montecarlo.csv'}", file=sys.stderr)
+        return 3
     return 0
