@@ -215,3 +215,25 @@ def test_simulate_prints_its_headline_metrics(tmp_path):
         # counts are link-encoder counts: 2 pi / 1,382,400 rad each
         assert mj["max_error_counts"] == pytest.approx(mj["max_error_rad"] / (2 * 3.141592653589793 / 1382400))
     assert head[2] == f"real-time factor {m['realtime_factor']:.2f} ({m['wall_time_s']:.2f} s wall)"
+
+
+def test_a_reused_output_folder_keeps_no_figure_of_the_earlier_run(tmp_path, capsys):
+    """simulate ptc_linear into a folder that holds an open_loop run: the earlier run's
+    response.png/.svg are removed (they sat beside the new run's data), a file of the user's is
+    kept; the same for a sweep whose runs all fail after one that plotted two metrics."""
+    out = tmp_path / "run"
+    assert main(["simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.2"]) == 0
+    (out / "notes.txt").write_text("mine")
+    assert {"response.png", "response.svg"} <= {p.name for p in out.iterdir()}
+    assert main(["simulate", "ptc_linear", "--out", str(out), "--set", "sim.t_final=1.2"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert names == {"notes.txt", "log.csv", "metrics.json", "config.toml", "angles.png", "angles.svg",
+                     "control.png", "control.svg", "error.png", "error.svg"}, names
+    sweep = tmp_path / "sweep"
+    assert main(["sweep", "ptc_linear", "--vary", "timing.Ts=0.002,0.004", "--jobs", "1", "--out", str(sweep),
+                 "--quiet"]) == 0
+    assert (sweep / "max_error_rad.png").is_file()
+    assert main(["sweep", "ptc_linear", "--vary", "sim.max_abs_angle=0.01", "--jobs", "1", "--out", str(sweep),
+                 "--quiet"]) == 3
+    assert sorted(p.name for p in sweep.iterdir()) == ["config.toml", "sweep.csv"]
+    capsys.readouterr()

@@ -36,11 +36,39 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
 
 
-class ResultWriter:
-    """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``."""
+#: every file name each command writes into its output folder (figures as stems: .png and .svg)
+FIGURE_STEMS = {"simulate": ("response", "angles", "control", "error"),
+                "analyze": ("poles", "sensitivity", "loop_gain"), "schedule": ("schedule",)}
+OUTPUT_FILES = {"simulate": ("log.csv", "metrics.json", "config.toml", "animation.html"),
+                "analyze": ("analysis.json",), "schedule": ("schedule.json",)}
 
-    def __init__(self, out: Path):
+
+def command_outputs(kind: str) -> set[str]:
+    """The names ``kind``'s command may write into its folder (``FIGURE_STEMS``, ``OUTPUT_FILES``)."""
+    return ({f"{stem}.{fmt}" for stem in FIGURE_STEMS.get(kind, ()) for fmt in ("png", "svg")}
+            | set(OUTPUT_FILES.get(kind, ())))
+
+
+def retire_stale_outputs(out: Path, written, names) -> list[Path]:
+    """Delete from ``out`` the files named in ``names`` (what this kind of command may write) that
+    this run did not write: a folder reused for another run must not keep the earlier run's
+    figures beside this run's data (an open_loop run's response.png beside a tracking run's
+    log). Other files, the user's, are never touched. Returns the paths deleted."""
+    out = Path(out)
+    keep = {Path(p).name for p in written}
+    stale = [out / n for n in sorted(set(names) - keep) if (out / n).is_file()]
+    for path in stale:
+        path.unlink()
+    return stale
+
+
+class ResultWriter:
+    """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``, where
+    the files of an earlier ``kind`` run that this one did not write go (``retire_stale_outputs``)."""
+
+    def __init__(self, out: Path, kind: str = "simulate"):
         self.out = Path(out)
+        self.kind = kind
         self.stage = Path(tempfile.mkdtemp(dir=self.out, prefix=".staging-"))
 
     def path(self, name: str) -> Path:
@@ -62,6 +90,8 @@ class ResultWriter:
             os.replace(item, target)
             written.append(target)
         self.stage.rmdir()
+        # the animation.html of an earlier run would replay another motion
+        retire_stale_outputs(self.out, written, command_outputs(self.kind))
         return written
 
     def discard(self) -> None:

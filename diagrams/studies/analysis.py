@@ -273,7 +273,7 @@ def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]
 
     info, analyses = analyze_config(config)
     out = prepare_output_dir(out)
-    writer = ResultWriter(out)
+    writer = ResultWriter(out, kind="analyze")
     try:
         writer.path("analysis.json").write_text(json.dumps(info, indent=2, allow_nan=False) + "\n")
         from ..outputs import plotting

@@ -97,7 +97,7 @@ def command(args) -> int:
                              "sampling period along a tracking scenario's reference (e.g. mr_ff_observer)")
     design, trajectory, fixed, auto = design_schedule(config)   # before any folder is made
     out = prepare_output_dir(args.out or Path("results") / f"{name}_schedule")
-    writer = ResultWriter(out)
+    writer = ResultWriter(out, kind="schedule")
     info = {
         "scenario": name,
         "schedule": design.schedule.entries(),

@@ -341,7 +341,7 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
     check_executor(executor, scheduler)
     start_worker_server(executor, scheduler, jobs)   # its imports overlap the plan's parsing
     plan = SweepPlan(scenario, varies, config_file, sets)
-    from ..outputs.output import prepare_output_dir
+    from ..outputs.output import prepare_output_dir, retire_stale_outputs
 
     state: dict = {}
 
@@ -381,6 +381,7 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
     for ids in found.values():
         ids.sort()
     figures = plot_sweep(sink.rows, plan, out, plot_wall_time)
+    retire_stale_outputs(out, figures, {f"{m}.png" for m in PLOTTED_JOINT_METRICS + PLOTTED_RUN_METRICS})
     return SweepResult(out / "sweep.csv", [out / "config.toml", out / "sweep.csv", *figures],
                        sorted(sink.rows, key=lambda r: r["run"]), found, failed)
 
