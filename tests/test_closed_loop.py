@@ -119,12 +119,13 @@ def test_passivity_feedback_tracks():
 
 
 #: passivity_observer at the at-rest criterion of the closed-loop issue: the cases and their
-#: measured figures (max |e| from 1.4 s in counts; recovery_time_s)
+#: measured figures (max |e| from 1.4 s in counts; recovery_time_s), with numpy's OpenBLAS kernel
+#: SkylakeX (the figures move with the kernel: tests/test_blas_kernels.py)
 PASSIVITY_CASES = {
-    "2ms": (),                      # 0.9 / 4.6 counts, recovery 0.202 / 0.208 s
-    "1ms": ("timing.Ts=0.001",),    # 1.4 / 5.9 counts, 0.202 / 0.209 s
-    "4ms": ("timing.Ts=0.004",),    # 5.5 / 2.4 counts, 0.704 / 0.208 s
-    "gravity": ("plant.gravity=true",),   # 0.9 / 5.3 counts, 0.200 / 0.210 s
+    "2ms": (),                      # 2.2 / 1.1 counts, recovery 0.202 / 0.210 s
+    "1ms": ("timing.Ts=0.001",),    # 2.2 / 0.3 counts, 0.202 / 0.208 s
+    "4ms": ("timing.Ts=0.004",),    # 4.2 / 6.4 counts, 0.196 / 0.208 s
+    "gravity": ("plant.gravity=true",),   # 2.6 / 1.4 counts, 0.202 / 0.210 s
 }
 
 
@@ -134,8 +135,9 @@ def test_passivity_flagship_settles(case):
     compensation, the searched gains; §7.3 the certified rest design): certified free and held, no
     certificate warning, the move before the step within 5e-5 rad, back within 10 link counts after the step
     and at rest from 1.4 s within 10 counts with std(u_fb) <= 2 N m from 1.5 s, at 1, 2 and 4 ms and
-    under gravity. The bound on recovery is 1.0 s (at 4 ms joint 1 comes back at 0.7 s; elsewhere
-    0.2 s). The paper's law (link rates, its gains) is run too: it never settles (3.1e-3 rad on
+    under gravity. The bound on recovery is 1.0 s: 0.2 s here, but with other BLAS kernels the
+    transient where the motor sticks at the end of the move crosses 10 counts in one case of four
+    and the recovery is 0.63–0.67 s (tests/test_blas_kernels.py). The paper's law (link rates, its gains) is run too: it never settles (3.1e-3 rad on
     joint 2 at rest, 680 counts)."""
     import warnings
 
@@ -399,8 +401,8 @@ def test_motor_encoders_see_the_step_at_rest_late(rejection):
 def test_passivity_rest_gains_recover_from_the_step_at_rest():
     """disturbance_rejection with feedback.kind = "passivity" (the rest gains PASSIVITY_REST on the
     certified rest observer, the whole run at rest, the observer's d̂ subtracted), 2.5 s: the error
-    returns within 10 link counts and stays (bound 2.0 s: measured 1.36 / 1.30 s; without the
-    disturbance compensation 0.918 / 1.406 s), without chatter. The earlier design (one observer and one
+    returns within 10 link counts and stays (bound 2.0 s: measured 1.09 / 1.13 s; with the earlier
+    rest gains 1.36 / 1.30 s, and without the disturbance compensation 0.918 / 1.406 s), without chatter. The earlier design (one observer and one
     set of gains) never came back: its error grew to 1.75e-3 / 1.83e-3 rad with 12 N m of chatter.
     The target 0.4 s is not met."""
     _, result, metrics = run("disturbance_rejection", 'feedback.kind="passivity"', "sim.t_final=2.5")

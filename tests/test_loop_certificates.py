@@ -194,18 +194,26 @@ PAPER_PASSIVITY = ['feedback.passivity_rates="link"', "feedback.disturbance_comp
                    "feedback.Lambda=[10.0, 10.0]", "feedback.KD=[50.0, 15.0]", "feedback.KI=[200.0, 60.0]"]
 
 
-@pytest.mark.parametrize("Ts, free, stuck, free_paper, stuck_paper", [(0.001, 0.99205, 0.99907, 1.00163, 0.99878),
-                                                                      (0.002, 0.98416, 0.99874, 1.00336, 0.99813),
-                                                                      (0.004, 0.96852, 0.99882, 1.00699, 0.99755)])
+@pytest.mark.parametrize("Ts, free, stuck, free_paper, stuck_paper", [(0.001, 0.99205, 0.99854, 1.00163, 0.99858),
+                                                                      (0.002, 0.98416, 0.99707, 1.00336, 0.99716),
+                                                                      (0.004, 0.96852, 0.99511, 1.00699, 0.99467)])
 def test_passivity_design_is_certified(Ts, free, stuck, free_paper, stuck_paper):
     """feedback.kind = "passivity" (DESIGN §7.2, §7.3): with the default motor (collocated) rates and
     gains the moving loop contracts on the free arm at 1, 2, 4 ms, and at rest the certified rest
     observer and the rest gains PASSIVITY_REST contract on every held arm (REST_SLOPES; 4 ms: the
-    softened rest observer). The paper's law (link rates, its gains) leaves the free loop just
-    outside the unit circle at every period."""
+    softened rest observer) with the rest design's decay rule: the slowest mode within
+    REST_DECAY_TIME, |z| < exp(−T_s / 1.5 s) (the earlier rest gains: 0.99907 / 0.99874 / 0.99882,
+    outside it at 2 and 4 ms, and joint 2 then rested at up to 21 counts at 4 ms with some BLAS
+    kernels). The paper's law (link rates, its gains) leaves the free loop just outside the unit
+    circle at every period."""
+    import math
+
+    from multirate_arm.diagrams.wiring.controllers import REST_DECAY_TIME
+
     f = facts("passivity_observer", f"timing.Ts={Ts}")
     assert f["closed_loop_spectral_radius_free"] == pytest.approx(free, abs=2e-4) and free < 1
-    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4) and stuck < 1
+    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, abs=2e-4)
+    assert f["closed_loop_spectral_radius_stuck"] < math.exp(-Ts / REST_DECAY_TIME)
     p = facts("passivity_observer", f"timing.Ts={Ts}", *PAPER_PASSIVITY)
     assert p["closed_loop_spectral_radius_free"] == pytest.approx(free_paper, abs=2e-4) and free_paper > 1
     assert p["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck_paper, abs=2e-4) and stuck_paper < 1

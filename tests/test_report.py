@@ -105,6 +105,28 @@ def test_report_has_the_overlay_claims_and_parameters_of_this_run():
     assert "| Resm | 8196 Pls/rev | ≠ 8192 |" in text
 
 
+def test_report_names_the_libraries_and_the_blas_kernel_its_figures_come_from():
+    """The closed-loop figures move in the third digit with the BLAS kernel numpy picks for the CPU
+    (DESIGN §7.4): the report's first line names drake, numpy (with the OpenBLAS kernel) and
+    scipy; OPENBLAS_CORETYPE forces a kernel and the report says which."""
+    import subprocess
+    import sys
+    from importlib.metadata import version
+
+    rows = [(Experiment("mr_ff_observer", "mr_ff_observer", "Fig. 6"), fake_metrics((1.25e-3, 2e-3)))]
+    text = rp.report_markdown(rows, "d.svg", 1.0, configs={"mr_ff_observer": load_config("mr_ff_observer")})
+    first = text.splitlines()[2]
+    for name in ("drake", "numpy", "scipy"):
+        assert f"{name} {version(name)}" in first
+    if rp.blas_kernel() is None:
+        pytest.skip("numpy here has no OpenBLAS to ask for its kernel")
+    assert f"(OpenBLAS kernel {rp.blas_kernel()})" in first
+    forced = subprocess.run([sys.executable, "-c", "from multirate_arm.diagrams.studies.reproduce import "
+                             "blas_kernel; print(blas_kernel())"], capture_output=True, text=True, check=True,
+                            env={**__import__("os").environ, "OPENBLAS_CORETYPE": "Sandybridge"}).stdout.strip()
+    assert forced == "Sandybridge"
+
+
 def test_progress_lines_estimate_the_rest_from_the_weights():
     lines = []
     clock = iter([0.0, 1.0, 2.0, 4.0]).__next__

@@ -614,11 +614,16 @@ def _scheduled_servo_gains(scheduled):
 
 #: Passivity gains (Λ, K_D, K_I) wherever the reference is at rest (feedback.at_rest = "certified",
 #: "stuck"): the held arm (friction slope DC/ε) tolerates a stiffer loop than the free one.
-#: Found by a random search with the rest loop's certificate as filter (< 0.9992 on every held
-#: arm, REST_SLOPES, at T_s = 1, 2, 4 ms) and the linear stuck loop's return within 10 counts
-#: at 2 ms as objective, the link rates in the law (§7.2). Measured (disturbance_rejection, 2.5 s, the
-#: observer's d̂ subtracted): recovery 1.36 / 1.30 s (without d̂ 0.918 / 1.406 s).
-PASSIVITY_REST = ([108.0, 1.7], [208.0, 640.0], [300.0, 24000.0])
+#: Found by a random search (log-normal steps on the 6 gains, the link rates in the law, §7.2, the
+#: observer's d̂ subtracted) whose filter is the rest design's own rule: on every held arm
+#: (REST_SLOPES) at T_s = 1, 2 and 4 ms the slowest mode decays within REST_DECAY_TIME (radii
+#: 0.99854 / 0.99707 / 0.99511 against 0.99933 / 0.99867 / 0.99734), and whose objective is
+#: disturbance_rejection's recovery at 2 ms on the full arm. Measured: recovery 1.09 / 1.13 s
+#: (1.26 / 1.16 s at 4 ms). The earlier gains ([108, 1.7], [208, 640], [300, 24000]: 1.36 / 1.30 s)
+#: certified below 1 but not within the decay rule (0.99882 at 4 ms, a 3.4 s mode): with two of
+#: the four OpenBLAS kernels, passivity_observer at 4 ms rested at 13 and 21 counts on joint 2;
+#: these rest within 7.6 counts in every case and kernel (§7.4, tests/test_blas_kernels.py).
+PASSIVITY_REST = ([150.0, 2.1], [234.0, 1180.0], [732.0, 29100.0])
 
 
 def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool,
