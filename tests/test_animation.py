@@ -233,8 +233,10 @@ def test_a_rigid_vendor_urdf_without_its_meshes_is_drawn_as_a_stick_figure(tmp_p
 def test_the_rigid_urdf_visuals_go_to_the_flexible_links():
     from multirate_arm.diagrams.outputs.animation import with_visuals
 
-    rigid = ('<robot name="r"><link name="a"><visual><geometry><box size="1 2 3"/></geometry></visual></link>'
+    rigid = ('<robot name="r"><material name="grey"><color rgba="0.5 0.5 0.5 1"/></material>'
+             '<link name="a"><visual><geometry><box size="1 2 3"/></geometry><material name="grey"/></visual></link>'
              '<link name="b"/></robot>')
     flexible = '<robot name="r"><link name="a"/><link name="rotor_1"/><link name="b"/></robot>'
     out = with_visuals(flexible, rigid)
     assert out.count("<visual>") == 1 and '<link name="a"><visual><geometry><box size="1 2 3" />' in out
+    assert out.startswith('<robot name="r"><material name="grey"><color rgba="0.5 0.5 0.5 1" /></material>')

@@ -158,11 +158,15 @@ def add_packages_upward(package_map, urdf_path: Path) -> None:
 
 def with_visuals(flexible: str, rigid: str) -> str:
     """The flexible URDF text with each link's ``<visual>`` elements copied from the rigid URDF
-    of the same link name (the conversion drops them: the plant needs no geometry, §10)."""
+    of the same link name, and the rigid file's named ``<material>`` colours (the conversion
+    drops them: the plant needs no geometry, §10)."""
     import xml.etree.ElementTree as ET
 
-    visuals = {link.get("name"): link.findall("visual") for link in ET.fromstring(rigid).findall("link")}
+    source = ET.fromstring(rigid)
+    visuals = {link.get("name"): link.findall("visual") for link in source.findall("link")}
     root = ET.fromstring(flexible)
+    for material in source.findall("material"):   # the named colours the visuals refer to
+        root.insert(0, material)
     for link in root.findall("link"):
         for visual in visuals.get(link.get("name"), ()):
             link.append(visual)
