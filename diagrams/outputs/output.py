@@ -36,7 +36,8 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
 
 
-#: every file name each command writes into its output folder (figures as stems: .png and .svg)
+#: every file name each command writes into its output folder (figures as stems: .png and .svg;
+#: ``animate``'s animation.html with simulate's: an earlier run's would replay another motion)
 FIGURE_STEMS = {"simulate": ("response", "angles", "control", "error"),
                 "analyze": ("poles", "sensitivity", "loop_gain"), "schedule": ("schedule",)}
 OUTPUT_FILES = {"simulate": ("log.csv", "metrics.json", "config.toml", "animation.html"),
@@ -90,7 +91,6 @@ class ResultWriter:
             os.replace(item, target)
             written.append(target)
         self.stage.rmdir()
-        # the animation.html of an earlier run would replay another motion
         retire_stale_outputs(self.out, written, command_outputs(self.kind))
         return written
 
