@@ -121,6 +121,10 @@ def test_report_names_the_libraries_and_the_blas_kernel_its_figures_come_from():
     if rp.blas_kernel() is None:
         pytest.skip("numpy here has no OpenBLAS to ask for its kernel")
     assert f"(OpenBLAS kernel {rp.blas_kernel()})" in first
+    from test_blas_kernels import runnable_kernels
+
+    if "Sandybridge" not in runnable_kernels():
+        pytest.skip("this CPU cannot run the Sandybridge kernel (AVX) to force it")
     forced = subprocess.run([sys.executable, "-c", "from multirate_arm.diagrams.studies.reproduce import "
                              "blas_kernel; print(blas_kernel())"], capture_output=True, text=True, check=True,
                             env={**__import__("os").environ, "OPENBLAS_CORETYPE": "Sandybridge"}).stdout.strip()
