@@ -174,3 +174,17 @@ def test_an_absurd_stiffness_is_a_one_line_error_not_a_linear_algebra_failure():
         warnings.simplefilter("ignore")
         check_lifted_input_matrix(stiff.A, stiff.B, 2e-3, 4)
     assert "\n" not in str(err.value) and "B_l is" in str(err.value)
+
+
+def test_a_model_whose_zoh_is_not_finite_is_a_one_line_error():
+    """A Coulomb slope of 1e41 (plant.DmC = 4.7e39, found by the random-override test) made the
+    ZOH NaN and an SVD failed later with a traceback; now discretize names the cause."""
+    from multirate_arm.systems.errors import UserInputError
+
+    A = np.array([[-1e41, 1e41], [1e41, -1e41]])   # expm overflows to NaN
+    B = np.array([[0.0], [1.0]])
+    with pytest.raises(UserInputError, match=r"the linear model's ZOH at T = 0.002 s is not finite \(\|A\| up to 1e\+41\)"):
+        discretize(A, B, 0.002)
+    with pytest.raises(UserInputError, match="not finite"):
+        discretize(np.array([[np.inf]]), np.array([[1.0]]), 0.002)
+
