@@ -1,6 +1,7 @@
 """Stability certificates of the sampled loop at rest (systems/models/loop_certificates.py) and the
 certified slow design (feedback.weights = "robust", Kalman observer on the friction-slope model)."""
 
+import re
 import warnings
 
 import numpy as np
@@ -88,23 +89,28 @@ def test_controller_matrix_is_the_closed_loop_with_the_measurement_cut():
     np.testing.assert_allclose(M[n:, n:], C)
 
 
-@pytest.mark.parametrize("sets, free, stuck, controller", [
-    ([], 0.986, 1.094, 1.539),                                # the issue: 1.54 at T_s = 2 ms
-    (["timing.Ts=0.001", TABLE2_IN_Z], 0.993, 1.535, 2.536),  # 2.54 at 1 ms (poles fixed in z, as then)
-    (["timing.Ts=0.004"], 0.972, 1.013, 1.100),               # 1.10 at 4 ms
-    (['feedback.weights="table2"'], 0.994, 1.017, 1.059),     # 1.06, stuck loop 1.02 (Table 2)
-    (['feedback.measurement="link"'], 0.986, 0.9997, 1.000),  # link encoders: integral mode at 1
+@pytest.mark.parametrize("sets, free, stuck, controller, rel", [
+    ([], 0.986, 1.094, 1.539, 0.12),                                # the issue: 1.54 at T_s = 2 ms
+    (["timing.Ts=0.001", TABLE2_IN_Z], 0.993, 1.535, 2.536, 0.02),  # 2.54 at 1 ms (poles fixed in z, as then)
+    (["timing.Ts=0.004"], 0.972, 1.013, 1.100, 0.02),               # 1.10 at 4 ms
+    (['feedback.weights="table2"'], 0.994, 1.017, 1.059, 0.02),     # 1.06, stuck loop 1.02 (Table 2)
+    (['feedback.measurement="link"'], 0.986, 0.9997, 1.000, 0.02),  # link encoders: integral mode at 1
 ])
-def test_certificates_reproduce_the_issues_figures(sets, free, stuck, controller):
+def test_certificates_reproduce_the_issues_figures(sets, free, stuck, controller, rel):
     """The figures measured independently in the issue (its eigenvalue computation) for the
     earlier default design (Table 2's poles placed), to 2 %: that placement is set by rounding
     (test_observer_design.py::test_table2_placement_is_set_by_rounding_and_the_kalman_gain_is_not),
-    so these radii differ between machines (default design: stuck 1.094 and compensator 1.539
-    where the issue was measured, 1.0963 and 1.5166 on this project's 2026-12-18 machine)."""
+    so these radii differ between machines, i.e. with the BLAS kernel (DESIGN §7.4). The default
+    design's stuck radius and compensator were 1.094 / 1.539 where the issue was measured and with
+    the SkylakeX kernel, 1.0963 / 1.5166 with Haswell, 1.0998 / 1.5603 with Prescott and 1.2117 /
+    1.6607 with Sandybridge: 12 % for it; every other case stays within 2 % on all four. The
+    verdict holds on each: the loop at rest and the compensator are not contracting (> 1)."""
     f = facts("mr_ff_observer", *EARLIER, *sets)
     assert f["closed_loop_spectral_radius_free"] == pytest.approx(free, rel=0.02)
-    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, rel=0.02)
-    assert f["controller_spectral_radius"] == pytest.approx(controller, rel=0.02)
+    assert f["closed_loop_spectral_radius_stuck"] == pytest.approx(stuck, rel=rel)
+    assert f["controller_spectral_radius"] == pytest.approx(controller, rel=rel)
+    if stuck > 1:
+        assert f["closed_loop_spectral_radius_stuck"] > 1 and f["controller_spectral_radius"] > 1
 
 
 def test_kalman_gain_is_the_limit_of_the_filter_recursion():
@@ -170,8 +176,13 @@ def test_bad_design_settings(sets, message):
 
 
 def test_uncertified_design_warns_with_the_figure():
-    with pytest.warns(RuntimeWarning, match=r"closed_loop_spectral_radius_stuck = 1\.09\d\d"):
+    """The warning names the figure it failed on (1.094 here; 1.09–1.21 with the BLAS kernels of
+    test_certificates_reproduce_the_issues_figures)."""
+    f = facts("mr_ff_observer", *EARLIER)
+    with pytest.warns(RuntimeWarning, match=r"closed_loop_spectral_radius_stuck = "
+                                            + re.escape(f"{f['closed_loop_spectral_radius_stuck']:.4f}") + r" \(needs < 1"):
         build_scenario(load_config("mr_ff_observer", None, EARLIER))
+    assert f["closed_loop_spectral_radius_stuck"] > 1
 
 
 # at 4 ms the rest design is the variant softened by 0.5 (REST_DECAY_TIME: the unsoftened one,

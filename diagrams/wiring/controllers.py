@@ -316,7 +316,8 @@ CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
 #: torque per joint [(N m)² s]; LQR weights on [φ, q, φ', q', ∫q] (R = I). Found by an evolution
 #: strategy on a one-joint-per-axis surrogate with the friction law, then checked on the full
 #: plant: disturbance_rejection recovers in 0.124 / 0.192 s at T_s = 2 ms (certified: 0.508 /
-#: 0.544 s), 0.126 / 0.183 s at 1 ms, 0.120 / 0.196 s at 4 ms; with the controllers' model ±10 %
+#: 0.544 s), 0.126 / 0.183 s at 1 ms, 0.120 / 0.196 s at 4 ms (joint 2 there not back within 2 s
+#: with the Sandybridge BLAS kernel, DESIGN §7.4); with the controllers' model ±10 %
 #: off it hunts (§7.5), so it is opt-in.
 FRICTION_REST = dict(disturbance_noise=(5.95, 11.32), torque_noise=(7.05e-4, 2.218e-4),
                      weights=([6.65e7, 1.529e7, 2.63e7, 5.17e8, 1.19e3, 6.935e5, 4.27e6, 1.322e4, 3.37e13, 4.537e12],
