@@ -224,6 +224,14 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
 
 
 # --- writing ---------------------------------------------------------------------------------
+def require_tracking(config: ScenarioConfig, what: str) -> None:
+    """A one-line error unless ``config`` is a tracking scenario: ``what`` says what the command
+    does that needs one (``"analyze covers a feedback loop around the observer"``)."""
+    if config.scenario.kind != "tracking":
+        raise UserInputError(f"scenario {config.scenario.name!r} has scenario.kind = {config.scenario.kind!r}: "
+                             f"{what} (a \"tracking\" scenario, e.g. mr_ff_observer)")
+
+
 def _toml_value(value) -> str:
     """One value in TOML syntax (``schema.toml_value``)."""
     from .schema import toml_value

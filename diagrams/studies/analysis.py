@@ -72,9 +72,7 @@ def loop_systems(config: ScenarioConfig, scenario=None):
     if kind not in ANALYZED:
         raise UserInputError(f"feedback.kind = {kind!r}: analyze covers a feedback loop around the observer "
                              f"(allowed: {', '.join(repr(k) for k in ANALYZED)})")
-    if config.scenario.kind != "tracking":
-        raise UserInputError(f"scenario {config.scenario.name!r} has scenario.kind = {config.scenario.kind!r}: analyze "
-                             "covers a feedback loop around the observer (a \"tracking\" scenario, e.g. mr_ff_observer)")
+    cfg.require_tracking(config, "analyze covers a feedback loop around the observer")
     if config.timing.schedule:
         rows = config.timing.schedule if isinstance(config.timing.schedule, str) else [list(r) for r in config.timing.schedule]
         raise UserInputError(f"timing.schedule = {rows!r}: analyze covers the loop at one sampling "
@@ -83,9 +81,6 @@ def loop_systems(config: ScenarioConfig, scenario=None):
     scenario = scenario or build_scenario(config)
     observer = controller_system(scenario.diagram, "disturbance_observer")
     feedback = controller_system(scenario.diagram, "lqr_servo" if kind == "lqr" else "passivity_controller")
-    if observer is None or feedback is None:
-        raise UserInputError(f"scenario {config.scenario.name!r} has no observer and {kind} feedback to analyze "
-                             "(feedback.kind = \"none\" or no observer)")
     moving, rest = ctl.loop_compensators(config, ctl.controller_model(config), observer, feedback, kind)
     n = observer.design.num_states
     Ts = observer.period

@@ -24,8 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from multirate_arm.systems.errors import UserInputError
-
 from ..schema import ScenarioConfig
 
 
@@ -87,14 +85,12 @@ def plot_schedule(design, trajectory, t_final: float, title: str):
 
 
 def command(args) -> int:
-    from ..config import load_config
+    from ..config import load_config, require_tracking
     from ..outputs.output import ResultWriter, prepare_output_dir
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
-    if config.scenario.kind != "tracking":
-        raise UserInputError(f"scenario {name!r} has scenario.kind = {config.scenario.kind!r}: schedule chooses the "
-                             "sampling period along a tracking scenario's reference (e.g. mr_ff_observer)")
+    require_tracking(config, "schedule chooses the sampling period along a tracking scenario's reference")
     design, trajectory, fixed, auto = design_schedule(config)   # before any folder is made
     out = prepare_output_dir(args.out or Path("results") / f"{name}_schedule")
     writer = ResultWriter(out, kind="schedule")

@@ -39,8 +39,11 @@ def discretize(A, B, T) -> tuple[np.ndarray, np.ndarray]:
     B = np.asarray(B, dtype=float).reshape(A.shape[0], -1)
     if not (T > 0 and math.isfinite(T)):
         raise UserInputError(f"sample period T = {T}: must be a finite number > 0 [s]")
-    A_s, B_s = _zoh_pair(A, B, float(T)) if np.all(np.isfinite(A)) and np.all(np.isfinite(B)) else (A, B)
-    if not (np.all(np.isfinite(A_s)) and np.all(np.isfinite(B_s))):
+    finite = bool(np.all(np.isfinite(A)) and np.all(np.isfinite(B)))
+    if finite:
+        A_s, B_s = _zoh_pair(A, B, float(T))
+        finite = bool(np.all(np.isfinite(A_s)) and np.all(np.isfinite(B_s)))
+    if not finite:
         raise UserInputError(f"the linear model's ZOH at T = {T:g} s is not finite (|A| up to "
                              f"{np.nanmax(np.abs(A)):.3g}): a plant or model parameter is far out of range")
     return A_s, B_s
