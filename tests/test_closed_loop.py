@@ -418,6 +418,35 @@ def test_passivity_rest_gains_recover_from_the_step_at_rest():
         assert np.std(col[f"ufb{i}"][t >= 2.0]) <= 2.0
 
 
+def test_a_step_beyond_the_coulomb_level_at_rest_settles():
+    """A [40, 30] N m step at rest (above the motors' Coulomb levels, 9.53 / 8.48 N m): the motors
+    break loose (up to 7 ε / 6 ε), into the region the rest design's certificate does not cover
+    (friction slope < 0.02 of DC/ε; on the free arm its loop has spectral radius 1.0054 at 2 ms,
+    checked here). The Coulomb friction still settles it: for t >= 3 s max |e| <= 10 counts and
+    std(u_fb) <= 2 N m (measured 3.0e-6 / 8.4e-6 rad, 0.68 / 0.68 N m), back within 10 counts in
+    1.01 / 1.56 s (bound 2.0 s)."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+    from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    config = load_config("disturbance_rejection", None, ["disturbance.torque=[40.0, 30.0]", "sim.t_final=4.0"])
+    model = ctl.controller_model(config)
+    rest = ctl.rest_design(config, model, ctl.make_trajectory(config))
+    o, s = rest.observer, rest.servo
+    comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, config.timing.Ts,
+                              disturbance_compensation_matrix("link", 2))
+    assert lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, config.timing.Ts), comp)) > 1
+    _, result, metrics = simulate_config(config)
+    col, t = result.columns, result.columns["t"]
+    eps = model.params.coulomb_velocity
+    for i in (1, 2):
+        assert np.max(np.abs(col[f"dphi{i}"])) > 3 * eps, i      # broke loose: slope < 0.02
+        assert np.max(np.abs(col[f"q{i}_ref"] - col[f"q{i}"])[t >= 3.0]) <= 10 * COUNT, i
+        assert np.std(col[f"ufb{i}"][t >= 3.0]) <= 2.0, i
+    rec = joints(metrics, "recovery_time_s")
+    assert np.all(rec != None) and np.all(rec.astype(float) <= 2.0)  # noqa: E711
+
+
 def test_default_settles_at_1_ms():
     """The at-rest criterion at T_s = 1 ms (N = 4): max |e| <= 10 counts for t >= 1.4 s (measured
     6.3e-6 / 3.6e-6 rad) and std(u_fb) <= 2 N m for t >= 1.5 s (0.62 / 1.66 N m), with the default
