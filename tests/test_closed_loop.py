@@ -426,16 +426,11 @@ def test_a_step_beyond_the_coulomb_level_at_rest_settles():
     std(u_fb) <= 2 N m (measured 3.0e-6 / 8.4e-6 rad, 0.68 / 0.68 N m), back within 10 counts in
     1.01 / 1.56 s (bound 2.0 s)."""
     from multirate_arm.diagrams.wiring import controllers as ctl
-    from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
-    from multirate_arm.systems.models import loop_certificates as lc
 
     config = load_config("disturbance_rejection", None, ["disturbance.torque=[40.0, 30.0]", "sim.t_final=4.0"])
     model = ctl.controller_model(config)
     rest = ctl.rest_design(config, model, ctl.make_trajectory(config))
-    o, s = rest.observer, rest.servo
-    comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, config.timing.Ts,
-                              disturbance_compensation_matrix("link", 2))
-    assert lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, config.timing.Ts), comp)) > 1
+    assert ctl.rest_loop_radius(config, model, rest.observer, rest.servo, slopes=(0.0,)) > 1   # the free arm
     _, result, metrics = simulate_config(config)
     col, t = result.columns, result.columns["t"]
     eps = model.params.coulomb_velocity

@@ -481,9 +481,10 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
     return None
 
 
-def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo) -> float:
+def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo, slopes=REST_SLOPES) -> float:
     """The largest spectral radius of the rest design's loop (its own observer and servo) on the
-    held arms (REST_SLOPES of the Coulomb slope, loop_certificates): < 1 is its certificate."""
+    held arms (``slopes`` of the Coulomb slope, default REST_SLOPES; 0 is the free arm;
+    loop_certificates): < 1 on REST_SLOPES is its certificate."""
     from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
     from multirate_arm.systems.models import loop_certificates as lc
 
@@ -493,7 +494,7 @@ def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, s
     c = lc.lqr_compensator(observer.A_a, observer.B_a, observer.C_a, observer.L, servo.K_x, servo.K_v,
                            servo.C_i, Ts, G_d)
     return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, s), Ts), c))
-               for s in REST_SLOPES)
+               for s in slopes)
 
 
 def rest_known_table(config: ScenarioConfig, model: ControllerModel, compensation, rest: RestDesign):
