@@ -64,16 +64,20 @@ def test_affine_update_equals_the_fused_update(name, sets, rng):
 
 
 def test_affine_latch_and_cut_equal_the_fused_ones():
-    """f(k) = 1 once |r(k−1)| exceeds the threshold; with the cut u_fb = 0 and u_cmd = u_ff."""
+    """f(k) = 1 once this update's residual |r(k)| exceeds the threshold; with the cut u_fb = 0 and
+    u_cmd = u_ff, as in the fused update."""
     fused, affine = _pair("mr_ff_observer", 'faults.reaction="feedforward_only"')
-    s = fused.slices
+    s, thresholds = fused.slices, fused.loop.thresholds
     z = fused.CreateDefaultContext().get_discrete_state(0).CopyToVector()
-    z[s["r"]] = 1.01 * fused.loop.thresholds * np.array([0.0, 1.0])
-    zf, cf = _update(fused, z, np.zeros(2), np.zeros(2), 0.3)
-    za, ca = _update(affine, z, np.zeros(2), np.zeros(2), 0.3)
+    predicted = -_update(fused, z, np.zeros(2), np.zeros(2), 0.3)[0][s["r"]]   # C_a x̂a⁻
+    y = predicted + 1.01 * thresholds * np.array([0.0, 1.0])
+    zf, cf = _update(fused, z, np.zeros(2), y, 0.3)
+    za, ca = _update(affine, z, np.zeros(2), y, 0.3)
     assert za[s["flag"]][0] == zf[s["flag"]][0] == 1.0
     assert np.all(za[s["u_fb"]] == 0) and np.array_equal(ca, za[s["u_ff"]])
     assert np.allclose(za, zf, rtol=0, atol=1e-12) and np.allclose(ca, cf, rtol=0, atol=1e-12)
+    z[s["r"]] = 10 * thresholds                    # a large residual held from the previous update
+    assert _update(affine, z, np.zeros(2), predicted, 0.3)[0][s["flag"]][0] == 0.0
 
 
 def test_affine_run_tracks_the_fused_run():

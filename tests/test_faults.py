@@ -86,12 +86,12 @@ def short(*sets):
 def test_glitch_is_flagged_by_the_observer_residual():
     _, result, metrics = short("faults.glitch_t=0.6", "faults.glitch_counts=300.0", 'faults.reaction="none"')
     assert metrics["fault_start_s"] == 0.6
-    # The innovation sees the 300-count jump in the very sample it happens; the monitor
-    # latches the flag from the next sample (it reads the residual of the previous update).
-    assert metrics["fault_detection_time_s"] == pytest.approx(0.002, abs=1e-9)
+    # The innovation sees the 300-count jump in the very sample it happens, and the flag rises
+    # in that sample (it checks the residual of the same update; latched from then on).
+    assert metrics["fault_detection_time_s"] == pytest.approx(0.0, abs=1e-9)
     flag = result.columns["fault_flag"]
     t = result.columns["t"]
-    assert np.all(flag[t < 0.602 - 1e-9] == 0) and np.all(flag[t >= 0.602 - 1e-9] == 1)
+    assert np.all(flag[t < 0.6 - 1e-9] == 0) and np.all(flag[t >= 0.6 - 1e-9] == 1)
     assert "residual1" in result.columns and "residual2" in result.columns
     # reaction "none": the feedback keeps acting after the flag.
     assert np.any(result.columns["ufb1"][t > 0.65] != 0)
@@ -101,12 +101,19 @@ def test_stuck_encoder_with_feedback_cut_keeps_the_run_going():
     """A stuck motor encoder drives the LQR loop unstable (reaction "none" diverges, exit 3);
     with reaction "feedforward_only" the flag cuts the feedback and the arm goes on feedforward."""
     _, result, metrics = short("faults.stuck_t=0.6", 'faults.reaction="feedforward_only"')
-    assert metrics["fault_detection_time_s"] is not None and metrics["fault_detection_time_s"] < 0.02
+    # the reading freezes at 0.6 s; at 0.602 s the residual is far over the threshold (≈ 900
+    # motor counts against 50) and that sample's feedback torque is already cut
+    assert metrics["fault_detection_time_s"] == pytest.approx(0.002, abs=1e-9)
     t = result.columns["t"]
-    assert np.all(result.columns["ufb1"][t > 0.6 + metrics["fault_detection_time_s"] + 1e-9] == 0)
+    cut = t >= 0.6 + metrics["fault_detection_time_s"] - 1e-9
+    assert np.all(result.columns["ufb1"][cut] == 0) and np.all(result.columns["ufb2"][cut] == 0)
+    # the last feedback torque applied is the healthy loop's (a few N m); with one sample of
+    # detection latency it was 4,254 N m and the arm ended 0.256 rad off
+    assert max(np.max(np.abs(result.columns[f"ufb{i}"])) for i in (1, 2)) < 50.0
     assert t[-1] == pytest.approx(1.2)
-    # Feedforward alone under the disturbance step: bounded, well below the divergence guard.
-    assert max(metrics["joints"][j]["max_error_rad"] for j in ("joint1", "joint2")) < 1.0
+    # Feedforward alone under the disturbance step (5 / 2.5 N m, no feedback): bounded, far below
+    # the divergence guard (measured 0.035 / 0.059 rad over 2 s)
+    assert max(metrics["joints"][j]["max_error_rad"] for j in ("joint1", "joint2")) < 0.1
 
 
 def test_no_fault_raises_no_flag():
@@ -125,7 +132,7 @@ def test_stuck_encoder_without_reaction_diverges_and_says_so(tmp_path, capsys):
 
 @pytest.mark.parametrize("cut", [False, True], ids=["flag-only", "cut-feedback"])
 def test_fault_monitor_latch_and_gate_equations(cut):
-    """f(k) = f(k−1) or any |r_i((k−1)T_s)| > r̄_i, latched; u_gated = (1 − f) u_fb with the cut, u_fb without."""
+    """f(k) = f(k−1) or any |r_i(kT_s)| > r̄_i, latched; u_gated = (1 − f) u_fb with the cut, u_fb without."""
     from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
 
     thresholds = np.array([1e-3, 2e-3])
@@ -138,17 +145,19 @@ def test_fault_monitor_latch_and_gate_equations(cut):
     flag, gated = monitor.GetOutputPort("fault_flag"), monitor.GetOutputPort("gated_torque")
     u = np.array([3.0, -4.0])
     torque.FixValue(ctx, u)
-    # r_k is the residual held over [(k−1)T_s, kT_s) (the observer's previous update), read by
-    # the update at kT_s: at the limit (not above), then joint 2 just above it at k = 3, then
-    # below again: the flag is 1 from k = 3 on (latched).
+    # r_k is the residual of the observer's update at kT_s, held over [kT_s, (k+1)T_s): at the
+    # limit (not above), then joint 2 just above it at k = 3, then below again: the flag is 1
+    # from k = 3 on (in that interval already, and latched by the update at 4 T_s).
     sequence = [[1e-3, -2e-3], [-1e-3, 2e-3], [0.0, 0.0], [0.0, -2.0001e-3], [0.0, 0.0], [5e-4, 0.0]]
     expected_flag = [0, 0, 0, 1, 1, 1]
     sim = Simulator(monitor, ctx)
     residual.FixValue(ctx, sequence[0])
-    sim.Initialize()   # the update at t = 0 reads the residual fixed before it
+    sim.Initialize()
     for k, r in enumerate(sequence):
         if k:
-            residual.FixValue(ctx, r)
-            sim.AdvanceTo(k * TS + 1e-9)   # just after the update at k T_s
+            sim.AdvanceTo(k * TS + 1e-9)   # just after the update at k T_s (it latches r_{k-1})
+            residual.FixValue(ctx, r)      # the observer's residual of the update at k T_s
         assert flag.Eval(ctx)[0] == expected_flag[k], k
         np.testing.assert_array_equal(gated.Eval(ctx), np.zeros(2) if cut and expected_flag[k] else u)
+    latched = ctx.get_discrete_state(0).GetAtIndex(0)
+    assert latched == 1.0   # the update at 5 T_s latched the flag raised at 3 T_s

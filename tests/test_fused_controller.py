@@ -65,7 +65,10 @@ def test_one_update_equals_the_per_block_updates(rng):
     """From random states and inputs at samples before, at and after a design switch, at k = 0
     (the pure correction) and beyond the tables: the fused update's x̂a, v, r, u_ff, u_fb and
     command equal DisturbanceObserver's and LqrServo's updates and LqrServo's torque on them."""
-    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2", 'sim.controller="fused"']))
+    # random readings give residuals far over the fault threshold: the latch is opened here (its
+    # own equation is test_the_flag_rises_on_this_updates_residual)
+    scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2", 'sim.controller="fused"',
+                                                                   "faults.residual_threshold_counts=1e15"]))
     fused = scenario.diagram.GetSubsystemByName("fused_controller")
     loop, s = fused.loop, fused.slices
     observer = controller_system(scenario.diagram, "disturbance_observer")
@@ -118,23 +121,36 @@ def test_one_update_equals_the_per_block_updates(rng):
         assert z_new[s["flag"]][0] == 0.0   # |r| below the threshold
 
 
-def test_the_flag_latches_on_the_previous_residual():
-    """f(k) = 1 once |r(k−1)| exceeds the threshold (FaultLatch), and stays 1."""
+def test_the_flag_rises_on_this_updates_residual():
+    """f(k) = f(k−1) or |r(k)| > r̄ with r(k) the residual this update computes (FaultLatch): the
+    residual held from the previous update does not count; one just over the threshold cuts this
+    sample's feedback (u_cmd = u_ff); a raised flag stays raised."""
     scenario = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2", 'sim.controller="fused"',
                                                                    'faults.reaction="feedforward_only"']))
     fused = scenario.diagram.GetSubsystemByName("fused_controller")
-    s = fused.slices
-    fc = fused.CreateDefaultContext()
-    fc.SetTime(0.3)
-    fused.GetInputPort("torque").FixValue(fc, np.zeros(2))
-    fused.GetInputPort("measured_angles").FixValue(fc, np.zeros(2))
-    z = fc.get_discrete_state(0).CopyToVector()
-    z[s["r"]] = 1.01 * fused.loop.thresholds * np.array([0.0, 1.0]) + [0.0, 0.0]
-    fc.get_mutable_discrete_state(0).SetFromVector(z)
-    f = _update(fused, fc)
-    z_new = f.get_vector(0).CopyToVector()
-    assert z_new[s["flag"]][0] == 1.0 and np.all(z_new[s["u_fb"]] == 0)
-    assert np.array_equal(f.get_vector(1).CopyToVector(), z_new[s["u_ff"]])   # the feedforward alone
+    s, thresholds = fused.slices, fused.loop.thresholds
+
+    def update(y, r_held=(0.0, 0.0), flag=0.0):
+        fc = fused.CreateDefaultContext()
+        fc.SetTime(0.3)
+        fused.GetInputPort("torque").FixValue(fc, np.zeros(2))
+        fused.GetInputPort("measured_angles").FixValue(fc, np.asarray(y, float))
+        z = fc.get_discrete_state(0).CopyToVector()
+        z[s["r"]], z[s["flag"]] = r_held, flag
+        fc.get_mutable_discrete_state(0).SetFromVector(z)
+        f = _update(fused, fc)
+        return f.get_vector(0).CopyToVector(), f.get_vector(1).CopyToVector()
+
+    z0, _ = update([0.0, 0.0])
+    predicted = -z0[s["r"]]                       # C_a x̂a⁻ of this state: r = y − C_a x̂a⁻
+    z, command = update(predicted, r_held=10 * thresholds)
+    assert z[s["flag"]][0] == 0.0 and np.any(z[s["u_fb"]] != 0)   # only the previous residual was large
+    z, command = update(predicted + 1.01 * thresholds * np.array([0.0, 1.0]))
+    assert abs(z[s["r"]][1]) > thresholds[1] and abs(z[s["r"]][0]) <= thresholds[0]
+    assert z[s["flag"]][0] == 1.0 and np.all(z[s["u_fb"]] == 0)
+    assert np.array_equal(command, z[s["u_ff"]])   # the feedforward alone, from this sample on
+    z, command = update(predicted, flag=1.0)
+    assert z[s["flag"]][0] == 1.0 and np.all(z[s["u_fb"]] == 0)   # latched
 
 
 @pytest.mark.parametrize("name", ["mr_ff_observer", "sr_ff_observer"])

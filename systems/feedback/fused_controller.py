@@ -9,7 +9,7 @@ sample k, from the values held before the event (the per-block systems' pre-upda
 
     x̂a⁻ = A_a x̂a + B_a u(k−1) (+ [w; 0]),  r = y(k) − C_a x̂a⁻,  x̂a ← x̂a⁻ + L r        (observer, §6)
     v ← v + T_s C_i (x̂ − x_r(k−1))   (bumpless reset where the design changes)          (servo, §7.1)
-    f ← f or |r_prev| > r̄,   u_fb = −K_x (x̂ − x_r(k)) − K_v v − G_d d̂  (0 from f on with cut)
+    f ← f or |r| > r̄ (this r), u_fb = −K_x (x̂ − x_r(k)) − K_v v − G_d d̂  (0 from f on with cut)
     u_ff = u_f(k),   u_cmd = u_ff + u_fb
 
 with each block's schedule (the observer's prediction model of interval k−1 and gain of sample k,
@@ -210,10 +210,10 @@ class FusedController(LeafSystem):
         if old is not None:
             (Kx0, Kv0), (Kx1_, Kv1_) = old
             v_new = np.linalg.solve(Kv1_, (Kx0 - Kx1_) @ e + Kv0 @ v_new)
-        # fault latch (FaultLatch._update): the residual of the previous update
+        # fault latch (FaultLatch): the latched flag or this update's residual over its threshold
         flag = z[i_flag]
         if flag <= 0.5:
-            for value, bound in zip(z[s_r].tolist(), self._threshold_list):
+            for value, bound in zip(r.tolist(), self._threshold_list):
                 if abs(value) > bound:
                     flag = 1.0
                     break
@@ -372,7 +372,7 @@ def affine_update_tables(loop: FusedLoop):
 class AffineFusedController(LeafSystem):
     """The equations of ``FusedController`` as one affine map per sample T_s (DESIGN §7.4):
     z⁺ = W_j(k) [x̂a; v; u(k−1); y(k)] + c(k) (``affine_update_tables``), then the fault latch
-    f ← f or |r_prev| > r̄ (with the cut: u_fb = 0, u_cmd = u_ff). One matrix-vector product per
+    f ← f or |r| > r̄ on this update's residual (with the cut: u_fb = 0, u_cmd = u_ff). One matrix-vector product per
     event instead of the blocks' dozen operations: equal to ``FusedController`` to rounding, not
     bit for bit. Same ports, state layout, ``loop``, ``slices`` and ``reference_systems``."""
 
@@ -411,7 +411,7 @@ class AffineFusedController(LeafSystem):
         out += self._c[k]
         flag = z[self._flag]
         if flag <= 0.5:
-            for value, bound in zip(z[self._r].tolist(), self._thresholds):
+            for value, bound in zip(out[self._r].tolist(), self._thresholds):
                 if abs(value) > bound:
                     flag = 1.0
                     break
