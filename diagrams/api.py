@@ -124,9 +124,10 @@ class Run:
     def save(self, out, figures: bool = True) -> list[Path]:
         """Write log.csv, metrics.json, config.toml and (``figures``) the PNG/SVG figures into
         ``out``, as ``simulate`` does."""
-        from .outputs.output import ResultWriter, prepare_output_dir
+        from .outputs.output import ResultWriter, check_run_folder, prepare_output_dir
         from .outputs.runner import write_figures
 
+        check_run_folder(out, self.config)
         writer = ResultWriter(prepare_output_dir(out))
         try:
             writer.write_log(self.data)

@@ -237,3 +237,61 @@ def test_a_reused_output_folder_keeps_no_figure_of_the_earlier_run(tmp_path, cap
                  "--quiet"]) == 3
     assert sorted(p.name for p in sweep.iterdir()) == ["config.toml", "sweep.csv"]
     capsys.readouterr()
+
+
+def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys):
+    """simulate into a reproduce report's folder, into one of its experiment folders with another
+    configuration, or into a sweep's folder: one line, exit 2, every file as it was; analyze beside
+    a run of another configuration: the same. An experiment folder rerun with its own
+    configuration is allowed (the same files again)."""
+    report = tmp_path / "results"
+    experiment = report / "open_loop"
+    assert main(["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.2"]) == 0
+    (report / "report.md").write_text("# report\n")
+    (report / "metrics.json").write_text('{"open_loop": {}}\n')
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "sweep.csv").write_text("run\n0\n")
+
+    def snapshot():
+        return {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+
+    before = snapshot()
+    cases = [(["simulate", "open_loop", "--out", str(report)], "holds the report of `reproduce` (report.md)"),
+             (["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.3"],
+              "is an experiment of the reproduce report"),
+             (["simulate", "ptc_linear", "--out", str(sweep)], "holds the results of `sweep` (sweep.csv)"),
+             (["analyze", "mr_ff_observer", "--out", str(experiment)], "is an experiment of the reproduce report")]
+    for argv, message in cases:
+        capsys.readouterr()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0] and "Traceback" not in err[0], err
+        assert snapshot() == before, argv
+    # the same configuration again into its experiment folder: allowed
+    assert main(["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.2"]) == 0
+    # analyze beside a run of another configuration in a folder of one's own: refused
+    run = tmp_path / "run"
+    assert main(["simulate", "open_loop", "--out", str(run), "--set", "sim.t_final=0.2"]) == 0
+    capsys.readouterr()
+    assert main(["analyze", "mr_ff_observer", "--out", str(run)]) == 2
+    assert "holds a run of another configuration" in capsys.readouterr().err
+
+
+def test_a_run_replacing_another_configuration_retires_its_analysis(tmp_path):
+    """analyze then simulate the same configuration: the analysis stays beside the run; simulate
+    another configuration into that folder: the earlier analysis.json and its figures go (they
+    described the configuration replaced), a file of the user's stays."""
+    out = tmp_path / "flag"
+    sets = ["--set", "sim.t_final=1.2"]
+    assert main(["simulate", "mr_ff_observer", "--out", str(out), *sets]) == 0
+    assert main(["analyze", "mr_ff_observer", "--out", str(out), *sets]) == 0
+    (out / "notes.txt").write_text("mine")
+    analysis = {"analysis.json", "poles.png", "sensitivity.png", "loop_gain.png"}
+    assert analysis <= {p.name for p in out.iterdir()}
+    assert main(["simulate", "mr_ff_observer", "--out", str(out), *sets]) == 0      # the same configuration
+    assert analysis <= {p.name for p in out.iterdir()}
+    assert main(["simulate", "mr_ff_observer", "--out", str(out), "--set", "timing.Ts=0.004", *sets]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert not (names & {"analysis.json", "poles.png", "poles.svg", "sensitivity.png", "loop_gain.png"}), names
+    assert {"notes.txt", "log.csv", "metrics.json", "config.toml"} <= names

@@ -30,6 +30,37 @@ def prepare_output_dir(out: str | Path) -> Path:
     return out
 
 
+#: files that mark a folder as another command's results (a run is never written into one)
+OTHER_RESULTS = {"report.md": "the report of `reproduce`", "sweep.csv": "the results of `sweep`",
+                 "montecarlo.csv": "the results of `montecarlo`"}
+
+
+def check_run_folder(out: str | Path, config: ScenarioConfig, kind: str = "simulate") -> None:
+    """Refuse, before anything runs, an output folder where this run would lose or contradict
+    what is there: a folder holding another command's results (``OTHER_RESULTS``: a reproduce
+    report, a sweep, a Monte Carlo study), an experiment folder of a reproduce report (its parent
+    holds report.md) with another configuration, and for ``analyze`` a folder holding a run of
+    another configuration (its analysis would sit beside that run's log). A run of another
+    configuration in a folder of one's own is replaced (``ResultWriter``)."""
+    out = Path(out)
+    if not out.is_dir():
+        return
+    for name, what in OTHER_RESULTS.items():
+        if (out / name).is_file():
+            raise UserInputError(f"output folder {str(out)!r} holds {what} ({name}); write this run into "
+                                 "another folder (--out DIR)")
+    earlier = out / "config.toml"
+    if not earlier.is_file() or earlier.read_text(encoding="utf-8", errors="replace") == dumps_toml(config):
+        return
+    if (out.parent / "report.md").is_file():
+        raise UserInputError(f"output folder {str(out)!r} is an experiment of the reproduce report in "
+                             f"{str(out.parent)!r} and holds another configuration; write this run into another "
+                             "folder (--out DIR)")
+    if kind == "analyze":
+        raise UserInputError(f"output folder {str(out)!r} holds a run of another configuration (its config.toml); "
+                             "analyze into another folder (--out DIR), or simulate this configuration there first")
+
+
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
@@ -70,6 +101,8 @@ class ResultWriter:
     def __init__(self, out: Path, kind: str = "simulate"):
         self.out = Path(out)
         self.kind = kind
+        earlier = self.out / "config.toml"
+        self._earlier_config = earlier.read_text(encoding="utf-8", errors="replace") if earlier.is_file() else None
         self.stage = Path(tempfile.mkdtemp(dir=self.out, prefix=".staging-"))
 
     def path(self, name: str) -> Path:
@@ -91,7 +124,12 @@ class ResultWriter:
             os.replace(item, target)
             written.append(target)
         self.stage.rmdir()
-        retire_stale_outputs(self.out, written, command_outputs(self.kind))
+        names = command_outputs(self.kind)
+        config = self.out / "config.toml"
+        if self.kind == "simulate" and self._earlier_config is not None and config in written \
+                and config.read_text(encoding="utf-8", errors="replace") != self._earlier_config:
+            names |= command_outputs("analyze")   # the analysis of the configuration this run replaced
+        retire_stale_outputs(self.out, written, names)
         return written
 
     def discard(self) -> None:

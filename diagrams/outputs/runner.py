@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as mx
-from .output import ResultWriter, prepare_output_dir
+from .output import ResultWriter, check_run_folder, prepare_output_dir
 from ..wiring.scenario_builders import build_scenario
 from .. import config as cfg
 from ..wiring.simulation import SimulationDiverged, run
@@ -201,9 +201,13 @@ def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, form
         plotting.save(fig, writer.path(stem), formats)
 
 
-def simulate_and_write(config: ScenarioConfig, out: Path, name: str):
-    """Validate and build, then create ``out``, run, and write all files (or none)."""
+def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folder: bool = True):
+    """Validate and build, then create ``out``, run, and write all files (or none).
+    ``check_folder``: refuse a folder holding other results first (``check_run_folder``; off for
+    ``reproduce``, which owns its experiment folders)."""
     scenario = build_scenario(config)
+    if check_folder:
+        check_run_folder(out, config)
     out = prepare_output_dir(out)
     try:
         scenario, result, metrics = simulate_config(config, scenario)

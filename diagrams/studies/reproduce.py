@@ -300,7 +300,7 @@ def run_experiments(configs, out: Path, tracker: "Progress", jobs: int) -> list:
         for e, config in configs:
             run_dir = out / e.name
             run_dir.mkdir(exist_ok=True)
-            _, metrics = simulate_and_write(config, run_dir, e.name)
+            _, metrics = simulate_and_write(config, run_dir, e.name, check_folder=False)
             rows.append((e, metrics))
             _experiment_done(tracker, e.name, metrics)
         return rows
@@ -341,7 +341,7 @@ def _experiment_in_worker(table: dict, run_dir: str, name: str):
         warnings.simplefilter("always")
         Path(run_dir).mkdir(exist_ok=True)
         try:
-            _, metrics = simulate_and_write(parse(table), Path(run_dir), name)
+            _, metrics = simulate_and_write(parse(table), Path(run_dir), name, check_folder=False)
             diverged = None
         except SimulationDiverged as err:
             metrics, diverged = None, str(err)
