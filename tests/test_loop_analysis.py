@@ -277,6 +277,13 @@ def test_analyze_writes_json_and_figures(tmp_path, capsys, flagship):
         assert len(r["closed_loop_pole_condition"]) == len(poles) and min(r["closed_loop_pole_condition"]) >= 1
     text = capsys.readouterr().out
     assert "free plant: closed-loop spectral radius" in text and "disk margin" in text
+    # both gain margins printed, the lower (a gain reduction: the moving compensator is unstable on
+    # its own, ρ ≈ 1.6) with the note that says what a negative margin means
+    m = info["plants"]["free"]["channel_margins"][0]
+    assert m["gain_margin_lower"] < 1 < m["gain_margin_upper"]
+    assert (f"channel 1: gain margins {20 * np.log10(m['gain_margin_lower']):+.2f} dB / "
+            f"{20 * np.log10(m['gain_margin_upper']):+.2f} dB") in text
+    assert "a negative gain margin is a gain reduction that destabilizes the loop" in text
 
 
 def test_analyze_rejects_a_loop_without_feedback(tmp_path, capsys):

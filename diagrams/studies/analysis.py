@@ -285,6 +285,22 @@ def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]
         raise
 
 
+def gain_margin_text(m: dict) -> str:
+    """The channel's gain margins: the loop-gain changes (dB) down to and up to which the loop
+    keeps its stability, and the frequency of the nearer one."""
+    lower, upper = m.get("gain_margin_lower"), m.get("gain_margin_upper")
+    if lower is None and upper is None:
+        return "none (no phase crossover)"
+    down = "none" if lower is None else f"{20 * math.log10(lower):+.2f} dB"
+    up = "none" if upper is None else f"{20 * math.log10(upper):+.2f} dB"
+    return f"{down} / {up} (the nearer at {m['phase_crossover_hz']:.3g} Hz)"
+
+
+#: printed under a plant whose channels have a lower gain margin
+LOWER_MARGIN_NOTE = ("    (a negative gain margin is a gain reduction that destabilizes the loop: an open loop with "
+                     "unstable poles, here the compensator's or the plant's, needs at least that much gain)")
+
+
 def summary_lines(info: dict) -> list[str]:
     lines = [f"{info['scenario']}: {info['feedback']} feedback + observer, T_s = {info['period_s'] * 1e3:g} ms, "
              f"measuring {info['measurement']} encoders, loop broken at the plant input"]
@@ -294,9 +310,10 @@ def summary_lines(info: dict) -> list[str]:
         if not r["stable"]:
             lines.append("    (the sampled loop is unstable: the margins below describe its Nyquist curve only)")
         for m in r["channel_margins"]:
-            gm = "none" if m["gain_margin_dB"] is None else f"{m['gain_margin_dB']:+.2f} dB at {m['phase_crossover_hz']:.3g} Hz"
             pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"
-            lines.append(f"    channel {m['channel']}: gain margin {gm}, phase margin {pm}")
+            lines.append(f"    channel {m['channel']}: gain margins {gain_margin_text(m)}, phase margin {pm}")
+        if any(m.get("gain_margin_lower") is not None for m in r["channel_margins"]):
+            lines.append(LOWER_MARGIN_NOTE)
         d = r["disk_margin"]
         hi = "∞" if d["gain_range"][1] is None else f"{d['gain_range'][1]:.3f}"
         lines.append(f"    disk margin α = {d['alpha']:.3f} at {d['frequency_hz']:.3g} Hz: gains "
