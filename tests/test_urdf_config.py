@@ -497,8 +497,8 @@ def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsy
     (t >= 0.3 s after the move ends: max |e| <= 10 link-encoder counts, std(u_fb) <= 2 N m), with
     both closed-loop certificates < 1. The same with `--set feedback.kind="passivity"` (DESIGN
     §7.2: the two-link default gains' first values on every joint, the moving design judged on
-    every held arm; measured max |e| <= 6.9e-4 rad, at rest <= 1.2 counts, std(u_fb) <= 0.64 N m,
-    certificates 0.985 / 0.998)."""
+    every held arm; measured max |e| <= 6.9e-4 rad, at rest <= 1.2 counts, std(u_fb) <= 0.65 N m
+    in metrics.json, certificates 0.985 / 0.998; the LQR design 6.2e-4 rad, 1.6 counts, 0.88 N m)."""
     (tmp_path / "tests" / "data").mkdir(parents=True)
     (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
     path = tmp_path / "my_arm.toml"
@@ -524,3 +524,4 @@ def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsy
         assert np.max(np.abs(e)) <= 1e-3, i
         assert np.max(np.abs(e[rest])) <= 10 * count, i
         assert np.std(log[f"ufb{i}"][rest]) <= 2.0, i
+        assert metrics["joints"][f"joint{i}"]["rest_feedback_torque_std_Nm"] <= 2.0, i   # from 0.4 s after
