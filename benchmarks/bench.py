@@ -744,10 +744,15 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
 
     def baseline():
         # the numpy loop has one design throughout: compared with Drake's flagship run the same way
-        single, single_columns = measure_flagship(size["t_final"], size["repetitions"], SINGLE_DESIGN)
-        result["baseline"] = measure_baseline(size["t_final"], single_columns, single["wall_time_s"],
-                                              size["substep_candidates"], size["reference_substeps"],
-                                              size["baseline_repetitions"], single["cpu_time_s"])
+        # (that design is not certified at rest, on purpose: its warning would say so every build)
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="the feedback design is not certified stable at rest")
+            single, single_columns = measure_flagship(size["t_final"], size["repetitions"], SINGLE_DESIGN)
+            result["baseline"] = measure_baseline(size["t_final"], single_columns, single["wall_time_s"],
+                                                  size["substep_candidates"], size["reference_substeps"],
+                                                  size["baseline_repetitions"], single["cpu_time_s"])
         result["baseline"]["drake_single_design"] = {"sets": SINGLE_DESIGN, "wall_time_s": single["wall_time_s"],
                                                      "cpu_time_s": single["cpu_time_s"]}
         result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
@@ -987,6 +992,9 @@ def _check_out(out: Path) -> None:
 
     if out.is_dir():
         raise UserInputError(f"--out {str(out)!r} is a folder; give a file name like bench.json")
+    if out.suffix != ".json":
+        raise UserInputError(f"--out {str(out)!r}: the benchmark writes JSON; give a file name ending in .json "
+                             "(its Markdown table goes beside it, .md)")
     if not out.parent.is_dir():
         raise UserInputError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     if not os.access(out.parent, os.W_OK) or (out.exists() and not os.access(out, os.W_OK)):

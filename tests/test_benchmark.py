@@ -23,9 +23,13 @@ def quick_result(tmp_path_factory):
     parser = __import__("argparse").ArgumentParser()
     benchmark.add_arguments(parser)
     stderr = io.StringIO()
-    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+    import warnings
+
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()), \
+            warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         assert benchmark.command(parser.parse_args(["--quick", "--out", str(out)])) == 0
-    return out, json.loads(out.read_text()), stderr.getvalue().splitlines()
+    return out, json.loads(out.read_text()), stderr.getvalue().splitlines(), [str(w.message) for w in caught]
 
 
 def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
@@ -43,7 +47,7 @@ def test_progress_one_line_per_part_with_elapsed_and_estimate(quick_result):
 def test_acceptance_rows_say_pass_or_miss_against_the_issue_goals(quick_result):
     """Each acceptance row holds its measured value and goal; PASS exactly when the value meets
     the goal (the real-time factors against 20 and 40, the numpy speed-up against 2)."""
-    _, r, _ = quick_result
+    _, r, _, _ = quick_result
     rows = {a["measure"]: a for a in r["acceptance"]}
     f = rows[f"flagship {r['flagship']['t_final_s']:g} s, MultibodyPlant, default integrator"]
     assert f["value"] == r["flagship"]["realtime_factor"] and f["result"] == ("PASS" if f["value"] >= 20 else "MISS")
@@ -59,7 +63,7 @@ def test_plant_floor_runs_the_flagships_integrator(quick_result):
     """The floors run the flagship's plant on its integrator: fixed RK3 steps of T_s/4 over the
     run, 3 derivative evaluations each (RK2: 2), for the plant alone and the arm diagram; each
     bound has its acceptance row."""
-    _, r, _ = quick_result
+    _, r, _, _ = quick_result
     rows = {a["measure"]: a for a in r["acceptance"]}
     steps = r["plant_floor"]["MultibodyPlant"]["t_final_s"] / (0.002 / 4)
     for name, stages in (("MultibodyPlant", 3), ("symbolic", 3), ("MultibodyPlant, RK2", 2), ("symbolic, RK2", 2)):
@@ -74,7 +78,7 @@ def test_plant_floor_runs_the_flagships_integrator(quick_result):
 
 
 def test_quick_json_fields(quick_result):
-    out, r, _ = quick_result
+    out, r, _, _ = quick_result
     assert r["mode"] == "quick" and r["schema_version"] == benchmark.SCHEMA_VERSION
     f = r["flagship"]
     for key in ("wall_time_s", "realtime_factor", "integrator_steps", "derivative_evaluations"):
@@ -120,12 +124,23 @@ def test_unusable_out_is_refused_before_running(tmp_path, capsys):
     assert "is a folder" in capsys.readouterr().err
     assert main(["bench", "--quick", "--out", str(tmp_path / "missing" / "b.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
+    # JSON into bench.md would be overwritten by the Markdown table written beside it (.md)
+    for name in ("bench.md", "res.txt", "bench"):
+        assert main(["bench", "--quick", "--out", str(tmp_path / name)]) == 2
+        assert "give a file name ending in .json" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_quick_run_prints_no_warning_of_its_own_variants(quick_result):
+    """The single-design variant the numpy loop is compared with is not certified at rest on
+    purpose: its design warning is not printed (the others would say which part gave them)."""
+    assert not [message for message in quick_result[3] if "not certified stable at rest" in message]
 
 
 def test_integration_accuracy_is_certified_against_the_reference(quick_result):
     """Each option's error is measured against RK5 at 1e-12 with fine encoders; the certificate
     is half a link-encoder count (2.3e-6 rad); the fastest certified option is one of them."""
-    _, r, _ = quick_result
+    _, r, _, _ = quick_result
     acc = r["integration"]
     assert set(acc["options"]) == set(benchmark.INTEGRATOR_OPTIONS)
     for name, o in acc["options"].items():
@@ -139,7 +154,7 @@ def test_integration_accuracy_is_certified_against_the_reference(quick_result):
 def test_scalar_python_loop_is_timed_beside_the_numpy_loop(quick_result):
     """The scalar-Python loop runs the numpy loop's trajectory (same equations) and is timed in
     the same run; its ratio to Drake has a reference row."""
-    _, r, _ = quick_result
+    _, r, _, _ = quick_result
     s = r["baseline"]["scalar_python"]
     assert _positive(s["wall_time_s"]) and _positive(s["realtime_factor"])
     assert s["max_link_angle_difference_vs_numpy_rad"] <= 1e-12
