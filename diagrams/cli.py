@@ -262,7 +262,10 @@ def main(argv=None) -> int:
     warnings.showwarning = _one_line_warning
     try:
         try:
-            args = make_parser().parse_args(argv)
+            args, extra = make_parser().parse_known_args(argv)
+            if extra:   # name the subcommand's own help, where its options are listed
+                raise UserInputError(f"unrecognized arguments: {' '.join(extra)} "
+                                     f"(see '{PROG} {args.command} --help')")
         except SystemExit as done:  # --help, --version: printed, then argparse exits
             sys.stdout.flush()
             return done.code if isinstance(done.code, int) else 0

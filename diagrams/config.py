@@ -8,6 +8,7 @@ Every mistake raises ``UserInputError`` with one line naming the key and what is
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import tomllib
 from dataclasses import fields
@@ -113,8 +114,10 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
 
                 extra = set(schema["plant"]) | set(MODEL_ONLY_KEYS) if path == "model." else set()
                 valid = ", ".join(sorted(set(base) | extra))
-                raise UserInputError(f"unknown key {where!r}; valid keys of [{path[:-1]}]: {valid}")
-            raise UserInputError(f"unknown table {key!r}; valid tables: {', '.join(sorted(base))}")
+                raise UserInputError(f"unknown key {where!r}{_did_you_mean(key, set(base) | extra)}; "
+                                     f"valid keys of [{path[:-1]}]: {valid}")
+            raise UserInputError(f"unknown table {key!r}{_did_you_mean(key, set(base))}; "
+                                 f"valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)
         if expected == "list" and got == "number" and _per_joint(path, key):
             base[key] = value  # a scalar for a per-joint key: the schema broadcasts it to every joint
@@ -163,6 +166,15 @@ def add_config_arguments(p) -> None:
                    help="override one key, the value in TOML syntax (repeatable)")
 
 
+def _did_you_mean(name: str, names) -> str:
+    """ " (did you mean 'Ts'?)" for the closest valid name, case aside; "" when none is close."""
+    folded = {n.lower(): n for n in names}
+    if name.lower() in folded:
+        return f" (did you mean {folded[name.lower()]!r}?)"
+    close = difflib.get_close_matches(name.lower(), list(folded), n=1, cutoff=0.6)
+    return f" (did you mean {folded[close[0]]!r}?)" if close else ""
+
+
 def parse_set(assignment: str) -> dict:
     """``KEY=VALUE`` (dotted key, value in TOML syntax) as a nested table."""
     if "=" not in assignment:
@@ -175,9 +187,10 @@ def parse_set(assignment: str) -> dict:
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
-        # A bare word is taken as a string: --set feedback.kind=lqr
-        if value.strip() and value.strip().replace("_", "").replace("-", "").isalnum():
-            parsed = value.strip()
+        # A bare word is taken as a string: --set feedback.kind=lqr, --set plant.urdf=arms/my.urdf
+        bare = value.strip()
+        if bare and bare[0] not in "[{\"'" and not any(c in bare for c in " ,=#\"'[]{}"):
+            parsed = bare
         else:
             raise UserInputError(f"--set {assignment!r}: {value.strip()!r} is not a TOML value "
                                  "(numbers, true/false, \"strings\", [lists])") from None

@@ -54,8 +54,12 @@ def test_scenarios_lists_open_loop(capsys):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["simulate", "open_loop", "--set", "plant.Kx=3"], "unknown key 'plant.Kx'; valid keys of [plant]: "),
-    (["simulate", "open_loop", "--set", "plnt.k=3"], "unknown table 'plnt'"),
+    (["simulate", "open_loop", "--set", "plant.Kxyz=3"], "unknown key 'plant.Kxyz'; valid keys of [plant]: "),
+    (["simulate", "open_loop", "--set", "plnt.k=3"], "unknown table 'plnt' (did you mean 'plant'?)"),
+    (["simulate", "open_loop", "--set", "timing.TS=0.002"], "unknown key 'timing.TS' (did you mean 'Ts'?); valid"),
+    (["simulate", "open_loop", "--set", "plant.urdf=nope/arm.urdf"], "plant.urdf = 'nope/arm.urdf': no such file"),
+    (["simulate", "mr_ff_observer", "--set", "feedback.Q=[1, 2, 3]"], "feedback.Q has 3 values; it must be 10 values"),
+    (["simulate", "open_loop", "--bogus"], "unrecognized arguments: --bogus (see 'multirate-arm simulate --help')"),
     (["simulate", "open_loop", "--set", "plant.k=[1.0, 2.0, 3.0]"], "plant.k has 3 values"),
     (["simulate", "open_loop", "--set", "timing.Ts=0"], "timing.Ts = 0"),
     (["simulate", "open_loop", "--set", "timing.Ts=-0.002"], "must be a positive number"),

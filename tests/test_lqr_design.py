@@ -106,12 +106,12 @@ def test_compensation_matrices():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(Q=[1.0] * 9), "feedback.Q has shape (9, 9); it must be 10 values"),
+    (dict(Q=[1.0] * 9), "feedback.Q has 9 values; it must be 10 values"),
     (dict(Q=np.triu(np.ones((10, 10)))), "feedback.Q must be symmetric"),
     (dict(Q=[1.0] * 9 + [-1.0]), "feedback.Q must be positive semidefinite"),
     (dict(R=[1.0, 0.0]), "feedback.R must be positive definite"),
     (dict(R=[[1.0, 2.0], [2.0, 1.0]]), "feedback.R must be positive definite"),
-    (dict(R=[1.0, 1.0, 1.0]), "feedback.R has shape (3, 3)"),
+    (dict(R=[1.0, 1.0, 1.0]), "feedback.R has 3 values"),
     (dict(Q=np.zeros(10)), "Riccati"),
     (dict(Q=[float("inf")] * 10), "finite"),
     (dict(period=-1), "period"),

@@ -66,6 +66,9 @@ def _weight(W, size: int, what: str, definite: bool) -> np.ndarray:
     except (TypeError, ValueError):
         raise UserInputError(f"{what} must be a list (diagonal) or a square matrix of numbers") from None
     if W.ndim == 1:
+        if W.size != size:
+            raise UserInputError(f"{what} has {W.size} values; it must be {size} values (a diagonal) "
+                                 f"or a {size}×{size} matrix")
         W = np.diag(W)
     if W.ndim != 2 or W.shape != (size, size):
         raise UserInputError(f"{what} has shape {W.shape}; it must be {size} values (a diagonal) "
