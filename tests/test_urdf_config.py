@@ -440,7 +440,7 @@ def test_weights_and_observer_intensities_for_n_joints_follow_the_rules(tmp_path
     out = tmp_path / "settling"
     assert main(["simulate", "mr_ff_observer", "--config", toml, "--set", 'feedback.weights="settling"',
                  "--out", str(out)]) == 2
-    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("multirate-arm: error")]
+    errors = capsys.readouterr().err.splitlines()   # the one line, before any design warning
     assert errors == ["multirate-arm: error: feedback.weights = 'settling' is a set for two joints; this arm has 7: "
                       "use \"auto\" or \"stiffness\" (the rule for any arm), \"table2\", or feedback.Q/R"]
     assert not out.exists()
