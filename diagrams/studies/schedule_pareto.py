@@ -81,6 +81,7 @@ def run_pareto(progress=None) -> dict:
 
 def plot_pareto(data: dict):
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     fig, axes = plt.subplots(len(data), 2, figsize=(10, 4 * len(data)), squeeze=False)
     for row, (case, d) in enumerate(data.items()):
@@ -93,13 +94,22 @@ def plot_pareto(data: dict):
             front = pareto_front([(p[0], p[1]) for p in fx])
             ax.plot([p[0] for p in front], [p[1] for p in front], "--", color="C0", alpha=0.4, lw=3,
                     label="fixed Pareto front")
-            for i, p in enumerate(d["auto"]):
-                ax.plot(p["updates_per_s"], p[key], "s", color="C3", ms=8)
-                ax.annotate(f"auto τ={p['tolerance']:.2g}", (p["updates_per_s"], p[key]), textcoords="offset points",
-                            xytext=(6, -12 - 11 * i), fontsize=8, color="C3")   # stacked: points may coincide
+            points: dict = {}   # schedules that coincide (the same updates and error) share one label
+            for p in d["auto"]:
+                points.setdefault((p["updates_per_s"], p[key]), []).append(p["tolerance"])
+            for (u, e), tolerances in points.items():
+                ax.plot(u, e, "s", color="C3", ms=8)
+                ax.annotate("auto τ = " + ", ".join(f"{t:.2g}" for t in tolerances), (u, e),
+                            textcoords="offset points", xytext=(-6, -13), ha="right", fontsize=8, color="C3")
             ax.plot([], [], "s", color="C3", label="automatic schedule")
             ax.set_xscale("log")
             ax.set_yscale("log")
+            # ticks at the fixed periods' update rates, as plain numbers (a log axis within about a
+            # decade labels its minor ticks too, and they overlap)
+            ax.set_xticks([u for u, _, _ in fx])
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.0f}"))
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.margins(x=0.12, y=0.12)   # room for the labels of the points at the edges
             ax.set_xlabel("controller updates per second")
             ax.set_ylabel(f"{label} over both joints [rad]")
             ax.set_title(case, fontsize=10)
