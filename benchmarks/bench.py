@@ -992,7 +992,7 @@ def _check_out(out: Path) -> None:
 
     if out.is_dir():
         raise UserInputError(f"--out {str(out)!r} is a folder; give a file name like bench.json")
-    if out.suffix != ".json":
+    if out.suffix.lower() != ".json":
         raise UserInputError(f"--out {str(out)!r}: the benchmark writes JSON; give a file name ending in .json "
                              "(its Markdown table goes beside it, .md)")
     if not out.parent.is_dir():

@@ -151,6 +151,10 @@ def simulate(scenario: str, config_file: str | None = None, out=None, **override
     from .wiring.simulation import SimulationDiverged
 
     config = configure(scenario, config_file, **overrides)
+    if out is not None:   # refused before the run, not after it
+        from .outputs.output import check_run_folder
+
+        check_run_folder(out, config)
     try:
         built, result, metrics = simulate_config(config)
     except SimulationDiverged as err:

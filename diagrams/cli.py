@@ -19,6 +19,7 @@ from pathlib import Path
 from multirate_arm.systems.errors import UserInputError
 
 from .config import add_config_arguments
+from .config import RUNS
 
 from .wiring.simulation import SimulationDiverged
 
@@ -45,7 +46,7 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the shipped scenarios")
     p = sub.add_parser("simulate", help="run one scenario; writes log.csv, metrics.json, config.toml, figures")
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     add_config_arguments(p)
     p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10)")
@@ -149,7 +150,7 @@ def cmd_simulate(args) -> int:
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
-    written, metrics = simulate_and_write(config, Path(args.out or Path("results") / name), name)
+    written, metrics = simulate_and_write(config, Path(args.out or Path(RUNS) / name), name)
     for path in written:
         print(path)
     for line in headline(metrics):
@@ -262,10 +263,12 @@ def main(argv=None) -> int:
     warnings.showwarning = _one_line_warning
     try:
         try:
-            args, extra = make_parser().parse_known_args(argv)
-            if extra:   # name the subcommand's own help, where its options are listed
+            words = list(sys.argv[1:] if argv is None else argv)
+            args, extra = make_parser().parse_known_args(words)
+            if extra:   # the help that lists the options: the subcommand's where they followed it
+                after = args.command in words and words.index(extra[0]) > words.index(args.command)
                 raise UserInputError(f"unrecognized arguments: {' '.join(extra)} "
-                                     f"(see '{PROG} {args.command} --help')")
+                                     f"(see '{PROG}{' ' + args.command if after else ''} --help')")
         except SystemExit as done:  # --help, --version: printed, then argparse exits
             sys.stdout.flush()
             return done.code if isinstance(done.code, int) else 0

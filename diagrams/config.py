@@ -18,6 +18,10 @@ from pathlib import Path
 from multirate_arm.systems.errors import UserInputError
 from .schema import ScenarioConfig
 
+#: the default parent folder of a command's own output (simulate, analyze, schedule, sweep, montecarlo);
+#: ``reproduce`` writes its report to results/ (README), so a run never lands in an experiment's folder
+RUNS = "runs"
+
 _SCENARIO_PACKAGE = "multirate_arm.diagrams"
 
 
@@ -189,7 +193,7 @@ def parse_set(assignment: str) -> dict:
     except tomllib.TOMLDecodeError:
         # A bare word is taken as a string: --set feedback.kind=lqr, --set plant.urdf=arms/my.urdf
         bare = value.strip()
-        if bare and bare[0] not in "[{\"'" and not any(c in bare for c in " ,=#\"'[]{}"):
+        if bare and bare[0] not in "[{\"'" and not any(c.isspace() or c in ",=#\"'[]{}" for c in bare):
             parsed = bare
         else:
             raise UserInputError(f"--set {assignment!r}: {value.strip()!r} is not a TOML value "

@@ -243,19 +243,23 @@ def test_a_reused_output_folder_keeps_no_figure_of_the_earlier_run(tmp_path, cap
     capsys.readouterr()
 
 
-def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys):
+def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monkeypatch):
     """simulate into a reproduce report's folder, into one of its experiment folders with another
-    configuration, or into a sweep's folder: one line, exit 2, every file as it was; analyze beside
-    a run of another configuration: the same. An experiment folder rerun with its own
-    configuration is allowed (the same files again)."""
+    configuration, or into a sweep's folder; analyze beside a run of another configuration; a
+    sweep or a montecarlo into a run's folder: one line, exit 2, every file as it was. Allowed: the
+    report's experiment rerun with its own configuration (its description aside, which reproduce
+    words itself), and a plain simulate after reproduce, which goes to runs/, not results/."""
     report = tmp_path / "results"
     experiment = report / "open_loop"
-    assert main(["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.2"]) == 0
+    assert main(["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.2",
+                 "--set", 'scenario.description="the report\'s own caption"']) == 0
     (report / "report.md").write_text("# report\n")
     (report / "metrics.json").write_text('{"open_loop": {}}\n')
     sweep = tmp_path / "sweep"
     sweep.mkdir()
     (sweep / "sweep.csv").write_text("run\n0\n")
+    run = tmp_path / "run"
+    assert main(["simulate", "open_loop", "--out", str(run), "--set", "sim.t_final=0.2"]) == 0
 
     def snapshot():
         return {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
@@ -264,38 +268,81 @@ def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys):
     cases = [(["simulate", "open_loop", "--out", str(report)], "holds the report of `reproduce` (report.md)"),
              (["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.3"],
               "is an experiment of the reproduce report"),
+             (["simulate", "open_loop", "--out", str(experiment / "."), "--set", "sim.t_final=0.3"],
+              "is an experiment of the reproduce report"),
              (["simulate", "ptc_linear", "--out", str(sweep)], "holds the results of `sweep` (sweep.csv)"),
-             (["analyze", "mr_ff_observer", "--out", str(experiment)], "is an experiment of the reproduce report")]
+             (["analyze", "mr_ff_observer", "--out", str(experiment)], "is an experiment of the reproduce report"),
+             (["analyze", "mr_ff_observer", "--out", str(run)], "holds a run of another configuration"),
+             (["sweep", "open_loop", "--vary", "sim.t_final=0.2,0.3", "--out", str(run), "--quiet"],
+              "holds a run (log.csv, config.toml); write the sweep into another folder"),
+             (["montecarlo", "mr_ff_observer", "--runs", "2", "--out", str(run), "--quiet"],
+              "holds a run (log.csv, config.toml); write the montecarlo into another folder")]
     for argv, message in cases:
         capsys.readouterr()
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0] and "Traceback" not in err[0], err
         assert snapshot() == before, argv
-    # the same configuration again into its experiment folder: allowed
+    # the experiment's own configuration again (its caption aside): allowed
     assert main(["simulate", "open_loop", "--out", str(experiment), "--set", "sim.t_final=0.2"]) == 0
-    # analyze beside a run of another configuration in a folder of one's own: refused
-    run = tmp_path / "run"
-    assert main(["simulate", "open_loop", "--out", str(run), "--set", "sim.t_final=0.2"]) == 0
-    capsys.readouterr()
-    assert main(["analyze", "mr_ff_observer", "--out", str(run)]) == 2
-    assert "holds a run of another configuration" in capsys.readouterr().err
+    # the default folder is runs/SCENARIO, beside (not inside) a report in results/
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "open_loop", "--set", "sim.t_final=0.2"]) == 0
+    assert (tmp_path / "runs" / "open_loop" / "log.csv").is_file()
+    # the Python API refuses before it runs
+    import multirate_arm as mra
+    from multirate_arm.systems.errors import UserInputError
+
+    with pytest.raises(UserInputError, match="holds the results of `sweep`"):
+        mra.simulate("open_loop", out=sweep, **{"sim.t_final": 0.2})
 
 
 def test_a_run_replacing_another_configuration_retires_its_analysis(tmp_path):
-    """analyze then simulate the same configuration: the analysis stays beside the run; simulate
-    another configuration into that folder: the earlier analysis.json and its figures go (they
-    described the configuration replaced), a file of the user's stays."""
-    out = tmp_path / "flag"
+    """simulate, analyze and simulate again with the same configuration: the analysis stays beside
+    the run; simulate another configuration into that folder: the earlier analysis.json and its
+    figures go (they described the configuration replaced), a file of the user's stays. The same
+    when the analysis was written first, into a folder of its own."""
     sets = ["--set", "sim.t_final=1.2"]
-    assert main(["simulate", "mr_ff_observer", "--out", str(out), *sets]) == 0
-    assert main(["analyze", "mr_ff_observer", "--out", str(out), *sets]) == 0
-    (out / "notes.txt").write_text("mine")
     analysis = {"analysis.json", "poles.png", "sensitivity.png", "loop_gain.png"}
-    assert analysis <= {p.name for p in out.iterdir()}
-    assert main(["simulate", "mr_ff_observer", "--out", str(out), *sets]) == 0      # the same configuration
-    assert analysis <= {p.name for p in out.iterdir()}
-    assert main(["simulate", "mr_ff_observer", "--out", str(out), "--set", "timing.Ts=0.004", *sets]) == 0
-    names = {p.name for p in out.iterdir()}
-    assert not (names & {"analysis.json", "poles.png", "poles.svg", "sensitivity.png", "loop_gain.png"}), names
-    assert {"notes.txt", "log.csv", "metrics.json", "config.toml"} <= names
+    for first in ("simulate", "analyze"):
+        out = tmp_path / first
+        assert main([first, "mr_ff_observer", "--out", str(out), *sets]) == 0
+        if first == "simulate":
+            assert main(["analyze", "mr_ff_observer", "--out", str(out), *sets]) == 0
+        (out / "notes.txt").write_text("mine")
+        assert analysis <= {p.name for p in out.iterdir()}
+        assert main(["simulate", "mr_ff_observer", "--out", str(out), *sets]) == 0      # the same configuration
+        assert analysis <= {p.name for p in out.iterdir()}
+        assert main(["simulate", "mr_ff_observer", "--out", str(out), "--set", "timing.Ts=0.004", *sets]) == 0
+        names = {p.name for p in out.iterdir()}
+        assert not (names & (analysis | {"poles.svg"})), (first, names)
+        assert {"notes.txt", "log.csv", "metrics.json", "config.toml"} <= names
+
+
+def test_reproduce_refuses_a_folder_of_runs_that_are_not_its_own(tmp_path, capsys, monkeypatch):
+    """reproduce into a folder whose experiment folder holds a user's run of another configuration
+    (no report there): one line, exit 2, before any experiment runs; a folder holding a run
+    itself: the same. An experiment folder holding that experiment's own run (a reproduce
+    interrupted before its report) is not refused by the check."""
+    from multirate_arm.diagrams.outputs.output import check_study_folder
+    from multirate_arm.diagrams.studies import reproduce as rp
+
+    out = tmp_path / "results"
+    assert main(["simulate", "open_loop", "--out", str(out / "ptc_linear"), "--set", "sim.t_final=0.2"]) == 0
+    capsys.readouterr()
+    ran = []
+    monkeypatch.setattr(rp, "run_experiments", lambda *a, **k: ran.append(1) or [])
+    assert main(["reproduce", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not a reproduce report but" in err[0] and "ptc_linear" in err[0], err
+    assert main(["reproduce", "--out", str(out / "ptc_linear"), "--quiet"]) == 2
+    assert "holds a run (log.csv, config.toml); write the reproduce into another folder" in capsys.readouterr().err
+    assert not ran
+    from multirate_arm.diagrams.config import dumps_toml
+
+    mine = rp.EXPERIMENTS[0]
+    own = tmp_path / "own" / mine.name
+    own.mkdir(parents=True)
+    (own / "log.csv").write_text("t\n0\n")
+    (own / "config.toml").write_text(dumps_toml(rp.experiment_config(mine)))
+    check_study_folder(own.parent, "reproduce", [(mine.name, rp.experiment_config(mine))])   # no error

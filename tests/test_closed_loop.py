@@ -319,7 +319,7 @@ def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
 @pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met by the default: measured 0.508 / 0.544 s "
                    "with the certified rest design, whose linear observer keeps the stuck arm's damping when the feedback "
                    "breaks the motor free; feedback.at_rest=\"friction\" (DESIGN §7.5) meets it on the nominal model "
-                   "(0.124 / 0.192 s) but not with the model ±10 % off (montecarlo, 16 draws: one diverged, 10 of the "
+                   "(0.124 / 0.194 s) but not with the model ±10 % off (montecarlo, 16 draws: one diverged, 10 of the "
                    "others hunt above 2 N m; the certified design: none), "
                    "so it is not the default")
 def test_default_rest_design_recovery_target(rejection):
@@ -329,15 +329,16 @@ def test_default_rest_design_recovery_target(rejection):
 
 
 #: disturbance_rejection with feedback.at_rest = "friction" (DESIGN §7.5).
-#: Measured (recovery s; peak, max |e| over t >= 1 s in link counts; std u_fb over t >= 1 s N m):
-#: 2 ms 0.124 / 0.192, 27.8 / 34.6, 0.83 / 1.61, 1.22 / 1.51; 1 ms 0.126 / 0.183, 27.9 / 34.0,
-#: 0.84 / 1.24, 1.27 / 1.31; 4 ms 0.120 / 0.196, 29.1 / 41.4, 1.32 / 6.88, 1.39 / 2.30;
-#: plant.gravity = true (2 ms) 0.138 / 0.180, 27.5 / 31.9, 0.45 / 1.34, 1.26 / 1.49.
+#: Measured in 2.5 s runs with the SkylakeX OpenBLAS kernel (recovery s; peak, max |e| over t >= 1 s
+#: in link counts; std u_fb over t >= 1 s N m): 2 ms 0.124 / 0.194, 27.8 / 34.6, 0.81 / 1.84,
+#: 1.24 / 1.49; 1 ms 0.126 / 0.181, 27.9 / 34.0, 0.77 / 1.46, 1.26 / 1.35; 4 ms 0.120 / 0.256,
+#: 29.1 / 41.4, 1.03 / 8.74, 1.35 / 2.64; plant.gravity = true (2 ms) 0.140 / 0.188, 27.5 / 31.5,
+#: 0.47 / 1.44, 1.23 / 1.44 (another kernel: joint 2 back in 0.192, 0.183, 0.196, 0.180 s, DESIGN §7.5).
 FRICTION = 'feedback.at_rest="friction"'
 FRICTION_REST_CASES = {
     "2ms": ((FRICTION,), 2.0),
     "1ms": ((FRICTION, "timing.Ts=0.001", "sim.t_final=1.2"), 2.0),
-    "4ms": ((FRICTION, "timing.Ts=0.004", "sim.t_final=1.2"), 3.0),      # joint 2: 2.30 N m at 4 ms
+    "4ms": ((FRICTION, "timing.Ts=0.004", "sim.t_final=1.2"), 3.0),      # joint 2: 2.3–2.6 N m at 4 ms
     "gravity": ((FRICTION, "plant.gravity=true", "sim.t_final=1.2"), 2.0),
 }
 

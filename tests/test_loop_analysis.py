@@ -264,7 +264,8 @@ def test_analyze_writes_json_and_figures(tmp_path, capsys, flagship):
     out = tmp_path / "an"
     assert main(["analyze", "mr_ff_observer", "--out", str(out)]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["analysis.json", "loop_gain.png", "poles.png", "sensitivity.png"]
+    # config.toml: the configuration analysed (a run of another one written here later retires the analysis)
+    assert names == ["analysis.json", "config.toml", "loop_gain.png", "poles.png", "sensitivity.png"]
     info = json.loads((out / "analysis.json").read_text())
     assert info["period_s"] == 2e-3 and set(info["plants"]) == {"free", "stuck"}
     _, _, loops = flagship

@@ -30,35 +30,100 @@ def prepare_output_dir(out: str | Path) -> Path:
     return out
 
 
-#: files that mark a folder as another command's results (a run is never written into one)
-OTHER_RESULTS = {"report.md": "the report of `reproduce`", "sweep.csv": "the results of `sweep`",
-                 "montecarlo.csv": "the results of `montecarlo`"}
+def _is_report(folder: Path) -> bool:
+    """A `reproduce` report: report.md beside the aggregate metrics.json it writes."""
+    return (folder / "report.md").is_file() and (folder / "metrics.json").is_file()
+
+
+def _report_experiments(folder: Path) -> set[str]:
+    """The experiment names of the report in ``folder`` (the keys of its metrics.json)."""
+    try:
+        data = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    return set(data) if isinstance(data, dict) else set()
+
+
+def _holds_run(folder: Path) -> bool:
+    return (folder / "log.csv").is_file() and (folder / "config.toml").is_file()
+
+
+#: what marks a folder as a command's results (``kind``: the command that wrote it)
+def _results_kind(folder: Path) -> str | None:
+    if _is_report(folder):
+        return "reproduce"
+    for name, kind in (("sweep.csv", "sweep"), ("montecarlo.csv", "montecarlo")):
+        if (folder / name).is_file():
+            return kind
+    return None
+
+
+_WHAT = {"reproduce": "the report of `reproduce` (report.md)", "sweep": "the results of `sweep` (sweep.csv)",
+         "montecarlo": "the results of `montecarlo` (montecarlo.csv)", "run": "a run (log.csv, config.toml)"}
+
+
+def same_configuration(toml_text: str, config: ScenarioConfig) -> bool:
+    """Whether a written config.toml is ``config``, its scenario's description aside (``reproduce``
+    words each experiment's description itself)."""
+    import tomllib
+
+    try:
+        earlier = tomllib.loads(toml_text)
+    except tomllib.TOMLDecodeError:
+        return False
+    now = tomllib.loads(dumps_toml(config))
+    for table in (earlier, now):
+        table.get("scenario", {}).pop("description", None)
+    return earlier == now
 
 
 def check_run_folder(out: str | Path, config: ScenarioConfig, kind: str = "simulate") -> None:
     """Refuse, before anything runs, an output folder where this run would lose or contradict
-    what is there: a folder holding another command's results (``OTHER_RESULTS``: a reproduce
-    report, a sweep, a Monte Carlo study), an experiment folder of a reproduce report (its parent
-    holds report.md) with another configuration, and for ``analyze`` a folder holding a run of
-    another configuration (its analysis would sit beside that run's log). A run of another
-    configuration in a folder of one's own is replaced (``ResultWriter``)."""
+    what is there: a folder holding a study's results (a reproduce report, a sweep, a Monte Carlo
+    study), an experiment folder of a reproduce report (its parent is the report and names it)
+    with another configuration, and for ``analyze`` a folder holding a run of another
+    configuration (its analysis would sit beside that run's log). A run of another configuration
+    in a folder of one's own is replaced (``ResultWriter``)."""
     out = Path(out)
     if not out.is_dir():
         return
-    for name, what in OTHER_RESULTS.items():
-        if (out / name).is_file():
-            raise UserInputError(f"output folder {str(out)!r} holds {what} ({name}); write this run into "
-                                 "another folder (--out DIR)")
-    earlier = out / "config.toml"
-    if not earlier.is_file() or earlier.read_text(encoding="utf-8", errors="replace") == dumps_toml(config):
+    where = out.resolve()
+    found = _results_kind(where)
+    if found is not None:
+        raise UserInputError(f"output folder {str(out)!r} holds {_WHAT[found]}; write this run into another "
+                             "folder (--out DIR)")
+    earlier = where / "config.toml"
+    if not earlier.is_file() or same_configuration(earlier.read_text(encoding="utf-8", errors="replace"), config):
         return
-    if (out.parent / "report.md").is_file():
+    if _is_report(where.parent) and where.name in _report_experiments(where.parent):
         raise UserInputError(f"output folder {str(out)!r} is an experiment of the reproduce report in "
-                             f"{str(out.parent)!r} and holds another configuration; write this run into another "
+                             f"{str(where.parent)!r} and holds another configuration; write this run into another "
                              "folder (--out DIR)")
     if kind == "analyze":
         raise UserInputError(f"output folder {str(out)!r} holds a run of another configuration (its config.toml); "
                              "analyze into another folder (--out DIR), or simulate this configuration there first")
+
+
+def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
+    """Refuse, before anything runs, a folder for a study (``kind``: reproduce, sweep, montecarlo)
+    that holds a run or another command's results; for ``reproduce`` also, where the folder is
+    not already its report, an experiment folder (``experiments``: (name, configuration) pairs)
+    holding a run that is not that experiment's (an interrupted reproduce's runs are its own)."""
+    out = Path(out)
+    if not out.is_dir():
+        return
+    where = out.resolve()
+    found = _results_kind(where) or ("run" if _holds_run(where) else None)
+    if found is not None and found != kind:
+        raise UserInputError(f"output folder {str(out)!r} holds {_WHAT[found]}; write the {kind} into another "
+                             "folder (--out DIR)")
+    if kind == "reproduce" and found is None:
+        taken = sorted(name for name, config in experiments if _holds_run(where / name)
+                       and (where / name / "config.toml").read_text(encoding="utf-8", errors="replace")
+                       != dumps_toml(config))
+        if taken:
+            raise UserInputError(f"output folder {str(out)!r} is not a reproduce report but {str(out / taken[0])!r} "
+                                 f"holds a run; write the report into another folder (--out DIR)")
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -103,6 +168,7 @@ class ResultWriter:
         self.kind = kind
         earlier = self.out / "config.toml"
         self._earlier_config = earlier.read_text(encoding="utf-8", errors="replace") if earlier.is_file() else None
+        self._config = None
         self.stage = Path(tempfile.mkdtemp(dir=self.out, prefix=".staging-"))
 
     def path(self, name: str) -> Path:
@@ -115,6 +181,7 @@ class ResultWriter:
         self.path("metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
 
     def write_config(self, config: ScenarioConfig) -> None:
+        self._config = config
         self.path("config.toml").write_text(dumps_toml(config))
 
     def commit(self) -> list[Path]:
@@ -125,9 +192,8 @@ class ResultWriter:
             written.append(target)
         self.stage.rmdir()
         names = command_outputs(self.kind)
-        config = self.out / "config.toml"
-        if self.kind == "simulate" and self._earlier_config is not None and config in written \
-                and config.read_text(encoding="utf-8", errors="replace") != self._earlier_config:
+        if self.kind == "simulate" and self._earlier_config is not None and self._config is not None \
+                and not same_configuration(self._earlier_config, self._config):
             names |= command_outputs("analyze")   # the analysis of the configuration this run replaced
         retire_stale_outputs(self.out, written, names)
         return written

@@ -30,6 +30,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
+from ..config import RUNS
 from ..schema import ScenarioConfig
 from ..wiring.simulation import controller_system
 
@@ -41,7 +42,7 @@ def add_arguments(p) -> None:
     from ..config import add_config_arguments
 
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO)")
 
 
 def _complex_list(values) -> list:
@@ -272,6 +273,8 @@ def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]
     writer = ResultWriter(out, kind="analyze")
     try:
         writer.path("analysis.json").write_text(json.dumps(info, indent=2, allow_nan=False) + "\n")
+        if not (out / "config.toml").is_file():   # the configuration analysed, for a run written here later
+            writer.write_config(config)
         from ..outputs import plotting
 
         what = {"lqr": "LQR servo", "passivity": "passivity controller (linearized at rest)"}[info["feedback"]]
@@ -312,7 +315,7 @@ def summary_lines(info: dict) -> list[str]:
         for m in r["channel_margins"]:
             pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"
             lines.append(f"    channel {m['channel']}: gain margins {gain_margin_text(m)}, phase margin {pm}")
-        if any(m.get("gain_margin_lower") is not None for m in r["channel_margins"]):
+        if r["stable"] and any(m.get("gain_margin_lower") is not None for m in r["channel_margins"]):
             lines.append(LOWER_MARGIN_NOTE)
         d = r["disk_margin"]
         hi = "∞" if d["gain_range"][1] is None else f"{d['gain_range'][1]:.3f}"
@@ -324,7 +327,7 @@ def summary_lines(info: dict) -> list[str]:
 def command(args) -> int:
     config = cfg.load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
-    written, info = write_analysis(config, Path(args.out or Path("results") / name))
+    written, info = write_analysis(config, Path(args.out or Path(RUNS) / name))
     for line in summary_lines(info):
         print(line)
     for path in written:

@@ -24,6 +24,7 @@ from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
 from ..progress import Progress
+from ..config import RUNS
 from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute,
                     start_worker_server)
 from ..schema import ScenarioConfig
@@ -81,8 +82,9 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
             configs.append(cfg.load_config(scenario, config_file, list(sets) + extra))
         except UserInputError as err:
             raise UserInputError(f"{err} (in a drawn model; lower --spread)") from None
-    from ..outputs.output import prepare_output_dir
+    from ..outputs.output import check_study_folder, prepare_output_dir
 
+    check_study_folder(out, "montecarlo")
     lead = [f"{name}_factor{j + 1}" for name in DRAWN for j in range(len(draws[0][0][name]))]
     state: dict = {}
 
@@ -205,7 +207,7 @@ def add_arguments(p) -> None:
     p.add_argument("--spread", type=float, default=0.1, help="relative error bound, e.g. 0.2 for ±20 %% (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the number of CPUs)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: results/montecarlo_SCENARIO)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/montecarlo_SCENARIO)")
     p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
                    help="override one key for every draw, the value in TOML syntax (repeatable)")
@@ -216,7 +218,7 @@ def add_arguments(p) -> None:
 def command(args) -> int:
     import os
 
-    out = Path(args.out or Path("results") / f"montecarlo_{Path(args.scenario).stem}")
+    out = Path(args.out or Path(RUNS) / f"montecarlo_{Path(args.scenario).stem}")
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     files: list[Path] = []
     summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,

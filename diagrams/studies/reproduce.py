@@ -24,7 +24,7 @@ from multirate_arm.systems.errors import UserInputError
 from .. import config as cfg
 from ..config import load_config
 from ..outputs.graphviz import export_diagram
-from ..outputs.output import prepare_output_dir
+from ..outputs.output import check_study_folder, prepare_output_dir
 from ..outputs.runner import figure_marks, link_resolution, simulate_and_write
 from ..wiring.scenario_builders import build_scenario
 from ..schema import ScenarioConfig, SensorsSection
@@ -249,6 +249,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
             if jobs > 1:   # the workers' runs raise them again, each with its experiment's name
                 warnings.simplefilter("ignore")
             build_scenario(config)
+    check_study_folder(out, "reproduce", [(e.name, config) for e, config in configs])
     out = prepare_output_dir(out)
     tracker = Progress(step_weights([c for _, c in configs], load_config("mr_ff_observer").sim.t_final, jobs),
                        progress)

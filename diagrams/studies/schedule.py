@@ -25,13 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from ..schema import ScenarioConfig
+from ..config import RUNS
 
 
 def add_arguments(p) -> None:
     from ..config import add_config_arguments
 
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: results/SCENARIO_schedule)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO_schedule)")
 
 
 def design_schedule(config: ScenarioConfig):
@@ -92,7 +93,7 @@ def command(args) -> int:
     name = config.scenario.name
     require_tracking(config, "schedule chooses the sampling period along a tracking scenario's reference")
     design, trajectory, fixed, auto = design_schedule(config)   # before any folder is made
-    out = prepare_output_dir(args.out or Path("results") / f"{name}_schedule")
+    out = prepare_output_dir(args.out or Path(RUNS) / f"{name}_schedule")
     writer = ResultWriter(out, kind="schedule")
     info = {
         "scenario": name,

@@ -97,10 +97,11 @@ def plot_pareto(data: dict):
             points: dict = {}   # schedules that coincide (the same updates and error) share one label
             for p in d["auto"]:
                 points.setdefault((p["updates_per_s"], p[key]), []).append(p["tolerance"])
-            for (u, e), tolerances in points.items():
+            for i, ((u, e), tolerances) in enumerate(points.items()):
                 ax.plot(u, e, "s", color="C3", ms=8)
                 ax.annotate("auto τ = " + ", ".join(f"{t:.2g}" for t in tolerances), (u, e),
-                            textcoords="offset points", xytext=(-6, -13), ha="right", fontsize=8, color="C3")
+                            textcoords="offset points", xytext=(-6, -13 - 4 * i), ha="right", fontsize=8,
+                            color="C3")   # a little lower each: distinct points may be near
             ax.plot([], [], "s", color="C3", label="automatic schedule")
             ax.set_xscale("log")
             ax.set_yscale("log")

@@ -54,6 +54,7 @@ from pathlib import Path
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
+from ..config import RUNS
 from ..progress import Progress
 from ..schema import ScenarioConfig
 
@@ -341,7 +342,9 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
     check_executor(executor, scheduler)
     start_worker_server(executor, scheduler, jobs)   # its imports overlap the plan's parsing
     plan = SweepPlan(scenario, varies, config_file, sets)
-    from ..outputs.output import prepare_output_dir, retire_stale_outputs
+    from ..outputs.output import check_study_folder, prepare_output_dir, retire_stale_outputs
+
+    check_study_folder(out, "sweep")
 
     state: dict = {}
 
@@ -961,7 +964,7 @@ def add_arguments(p) -> None:
                         "the sweep is the cartesian product)")
     p.add_argument("--jobs", metavar="J", type=int, default=None,
                    help="worker processes (default: the number of CPUs, at most the number of runs)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: results/sweep_SCENARIO)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/sweep_SCENARIO)")
     p.add_argument("--config", metavar="FILE", help="your own TOML file, applied over the scenario")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
                    help="override one key for every run, the value in TOML syntax (repeatable)")
@@ -977,7 +980,7 @@ def command(args) -> int:
 
     Prints every file written (stdout), then the warnings and failed runs (stderr)."""
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    out = Path(args.out or Path("results") / f"sweep_{Path(args.scenario).stem}")
+    out = Path(args.out or Path(RUNS) / f"sweep_{Path(args.scenario).stem}")
     try:
         result = sweep(args.scenario, args.varies, jobs, out, args.config, args.sets,
                        quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False),

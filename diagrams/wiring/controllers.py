@@ -315,9 +315,9 @@ CERTIFIED_REST = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416,
 #: friction_rest_design). Kalman: disturbance random walk per joint [(N m)²/s], unmodelled motor
 #: torque per joint [(N m)² s]; LQR weights on [φ, q, φ', q', ∫q] (R = I). Found by an evolution
 #: strategy on a one-joint-per-axis surrogate with the friction law, then checked on the full
-#: plant: disturbance_rejection recovers in 0.124 / 0.192 s at T_s = 2 ms (certified: 0.508 /
-#: 0.544 s), 0.126 / 0.183 s at 1 ms, 0.120 / 0.196 s at 4 ms (joint 2 there not back within 2 s
-#: with the Sandybridge BLAS kernel, DESIGN §7.4); with the controllers' model ±10 %
+#: plant: disturbance_rejection recovers in 0.124 / 0.194 s at T_s = 2 ms (certified: 0.508 /
+#: 0.544 s), 0.126 / 0.181 s at 1 ms, 0.120 / 0.256 s at 4 ms (SkylakeX BLAS kernel; joint 2 at
+#: 4 ms not back within 2 s with the Sandybridge kernel, DESIGN §7.5); with the controllers' model ±10 %
 #: off it hunts (§7.5), so it is opt-in.
 FRICTION_REST = dict(disturbance_noise=(5.95, 11.32), torque_noise=(7.05e-4, 2.218e-4),
                      weights=([6.65e7, 1.529e7, 2.63e7, 5.17e8, 1.19e3, 6.935e5, 4.27e6, 1.322e4, 3.37e13, 4.537e12],
@@ -581,6 +581,8 @@ def lqr_weights(config: ScenarioConfig, params):
 
     fb = config.feedback
     num_joints = params.num_joints
+    if fb.Q and fb.R:
+        return fb.Q, fb.R   # the named set is not used
     kind = weights_name(config, num_joints)
     if kind == "table2":
         Qd, Rd = table2_lqr_weights(num_joints)

@@ -114,8 +114,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     trajectory = ctl.make_trajectory(config)
     ctl.check_trajectory_fits(config, trajectory)
     model = ctl.controller_model(config)
-    if fb_kind == "lqr" and not len(config.feedback.Q):
-        ctl.weights_name(config, model.params.num_joints)   # a two-joint set on another arm: refused first
+    if fb_kind == "lqr":
+        ctl.lqr_weights(config, model.params)   # a two-joint weight set on another arm: refused before any design
     # A sampling schedule (§9): the simulation's clock is its base tick, the systems follow it.
     schedule = sched.run_schedule(config, model, trajectory)
     timing = sample_hold = None

@@ -10,8 +10,8 @@ flag:
     u_gated(t) = (1 − f(k)) u_fb(t) with cut_feedback, else u_fb(t),   t ∈ [kT_s, (k+1)T_s)
 
 r(k) is the residual of the observer's update at kT_s, the same update whose estimate the
-feedback torque of [kT_s, (k+1)T_s) uses: a reading that trips the threshold never reaches the
-torque (no detection latency).
+feedback torque of [kT_s, (k+1)T_s) uses: with ``cut_feedback`` a reading that trips the
+threshold never reaches the torque (no detection latency).
 
 Ports: inputs ``residual`` (p), ``feedback_torque`` (m); outputs ``fault_flag`` (1),
 ``gated_torque`` (m). Period T_s.
