@@ -48,8 +48,8 @@ def _holds_run(folder: Path) -> bool:
     return (folder / "log.csv").is_file() and (folder / "config.toml").is_file()
 
 
-#: what marks a folder as a command's results (``kind``: the command that wrote it)
 def _results_kind(folder: Path) -> str | None:
+    """The study whose results ``folder`` holds (reproduce, sweep, montecarlo), or None."""
     if _is_report(folder):
         return "reproduce"
     for name, kind in (("sweep.csv", "sweep"), ("montecarlo.csv", "montecarlo")):
