@@ -319,7 +319,7 @@ def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
 @pytest.mark.xfail(strict=True, reason="acceptance recovery <= 0.4 s not met by the default: measured 0.508 / 0.544 s "
                    "with the certified rest design, whose linear observer keeps the stuck arm's damping when the feedback "
                    "breaks the motor free; feedback.at_rest=\"friction\" (DESIGN §7.5) meets it on the nominal model "
-                   "(0.124 / 0.194 s) but not with the model ±10 % off (montecarlo, 16 draws: one diverged, 10 of the "
+                   "(0.124 / 0.194 s) but not with the model ±10 % off (montecarlo, 16 draws: one diverged, 9 of the "
                    "others hunt above 2 N m; the certified design: none), "
                    "so it is not the default")
 def test_default_rest_design_recovery_target(rejection):
