@@ -525,3 +525,21 @@ def test_readme_seven_joint_closed_loop_through_the_command_line(tmp_path, capsy
         assert np.max(np.abs(e[rest])) <= 10 * count, i
         assert np.std(log[f"ufb{i}"][rest]) <= 2.0, i
         assert metrics["joints"][f"joint{i}"]["rest_feedback_torque_std_Nm"] <= 2.0, i   # from 0.4 s after
+
+
+def test_a_configuration_error_after_a_design_warning_is_the_only_line(tmp_path, capsys):
+    """observer.poles with the Kalman gain is refused while the scenario is built, after the
+    feedforward's B_l warning on this arm: only the error's line is printed (the warning is
+    about a design that is not built); the same build without the mistake prints the warning."""
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 1.0")
+    assert main(["simulate", "mr_ff_observer", "--config", toml, "--set", "observer.poles=[0.5]",
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        'multirate-arm: error: observer.poles is set but observer.gain = "kalman" does not use poles; '
+        'set observer.gain = "poles" to place them']
+    assert main(["analyze", "mr_ff_observer", "--config", toml, "--set", "observer.poles=[0.5]",
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert len(capsys.readouterr().err.splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
+    assert main(["analyze", "mr_ff_observer", "--config", toml, "--out", str(tmp_path / "good")]) == 0
+    assert "warning: lifted input matrix B_l has cond" in capsys.readouterr().err

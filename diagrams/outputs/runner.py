@@ -201,11 +201,34 @@ def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, form
         plotting.save(fig, writer.path(stem), formats)
 
 
+class deferred_warnings:
+    """Hold the warnings given inside the block and give them on a clean exit only: a design
+    warning raised before a configuration error would otherwise stand beside the error's one
+    line (the error says what to change; the warning is about a design that is not built)."""
+
+    def __enter__(self):
+        import warnings
+
+        self._catch = warnings.catch_warnings(record=True)
+        self._caught = self._catch.__enter__()
+        return self
+
+    def __exit__(self, kind, value, traceback):
+        import warnings
+
+        self._catch.__exit__(kind, value, traceback)
+        if kind is None:
+            for w in self._caught:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        return False
+
+
 def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folder: bool = True):
     """Validate and build, then create ``out``, run, and write all files (or none).
     ``check_folder``: refuse a folder holding other results first (``check_run_folder``; off for
     ``reproduce``, which owns its experiment folders)."""
-    scenario = build_scenario(config)
+    with deferred_warnings():
+        scenario = build_scenario(config)
     if check_folder:
         check_run_folder(out, config)
     out = prepare_output_dir(out)

@@ -267,8 +267,11 @@ def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]
     """Analyze ``config`` and write analysis.json and the figures into ``out`` (all or nothing)."""
     from ..outputs.output import ResultWriter, check_run_folder, prepare_output_dir
 
+    from ..outputs.runner import deferred_warnings
+
     check_run_folder(out, config, kind="analyze")
-    info, analyses = analyze_config(config)
+    with deferred_warnings():
+        info, analyses = analyze_config(config)
     out = prepare_output_dir(out)
     writer = ResultWriter(out, kind="analyze")
     try:
