@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -201,26 +203,15 @@ def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, form
         plotting.save(fig, writer.path(stem), formats)
 
 
-class deferred_warnings:
+@contextlib.contextmanager
+def deferred_warnings():
     """Hold the warnings given inside the block and give them on a clean exit only: a design
     warning raised before a configuration error would otherwise stand beside the error's one
     line (the error says what to change; the warning is about a design that is not built)."""
-
-    def __enter__(self):
-        import warnings
-
-        self._catch = warnings.catch_warnings(record=True)
-        self._caught = self._catch.__enter__()
-        return self
-
-    def __exit__(self, kind, value, traceback):
-        import warnings
-
-        self._catch.__exit__(kind, value, traceback)
-        if kind is None:
-            for w in self._caught:
-                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-        return False
+    with warnings.catch_warnings(record=True) as caught:
+        yield
+    for w in caught:   # not reached when the block raised
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
 
 def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folder: bool = True):
@@ -245,8 +236,6 @@ def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folde
             write_figures(writer, config, err.result.columns, name, ("png", "svg"),
                           figure_marks(config, err.result.columns, str(err)))
         except Exception as plot_error:  # noqa: BLE001
-            import warnings
-
             warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
         writer.commit()
         raise

@@ -266,7 +266,6 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
 def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]:
     """Analyze ``config`` and write analysis.json and the figures into ``out`` (all or nothing)."""
     from ..outputs.output import ResultWriter, check_run_folder, prepare_output_dir
-
     from ..outputs.runner import deferred_warnings
 
     check_run_folder(out, config, kind="analyze")
