@@ -110,9 +110,9 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_config(args) -> int:
-    from .config import dumps_toml, load_config
+    from .config import dumps_toml, load_config, printed_table
 
-    print(dumps_toml(load_config(args.scenario, args.config, args.sets), annotate=True), end="")
+    print(dumps_toml(printed_table(load_config(args.scenario, args.config, args.sets)), annotate=True), end="")
     return 0
 
 

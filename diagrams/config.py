@@ -273,6 +273,20 @@ def dumps_toml(config: ScenarioConfig, annotate: bool = False) -> str:
     return "\n".join(lines)
 
 
+def printed_table(config: ScenarioConfig) -> dict:
+    """The raw table that ``multirate-arm config`` prints: with a rigid ``plant.urdf`` without the
+    Table 1 link keys (``_TABLE1_KEYS``), which that arm takes from its URDF and refuses when set;
+    loading the printed text gives the same configuration."""
+    table = config.to_dict()
+    urdf = config.plant.urdf
+    if urdf:
+        from multirate_arm.systems.plant.urdf_arm import is_flexible_form
+
+        if not is_flexible_form(urdf):
+            table["plant"] = {k: v for k, v in table["plant"].items() if k not in _TABLE1_KEYS}
+    return table
+
+
 # --- typed views of the configuration ----------------------------------------------------------
 _TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
 

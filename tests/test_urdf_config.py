@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import re
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -280,6 +281,26 @@ def test_readme_my_arm_toml_is_a_valid_seven_joint_configuration(tmp_path):
     config = cfg.load_config("mr_ff_observer", str(path))
     assert config.num_joints == 7 and config.plant.gravity and len(config.disturbance.torque) == 7
     assert cfg.arm_parameters(config).torque_limit == tuple(EFFORT)
+
+
+def test_config_of_a_urdf_arm_leaves_out_the_table1_keys_and_round_trips(tmp_path, capsys):
+    """`multirate-arm config … --config my_arm.toml` printed the two-link arm's Table 1 keys
+    (Mr1, R, l1, …), which this arm takes from its URDF and refuses when set; they are left out,
+    and the printed text loads as the same configuration."""
+    (tmp_path / "tests" / "data").mkdir(parents=True)
+    (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
+    path = tmp_path / "my_arm.toml"
+    path.write_text(readme_arm_toml())
+    assert main(["config", "mr_ff_observer", "--config", str(path)]) == 0
+    printed = capsys.readouterr().out
+    plant = tomllib.loads(printed)["plant"]
+    assert not set(plant) & {"Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2"}
+    assert {"Im", "k", "urdf", "joints"} <= set(plant)
+    again = tmp_path / "printed.toml"
+    again.write_text(printed)
+    assert cfg.load_config("mr_ff_observer", str(again)).to_dict() == cfg.load_config("mr_ff_observer", str(path)).to_dict()
+    assert main(["config", "mr_ff_observer"]) == 0   # the generated two-link arm keeps them
+    assert "Mr1 = 2.21" in capsys.readouterr().out
 
 
 def test_readme_my_arm_commands_build_as_written(tmp_path):
