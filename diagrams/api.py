@@ -81,7 +81,9 @@ class Run:
         self.config = config
         self.data = {name: np.asarray(v, dtype=float) for name, v in columns.items()}
         # the metrics exactly as metrics.json holds them (plain JSON types)
-        self.metrics = json.loads(json.dumps(metrics, allow_nan=True))
+        from .outputs.output import json_text
+
+        self.metrics = json.loads(json_text(metrics))
         self.scenario = scenario
 
     @property

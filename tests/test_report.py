@@ -226,3 +226,19 @@ def test_settling_figures_from_a_log():
                                        {"mr_ff_observer": metrics}))
     assert "| mr_ff_observer | 2.00e-05 / 1.00e-05 | 1.60 / 1.08 | 3.00e-06 / 4.00e-06 |" in text
     assert "0.200 / none" in text
+
+
+def test_json_files_are_strict_json():
+    """NaN and ±inf have no JSON spelling: every JSON file the tool writes spells them null
+    (`json_text`), through nested dicts and lists, and keeps finite numbers exactly."""
+    import json
+
+    import numpy as np
+
+    from multirate_arm.diagrams.outputs.output import json_text
+
+    data = {"a": float("nan"), "b": [1.5, float("inf"), {"c": -float("inf"), "d": np.float64("nan")}],
+            "e": (0.1, 2), "f": None, "g": "NaN"}
+    text = json_text(data)
+    assert json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the JSON")) == \
+        {"a": None, "b": [1.5, None, {"c": None, "d": None}], "e": [0.1, 2], "f": None, "g": "NaN"}

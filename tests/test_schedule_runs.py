@@ -156,6 +156,8 @@ def test_pareto_front_and_its_log_log_interpolation():
     mid = np.sqrt(812 * 1625)                         # halfway on a log axis: the geometric mean
     assert front_at(front, mid) == pytest.approx(np.sqrt(1.44e-3 * 1.04e-3), rel=1e-12)
     assert front_at(front, 5000) == pytest.approx(1.04e-3)  # held flat past the end
+    for u, e in front:   # at its own points exactly (a schedule equal to a fixed period is on the front)
+        assert front_at(front, u) == e
 
 
 @pytest.mark.filterwarnings("ignore:lifted input matrix")

@@ -52,6 +52,10 @@ def _rows(t, times):
     return rows
 
 
+def _refuse_constant(name):
+    raise ValueError(f"{name} is not JSON")
+
+
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @pytest.mark.parametrize("kind", list(SCENARIOS))
 def test_switching_schedule_through_the_cli(tmp_path, kind):
@@ -67,8 +71,11 @@ def test_switching_schedule_through_the_cli(tmp_path, kind):
         args += ["--set", item]
     assert main(args) == 0
     log = _log(out / "log.csv")
-    metrics = json.loads((out / "metrics.json").read_text())
+    # strict JSON: a single-rate baseline has no lifted model, and its cond_Bl is null, not NaN
+    # (Python's NaN token, which JavaScript's and other strict parsers refuse)
+    metrics = json.loads((out / "metrics.json").read_text(), parse_constant=_refuse_constant)
     assert metrics["schedule"] == ENTRIES and metrics["N"] == 1 and "incomplete" not in metrics
+    assert metrics["cond_Bl"] is None
     config = load_config(SCENARIOS[kind], sets=sets[1:])
     samples = SampleClock(Schedule.from_entries(ENTRIES)).count(config.sim.t_final)
     assert metrics["controller_updates"] == 4 * samples      # ff "frame" + release, observer, servo

@@ -16,6 +16,23 @@ from ..config import dumps_toml
 from ..schema import ScenarioConfig
 
 
+def finite_or_null(data):
+    """``data`` with every NaN and ±inf float replaced by None (JSON has no spelling for them:
+    Python's ``NaN`` token is refused by strict parsers), through dicts, lists and tuples."""
+    if isinstance(data, dict):
+        return {k: finite_or_null(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [finite_or_null(v) for v in data]
+    if isinstance(data, (float, np.floating)) and not np.isfinite(data):
+        return None
+    return data
+
+
+def json_text(data) -> str:
+    """Strict JSON (RFC 8259) of ``data``, indented, a non-finite number written as null."""
+    return json.dumps(finite_or_null(data), indent=2, allow_nan=False) + "\n"
+
+
 def prepare_output_dir(out: str | Path) -> Path:
     """Create ``out`` if needed and prove it writable, before any simulation runs."""
     out = Path(out)
@@ -178,7 +195,7 @@ class ResultWriter:
         write_csv(self.path("log.csv"), columns)
 
     def write_metrics(self, metrics: dict) -> None:
-        self.path("metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
+        self.path("metrics.json").write_text(json_text(metrics))
 
     def write_config(self, config: ScenarioConfig) -> None:
         self._config = config

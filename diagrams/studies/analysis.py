@@ -21,7 +21,6 @@ of S and T up to Nyquist), ``loop_gain.png`` (each channel's loop with the other
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -265,7 +264,7 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
 
 def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]:
     """Analyze ``config`` and write analysis.json and the figures into ``out`` (all or nothing)."""
-    from ..outputs.output import ResultWriter, check_run_folder, prepare_output_dir
+    from ..outputs.output import ResultWriter, check_run_folder, json_text, prepare_output_dir
     from ..outputs.runner import deferred_warnings
 
     check_run_folder(out, config, kind="analyze")
@@ -274,7 +273,7 @@ def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]
     out = prepare_output_dir(out)
     writer = ResultWriter(out, kind="analyze")
     try:
-        writer.path("analysis.json").write_text(json.dumps(info, indent=2, allow_nan=False) + "\n")
+        writer.path("analysis.json").write_text(json_text(info))
         if not (out / "config.toml").is_file():   # the configuration analysed, for a run written here later
             writer.write_config(config)
         from ..outputs import plotting

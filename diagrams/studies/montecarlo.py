@@ -14,7 +14,6 @@ progress line per finished draw goes to stderr (``--quiet``: none).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -82,7 +81,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
             configs.append(cfg.load_config(scenario, config_file, list(sets) + extra))
         except UserInputError as err:
             raise UserInputError(f"{err} (in a drawn model; lower --spread)") from None
-    from ..outputs.output import check_study_folder, prepare_output_dir
+    from ..outputs.output import check_study_folder, json_text, prepare_output_dir
 
     check_study_folder(out, "montecarlo")
     lead = [f"{name}_factor{j + 1}" for name in DRAWN for j in range(len(draws[0][0][name]))]
@@ -116,7 +115,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
 
     summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
     ticker.done(f"{summary['stable_runs']} stable")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.json").write_text(json_text(summary))
     figure = plot_distribution(sink.rows, summary, out / "montecarlo.png")
     if files is not None:
         files += [out / "montecarlo.csv", out / "summary.json", figure]

@@ -9,7 +9,6 @@ this run's metrics and logs.
 
 from __future__ import annotations
 
-import json
 import platform
 import sys
 import time
@@ -24,7 +23,7 @@ from multirate_arm.systems.errors import UserInputError
 from .. import config as cfg
 from ..config import load_config
 from ..outputs.graphviz import export_diagram
-from ..outputs.output import check_study_folder, prepare_output_dir
+from ..outputs.output import check_study_folder, json_text, prepare_output_dir
 from ..outputs.runner import figure_marks, link_resolution, simulate_and_write
 from ..wiring.scenario_builders import build_scenario
 from ..schema import ScenarioConfig, SensorsSection
@@ -228,6 +227,11 @@ def experiment_config(e: Experiment) -> dict:
     return config.replace("scenario", name=e.name, description=e.caption)
 
 
+def _condition_text(cond) -> str:
+    """cond(B_l) for the report: a single-rate baseline has no lifted model (None or NaN)."""
+    return f"{cond:.3g}" if cond is not None and np.isfinite(cond) else "none (single-rate, no lifted model)"
+
+
 def read_log(path: Path) -> dict[str, np.ndarray]:
     """The columns of a run's log.csv."""
     path = Path(path)
@@ -278,7 +282,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
     text = report_markdown(rows, diagram_path.name, total, configs=config_of, series=series, logs=logs,
                            overlay=overlay, diagram_note=note, flagship_diagram=flagship.diagram)
     (out / "report.md").write_text(text + comparison + robustness + pareto)
-    (out / "metrics.json").write_text(json.dumps({e.name: m for e, m in rows}, indent=2) + "\n")
+    (out / "metrics.json").write_text(json_text({e.name: m for e, m in rows}))
     if progress is not None:
         progress(f"wrote {out / 'report.md'} ({total:.1f} s)")
     return out / "report.md"
@@ -937,7 +941,7 @@ def report_markdown(rows, diagram_name: str, total_s: float, configs: dict | Non
         lines += [f"## {e.name}", "", e.caption + ".", "",
                   f"Configuration: `multirate-arm simulate {e.scenario}"
                   + "".join(f" --set {s}" for s in e.sets) + "`; "
-                  f"cond(B_l) = {m.get('cond_Bl', float('nan')):.3g}; wall time {m['wall_time_s']:.2f} s "
+                  f"cond(B_l) = {_condition_text(m.get('cond_Bl'))}; wall time {m['wall_time_s']:.2f} s "
                   f"(real-time factor {m['realtime_factor']:.1f}).", ""]
         for fig in ("angles", "control", "error"):
             lines.append(f"![{e.name} {fig}]({e.name}/{fig}.png)")

@@ -19,7 +19,6 @@ and candidate, controller updates per second against every fixed candidate) and
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +86,7 @@ def plot_schedule(design, trajectory, t_final: float, title: str):
 
 def command(args) -> int:
     from ..config import load_config, require_tracking
-    from ..outputs.output import ResultWriter, prepare_output_dir
+    from ..outputs.output import ResultWriter, json_text, prepare_output_dir
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
@@ -108,7 +107,7 @@ def command(args) -> int:
         "controller_updates_per_s": auto,
         "fixed_controller_updates_per_s": fixed,
     }
-    writer.path("schedule.json").write_text(json.dumps(info, indent=2) + "\n")
+    writer.path("schedule.json").write_text(json_text(info))
     fig = plot_schedule(design, trajectory, config.sim.t_final,
                         f"{name}: automatic schedule within {design.tolerance:.2g} rad (§9)")
     fig.savefig(writer.path("schedule.png"), dpi=110)

@@ -11,7 +11,6 @@ Part of ``multirate-arm reproduce`` (``schedule_pareto.png`` and a report sectio
 
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 
@@ -53,7 +52,12 @@ def pareto_front(points) -> list[tuple[float, float]]:
 
 
 def front_at(front, u: float) -> float:
-    """The front's error at u updates/s, interpolated log-log (held flat beyond its ends)."""
+    """The front's error at u updates/s, interpolated log-log (held flat beyond its ends); at one
+    of its own points exactly that point's error (exp(log(e)) rounds: a schedule equal to a fixed
+    period then compared as 1.0000000000000009 times the front, "above" it)."""
+    for point_u, point_e in front:
+        if u == point_u:
+            return float(point_e)
     us, es = np.log([p[0] for p in front]), np.log([p[1] for p in front])
     return float(np.exp(np.interp(np.log(u), us, es)))
 
@@ -123,9 +127,11 @@ def plot_pareto(data: dict):
 def pareto_section(out: Path, progress=None) -> str:
     """Run the cases, write ``schedule_pareto.png`` and ``schedule_pareto.json`` into ``out``,
     and return the report section (markdown)."""
+    from ..outputs.output import json_text, prepare_output_dir
+
+    out = prepare_output_dir(out)   # before the runs: an unwritable folder is refused at once
     data = run_pareto(progress)
-    out = Path(out)
-    (out / "schedule_pareto.json").write_text(json.dumps(data, indent=2) + "\n")
+    (out / "schedule_pareto.json").write_text(json_text(data))
     fig = plot_pareto(data)
     fig.savefig(out / "schedule_pareto.png", dpi=110)
     import matplotlib.pyplot as plt
