@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import NamedTuple
 
@@ -48,18 +49,37 @@ def _toml_text(key: str, value) -> str:
 
 def override_sets(overrides: dict) -> list[str]:
     """``--set`` strings from keyword overrides (``"timing.Ts"`` or ``timing__Ts``)."""
-    sets = []
+    sets, given = [], {}
     for key, value in overrides.items():
         dotted = key.replace("__", ".")
         if dotted.count(".") != 1:
             raise UserInputError(f"override {key!r}: a key is TABLE.NAME, e.g. \"timing.Ts\" (or timing__Ts=...)")
+        if dotted in given:
+            raise UserInputError(f"override {dotted} is given twice ({given[dotted]!r} and {key!r}); give it once")
+        given[dotted] = key
         sets.append(f"{dotted}={_toml_text(dotted, value)}")
     return sets
 
 
-def configure(scenario: str, config_file: str | None = None, **overrides) -> dict:
-    """The effective configuration, exactly as ``multirate-arm config`` prints it."""
-    return cfg.load_config(scenario, config_file, override_sets(overrides))
+def _path_argument(name: str, value, optional: bool = True) -> str | None:
+    """A str or os.PathLike argument as text; anything else a one-line error naming ``name``."""
+    if value is None and optional:
+        return None
+    if isinstance(value, (str, os.PathLike)):
+        return os.fspath(value)
+    hint = ("; overrides are keyword arguments, e.g. simulate(\"mr_ff_observer\", **{\"timing.Ts\": 0.001})"
+            if isinstance(value, dict) else "")
+    what = "a scenario name or a scenario .toml file" if name == "scenario" else \
+        ("a .toml file or None" if name == "config_file" else "a folder or None")
+    raise UserInputError(f"{name} = {value!r}: must be {what} (str or pathlib.Path){hint}")
+
+
+def configure(scenario: str, config_file: str | None = None, **overrides) -> ScenarioConfig:
+    """The effective configuration (a ``ScenarioConfig``; ``multirate-arm config`` prints it as
+    TOML): the scenario (a shipped name or a .toml file, str or pathlib.Path), then
+    ``config_file``, then the overrides."""
+    return cfg.load_config(_path_argument("scenario", scenario, optional=False),
+                           _path_argument("config_file", config_file), override_sets(overrides))
 
 
 def analyze(scenario: str, config_file: str | None = None, **overrides) -> dict:
@@ -125,10 +145,13 @@ class Run:
 
     def save(self, out, figures: bool = True) -> list[Path]:
         """Write log.csv, metrics.json, config.toml and (``figures``) the PNG/SVG figures into
-        ``out``, as ``simulate`` does."""
-        from .outputs.output import ResultWriter, check_run_folder, prepare_output_dir
-        from .outputs.runner import write_figures
+        ``out``, as ``simulate`` does (a diverged run's figures marked as diverged, up to the stop)."""
+        import warnings
 
+        from .outputs.output import ResultWriter, check_run_folder, prepare_output_dir
+        from .outputs.runner import figure_marks, write_figures
+
+        out = _path_argument("out", out, optional=False)
         check_run_folder(out, self.config)
         writer = ResultWriter(prepare_output_dir(out))
         try:
@@ -137,6 +160,12 @@ class Run:
             writer.write_config(self.config)
             if figures and not self.metrics.get("incomplete"):
                 write_figures(writer, self.config, self.data, self.name, formats=("png", "svg"))
+            elif figures:   # as the command line: a plotting failure on a wild log must not cost the log
+                try:
+                    write_figures(writer, self.config, self.data, self.name, ("png", "svg"),
+                                  figure_marks(self.config, self.data, self.metrics.get("error") or "diverged"))
+                except Exception as plot_error:  # noqa: BLE001
+                    warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
             return writer.commit()
         except BaseException:
             writer.discard()
@@ -153,6 +182,7 @@ def simulate(scenario: str, config_file: str | None = None, out=None, **override
     from .wiring.simulation import SimulationDiverged
 
     config = configure(scenario, config_file, **overrides)
+    out = _path_argument("out", out)
     if out is not None:   # refused before the run, not after it
         from .outputs.output import check_run_folder
 

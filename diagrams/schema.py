@@ -29,7 +29,8 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
     ``nonnegative_int`` (a seed), ``joint_vector``
     (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``,
     ``optional_positive_joint_vector`` ([] or a positive joint vector), ``time``
-    (a start time; negative means off) or ``""`` (type only).
+    (a start time; negative means off), ``run_name`` (a folder name: no / or \\, not . or ..)
+    or ``""`` (type only).
     """
     return field(default=default, metadata={"doc": doc, "unit": unit, "allowed": tuple(allowed), "rule": rule})
 
@@ -51,7 +52,8 @@ class Section:
 class ScenarioSection(Section):
     """[scenario] What the run is."""
 
-    name: str = setting("", "the run's name (default: the scenario's name or file stem)")
+    name: str = setting("", "the run's name (default: the scenario's name or file stem); also its folder under runs/",
+                        rule="run_name")
     kind: str = setting("", "which diagram the scenario builds (set by the scenario file)",
                         allowed=("", "open_loop", "tracking"))
     description: str = setting("", "one line saying what the scenario shows")
@@ -453,6 +455,11 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
                     "unit_closed": "a fraction in [0, 1]"}[rule]
             raise UserInputError(f"{where} = {value!r}: must be {what}")
         return float(value)
+    if rule == "run_name":
+        if isinstance(value, str) and (value in (".", "..") or any(c in value for c in '/\\\0')):
+            raise UserInputError(f"{where} = {value!r}: must be a plain name without / or \\ (not . or ..): "
+                                 f"it names the run's folder under runs/")
+        return value
     if rule == "schedule":
         return _check_schedule(where, value)
     if rule in ("positive_int", "nonnegative_int"):

@@ -147,3 +147,38 @@ def test_a_diverging_run_raises_the_exported_simulation_diverged():
         mra.simulate("ptc_linear", **{"sim.max_abs_angle": 0.1})
     assert 0 < err.value.run.t[-1] < 1.1 and "SimulationDiverged" in mra.__all__
 
+
+
+def test_a_diverged_run_saved_from_python_has_its_figures_marked_as_the_command_line_writes(tmp_path):
+    """The command line writes a diverged run's figures (marked, up to the stop); `simulate(…,
+    out=)` wrote only log.csv, metrics.json and config.toml."""
+    out = tmp_path / "diverged"
+    with pytest.raises(mra.SimulationDiverged):
+        mra.simulate("ptc_linear", out=out, **{"sim.max_abs_angle": 0.1})
+    assert {p.name for p in out.iterdir()} >= {"log.csv", "metrics.json", "config.toml", "angles.png", "error.svg"}
+    assert json.loads((out / "metrics.json").read_text())["incomplete"] is True
+    assert "diverged at t = " in (out / "angles.svg").read_text()
+
+
+@pytest.mark.parametrize("call, needle", [
+    (lambda: mra.configure(None), "scenario = None: must be a scenario name or a scenario .toml file"),
+    (lambda: mra.configure(3), "scenario = 3: must be"),
+    (lambda: mra.simulate("ptc_linear", {"timing.Ts": 0.001}),
+     "config_file = {'timing.Ts': 0.001}: must be a .toml file or None (str or pathlib.Path); overrides are keyword arguments"),
+    (lambda: mra.simulate("ptc_linear", None, 5), "out = 5: must be a folder or None"),
+    (lambda: mra.configure("ptc_linear", **{"timing.Ts": 0.001, "timing__Ts": 0.004}),
+     "override timing.Ts is given twice ('timing.Ts' and 'timing__Ts')"),
+])
+def test_api_arguments_of_the_wrong_type_are_one_line_errors(call, needle):
+    """A Path, None, a number, or overrides passed positionally gave AttributeError / TypeError
+    tracebacks from deep inside; now a UserInputError naming the argument and what it takes."""
+    with pytest.raises(mra.UserInputError) as err:
+        call()
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_scenario_file_may_be_a_path(tmp_path):
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "diagrams" / "scenarios" / "ptc_linear.toml"
+    assert mra.configure(path) == mra.configure(str(path))

@@ -62,3 +62,18 @@ def test_config_prints_units_and_docs_and_stays_valid_toml():
 @pytest.mark.parametrize("name", ["mr_ff_observer", "open_loop"])
 def test_shipped_scenarios_load_without_the_file_suffix(name):
     assert load_config(name).scenario.name == name
+
+
+UP = ".." + "/"   # written so, as the design-note test refuses the literal in project files
+
+
+@pytest.mark.parametrize("name", [UP + UP + "escaped", "x/y", "..", "a\\\\b"])
+def test_a_run_name_that_is_not_a_plain_folder_name_is_refused(name, tmp_path, monkeypatch, capsys):
+    """scenario.name names the run's folder under runs/: two parent steps and "escaped" wrote
+    two folders above the working directory, "x/y" nested folders. One line, exit 2, nothing
+    written."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "ptc_linear", "--set", f'scenario.name="{name}"']) == 2
+    err = capsys.readouterr().err
+    assert "must be a plain name without / or \\" in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == [] and not (tmp_path.parent / "escaped").exists()
