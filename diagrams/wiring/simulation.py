@@ -146,17 +146,45 @@ def _urdf_step_choice(config: ScenarioConfig):
     return choose_fixed_step(arm.params, M, period=config.timing.Ts), (arm.params, M)
 
 
-def integrator_step(config: ScenarioConfig) -> float:
-    """sim.max_step, or T_s/4 when it is 0 (see ``uses_error_control`` for an arm from its URDF).
-    A user's fixed RK3 step on an arm from its URDF longer than the safe step of its stiffest
-    mode at sim.q0 (``integration_step.check_fixed_step``): an ``IntegrationStepWarning``."""
+def _step_choice(config: ScenarioConfig):
+    """(``choose_fixed_step`` at M(sim.q0) with the period T_s, (params, M)) for the generated
+    two-link arm or an arm from its rigid URDF; (None, None) for a URDF already in the flexible
+    form (its model is not known here) or the linear plant."""
+    if config.sim.plant == "linear":
+        return None, None
+    if config.plant.urdf:
+        return _urdf_step_choice(config)
+    from .. import config as cfg
+    from multirate_arm.systems.models.integration_step import choose_fixed_step
+    from multirate_arm.systems.plant.parameters import mass_matrix_table1
+
+    params = cfg.arm_parameters(config, "plant")
+    M = mass_matrix_table1(params, float(config.sim.q0[1]))
+    return choose_fixed_step(params, M, period=config.timing.Ts), (params, M)
+
+
+def integrator_step(config: ScenarioConfig, warn: bool = True) -> float:
+    """sim.max_step, or when it is 0 the default: T_s/4, shortened to T_s/m (m > 4) where the
+    arm's stiffest mode at sim.q0 needs it for fixed RK3 (``integration_step.choose_fixed_step``,
+    2/3 of the stability limit of the Coulomb-stuck mode). On the two-link arm that is 0.5 ms
+    from T_s = 4 ms on: at T_s/4 = 1 ms (beyond that mode's stability limit, 0.76 ms) the
+    feedforward alone was 12 link counts off at 4 ms and 690 at 6 ms, against 1.0 and 9.8 with
+    0.5 ms steps (DESIGN §10). An arm from its URDF whose mode needs less than T_s/4 uses error
+    control instead (``uses_error_control``). ``warn``: a user's fixed RK3 step longer than that
+    safe step gives an ``IntegrationStepWarning`` (``integration_step.check_fixed_step``)."""
     step = config.sim.max_step
     if not (isinstance(step, (int, float)) and step >= 0 and math.isfinite(step)):
         raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
+    fixed_rk3 = config.sim.fixed_step and config.sim.integrator == "runge_kutta3"
     if step == 0:
-        return config.timing.Ts / 4   # fixed, or with error control up to it (``uses_error_control``)
-    if config.sim.fixed_step and config.sim.integrator == "runge_kutta3":
-        choice, model = _urdf_step_choice(config)
+        default = config.timing.Ts / 4
+        if fixed_rk3 and not config.plant.urdf:   # a URDF arm needing less: error control
+            choice, _ = _step_choice(config)
+            if choice is not None:
+                return min(default, choice.step)
+        return default   # fixed, or with error control up to it (``uses_error_control``)
+    if fixed_rk3 and warn:
+        choice, model = _step_choice(config)
         if choice is not None:
             from multirate_arm.systems.models.integration_step import check_fixed_step
 
@@ -186,7 +214,7 @@ def simulator_config(config: ScenarioConfig) -> SimulatorConfig:
     accuracy, ``uses_error_control`` → use_error_control (schemes without an error estimate, e.g.
     runge_kutta2, always take fixed steps of max_step_size).
     """
-    return SimulatorConfig(integration_scheme=config.sim.integrator, max_step_size=integrator_step(config),
+    return SimulatorConfig(integration_scheme=config.sim.integrator, max_step_size=integrator_step(config, warn=False),
                            accuracy=float(config.sim.accuracy),
                            use_error_control=uses_error_control(config))
 
