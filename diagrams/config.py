@@ -120,6 +120,10 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
                 valid = ", ".join(sorted(set(base) | extra))
                 raise UserInputError(f"unknown key {where!r}{_did_you_mean(key, set(base) | extra)}; "
                                      f"valid keys of [{path[:-1]}]: {valid}")
+            owners = [t for t, keys in (schema or base).items() if isinstance(keys, dict) and key in keys]
+            if owners and not isinstance(value, dict):   # a key written above every [table] header
+                raise UserInputError(f"{key!r} is a key of [{owners[0]}], not a table: write it under the "
+                                     f"[{owners[0]}] header (or --set {owners[0]}.{key}=...)")
             raise UserInputError(f"unknown table {key!r}{_did_you_mean(key, set(base))}; "
                                  f"valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)
@@ -282,7 +286,9 @@ def printed_table(config: ScenarioConfig) -> dict:
     if urdf:
         from multirate_arm.systems.plant.urdf_arm import is_flexible_form
 
-        if not is_flexible_form(urdf):
+        if not is_flexible_form(urdf):   # a Table 1 key the user set is refused, as simulate refuses it
+            _refuse_table1_keys(config, "plant")
+            _refuse_table1_keys(config, "model")
             table["plant"] = {k: v for k, v in table["plant"].items() if k not in _TABLE1_KEYS}
     return table
 

@@ -25,7 +25,8 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
     """A configuration field.
 
     rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
-    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``positive_int``,
+    ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``unit_open`` (in
+    (0, 1)), ``positive_int``,
     ``nonnegative_int`` (a seed), ``joint_vector``
     (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``,
     ``optional_positive_joint_vector`` ([] or a positive joint vector), ``time``
@@ -172,7 +173,7 @@ class SimSection(Section):
                                      "uses error control instead")
     accuracy: float = setting(1e-6, "integrator target accuracy (error-controlled integrators with "
                                     "fixed_step = false; the Newton tolerance of implicit_euler, radau1, "
-                                    "radau3 and velocity_implicit_euler at fixed steps)", rule="positive")
+                                    "radau3 and velocity_implicit_euler at fixed steps)", rule="unit_open")
     max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4", "s", rule="positive_or_zero_auto")
     max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this", "rad",
                                    rule="positive")
@@ -442,17 +443,17 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
     if allowed and value not in allowed:
         raise UserInputError(f"{where} = {value!r}; allowed: {', '.join(str(a) for a in allowed if a != '')}")
     if rule in ("positive", "nonnegative", "positive_or_zero_auto", "fraction", "unit_interval", "unit_closed",
-                "time"):
+                "unit_open", "time"):
         if not (_is_number(value) and math.isfinite(value)):
             raise UserInputError(f"{where} = {value!r}: must be a finite number")
         ok = {"positive": value > 0, "nonnegative": value >= 0, "positive_or_zero_auto": value >= 0,
               "fraction": 0 <= value < 1, "unit_interval": 0 < value <= 1, "unit_closed": 0 <= value <= 1,
-              "time": True}[rule]
+              "unit_open": 0 < value < 1, "time": True}[rule]
         if not ok:
             what = {"positive": "a positive number", "nonnegative": "a number >= 0",
                     "positive_or_zero_auto": "0 (automatic) or a positive number",
                     "fraction": "a fraction in [0, 1)", "unit_interval": "in (0, 1]",
-                    "unit_closed": "a fraction in [0, 1]"}[rule]
+                    "unit_closed": "a fraction in [0, 1]", "unit_open": "in (0, 1), e.g. 1e-6"}[rule]
             raise UserInputError(f"{where} = {value!r}: must be {what}")
         return float(value)
     if rule == "run_name":
@@ -493,7 +494,8 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
         if _is_number(value):
             value = [value] * num_joints       # a scalar is broadcast to every joint
         if len(value) != num_joints:
-            raise UserInputError(f"{where} has {len(value)} values; it needs {num_joints} (one per joint"
+            raise UserInputError(f"{where} has {len(value)} value{'s' if len(value) != 1 else ''}; it needs "
+                                 f"{num_joints} (one per joint"
                                  f"{_COUNT_SOURCE.get('source', '')})")
         bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or v == INF))]
         if bad or (rule == "joint_vector" and not all(math.isfinite(v) for v in value)):

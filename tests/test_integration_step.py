@@ -137,3 +137,27 @@ def test_bad_input_is_one_line_error(call, words):
     with pytest.raises(UserInputError) as err:
         call(p, mass_matrix_table1(p, 0.0))
     assert "\n" not in str(err.value) and all(w in str(err.value) for w in words), str(err.value)
+
+
+@pytest.mark.parametrize("Ts, step", [(1e-3, 2.5e-4), (2e-3, 5e-4), (4e-3, 5e-4), (8e-3, 5e-4)])
+def test_default_step_of_the_two_link_arm_stays_within_its_stuck_modes_limit(Ts, step):
+    """sim.max_step = 0 on the two-link arm: T_s/4, but at most 2/3 of RK3's limit on the Coulomb-stuck
+    mode (0.76 ms), as T_s/m: from T_s = 4 ms on 0.5 ms. With T_s/4 = 1 ms at 4 ms the flagship was
+    3.45 link counts off RK5 at 1e-11 (0.147 with 0.5 ms), and the feedforward alone at 6 ms 688
+    counts instead of 9.8 (DESIGN §10). A user's coarser fixed step is warned about once."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.simulation import integrator_step, simulator_config
+
+    config = load_config("mr_ff_observer", None, [f"timing.Ts={Ts}"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IntegrationStepWarning)
+        assert integrator_step(config) == pytest.approx(step, rel=1e-12)
+        assert simulator_config(config).max_step_size == pytest.approx(step, rel=1e-12)
+    stable = choose_fixed_step(ArmParameters(), mass_matrix_table1(ArmParameters(), 0.0)).stable_step
+    assert 7.5e-4 < stable < 7.6e-4 and step <= RK3_SAFETY * stable
+    coarse = load_config("mr_ff_observer", None, [f"timing.Ts={Ts}", "sim.max_step=0.001"])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        integrator_step(coarse)
+        simulator_config(coarse)
+    assert [type(w.message) for w in caught] == [IntegrationStepWarning]

@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import re
+import warnings
 import tomllib
 from pathlib import Path
 
@@ -333,7 +334,8 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
     leaves it NaN without error control)."""
     from multirate_arm.systems.models.integration_step import IntegrationStepWarning, choose_fixed_step
     from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
-    from multirate_arm.diagrams.wiring.simulation import make_simulator, simulator_config, uses_error_control
+    from multirate_arm.diagrams.wiring.simulation import (integrator_step, make_simulator, simulator_config,
+                                                         uses_error_control)
 
     config = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true"])
     arm = cfg.flexible_arm(config)
@@ -342,9 +344,12 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
     assert uses_error_control(config) and simulator_config(config).max_step_size == config.timing.Ts / 4
     flagship = cfg.load_config("mr_ff_observer")
     assert not uses_error_control(flagship) and simulator_config(flagship).max_step_size == flagship.timing.Ts / 4
+    coarse = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true", "sim.max_step=0.0005"])
     with pytest.warns(IntegrationStepWarning, match="sim.max_step = 0.0005 s is too coarse"):
-        simulator_config(cfg.load_config("ptc_linear", write_toml(tmp_path),
-                                         ["sim.fixed_step=true", "sim.max_step=0.0005"]))
+        integrator_step(coarse)            # the check of build_scenario's validation
+    with warnings.catch_warnings():        # once: the simulator's settings do not warn again
+        warnings.simplefilter("error", IntegrationStepWarning)
+        simulator_config(coarse)
     radau = cfg.load_config("ptc_linear", write_toml(tmp_path), ['sim.integrator="radau3"', "sim.fixed_step=true",
                                                                    "sim.max_step=0.0005", "sim.accuracy=1e-7"])
     integrator = make_simulator(build_scenario(radau).diagram, radau).get_integrator()

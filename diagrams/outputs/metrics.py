@@ -111,7 +111,8 @@ def rest_metrics(columns: dict, move_end: float, stiffness_ratio) -> dict:
     out = {}
     for i in range(1, joint_count(columns) + 1):
         e = (columns[f"q{i}_ref"] - columns[f"q{i}"])[window]
-        floor = float(np.mean((columns[f"phi{i}"] - columns[f"q{i}"])[window]) * (1 - stiffness_ratio[i - 1]))
+        # + 0.0: an exact model (k/k_model = 1) gives a floor of 0.0, not -0.0
+        floor = float(np.mean((columns[f"phi{i}"] - columns[f"q{i}"])[window]) * (1 - stiffness_ratio[i - 1])) + 0.0
         out[f"joint{i}"] = {"rest_max_error_rad": float(np.max(np.abs(e))),
                             "rest_feedback_torque_std_Nm": float(np.std(columns[f"ufb{i}"][torque_window])),
                             "rest_stiffness_error_floor_rad": floor,

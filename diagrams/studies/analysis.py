@@ -250,7 +250,7 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
                 mag.plot(m["gain_crossover_rad_s"] / (2 * np.pi), 0, "o", color=f"C{i}")
     mag.axhline(0, color="k", lw=0.6)
     mag.set_ylabel("|l_i| [dB]")
-    mag.set_title("loop gain broken at plant input i, other loops closed (dots: gain crossovers)")
+    mag.set_title("loop gain broken at plant input i, other loops closed (dots: the free arm's gain crossovers)")
     mag.legend(fontsize=7)
     phase.set_ylabel("∠ l_i [deg]")
     phase.set_xlabel("frequency [Hz]")

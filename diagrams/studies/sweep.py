@@ -108,6 +108,9 @@ def parse_vary(spec: str) -> tuple[str, list[tuple[str, object]]]:
                 f"'{key}={text}'", repr(spec), 1)) from None
         for part in key.split("."):
             node = node[part]
+        twin = next((t for t, v in out if v == node), None)
+        if twin is not None:
+            raise UserInputError(f"--vary {spec!r}: {text} repeats {twin} (the same run twice); give each value once")
         out.append((text, node))
     return key, out
 
@@ -121,7 +124,7 @@ def cell(value) -> str:
     if isinstance(value, (bool, list)):
         return cfg._toml_value(value)
     if isinstance(value, float):
-        return repr(value)
+        return "" if math.isnan(value) else repr(value)   # NaN: empty, as metrics.json's null (cond_Bl, single-rate)
     return str(value)
 
 

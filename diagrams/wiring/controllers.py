@@ -768,14 +768,33 @@ def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled
     return radii
 
 
-def check_certificates(figures: dict) -> None:
-    """Warn (one line) when a closed-loop certificate is not < 1."""
+def _default_passivity(feedback) -> bool:
+    """Whether [feedback] runs the passivity law with its default gains and motor rates."""
+    from dataclasses import fields
+
+    defaults = {f.name: f.default for f in fields(type(feedback))}
+    return feedback.kind == "passivity" and all(getattr(feedback, k) == defaults[k]
+                                                for k in ("Lambda", "KD", "KI", "passivity_rates"))
+
+
+def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> None:
+    """Warn (one line) when a closed-loop certificate is not < 1; the hint names the default design
+    unless ``config`` already runs it (then the model, measurement or timing is what it was not
+    certified for)."""
     import warnings
 
     bad = [f"{k} = {v:.4f}" for k, v in figures.items()
            if k.startswith("closed_loop") and not k.endswith("crossed") and not v < 1]
-    if bad:
-        warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} (needs < 1; "
-                      "feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
-                      "passivity: the defaults (feedback.at_rest = \"certified\", the default gains and "
-                      "feedback.passivity_rates = \"motor\") pass)", RuntimeWarning, stacklevel=2)
+    if not bad:
+        return
+    fb = None if config is None else config.feedback
+    if fb is not None and fb.at_rest == "certified" and (fb.kind == "lqr" or _default_passivity(fb)):
+        hint = (f"needs < 1; this is the default certified design (feedback.kind = \"{fb.kind}\", feedback.at_rest "
+                f"= \"certified\"), certified for the shipped arm with motor encoders at T_s = 1-4 ms: here the "
+                f"model, the measurement (feedback.measurement = \"{fb.measurement}\") or the timing differs")
+    else:
+        hint = ("needs < 1; feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
+                "passivity: the defaults (feedback.at_rest = \"certified\", the default gains and "
+                "feedback.passivity_rates = \"motor\") pass")
+    warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} ({hint})",
+                  RuntimeWarning, stacklevel=2)

@@ -85,6 +85,24 @@ def validate_run_settings(config: ScenarioConfig) -> None:
         raise UserInputError(f"sim.t_final / timing.Ts = {samples:.3g} sampling instants; at most "
                              f"{MAX_SAMPLES:,} are allowed (the design tables cover the whole run)")
     internal_log_period(config)
+    _warn_events_after_the_end(config)
+
+
+def _warn_events_after_the_end(config: ScenarioConfig) -> None:
+    """A one-line warning for a disturbance step or a fault timed after sim.t_final (it never acts)."""
+    import warnings
+
+    t_final = config.sim.t_final
+    late = []
+    if any(config.disturbance.torque) and config.disturbance.t_on > t_final:
+        late.append(f"disturbance.t_on = {config.disturbance.t_on:g} s")
+    for key in ("stuck_t", "glitch_t", "noise_t", "torque_limit_t"):
+        t = getattr(config.faults, key)
+        if t > t_final:
+            late.append(f"faults.{key} = {t:g} s")
+    if late:
+        warnings.warn(f"{', '.join(late)} after sim.t_final = {t_final:g} s: never reached in this run",
+                      UserWarning, stacklevel=3)
 
 
 def build_scenario(config: ScenarioConfig) -> Scenario:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 import time
 from dataclasses import dataclass, field
@@ -92,11 +93,21 @@ class Scenario:
         return self.diagram
 
 
+#: the names of the per-block controller systems a tracking scenario may hold (``controller_system``)
+CONTROLLER_BLOCKS = ("multirate_feedforward", "sampled_inverse_feedforward", "zpetc_feedforward",
+                     "reference_generator", "disturbance_observer", "lqr_servo", "passivity_controller",
+                     "fault_monitor")
+
+
 def controller_system(diagram, name: str):
-    """The per-block controller system ``name`` ("disturbance_observer", "lqr_servo",
-    "multirate_feedforward", …) of a scenario's diagram: its subsystem, or with sim.controller =
-    "fused" the reference system its ``FusedController`` was made from (which holds the same
-    design); None if the scenario has none."""
+    """The per-block controller system ``name`` (one of ``CONTROLLER_BLOCKS``) of a scenario's
+    diagram: its subsystem, or with sim.controller = "fused" the reference system its
+    ``FusedController`` was made from (which holds the same design); None if the scenario has
+    none. Another name is a one-line error (a typo would otherwise read as "no such block")."""
+    if name not in CONTROLLER_BLOCKS:
+        close = difflib.get_close_matches(str(name), CONTROLLER_BLOCKS, n=1)
+        raise UserInputError(f"no controller block is named {name!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
+                             + f"; the blocks: {', '.join(CONTROLLER_BLOCKS)}")
     if diagram.HasSubsystemNamed(name):
         return diagram.GetSubsystemByName(name)
     if diagram.HasSubsystemNamed("fused_controller"):
@@ -149,11 +160,11 @@ def _urdf_step_choice(config: ScenarioConfig):
 def _step_choice(config: ScenarioConfig):
     """(``choose_fixed_step`` at M(sim.q0) with the period T_s, (params, M)) for the generated
     two-link arm or an arm from its rigid URDF; (None, None) for a URDF already in the flexible
-    form (its model is not known here) or the linear plant."""
-    if config.sim.plant == "linear":
-        return None, None
+    form (its model is not known here) or the generated arm's linear plant (no friction)."""
     if config.plant.urdf:
         return _urdf_step_choice(config)
+    if config.sim.plant == "linear":
+        return None, None
     from .. import config as cfg
     from multirate_arm.systems.models.integration_step import choose_fixed_step
     from multirate_arm.systems.plant.parameters import mass_matrix_table1

@@ -132,6 +132,9 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     else:
         if config.disturbance.torque and any(config.disturbance.torque):
             raise UserInputError("sim.plant = \"linear\" has no disturbance input; set disturbance.torque to zeros")
+        if config.plant.gravity:
+            raise UserInputError("sim.plant = \"linear\" is the §3 model at q* without gravity; set plant.gravity = "
+                                 "false (or sim.plant = \"full\" for the arm under gravity)")
         arm = _LinearArm(builder, run_config, sample_hold)
     scenario.arm = arm
     nj = arm.params.num_joints
@@ -187,7 +190,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
             certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)
-        ctl.check_certificates(certificates)
+        ctl.check_certificates(certificates, config)
         thresholds = _residual_thresholds(config, arm.params)
         cut = config.faults.reaction == "feedforward_only"
         measurement = config.feedback.measurement
