@@ -66,7 +66,7 @@ def _umask() -> int:
 def test_failing_combination_is_an_error_row(tmp_path):
     # a divergence guard of 0.5 rad trips during the 1 rad move of joint 1: that run stops
     # (a runtime failure, not bad input), the sweep goes on
-    path = run_sweep("ptc_linear", ["sim.max_abs_angle=20.0,0.5,20.0"], 1, tmp_path, sets=FAST,
+    path = run_sweep("ptc_linear", ["sim.max_abs_angle=20.0,0.5,25.0"], 1, tmp_path, sets=FAST,
                      progress=lambda s: None)
     _, rows = _rows(path)
     assert [r["status"] for r in rows] == ["ok", "error", "ok"]
@@ -91,6 +91,7 @@ def test_failing_combination_is_an_error_row(tmp_path):
      "timing.Ts = -0.002: must be a positive number (in the sweep combination timing.Ts=-0.002)"),
     (["feedback.kind=lqr,\"lqx\""], 1, "feedback.kind = 'lqx'"),
     (["sim.t_final=0.3,0.1"], 1, "(in the sweep combination sim.t_final=0.1)"),   # ends before the move
+    (["timing.Ts=0.002,0.001,2e-3"], 1, "--vary 'timing.Ts=0.002,0.001,2e-3': 2e-3 repeats 0.002 (the same run twice)"),
 ])
 def test_bad_input(tmp_path, varies, jobs, needle):
     with pytest.raises(UserInputError) as e:
@@ -265,7 +266,7 @@ def test_each_combination_is_built_once(tmp_path, monkeypatch):
 def test_bad_combination_found_by_the_workers(tmp_path):
     # with worker processes the combinations are built there (in parallel); the error is the same
     with pytest.raises(UserInputError) as e:
-        run_sweep("ptc_linear", ["sim.t_final=0.3,0.1,0.3"], 2, tmp_path / "out", sets=FAST, progress=lambda s: None)
+        run_sweep("ptc_linear", ["sim.t_final=0.3,0.1,0.35"], 2, tmp_path / "out", sets=FAST, progress=lambda s: None)
     assert "(in the sweep combination sim.t_final=0.1)" in str(e.value) and "\n" not in str(e.value)
     assert not (tmp_path / "out").exists()
 

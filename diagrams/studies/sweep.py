@@ -942,7 +942,11 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
     axes[0].set_ylabel(f"{metric_name} [{unit}]" if unit else metric_name)
     if len(plan.keys) > 1:
         axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
-    fig.suptitle(title, fontsize=9)
+    failed = [r["run"] for r in rows if r.get("status") != "ok"]
+    if failed:   # a failed run has no point: say so, as the Monte Carlo figure does
+        shown = ", ".join(str(k) for k in failed[:6]) + (" …" if len(failed) > 6 else "")
+        title += f"\n{len(failed)} of {len(rows)} runs failed (not shown: run {shown}; sweep.csv gives the errors)"
+    fig.suptitle(title, fontsize=9, color="#c00000" if failed else "black")
     fig.tight_layout()
     return fig
 
