@@ -298,8 +298,9 @@ def test_rest_design_at_4_ms_prefers_the_faster_decaying_softened_variant():
     """At T_s = 4 ms the unsoftened certified rest design certifies (stuck radius 0.9979, a slow
     mode of 1.9 s) but under disturbance_rejection joint 2 drifted through ±30 counts for seconds;
     the design softened by 0.5 decays within REST_DECAY_TIME (|z| < exp(−T_s / 1.5 s)) and is taken.
-    Measured: recovery 0.66 / 0.57 s, the last second within 0.9 / 0.9 counts, std(u_fb)
-    0.21 / 0.28 N m; bounds: 10 counts over the last second, 2 N m, the radius below the margin.
+    Measured: recovery 0.67 / 1.25 s, the last second within 0.9 / 0.7 counts, std(u_fb)
+    0.15 / 0.28 N m (with the 0.5 ms integration step of DESIGN §10; with 1 ms steps the run had
+    given 0.66 / 0.57 s); bounds: 10 counts over the last second, 2 N m, the radius below the margin.
     At 2 ms the unsoftened design (0.9973, 0.74 s) is kept."""
     from multirate_arm.diagrams.wiring import controllers as ctl
 
