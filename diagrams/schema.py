@@ -174,7 +174,9 @@ class SimSection(Section):
     accuracy: float = setting(1e-6, "integrator target accuracy (error-controlled integrators with "
                                     "fixed_step = false; the Newton tolerance of implicit_euler, radau1, "
                                     "radau3 and velocity_implicit_euler at fixed steps)", rule="unit_open")
-    max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4", "s", rule="positive_or_zero_auto")
+    max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4, shortened to T_s/m where the arm's "
+                                   "stiffest mode needs it (0.5 ms on the two-link arm from T_s = 4 ms on, DESIGN §10)",
+                              "s", rule="positive_or_zero_auto")
     max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this", "rad",
                                    rule="positive")
     max_abs_velocity: float = setting(500.0, "divergence guard: stop when |phi'| or |q'| exceeds this",
