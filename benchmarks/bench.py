@@ -88,8 +88,14 @@ def measure_integration_accuracy(t_final: float) -> dict:
     would otherwise dominate), its wall time, and the fastest option within half a count."""
     from .numpy_baseline import FINE_ENCODERS
 
+    import warnings
+
+    from multirate_arm.systems.models.integration_step import IntegrationStepWarning
+
     def link_angles(sets):
-        _, result, _ = drake_run(flagship_config(t_final, FINE_ENCODERS + sets))
+        with warnings.catch_warnings():   # T_s/3 and T_s/2 are beyond the safe step on purpose: measured here
+            warnings.simplefilter("ignore", IntegrationStepWarning)
+            _, result, _ = drake_run(flagship_config(t_final, FINE_ENCODERS + sets))
         return np.column_stack([result.columns["q1"], result.columns["q2"]]), result.wall_time_s
 
     reference, reference_wall = link_angles(REFERENCE_INTEGRATOR)
@@ -1009,7 +1015,9 @@ def command(args) -> int:
     result = run_benchmark(quick=args.quick, quiet=getattr(args, "quiet", False))
     table = markdown(result)
     try:
-        out.write_text(json.dumps(result, indent=2) + "\n")
+        from multirate_arm.diagrams.outputs.output import json_text
+
+        out.write_text(json_text(result))
         out.with_suffix(".md").write_text(table)
     except OSError as err:
         raise UserInputError(f"cannot write {str(out)!r}: {err.strerror or err}") from None

@@ -70,7 +70,7 @@ def _path_argument(name: str, value, optional: bool = True) -> str | None:
     hint = ("; overrides are keyword arguments, e.g. simulate(\"mr_ff_observer\", **{\"timing.Ts\": 0.001})"
             if isinstance(value, dict) else "")
     what = "a scenario name or a scenario .toml file" if name == "scenario" else \
-        ("a .toml file or None" if name == "config_file" else "a folder or None")
+        ("a .toml file" if name == "config_file" else "a folder") + (" or None" if optional else "")
     raise UserInputError(f"{name} = {value!r}: must be {what} (str or pathlib.Path){hint}")
 
 

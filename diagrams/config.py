@@ -122,8 +122,9 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
                                      f"valid keys of [{path[:-1]}]: {valid}")
             owners = [t for t, keys in (schema or base).items() if isinstance(keys, dict) and key in keys]
             if owners and not isinstance(value, dict):   # a key written above every [table] header
-                raise UserInputError(f"{key!r} is a key of [{owners[0]}], not a table: write it under the "
-                                     f"[{owners[0]}] header (or --set {owners[0]}.{key}=...)")
+                tables = " or ".join(f"[{t}]" for t in owners)
+                raise UserInputError(f"{key!r} is a key of {tables}, not a table: write it under that table's "
+                                     f"header (or --set {owners[0]}.{key}=...)")
             raise UserInputError(f"unknown table {key!r}{_did_you_mean(key, set(base))}; "
                                  f"valid tables: {', '.join(sorted(base))}")
         expected, got = _kind(base[key]), _kind(value)

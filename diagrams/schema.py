@@ -175,7 +175,7 @@ class SimSection(Section):
                                     "fixed_step = false; the Newton tolerance of implicit_euler, radau1, "
                                     "radau3 and velocity_implicit_euler at fixed steps)", rule="unit_open")
     max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4, shortened to T_s/m where the arm's "
-                                   "stiffest mode needs it (0.5 ms on the two-link arm from T_s = 4 ms on, DESIGN §10)",
+                                   "stiffest mode needs it (on the two-link arm at most 0.504 ms: 0.5 ms at T_s = 4 ms, DESIGN §10)",
                               "s", rule="positive_or_zero_auto")
     max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this", "rad",
                                    rule="positive")

@@ -133,8 +133,10 @@ def test_unusable_out_is_refused_before_running(tmp_path, capsys):
 
 def test_the_quick_run_prints_no_warning_of_its_own_variants(quick_result):
     """The single-design variant the numpy loop is compared with is not certified at rest on
-    purpose: its design warning is not printed (the others would say which part gave them)."""
+    purpose: its design warning is not printed (the others would say which part gave them); nor are
+    the integrator options beyond the safe step that the accuracy table measures on purpose."""
     assert not [message for message in quick_result[3] if "not certified stable at rest" in message]
+    assert not [message for message in quick_result[3] if "too coarse for fixed-step RK3" in message]
 
 
 def test_integration_accuracy_is_certified_against_the_reference(quick_result):

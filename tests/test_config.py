@@ -77,3 +77,16 @@ def test_a_run_name_that_is_not_a_plain_folder_name_is_refused(name, tmp_path, m
     err = capsys.readouterr().err
     assert "must be a plain name without / or \\" in err and err.count("\n") == 1
     assert list(tmp_path.iterdir()) == [] and not (tmp_path.parent / "escaped").exists()
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("Ts = 0.001\n[timing]\nN = 4\n", "'Ts' is a key of [timing], not a table: write it under that table's header"),
+    ('kind = "lqr"\n', "'kind' is a key of [scenario] or [feedforward] or [feedback], not a table"),
+])
+def test_a_key_above_every_table_header_is_named(text, needle, tmp_path, capsys):
+    """A key written before any [table] header read as "unknown table 'Ts'"."""
+    path = tmp_path / "mine.toml"
+    path.write_text(text)
+    assert main(["simulate", "mr_ff_observer", "--config", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1

@@ -160,4 +160,4 @@ def test_fault_monitor_latch_and_gate_equations(cut):
         assert flag.Eval(ctx)[0] == expected_flag[k], k
         np.testing.assert_array_equal(gated.Eval(ctx), np.zeros(2) if cut and expected_flag[k] else u)
     latched = ctx.get_discrete_state(0).GetAtIndex(0)
-    assert latched == 1.0   # the update at 5 T_s latched the flag raised at 3 T_s
+    assert latched == 1.0   # the update at 4 T_s latched the flag raised at 3 T_s (it holds since)

@@ -356,3 +356,21 @@ def test_passivity_linearization_is_the_slotine_li_law_at_rest(rates):
     assert (rho > 1) if rates == "link" else (rho < 1)
 
 
+
+
+def test_a_new_analysis_replaces_an_earlier_one_of_another_configuration(tmp_path, capsys):
+    """`analyze` into its own folder again with another setting: the folder holds only the earlier
+    analysis (its config.toml written by analyze, no run), so it is replaced, config.toml included;
+    beside a run of another configuration it is still refused (exit 2)."""
+    from multirate_arm.diagrams.config import load_config
+
+    out = tmp_path / "an"
+    assert main(["analyze", "mr_ff_observer", "--out", str(out)]) == 0
+    assert main(["analyze", "mr_ff_observer", "--out", str(out), "--set", "timing.Ts=0.004"]) == 0
+    assert json.loads((out / "analysis.json").read_text())["period_s"] == 4e-3
+    assert load_config("mr_ff_observer", str(out / "config.toml")).timing.Ts == 0.004
+    run = tmp_path / "run"
+    assert main(["simulate", "mr_ff_observer", "--out", str(run), "--set", "sim.t_final=1.2"]) == 0
+    capsys.readouterr()
+    assert main(["analyze", "mr_ff_observer", "--out", str(run), "--set", "timing.Ts=0.004"]) == 2
+    assert "holds a run of another configuration" in capsys.readouterr().err

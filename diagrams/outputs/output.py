@@ -61,7 +61,7 @@ def _report_experiments(folder: Path) -> set[str]:
     return set(data) if isinstance(data, dict) else set()
 
 
-def _holds_run(folder: Path) -> bool:
+def holds_run(folder: Path) -> bool:
     return (folder / "log.csv").is_file() and (folder / "config.toml").is_file()
 
 
@@ -116,7 +116,7 @@ def check_run_folder(out: str | Path, config: ScenarioConfig, kind: str = "simul
         raise UserInputError(f"output folder {str(out)!r} is an experiment of the reproduce report in "
                              f"{str(where.parent)!r} and holds another configuration; write this run into another "
                              "folder (--out DIR)")
-    if kind == "analyze":
+    if kind == "analyze" and holds_run(where):   # only an earlier analysis there: it is replaced
         raise UserInputError(f"output folder {str(out)!r} holds a run of another configuration (its config.toml); "
                              "analyze into another folder (--out DIR), or simulate this configuration there first")
 
@@ -130,12 +130,12 @@ def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
     if not out.is_dir():
         return
     where = out.resolve()
-    found = _results_kind(where) or ("run" if _holds_run(where) else None)
+    found = _results_kind(where) or ("run" if holds_run(where) else None)
     if found is not None and found != kind:
         raise UserInputError(f"output folder {str(out)!r} holds {_WHAT[found]}; write the {kind} into another "
                              "folder (--out DIR)")
     if kind == "reproduce" and found is None:
-        taken = sorted(name for name, config in experiments if _holds_run(where / name)
+        taken = sorted(name for name, config in experiments if holds_run(where / name)
                        and (where / name / "config.toml").read_text(encoding="utf-8", errors="replace")
                        != dumps_toml(config))
         if taken:

@@ -274,7 +274,9 @@ def write_analysis(config: ScenarioConfig, out: Path) -> tuple[list[Path], dict]
     writer = ResultWriter(out, kind="analyze")
     try:
         writer.path("analysis.json").write_text(json_text(info))
-        if not (out / "config.toml").is_file():   # the configuration analysed, for a run written here later
+        from ..outputs.output import holds_run
+
+        if not holds_run(out):   # the configuration analysed (a run's own config.toml is kept)
             writer.write_config(config)
         from ..outputs import plotting
 

@@ -768,13 +768,21 @@ def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled
     return radii
 
 
-def _default_passivity(feedback) -> bool:
-    """Whether [feedback] runs the passivity law with its default gains and motor rates."""
+def _changed_design_keys(config: ScenarioConfig) -> list[str]:
+    """The [feedback] design keys of its law and the [observer] keys of ``config`` that differ from
+    their defaults (a certificate that fails there is the changed design's, not the default's)."""
     from dataclasses import fields
 
-    defaults = {f.name: f.default for f in fields(type(feedback))}
-    return feedback.kind == "passivity" and all(getattr(feedback, k) == defaults[k]
-                                                for k in ("Lambda", "KD", "KI", "passivity_rates"))
+    law = ("weights", "Q", "R", "design_friction_slope") if config.feedback.kind == "lqr" else \
+        ("Lambda", "KD", "KI", "passivity_rates")
+    keys = {"feedback": law + ("rest_speed", "disturbance_compensation"),
+            "observer": ("poles", "disturbance", "gain", "disturbance_noise", "torque_noise", "friction_at_rest")}
+    changed = []
+    for table, names in keys.items():
+        section = getattr(config, table)
+        defaults = {f.name: f.default for f in fields(type(section))}
+        changed += [f"{table}.{k}" for k in names if getattr(section, k) != defaults[k]]
+    return changed
 
 
 def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> None:
@@ -788,7 +796,11 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> N
     if not bad:
         return
     fb = None if config is None else config.feedback
-    if fb is not None and fb.at_rest == "certified" and (fb.kind == "lqr" or _default_passivity(fb)):
+    changed = [] if config is None else _changed_design_keys(config)
+    if fb is not None and fb.at_rest == "certified" and fb.kind in ("lqr", "passivity") and changed:
+        hint = (f"needs < 1; the design key{'s' if len(changed) > 1 else ''} {', '.join(changed)} "
+                f"differ{'' if len(changed) > 1 else 's'} from the certified defaults")
+    elif fb is not None and fb.at_rest == "certified" and fb.kind in ("lqr", "passivity"):
         hint = (f"needs < 1; this is the default certified design (feedback.kind = \"{fb.kind}\", feedback.at_rest "
                 f"= \"certified\"), certified for the shipped arm with motor encoders at T_s = 1-4 ms: here the "
                 f"model, the measurement (feedback.measurement = \"{fb.measurement}\") or the timing differs")

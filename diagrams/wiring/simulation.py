@@ -158,8 +158,8 @@ def _urdf_step_choice(config: ScenarioConfig):
 
 
 def _step_choice(config: ScenarioConfig):
-    """(``choose_fixed_step`` at M(sim.q0) with the period T_s, (params, M)) for the generated
-    two-link arm or an arm from its rigid URDF; (None, None) for a URDF already in the flexible
+    """(``choose_fixed_step`` with the period T_s, (params, M)) for the generated two-link arm (M over
+    q2 ∈ [0, π] and at sim.q0) or an arm from its rigid URDF (M at sim.q0); (None, None) for a URDF already in the flexible
     form (its model is not known here) or the generated arm's linear plant (no friction)."""
     if config.plant.urdf:
         return _urdf_step_choice(config)
@@ -170,15 +170,18 @@ def _step_choice(config: ScenarioConfig):
     from multirate_arm.systems.plant.parameters import mass_matrix_table1
 
     params = cfg.arm_parameters(config, "plant")
-    M = mass_matrix_table1(params, float(config.sim.q0[1]))
+    # the arm sticks wherever a move ends, not only at sim.q0: the worst over q2 ∈ [0, π] and q0
+    angles = np.append(np.linspace(0.0, math.pi, 7), float(config.sim.q0[1]))
+    M = np.array([mass_matrix_table1(params, q2) for q2 in angles])
     return choose_fixed_step(params, M, period=config.timing.Ts), (params, M)
 
 
 def integrator_step(config: ScenarioConfig, warn: bool = True) -> float:
     """sim.max_step, or when it is 0 the default: T_s/4, shortened to T_s/m (m > 4) where the
-    arm's stiffest mode at sim.q0 needs it for fixed RK3 (``integration_step.choose_fixed_step``,
-    2/3 of the stability limit of the Coulomb-stuck mode). On the two-link arm that is 0.5 ms
-    from T_s = 4 ms on: at T_s/4 = 1 ms (beyond that mode's stability limit, 0.76 ms) the
+    arm's stiffest mode needs it for fixed RK3 (``integration_step.choose_fixed_step``, 2/3 of the
+    stability limit of the Coulomb-stuck mode). On the two-link arm the step is then at most
+    0.504 ms (from T_s ≈ 2.02 ms on; 0.5 ms at T_s = 4 and 8 ms): at T_s/4 = 1 ms (beyond that
+    mode's stability limit, 0.76 ms) the
     feedforward alone was 12 link counts off at 4 ms and 690 at 6 ms, against 1.0 and 9.8 with
     0.5 ms steps (DESIGN §10). An arm from its URDF whose mode needs less than T_s/4 uses error
     control instead (``uses_error_control``). ``warn``: a user's fixed RK3 step longer than that
