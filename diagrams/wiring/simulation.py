@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import difflib
 import math
 import time
 from dataclasses import dataclass, field
@@ -105,9 +104,10 @@ def controller_system(diagram, name: str):
     ``FusedController`` was made from (which holds the same design); None if the scenario has
     none. Another name is a one-line error (a typo would otherwise read as "no such block")."""
     if name not in CONTROLLER_BLOCKS:
-        close = difflib.get_close_matches(str(name), CONTROLLER_BLOCKS, n=1)
-        raise UserInputError(f"no controller block is named {name!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
-                             + f"; the blocks: {', '.join(CONTROLLER_BLOCKS)}")
+        from ..config import _did_you_mean
+
+        raise UserInputError(f"no controller block is named {name!r}{_did_you_mean(str(name), CONTROLLER_BLOCKS)}; "
+                             f"the blocks: {', '.join(CONTROLLER_BLOCKS)}")
     if diagram.HasSubsystemNamed(name):
         return diagram.GetSubsystemByName(name)
     if diagram.HasSubsystemNamed("fused_controller"):
