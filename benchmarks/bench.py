@@ -93,20 +93,25 @@ def measure_integration_accuracy(t_final: float) -> dict:
     from multirate_arm.systems.models.integration_step import IntegrationStepWarning
 
     def link_angles(sets):
-        with warnings.catch_warnings():   # T_s/3 and T_s/2 are beyond the safe step on purpose: measured here
-            warnings.simplefilter("ignore", IntegrationStepWarning)
+        # T_s/3 and T_s/2 are beyond the safe step on purpose: measured here, the warning kept as a flag
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", IntegrationStepWarning)
             _, result, _ = drake_run(flagship_config(t_final, FINE_ENCODERS + sets))
-        return np.column_stack([result.columns["q1"], result.columns["q2"]]), result.wall_time_s
+        beyond = any(issubclass(w.category, IntegrationStepWarning) for w in caught)
+        return np.column_stack([result.columns["q1"], result.columns["q2"]]), result.wall_time_s, beyond
 
-    reference, reference_wall = link_angles(REFERENCE_INTEGRATOR)
+    reference, reference_wall, _ = link_angles(REFERENCE_INTEGRATOR)
     options = {}
     for name, sets in INTEGRATOR_OPTIONS.items():
-        q, wall = link_angles(sets)
+        q, wall, beyond = link_angles(sets)
         n = min(len(q), len(reference))
         error = float(np.abs(q[:n] - reference[:n]).max())
         options[name] = {"sets": sets, "max_link_angle_error_rad": error, "error_counts": error / (2 * HALF_COUNT_RAD),
-                         "wall_time_s": wall, "within_half_count": error <= HALF_COUNT_RAD}
-    certified = [k for k, v in options.items() if v["within_half_count"]]
+                         "wall_time_s": wall, "within_half_count": error <= HALF_COUNT_RAD,
+                         "beyond_safe_step": beyond}
+    # a step beyond the stuck mode's safe step (``integration_step.check_fixed_step``) is not
+    # recommended even where this move happens to stay within half a count
+    certified = [k for k, v in options.items() if v["within_half_count"] and not v["beyond_safe_step"]]
     fastest = min(certified, key=lambda k: options[k]["wall_time_s"]) if certified else None
     return {"t_final_s": t_final, "reference": REFERENCE_INTEGRATOR, "reference_wall_time_s": reference_wall,
             "fine_encoders": FINE_ENCODERS, "options": options, "fastest_within_half_count": fastest,

@@ -141,7 +141,8 @@ def test_the_quick_run_prints_no_warning_of_its_own_variants(quick_result):
 
 def test_integration_accuracy_is_certified_against_the_reference(quick_result):
     """Each option's error is measured against RK5 at 1e-12 with fine encoders; the certificate
-    is half a link-encoder count (2.3e-6 rad); the fastest certified option is one of them."""
+    is half a link-encoder count (2.3e-6 rad); the fastest certified option is one within it whose step
+    is not beyond the safe step of the stuck mode (that one warns)."""
     _, r, _, _ = quick_result
     acc = r["integration"]
     assert set(acc["options"]) == set(benchmark.INTEGRATOR_OPTIONS)
@@ -149,7 +150,11 @@ def test_integration_accuracy_is_certified_against_the_reference(quick_result):
         assert math.isfinite(o["max_link_angle_error_rad"]) and o["max_link_angle_error_rad"] >= 0
         assert o["within_half_count"] == (o["max_link_angle_error_rad"] <= benchmark.HALF_COUNT_RAD)
     fastest = acc["fastest_within_half_count"]
-    assert fastest is None or acc["options"][fastest]["within_half_count"]
+    assert fastest is None or (acc["options"][fastest]["within_half_count"]
+                               and not acc["options"][fastest]["beyond_safe_step"])
+    # the stuck mode's safe step on the two-link arm is 0.504 ms: T_s/3 and T_s/2 at 2 ms lie beyond it
+    assert [name for name, o in acc["options"].items() if o["beyond_safe_step"]] == \
+        ["RK3, fixed T_s/3", "RK3, fixed T_s/2"]
     assert r["targets"]["default_integration_within_half_count"] == acc["default_within_half_count"]
 
 

@@ -626,7 +626,9 @@ def _scheduled_servo_gains(scheduled):
 #: (1.26 / 1.16 s at 4 ms). The earlier gains ([108, 1.7], [208, 640], [300, 24000]: 1.36 / 1.30 s)
 #: certified below 1 but not within the decay rule (0.99882 at 4 ms, a 3.4 s mode): with two of
 #: the four OpenBLAS kernels, passivity_observer at 4 ms rested at 13 and 21 counts on joint 2;
-#: these rest within 7.6 counts in every case and kernel (§7.4, tests/test_blas_kernels.py).
+#: these rest within 7.6 counts in every case and kernel of that machine; on an AVX2 CPU two of
+#: its three kernels rested at 4 ms at 12.1 / 12.9 counts (joint 2), a rounding-decided transient
+#: carried by the 0.8 s held mode (§7.4, tests/test_blas_kernels.py).
 PASSIVITY_REST = ([150.0, 2.1], [234.0, 1180.0], [732.0, 29100.0])
 
 
