@@ -1,4 +1,4 @@
-"""A fixed RK3 step from the arm's stiffest mode (systems/models/integration_step.py)."""
+"""A fixed explicit integration step from the arm's stiffest mode (systems/models/integration_step.py)."""
 
 import math
 import warnings
@@ -161,3 +161,86 @@ def test_default_step_of_the_two_link_arm_stays_within_its_stuck_modes_limit(Ts,
         integrator_step(coarse)
         simulator_config(coarse)
     assert [type(w.message) for w in caught] == [IntegrationStepWarning]
+
+
+@pytest.mark.parametrize("scheme", ["explicit_euler", "runge_kutta2", "runge_kutta3", "bogacki_shampine3",
+                                    "runge_kutta5"])
+def test_stability_polynomial_is_what_drakes_integrator_does_in_one_step(scheme):
+    """One fixed step of Drake's integrator on ẋ = λx (a real mode, and a complex pair as a 2×2
+    rotation-scaling block) multiplies x by the module's R(hλ)."""
+    from pydrake.systems.primitives import LinearSystem
+
+    from multirate_arm.systems.models.integration_step import amplification
+
+    for z in (-1.0, -1.5, -2.2, -0.3 + 1.2j, -2.0 + 0.5j):
+        z = complex(z)
+        A = np.array([[z.real, -z.imag], [z.imag, z.real]]) if z.imag else np.array([[z.real]])
+        n = A.shape[0]
+        system = LinearSystem(A, np.zeros((n, 1)), np.zeros((0, n)), np.zeros((0, 1)))
+        simulator = Simulator(system)
+        ApplySimulatorConfig(SimulatorConfig(integration_scheme=scheme, max_step_size=1.0, use_error_control=False),
+                             simulator)
+        context = simulator.get_mutable_context()
+        system.get_input_port().FixValue(context, [0.0])
+        context.SetContinuousState(np.eye(n)[0])
+        simulator.AdvanceTo(1.0)
+        assert simulator.get_integrator().get_num_steps_taken() == 1
+        x = context.get_continuous_state_vector().CopyToVector()
+        assert complex(x[0], x[1] if n == 2 else 0.0) == pytest.approx(complex(amplification(z, scheme)), abs=1e-13)
+
+
+def test_stability_radii_of_the_other_schemes():
+    """Explicit Euler: |1 + r e^{iθ}| = 1 at r = −2 cos θ (2 on the real axis, 0 on the imaginary one);
+    RK2 1 + z + z²/2: 2 on the real axis, 0 on the imaginary one (|R(iy)|² = 1 + y⁴/4; a ray at
+    Re u = −1e-14 leaves at r = (8e-14)^(1/3), where −2e-14 r + r⁴/4 = 0); RK5's
+    boundary is where |R| = 1, inside it |R| < 1."""
+    from multirate_arm.systems.models.integration_step import amplification, stability_radius
+
+    for theta in (math.pi, 0.75 * math.pi, 0.55 * math.pi, 0.5001 * math.pi):
+        assert stability_radius(np.exp(1j * theta), "explicit_euler") == pytest.approx(-2 * math.cos(theta), rel=1e-9)
+    assert stability_radius(1j, "explicit_euler") == 0.0
+    assert stability_radius(-1.0, "runge_kutta2") == pytest.approx(2.0, rel=1e-12)
+    assert stability_radius(1j, "runge_kutta2") == 0.0
+    assert stability_radius(-1e-14 + 1j, "runge_kutta2") == pytest.approx((8e-14) ** (1 / 3), rel=1e-9)
+    for lam in (-1.0, -1 + 1j, -0.1 + 1j):
+        r = stability_radius(lam, "runge_kutta5")
+        u = lam / abs(lam)
+        assert abs(amplification(r * u, "runge_kutta5")) == pytest.approx(1.0, abs=1e-12)
+        assert abs(amplification(0.99 * r * u, "runge_kutta5")) < 1 < abs(amplification(1.01 * r * u, "runge_kutta5"))
+    with pytest.raises(UserInputError, match="radau3.*known: explicit_euler"):
+        stability_radius(-1.0, "radau3")
+
+
+def test_every_fixed_explicit_scheme_gets_a_safe_default_step_and_a_warning_beyond_it():
+    """sim.max_step = 0 with RK2 on the two-link arm: its stuck-mode limit is 2/2.5127 of RK3's
+    (0.60 ms), 2/3 of it 0.40 ms, so at T_s = 2 ms the default is T_s/5 = 0.4 ms (not T_s/4, which is
+    0.83 of the limit); 0.5 ms given by the user warns naming RK2. The linear plant has no friction
+    law: no stuck mode, no shortening, no warning, also for an arm from its URDF (which then needs
+    no error control)."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.simulation import integrator_step, simulator_config, uses_error_control
+
+    rk2 = load_config("mr_ff_observer", None, ['sim.integrator="runge_kutta2"'])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IntegrationStepWarning)
+        assert integrator_step(rk2) == pytest.approx(4e-4, rel=1e-12)
+        assert simulator_config(rk2).max_step_size == pytest.approx(4e-4, rel=1e-12)
+    stable = choose_fixed_step(ArmParameters(), mass_matrix_table1(ArmParameters(), 0.0), scheme="runge_kutta2")
+    rk3 = choose_fixed_step(ArmParameters(), mass_matrix_table1(ArmParameters(), 0.0))
+    assert stable.stable_step == pytest.approx(rk3.stable_step * 2 / rk3_stability_radius(-1.0), rel=1e-9)
+    coarse = load_config("mr_ff_observer", None, ['sim.integrator="runge_kutta2"', "sim.max_step=0.0005"])
+    with pytest.warns(IntegrationStepWarning, match="fixed-step RK2 on this arm.*stuck model"):
+        integrator_step(coarse)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IntegrationStepWarning)
+        for sets in (['sim.plant="linear"', "sim.max_step=0.001"],
+                     ['sim.plant="linear"', 'sim.integrator="runge_kutta2"', "sim.max_step=0.001"]):
+            assert integrator_step(load_config("mr_ff_observer", None, sets)) == 0.001
+        urdf = load_config("mr_ff_observer", None, [f'plant.urdf="{DATA / "seven_joint_arm.urdf"}"',
+                                                    'sim.plant="linear"', "plant.gravity=false"]
+                           + [f"plant.{key}={list(value)}" for key, value in SEVEN_VALUES.items()]
+                           + ["trajectory.amplitude=0.3", "disturbance.torque=0.5"])
+        assert integrator_step(urdf) == TS / 4 and not uses_error_control(urdf)
+        assert uses_error_control(load_config("mr_ff_observer", None, [f'plant.urdf="{DATA / "seven_joint_arm.urdf"}"']
+                                              + [f"plant.{key}={list(value)}" for key, value in SEVEN_VALUES.items()]
+                                              + ["trajectory.amplitude=0.3", "disturbance.torque=0.5"]))

@@ -329,7 +329,9 @@ def test_readme_my_arm_commands_build_as_written(tmp_path):
 def test_integration_for_an_arm_from_its_urdf(tmp_path):
     """The 7-joint arm's stiffest mode (Coulomb slope DC/ε over the wrist) needs a fixed RK3
     step far below T_s/4: the automatic setting uses error control; the two-link flagship keeps
-    fixed steps of T_s/4; a user's fixed step too coarse for the URDF arm warns; an implicit
+    fixed steps of T_s/4; a user's fixed step too coarse for the URDF arm warns. The linear plant
+    has no friction law: its stiffest mode is the free model's (safe step 0.67 ms), so it keeps
+    fixed steps of T_s/4 and is not warned about at 0.5 ms (it was, from the stuck mode). An implicit
     scheme at fixed steps gets sim.accuracy as its Newton tolerance (Drake's ApplySimulatorConfig
     leaves it NaN without error control)."""
     from multirate_arm.systems.models.integration_step import IntegrationStepWarning, choose_fixed_step
@@ -337,19 +339,24 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
     from multirate_arm.diagrams.wiring.simulation import (integrator_step, make_simulator, simulator_config,
                                                          uses_error_control)
 
-    config = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true"])
+    full = ["sim.fixed_step=true", 'sim.plant="full"']
+    config = cfg.load_config("ptc_linear", write_toml(tmp_path), full)
     arm = cfg.flexible_arm(config)
     choice = choose_fixed_step(arm.params, RigidBodyModel(arm).mass_matrix(np.zeros(7)), period=config.timing.Ts)
     assert choice.model == "stuck" and choice.step < config.timing.Ts / 4
     assert uses_error_control(config) and simulator_config(config).max_step_size == config.timing.Ts / 4
     flagship = cfg.load_config("mr_ff_observer")
     assert not uses_error_control(flagship) and simulator_config(flagship).max_step_size == flagship.timing.Ts / 4
-    coarse = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true", "sim.max_step=0.0005"])
+    coarse = cfg.load_config("ptc_linear", write_toml(tmp_path), [*full, "sim.max_step=0.0005"])
     with pytest.warns(IntegrationStepWarning, match="sim.max_step = 0.0005 s is too coarse"):
         integrator_step(coarse)            # the check of build_scenario's validation
     with warnings.catch_warnings():        # once: the simulator's settings do not warn again
         warnings.simplefilter("error", IntegrationStepWarning)
         simulator_config(coarse)
+        linear = cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true"])
+        assert not uses_error_control(linear) and simulator_config(linear).max_step_size == linear.timing.Ts / 4
+        integrator_step(cfg.load_config("ptc_linear", write_toml(tmp_path), ["sim.fixed_step=true",
+                                                                             "sim.max_step=0.0005"]))
     radau = cfg.load_config("ptc_linear", write_toml(tmp_path), ['sim.integrator="radau3"', "sim.fixed_step=true",
                                                                    "sim.max_step=0.0005", "sim.accuracy=1e-7"])
     integrator = make_simulator(build_scenario(radau).diagram, radau).get_integrator()

@@ -143,7 +143,22 @@ def log_decimation(config: ScenarioConfig) -> int:
     return 1 if p == 0 or p <= Ts else int(round(p / Ts))
 
 
-def _urdf_step_choice(config: ScenarioConfig):
+#: schemes without an error estimate: Drake always steps them at max_step_size
+ALWAYS_FIXED_SCHEMES = ("explicit_euler", "runge_kutta2", "semi_explicit_euler")
+
+
+def fixed_explicit_scheme(config: ScenarioConfig) -> str | None:
+    """sim.integrator where it takes fixed explicit steps that a stiff mode limits (a scheme of
+    ``integration_step.STABILITY_POLYNOMIALS``), else None (error control, implicit schemes,
+    semi-explicit Euler, whose stability on the arm's second-order equations is not R(z))."""
+    from multirate_arm.systems.models.integration_step import STABILITY_POLYNOMIALS
+
+    scheme = config.sim.integrator
+    fixed = config.sim.fixed_step or scheme in ALWAYS_FIXED_SCHEMES
+    return scheme if fixed and scheme in STABILITY_POLYNOMIALS else None
+
+
+def _urdf_step_choice(config: ScenarioConfig, scheme: str = "runge_kutta3"):
     """``integration_step.choose_fixed_step`` for an arm from its URDF at M(sim.q0), or None."""
     from .. import config as cfg
 
@@ -154,55 +169,62 @@ def _urdf_step_choice(config: ScenarioConfig):
     from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
 
     M = RigidBodyModel(arm).mass_matrix(list(config.sim.q0))
-    return choose_fixed_step(arm.params, M, period=config.timing.Ts), (arm.params, M)
+    params = _without_friction_on_a_linear_plant(config, arm.params)
+    return choose_fixed_step(params, M, period=config.timing.Ts, scheme=scheme), (params, M)
 
 
-def _step_choice(config: ScenarioConfig):
-    """(``choose_fixed_step`` with the period T_s, (params, M)) for the generated two-link arm (M over
-    q2 ∈ [0, π] and at sim.q0) or an arm from its rigid URDF (M at sim.q0); (None, None) for a URDF already in the flexible
-    form (its model is not known here) or the generated arm's linear plant (no friction)."""
+def _without_friction_on_a_linear_plant(config: ScenarioConfig, params):
+    """The linear plant has no friction law: its stiffest mode is the free model's, not the stuck one."""
+    return params.replace(friction=False) if config.sim.plant == "linear" else params
+
+
+def _step_choice(config: ScenarioConfig, scheme: str = "runge_kutta3"):
+    """(``choose_fixed_step`` of ``scheme`` with the period T_s, (params, M)) for the generated
+    two-link arm (M over q2 ∈ [0, π] and at sim.q0) or an arm from its rigid URDF (M at sim.q0);
+    (None, None) for a URDF already in the flexible form (its model is not known here). On the
+    linear plant (no friction law) the free model's modes limit the step."""
     if config.plant.urdf:
-        return _urdf_step_choice(config)
-    if config.sim.plant == "linear":
-        return None, None
+        return _urdf_step_choice(config, scheme)
     from .. import config as cfg
     from multirate_arm.systems.models.integration_step import choose_fixed_step
     from multirate_arm.systems.plant.parameters import mass_matrix_table1
 
-    params = cfg.arm_parameters(config, "plant")
+    params = _without_friction_on_a_linear_plant(config, cfg.arm_parameters(config, "plant"))
     # the arm sticks wherever a move ends, not only at sim.q0: the worst over q2 ∈ [0, π] and q0
     angles = np.append(np.linspace(0.0, math.pi, 7), float(config.sim.q0[1]))
     M = np.array([mass_matrix_table1(params, q2) for q2 in angles])
-    return choose_fixed_step(params, M, period=config.timing.Ts), (params, M)
+    return choose_fixed_step(params, M, period=config.timing.Ts, scheme=scheme), (params, M)
 
 
 def integrator_step(config: ScenarioConfig, warn: bool = True) -> float:
     """sim.max_step, or when it is 0 the default: T_s/4, shortened to T_s/m (m > 4) where the
-    arm's stiffest mode needs it for fixed RK3 (``integration_step.choose_fixed_step``, 2/3 of the
-    stability limit of the Coulomb-stuck mode). On the two-link arm the step is then at most
-    0.504 ms (from T_s ≈ 2.02 ms on; 0.5 ms at T_s = 4 and 8 ms): at T_s/4 = 1 ms (beyond that
-    mode's stability limit, 0.76 ms) the
+    arm's stiffest mode needs it for the fixed explicit scheme (``integration_step.choose_fixed_step``,
+    2/3 of the scheme's stability limit on the Coulomb-stuck mode). On the two-link arm with RK3
+    the step is then at most 0.504 ms (from T_s ≈ 2.02 ms on; 0.5 ms at T_s = 4 and 8 ms): at
+    T_s/4 = 1 ms (beyond that mode's stability limit, 0.76 ms) the
     feedforward alone was 12 link counts off at 4 ms and 690 at 6 ms, against 1.0 and 9.8 with
-    0.5 ms steps (DESIGN §10). An arm from its URDF whose mode needs less than T_s/4 uses error
-    control instead (``uses_error_control``). ``warn``: a user's fixed RK3 step longer than that
-    safe step gives an ``IntegrationStepWarning`` (``integration_step.check_fixed_step``)."""
+    0.5 ms steps (DESIGN §10); with RK2 (limit 0.61 ms) it is T_s/5 = 0.4 ms at 2 ms. An arm from
+    its URDF whose mode needs less than T_s/4 uses error control instead with RK3
+    (``uses_error_control``). ``warn``: a user's fixed explicit step longer than that safe step
+    gives an ``IntegrationStepWarning`` (``integration_step.check_fixed_step``)."""
     step = config.sim.max_step
     if not (isinstance(step, (int, float)) and step >= 0 and math.isfinite(step)):
         raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
-    fixed_rk3 = config.sim.fixed_step and config.sim.integrator == "runge_kutta3"
+    scheme = fixed_explicit_scheme(config)
     if step == 0:
         default = config.timing.Ts / 4
-        if fixed_rk3 and not config.plant.urdf:   # a URDF arm needing less: error control
-            choice, _ = _step_choice(config)
+        # a URDF arm needing less than T_s/4 with RK3: error control (``uses_error_control``)
+        if scheme is not None and not (config.plant.urdf and scheme == "runge_kutta3"):
+            choice, _ = _step_choice(config, scheme)
             if choice is not None:
                 return min(default, choice.step)
         return default   # fixed, or with error control up to it (``uses_error_control``)
-    if fixed_rk3 and warn:
-        choice, model = _step_choice(config)
+    if scheme is not None and warn:
+        choice, model = _step_choice(config, scheme)
         if choice is not None:
             from multirate_arm.systems.models.integration_step import check_fixed_step
 
-            check_fixed_step(float(step), *model)
+            check_fixed_step(float(step), *model, scheme=scheme)
     return float(step)
 
 

@@ -2,7 +2,11 @@
 
 Drake's ``RungeKutta3Integrator`` is a three-stage, third-order method: on ẋ = λx one step
 multiplies x by R(hλ), R(z) = 1 + z + z²/2 + z³/6, and it is stable where |R(z)| ≤ 1 (on the
-negative real axis up to |z| = 2.5127, on the imaginary axis up to √3). The arm's stiffest
+negative real axis up to |z| = 2.5127, on the imaginary axis up to √3). The other explicit
+schemes have their own R (``STABILITY_POLYNOMIALS``, checked against Drake's integrators in
+``tests/test_integration_step.py``): explicit Euler 1 + z (real axis to 2, never stable on the
+imaginary axis), RK2 1 + z + z²/2 (real axis to 2), Bogacki–Shampine 3 the same as RK3 at
+fixed steps, RK5 (Dormand–Prince) the Taylor polynomial of degree 5 + z⁶/600. The arm's stiffest
 modes are those of its §3 linear model (``linear_model_from_mass_matrix``) at rest, in two
 versions:
 
@@ -11,13 +15,15 @@ versions:
   D_m + DmC/ε and D_r + DrC/ε; over a light link this is the stiffest mode by far
   (DrC/ε over the smallest inertia).
 
-``rk3_stable_step`` is the largest h with |R(hλ)| ≤ 1 for every eigenvalue λ (along each λ's
-ray in the complex plane). ``choose_fixed_step`` takes ``RK3_SAFETY`` = 2/3 of it: on a real
+``stable_step`` is the largest h with |R(hλ)| ≤ 1 for every eigenvalue λ (along each λ's
+ray in the complex plane; ``rk3_stable_step`` for RK3). ``choose_fixed_step`` takes
+``RK3_SAFETY`` = 2/3 of it, for every scheme (on RK2 at 2/3, R(−1.33) = 0.56): on a real
 mode the amplification is then |R(−1.675)| = 0.055, below the exact e^−1.675 = 0.19 (the
 mode decays, no ringing), whereas at 0.8 of the boundary R(−2.0) = −1/3 rings. With a
 controller period it rounds the step down to T_s / m, m an integer, so that every discrete
 event falls on a step. ``check_fixed_step`` warns (``IntegrationStepWarning``) when a user's
-fixed step is longer than that safe step.
+fixed step is longer than that safe step. Implicit schemes and error control are not limited
+this way and are not checked.
 """
 
 from __future__ import annotations
@@ -41,17 +47,44 @@ class IntegrationStepWarning(UserWarning):
     """A fixed integration step too long for the arm's stiffest mode."""
 
 
+#: R(z) of each explicit Drake scheme at fixed steps, as coefficients of 1, z, z², …
+STABILITY_POLYNOMIALS = {
+    "explicit_euler": (1.0, 1.0),
+    "runge_kutta2": (1.0, 1.0, 1 / 2),
+    "runge_kutta3": (1.0, 1.0, 1 / 2, 1 / 6),
+    "bogacki_shampine3": (1.0, 1.0, 1 / 2, 1 / 6),
+    "runge_kutta5": (1.0, 1.0, 1 / 2, 1 / 6, 1 / 24, 1 / 120, 1 / 600),
+}
+#: how the warnings name the schemes
+SCHEME_NAMES = {"explicit_euler": "explicit Euler", "runge_kutta2": "RK2", "runge_kutta3": "RK3",
+                "bogacki_shampine3": "Bogacki-Shampine 3", "runge_kutta5": "RK5"}
+
+
+def _coefficients(scheme: str):
+    try:
+        return STABILITY_POLYNOMIALS[scheme]
+    except KeyError:
+        raise UserInputError(f"integration scheme {scheme!r} has no fixed-step stability polynomial here; "
+                             f"known: {', '.join(STABILITY_POLYNOMIALS)}") from None
+
+
+def amplification(z, scheme: str = "runge_kutta3") -> complex:
+    """R(z), the scheme's growth factor per step on ẋ = λx (z = hλ)."""
+    z = np.asarray(z, dtype=complex)
+    return sum(c * z ** k for k, c in enumerate(_coefficients(scheme)))
+
+
 def rk3_amplification(z) -> complex:
     """R(z) = 1 + z + z²/2 + z³/6, RK3's growth factor per step on ẋ = λx (z = hλ)."""
-    z = np.asarray(z, dtype=complex)
-    return 1 + z + z ** 2 / 2 + z ** 3 / 6
+    return amplification(z, "runge_kutta3")
 
 
-def rk3_stability_radius(eigenvalue: complex) -> float:
-    """|z| where the ray from 0 through ``eigenvalue`` leaves RK3's stability region.
+def stability_radius(eigenvalue: complex, scheme: str = "runge_kutta3") -> float:
+    """|z| where the ray from 0 through ``eigenvalue`` leaves the scheme's stability region.
 
     inf for λ = 0 (a rigid-body mode does not limit the step); 0 for Re λ > 0 (an unstable
-    mode cannot be integrated stably at any step; it is not the integrator's to limit).
+    mode cannot be integrated stably at any step; it is not the integrator's to limit) and for
+    a ray that leaves the region at once (explicit Euler on an undamped mode).
     """
     lam = complex(eigenvalue)
     if lam == 0:
@@ -59,21 +92,36 @@ def rk3_stability_radius(eigenvalue: complex) -> float:
     if lam.real > 0:
         return 0.0
     u = lam / abs(lam)
+    # |R(r u)|² − 1 = r Q(r), Q(r) = Σ_{m≥1} p_m r^(m−1), p_m = Σ_{j+k=m} c_j c_k Re(u^(j−k)):
+    # the constant terms cancel exactly, so Q's sign is right even where |R| is within rounding of 1
+    c = np.asarray(_coefficients(scheme))
+    p = np.zeros(2 * len(c) - 1)
+    for j, cj in enumerate(c):
+        for k, ck in enumerate(c):
+            p[j + k] += cj * ck * (u ** (j - k)).real
+    q_coefficients = p[1:][::-1]              # highest power first, for np.polyval
 
     def excess(r):
-        return abs(rk3_amplification(r * u)) ** 2 - 1.0
+        return np.polyval(q_coefficients, r)
 
-    grid = np.linspace(1e-3, 3.0, 3000)
-    above = np.nonzero(np.abs(rk3_amplification(grid * u)) ** 2 > 1.0)[0]
+    grid = np.linspace(0.0, 8.0, 8001)        # every scheme here leaves its region before |z| = 8
+    values = excess(grid)
+    tol = 1e-14
+    if values[0] > tol or (abs(values[0]) <= tol and values[1] > 0):
+        return 0.0                            # outside at once (explicit Euler on an undamped mode)
+    above = np.nonzero(values[1:] > 0)[0]
     if above.size == 0:
         return math.inf
-    k = above[0]
-    if k == 0:  # on the imaginary axis |R| exceeds 1 only from √3 on: cannot happen at r = 1e-3
-        return float(grid[0])
-    return float(brentq(excess, grid[k - 1], grid[k], xtol=1e-14, rtol=1e-14))
+    k = above[0] + 1
+    return float(brentq(excess, grid[k - 1], grid[k], xtol=1e-15, rtol=1e-14))
 
 
-def rk3_stable_step(eigenvalues) -> tuple[float, complex]:
+def rk3_stability_radius(eigenvalue: complex) -> float:
+    """``stability_radius`` for RK3."""
+    return stability_radius(eigenvalue, "runge_kutta3")
+
+
+def stable_step(eigenvalues, scheme: str = "runge_kutta3") -> tuple[float, complex]:
     """(largest h with |R(hλ)| ≤ 1 for all λ, the λ that limits it)."""
     best, limiting = math.inf, 0j
     for lam in np.ravel(eigenvalues):
@@ -81,10 +129,15 @@ def rk3_stable_step(eigenvalues) -> tuple[float, complex]:
             continue
         if lam.real > 0:
             continue  # physically unstable mode (e.g. gravity without feedback): not a step limit
-        h = rk3_stability_radius(lam) / abs(lam)
+        h = stability_radius(lam, scheme) / abs(lam)
         if h < best:
             best, limiting = h, complex(lam)
     return best, limiting
+
+
+def rk3_stable_step(eigenvalues) -> tuple[float, complex]:
+    """``stable_step`` for RK3."""
+    return stable_step(eigenvalues, "runge_kutta3")
 
 
 def stuck_parameters(params: ArmParameters) -> ArmParameters:
@@ -124,11 +177,13 @@ class StepChoice:
     stiffest_eigenvalue: complex
     model: str                  # "free" or "stuck": which model holds the limiting mode
     safety: float
+    scheme: str = "runge_kutta3"
 
 
 def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | None = None,
-                      safety: float = RK3_SAFETY) -> StepChoice:
-    """The fixed RK3 step for the arm: ``safety`` × the stability limit of its stiffest mode.
+                      safety: float = RK3_SAFETY, scheme: str = "runge_kutta3") -> StepChoice:
+    """The fixed step of ``scheme`` (RK3 unless said) for the arm: ``safety`` × the stability
+    limit of its stiffest mode.
 
     ``mass_matrices``: M(q*) (n×n) or several (k×n×n, e.g. along the move: the limit is the
     worst). ``period`` (T_s): the step is rounded down to T_s / m with m an integer.
@@ -136,7 +191,7 @@ def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | N
     if not (0 < safety <= 1):
         raise UserInputError(f"safety = {safety}: must be in (0, 1]")
     eig = model_eigenvalues(params, mass_matrices)
-    limits = {name: rk3_stable_step(values) for name, values in eig.items()}
+    limits = {name: stable_step(values, scheme) for name, values in eig.items()}
     model = min(limits, key=lambda k: limits[k][0])
     stable, lam = limits[model]
     step = safety * stable
@@ -145,19 +200,20 @@ def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | N
             raise UserInputError(f"period = {period}: must be > 0 [s]")
         step = period / max(1, math.ceil(period / step * (1 - 1e-12)))
     return StepChoice(step=float(step), stable_step=float(stable), stiffest_eigenvalue=complex(lam), model=model,
-                      safety=float(safety))
+                      safety=float(safety), scheme=scheme)
 
 
 def check_fixed_step(step: float, params: ArmParameters, mass_matrices, *, safety: float = RK3_SAFETY,
-                     key: str = "sim.max_step") -> StepChoice:
-    """Warn (``IntegrationStepWarning``) when a fixed RK3 ``step`` exceeds the safe step; return the choice."""
+                     key: str = "sim.max_step", scheme: str = "runge_kutta3") -> StepChoice:
+    """Warn (``IntegrationStepWarning``) when a fixed ``step`` of ``scheme`` exceeds its safe step;
+    return the choice."""
     if not (step > 0 and math.isfinite(step)):
         raise UserInputError(f"{key} = {step}: must be > 0 [s]")
-    choice = choose_fixed_step(params, mass_matrices, safety=safety)
+    choice = choose_fixed_step(params, mass_matrices, safety=safety, scheme=scheme)
     if step > choice.step:
         lam = choice.stiffest_eigenvalue
         warnings.warn(
-            f"{key} = {step:.3g} s is too coarse for fixed-step RK3 on this arm: its stiffest mode "
+            f"{key} = {step:.3g} s is too coarse for fixed-step {SCHEME_NAMES[scheme]} on this arm: its stiffest mode "
             f"({choice.model} model, |λ| = {abs(lam):.3g} 1/s) needs at most {choice.step:.3g} s "
             f"({choice.safety:.2f} of the stability limit {choice.stable_step:.3g} s); use a shorter step "
             f"or error control", IntegrationStepWarning, stacklevel=2)
