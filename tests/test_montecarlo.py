@@ -45,7 +45,7 @@ def test_montecarlo_command_writes_one_row_per_draw(tmp_path, capsys):
     assert listed[:3] == [str(out / n) for n in ("montecarlo.csv", "summary.json", "montecarlo.png")]
     assert sorted(listed[:3]) == sorted(str(p) for p in out.iterdir())
     summary = json.loads((out / "summary.json").read_text())
-    assert listed[3] == (f"3/3 stable, median max error {summary['median_max_error_rad']:.3g} rad, "
+    assert listed[3] == (f"3/3 stable (finished, link error below 0.05 rad), median max error {summary['median_max_error_rad']:.3g} rad, "
                          f"worst {summary['worst_max_error_rad']:.3g} rad (both joints)")
     assert (out / "montecarlo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # one progress line per draw on stderr, then the closing line

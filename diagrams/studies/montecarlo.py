@@ -227,7 +227,8 @@ def command(args) -> int:
     for path in files:
         print(path)
     median, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]
-    print(f"{summary['stable_runs']}/{summary['runs']} stable, median max error "
+    print(f"{summary['stable_runs']}/{summary['runs']} stable (finished, link error below {STABLE_ERROR_RAD:g} rad), "
+          "median max error "
           f"{'–' if median is None else f'{median:.3g}'} rad, worst "
           + ("– (a draw failed)" if worst is None else f"{worst:.3g} rad") + " (both joints)")
     if "settled_runs" in summary:
