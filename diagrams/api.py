@@ -146,10 +146,8 @@ class Run:
     def save(self, out, figures: bool = True) -> list[Path]:
         """Write log.csv, metrics.json, config.toml and (``figures``) the PNG/SVG figures into
         ``out``, as ``simulate`` does (a diverged run's figures marked as diverged, up to the stop)."""
-        import warnings
-
         from .outputs.output import ResultWriter, check_run_folder, prepare_output_dir
-        from .outputs.runner import figure_marks, write_figures
+        from .outputs.runner import write_diverged_figures, write_figures
 
         out = _path_argument("out", out, optional=False)
         check_run_folder(out, self.config)
@@ -160,12 +158,9 @@ class Run:
             writer.write_config(self.config)
             if figures and not self.metrics.get("incomplete"):
                 write_figures(writer, self.config, self.data, self.name, formats=("png", "svg"))
-            elif figures:   # as the command line: a plotting failure on a wild log must not cost the log
-                try:
-                    write_figures(writer, self.config, self.data, self.name, ("png", "svg"),
-                                  figure_marks(self.config, self.data, self.metrics.get("error") or "diverged"))
-                except Exception as plot_error:  # noqa: BLE001
-                    warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
+            elif figures:   # as the command line: marked, and a plotting failure only warns
+                write_diverged_figures(writer, self.config, self.data, self.name,
+                                       self.metrics.get("error") or "diverged")
             return writer.commit()
         except BaseException:
             writer.discard()

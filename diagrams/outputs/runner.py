@@ -127,6 +127,15 @@ def add_reference_columns(columns: dict, trajectory) -> None:
     columns.update(ordered)
 
 
+def write_diverged_figures(writer, config, columns, name: str, message: str) -> None:
+    """A diverged run's PNG/SVG figures up to the stop, marked with ``message``; a plotting
+    failure on its wild log only warns (it must not cost the log already written)."""
+    try:
+        write_figures(writer, config, columns, name, ("png", "svg"), figure_marks(config, columns, message))
+    except Exception as plot_error:  # noqa: BLE001
+        warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
+
+
 def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = None):
     """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
 
@@ -232,11 +241,7 @@ def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folde
         writer.write_log(err.result.columns)
         writer.write_metrics(err.metrics)
         writer.write_config(config)
-        try:
-            write_figures(writer, config, err.result.columns, name, ("png", "svg"),
-                          figure_marks(config, err.result.columns, str(err)))
-        except Exception as plot_error:  # noqa: BLE001
-            warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
+        write_diverged_figures(writer, config, err.result.columns, name, str(err))
         writer.commit()
         raise
     writer = ResultWriter(out)
