@@ -143,7 +143,8 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
             _merge(base[key], value, where + ".", schema if schema is not None else base)
             continue
         if got != expected:
-            raise UserInputError(f"{where} = {value!r}: must be a {expected} (like {_toml_value(base[key])})")
+            shown = _toml_value(value) if isinstance(value, bool) else repr(value)   # TOML's true, not True
+            raise UserInputError(f"{where} = {shown}: must be a {expected} (like {_toml_value(base[key])})")
         if expected == "number" and isinstance(base[key], int) and not isinstance(base[key], bool) \
                 and isinstance(value, float):
             if not value.is_integer():

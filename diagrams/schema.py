@@ -27,7 +27,8 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
     rule: ``positive`` (> 0), ``nonnegative`` (≥ 0), ``positive_or_zero_auto`` (0 or > 0),
     ``fraction`` (in [0, 1)), ``unit_interval`` (in (0, 1]), ``unit_closed`` (in [0, 1]), ``unit_open`` (in
     (0, 1)), ``positive_int``,
-    ``nonnegative_int`` (a seed), ``joint_vector``
+    ``nonnegative_int`` (a seed), ``numbers`` (a list of finite numbers), ``joint_rows`` (rows of
+    one finite number per joint), ``candidates`` ([[T_s > 0, integer N >= 1], ...]), ``joint_vector``
     (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``,
     ``optional_positive_joint_vector`` ([] or a positive joint vector), ``time``
     (a start time; negative means off), ``run_name`` (a folder name: no / or \\, not . or ..)
@@ -125,7 +126,7 @@ class TimingSection(Section):
     # The automatic schedule along the path (§9, `multirate-arm schedule`): per window of the
     # reference, the longest candidate whose predicted tracking error stays within the tolerance.
     candidates: tuple = setting(((0.001, 4), (0.002, 4), (0.004, 4), (0.008, 4)),
-                                "schedule candidates [[sub-period T_s in s, N], ...]", "s, -")
+                                "schedule candidates [[sub-period T_s in s, N], ...]", "s, -", rule="candidates")
     tolerance: float = setting(2e-3, "automatic schedule: predicted max tracking error allowed per window",
                                "rad", rule="positive")
     min_dwell: float = setting(0.05, "automatic schedule: shortest segment (rounded up to whole frames)", "s",
@@ -213,8 +214,9 @@ class TrajectorySection(Section):
     amplitude: tuple = setting(_vector(1.0, 0.5), "move per joint", "rad", rule="joint_vector")
     t_start: tuple = setting(_vector(0.1, 0.1), "start of the move per joint", "s", rule="joint_vector")
     duration: tuple = setting(_vector(1.0, 1.0), "duration of the move per joint", "s", rule="joint_vector")
-    waypoints: tuple = setting((), "e.g. [[0.0, 0.0], [0.5, 0.2], [1.0, 0.5]] (the first must be sim.q0)", "rad")
-    waypoint_times: tuple = setting((), "e.g. [0.1, 0.6, 1.2], increasing", "s")
+    waypoints: tuple = setting((), "e.g. [[0.0, 0.0], [0.5, 0.2], [1.0, 0.5]] (the first must be sim.q0)", "rad",
+                               rule="joint_rows")
+    waypoint_times: tuple = setting((), "e.g. [0.1, 0.6, 1.2], increasing", "s", rule="numbers")
 
 
 @dataclass(frozen=True)
@@ -465,6 +467,21 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
         return value
     if rule == "schedule":
         return _check_schedule(where, value)
+    if rule == "candidates":
+        from multirate_arm.systems.scheduling.candidates import candidate_rows
+
+        return tuple(candidate_rows(value))
+    if rule == "numbers":
+        if not (isinstance(value, (list, tuple)) and all(_is_number(v) and math.isfinite(v) for v in value)):
+            raise UserInputError(f"{where} = {_plain(value)!r}: must be a list of finite numbers")
+        return tuple(float(v) for v in value)
+    if rule == "joint_rows":
+        if not (isinstance(value, (list, tuple)) and all(
+                isinstance(row, (list, tuple)) and len(row) == num_joints
+                and all(_is_number(v) and math.isfinite(v) for v in row) for row in value)):
+            raise UserInputError(f"{where} = {_plain(value)!r}: must be [] or a list of rows of {num_joints} "
+                                 "finite numbers, one per joint")
+        return tuple(tuple(float(v) for v in row) for row in value)
     if rule in ("positive_int", "nonnegative_int"):
         low = 1 if rule == "positive_int" else 0
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import multirate_arm as mra
+import multirate_arm.diagrams.api  # noqa: F401 (mra.diagrams.api below, whatever ran before)
 from multirate_arm.diagrams.cli import main
 
 #: a short flagship run (the move in 0.3 s, the disturbance step at 0.4 s)

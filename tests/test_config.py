@@ -40,6 +40,7 @@ def test_a_scenario_file_without_a_kind_says_what_to_set(text, capsys, tmp_path)
     (["plant.friction=True"], "plant.friction = 'True': must be a bool (like true)"),   # TOML's spelling
     (['sim.integrator=3'], 'sim.integrator = 3: must be a string (like "runge_kutta3")'),
     (['scenario.kind="closed"'], "scenario.kind = 'closed'; allowed: open_loop, tracking"),
+    (["timing.Ts=true"], "timing.Ts = true: must be a number (like 0.002)"),
 ])
 def test_a_value_of_the_wrong_type_is_shown_the_toml_spelling(sets, needle, capsys, tmp_path):
     args = ["simulate", "mr_ff_observer", "--out", str(tmp_path / "out")]
@@ -48,6 +49,32 @@ def test_a_value_of_the_wrong_type_is_shown_the_toml_spelling(sets, needle, caps
     assert main(args) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("sets,needle", [
+    (["trajectory.waypoints=[[0.0, 0.0], [0.5]]", "trajectory.waypoint_times=[0.1, 0.6]"],
+     "trajectory.waypoints = [[0.0, 0.0], [0.5]]: must be [] or a list of rows of 2 finite numbers, one per joint"),
+    (['trajectory.waypoints=[[0.0, 0.0], [0.5, "a"]]'], "trajectory.waypoints = [[0.0, 0.0], [0.5, 'a']]: must be"),
+    (['trajectory.waypoint_times=[0.1, "a"]'], "trajectory.waypoint_times = [0.1, 'a']: must be a list of finite numbers"),
+    (["timing.candidates=[[0.001]]"], "timing.candidates[0] = [0.001]: must be [sub-period s, N]"),
+    (["timing.candidates=[0.001, 0.002]"], "timing.candidates[0] = 0.001: must be [sub-period s, N]"),
+    (["timing.candidates=[[-0.001, 4]]"], "timing.candidates[0] sub-period = -0.001: must be a finite number > 0 [s]"),
+    (["timing.candidates=[[0.001, 2.5]]"], "timing.candidates[0] N = 2.5: must be an integer >= 1"),
+    (["timing.candidates=[]"], "timing.candidates = []: must be a non-empty list of [sub-period s, N]"),
+])
+def test_uneven_waypoints_and_candidate_rows_are_refused_when_the_configuration_is_read(sets, needle, capsys,
+                                                                                       tmp_path):
+    """A new user's trial: uneven or non-numeric waypoints and badly shaped schedule candidates
+    went through ``config`` and ended in a traceback (exit 1) when the run was built; a negative
+    candidate was reported as timing.Ts. Now ``config`` refuses them: one line, exit 2."""
+    for command in (["config", "mr_ff_observer"], ["simulate", "mr_ff_observer", "--out", str(tmp_path / "out")]):
+        args = list(command)
+        for s in sets:
+            args += ["--set", s]
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
 
 
 def test_config_prints_units_and_docs_and_stays_valid_toml():

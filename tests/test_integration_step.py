@@ -244,3 +244,69 @@ def test_every_fixed_explicit_scheme_gets_a_safe_default_step_and_a_warning_beyo
         assert uses_error_control(load_config("mr_ff_observer", None, [f'plant.urdf="{DATA / "seven_joint_arm.urdf"}"']
                                               + [f"plant.{key}={list(value)}" for key, value in SEVEN_VALUES.items()]
                                               + ["trajectory.amplitude=0.3", "disturbance.torque=0.5"]))
+
+
+def test_semi_explicit_euler_step_matrix_is_what_drake_does_in_one_step():
+    """One fixed step of Drake's semi-explicit Euler on a pendulum-free body on a revolute joint
+    with a torsional spring k and joint damping d (q̈ = (−k q − d q̇)/I, no gravity) equals
+    ``semi_explicit_euler_matrix`` of A = [[0, 1], [−k/I, −d/I]]; and its stable step is where
+    ρ(S(h)) reaches 1 (undamped: h ω = 2, the symplectic limit)."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import RevoluteJoint, RevoluteSpring, SpatialInertia, UnitInertia
+
+    from multirate_arm.systems.models.integration_step import (semi_explicit_euler_matrix,
+                                                               semi_explicit_euler_stable_step)
+
+    inertia, k, d, h = 0.3, 50.0, 0.7, 0.01
+    plant = MultibodyPlant(0.0)
+    plant.mutable_gravity_field().set_gravity_vector([0, 0, 0])
+    body = plant.AddRigidBody("body", SpatialInertia(1.0, np.zeros(3), UnitInertia(inertia, inertia, inertia)))
+    joint = plant.AddJoint(RevoluteJoint("joint", plant.world_frame(), body.body_frame(), [0, 0, 1], damping=d))
+    plant.AddForceElement(RevoluteSpring(joint, 0.0, k))
+    plant.Finalize()
+    simulator = Simulator(plant)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="semi_explicit_euler", max_step_size=h,
+                                         use_error_control=False), simulator)
+    context = simulator.get_mutable_context()
+    x0 = np.array([0.2, -1.5])
+    plant.SetPositionsAndVelocities(context, x0)
+    simulator.AdvanceTo(h)
+    assert simulator.get_integrator().get_num_steps_taken() == 1
+    A = np.array([[0.0, 1.0], [-k / inertia, -d / inertia]])
+    assert plant.GetPositionsAndVelocities(context) == pytest.approx(semi_explicit_euler_matrix(A, h) @ x0, abs=1e-14)
+    undamped = np.array([[0.0, 1.0], [-k / inertia, 0.0]])
+    assert semi_explicit_euler_stable_step([undamped]) == pytest.approx(2 / math.sqrt(k / inertia), rel=1e-6)
+    with pytest.raises(UserInputError, match="positions; velocities"):
+        semi_explicit_euler_matrix(np.ones((2, 2)), h)
+
+
+def test_semi_explicit_euler_gets_a_safe_default_step_and_a_warning_beyond_it():
+    """A new user's trial: semi-explicit Euler at 2 ms ran without a word; the flagship's final
+    error was 14.4 / −10.1 link counts, against −0.6 / −0.8 with the default integrator. Its
+    stuck-mode limit on the two-link arm (0.60 ms, the friction's real mode as in explicit Euler)
+    gives a default of T_s/5 at 2 ms (final error 0.3 / 0.7 counts), and 2 ms warns."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.simulation import integrator_step
+
+    sets = ['sim.integrator="semi_explicit_euler"']
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IntegrationStepWarning)
+        assert integrator_step(load_config("mr_ff_observer", None, sets)) == pytest.approx(4e-4, rel=1e-12)
+    choice = choose_fixed_step(ArmParameters(), mass_matrix_table1(ArmParameters(), 0.0), scheme="semi_explicit_euler")
+    assert choice.model == "stuck" and 6.0e-4 < choice.stable_step < 6.02e-4
+    with pytest.warns(IntegrationStepWarning, match="semi-explicit Euler on this arm.*scheme with error control"):
+        integrator_step(load_config("mr_ff_observer", None, [*sets, "sim.max_step=0.002"]))
+
+
+@pytest.mark.parametrize("scheme", ["runge_kutta2", "explicit_euler", "semi_explicit_euler"])
+def test_error_control_asked_of_a_scheme_without_an_error_estimate_is_refused(scheme, tmp_path, capsys):
+    """A new user's trial: these schemes ignored sim.fixed_step = false (the same fixed steps, and
+    config.toml saying false). One line, exit 2, nothing written."""
+    from multirate_arm.diagrams.cli import main
+
+    out = tmp_path / "out"
+    assert main(["simulate", "mr_ff_observer", "--set", f'sim.integrator="{scheme}"', "--set", "sim.fixed_step=false",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f'sim.fixed_step = false with sim.integrator = "{scheme}": that scheme has no error estimate' in err
+    assert err.count("\n") == 1 and not out.exists()

@@ -143,19 +143,18 @@ def log_decimation(config: ScenarioConfig) -> int:
     return 1 if p == 0 or p <= Ts else int(round(p / Ts))
 
 
-#: schemes without an error estimate: Drake always steps them at max_step_size
-ALWAYS_FIXED_SCHEMES = ("explicit_euler", "runge_kutta2", "semi_explicit_euler")
-
-
 def fixed_explicit_scheme(config: ScenarioConfig) -> str | None:
     """sim.integrator where it takes fixed explicit steps that a stiff mode limits (a scheme of
-    ``integration_step.STABILITY_POLYNOMIALS``), else None (error control, implicit schemes,
-    semi-explicit Euler, whose stability on the arm's second-order equations is not R(z))."""
-    from multirate_arm.systems.models.integration_step import STABILITY_POLYNOMIALS
+    ``integration_step.CHECKED_SCHEMES``), else None (error control, implicit schemes)."""
+    from multirate_arm.systems.models.integration_step import CHECKED_SCHEMES, NO_ERROR_ESTIMATE
 
     scheme = config.sim.integrator
-    fixed = config.sim.fixed_step or scheme in ALWAYS_FIXED_SCHEMES
-    return scheme if fixed and scheme in STABILITY_POLYNOMIALS else None
+    if not config.sim.fixed_step and scheme in NO_ERROR_ESTIMATE:
+        raise UserInputError(f"sim.fixed_step = false with sim.integrator = \"{scheme}\": that scheme has no error "
+                             "estimate and always takes fixed steps of sim.max_step; set sim.fixed_step = true, or "
+                             "choose a scheme with error control (runge_kutta3, runge_kutta5, bogacki_shampine3, "
+                             "radau3, ...)")
+    return scheme if config.sim.fixed_step and scheme in CHECKED_SCHEMES else None
 
 
 def _urdf_step_choice(config: ScenarioConfig, scheme: str = "runge_kutta3"):
@@ -248,7 +247,7 @@ def simulator_config(config: ScenarioConfig) -> SimulatorConfig:
 
     sim.integrator → integration_scheme, sim.max_step (0: T_s/4) → max_step_size, sim.accuracy →
     accuracy, ``uses_error_control`` → use_error_control (schemes without an error estimate, e.g.
-    runge_kutta2, always take fixed steps of max_step_size).
+    runge_kutta2, take fixed steps of max_step_size; with sim.fixed_step = false they are refused).
     """
     return SimulatorConfig(integration_scheme=config.sim.integrator, max_step_size=integrator_step(config, warn=False),
                            accuracy=float(config.sim.accuracy),

@@ -123,7 +123,8 @@ def check_poles(poles, num_states: int, num_outputs: int, what: str = "observer.
     try:
         p = np.asarray(poles, dtype=complex).ravel()
     except (TypeError, ValueError):
-        raise UserInputError(f"{what} = {poles!r}: must be a list of numbers") from None
+        shown = list(poles) if isinstance(poles, tuple) else poles
+        raise UserInputError(f"{what} = {shown!r}: must be a list of numbers") from None
     if p.size != num_states:
         raise UserInputError(f"{what} has {p.size} values; the augmented model has {num_states} states, "
                              f"so it needs exactly {num_states}")

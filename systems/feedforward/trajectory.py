@@ -79,7 +79,7 @@ class PolynomialTrajectory:
             if b[0] < 0:
                 raise UserInputError(f"trajectory joint {j + 1}: start time {b[0]:g} s must be >= 0")
             if np.any(np.diff(b) <= 0):
-                raise UserInputError(f"trajectory joint {j + 1}: times {list(b)} must be strictly increasing "
+                raise UserInputError(f"trajectory joint {j + 1}: times {b.tolist()} must be strictly increasing "
                                      "(every duration > 0)")
             self._breaks.append(b)
             self._y0.append(y[:-1])
@@ -117,7 +117,8 @@ class PolynomialTrajectory:
         if len(times) < 2:
             raise UserInputError("trajectory waypoints: need at least 2 waypoint times")
         if np.any(np.diff(times) <= 0):
-            raise UserInputError(f"trajectory waypoints: times {list(times)} must be strictly increasing")
+            raise UserInputError(f"trajectory waypoints: times {np.asarray(times, dtype=float).tolist()} must be "
+                                 "strictly increasing")
         return cls([times] * positions.shape[1], list(positions.T), profile)
 
     # --- properties -----------------------------------------------------------

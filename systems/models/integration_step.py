@@ -55,9 +55,17 @@ STABILITY_POLYNOMIALS = {
     "bogacki_shampine3": (1.0, 1.0, 1 / 2, 1 / 6),
     "runge_kutta5": (1.0, 1.0, 1 / 2, 1 / 6, 1 / 24, 1 / 120, 1 / 600),
 }
+#: semi-explicit (symplectic) Euler: v⁺ = v + h v̇(q, v), q⁺ = q + h v⁺. Its step matrix depends on
+#: the model's position/velocity structure, not on the eigenvalues alone (``semi_explicit_euler_matrix``)
+SEMI_EXPLICIT_EULER = "semi_explicit_euler"
+#: every scheme whose fixed step this module limits
+CHECKED_SCHEMES = (*STABILITY_POLYNOMIALS, SEMI_EXPLICIT_EULER)
+#: schemes without an error estimate: Drake always steps them at the maximum step
+NO_ERROR_ESTIMATE = ("explicit_euler", "runge_kutta2", SEMI_EXPLICIT_EULER)
 #: how the warnings name the schemes
 SCHEME_NAMES = {"explicit_euler": "explicit Euler", "runge_kutta2": "RK2", "runge_kutta3": "RK3",
-                "bogacki_shampine3": "Bogacki-Shampine 3", "runge_kutta5": "RK5"}
+                "bogacki_shampine3": "Bogacki-Shampine 3", "runge_kutta5": "RK5",
+                SEMI_EXPLICIT_EULER: "semi-explicit Euler"}
 
 
 def _coefficients(scheme: str):
@@ -140,6 +148,39 @@ def rk3_stable_step(eigenvalues) -> tuple[float, complex]:
     return stable_step(eigenvalues, "runge_kutta3")
 
 
+def semi_explicit_euler_matrix(A: np.ndarray, h: float) -> np.ndarray:
+    """One semi-explicit Euler step of ẋ = A x, x = [positions; velocities], A = [[0, I], [A₂₁, A₂₂]]:
+    v⁺ = A₂₁ h q + (I + h A₂₂) v, q⁺ = q + h v⁺ = (I + h² A₂₁) q + h (I + h A₂₂) v."""
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0] // 2
+    I = np.eye(n)
+    if A.shape != (2 * n, 2 * n) or not (np.array_equal(A[:n, :n], np.zeros((n, n))) and np.array_equal(A[:n, n:], I)):
+        raise UserInputError("semi-explicit Euler needs a model x = [positions; velocities] with A = [[0, I], [., .]]")
+    A21, A22 = A[n:, :n], A[n:, n:]
+    return np.block([[I + h * h * A21, h * (I + h * A22)], [h * A21, I + h * A22]])
+
+
+def semi_explicit_euler_stable_step(matrices) -> float:
+    """The largest h with ρ(S(h)) ≤ 1 for every A and every shorter step (a log scan from 1e-8 s
+    to 10 s, then bisection); inf when no step up to 10 s leaves the region."""
+    tolerance = 1e-8   # an undamped mode sits at ρ = 1 exactly (the scheme is symplectic)
+
+    def stable(h):
+        return all(max(abs(np.linalg.eigvals(semi_explicit_euler_matrix(A, h)))) <= 1 + tolerance for A in matrices)
+
+    grid = np.logspace(-8, 1, 181)
+    bad = next((k for k, h in enumerate(grid) if not stable(h)), None)
+    if bad is None:
+        return math.inf
+    if bad == 0:
+        return 0.0
+    low, high = grid[bad - 1], grid[bad]
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if stable(mid) else (low, mid)
+    return float(low)
+
+
 def stuck_parameters(params: ArmParameters) -> ArmParameters:
     """The parameters with the Coulomb slope at zero velocity added to the dampings (DC/ε)."""
     if not params.friction:
@@ -159,13 +200,17 @@ def _mass_matrices(params: ArmParameters, mass_matrices) -> np.ndarray:
     return M
 
 
+def model_matrices(params: ArmParameters, mass_matrices) -> dict[str, list[np.ndarray]]:
+    """A of the free and the stuck §3 models at each given link mass matrix M(q*)."""
+    M = _mass_matrices(params, mass_matrices)
+    return {name: [linear_model_from_mass_matrix(p, Mi).A for Mi in M]
+            for name, p in (("free", params), ("stuck", stuck_parameters(params)))}
+
+
 def model_eigenvalues(params: ArmParameters, mass_matrices) -> dict[str, np.ndarray]:
     """Eigenvalues of the free and the stuck §3 models at each given link mass matrix M(q*)."""
-    M = _mass_matrices(params, mass_matrices)
-    out = {}
-    for name, p in (("free", params), ("stuck", stuck_parameters(params))):
-        out[name] = np.concatenate([np.linalg.eigvals(linear_model_from_mass_matrix(p, Mi).A) for Mi in M])
-    return out
+    return {name: np.concatenate([np.linalg.eigvals(A) for A in matrices])
+            for name, matrices in model_matrices(params, mass_matrices).items()}
 
 
 @dataclass(frozen=True)
@@ -173,7 +218,7 @@ class StepChoice:
     """A fixed step and what limits it."""
 
     step: float                 # the step to use [s]
-    stable_step: float          # RK3 stability limit of the stiffest mode [s]
+    stable_step: float          # the scheme's stability limit on the stiffest mode [s]
     stiffest_eigenvalue: complex
     model: str                  # "free" or "stuck": which model holds the limiting mode
     safety: float
@@ -190,8 +235,16 @@ def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | N
     """
     if not (0 < safety <= 1):
         raise UserInputError(f"safety = {safety}: must be in (0, 1]")
-    eig = model_eigenvalues(params, mass_matrices)
-    limits = {name: stable_step(values, scheme) for name, values in eig.items()}
+    if scheme == SEMI_EXPLICIT_EULER:
+        matrices = model_matrices(params, mass_matrices)
+        limits = {}
+        for name, As in matrices.items():
+            eigenvalues = np.concatenate([np.linalg.eigvals(A) for A in As])
+            limits[name] = (semi_explicit_euler_stable_step(As), eigenvalues[np.argmax(np.abs(eigenvalues))])
+    else:
+        _coefficients(scheme)
+        eig = model_eigenvalues(params, mass_matrices)
+        limits = {name: stable_step(values, scheme) for name, values in eig.items()}
     model = min(limits, key=lambda k: limits[k][0])
     stable, lam = limits[model]
     step = safety * stable
@@ -216,5 +269,6 @@ def check_fixed_step(step: float, params: ArmParameters, mass_matrices, *, safet
             f"{key} = {step:.3g} s is too coarse for fixed-step {SCHEME_NAMES[scheme]} on this arm: its stiffest mode "
             f"({choice.model} model, |λ| = {abs(lam):.3g} 1/s) needs at most {choice.step:.3g} s "
             f"({choice.safety:.2f} of the stability limit {choice.stable_step:.3g} s); use a shorter step "
-            f"or error control", IntegrationStepWarning, stacklevel=2)
+            + ("or a scheme with error control (e.g. runge_kutta3 with sim.fixed_step = false)"
+               if scheme in NO_ERROR_ESTIMATE else "or error control"), IntegrationStepWarning, stacklevel=2)
     return choice

@@ -50,6 +50,7 @@ from ..errors import UserInputError
 from ..models.loop_analysis import closed_loop_matrices, compensator_state_space, sampled_plant
 from ..feedforward.multirate_feedforward import _link_output_matrix
 from ..feedforward.reference import ReferenceGenerator
+from .candidates import candidate_rows
 from .sampling_schedule import Schedule, lifted_pair, to_ticks
 
 #: default ``timing.candidates``: sub-periods 1, 2, 4, 8 ms with N = 4.
@@ -172,18 +173,7 @@ def model_error_torques(params, trajectory, times, model_error: float = 0.1, fri
 # --- candidates -----------------------------------------------------------------------------------
 def parse_candidates(entries, base_tick: float | None = None) -> tuple[list[tuple[int, int]], float]:
     """[[T_s, N], …] → ([(T_s ticks, N)], T_b); T_b default the smallest T_s (``timing.candidates``)."""
-    if isinstance(entries, (str, bytes)) or not hasattr(entries, "__len__") or len(entries) == 0:
-        raise UserInputError(f"timing.candidates = {entries!r}: must be a non-empty list of [sub-period s, N]")
-    rows = []
-    for k, e in enumerate(entries):
-        if isinstance(e, (str, bytes)) or not hasattr(e, "__len__") or len(e) != 2:
-            raise UserInputError(f"timing.candidates[{k}] = {e!r}: must be [sub-period s, N]")
-        Ts, Nk = e
-        if isinstance(Ts, bool) or not isinstance(Ts, (int, float, np.number)) or not (math.isfinite(Ts) and Ts > 0):
-            raise UserInputError(f"timing.candidates[{k}] sub-period = {Ts!r}: must be a finite number > 0 [s]")
-        if isinstance(Nk, bool) or not float(Nk).is_integer() or Nk < 1:
-            raise UserInputError(f"timing.candidates[{k}] N = {Nk!r}: must be an integer >= 1")
-        rows.append((float(Ts), int(Nk)))
+    rows = candidate_rows(entries)
     if base_tick is None:
         base_tick = min(r[0] for r in rows)
     if not (isinstance(base_tick, (int, float, np.number)) and math.isfinite(base_tick) and base_tick > 0):
