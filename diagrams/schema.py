@@ -556,14 +556,20 @@ _COUNT_SOURCE: dict = {}
 def urdf_arm_joints(raw_plant: dict):
     """The controlled joints of ``plant.urdf`` when it is a rigid URDF (None: no URDF, or one
     already in the flexible form, whose joint count the per-joint vectors give)."""
-    from multirate_arm.systems.plant.urdf_arm import cached_flexible_arm, is_flexible_form
+    from multirate_arm.systems.plant.urdf_arm import cached_flexible_arm, flexible_form_joint_count
 
     path = raw_plant.get("urdf") or ""
     if not path:
         return None
     if not isinstance(path, str):
         raise UserInputError(f"plant.urdf = {path!r}: must be a file path (a string)")
-    if is_flexible_form(path):
+    motors, springs = flexible_form_joint_count(path)
+    if motors == springs and motors not in (0, 2):   # (a missing motor_i or spring_i is named where it is read)
+        raise UserInputError(f"plant.urdf = {path!r} is already in the flexible form (motor_i / spring_i joints) with "
+                             f"{motors} joint{'s' if motors != 1 else ''}: that form loads for the two-link arm only; "
+                             "give the rigid URDF it was made from (multirate-arm urdf writes the flexible form for "
+                             "inspection)")
+    if min(motors, springs) > 0:
         return None
     meta = {f.name: f.metadata for f in fields(PlantSection)}
     options = {key: _check("plant", key, raw_plant[key], meta[key], 0)

@@ -417,15 +417,23 @@ def test_model_mass_and_inertia_scales_perturb_the_model_only(tmp_path):
 
 
 def test_a_flexible_urdf_with_more_joints_than_configured_is_a_one_line_error(tmp_path, capsys):
-    """A URDF already in the flexible form with 7 motor_i joints and the two-link configuration."""
+    """A URDF already in the flexible form with 7 motor_i joints, with the two-link configuration
+    or with its own 7-joint one: one message that says what loads (a new user's trial went in a
+    circle between "the configuration describes 2" and "the Table 1 keys describe the two-link
+    arm")."""
     flexible = tmp_path / "flex7.urdf"
     assert main(["urdf", "ptc_linear", "--config", write_toml(tmp_path), "--out", str(flexible)]) == 0
     capsys.readouterr()
     out = tmp_path / "out"
-    assert main(["simulate", "open_loop", "--set", f'plant.urdf="{flexible}"', "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "has 7 actuated joints; the configuration describes 2" in err and "\n" not in err
-    assert not out.exists()
+    own = tmp_path / "flex7.toml"
+    own.write_text(Path(write_toml(tmp_path)).read_text().replace(str(SEVEN), str(flexible)))
+    for args in (["open_loop", "--set", f'plant.urdf="{flexible}"'],
+                 ["ptc_linear", "--config", str(own), "--set", "plant.gravity=false"]):
+        assert main(["simulate", *args, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "is already in the flexible form (motor_i / spring_i joints) with 7 joints: that form loads for the " \
+            "two-link arm only; give the rigid URDF it was made from" in err and "\n" not in err
+        assert not out.exists()
 
 
 def test_a_two_joint_sub_arm_is_modelled_from_its_urdf(tmp_path):

@@ -583,9 +583,22 @@ def scale_link_inertias(source, links: Sequence[str], mass_scale, inertia_scale)
 
 def is_flexible_form(source) -> bool:
     """Whether a URDF (path or text) is already the flexible form (joints motor_1 and spring_1)."""
+    return min(flexible_form_joint_count(source)) > 0
+
+
+def flexible_form_joint_count(source) -> tuple[int, int]:
+    """How many motor_i and how many spring_i joints (i = 1, 2, … without a gap) a URDF (path or
+    text) has: (0, 0) when it is not in the flexible form."""
     text, name = _read_source(source)
     names = {el.get("name") for el in _parse(text, name).findall("joint")}
-    return "motor_1" in names and "spring_1" in names
+
+    def count(prefix):
+        n = 0
+        while f"{prefix}_{n + 1}" in names:
+            n += 1
+        return n
+
+    return count("motor"), count("spring")
 
 
 @functools.lru_cache(maxsize=32)
