@@ -157,10 +157,10 @@ class Run:
             writer.write_metrics(self.metrics)
             writer.write_config(self.config)
             if figures and not self.metrics.get("incomplete"):
-                write_figures(writer, self.config, self.data, self.name, formats=("png", "svg"))
+                write_figures(writer, self.config, self.data, self.name, formats=("png", "svg"), metrics=self.metrics)
             elif figures:   # as the command line: marked, and a plotting failure only warns
                 write_diverged_figures(writer, self.config, self.data, self.name,
-                                       self.metrics.get("error") or "diverged")
+                                       self.metrics.get("error") or "diverged", self.metrics)
             return writer.commit()
         except BaseException:
             writer.discard()

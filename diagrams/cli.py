@@ -58,7 +58,7 @@ def make_parser() -> argparse.ArgumentParser:
                                                  "FILE.dot (default: SCENARIO.svg)")
     p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
     p.add_argument("--no-loggers", action="store_false", dest="loggers",
-                   help="leave out the VectorLogSink loggers: the wired controller alone")
+                   help="leave out the VectorLogSink loggers (the plant, sensors and controllers stay)")
     p.add_argument("--renderer", choices=("auto", "dot", "graphviz-pure"), default="auto",
                    help="auto (default): Graphviz's dot when on PATH, else graphviz-pure (installed with "
                         "this package)")
@@ -162,6 +162,11 @@ def _g(x, fmt: str = ".3g") -> str:
     return "–" if x is None else format(x, fmt)
 
 
+def _counts(x) -> str:
+    """Link-encoder counts: one decimal, or two significant digits below 0.1 (not "0.0")."""
+    return "–" if x is None else format(x, ".1f" if abs(x) >= 0.1 or x == 0 else ".2g")
+
+
 def headline(metrics: dict) -> list[str]:
     """A few lines of a run's main figures (from its metrics.json): per joint the max and rms
     link error in rad and link-encoder counts and the peak torque, then the real-time factor."""
@@ -169,8 +174,8 @@ def headline(metrics: dict) -> list[str]:
     for joint, m in metrics.get("joints", {}).items():
         label = f"{joint[:5]} {joint[5:]}:" if joint.startswith("joint") else f"{joint}:"
         if "max_error_rad" in m:
-            lines.append(f"{label} max |e| {_g(m['max_error_rad'])} rad ({_g(m.get('max_error_counts'), '.1f')} "
-                         f"counts), rms {_g(m.get('rms_error_rad'))} rad ({_g(m.get('rms_error_counts'), '.1f')} "
+            lines.append(f"{label} max |e| {_g(m['max_error_rad'])} rad ({_counts(m.get('max_error_counts'))} "
+                         f"counts), rms {_g(m.get('rms_error_rad'))} rad ({_counts(m.get('rms_error_counts'))} "
                          f"counts), peak torque {_g(m.get('peak_torque_Nm'), '.1f')} N m")
         else:   # open loop: no reference, no error
             lines.append(f"{label} max |q| {_g(m.get('max_abs_angle_rad'))} rad, "

@@ -346,3 +346,32 @@ def test_reproduce_refuses_a_folder_of_runs_that_are_not_its_own(tmp_path, capsy
     (own / "log.csv").write_text("t\n0\n")
     (own / "config.toml").write_text(dumps_toml(rp.experiment_config(mine)))
     check_study_folder(own.parent, "reproduce", [(mine.name, rp.experiment_config(mine))])   # no error
+
+
+def test_headline_counts_below_a_tenth_keep_two_digits():
+    """A new user's trial: ptc_linear's error, 1e-4 link counts, was printed as "(0.0 counts)"."""
+    from multirate_arm.diagrams.cli import headline
+
+    line = headline({"joints": {"joint1": {"max_error_rad": 4.4e-10, "max_error_counts": 9.7e-5,
+                                           "rms_error_rad": 1.6e-10, "rms_error_counts": 0.25,
+                                           "peak_torque_Nm": 115.0}}})[0]
+    assert line == "joint 1: max |e| 4.4e-10 rad (9.7e-05 counts), rms 1.6e-10 rad (0.2 counts), peak torque 115.0 N m"
+
+
+def test_diagram_into_a_path_below_a_file_names_the_file(tmp_path, capsys):
+    """``--out afile/x.svg`` said the folder does not exist; it exists, as a file (as simulate says)."""
+    (tmp_path / "afile").write_text("mine")
+    assert main(["diagram", "mr_ff_observer", "--out", str(tmp_path / "afile" / "x.svg")]) == 2
+    err = capsys.readouterr().err
+    assert f"'{tmp_path / 'afile'}' exists and is not a folder" in err and err.count("\n") == 1
+    assert (tmp_path / "afile").read_text() == "mine"
+
+
+def test_a_design_failing_only_on_the_free_arm_is_not_called_unstable_at_rest(tmp_path, capsys):
+    """The paper's passivity law (link rates) fails the free-arm certificate (1.0277) and passes the
+    held one: the warning said "not certified stable at rest". (On the flagship it diverges, exit 3.)"""
+    assert main(["simulate", "mr_ff_observer", "--set", 'feedback.kind="passivity"', "--set",
+                 'feedback.passivity_rates="link"', "--set", "sim.t_final=1.2", "--out", str(tmp_path / "o")]) == 3
+    warning = next(line for line in capsys.readouterr().err.splitlines() if "not certified" in line)
+    assert "not certified stable on the free arm: closed_loop_spectral_radius_free = 1.02" in warning
+    assert "closed_loop_spectral_radius_stuck" not in warning

@@ -188,6 +188,27 @@ def test_figure_marks_from_the_configuration():
     assert diverged.diverged_at == 0.3735
 
 
+def test_a_scheduled_run_marks_its_own_frames():
+    """A new user's trial: a scheduled run's error plot put its frame dots every T_s N = 8 ms of the
+    configuration and labelled them so, where the run's frames are 16 and 32 ms. The marks now
+    come from the run's schedule (metrics ``schedule``, ``base_tick_s``): the frame starts of each
+    segment; without the run's metrics no frames are marked rather than the wrong ones."""
+    config = load_config("scheduled_observer")
+    c = columns(t_final=2.0)
+    metrics = {"schedule": [[0.0, 0.004, 4], [0.192, 0.008, 4], [1.024, 0.004, 4]], "base_tick_s": 0.004}
+    marks = figure_marks(config, c, metrics=metrics)
+    expected = np.concatenate([np.arange(0.0, 0.192 - 1e-9, 0.016), np.arange(0.192, 1.024 - 1e-9, 0.032),
+                               np.arange(1.024, 2.0 - 1e-9, 0.016)])   # frame starts before the end
+    assert marks.frame_period is None
+    np.testing.assert_allclose(marks.frame_times, expected, atol=1e-12)
+    unknown = figure_marks(config, c)
+    assert unknown.frame_period is None and unknown.frame_times is None
+    fig = plotting.plot_error(c, "t", RES, marks)
+    dots = [line for ax in fig.axes for line in ax.get_lines() if line.get_label() == "at the schedule's frame instants"]
+    assert dots and all(np.isin(np.round(line.get_xdata(), 9), np.round(expected, 9)).all() for line in dots)
+    plotting.plt.close(fig)
+
+
 def test_titles_say_what_the_run_is():
     from multirate_arm.diagrams.studies.reproduce import EXPERIMENTS, experiment_config
 

@@ -115,6 +115,8 @@ def export_diagram(diagram, out: str | Path, depth: int | None = None, loggers: 
         raise UserInputError(f"renderer {renderer!r}; allowed: {', '.join(RENDERERS)}")
     if out.exists() and out.is_dir():
         raise UserInputError(f"--out {str(out)!r} is a folder; give a file name")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise UserInputError(f"--out {str(out)!r}: {str(out.parent)!r} exists and is not a folder")
     if not out.parent.is_dir():
         raise UserInputError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     dot_text = graphviz_string(diagram, depth, loggers)

@@ -31,8 +31,10 @@ class Marks:
     """Events marked on a run's time plots (None: not marked).
 
     disturbance_on: time of the disturbance step [s]; move_end: end time of the reference
-    trajectory [s]; frame_period: T_l [s] (error plots); diverged: the red annotation of a
-    diverged run, e.g. ``"diverged at t = 0.41 s: q1 = 20.1 exceeds 20"``, with diverged_at [s].
+    trajectory [s]; frame_period: T_l [s] (error plots); frame_times: the frame instants [s] of a
+    run whose frame period changes along the path (a sampling schedule, §9), in place of
+    frame_period; diverged: the red annotation of a diverged run, e.g.
+    ``"diverged at t = 0.41 s: q1 = 20.1 exceeds 20"``, with diverged_at [s].
     """
 
     disturbance_on: float | None = None
@@ -40,6 +42,7 @@ class Marks:
     frame_period: float | None = None
     diverged: str | None = None
     diverged_at: float | None = None
+    frame_times: tuple | None = None
 
 
 NO_MARKS = Marks()
@@ -67,26 +70,48 @@ def _mark_events(ax, marks: Marks) -> None:
         ax.axvline(marks.diverged_at, color=DIVERGED_COLOR, lw=1.2, label="diverged (log ends)")
 
 
-def _mark_frames(ax, t, e, marks: Marks) -> None:
-    """Error plots: dots at the frame samples e(i T_l), and the frame ticks."""
+def _frame_instants(t, marks: Marks) -> np.ndarray | None:
+    """The frame instants within the log's span: the schedule's, or i T_l (None: not marked)."""
+    if len(t) == 0:
+        return None
+    lo, hi = t[0], t[-1]
+    if marks.frame_times is not None:
+        times = np.asarray(marks.frame_times, dtype=float)
+        return times[(times >= lo - 1e-9) & (times <= hi + 1e-9)]
     T = marks.frame_period
-    if T is None or len(t) == 0:
+    if T is None:
+        return None
+    return np.arange(np.ceil(lo / T - 1e-9), np.floor(hi / T + 1e-9) + 1) * T
+
+
+def _mark_frames(ax, t, e, marks: Marks) -> None:
+    """Error plots: dots at the frame samples e(i T_l) (or at the schedule's frames), and the frame ticks."""
+    frames = _frame_instants(t, marks)
+    if frames is None:
         return
-    at_frames = np.abs(t / T - np.round(t / T)) < 1e-6
+    if marks.frame_times is None:
+        T = marks.frame_period
+        at_frames = np.abs(t / T - np.round(t / T)) < 1e-6
+    elif frames.size:
+        k = np.clip(np.searchsorted(frames, t), 1, max(1, frames.size - 1))
+        nearest = np.minimum(np.abs(t - frames[k - 1]), np.abs(t - frames[np.minimum(k, frames.size - 1)]))
+        at_frames = nearest < 1e-8
+    else:
+        at_frames = np.zeros(len(t), dtype=bool)
     if np.count_nonzero(at_frames) < len(t):  # the log has samples between the frames
-        ax.plot(t[at_frames], e[at_frames], ".", ms=2.5, color="C1", alpha=0.9,
-                label=f"at frame instants $i T_l$ ($T_l$ = {1e3 * T:g} ms)")
+        label = ("at the schedule's frame instants" if marks.frame_times is not None
+                 else f"at frame instants $i T_l$ ($T_l$ = {1e3 * marks.frame_period:g} ms)")
+        ax.plot(t[at_frames], e[at_frames], ".", ms=2.5, color="C1", alpha=0.9, label=label)
     _frame_ticks(ax, t, marks)
 
 
 def _frame_ticks(ax, t, marks: Marks) -> None:
-    """Minor x-ticks at the frame instants i T_l, when at most MAX_FRAME_TICKS fit the axis."""
-    T = marks.frame_period
-    if T is None or len(t) == 0:
+    """Minor x-ticks at the frame instants, when at most MAX_FRAME_TICKS fit the axis."""
+    frames = _frame_instants(t, marks)
+    if frames is None:
         return
-    lo, hi = t[0], t[-1]
-    if (hi - lo) / T <= MAX_FRAME_TICKS:
-        ax.xaxis.set_minor_locator(FixedLocator(np.arange(np.ceil(lo / T - 1e-9), np.floor(hi / T + 1e-9) + 1) * T))
+    if len(frames) <= MAX_FRAME_TICKS + 1:
+        ax.xaxis.set_minor_locator(FixedLocator(frames))
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.tick_params(axis="x", which="minor", length=3, color="C1")
 

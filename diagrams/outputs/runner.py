@@ -127,16 +127,16 @@ def add_reference_columns(columns: dict, trajectory) -> None:
     columns.update(ordered)
 
 
-def write_diverged_figures(writer, config, columns, name: str, message: str) -> None:
+def write_diverged_figures(writer, config, columns, name: str, message: str, metrics: dict | None = None) -> None:
     """A diverged run's PNG/SVG figures up to the stop, marked with ``message``; a plotting
     failure on its wild log only warns (it must not cost the log already written)."""
     try:
-        write_figures(writer, config, columns, name, ("png", "svg"), figure_marks(config, columns, message))
+        write_figures(writer, config, columns, name, ("png", "svg"), figure_marks(config, columns, message, metrics))
     except Exception as plot_error:  # noqa: BLE001
         warnings.warn(f"the diverged run's figures were not written: {plot_error}", RuntimeWarning)
 
 
-def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = None):
+def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = None, metrics: dict | None = None):
     """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
 
     The disturbance step when its torque is non-zero and t_on lies within the log, the
@@ -166,7 +166,16 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
         if found and " failed " in diverged[:found.start() + 1]:
             reason = f"the simulation failed: {reason}"
         text = f"diverged at t = {at:.6g} s: {reason}"
-    return Marks(disturbance_on=t_on, move_end=move_end, frame_period=Ts * N, diverged=text, diverged_at=at)
+    frame_period, frame_times = Ts * N, None
+    if config.timing.schedule:   # the frame period changes along the path: the run's own frames (§9)
+        frame_period = None
+        if metrics and metrics.get("schedule"):
+            from multirate_arm.systems.scheduling.sampling_schedule import Schedule
+
+            schedule = Schedule.from_entries(metrics["schedule"], metrics["base_tick_s"])
+            frame_times = tuple(schedule.frame_instants(t_last + 1e-9) * schedule.base_tick)
+    return Marks(disturbance_on=t_on, move_end=move_end, frame_period=frame_period, diverged=text, diverged_at=at,
+                 frame_times=frame_times)
 
 
 def run_caption(config: ScenarioConfig) -> str:
@@ -205,9 +214,13 @@ def run_figures(config: ScenarioConfig, columns: dict, name: str, marks=None) ->
             "error": plotting.plot_error(columns, title, res, marks)}
 
 
-def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, formats=("png",), marks=None) -> None:
+def write_figures(writer, config: ScenarioConfig, columns: dict, name: str, formats=("png",), marks=None,
+                  metrics: dict | None = None) -> None:
+    """The run's figures into ``writer``; ``metrics`` (the run's) give a scheduled run its frames."""
     from . import plotting
 
+    if marks is None:
+        marks = figure_marks(config, columns, metrics=metrics)
     for stem, fig in run_figures(config, columns, name, marks).items():
         plotting.save(fig, writer.path(stem), formats)
 
@@ -241,7 +254,7 @@ def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folde
         writer.write_log(err.result.columns)
         writer.write_metrics(err.metrics)
         writer.write_config(config)
-        write_diverged_figures(writer, config, err.result.columns, name, str(err))
+        write_diverged_figures(writer, config, err.result.columns, name, str(err), err.metrics)
         writer.commit()
         raise
     writer = ResultWriter(out)
@@ -249,7 +262,7 @@ def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folde
         writer.write_log(result.columns)
         writer.write_metrics(metrics)
         writer.write_config(config)
-        write_figures(writer, config, result.columns, name, formats=("png", "svg"))
+        write_figures(writer, config, result.columns, name, formats=("png", "svg"), metrics=metrics)
         return writer.commit(), metrics
     except BaseException:
         writer.discard()

@@ -810,5 +810,8 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> N
         hint = ("needs < 1; feedback.kind = \"lqr\" with the default feedback.at_rest = \"certified\" passes; "
                 "passivity: the defaults (feedback.at_rest = \"certified\", the default gains and "
                 "feedback.passivity_rates = \"motor\") pass")
-    warnings.warn(f"the feedback design is not certified stable at rest: {', '.join(bad)} ({hint})",
+    where = " or ".join(label for key, label in (("closed_loop_spectral_radius_free", "on the free arm"),
+                                                 ("closed_loop_spectral_radius_stuck", "at rest"))
+                        if any(b.startswith(key + " ") for b in bad)) or "at rest"
+    warnings.warn(f"the feedback design is not certified stable {where}: {', '.join(bad)} ({hint})",
                   RuntimeWarning, stacklevel=2)

@@ -11,6 +11,8 @@ sample instant kT_s, held).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, ZeroOrderHold
@@ -31,13 +33,17 @@ def encoder_ticks(params: ArmParameters, motor_ppr: int, link_ppr: int) -> np.nd
             raise UserInputError(f"{name} = {v}: must be a positive integer [pulses/rev]")
     ticks = [motor_ppr * g for g in params.n] + [link_ppr] * params.num_joints
     for j, t in enumerate(ticks[: params.num_joints]):
+        if not (math.isfinite(t) and round(t) >= 1):
+            raise UserInputError(f"sensors.motor_ppr · plant.n[{j}] = {t:g}: must be at least one tick per link "
+                                 "revolution (plant.n is the gear ratio, e.g. 50 or 160)")
         if abs(t - round(t)) > 1e-9:
             raise UserInputError(
                 f"sensors.motor_ppr · plant.n[{j}] = {t}: must be a whole number of ticks per link revolution")
     for j, t in enumerate(ticks):
         if round(t) > MAX_TICKS:
             what = f"sensors.motor_ppr · plant.n[{j}]" if j < params.num_joints else "sensors.link_ppr"
-            raise UserInputError(f"{what} = {round(t)} ticks per link revolution: at most {MAX_TICKS} "
+            shown = round(t) if t < 1e15 else f"{t:.6g}"
+            raise UserInputError(f"{what} = {shown} ticks per link revolution: at most {MAX_TICKS} "
                                  "(Drake's RotaryEncoders counts in a 32-bit integer)")
     return np.array([int(round(t)) for t in ticks])
 
