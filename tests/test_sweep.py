@@ -82,7 +82,7 @@ def test_failing_combination_is_an_error_row(tmp_path):
     (["timing.Ts="], 1, "no values"),
     (["timing.Ts=0.002,,0.001"], 1, "empty value"),
     (["timing.Ts"], 1, "expected KEY=V1,V2"),
-    (["timing.Ts=0.002,true"], 1, "timing.Ts = True: must be a number (like 0.002) (in the sweep combination timing.Ts=true)"),
+    (["timing.Ts=0.002,true"], 1, "timing.Ts = true: must be a number (like 0.002) (in the sweep combination timing.Ts=true)"),
     (["timing.Ts=0.002", "timing.Ts=0.001"], 1, "more than once"),
     (["timing.Ts=0.002"], 0, "--jobs 0"),
     (["feedback.kind=\"lqx\",lqr"], 1, "feedback.kind = 'lqx'"),      # the first combination is built
