@@ -136,8 +136,8 @@ def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
                              "folder (--out DIR)")
     if kind == "reproduce" and found is None:
         taken = sorted(name for name, config in experiments if holds_run(where / name)
-                       and (where / name / "config.toml").read_text(encoding="utf-8", errors="replace")
-                       != dumps_toml(config))
+                       and not same_configuration((where / name / "config.toml").read_text(encoding="utf-8",
+                                                                                            errors="replace"), config))
         if taken:
             raise UserInputError(f"output folder {str(out)!r} is not a reproduce report but {str(out / taken[0])!r} "
                                  f"holds a run; write the report into another folder (--out DIR)")
