@@ -30,7 +30,8 @@ def setting(default, doc: str, unit: str = "", allowed=(), rule: str = ""):
     ``nonnegative_int`` (a seed), ``numbers`` (a list of finite numbers), ``joint_rows`` (rows of
     one finite number per joint), ``candidates`` ([[T_s > 0, integer N >= 1], ...]), ``joint_vector``
     (one value per joint, or a scalar broadcast to every joint), ``positive_joint_vector``, ``nonnegative_joint_vector``,
-    ``optional_positive_joint_vector`` ([] or a positive joint vector), ``time``
+    ``optional_positive_joint_vector`` ([] or a positive joint vector), ``positive_limit_joint_vector`` (a
+    positive joint vector in which inf means no limit; every other joint vector is finite), ``time``
     (a start time; negative means off), ``run_name`` (a folder name: no / or \\, not . or ..)
     or ``""`` (type only).
     """
@@ -93,7 +94,7 @@ class PlantSection(Section):
                                                            "plant.gravity = true", "m/s^2", rule="vector3")
     torque_limit: tuple = setting((INF, INF), "symmetric link-side torque limit; inf everywhere: the URDF's "
                                               "effort limits (none for the generated arm)", "N m",
-                                  rule="positive_joint_vector")
+                                  rule="positive_limit_joint_vector")
     urdf: str = setting("", "your arm's URDF instead of the two-link arm generated from these parameters: a "
                             "rigid URDF (revolute joints, link inertias; converted to the flexible form, DESIGN "
                             "§10) or one already with motor_i / spring_i joints; a relative path is relative to "
@@ -319,7 +320,7 @@ class FaultsSection(Section):
     seed: int = setting(0, "noise seed (same seed, same run)", rule="nonnegative_int")
     torque_limit_t: float = setting(-1.0, "the torque limit drops to faults.torque_limit at this time", "s",
                                     rule="time")
-    torque_limit: tuple = setting(_vector(60, 20), "the dropped limit", "N m", rule="positive_joint_vector")
+    torque_limit: tuple = setting(_vector(60, 20), "the dropped limit", "N m", rule="positive_limit_joint_vector")
     residual_threshold_counts: float = setting(50.0, "fault flag when |observer residual| exceeds this many "
                                                      "counts", "encoder counts", rule="positive")
     reaction: str = setting("none", "on the fault flag: none (flag only) | feedforward_only (cut the "
@@ -516,9 +517,11 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
             raise UserInputError(f"{where} has {len(value)} value{'s' if len(value) != 1 else ''}; it needs "
                                  f"{num_joints} (one per joint"
                                  f"{_COUNT_SOURCE.get('source', '')})")
-        bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or v == INF))]
-        if bad or (rule == "joint_vector" and not all(math.isfinite(v) for v in value)):
-            raise UserInputError(f"{where} = {value!r}: values must be finite numbers")
+        limit = "limit" in rule                # a limit may be inf (none); every other value is finite
+        bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or (limit and v == INF)))]
+        if bad:
+            raise UserInputError(f"{where} = {_plain(value)!r}: values must be finite numbers"
+                                 + (" or inf (no limit)" if limit else ""))
         if rule.startswith("positive") and not all(v > 0 for v in value):
             raise UserInputError(f"{where} = {value!r}: every value must be > 0")
         if rule.startswith("nonnegative") and not all(v >= 0 for v in value):

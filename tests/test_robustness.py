@@ -56,11 +56,13 @@ _VALUES = st.one_of(
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(sets=st.lists(st.tuples(st.sampled_from(_KEYS), _VALUES), min_size=1, max_size=3),
-       scenario=st.sampled_from(["mr_ff_observer", "ptc_linear", "open_loop", "passivity_observer"]))
+       scenario=st.sampled_from(["mr_ff_observer", "ptc_linear", "open_loop", "passivity_observer",
+                                 "scheduled_observer", "zpetc_observer", "sr_ff_observer", "mr_ff_link_encoder"]))
 @example(sets=[("plant.Mr1", "419999999999.0")], scenario="mr_ff_observer")   # found: M(q*) printed on two lines
 @example(sets=[("plant.n", "2.325558381449861e-129")], scenario="mr_ff_observer")   # found: zero encoder ticks, 0/0
 @example(sets=[("plant.l1", "1.3407807929942597e+154")], scenario="mr_ff_observer")   # found: l1² overflowed
 @example(sets=[("plant.DmC", "4.7454256127202106e+39")], scenario="mr_ff_observer")   # found: a NaN ZOH, SVD traceback
+@example(sets=[("timing.min_dwell", "49392124.0")], scenario="scheduled_observer")   # found: a 92 GiB frame array
 def test_random_overrides_end_in_a_build_or_a_one_line_error(sets, scenario, tmp_path, capsys):
     args = ["diagram", scenario, "--out", str(tmp_path / "d.dot")]
     for key, value in sets:

@@ -261,6 +261,9 @@ def automatic_schedule(A_c, B_c, trajectory, t_final: float, candidates=DEFAULT_
     t_final = _check_positive(t_final, "t_final")
     tolerance = _check_positive(tolerance, "timing.tolerance")
     min_dwell = _check_positive(min_dwell, "timing.min_dwell")
+    if min_dwell > t_final:   # one window longer than the run: nothing to schedule (and huge frame arrays)
+        raise UserInputError(f"timing.min_dwell = {min_dwell:g} s: must be at most the run's length, "
+                             f"sim.t_final = {t_final:g} s")
     model_error = _check_positive(model_error, "timing.model_error", allow_zero=True)
     friction_error = _check_positive(friction_error, "timing.friction_error", allow_zero=True)
     k_sigma = _check_positive(k_sigma, "timing.k_sigma", allow_zero=True)
