@@ -100,6 +100,9 @@ def measure_integration_accuracy(t_final: float) -> dict:
             warnings.simplefilter("always", IntegrationStepWarning)
             _, result, _ = drake_run(flagship_config(t_final, FINE_ENCODERS + sets))
         beyond = any(issubclass(w.category, IntegrationStepWarning) for w in caught)
+        for w in caught:   # every other warning is given as usual
+            if not issubclass(w.category, IntegrationStepWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         return np.column_stack([result.columns["q1"], result.columns["q2"]]), result.wall_time_s, beyond
 
     reference, reference_wall, _ = link_angles(REFERENCE_INTEGRATOR)

@@ -310,3 +310,52 @@ def test_error_control_asked_of_a_scheme_without_an_error_estimate_is_refused(sc
     err = capsys.readouterr().err
     assert f'sim.fixed_step = false with sim.integrator = "{scheme}": that scheme has no error estimate' in err
     assert err.count("\n") == 1 and not out.exists()
+
+
+def test_an_undamped_arm_is_refused_for_schemes_unstable_on_the_imaginary_axis(tmp_path, capsys):
+    """Review: with every damping 0 the gear modes are undamped; explicit Euler and RK2 are unstable on
+    them at every step (their region does not contain the imaginary axis) and the step rule divided
+    by a zero limit (a traceback). One line, exit 2; RK3 (stable up to √3 on the axis) still runs."""
+    from multirate_arm.diagrams.cli import main
+
+    undamped = ["--set", "plant.Dm=[0, 0]", "--set", "plant.Dr=[0, 0]", "--set", "plant.dn=[0, 0]",
+                "--set", "plant.friction=false"]
+    for scheme in ("explicit_euler", "runge_kutta2"):
+        out = tmp_path / scheme
+        assert main(["simulate", "mr_ff_observer", "--set", f'sim.integrator="{scheme}"', *undamped,
+                     "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "is unstable on this arm at every step: its free model has an undamped mode" in err
+        assert err.count("\n") == 1 and not out.exists()
+    p = ArmParameters().replace(Dm=(0.0, 0.0), Dr=(0.0, 0.0), dn=(0.0, 0.0), friction=False)
+    rk3 = choose_fixed_step(p, mass_matrix_table1(p, 0.0))
+    assert rk3.stable_step == pytest.approx(math.sqrt(3) / abs(rk3.stiffest_eigenvalue), rel=1e-6)
+
+
+def test_semi_explicit_euler_on_a_plant_without_a_position_velocity_split_is_explicit_euler():
+    """Review: Drake's semi-explicit Euler integrates a LinearSystem's state (the linear plant) by
+    explicit Euler, so its limit there is explicit Euler's, not the step matrix's (13.3 ms against
+    2.6 ms on the linear two-link plant): the default step and the warning follow explicit Euler."""
+    from pydrake.systems.primitives import LinearSystem
+
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.simulation import integrator_step
+
+    A = np.array([[0.0, 1.0], [-1.0, -0.1]])
+    system = LinearSystem(A, np.zeros((2, 1)), np.zeros((0, 2)), np.zeros((0, 1)))
+    simulator = Simulator(system)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="semi_explicit_euler", max_step_size=0.5,
+                                         use_error_control=False), simulator)
+    context = simulator.get_mutable_context()
+    system.get_input_port().FixValue(context, [0.0])
+    context.SetContinuousState([1.0, -0.5])
+    simulator.AdvanceTo(0.5)
+    assert context.get_continuous_state_vector().CopyToVector() == pytest.approx(
+        (np.eye(2) + 0.5 * A) @ [1.0, -0.5], abs=1e-15)
+    sets = ["sim.fixed_step=true", "timing.Ts=0.016"]
+    semi = load_config("ptc_linear", None, ['sim.integrator="semi_explicit_euler"', *sets])
+    euler = load_config("ptc_linear", None, ['sim.integrator="explicit_euler"', *sets])
+    assert integrator_step(semi) == integrator_step(euler) < 0.016 / 4
+    with pytest.warns(IntegrationStepWarning, match=r"semi-explicit Euler \(explicit Euler on the linear plant"):
+        integrator_step(load_config("ptc_linear", None, ['sim.integrator="semi_explicit_euler"', *sets,
+                                                         "sim.max_step=0.003"]))

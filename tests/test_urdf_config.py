@@ -347,6 +347,12 @@ def test_integration_for_an_arm_from_its_urdf(tmp_path):
     assert uses_error_control(config) and simulator_config(config).max_step_size == config.timing.Ts / 4
     flagship = cfg.load_config("mr_ff_observer")
     assert not uses_error_control(flagship) and simulator_config(flagship).max_step_size == flagship.timing.Ts / 4
+    # the other schemes with an error estimate switch too (review: fixed RK5 took 15 µs steps), RK2 cannot
+    for scheme in ("runge_kutta5", "bogacki_shampine3"):
+        other = cfg.load_config("ptc_linear", write_toml(tmp_path), [*full, f'sim.integrator="{scheme}"'])
+        assert uses_error_control(other) and simulator_config(other).max_step_size == other.timing.Ts / 4
+    rk2 = cfg.load_config("ptc_linear", write_toml(tmp_path), [*full, 'sim.integrator="runge_kutta2"'])
+    assert not uses_error_control(rk2) and simulator_config(rk2).max_step_size < 2e-5
     coarse = cfg.load_config("ptc_linear", write_toml(tmp_path), [*full, "sim.max_step=0.0005"])
     with pytest.warns(IntegrationStepWarning, match="sim.max_step = 0.0005 s is too coarse"):
         integrator_step(coarse)            # the check of build_scenario's validation

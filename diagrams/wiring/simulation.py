@@ -157,6 +157,17 @@ def fixed_explicit_scheme(config: ScenarioConfig) -> str | None:
     return scheme if config.sim.fixed_step and scheme in CHECKED_SCHEMES else None
 
 
+def _checked_as(config: ScenarioConfig, scheme: str) -> tuple[str, str | None]:
+    """(the scheme whose stability applies, how a warning names it): Drake's semi-explicit Euler
+    integrates a state without a position/velocity split (the linear plant's ``LinearSystem``, the
+    symbolic plant's ``SymbolicVectorSystem``) by explicit Euler."""
+    from multirate_arm.systems.models.integration_step import SEMI_EXPLICIT_EULER
+
+    if scheme == SEMI_EXPLICIT_EULER and config.sim.plant != "full":
+        return "explicit_euler", f"semi-explicit Euler (explicit Euler on the {config.sim.plant} plant's state)"
+    return scheme, None
+
+
 def _urdf_step_choice(config: ScenarioConfig, scheme: str = "runge_kutta3"):
     """``integration_step.choose_fixed_step`` for an arm from its URDF at M(sim.q0), or None."""
     from .. import config as cfg
@@ -167,7 +178,9 @@ def _urdf_step_choice(config: ScenarioConfig, scheme: str = "runge_kutta3"):
     from multirate_arm.systems.models.integration_step import choose_fixed_step
     from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
 
-    M = RigidBodyModel(arm).mass_matrix(list(config.sim.q0))
+    # the linear plant is the model at model.q_star; the full arm starts at sim.q0
+    q = config.model.q_star if config.sim.plant == "linear" else config.sim.q0
+    M = RigidBodyModel(arm).mass_matrix(list(q))
     params = _without_friction_on_a_linear_plant(config, arm.params)
     return choose_fixed_step(params, M, period=config.timing.Ts, scheme=scheme), (params, M)
 
@@ -202,43 +215,50 @@ def integrator_step(config: ScenarioConfig, warn: bool = True) -> float:
     the step is then at most 0.504 ms (from T_s ≈ 2.02 ms on; 0.5 ms at T_s = 4 and 8 ms): at
     T_s/4 = 1 ms (beyond that mode's stability limit, 0.76 ms) the
     feedforward alone was 12 link counts off at 4 ms and 690 at 6 ms, against 1.0 and 9.8 with
-    0.5 ms steps (DESIGN §10); with RK2 (limit 0.61 ms) it is T_s/5 = 0.4 ms at 2 ms. An arm from
-    its URDF whose mode needs less than T_s/4 uses error control instead with RK3
-    (``uses_error_control``). ``warn``: a user's fixed explicit step longer than that safe step
-    gives an ``IntegrationStepWarning`` (``integration_step.check_fixed_step``)."""
+    0.5 ms steps (DESIGN §10); with RK2 (limit 0.60 ms) it is T_s/5 = 0.4 ms at 2 ms. An arm from
+    its URDF whose mode needs less than T_s/4 uses error control instead with a scheme that has an
+    error estimate (RK3, Bogacki–Shampine 3, RK5: ``uses_error_control``). ``warn``: a user's fixed
+    explicit step longer than that safe step gives an ``IntegrationStepWarning``
+    (``integration_step.check_fixed_step``)."""
     step = config.sim.max_step
     if not (isinstance(step, (int, float)) and step >= 0 and math.isfinite(step)):
         raise UserInputError(f"sim.max_step = {step!r}: must be 0 (meaning T_s/4) or a positive number [s]")
+    from multirate_arm.systems.models.integration_step import ERROR_ESTIMATE
+
     scheme = fixed_explicit_scheme(config)
     if step == 0:
         default = config.timing.Ts / 4
-        # a URDF arm needing less than T_s/4 with RK3: error control (``uses_error_control``)
-        if scheme is not None and not (config.plant.urdf and scheme == "runge_kutta3"):
-            choice, _ = _step_choice(config, scheme)
+        # a URDF arm needing less than T_s/4 with an error estimate: error control (``uses_error_control``)
+        if scheme is not None and not (config.plant.urdf and scheme in ERROR_ESTIMATE):
+            choice, _ = _step_choice(config, _checked_as(config, scheme)[0])
             if choice is not None:
                 return min(default, choice.step)
         return default   # fixed, or with error control up to it (``uses_error_control``)
     if scheme is not None and warn:
-        choice, model = _step_choice(config, scheme)
+        checked, name = _checked_as(config, scheme)
+        choice, model = _step_choice(config, checked)
         if choice is not None:
             from multirate_arm.systems.models.integration_step import check_fixed_step
 
-            check_fixed_step(float(step), *model, scheme=scheme)
+            check_fixed_step(float(step), *model, scheme=checked, name=name)
     return float(step)
 
 
 def uses_error_control(config: ScenarioConfig) -> bool:
     """Whether the integrator controls its error: sim.fixed_step = false, or automatically for an
     arm from its URDF with sim.max_step = 0 whose stiffest mode (the Coulomb slope DC/ε over its
-    lightest link, ``integration_step.choose_fixed_step``) needs a fixed RK3 step below T_s/4:
-    error control at sim.accuracy is then the faster accurate choice (7-joint test arm, feedforward
-    alone with friction and gravity: the same log to 5e-10 rad as fixed RK3 at the 11.6 µs safe
-    step, 3.3x faster)."""
+    lightest link, ``integration_step.choose_fixed_step``) needs a fixed step of its scheme below
+    T_s/4, for the schemes with an error estimate (RK3, Bogacki–Shampine 3, RK5): error control at
+    sim.accuracy is then the faster accurate choice (7-joint test arm, feedforward alone with
+    friction and gravity: the same log to 5e-10 rad as fixed RK3 at the 11.6 µs safe step, 3.3x
+    faster)."""
+    from multirate_arm.systems.models.integration_step import ERROR_ESTIMATE
+
     if not config.sim.fixed_step:
         return True
-    if config.sim.max_step != 0 or config.sim.integrator != "runge_kutta3":
+    if config.sim.max_step != 0 or config.sim.integrator not in ERROR_ESTIMATE:
         return False
-    choice, _ = _urdf_step_choice(config)
+    choice, _ = _urdf_step_choice(config, config.sim.integrator)
     return choice is not None and choice.step < config.timing.Ts / 4
 
 

@@ -62,6 +62,8 @@ SEMI_EXPLICIT_EULER = "semi_explicit_euler"
 CHECKED_SCHEMES = (*STABILITY_POLYNOMIALS, SEMI_EXPLICIT_EULER)
 #: schemes without an error estimate: Drake always steps them at the maximum step
 NO_ERROR_ESTIMATE = ("explicit_euler", "runge_kutta2", SEMI_EXPLICIT_EULER)
+#: schemes with an error estimate among those checked: on a stiff arm from its URDF they switch to error control
+ERROR_ESTIMATE = tuple(scheme for scheme in CHECKED_SCHEMES if scheme not in NO_ERROR_ESTIMATE)
 #: how the warnings name the schemes
 SCHEME_NAMES = {"explicit_euler": "explicit Euler", "runge_kutta2": "RK2", "runge_kutta3": "RK3",
                 "bogacki_shampine3": "Bogacki-Shampine 3", "runge_kutta5": "RK5",
@@ -114,8 +116,7 @@ def stability_radius(eigenvalue: complex, scheme: str = "runge_kutta3") -> float
 
     grid = np.linspace(0.0, 8.0, 8001)        # every scheme here leaves its region before |z| = 8
     values = excess(grid)
-    tol = 1e-14
-    if values[0] > tol or (abs(values[0]) <= tol and values[1] > 0):
+    if abs(values[0]) <= 1e-14 and values[1] > 0:   # Q(0) = 2 Re u <= 0 here
         return 0.0                            # outside at once (explicit Euler on an undamped mode)
     above = np.nonzero(values[1:] > 0)[0]
     if above.size == 0:
@@ -163,7 +164,9 @@ def semi_explicit_euler_matrix(A: np.ndarray, h: float) -> np.ndarray:
 def semi_explicit_euler_stable_step(matrices) -> float:
     """The largest h with ρ(S(h)) ≤ 1 for every A and every shorter step (a log scan from 1e-8 s
     to 10 s, then bisection); inf when no step up to 10 s leaves the region."""
-    tolerance = 1e-8   # an undamped mode sits at ρ = 1 exactly (the scheme is symplectic)
+    # an undamped mode sits at ρ = 1 exactly (the scheme is symplectic), a double zero eigenvalue
+    # (a rigid-body mode without damping) at 1 + O(√eps): 1e-6 is above that rounding, far below growth
+    tolerance = 1e-6
 
     def stable(h):
         return all(max(abs(np.linalg.eigvals(semi_explicit_euler_matrix(A, h)))) <= 1 + tolerance for A in matrices)
@@ -247,6 +250,10 @@ def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | N
         limits = {name: stable_step(values, scheme) for name, values in eig.items()}
     model = min(limits, key=lambda k: limits[k][0])
     stable, lam = limits[model]
+    if not stable > 0:
+        raise UserInputError(f"fixed-step {SCHEME_NAMES.get(scheme, scheme)} is unstable on this arm at every step: "
+                             f"its {model} model has an undamped mode (λ = {complex(lam):.4g} 1/s); use runge_kutta3 "
+                             "or runge_kutta5, or give the joints some damping (plant.Dm, plant.Dr, plant.dn)")
     step = safety * stable
     if period is not None:
         if not (period > 0 and math.isfinite(period)):
@@ -257,16 +264,16 @@ def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | N
 
 
 def check_fixed_step(step: float, params: ArmParameters, mass_matrices, *, safety: float = RK3_SAFETY,
-                     key: str = "sim.max_step", scheme: str = "runge_kutta3") -> StepChoice:
+                     key: str = "sim.max_step", scheme: str = "runge_kutta3", name: str | None = None) -> StepChoice:
     """Warn (``IntegrationStepWarning``) when a fixed ``step`` of ``scheme`` exceeds its safe step;
-    return the choice."""
+    return the choice. ``name``: how the warning names the scheme (default ``SCHEME_NAMES``)."""
     if not (step > 0 and math.isfinite(step)):
         raise UserInputError(f"{key} = {step}: must be > 0 [s]")
     choice = choose_fixed_step(params, mass_matrices, safety=safety, scheme=scheme)
     if step > choice.step:
         lam = choice.stiffest_eigenvalue
         warnings.warn(
-            f"{key} = {step:.3g} s is too coarse for fixed-step {SCHEME_NAMES[scheme]} on this arm: its stiffest mode "
+            f"{key} = {step:.3g} s is too coarse for fixed-step {name or SCHEME_NAMES[scheme]} on this arm: its stiffest mode "
             f"({choice.model} model, |λ| = {abs(lam):.3g} 1/s) needs at most {choice.step:.3g} s "
             f"({choice.safety:.2f} of the stability limit {choice.stable_step:.3g} s); use a shorter step "
             + ("or a scheme with error control (e.g. runge_kutta3 with sim.fixed_step = false)"
