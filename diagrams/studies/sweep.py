@@ -330,6 +330,22 @@ class SweepResult:
         return lines
 
 
+def preload_plotting():
+    """Import the plotting module (matplotlib, 0.4 s) in a background thread while the workers
+    start and run, where this process only waits; returns the thread (join it before leaving)."""
+    import threading
+
+    def load():
+        try:
+            from ..outputs import plotting  # noqa: F401
+        except Exception:  # noqa: BLE001 — the plots import it again and report the error there
+            pass
+
+    thread = threading.Thread(target=load, name="preload-plotting", daemon=True)
+    thread.start()
+    return thread
+
+
 def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=None, sets=(),
           progress=None, quiet: bool = False, plot_wall_time: bool = False, executor: str = "local",
           scheduler: str | None = None) -> SweepResult:
@@ -344,6 +360,16 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
     check_executor(executor, scheduler)
     start_worker_server(executor, scheduler, jobs)   # its imports overlap the plan's parsing
+    preload = preload_plotting()
+    try:
+        return _sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time, executor,
+                      scheduler)
+    finally:
+        preload.join()
+
+
+def _sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time, executor,
+           scheduler) -> SweepResult:
     plan = SweepPlan(scenario, varies, config_file, sets)
     from ..outputs.output import check_study_folder, prepare_output_dir, retire_stale_outputs
 
