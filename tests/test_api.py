@@ -141,6 +141,19 @@ def test_version_and_lazy_import():
         mra.no_such_function
 
 
+def test_the_flagship_imports_no_scipy_module_it_does_not_use():
+    """Issue 16's lazy imports: building and running the flagship imports neither scipy.signal
+    (ZPETC only, 0.35 s) nor scipy.optimize (pole matching only, 0.3 s); a ZPETC run does. The
+    import of the runner fell from 0.93 to 0.38 s (this machine)."""
+    code = ("import sys; from multirate_arm.diagrams.config import load_config; "
+            "from multirate_arm.diagrams.outputs.runner import simulate_config; "
+            "simulate_config(load_config(sys.argv[1], None, ['sim.t_final=1.2'])); "
+            "print('scipy.signal' in sys.modules, 'scipy.optimize' in sys.modules)")
+    for scenario, expected in (("mr_ff_observer", ["False", "False"]), ("zpetc_observer", ["True", "True"])):
+        out = subprocess.run([sys.executable, "-c", code, scenario], capture_output=True, text=True, check=True)
+        assert out.stdout.split() == expected, (scenario, out.stdout, out.stderr[-500:])
+
+
 def test_a_diverging_run_raises_the_exported_simulation_diverged():
     """README: a diverging run raises mra.SimulationDiverged (it was not exported) with the partial
     Run as its run attribute (the 0.1 rad bound is crossed during the 1 rad move)."""

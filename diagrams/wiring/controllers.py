@@ -19,7 +19,6 @@ from multirate_arm.systems.feedforward.model_compensation import ModelCompensati
 from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
 from multirate_arm.systems.feedback.passivity_controller import PassivityController
 from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
-from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
 from multirate_arm.systems.feedforward.trajectory import PolynomialTrajectory
 
 from .. import config as cfg
@@ -130,6 +129,8 @@ def make_baseline_feedforward(config: ScenarioConfig, model: ControllerModel, tr
     if ff.kind == "sampled_inverse":
         return SampledInverseFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final,
                                          advance=baseline_option(config), reference=reference)
+    from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward   # scipy.signal: only here
+
     return ZpetcFeedforward(model.linear.A, model.linear.B, Ts, trajectory, t_final, radius=baseline_option(config),
                             reference=reference)
 

@@ -12,6 +12,8 @@ discrete system is its scheduled version (``scheduled``, DESIGN §9), on the sam
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, Demultiplexer, LinearSystem, Multiplexer
@@ -64,12 +66,15 @@ def _fusable(ff, observer, feedback) -> bool:
     from multirate_arm.systems.feedback.lqr_servo import LqrServo
     from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
     from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
-    from multirate_arm.systems.feedforward.zpetc_feedforward import ZpetcFeedforward
 
     if getattr(observer, "_friction", None) is not None:   # the friction-law prediction is not affine
         return False
-    return (type(observer) is DisturbanceObserver and type(feedback) is LqrServo
-            and type(ff) in (MultirateFeedforward, SampledInverseFeedforward, ZpetcFeedforward))
+    kinds = (MultirateFeedforward, SampledInverseFeedforward)
+    # a ZpetcFeedforward exists only where its module (and scipy.signal, 0.35 s) was imported to make it
+    zpetc = sys.modules.get("multirate_arm.systems.feedforward.zpetc_feedforward")
+    if zpetc is not None:
+        kinds += (zpetc.ZpetcFeedforward,)
+    return type(observer) is DisturbanceObserver and type(feedback) is LqrServo and type(ff) in kinds
 
 
 def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool, kind: str = "fused"):

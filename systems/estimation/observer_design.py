@@ -31,7 +31,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from ..models.discretization import discretize
 from ..errors import UserInputError
@@ -155,6 +154,8 @@ def _fmt(p) -> str:
 
 def match_poles(achieved, requested) -> float:
     """Largest |achieved − requested| after optimally pairing the two sets."""
+    from scipy.optimize import linear_sum_assignment   # scipy.optimize costs 0.3 s to import: only here
+
     a, r = np.asarray(achieved, complex), np.asarray(requested, complex)
     cost = np.abs(a[:, None] - r[None, :])
     i, j = linear_sum_assignment(cost)

@@ -33,7 +33,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from ..errors import UserInputError
 from .linear_model import linear_model_from_mass_matrix
@@ -122,7 +121,21 @@ def stability_radius(eigenvalue: complex, scheme: str = "runge_kutta3") -> float
     if above.size == 0:
         return math.inf
     k = above[0] + 1
-    return float(brentq(excess, grid[k - 1], grid[k], xtol=1e-15, rtol=1e-14))
+    return float(_bisect(excess, grid[k - 1], grid[k]))
+
+
+def _bisect(f, low: float, high: float) -> float:
+    """The root of f in [low, high] (f(low) < 0 < f(high)) to the last bits, by bisection (here
+    rather than scipy.optimize, whose import costs 0.3 s at every build)."""
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        if mid in (low, high):
+            break
+        if f(mid) > 0:
+            high = mid
+        else:
+            low = mid
+    return low
 
 
 def rk3_stability_radius(eigenvalue: complex) -> float:
