@@ -27,6 +27,8 @@ from .schema import ScenarioConfig
 
 
 def _toml_text(key: str, value) -> str:
+    if isinstance(value, os.PathLike):          # plant.urdf = Path(...)
+        value = os.fspath(value)
     if isinstance(value, np.ndarray):
         value = value.tolist()
     elif isinstance(value, np.generic):
@@ -39,12 +41,27 @@ def _toml_text(key: str, value) -> str:
         if math.isnan(value):
             return "nan"
         return repr(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, str):   # a TOML basic string: JSON's escapes (\\n, \\t, \\", \\\\, \\uXXXX) are TOML's
+        return json.dumps(value, ensure_ascii=False)
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_text(key, v) for v in value) + "]"
     raise UserInputError(f"override {key} = {value!r}: a {type(value).__name__} is not a configuration value "
                          "(allowed: bool, int, float, str, lists of them)")
+
+
+#: keyword arguments a user may mean instead of a configuration key
+_ARGUMENT_NAMES = {"config": "config_file", "config_path": "config_file", "toml": "config_file",
+                   "out_dir": "out", "outdir": "out", "output": "out", "folder": "out", "output_dir": "out"}
+
+
+def _keyword_hint(key: str) -> str:
+    """"; did you mean ..." for a bare key: the tables that have it, or the function's argument."""
+    if key in _ARGUMENT_NAMES:
+        return f"; did you mean the argument {_ARGUMENT_NAMES[key]}=...?"
+    tables = [table for table, keys in cfg.defaults().items() if isinstance(keys, dict) and key in keys]
+    if tables:
+        return "; did you mean " + " or ".join(f"{table}__{key}" for table in tables) + "?"
+    return ""
 
 
 def override_sets(overrides: dict) -> list[str]:
@@ -53,7 +70,8 @@ def override_sets(overrides: dict) -> list[str]:
     for key, value in overrides.items():
         dotted = key.replace("__", ".")
         if dotted.count(".") != 1:
-            raise UserInputError(f"override {key!r}: a key is TABLE.NAME, e.g. \"timing.Ts\" (or timing__Ts=...)")
+            raise UserInputError(f"override {key!r}: a key is TABLE.NAME, e.g. \"timing.Ts\" (or timing__Ts=...)"
+                                 + _keyword_hint(key))
         if dotted in given:
             raise UserInputError(f"override {dotted} is given twice ({given[dotted]!r} and {key!r}); give it once")
         given[dotted] = key
@@ -127,6 +145,18 @@ class Run:
     def __contains__(self, name) -> bool:
         return name in self.data
 
+    def __iter__(self):
+        """The column names, as a dict's keys (``for name in run``, ``dict(zip(run, …))``)."""
+        return iter(self.data)
+
+    def __len__(self) -> int:
+        """The number of columns."""
+        return len(self.data)
+
+    def keys(self):
+        """The column names (``run.columns`` as a view; with ``run[name]``, ``dict(run)`` works)."""
+        return self.data.keys()
+
     def __repr__(self) -> str:
         span = f"t = {self.t[0]:g}…{self.t[-1]:g} s" if len(self.t) else "empty"
         return f"<Run {self.name!r}: {len(self.t)} rows, {len(self.data)} columns, {span}>"
@@ -150,6 +180,10 @@ class Run:
         from .outputs.runner import write_diverged_figures, write_figures
 
         out = _path_argument("out", out, optional=False)
+        if not out.strip():
+            raise UserInputError("out = '': give a folder to write the run into (e.g. \"runs/mine\")")
+        if not isinstance(figures, (bool, np.bool_)):
+            raise UserInputError(f"figures = {figures!r}: must be True or False")
         check_run_folder(out, self.config)
         writer = ResultWriter(prepare_output_dir(out))
         try:
@@ -218,7 +252,9 @@ class Built(NamedTuple):
         from .outputs.runner import add_reference_columns
         from .wiring.simulation import collect_log
 
-        t = self.context.get_time() if t_final is None else t_final
+        if t_final is not None and (isinstance(t_final, bool) or not isinstance(t_final, (int, float, np.number))):
+            raise UserInputError(f"t_final = {t_final!r}: must be a number [s] or None (the context's time)")
+        t = self.context.get_time() if t_final is None else float(t_final)
         columns = collect_log(self.scenario, self.context, t)
         if self.scenario.reference is not None:
             add_reference_columns(columns, self.scenario.reference)

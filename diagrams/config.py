@@ -223,9 +223,12 @@ def _relative_urdf(table: dict, toml_path: str | None) -> dict:
     return table
 
 
-def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = ()) -> dict:
+def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = (),
+                 explicit: set | None = None) -> dict:
     """The raw nested table defaults ← scenario ← ``config_file`` ← each ``--set``, with keys and
-    TOML types checked (values are checked by ``schema.parse``)."""
+    TOML types checked (values are checked by ``schema.parse``). ``explicit``: a set that receives
+    the "table.key" names the user gave (``config_file`` and ``--set``; a scenario file is not the
+    user's per-joint choice)."""
     config = defaults()
     layers = [_relative_urdf(scenario_config(scenario), scenario if scenario.endswith(".toml") else None)]
     if config_file:
@@ -233,6 +236,10 @@ def merged_table(scenario: str, config_file: str | None = None, sets: list[str] 
     layers += [parse_set(s) for s in sets]
     for layer in layers:
         _merge(config, layer, schema=config)
+    if explicit is not None:
+        for layer in layers[1:]:
+            explicit.update(f"{table}.{key}" for table, keys in layer.items() if isinstance(keys, dict)
+                            for key in keys)
     if not config["scenario"]["name"]:
         config["scenario"]["name"] = Path(scenario).stem
     return config
@@ -243,7 +250,9 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
     value checked once (defaults ← scenario ← ``config_file`` ← each ``--set``)."""
     from .schema import parse
 
-    return parse(merged_table(scenario, config_file, sets))   # per-joint scalars broadcast
+    explicit: set = set()
+    table = merged_table(scenario, config_file, sets, explicit)
+    return parse(table, frozenset(explicit))   # per-joint scalars broadcast
 
 
 # --- writing ---------------------------------------------------------------------------------

@@ -596,10 +596,12 @@ def joint_count(raw: dict) -> int:
                          "as a list, one value per joint, so that the number of joints is known")
 
 
-def parse(raw: dict) -> ScenarioConfig:
+def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     """Check every value of a merged raw table once and return the typed configuration.
 
     ``raw`` must already have the schema's keys and TOML types (``config._merge`` checks those).
+    ``explicit``: the "table.key" names the user gave (``config.merged_table``): a two-link
+    default the user wrote out is the user's value, not a default to spread over another arm.
     """
     num_joints = joint_count(raw)
     joints = urdf_arm_joints(raw["plant"]) if raw["plant"].get("urdf") else None
@@ -615,11 +617,13 @@ def parse(raw: dict) -> ScenarioConfig:
             value = raw[table][f.name]
             if (f.metadata["rule"].endswith("joint_vector") and isinstance(value, list) and value
                     and len(value) != num_joints and value == _plain(f.default)
-                    and (len(set(value)) == 1 or (joints is not None and table != "plant"))):
+                    and (len(set(value)) == 1 or (joints is not None and table != "plant"
+                                                  and f"{table}.{f.name}" not in explicit))):
                 # A default that is one value repeated (0, inf, ...) fits any arm; for an arm from
                 # its URDF a two-link default left unset outside [plant] (trajectory.amplitude,
                 # faults.torque_limit ...) takes its first value on every joint (README "Your own
-                # arm"); the [plant] per-joint values must be given.
+                # arm"); the [plant] per-joint values must be given. Set by the user (even to
+                # the default, e.g. sim.q0 = [0.0, 0.5]), a vector of the wrong length is refused.
                 value = value[0]
             if not (table == "model" and value is None):
                 value = _check(table, f.name, value, f.metadata, num_joints)

@@ -1,6 +1,7 @@
 """The Python API (``import multirate_arm as mra``): simulate, build, Run, __version__."""
 
 import json
+import re
 import subprocess
 import sys
 from importlib.metadata import version
@@ -196,3 +197,34 @@ def test_a_scenario_file_may_be_a_path(tmp_path):
 
     path = Path(__file__).parents[1] / "diagrams" / "scenarios" / "ptc_linear.toml"
     assert mra.configure(path) == mra.configure(str(path))
+
+
+def test_a_new_users_api_mistakes_and_conveniences(tmp_path, monkeypatch):
+    """A new user's trial of the API: a Path for plant.urdf was refused; a string with a newline
+    failed with a message about --set; iterating a Run raised KeyError 'no column 0'; save("")
+    wrote into the working directory; a bare key (t_final=) and config=/out_dir= got no hint;
+    Built.log("0.1") and save(figures="no") ended in a TypeError or did the unexpected."""
+    from pathlib import Path
+
+    from multirate_arm.systems.errors import UserInputError
+
+    urdf = Path(__file__).parent / "data" / "table1_arm.urdf"
+    assert mra.diagrams.api.configure("mr_ff_observer", **{"plant.urdf": urdf}).plant.urdf == str(urdf)
+    text = 'two "lines"\n\tand a \\ backslash'
+    assert mra.diagrams.api.configure("mr_ff_observer", **{"scenario.description": text}).scenario.description == text
+    for kwargs, needle in (({"t_final": 1.2}, "did you mean sim__t_final?"),
+                           ({"config": "my.toml"}, "did you mean the argument config_file=...?"),
+                           ({"out_dir": "x"}, "did you mean the argument out=...?")):
+        with pytest.raises(UserInputError, match=re.escape(needle)):
+            mra.simulate("ptc_linear", **kwargs)
+    run = mra.simulate("ptc_linear")
+    assert list(run) == run.columns and len(run) == len(run.columns) and dict(run)["t"] is run.t
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UserInputError, match="out = '': give a folder"):
+        run.save("")
+    with pytest.raises(UserInputError, match="figures = 'no': must be True or False"):
+        run.save("runs/x", figures="no")
+    assert list(tmp_path.iterdir()) == []
+    built = mra.build("ptc_linear")
+    with pytest.raises(UserInputError, match="t_final = '0.1': must be a number"):
+        built.log("0.1")

@@ -226,7 +226,7 @@ def _edit(old, new):
     ("floating", {}, ["floating", "fixed base"]),
     ("zero_mass", {}, ["'link_4'", "zero mass", "mass > 0"]),
     ("disconnected", {}, ["'tool'", "not connected"]),
-    ("no_axis_inertia", {}, ["moves no inertia", "positive inertias"]),
+    ("no_axis_inertia", {}, ["joint 'joint_7' moves no inertia", "positive inertias"]),
     ("bad_inertia", {}, ["link 'link_3'", "not physically valid", "principal moments"]),
     ("negative_mass", {}, ["link 'link_2'", "mass -4.0", ">= 0"]),
     (SEVEN, {"values": {"Im": (1e-4, 1e-4, 1e-4)}}, ["plant.Im has 3 values", "7 controlled joints", "scalar"]),

@@ -590,3 +590,19 @@ def test_a_configuration_error_after_a_design_warning_is_the_only_line(tmp_path,
     assert not (tmp_path / "bad").exists()
     assert main(["analyze", "mr_ff_observer", "--config", toml, "--out", str(tmp_path / "good")]) == 0
     assert "warning: lifted input matrix B_l has cond" in capsys.readouterr().err
+
+
+def test_a_two_link_default_written_out_for_another_arm_is_refused(tmp_path, capsys):
+    """A new user's trial: on a URDF arm, --set 'trajectory.amplitude=[1.0, 0.5]' (the two-link
+    default, written out) was silently replaced by 1.0 on every joint; left unset, the default
+    still takes its first value on every joint (README "Your own arm"). A default of one repeated
+    value (sim.q0 = [0.0, 0.0]) fits any arm and is still spread."""
+    no_amplitude = tmp_path / "no_amplitude.toml"
+    no_amplitude.write_text(Path(write_toml(tmp_path)).read_text().replace(
+        "amplitude = [0.5, 0.4, 0.3, 0.3, 0.3, 0.3, 0.3]", ""))
+    step = "disturbance.torque=0.0"   # the scenario's own two-joint step, out of the way
+    assert cfg.load_config("mr_ff_observer", str(no_amplitude), [step]).trajectory.amplitude == (1.0,) * 7
+    for key in ("trajectory.amplitude=[1.0, 0.5]", "faults.torque_limit=[60.0, 20.0]"):
+        assert main(["config", "mr_ff_observer", "--config", str(no_amplitude), "--set", step, "--set", key]) == 2
+        err = capsys.readouterr().err
+        assert f"{key.split('=')[0]} has 2 values; it needs 7 (one per joint of plant.urdf" in err

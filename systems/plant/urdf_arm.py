@@ -548,14 +548,21 @@ def _check_loads(arm: FlexibleArm, tag: str) -> None:
         raise UserInputError(f"{tag}: not a URDF Drake can load ({str(err).splitlines()[0][:200]})") from None
     # The controlled joints must move some inertia about their axes (M(q) positive definite).
     context = plant.CreateDefaultContext()
+    which = "a controlled joint"
     try:
         M = plant.CalcMassMatrix(context)
-        ok = bool(np.all(np.linalg.eigvalsh(M) > 1e-12 * max(1.0, np.abs(M).max())))
+        values, vectors = np.linalg.eigh(M)
+        ok = bool(np.all(values > 1e-12 * max(1.0, np.abs(M).max())))
         detail = "its mass matrix at q = 0 is singular"
+        if not ok:   # the joint that moves most along the massless direction
+            names = {plant.get_joint(j).velocity_start(): plant.get_joint(j).name()
+                     for j in plant.GetJointIndices() if plant.get_joint(j).num_velocities() == 1}
+            k = int(np.argmax(np.abs(vectors[:, 0])))
+            which = f"joint {names[k]!r}" if k in names else which
     except RuntimeError as err:
         ok, detail = False, str(err).splitlines()[0][:200]
     if not ok:
-        raise UserInputError(f"{tag}: a controlled joint moves no inertia about its axis ({detail}); give the links "
+        raise UserInputError(f"{tag}: {which} moves no inertia about its axis ({detail}); give the links "
                              f"on the controlled chain positive inertias")
 
 
