@@ -252,9 +252,9 @@ class FeedbackSection(Section):
                                    "integrals 2e11, 2.5e10) | tuned (earlier default) | table2 (Table 2, mapped) "
                                    "| robust (slow, certified)",
                            allowed=("auto", "stiffness", "settling", "tuned", "table2", "robust"))
-    Q: tuple = setting((), "LQR weights on [phi, q, phi', q' errors (8); integral of q error (2)]: "
-                           "10 values (diagonal) or 10x10")
-    R: tuple = setting((), "LQR input weights: 2 values or 2x2")
+    Q: tuple = setting((), "LQR weights on [phi, q, phi', q' errors; integral of q error], 5 per joint: "
+                           "10 values (diagonal) or 10x10 on two joints, 5n or 5n x 5n on n")
+    R: tuple = setting((), "LQR input weights: one per joint (2 on two joints) or n x n")
     design_friction_slope: float = setting(0.0, "observer and LQR designed on the dampings D + s DC/eps (s in "
                                                 "[0, 1]; 0: free arm, 1: motors stuck)", rule="unit_closed")
     at_rest: str = setting("certified", "observer + feedback design wherever the reference is at rest (bumpless "

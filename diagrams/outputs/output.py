@@ -108,17 +108,17 @@ def check_run_folder(out: str | Path, config: ScenarioConfig, kind: str = "simul
     found = _results_kind(where)
     if found is not None:
         raise UserInputError(f"output folder {str(out)!r} holds {_WHAT[found]}; write this run into another "
-                             "folder (--out DIR)")
+                             "folder (--out DIR, or out= in Python)")
     earlier = where / "config.toml"
     if not earlier.is_file() or same_configuration(earlier.read_text(encoding="utf-8", errors="replace"), config):
         return
     if _is_report(where.parent) and where.name in _report_experiments(where.parent):
         raise UserInputError(f"output folder {str(out)!r} is an experiment of the reproduce report in "
                              f"{str(where.parent)!r} and holds another configuration; write this run into another "
-                             "folder (--out DIR)")
+                             "folder (--out DIR, or out= in Python)")
     if kind == "analyze" and holds_run(where):   # only an earlier analysis there: it is replaced
         raise UserInputError(f"output folder {str(out)!r} holds a run of another configuration (its config.toml); "
-                             "analyze into another folder (--out DIR), or simulate this configuration there first")
+                             "analyze into another folder (--out DIR, or out= in Python), or simulate this configuration there first")
 
 
 def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
@@ -133,14 +133,14 @@ def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
     found = _results_kind(where) or ("run" if holds_run(where) else None)
     if found is not None and found != kind:
         raise UserInputError(f"output folder {str(out)!r} holds {_WHAT[found]}; write the {kind} into another "
-                             "folder (--out DIR)")
+                             "folder (--out DIR, or out= in Python)")
     if kind == "reproduce" and found is None:
         taken = sorted(name for name, config in experiments if holds_run(where / name)
                        and not same_configuration((where / name / "config.toml").read_text(encoding="utf-8",
                                                                                             errors="replace"), config))
         if taken:
             raise UserInputError(f"output folder {str(out)!r} is not a reproduce report but {str(out / taken[0])!r} "
-                                 f"holds a run; write the report into another folder (--out DIR)")
+                                 f"holds a run; write the report into another folder (--out DIR, or out= in Python)")
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
