@@ -121,17 +121,18 @@ def stability_radius(eigenvalue: complex, scheme: str = "runge_kutta3") -> float
     if above.size == 0:
         return math.inf
     k = above[0] + 1
-    return float(_bisect(excess, grid[k - 1], grid[k]))
+    return float(_bisect(lambda r: excess(r) > 0, grid[k - 1], grid[k]))
 
 
-def _bisect(f, low: float, high: float) -> float:
-    """The root of f in [low, high] (f(low) < 0 < f(high)) to the last bits, by bisection (here
-    rather than scipy.optimize, whose import costs 0.3 s at every build)."""
+def _bisect(beyond, low: float, high: float) -> float:
+    """The boundary in [low, high] where ``beyond`` turns true (false at low, true at high), to
+    the last bits, by bisection: the last point found not beyond (here rather than scipy.optimize,
+    whose import costs 0.3 s at every build)."""
     for _ in range(200):
         mid = 0.5 * (low + high)
         if mid in (low, high):
             break
-        if f(mid) > 0:
+        if beyond(mid):
             high = mid
         else:
             low = mid
@@ -190,11 +191,7 @@ def semi_explicit_euler_stable_step(matrices) -> float:
         return math.inf
     if bad == 0:
         return 0.0
-    low, high = grid[bad - 1], grid[bad]
-    for _ in range(60):
-        mid = 0.5 * (low + high)
-        low, high = (mid, high) if stable(mid) else (low, mid)
-    return float(low)
+    return float(_bisect(lambda h: not stable(h), grid[bad - 1], grid[bad]))
 
 
 def stuck_parameters(params: ArmParameters) -> ArmParameters:
