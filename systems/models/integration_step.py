@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UserInputError
+from .design_cache import memoize
 from .linear_model import linear_model_from_mass_matrix
 from ..plant.parameters import ArmParameters
 
@@ -238,6 +239,7 @@ class StepChoice:
     scheme: str = "runge_kutta3"
 
 
+@memoize   # every build and every simulator asks again for the same arm (23 ms on the two-link arm)
 def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | None = None,
                       safety: float = RK3_SAFETY, scheme: str = "runge_kutta3") -> StepChoice:
     """The fixed step of ``scheme`` (RK3 unless said) for the arm: ``safety`` × the stability
