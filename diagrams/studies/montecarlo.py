@@ -24,7 +24,7 @@ from multirate_arm.systems.errors import UserInputError
 from .. import config as cfg
 from ..progress import Progress
 from ..config import RUNS
-from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute, preload_plotting,
+from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute, plotting_preloaded,
                     start_worker_server)
 from ..schema import ScenarioConfig
 
@@ -103,27 +103,24 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         state["sink"].add({"run": row["run"], **lead_values, "stable": stable, **row})
         ticker.step(f"draw_{row['run']:04d}", "" if stable else ("unstable" if row["status"] == "ok" else "failed"))
 
-    preload = preload_plotting()   # matplotlib's import while the draws run
+    # the first draw is built before anything is written (bad input: one line, no folder); a
+    # later draw whose design fails is a failed row, as a diverged one
     try:
-        # the first draw is built before anything is written (bad input: one line, no folder); a
-        # later draw whose design fails is a failed row, as a diverged one
-        try:
+        with plotting_preloaded():   # matplotlib's import while the draws run
             execute(configs, jobs, record, ready, validate=[0], executor=executor, scheduler=scheduler)
-        finally:
-            if "sink" in state:
-                state["sink"].finalize()
-        sink, out = state["sink"], state["out"]
-        from ..outputs.runner import link_resolution
-
-        summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
-        ticker.done(f"{summary['stable_runs']} stable")
-        (out / "summary.json").write_text(json_text(summary))
-        figure = plot_distribution(sink.rows, summary, out / "montecarlo.png")
-        if files is not None:
-            files += [out / "montecarlo.csv", out / "summary.json", figure]
-        return summary
     finally:
-        preload.join()
+        if "sink" in state:
+            state["sink"].finalize()
+    sink, out = state["sink"], state["out"]
+    from ..outputs.runner import link_resolution
+
+    summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
+    ticker.done(f"{summary['stable_runs']} stable")
+    (out / "summary.json").write_text(json_text(summary))
+    figure = plot_distribution(sink.rows, summary, out / "montecarlo.png")
+    if files is not None:
+        files += [out / "montecarlo.csv", out / "summary.json", figure]
+    return summary
 
 
 def max_errors(rows) -> dict[str, np.ndarray]:

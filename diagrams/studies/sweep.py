@@ -41,6 +41,7 @@ written, with every run's error.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import math
@@ -330,9 +331,10 @@ class SweepResult:
         return lines
 
 
-def preload_plotting():
-    """Import the plotting module (matplotlib, 0.4 s) in a background thread while the workers
-    start and run, where this process only waits; returns the thread (join it before leaving)."""
+@contextlib.contextmanager
+def plotting_preloaded():
+    """Within the block, import the plotting module (matplotlib, 0.4 s) in a background thread:
+    while the workers start and run, this process only waits; joined when the block ends."""
     import threading
 
     def load():
@@ -343,7 +345,10 @@ def preload_plotting():
 
     thread = threading.Thread(target=load, name="preload-plotting", daemon=True)
     thread.start()
-    return thread
+    try:
+        yield
+    finally:
+        thread.join()
 
 
 def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=None, sets=(),
@@ -360,16 +365,6 @@ def sweep(scenario: str, varies: list[str], jobs: int, out: Path, config_file=No
         raise UserInputError(f"--jobs {jobs!r}: must be a whole number >= 1")
     check_executor(executor, scheduler)
     start_worker_server(executor, scheduler, jobs)   # its imports overlap the plan's parsing
-    preload = preload_plotting()
-    try:
-        return _sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time, executor,
-                      scheduler)
-    finally:
-        preload.join()
-
-
-def _sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot_wall_time, executor,
-           scheduler) -> SweepResult:
     plan = SweepPlan(scenario, varies, config_file, sets)
     from ..outputs.output import check_study_folder, prepare_output_dir, retire_stale_outputs
 
@@ -400,9 +395,10 @@ def _sweep(scenario, varies, jobs, out, config_file, sets, progress, quiet, plot
         ticker.step(f"run_{row['run']:04d}", "failed" if row["status"] != "ok" else "")
 
     try:
-        execute(plan.configs, jobs, record, ready, validate=range(total),
-                describe=lambda i: f"in the sweep combination {plan.describe(plan.combinations[i])}",
-                executor=executor, scheduler=scheduler)
+        with plotting_preloaded():
+            execute(plan.configs, jobs, record, ready, validate=range(total),
+                    describe=lambda i: f"in the sweep combination {plan.describe(plan.combinations[i])}",
+                    executor=executor, scheduler=scheduler)
     except KeyboardInterrupt:
         if "sink" in state:
             state["sink"].finalize()
