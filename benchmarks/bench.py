@@ -436,9 +436,10 @@ def measure_per_event(scenario, calls: int) -> dict:
     # Friction and disturbance: one output evaluation per derivative evaluation of the plant.
     # (The project's system is itself a C++ SymbolicVectorSystem + a cached discrete step + an
     # Adder; the bare SymbolicVectorSystem below is the floor.)
-    from multirate_arm.systems.plant.friction_disturbance import _linear
+    from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance, _linear
 
-    fr = arm.friction
+    d = scenario.config.disturbance   # the arm diagram's friction systems, as one Diagram of their own
+    fr = FrictionAndDisturbance(arm.params, arm.indices, list(d.torque), t_on=float(d.t_on), side=d.side)
     fctx = _fixed_context(fr)
     params = arm.params
     nq, nvel = arm.indices.num_positions, arm.indices.num_velocities

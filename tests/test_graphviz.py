@@ -47,7 +47,7 @@ def test_svg_and_png_with_graphviz_pure(flagship, tmp_path):
     text = path.read_text()
     assert "(graphviz-pure)" in text                  # rendered by it, not by a system dot
     labels = _svg_texts(path)
-    assert all(f"name={name}" in labels for name in CONTROLLERS + ("log_held",))
+    assert all(f"name={name}" in labels for name in CONTROLLERS + ("log",))
     path, _ = gv.export_diagram(flagship, tmp_path / "flag.png", renderer="graphviz-pure")
     width, height = _png_size(path.read_bytes())
     assert width > 1000 and height > 200              # the whole diagram, not an empty image
@@ -59,9 +59,9 @@ def test_diagram_without_loggers(flagship, tmp_path):
     bare = gv.graphviz_string(flagship, loggers=False)
     loggers = [s for s in flagship.GetSystems() if isinstance(s, VectorLogSink)]
     fragments = gv.logger_fragments(flagship)
-    # two loggers (continuous and held signals), their two multiplexers, the divergence guard
-    assert len(loggers) == 2 and len(fragments) == 5 and all(text in full for text, _ in fragments)
-    assert "VectorLogSink" in full and "VectorLogSink" not in bare and "name=log_" not in bare
+    # one logger, its multiplexer, the divergence guard
+    assert len(loggers) == 1 and len(fragments) == 3 and all(text in full for text, _ in fragments)
+    assert "VectorLogSink" in full and "VectorLogSink" not in bare and "name=log" not in bare
     assert "divergence_guard" in full and "divergence_guard" not in bare
     assert all(f"name={name}" in bare for name in CONTROLLERS)
     # exactly the edges into the loggers are gone (one input port each)
@@ -128,7 +128,7 @@ def test_command_line_without_system_dot(tmp_path):
     _png_size((tmp_path / "d.png").read_bytes())
     r = _cli_without_system_dot(tmp_path, "ptc_linear", "--out", str(tmp_path / "d.svg"))
     assert r.returncode == 0 and "(graphviz-pure)" in (tmp_path / "d.svg").read_text(), r.stderr
-    assert "name=log_continuous" in _svg_texts(tmp_path / "d.svg")
+    assert "name=log" in _svg_texts(tmp_path / "d.svg").split()
     # a format or renderer this installation lacks is a request to change: exit 2 (it was 1)
     r = _cli_without_system_dot(tmp_path, "ptc_linear", "--out", str(tmp_path / "d.pdf"))
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr

@@ -63,7 +63,7 @@ def available_renderers() -> dict[str, str]:
 
 
 #: systems that record or watch the run rather than control the arm (diagrams/wiring/simulation.py)
-INSTRUMENTATION_NAMES = ("log_continuous_signals", "log_held_signals", "divergence_guard")
+INSTRUMENTATION_NAMES = ("log_signals", "divergence_guard")
 
 
 def logger_fragments(diagram) -> list[tuple[str, list[str]]]:

@@ -450,6 +450,19 @@ DASK_EXTRA = 'pip install "multirate-arm[distributed]"'
 ATTEMPTS = 3
 
 
+def _dask_installed() -> bool:
+    """Whether Dask distributed can be imported, found without importing it (its import, 0.2 s,
+    runs in the worker server started next, on the second core)."""
+    import importlib.util
+
+    if "distributed" in sys.modules:
+        return sys.modules["distributed"] is not None
+    try:
+        return importlib.util.find_spec("distributed") is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def check_executor(executor: str, scheduler: str | None) -> None:
     """One-line errors for ``--executor`` / ``--scheduler`` (and a missing Dask) before any work."""
     if executor not in EXECUTORS:
@@ -457,10 +470,8 @@ def check_executor(executor: str, scheduler: str | None) -> None:
     if scheduler is not None and executor != "dask":
         raise UserInputError(f"--scheduler {scheduler}: only with --executor dask")
     if executor == "dask":
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise UserInputError(f"--executor dask needs Dask distributed, an optional extra: {DASK_EXTRA}") from None
+        if not _dask_installed():
+            raise UserInputError(f"--executor dask needs Dask distributed, an optional extra: {DASK_EXTRA}")
 
 
 def execute(configs, jobs: int, record, ready, validate=(), describe=None, executor: str = "local",
@@ -718,7 +729,8 @@ def _warm() -> None:
 _QUIET_CLUSTER = {"distributed.worker.profile.enabled": False,
                   "distributed.admin.system-monitor.interval": "2s",
                   "distributed.worker.memory.monitor-interval": "1s",
-                  "distributed.admin.tick.interval": "500ms"}
+                  "distributed.admin.tick.interval": "500ms",
+                  "distributed.scheduler.worker-saturation": "inf"}
 
 
 class _dask_forkserver:
@@ -749,7 +761,10 @@ def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, sched
     import logging
 
     forked = start_worker_server("dask", scheduler)   # before Dask's import here: both imports at once
-    from distributed import Client, LocalCluster, as_completed
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as err:   # found by check_executor but broken
+        raise UserInputError(f"--executor dask: Dask distributed does not import ({err}); {DASK_EXTRA}") from None
 
     cluster = None
     try:

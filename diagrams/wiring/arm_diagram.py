@@ -7,12 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, PassThrough, Saturation
+from pydrake.systems.primitives import MatrixGain, Saturation
 
 from multirate_arm.systems.plant.arm_plant import ArmIndices, add_arm_plant
 from multirate_arm.systems.plant.symbolic_plant import add_symbolic_arm_plant
-from multirate_arm.systems.plant.encoders import QuantizedEncoders
-from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance, friction_expressions
+from multirate_arm.systems.plant.encoders import EncoderPorts, add_quantized_encoders
+from multirate_arm.systems.plant.friction_disturbance import (FrictionPorts, add_friction_and_disturbance,
+                                                              friction_expressions)
 from multirate_arm.systems.plant.parameters import ArmParameters
 from multirate_arm.systems.plant.sensor_faults import SensorFaults
 from multirate_arm.systems.plant.torque_limit_schedule import ScheduledSaturation
@@ -28,14 +29,21 @@ class ArmHandles:
     params: ArmParameters
     plant: object
     indices: ArmIndices
-    friction: FrictionAndDisturbance
+    friction: FrictionPorts
     link_side_state: MatrixGain
-    encoders: QuantizedEncoders
-    torque_input: object      # input port to connect the commanded link-side torque to
-    applied_torque: object    # output port of the torque actually applied (after saturation)
+    encoders: EncoderPorts
+    torque_input: object      # input port to connect the commanded link-side torque to (``connect_command``)
+    applied_torque: object    # output port of the torque actually applied (after saturation), or None: the command
     x0: np.ndarray            # initial link-side state (at rest; springs wound under gravity)
     hold_torque: np.ndarray = None       # G(q0): the torque that holds the arm at rest at sim.q0
     commanded_torque: object = None      # output port of the command before saturation (divergence guard)
+
+    def connect_command(self, builder, command_port):
+        """Connect the controller's command (link-side torque) to the arm; the divergence guard
+        watches that port. Returns the port of the torque applied."""
+        builder.Connect(command_port, self.torque_input)
+        self.commanded_torque = command_port
+        return self.applied_torque if self.applied_torque is not None else command_port
 
 
 def measured_resolution(config: ScenarioConfig, params: ArmParameters) -> np.ndarray:
@@ -62,12 +70,11 @@ def sensor_fault_factory(config: ScenarioConfig, nj: int):
 
 
 def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_side_state_port,
-                 sample_hold=None) -> QuantizedEncoders:
-    """``sample_hold``: the sampler factory of a schedule (``QuantizedEncoders``), default a ZOH at T_s."""
-    Ts = config.timing.Ts
-    encoders = builder.AddNamedSystem("encoders", QuantizedEncoders(
-        params, config.sensors.motor_ppr, config.sensors.link_ppr, Ts,
-        faults=sensor_fault_factory(config, params.num_joints), sample_hold=sample_hold))
+                 sample_hold=None) -> EncoderPorts:
+    """``sample_hold``: the sampler factory of a schedule (``add_quantized_encoders``), default a ZOH at T_s."""
+    encoders = add_quantized_encoders(builder, params, config.sensors.motor_ppr, config.sensors.link_ppr,
+                                      config.timing.Ts, faults=sensor_fault_factory(config, params.num_joints),
+                                      sample_hold=sample_hold)
     builder.Connect(link_side_state_port, encoders.GetInputPort("link_side_state"))
     return encoders
 
@@ -107,8 +114,10 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0).
 
     The plant is the generated two-link arm, the flexible form of a rigid ``plant.urdf``
-    (``params.rigid_urdf``, DESIGN §10) or an already-flexible ``plant.urdf``. The command
-    passes ``commanded_torque`` (watched by the divergence guard), then the saturation at
+    (``params.rigid_urdf``, DESIGN §10) or an already-flexible ``plant.urdf``, its systems added
+    to ``builder`` flat (no sub-diagram: Drake's change propagation costs a nested diagram about
+    0.5 µs per integrator step, each system 0.3 µs). The command (``ArmHandles.connect_command``,
+    watched by the divergence guard) passes the saturation at
     ``params.torque_limit`` (the URDF's effort limits unless plant.torque_limit overrides
     them); ``applied_torque`` is what the plant receives. ``x0``: rest at sim.q0 at the
     gravity equilibrium, ``hold_torque`` G(q0) its holding torque. ``sample_hold``: see
@@ -125,23 +134,19 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     else:
         plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=urdf_path)
     d = config.disturbance
-    friction = builder.AddNamedSystem("friction_and_disturbance", FrictionAndDisturbance(
-        params, indices, list(config.disturbance.torque), t_on=float(d.t_on), side=d.side,
-        friction=not getattr(plant, "includes_friction", False)))
-    if friction.num_input_ports():
-        builder.Connect(plant.get_state_output_port(), friction.get_input_port())
-    builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
+    friction = add_friction_and_disturbance(builder, params, indices, list(config.disturbance.torque),
+                                            t_on=float(d.t_on), side=d.side,
+                                            friction=not getattr(plant, "includes_friction", False))
+    if friction.plant_state is not None:
+        builder.Connect(plant.get_state_output_port(), friction.plant_state)
+    builder.Connect(friction.generalized_force, plant.get_applied_generalized_force_input_port())
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
     encoders = add_encoders(builder, config, params, link_state.get_output_port(), sample_hold)
-    command = builder.AddNamedSystem("commanded_torque", PassThrough(nj))
     saturation_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
-    builder.Connect(command.get_output_port(), saturation_input)
     if isinstance(plant, MultibodyPlant):
         x0, hold = gravity_equilibrium(plant, indices, params, list(config.sim.q0))
     else:   # the symbolic plant: the same equilibrium from the MultibodyPlant of the same URDF
         model_plant, model_indices = add_arm_plant(None, params, urdf_path=urdf_path)
         x0, hold = gravity_equilibrium(model_plant, model_indices, params, list(config.sim.q0))
-    return ArmHandles(params, plant, indices, friction, link_state, encoders, command.get_input_port(),
-                      applied if applied is not None else command.get_output_port(), x0, hold,
-                      command.get_output_port())
+    return ArmHandles(params, plant, indices, friction, link_state, encoders, saturation_input, applied, x0, hold)

@@ -28,14 +28,13 @@ def add_arm_logs(scenario: Scenario, torque_port) -> None:
     nj = arm.params.num_joints
     scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
     scenario.log(torque_port, _joint_columns("tau", nj), held=True)
-    scenario.log(arm.encoders.GetOutputPort("held_motor_angles"), _joint_columns("enc_motor", nj), held=True)
-    scenario.log(arm.encoders.GetOutputPort("held_link_angles"), _joint_columns("enc_link", nj), held=True)
+    scenario.log(arm.encoders.GetOutputPort("held_readings"),
+                 _joint_columns("enc_motor", nj) + _joint_columns("enc_link", nj), held=True)
 
 
 def connect_torque(builder, arm, command_port):
     """Connect a commanded torque to the arm; returns the port of the torque applied."""
-    builder.Connect(command_port, arm.torque_input)
-    return arm.applied_torque if arm.applied_torque is not None else command_port
+    return arm.connect_command(builder, command_port)
 
 
 def set_arm_initial_state(scenario: Scenario, x0: np.ndarray):

@@ -18,8 +18,9 @@ from ..schema import ScenarioConfig
 
 @dataclass
 class LogGroup:
-    """A VectorLogSink and the log.csv column names of its signal (one sink per group: the
-    signals of a group are multiplexed into one vector).
+    """The VectorLogSink of a scenario and what its rows are: ``columns`` (log.csv names, in the
+    order of the ``Scenario.log`` calls) with each its ``rows`` index in the sink's vector and
+    whether it is ``held``.
 
     ``held`` marks a piecewise-constant signal of the discrete controllers: Drake's logger
     records at t the value held *before* the events at t, the log shows the value held on
@@ -28,7 +29,8 @@ class LogGroup:
 
     sink: object
     columns: list[str]
-    held: bool
+    rows: list[int]
+    held: list[bool]
 
 
 @dataclass
@@ -45,27 +47,44 @@ class Scenario:
     diagram: object = None
     controllers: dict = field(default_factory=dict)   # name → the per-block controller systems (designs)
 
-    _pending: list = field(default_factory=list)   # (port, columns, held) until build()
+    _pending: list = field(default_factory=list)   # (port, rows, columns, held) until build()
 
-    def log(self, port, columns: list[str], held: bool) -> None:
-        """Record ``port`` in log.csv as ``columns`` (``held``: a discrete controller's signal)."""
-        if port.size() != len(columns):
-            raise ValueError(f"log: port {port.get_name()!r} has {port.size()} values, {len(columns)} columns")
-        self._pending.append((port, list(columns), held))
+    def log(self, port, columns: list[str], held: bool, rows: slice | None = None) -> None:
+        """Record ``port`` in log.csv as ``columns`` (``held``: a discrete controller's signal);
+        ``rows``: only those entries of the port (another call may record others of it)."""
+        rows = range(port.size())[rows] if rows is not None else range(port.size())
+        if len(rows) != len(columns):
+            raise ValueError(f"log: port {port.get_name()!r} has {len(rows)} values to log, {len(columns)} columns")
+        self._pending.append((port, rows, list(columns), held))
 
     def _add_loggers(self) -> None:
-        """One VectorLogSink per kind of signal (continuous / held), its ports multiplexed."""
-        period = internal_log_period(self.config)
-        for held, name in ((False, "log_continuous"), (True, "log_held")):
-            group = [(port, columns) for port, columns, h in self._pending if h == held]
-            if not group:
-                continue
-            mux = self.builder.AddNamedSystem(f"{name}_signals", Multiplexer([p.size() for p, _ in group]))
-            for i, (port, _) in enumerate(group):
+        """One VectorLogSink for every logged port, multiplexed (each port once, however many
+        calls log parts of it): every logger is a system whose context Drake updates at every
+        integrator step (about 0.3 µs each, a multiplexer as much)."""
+        if not self._pending:
+            return
+        offsets, ports = {}, []
+        for port, *_ in self._pending:
+            key = (port.get_system().get_name(), int(port.get_index()))
+            if key not in offsets:
+                offsets[key] = sum(p.size() for p in ports)
+                ports.append(port)
+        if len(ports) == 1:
+            signal = ports[0]
+        else:
+            mux = self.builder.AddNamedSystem("log_signals", Multiplexer([p.size() for p in ports]))
+            for i, port in enumerate(ports):
                 self.builder.Connect(port, mux.get_input_port(i))
-            sink = LogVectorOutput(mux.get_output_port(0), self.builder, period)
-            sink.set_name(name)
-            self.log_groups.append(LogGroup(sink, [c for _, columns in group for c in columns], held))
+            signal = mux.get_output_port(0)
+        sink = LogVectorOutput(signal, self.builder, internal_log_period(self.config))
+        sink.set_name("log")
+        columns, rows, held = [], [], []
+        for port, port_rows, names, h in self._pending:
+            offset = offsets[(port.get_system().get_name(), int(port.get_index()))]
+            columns += names
+            rows += [offset + r for r in port_rows]
+            held += [h] * len(names)
+        self.log_groups.append(LogGroup(sink, columns, rows, held))
         self._pending.clear()
 
     def _add_divergence_guard(self) -> None:
@@ -400,15 +419,12 @@ def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.nda
     for group in scenario.log_groups:
         log = group.sink.FindLog(context)
         times, data = log.sample_times(), log.data()
-        if group.held:
-            data = data[:, 1:]        # value held on [t_k, t_k+1) is the pre-event value at t_k+1
-            times = times[:-1]
-        if t is None:
-            t = times
-        n = min(len(t), len(times))
-        t = t[:n]
-        for name, row in zip(group.columns, data):
-            columns[name] = row
+        shifted = any(group.held)
+        if shifted:
+            times = times[:-1]    # value held on [t_k, t_k+1) is the pre-event value at t_k+1
+        t = times if t is None else t[:min(len(t), len(times))]
+        for name, row, held in zip(group.columns, group.rows, group.held):
+            columns[name] = data[row, 1:] if held else (data[row, :-1] if shifted else data[row])
     keep = t <= t_final + 1e-9
     step = log_decimation(scenario.config)
     index = np.flatnonzero(keep)[::step]

@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, Demultiplexer, LinearSystem, Multiplexer
+from pydrake.systems.primitives import Adder, LinearSystem, Multiplexer
 
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
@@ -27,7 +27,7 @@ from .. import config as cfg
 from . import controllers as ctl
 from . import scheduled as sched
 from ..schema import ScenarioConfig
-from .arm_diagram import add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
+from .arm_diagram import ArmHandles, add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
 from .simulation import Scenario
 
 
@@ -49,6 +49,9 @@ class _LinearArm:
         self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port(), sample_hold)
         self.torque_input, self.applied_torque = add_torque_saturation(
             builder, config, self.params, self.system.get_input_port())
+        self.commanded_torque = None
+
+    connect_command = ArmHandles.connect_command
 
 
 def _residual_thresholds(config: ScenarioConfig, params) -> np.ndarray:
@@ -88,23 +91,33 @@ def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforwa
     return system(loop, {s.get_name(): s for s in (ff, observer, servo)})
 
 
-def _fused_signals(builder, fused, nj: int) -> dict:
-    """The logged parts of the fused controller's state (a C++ Demultiplexer of its state port)."""
+def _fused_signals(fused, nj: int) -> dict:
+    """The logged parts of the fused controller's state: name → (its ``signals`` port, the rows)
+    (logged straight from that port: a demultiplexer would be one more system to update at
+    every integrator step)."""
     s = fused.slices
     n = s["xa"].start + 4 * nj
-    names = ["x_hat", "d_hat", "v", "r", "u_ff", "u_fb", "flag"]
-    sizes = [4 * nj, s["xa"].stop - n, s["v"].stop - s["v"].start, s["r"].stop - s["r"].start, nj, nj, 1]
-    split = builder.AddNamedSystem("fused_signals", Demultiplexer(sizes))
-    builder.Connect(fused.GetOutputPort("signals"), split.get_input_port())
-    return {name: split.get_output_port(i) for i, name in enumerate(names)}
+    port = fused.GetOutputPort("signals")
+    parts = {"x_hat": slice(s["xa"].start, n), "d_hat": slice(n, s["xa"].stop), "v": s["v"], "r": s["r"],
+             "u_ff": s["u_ff"], "u_fb": s["u_fb"], "flag": s["flag"]}
+    return {name: (port, rows) for name, rows in parts.items()}
 
 
 def _log_feedback(scenario, nj: int, x_hat, d_hat, u_fb, residual, flag) -> None:
-    scenario.log(x_hat, [f"{name}_hat" for name in state_names(nj)], held=True)
-    scenario.log(d_hat, _columns("d", d_hat.size(), "_hat"), held=True)
-    scenario.log(u_fb, _columns("ufb", nj), held=True)
-    scenario.log(residual, _columns("residual", residual.size()), held=True)
-    scenario.log(flag, ["fault_flag"], held=True)
+    """Each signal a pair (port, rows): the rows of the port to log, None for all of them."""
+    def log(signal, columns):
+        port, rows = signal
+        scenario.log(port, columns, held=True, rows=rows)
+
+    def size(signal):
+        port, rows = signal
+        return len(range(port.size())[rows]) if rows is not None else port.size()
+
+    log(x_hat, [f"{name}_hat" for name in state_names(nj)])
+    log(d_hat, _columns("d", size(d_hat), "_hat"))
+    log(u_fb, _columns("ufb", nj))
+    log(residual, _columns("residual", size(residual)))
+    log(flag, ["fault_flag"])
 
 
 def build_tracking(config: ScenarioConfig) -> Scenario:
@@ -242,8 +255,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         for k, port in enumerate(torques):
             builder.Connect(port, adder.get_input_port(k))
         command = adder.get_output_port()
-    builder.Connect(command, arm.torque_input)
-    applied = arm.applied_torque if arm.applied_torque is not None else command
+    applied = arm.connect_command(builder, command)
 
     if fused is not None:
         builder.Connect(applied, fused.GetInputPort("torque"))
@@ -255,21 +267,23 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     # --- logs ------------------------------------------------------------------------
     scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
     scenario.log(applied, _columns("tau", nj), held=True)
-    scenario.log(arm.encoders.GetOutputPort("held_motor_angles"), _columns("enc_motor", nj), held=True)
-    scenario.log(arm.encoders.GetOutputPort("held_link_angles"), _columns("enc_link", nj), held=True)
+    scenario.log(arm.encoders.GetOutputPort("held_readings"), _columns("enc_motor", nj) + _columns("enc_link", nj),
+                 held=True)
     if fused is not None:
-        signals = _fused_signals(builder, fused, nj)
+        signals = _fused_signals(fused, nj)
         if ff_kind != "none":
-            scenario.log(signals["u_ff"], _columns("uff", nj), held=True)
+            port, rows = signals["u_ff"]
+            scenario.log(port, _columns("uff", nj), held=True, rows=rows)
         _log_feedback(scenario, nj, signals["x_hat"], signals["d_hat"], signals["u_fb"], signals["r"],
                       signals["flag"])
     else:
         if ff_kind != "none":
             scenario.log(ff.GetOutputPort("feedforward_torque"), _columns("uff", nj), held=True)
         if observer is not None:
-            _log_feedback(scenario, nj, observer.GetOutputPort("estimated_state"),
-                          observer.GetOutputPort("estimated_disturbance"), monitor.GetOutputPort("gated_torque"),
-                          observer.GetOutputPort("residual"), monitor.GetOutputPort("fault_flag"))
+            _log_feedback(scenario, nj, *[(port, None) for port in (
+                observer.GetOutputPort("estimated_state"), observer.GetOutputPort("estimated_disturbance"),
+                monitor.GetOutputPort("gated_torque"), observer.GetOutputPort("residual"),
+                monitor.GetOutputPort("fault_flag"))])
 
     def initial_state(diagram, context):
         if plant_kind == "linear":

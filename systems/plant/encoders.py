@@ -1,17 +1,19 @@
 """Quantized, sampled motor and link encoders (DESIGN §2).
 
-``QuantizedEncoders`` is a small Diagram of Drake primitives: ``RotaryEncoders`` quantizes the
+``add_quantized_encoders`` adds Drake primitives to a builder (``QuantizedEncoders``: the same as
+one Diagram): ``RotaryEncoders`` quantizes the
 link-side motor angles φ_i (resolution 2π/(ppr_motor · n_i), the motor encoder referred to
 the link side) and link angles q_i (resolution 2π/ppr_link); a ``ZeroOrderHold`` at T_s
 samples them. Input ``link_side_state`` x = [φ, q, φ', q']; outputs ``motor_angles`` and
 ``link_angles`` (quantized, unsampled — a discrete controller's periodic event samples them at
 its own instants), ``held_motor_angles`` and ``held_link_angles`` (the readings at the last
-sample instant kT_s, held).
+sample instant kT_s, held; in the arm diagram one port ``held_readings`` of both, logged).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -53,38 +55,68 @@ def encoder_resolution(params: ArmParameters, motor_ppr: int, link_ppr: int) -> 
     return 2 * np.pi / encoder_ticks(params, motor_ppr, link_ppr)
 
 
+@dataclass
+class EncoderPorts:
+    """The encoder systems of ``add_quantized_encoders`` in a builder: the input port
+    ``link_side_state``, the output ports by name (those of ``QuantizedEncoders``, plus
+    ``readings`` [motor; link] and ``held_readings`` of both), ``resolution`` [rad] per channel."""
+
+    inputs: dict
+    outputs: dict
+    resolution: np.ndarray
+
+    # the port API of the ``QuantizedEncoders`` diagram, for code that takes either
+    def GetInputPort(self, name: str):
+        return self.inputs[name]
+
+    def GetOutputPort(self, name: str):
+        return self.outputs[name]
+
+
+def add_quantized_encoders(builder: DiagramBuilder, params: ArmParameters, motor_ppr: int, link_ppr: int,
+                           Ts: float, faults=None, sample_hold=None) -> EncoderPorts:
+    """Add the encoders of the module doc to ``builder`` (flat: no sub-diagram, whose change
+    propagation costs Drake about 0.5 µs per integrator step). ``faults``: an optional factory
+    f(resolution) of a ``SensorFaults`` system inserted after the quantizer (everything
+    downstream reads the faulty readings). ``sample_hold``: an optional factory f(size) of the
+    sampler (one vector input, one output), default ``ZeroOrderHold(Ts, size)``; a sampling
+    schedule passes one that holds the readings of its own sample instants (DESIGN §9)."""
+    nj = params.num_joints
+    ticks = encoder_ticks(params, motor_ppr, link_ppr)
+    quantizer = builder.AddNamedSystem(
+        "encoders", RotaryEncoders(4 * nj, list(range(2 * nj)), [int(t) for t in ticks]))
+    readings = quantizer.get_output_port()
+    if faults is not None:
+        fault_system = builder.AddNamedSystem("sensor_faults", faults(2 * np.pi / ticks))
+        builder.Connect(readings, fault_system.get_input_port())
+        readings = fault_system.get_output_port()
+    hold = builder.AddNamedSystem("encoder_sample_and_hold", ZeroOrderHold(Ts, 2 * nj) if sample_hold is None
+                                  else sample_hold(2 * nj))
+    split = builder.AddNamedSystem("encoder_channels", Demultiplexer([nj, nj]))
+    builder.Connect(readings, hold.get_input_port())
+    builder.Connect(readings, split.get_input_port())
+    outputs = {"motor_angles": split.get_output_port(0), "link_angles": split.get_output_port(1),
+               "readings": readings, "held_readings": hold.get_output_port()}
+    return EncoderPorts({"link_side_state": quantizer.get_input_port()}, outputs, 2 * np.pi / ticks)
+
+
 class QuantizedEncoders(Diagram):
-    """Motor and link encoders: quantized by RotaryEncoders, sampled by a ZeroOrderHold at T_s."""
+    """Motor and link encoders: quantized by RotaryEncoders, sampled by a ZeroOrderHold at T_s
+    (the systems of ``add_quantized_encoders`` as one Diagram, for use on its own; the arm
+    diagram adds them flat). Arguments as ``add_quantized_encoders``."""
 
     def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float, faults=None,
                  sample_hold=None):
-        """``faults``: an optional factory f(resolution) of a ``SensorFaults`` system that is
-        inserted after the quantizer (everything downstream reads the faulty readings).
-        ``sample_hold``: an optional factory f(size) of the sampler (one vector input, one
-        output), default ``ZeroOrderHold(Ts, size)``; a sampling schedule passes one that holds
-        the readings of its own sample instants (DESIGN §9)."""
         super().__init__()
         nj = params.num_joints
-        ticks = encoder_ticks(params, motor_ppr, link_ppr)
         builder = DiagramBuilder()
-        quantizer = builder.AddNamedSystem(
-            "quantizer", RotaryEncoders(4 * nj, list(range(2 * nj)), [int(t) for t in ticks]))
-        readings = quantizer.get_output_port()
-        if faults is not None:
-            fault_system = builder.AddNamedSystem("sensor_faults", faults(2 * np.pi / ticks))
-            builder.Connect(readings, fault_system.get_input_port())
-            readings = fault_system.get_output_port()
-        hold = builder.AddNamedSystem("sample_and_hold", ZeroOrderHold(Ts, 2 * nj) if sample_hold is None
-                                      else sample_hold(2 * nj))
-        split = builder.AddNamedSystem("split", Demultiplexer([nj, nj]))
+        ports = add_quantized_encoders(builder, params, motor_ppr, link_ppr, Ts, faults, sample_hold)
         split_held = builder.AddNamedSystem("split_held", Demultiplexer([nj, nj]))
-        builder.Connect(readings, hold.get_input_port())
-        builder.Connect(readings, split.get_input_port())
-        builder.Connect(hold.get_output_port(), split_held.get_input_port())
-        builder.ExportInput(quantizer.get_input_port(), "link_side_state")
-        builder.ExportOutput(split.get_output_port(0), "motor_angles")
-        builder.ExportOutput(split.get_output_port(1), "link_angles")
+        builder.Connect(ports.outputs["held_readings"], split_held.get_input_port())
+        builder.ExportInput(ports.inputs["link_side_state"], "link_side_state")
+        builder.ExportOutput(ports.outputs["motor_angles"], "motor_angles")
+        builder.ExportOutput(ports.outputs["link_angles"], "link_angles")
         builder.ExportOutput(split_held.get_output_port(0), "held_motor_angles")
         builder.ExportOutput(split_held.get_output_port(1), "held_link_angles")
         builder.BuildInto(self)
-        self.resolution = 2 * np.pi / ticks
+        self.resolution = ports.resolution

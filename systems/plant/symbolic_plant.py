@@ -447,7 +447,7 @@ class SymbolicArmPlant(Diagram):
         """``friction``: the generalized friction forces Q_f(x) (2n expressions of the state,
         ``friction_disturbance.friction_expressions``) evaluated inside the equations, Q = Q_f(x)
         + Q_ext: ``applied_generalized_force`` is then the external force Q_ext alone (one C++
-        system on the derivative path instead of the friction diagram's four)."""
+        system on the derivative path instead of the friction path's four)."""
         super().__init__()
         self.dynamics = dynamics
         self.indices = dynamics.indices
