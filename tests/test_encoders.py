@@ -63,3 +63,34 @@ def test_too_many_ticks_per_revolution_is_a_one_line_error():
     with pytest.raises(UserInputError, match="sensors.link_ppr"):
         encoder_ticks(ArmParameters(), 8192, MAX_TICKS + 1)
     assert encoder_ticks(ArmParameters(), 8192, MAX_TICKS)[-1] == MAX_TICKS
+
+
+def test_readings_logged_without_a_sampler_are_the_held_readings():
+    """With the logger at T_s the arm diagram has no sample-and-hold: the log's enc_* columns are
+    the readings recorded at kT_s (arm_diagram.log_encoder_readings). They must equal, bit for
+    bit, what a sampler holds from kT_s: a ZeroOrderHold at T_s added to the flagship's diagram
+    on the same readings, logged as held, against the enc_* columns of the same run."""
+    import warnings
+
+    from pydrake.systems.primitives import VectorLogSink, ZeroOrderHold
+
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.scenario_builders import BUILDERS, validate_run_settings
+    from multirate_arm.diagrams.wiring.simulation import run
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        config = load_config("mr_ff_observer", None, ["sim.t_final=1.2"])
+        validate_run_settings(config)
+        scenario = BUILDERS[config.scenario.kind](config)
+        hold = scenario.builder.AddSystem(ZeroOrderHold(config.timing.Ts, 4))
+        scenario.builder.Connect(scenario.arm.encoders.GetOutputPort("readings"), hold.get_input_port())
+        scenario.log(hold.get_output_port(), ["m1", "m2", "l1", "l2"], held=True)
+        scenario.build()
+        systems = scenario.diagram.GetSystems()
+        assert [s for s in systems if isinstance(s, ZeroOrderHold)] == [hold]   # the arm has none of its own
+        assert len([s for s in systems if isinstance(s, VectorLogSink)]) == 1
+        log = run(scenario).columns
+    for ours, held in (("enc_motor1", "m1"), ("enc_motor2", "m2"), ("enc_link1", "l1"), ("enc_link2", "l2")):
+        assert len(np.unique(log[ours])) > 100                   # the readings move with the arm
+        np.testing.assert_array_equal(log[ours], log[held], err_msg=ours)

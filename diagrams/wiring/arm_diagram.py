@@ -71,12 +71,28 @@ def sensor_fault_factory(config: ScenarioConfig, nj: int):
 
 def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_side_state_port,
                  sample_hold=None) -> EncoderPorts:
-    """``sample_hold``: the sampler factory of a schedule (``add_quantized_encoders``), default a ZOH at T_s."""
+    """``sample_hold``: the sampler factory of a schedule (``add_quantized_encoders``), default a ZOH
+    at T_s, left out where the logger records at T_s itself (``log_encoder_readings``)."""
+    from .simulation import internal_log_period
+
     encoders = add_quantized_encoders(builder, params, config.sensors.motor_ppr, config.sensors.link_ppr,
                                       config.timing.Ts, faults=sensor_fault_factory(config, params.num_joints),
-                                      sample_hold=sample_hold)
+                                      sample_hold=sample_hold, hold=internal_log_period(config) != config.timing.Ts)
     builder.Connect(link_side_state_port, encoders.GetInputPort("link_side_state"))
     return encoders
+
+
+def log_encoder_readings(scenario, encoders: EncoderPorts, nj: int) -> None:
+    """The log's ``enc_motor*``, ``enc_link*`` columns: the readings held from each sample kT_s.
+    Without a sampler (``add_encoders``) they are the unsampled readings recorded at kT_s by the
+    logger at T_s, which are the values a sampler would latch at kT_s (bit for bit: both are the
+    quantizer's output at the same state and time, before that instant's discrete updates)."""
+    columns = [f"enc_motor{i + 1}" for i in range(nj)] + [f"enc_link{i + 1}" for i in range(nj)]
+    held = encoders.GetOutputPort("held_readings")
+    if held is not None:
+        scenario.log(held, columns, held=True)
+    else:
+        scenario.log(encoders.GetOutputPort("readings"), columns, held=False)
 
 
 def add_torque_saturation(builder, config: ScenarioConfig, params: ArmParameters, actuation_port):

@@ -14,7 +14,7 @@ from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.models.linear_model import state_names
 
 from ..schema import ScenarioConfig
-from .arm_diagram import add_simulated_arm
+from .arm_diagram import add_simulated_arm, log_encoder_readings
 from .simulation import Scenario, integrator_step, internal_log_period
 
 
@@ -28,8 +28,7 @@ def add_arm_logs(scenario: Scenario, torque_port) -> None:
     nj = arm.params.num_joints
     scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
     scenario.log(torque_port, _joint_columns("tau", nj), held=True)
-    scenario.log(arm.encoders.GetOutputPort("held_readings"),
-                 _joint_columns("enc_motor", nj) + _joint_columns("enc_link", nj), held=True)
+    log_encoder_readings(scenario, arm.encoders, nj)
 
 
 def connect_torque(builder, arm, command_port):

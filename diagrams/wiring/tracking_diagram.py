@@ -27,7 +27,8 @@ from .. import config as cfg
 from . import controllers as ctl
 from . import scheduled as sched
 from ..schema import ScenarioConfig
-from .arm_diagram import ArmHandles, add_encoders, add_simulated_arm, add_torque_saturation, measured_resolution
+from .arm_diagram import (ArmHandles, add_encoders, add_simulated_arm, add_torque_saturation, log_encoder_readings,
+                          measured_resolution)
 from .simulation import Scenario
 
 
@@ -267,8 +268,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
     # --- logs ------------------------------------------------------------------------
     scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
     scenario.log(applied, _columns("tau", nj), held=True)
-    scenario.log(arm.encoders.GetOutputPort("held_readings"), _columns("enc_motor", nj) + _columns("enc_link", nj),
-                 held=True)
+    log_encoder_readings(scenario, arm.encoders, nj)
     if fused is not None:
         signals = _fused_signals(fused, nj)
         if ff_kind != "none":

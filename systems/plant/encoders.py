@@ -74,13 +74,15 @@ class EncoderPorts:
 
 
 def add_quantized_encoders(builder: DiagramBuilder, params: ArmParameters, motor_ppr: int, link_ppr: int,
-                           Ts: float, faults=None, sample_hold=None) -> EncoderPorts:
+                           Ts: float, faults=None, sample_hold=None, hold: bool = True) -> EncoderPorts:
     """Add the encoders of the module doc to ``builder`` (flat: no sub-diagram, whose change
     propagation costs Drake about 0.5 µs per integrator step). ``faults``: an optional factory
     f(resolution) of a ``SensorFaults`` system inserted after the quantizer (everything
     downstream reads the faulty readings). ``sample_hold``: an optional factory f(size) of the
     sampler (one vector input, one output), default ``ZeroOrderHold(Ts, size)``; a sampling
-    schedule passes one that holds the readings of its own sample instants (DESIGN §9)."""
+    schedule passes one that holds the readings of its own sample instants (DESIGN §9).
+    ``hold = False``: no sampler (``held_readings`` None) where nothing but a logger at T_s reads
+    the held readings (it records at kT_s the readings the sampler would latch then)."""
     nj = params.num_joints
     ticks = encoder_ticks(params, motor_ppr, link_ppr)
     quantizer = builder.AddNamedSystem(
@@ -90,13 +92,16 @@ def add_quantized_encoders(builder: DiagramBuilder, params: ArmParameters, motor
         fault_system = builder.AddNamedSystem("sensor_faults", faults(2 * np.pi / ticks))
         builder.Connect(readings, fault_system.get_input_port())
         readings = fault_system.get_output_port()
-    hold = builder.AddNamedSystem("encoder_sample_and_hold", ZeroOrderHold(Ts, 2 * nj) if sample_hold is None
-                                  else sample_hold(2 * nj))
+    held = None
+    if hold or sample_hold is not None:
+        sampler = builder.AddNamedSystem("encoder_sample_and_hold", ZeroOrderHold(Ts, 2 * nj) if sample_hold is None
+                                         else sample_hold(2 * nj))
+        builder.Connect(readings, sampler.get_input_port())
+        held = sampler.get_output_port()
     split = builder.AddNamedSystem("encoder_channels", Demultiplexer([nj, nj]))
-    builder.Connect(readings, hold.get_input_port())
     builder.Connect(readings, split.get_input_port())
     outputs = {"motor_angles": split.get_output_port(0), "link_angles": split.get_output_port(1),
-               "readings": readings, "held_readings": hold.get_output_port()}
+               "readings": readings, "held_readings": held}
     return EncoderPorts({"link_side_state": quantizer.get_input_port()}, outputs, 2 * np.pi / ticks)
 
 
