@@ -33,7 +33,8 @@ class ArmHandles:
     link_side_state: MatrixGain
     encoders: EncoderPorts
     torque_input: object      # input port to connect the commanded link-side torque to (``connect_command``)
-    applied_torque: object    # output port of the torque actually applied (after saturation), or None: the command
+    applied_torque: object    # output port of the torque actually applied (after saturation; without a
+                              # saturation the command itself, from ``connect_command`` on)
     x0: np.ndarray            # initial link-side state (at rest; springs wound under gravity)
     hold_torque: np.ndarray = None       # G(q0): the torque that holds the arm at rest at sim.q0
     commanded_torque: object = None      # output port of the command before saturation (divergence guard)
@@ -43,7 +44,9 @@ class ArmHandles:
         watches that port. Returns the port of the torque applied."""
         builder.Connect(command_port, self.torque_input)
         self.commanded_torque = command_port
-        return self.applied_torque if self.applied_torque is not None else command_port
+        if self.applied_torque is None:
+            self.applied_torque = command_port
+        return self.applied_torque
 
 
 def measured_resolution(config: ScenarioConfig, params: ArmParameters) -> np.ndarray:
@@ -135,11 +138,11 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     0.5 µs per integrator step, each system 0.3 µs). The command (``ArmHandles.connect_command``,
     watched by the divergence guard) passes the saturation at
     ``params.torque_limit`` (the URDF's effort limits unless plant.torque_limit overrides
-    them); ``applied_torque`` is what the plant receives. ``x0``: rest at sim.q0 at the
+    them); ``applied_torque`` is what the plant receives (the command itself where nothing
+    saturates, once connected). ``x0``: rest at sim.q0 at the
     gravity equilibrium, ``hold_torque`` G(q0) its holding torque. ``sample_hold``: see
     :func:`add_encoders`."""
     params = cfg.arm_parameters(config, "plant")
-    nj = params.num_joints
     urdf_path = None if params.rigid_urdf else (config.plant.urdf or None)
     if params.rigid_urdf and config.sim.plant != "symbolic":   # the converted text `urdf` writes
         plant, indices = add_arm_plant(builder, params, name="flexible_arm", urdf_path=config.plant.urdf,

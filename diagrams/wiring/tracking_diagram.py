@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, LinearSystem, Multiplexer
+from pydrake.systems.primitives import Adder, LinearSystem
 
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.estimation.fault_monitor import FaultMonitor
@@ -27,7 +27,7 @@ from .. import config as cfg
 from . import controllers as ctl
 from . import scheduled as sched
 from ..schema import ScenarioConfig
-from .arm_diagram import (ArmHandles, add_encoders, add_simulated_arm, add_torque_saturation, log_encoder_readings,
+from .arm_diagram import (add_encoders, add_simulated_arm, add_torque_saturation, log_encoder_readings,
                           measured_resolution)
 from .simulation import Scenario
 
@@ -50,9 +50,14 @@ class _LinearArm:
         self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port(), sample_hold)
         self.torque_input, self.applied_torque = add_torque_saturation(
             builder, config, self.params, self.system.get_input_port())
-        self.commanded_torque = None
 
-    connect_command = ArmHandles.connect_command
+    def connect_command(self, builder, command_port):
+        """Connect the command; returns the port of the torque applied. The divergence guard
+        does not watch the linear plant's command."""
+        builder.Connect(command_port, self.torque_input)
+        if self.applied_torque is None:
+            self.applied_torque = command_port
+        return self.applied_torque
 
 
 def _residual_thresholds(config: ScenarioConfig, params) -> np.ndarray:
@@ -213,13 +218,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         thresholds = _residual_thresholds(config, arm.params)
         cut = config.faults.reaction == "feedforward_only"
         measurement = config.feedback.measurement
-        if measurement == "both":
-            mux = builder.AddNamedSystem("measured_angles", Multiplexer([nj, nj]))
-            builder.Connect(arm.encoders.GetOutputPort("motor_angles"), mux.get_input_port(0))
-            builder.Connect(arm.encoders.GetOutputPort("link_angles"), mux.get_input_port(1))
-            measured = mux.get_output_port()
-        else:
-            measured = arm.encoders.GetOutputPort(f"{measurement}_angles")
+        # both: the readings themselves, [motor; link]
+        measured = arm.encoders.GetOutputPort("readings" if measurement == "both" else f"{measurement}_angles")
         if config.sim.controller in ("fused", "affine") and schedule is None and _fusable(ff, observer, feedback):
             fused = builder.AddNamedSystem("fused_controller", _fused_controller(
                 ff, observer, feedback, thresholds, cut, with_feedforward=ff_kind != "none",

@@ -1,15 +1,18 @@
 """Quantized, sampled motor and link encoders (DESIGN §2).
 
-``add_quantized_encoders`` adds Drake primitives to a builder (``QuantizedEncoders``: the same as
-one Diagram): ``RotaryEncoders`` quantizes the
-link-side motor angles φ_i (resolution 2π/(ppr_motor · n_i), the motor encoder referred to
-the link side) and link angles q_i (resolution 2π/ppr_link); a ``ZeroOrderHold`` at T_s
-samples them. Input ``link_side_state`` x = [φ, q, φ', q']; outputs ``motor_angles`` and
-``link_angles`` (quantized, unsampled — a discrete controller's periodic event samples them at
-its own instants), ``held_motor_angles`` and ``held_link_angles`` (the readings at the last
-sample instant kT_s, held; in the arm diagram one port ``held_readings`` of both, logged).
-"""
+``RotaryEncoders`` quantizes the link-side motor angles φ_i (resolution 2π/(ppr_motor · n_i),
+the motor encoder referred to the link side) and link angles q_i (resolution 2π/ppr_link); a
+``ZeroOrderHold`` at T_s samples them. Input ``link_side_state`` x = [φ, q, φ', q'].
 
+``add_quantized_encoders`` adds these systems to a builder (the arm diagram: flat, no
+sub-diagram, DESIGN §7.4). Its ports (``EncoderPorts``): ``readings`` [motor; link] (quantized,
+unsampled: a discrete controller's periodic event samples them at its own instants),
+``motor_angles`` and ``link_angles`` (its halves, a ``Demultiplexer`` added when first asked
+for), ``held_readings`` (the readings at the last sample instant kT_s, held; None where the
+arm diagram leaves the sampler out because only a logger at T_s would read it).
+``QuantizedEncoders`` is the same as one Diagram with the outputs ``motor_angles``,
+``link_angles``, ``held_motor_angles`` and ``held_link_angles``.
+"""
 from __future__ import annotations
 
 import math
@@ -58,18 +61,30 @@ def encoder_resolution(params: ArmParameters, motor_ppr: int, link_ppr: int) -> 
 @dataclass
 class EncoderPorts:
     """The encoder systems of ``add_quantized_encoders`` in a builder: the input port
-    ``link_side_state``, the output ports by name (those of ``QuantizedEncoders``, plus
-    ``readings`` [motor; link] and ``held_readings`` of both), ``resolution`` [rad] per channel."""
+    ``link_side_state`` and the output ports ``readings``, ``held_readings`` (or None),
+    ``motor_angles`` and ``link_angles`` (module doc); ``resolution`` [rad] per channel."""
 
+    builder: DiagramBuilder
     inputs: dict
     outputs: dict
     resolution: np.ndarray
+    num_joints: int
 
     # the port API of the ``QuantizedEncoders`` diagram, for code that takes either
     def GetInputPort(self, name: str):
+        if name not in self.inputs:
+            raise KeyError(f"the encoders have no input port {name!r}; they have: {', '.join(self.inputs)}")
         return self.inputs[name]
 
     def GetOutputPort(self, name: str):
+        if name in ("motor_angles", "link_angles") and name not in self.outputs:
+            nj = self.num_joints   # the halves of the readings, split when first asked for (before Build)
+            split = self.builder.AddNamedSystem("encoder_channels", Demultiplexer([nj, nj]))
+            self.builder.Connect(self.outputs["readings"], split.get_input_port())
+            self.outputs.update(motor_angles=split.get_output_port(0), link_angles=split.get_output_port(1))
+        if name not in self.outputs:
+            names = [*self.outputs, *(n for n in ("motor_angles", "link_angles") if n not in self.outputs)]
+            raise KeyError(f"the encoders have no output port {name!r}; they have: {', '.join(names)}")
         return self.outputs[name]
 
 
@@ -98,17 +113,14 @@ def add_quantized_encoders(builder: DiagramBuilder, params: ArmParameters, motor
                                          else sample_hold(2 * nj))
         builder.Connect(readings, sampler.get_input_port())
         held = sampler.get_output_port()
-    split = builder.AddNamedSystem("encoder_channels", Demultiplexer([nj, nj]))
-    builder.Connect(readings, split.get_input_port())
-    outputs = {"motor_angles": split.get_output_port(0), "link_angles": split.get_output_port(1),
-               "readings": readings, "held_readings": held}
-    return EncoderPorts({"link_side_state": quantizer.get_input_port()}, outputs, 2 * np.pi / ticks)
+    return EncoderPorts(builder, {"link_side_state": quantizer.get_input_port()},
+                        {"readings": readings, "held_readings": held}, 2 * np.pi / ticks, nj)
 
 
 class QuantizedEncoders(Diagram):
     """Motor and link encoders: quantized by RotaryEncoders, sampled by a ZeroOrderHold at T_s
-    (the systems of ``add_quantized_encoders`` as one Diagram, for use on its own; the arm
-    diagram adds them flat). Arguments as ``add_quantized_encoders``."""
+    (the systems of ``add_quantized_encoders`` as one Diagram, with its sampler, for use on its
+    own; the arm diagram adds them flat). ``faults``, ``sample_hold`` as ``add_quantized_encoders``."""
 
     def __init__(self, params: ArmParameters, motor_ppr: int, link_ppr: int, Ts: float, faults=None,
                  sample_hold=None):
@@ -119,8 +131,8 @@ class QuantizedEncoders(Diagram):
         split_held = builder.AddNamedSystem("split_held", Demultiplexer([nj, nj]))
         builder.Connect(ports.outputs["held_readings"], split_held.get_input_port())
         builder.ExportInput(ports.inputs["link_side_state"], "link_side_state")
-        builder.ExportOutput(ports.outputs["motor_angles"], "motor_angles")
-        builder.ExportOutput(ports.outputs["link_angles"], "link_angles")
+        builder.ExportOutput(ports.GetOutputPort("motor_angles"), "motor_angles")
+        builder.ExportOutput(ports.GetOutputPort("link_angles"), "link_angles")
         builder.ExportOutput(split_held.get_output_port(0), "held_motor_angles")
         builder.ExportOutput(split_held.get_output_port(1), "held_link_angles")
         builder.BuildInto(self)
