@@ -94,3 +94,27 @@ def test_readings_logged_without_a_sampler_are_the_held_readings():
     for ours, held in (("enc_motor1", "m1"), ("enc_motor2", "m2"), ("enc_link1", "l1"), ("enc_link2", "l2")):
         assert len(np.unique(log[ours])) > 100                   # the readings move with the arm
         np.testing.assert_array_equal(log[ours], log[held], err_msg=ours)
+
+
+def test_the_flagship_diagram_is_flat():
+    """DESIGN §7.4: Drake updates every system's context at every integrator step (about 0.3 µs
+    a system, 0.5 µs more for a sub-diagram), so the scenario adds the arm's systems flat: no
+    sub-diagram, one logger, no demultiplexer or sample-and-hold that only the log would read."""
+    import warnings
+
+    from pydrake.systems.framework import Diagram
+    from pydrake.systems.primitives import Demultiplexer, VectorLogSink, ZeroOrderHold
+
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+
+    for scenario in ("mr_ff_observer", "open_loop"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            systems = build_scenario(load_config(scenario, None, ["sim.t_final=1.2"])).diagram.GetSystems()
+        names = [s.get_name() for s in systems]
+        assert not [s for s in systems if isinstance(s, Diagram)], names
+        assert len([s for s in systems if isinstance(s, VectorLogSink)]) == 1, names
+        assert not [s for s in systems if isinstance(s, ZeroOrderHold)], names
+        # the flagship's fused controller reads the motor channels (one split); open_loop reads none
+        assert len([s for s in systems if isinstance(s, Demultiplexer)]) == (scenario == "mr_ff_observer"), names
