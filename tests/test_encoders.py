@@ -118,3 +118,24 @@ def test_the_flagship_diagram_is_flat():
         assert not [s for s in systems if isinstance(s, ZeroOrderHold)], names
         # the flagship's fused controller reads the motor channels (one split); open_loop reads none
         assert len([s for s in systems if isinstance(s, Demultiplexer)]) == (scenario == "mr_ff_observer"), names
+
+
+def test_encoder_ports_of_a_built_diagram_are_named_or_refused_clearly():
+    """The halves of the readings exist only where something read them (DESIGN §7.4); asking a
+    built diagram for one that was not made, or for a port that never exists, names what is there."""
+    import warnings
+
+    import pytest
+
+    import multirate_arm as mra
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        open_loop = mra.build("open_loop").scenario.arm.encoders
+        flagship = mra.build("mr_ff_observer").scenario.arm.encoders
+    assert open_loop.GetOutputPort("readings").size() == 4
+    assert flagship.GetOutputPort("motor_angles").size() == 2        # the fused controller reads it
+    with pytest.raises(KeyError, match="nothing read it, so the readings were not split; use 'readings'"):
+        open_loop.GetOutputPort("motor_angles")
+    with pytest.raises(KeyError, match="no output port 'held_motor_angles'; they have: readings, held_readings"):
+        flagship.GetOutputPort("held_motor_angles")

@@ -78,6 +78,9 @@ class EncoderPorts:
 
     def GetOutputPort(self, name: str):
         if name in ("motor_angles", "link_angles") and name not in self.outputs:
+            if self.builder.already_built():
+                raise KeyError(f"the encoders of this built diagram have no {name!r} port: nothing read it, so the "
+                               "readings were not split; use 'readings' ([motor; link])")
             nj = self.num_joints   # the halves of the readings, split when first asked for (before Build)
             split = self.builder.AddNamedSystem("encoder_channels", Demultiplexer([nj, nj]))
             self.builder.Connect(self.outputs["readings"], split.get_input_port())
