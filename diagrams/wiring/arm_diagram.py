@@ -85,12 +85,17 @@ def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_si
     return encoders
 
 
+def joint_columns(prefix: str, count: int, suffix: str = "") -> list[str]:
+    """log.csv column names, one per joint (or channel): ``prefix1suffix``, ``prefix2suffix``, …"""
+    return [f"{prefix}{i + 1}{suffix}" for i in range(count)]
+
+
 def log_encoder_readings(scenario, encoders: EncoderPorts, nj: int) -> None:
     """The log's ``enc_motor*``, ``enc_link*`` columns: the readings held from each sample kT_s.
     Without a sampler (``add_encoders``) they are the unsampled readings recorded at kT_s by the
     logger at T_s, which are the values a sampler would latch at kT_s (bit for bit: both are the
     quantizer's output at the same state and time, before that instant's discrete updates)."""
-    columns = [f"enc_motor{i + 1}" for i in range(nj)] + [f"enc_link{i + 1}" for i in range(nj)]
+    columns = joint_columns("enc_motor", nj) + joint_columns("enc_link", nj)
     held = encoders.GetOutputPort("held_readings")
     if held is not None:
         scenario.log(held, columns, held=True)

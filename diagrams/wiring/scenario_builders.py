@@ -14,12 +14,8 @@ from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.models.linear_model import state_names
 
 from ..schema import ScenarioConfig
-from .arm_diagram import add_simulated_arm, log_encoder_readings
+from .arm_diagram import add_simulated_arm, joint_columns, log_encoder_readings
 from .simulation import Scenario, integrator_step, internal_log_period
-
-
-def _joint_columns(prefix: str, nj: int) -> list[str]:
-    return [f"{prefix}{i + 1}" for i in range(nj)]
 
 
 def add_arm_logs(scenario: Scenario, torque_port) -> None:
@@ -27,7 +23,7 @@ def add_arm_logs(scenario: Scenario, torque_port) -> None:
     arm = scenario.arm
     nj = arm.params.num_joints
     scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
-    scenario.log(torque_port, _joint_columns("tau", nj), held=True)
+    scenario.log(torque_port, joint_columns("tau", nj), held=True)
     log_encoder_readings(scenario, arm.encoders, nj)
 
 

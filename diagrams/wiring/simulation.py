@@ -63,9 +63,10 @@ class Scenario:
         integrator step (about 0.3 µs each, a multiplexer as much)."""
         if not self._pending:
             return
-        offsets, ports = {}, []
+        offsets, ports, keys = {}, [], []
         for port, *_ in self._pending:
             key = (port.get_system().get_name(), int(port.get_index()))
+            keys.append(key)
             if key not in offsets:
                 offsets[key] = sum(p.size() for p in ports)
                 ports.append(port)
@@ -79,8 +80,8 @@ class Scenario:
         sink = LogVectorOutput(signal, self.builder, internal_log_period(self.config))
         sink.set_name("log")
         columns, rows, held = [], [], []
-        for port, port_rows, names, h in self._pending:
-            offset = offsets[(port.get_system().get_name(), int(port.get_index()))]
+        for key, (_, port_rows, names, h) in zip(keys, self._pending):
+            offset = offsets[key]
             columns += names
             rows += [offset + r for r in port_rows]
             held += [h] * len(names)

@@ -27,13 +27,9 @@ from .. import config as cfg
 from . import controllers as ctl
 from . import scheduled as sched
 from ..schema import ScenarioConfig
-from .arm_diagram import (add_encoders, add_simulated_arm, add_torque_saturation, log_encoder_readings,
-                          measured_resolution)
+from .arm_diagram import (add_encoders, add_simulated_arm, add_torque_saturation, joint_columns,
+                          log_encoder_readings, measured_resolution)
 from .simulation import Scenario
-
-
-def _columns(prefix: str, count: int, suffix: str = "") -> list[str]:
-    return [f"{prefix}{i + 1}{suffix}" for i in range(count)]
 
 
 class _LinearArm:
@@ -120,9 +116,9 @@ def _log_feedback(scenario, nj: int, x_hat, d_hat, u_fb, residual, flag) -> None
         return len(range(port.size())[rows]) if rows is not None else port.size()
 
     log(x_hat, [f"{name}_hat" for name in state_names(nj)])
-    log(d_hat, _columns("d", size(d_hat), "_hat"))
-    log(u_fb, _columns("ufb", nj))
-    log(residual, _columns("residual", size(residual)))
+    log(d_hat, joint_columns("d", size(d_hat), "_hat"))
+    log(u_fb, joint_columns("ufb", nj))
+    log(residual, joint_columns("residual", size(residual)))
     log(flag, ["fault_flag"])
 
 
@@ -267,18 +263,18 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
 
     # --- logs ------------------------------------------------------------------------
     scenario.log(arm.link_side_state.get_output_port(), state_names(nj), held=False)
-    scenario.log(applied, _columns("tau", nj), held=True)
+    scenario.log(applied, joint_columns("tau", nj), held=True)
     log_encoder_readings(scenario, arm.encoders, nj)
     if fused is not None:
         signals = _fused_signals(fused, nj)
         if ff_kind != "none":
             port, rows = signals["u_ff"]
-            scenario.log(port, _columns("uff", nj), held=True, rows=rows)
+            scenario.log(port, joint_columns("uff", nj), held=True, rows=rows)
         _log_feedback(scenario, nj, signals["x_hat"], signals["d_hat"], signals["u_fb"], signals["r"],
                       signals["flag"])
     else:
         if ff_kind != "none":
-            scenario.log(ff.GetOutputPort("feedforward_torque"), _columns("uff", nj), held=True)
+            scenario.log(ff.GetOutputPort("feedforward_torque"), joint_columns("uff", nj), held=True)
         if observer is not None:
             _log_feedback(scenario, nj, *[(port, None) for port in (
                 observer.GetOutputPort("estimated_state"), observer.GetOutputPort("estimated_disturbance"),
