@@ -506,20 +506,26 @@ from multirate_arm.benchmarks.runs import flagship_config
 from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 from multirate_arm.diagrams.wiring.simulation import run
 
-def rss_kb():
+def status_kb(key):
     for line in open("/proc/self/status"):
-        if line.startswith("VmRSS:"):
+        if line.startswith(key):
             return int(line.split()[1])
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return None
 
 config = flagship_config(float(sys.argv[1]), [f"sim.log_period={float(sys.argv[2])!r}"])
 scenario = build_scenario(config)
-before = rss_kb()
+before = status_kb("VmRSS:")
+try:                     # Linux: reset the peak (VmHWM) to the current RSS, so it measures this run
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    reset = True
+except OSError:
+    reset = False
 tracemalloc.start()
 result = run(scenario)
 _, traced_peak = tracemalloc.get_traced_memory()
-after = rss_kb()
-print(json.dumps({"rss_before_run_kb": before, "rss_after_run_kb": after,
+print(json.dumps({"rss_before_run_kb": before, "rss_after_run_kb": status_kb("VmRSS:"),
+                  "run_peak_rss_kb": status_kb("VmHWM:") if reset else None,
                   "peak_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
                   "python_traced_peak_mb": traced_peak / 2**20, "wall_time_s": result.wall_time_s,
                   "log_rows": len(result.columns["t"])}))
@@ -527,17 +533,23 @@ print(json.dumps({"rss_before_run_kb": before, "rss_after_run_kb": after,
 
 
 def measure_memory(t_finals, log_periods) -> list[dict]:
-    """RSS of one run in a fresh subprocess: before and after the run (Drake's logs alive),
-    the process peak (ru_maxrss, dominated by import and build) and tracemalloc's peak of the
-    Python allocations during the run (the log arrays)."""
+    """Memory of one run in a fresh subprocess: the RSS before it, the peak RSS during it (Linux:
+    VmHWM reset just before the run; the logs Drake holds and the columns made of them), the
+    process peak (ru_maxrss, dominated by import and build) and tracemalloc's peak of the Python
+    allocations during the run (the log arrays). glibc's mmap threshold is fixed at 128 KiB in the
+    subprocess: by default it grows once large blocks have been freed (the build frees many), and
+    the run's log then reuses pages already resident, which no RSS figure shows."""
     rows = []
+    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="131072")
     for t in t_finals:
         for p in log_periods:
             done = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(t), str(p)], capture_output=True,
-                                  text=True, check=True)
+                                  text=True, check=True, env=env)
             data = json.loads(done.stdout.strip().splitlines()[-1])
+            peak = data.get("run_peak_rss_kb")
             data.update(t_final_s=t, log_period_s=p,
                         run_growth_mb=(data["rss_after_run_kb"] - data["rss_before_run_kb"]) / 1024,
+                        run_peak_growth_mb=None if peak is None else (peak - data["rss_before_run_kb"]) / 1024,
                         peak_rss_mb=data["peak_rss_kb"] / 1024)
             rows.append(data)
     return rows
@@ -873,6 +885,10 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
     return result
 
 
+def _mb(value) -> str:
+    return "?" if value is None else f"{value:.1f} MB"
+
+
 def targets(r: dict) -> dict:
     """The issue's targets against the measured figures (True/False, None: not measured)."""
     pe = r["per_event"]
@@ -882,8 +898,11 @@ def targets(r: dict) -> dict:
     if mem:
         longest = max(m["t_final_s"] for m in mem)
         rows = sorted((m for m in mem if m["t_final_s"] == longest), key=lambda m: m["log_period_s"])
-        if len(rows) >= 2:   # the coarsest logging must grow memory much less than logging at T_s
-            memory_bounded = bool(rows[-1]["run_growth_mb"] < 0.5 * max(rows[0]["run_growth_mb"], 1e-9))
+        # the coarsest logging must need much less memory during the run than logging at T_s (the
+        # peak RSS during it where Linux can reset the peak; the RSS after it misses what the run freed)
+        key = "run_peak_growth_mb" if all(m.get("run_peak_growth_mb") is not None for m in rows) else "run_growth_mb"
+        if len(rows) >= 2:
+            memory_bounded = bool(rows[-1][key] < 0.5 * max(rows[0][key], 1e-9))
     lf = r["growth"].get("linear_fit")
     return {"realtime_factor_ge_20": r["flagship"]["realtime_factor"] >= 20,
             "symbolic_realtime_factor_ge_40": r["flagship_symbolic"]["realtime_factor"] >= 40,
@@ -963,7 +982,8 @@ def markdown(r: dict) -> str:
                      f"{row['internal_log_period_s']:g} s) | {row['wall_time_s']:.3f} s |")
     for row in g.get("memory", []):
         lines.append(f"| peak RSS, {row['t_final_s']:g} s run, log_period {row['log_period_s']:g} | "
-                     f"{row['peak_rss_mb']:.0f} MB (RSS +{row['run_growth_mb']:.1f} MB during the run, "
+                     f"{row['peak_rss_mb']:.0f} MB (RSS at most +{_mb(row.get('run_peak_growth_mb'))} during the run, "
+                     f"+{row['run_growth_mb']:.1f} MB after it, "
                      f"Python peak {row['python_traced_peak_mb']:.1f} MB) |")
     for row in g.get("sweep", []):
         lines.append(f"| sweep, {row['processes']} process(es), {row['runs']} runs of {row['t_final_s']:g} s | "

@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Integrator
@@ -43,3 +45,50 @@ def test_sim_keys_configure_the_integrator(sets, scheme, fixed, step, accuracy):
         assert math.isnan(integrator.get_target_accuracy())
     else:
         assert integrator.get_target_accuracy() == accuracy
+
+
+# --- logging at sim.log_period = L·T_s: drained in chunks, memory bounded by the log period ---------
+from multirate_arm.diagrams.wiring import simulation as _simulation  # noqa: E402
+from multirate_arm.diagrams.wiring.scenario_builders import build_scenario  # noqa: E402
+
+
+def _log(sets, t_final=1.2):
+    scenario = build_scenario(load_config("mr_ff_observer", None, [f"sim.t_final={t_final!r}", *sets]))
+    try:
+        return _simulation.run(scenario).columns
+    except _simulation.SimulationDiverged as err:
+        return err.result.columns
+
+
+@pytest.mark.parametrize("extra", [[], ["sim.fixed_step=false", "sim.accuracy=1e-6"]])
+def test_a_log_at_a_multiple_of_ts_is_the_full_log_at_that_period_bit_for_bit(monkeypatch, extra):
+    # The run advances in chunks and clears Drake's log after each; chunks of 7 samples cross many
+    # boundaries, with held rows (taken one sample after their row) split from theirs. Exact
+    # equality: the chunk ends are logger event times, where the integrator stops anyway.
+    full = _log(["sim.log_period=0.0", *extra])
+    held_at_once = []
+    drain = _simulation.DecimatedLog.drain
+
+    def counting_drain(self):
+        held_at_once.append(max(g.sink.FindLog(self._context).num_samples() for g in self._groups))
+        drain(self)
+
+    monkeypatch.setattr(_simulation, "LOG_CHUNK_SAMPLES", 7)
+    monkeypatch.setattr(_simulation.DecimatedLog, "drain", counting_drain)
+    coarse = _log(["sim.log_period=0.01", *extra])          # L = 5 at T_s = 2 ms
+    rows = np.arange(0, len(full["t"]), 5)
+    assert set(coarse) == set(full) and len(coarse["t"]) == len(rows) == 121
+    for name, values in coarse.items():
+        np.testing.assert_array_equal(values, full[name][rows], err_msg=name)
+    # Drake's log never held more than a chunk (and the first one the sample at t = 0 besides)
+    assert len(held_at_once) > 30 and max(held_at_once) <= 7 + 1
+
+
+def test_a_diverging_run_logged_at_a_multiple_of_ts_keeps_its_rows_up_to_the_stop(monkeypatch):
+    monkeypatch.setattr(_simulation, "LOG_CHUNK_SAMPLES", 7)
+    bound = ["sim.max_abs_angle=0.3"]              # joint 1's move leaves it at about 0.5 s
+    full, coarse = _log(["sim.log_period=0.0", *bound]), _log(["sim.log_period=0.01", *bound])
+    rows = np.arange(0, len(full["t"]), 5)
+    assert 0.45 < coarse["t"][-1] < 0.55 and len(coarse["t"]) == len(rows)
+    for name, values in coarse.items():
+        np.testing.assert_array_equal(values, full[name][rows], err_msg=name)

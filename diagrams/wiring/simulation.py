@@ -377,8 +377,19 @@ class DivergenceGuard(LeafSystem):
                   f"(bounds sim.max_abs_angle, sim.max_abs_velocity)")
 
 
+#: Drake log samples kept between drains when sim.log_period is a multiple L > 1 of T_s (``run``)
+LOG_CHUNK_SAMPLES = 2000
+
+
 def run(scenario: Scenario) -> RunResult:
     """Simulate ``scenario`` to sim.t_final and return its log (as documented for log.csv).
+
+    With sim.log_period = L·T_s (L > 1) the logger still records at T_s (a held signal's row needs
+    the sample one T_s after it, ``LogGroup``), but the run advances in chunks of
+    ``LOG_CHUNK_SAMPLES`` logger periods, keeps the rows log.csv shows and clears Drake's log
+    after each (``DecimatedLog``): the memory a run holds grows with t_final / sim.log_period, not
+    with t_final / T_s. The chunk ends are the logger's own event times, where the integrator stops
+    anyway, so the log is the one a single ``AdvanceTo`` gives, bit for bit.
 
     Raises ``SimulationDiverged`` (carrying the log up to the stop) when the state diverges.
     """
@@ -389,6 +400,12 @@ def run(scenario: Scenario) -> RunResult:
     context = simulator.get_mutable_context()
     if scenario.initial_state is not None:
         scenario.initial_state(diagram, context)
+    period = internal_log_period(config)
+    step = log_decimation(config)
+    decimated = DecimatedLog(scenario, context, step) if step > 1 else None
+    # One extra logger period so that held signals at t_final are known (see LogGroup);
+    # 1.5 periods because Drake's event times k·period can round just past t_final + period.
+    end = t_final + 1.5 * period
     stop: list[str] = []
     start = time.perf_counter()
     try:
@@ -396,22 +413,79 @@ def run(scenario: Scenario) -> RunResult:
         if not status.succeeded():
             stop.append(status.message())
         else:
-            # One extra logger period so that held signals at t_final are known (see LogGroup);
-            # 1.5 periods because Drake's event times k·period can round just past t_final + period.
-            status = simulator.AdvanceTo(t_final + 1.5 * internal_log_period(config))
-            if status.reason() == status.ReturnReason.kReachedTerminationCondition:
-                stop.append(status.message())
+            k = 0
+            while True:
+                k += LOG_CHUNK_SAMPLES if decimated else 0
+                target = min(k * period, end) if decimated else end   # k·period: the logger's event time
+                status = simulator.AdvanceTo(target)
+                if status.reason() == status.ReturnReason.kReachedTerminationCondition:
+                    stop.append(status.message())
+                    break
+                if target >= end:
+                    break
+                decimated.drain()
     except RuntimeError as err:  # Drake's own NaN checks, integrator failures
         stop.append(f"simulation failed at t = {context.get_time():.6g} s: {str(err).splitlines()[0]}")
     wall = time.perf_counter() - start
     integrator = simulator.get_integrator()
     t_end = min(t_final, context.get_time()) if stop else t_final
-    columns = collect_log(scenario, context, t_end)
+    columns = decimated.columns(t_end) if decimated else collect_log(scenario, context, t_end)
     result = RunResult(columns, wall, t_end, integrator.get_num_steps_taken(),
                        integrator.get_num_derivative_evaluations(), stop[0] if stop else None)
     if stop:
         raise SimulationDiverged(stop[0], result)
     return result
+
+
+class DecimatedLog:
+    """The rows of a run's log that log.csv shows at sim.log_period = L·T_s (``step`` = L > 1),
+    gathered from Drake's logs by ``drain`` (which then clears them): of logger sample g, a
+    continuous signal's value where g = r L, a held signal's where g = r L + 1 (the value held
+    on [t_g−1, t_g), ``collect_log``). ``columns`` equals ``collect_log`` on the whole log."""
+
+    def __init__(self, scenario: Scenario, context, step: int):
+        self._groups = scenario.log_groups
+        self._context = context
+        self._step = int(step)
+        self._seen = [0] * len(self._groups)                    # samples drained so far, per group
+        self._parts = [([], [], []) for _ in self._groups]       # (times, continuous, held) chunks
+
+    def drain(self) -> None:
+        for i, group in enumerate(self._groups):
+            log = group.sink.FindMutableLog(self._context)
+            n = log.num_samples()
+            if n == 0:
+                continue
+            g = self._seen[i] + np.arange(n)
+            at_row, after_row = np.flatnonzero(g % self._step == 0), np.flatnonzero(g % self._step == 1)
+            times, data = log.sample_times(), log.data()
+            t_parts, continuous, held = self._parts[i]
+            t_parts.append(times[at_row])
+            continuous.append(data[:, at_row])
+            held.append(data[:, after_row])
+            self._seen[i] += n
+            log.Clear()
+
+    def columns(self, t_final: float) -> dict[str, np.ndarray]:
+        self.drain()
+        columns: dict[str, np.ndarray] = {}
+        t = None
+        for group, (t_parts, continuous, held) in zip(self._groups, self._parts):
+            times = np.concatenate(t_parts) if t_parts else np.zeros(0)
+            width = group.sink.get_input_port().size()
+            at = np.concatenate(continuous, axis=1) if continuous else np.zeros((width, 0))
+            after = np.concatenate(held, axis=1) if held else np.zeros((width, 0))
+            shifted = any(group.held)
+            if shifted:   # a row needs the sample after it
+                times = times[:min(len(times), after.shape[1])]
+            t = times if t is None else t[:min(len(t), len(times))]
+            for name, row, h in zip(group.columns, group.rows, group.held):
+                columns[name] = after[row, :len(times)] if h else at[row, :len(times)]
+        index = np.flatnonzero(t <= t_final + 1e-9)
+        out = {"t": t[index]}
+        for name, row in columns.items():
+            out[name] = row[index]
+        return out
 
 
 def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.ndarray]:
