@@ -69,9 +69,9 @@ def test_a_log_at_a_multiple_of_ts_is_the_full_log_at_that_period_bit_for_bit(mo
     held_at_once = []
     drain = _simulation.DecimatedLog.drain
 
-    def counting_drain(self):
+    def counting_drain(self, clear=True):
         held_at_once.append(max(g.sink.FindLog(self._context).num_samples() for g in self._groups))
-        drain(self)
+        drain(self, clear)
 
     monkeypatch.setattr(_simulation, "LOG_CHUNK_SAMPLES", 7)
     monkeypatch.setattr(_simulation.DecimatedLog, "drain", counting_drain)

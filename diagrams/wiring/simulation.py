@@ -402,7 +402,7 @@ def run(scenario: Scenario) -> RunResult:
         scenario.initial_state(diagram, context)
     period = internal_log_period(config)
     step = log_decimation(config)
-    decimated = DecimatedLog(scenario, context, step) if step > 1 else None
+    log = DecimatedLog(scenario, context, step)
     # One extra logger period so that held signals at t_final are known (see LogGroup);
     # 1.5 periods because Drake's event times k·period can round just past t_final + period.
     end = t_final + 1.5 * period
@@ -415,21 +415,21 @@ def run(scenario: Scenario) -> RunResult:
         else:
             k = 0
             while True:
-                k += LOG_CHUNK_SAMPLES if decimated else 0
-                target = min(k * period, end) if decimated else end   # k·period: the logger's event time
+                k += LOG_CHUNK_SAMPLES if step > 1 else 0
+                target = min(k * period, end) if step > 1 else end   # k·period: the logger's event time
                 status = simulator.AdvanceTo(target)
                 if status.reason() == status.ReturnReason.kReachedTerminationCondition:
                     stop.append(status.message())
                     break
                 if target >= end:
                     break
-                decimated.drain()
+                log.drain()
     except RuntimeError as err:  # Drake's own NaN checks, integrator failures
         stop.append(f"simulation failed at t = {context.get_time():.6g} s: {str(err).splitlines()[0]}")
     wall = time.perf_counter() - start
     integrator = simulator.get_integrator()
     t_end = min(t_final, context.get_time()) if stop else t_final
-    columns = decimated.columns(t_end) if decimated else collect_log(scenario, context, t_end)
+    columns = log.columns(t_end)
     result = RunResult(columns, wall, t_end, integrator.get_num_steps_taken(),
                        integrator.get_num_derivative_evaluations(), stop[0] if stop else None)
     if stop:
@@ -438,45 +438,48 @@ def run(scenario: Scenario) -> RunResult:
 
 
 class DecimatedLog:
-    """The rows of a run's log that log.csv shows at sim.log_period = L·T_s (``step`` = L > 1),
-    gathered from Drake's logs by ``drain`` (which then clears them): of logger sample g, a
+    """The rows of a run's log that log.csv shows, every ``step``-th logger sample (``step`` = L
+    for sim.log_period = L·T_s, else 1): of logger sample g (counted from the run's first), a
     continuous signal's value where g = r L, a held signal's where g = r L + 1 (the value held
-    on [t_g−1, t_g), ``collect_log``). ``columns`` equals ``collect_log`` on the whole log."""
+    on [t_g−1, t_g), ``LogGroup``). ``drain`` takes them from Drake's logs and clears those
+    (``run``: memory bounded by the log period), ``columns`` gives the log.csv columns up to
+    ``t_final``."""
 
-    def __init__(self, scenario: Scenario, context, step: int):
+    def __init__(self, scenario: Scenario, context, step: int | None = None):
         self._groups = scenario.log_groups
         self._context = context
-        self._step = int(step)
+        self._step = log_decimation(scenario.config) if step is None else int(step)
         self._seen = [0] * len(self._groups)                    # samples drained so far, per group
         self._parts = [([], [], []) for _ in self._groups]       # (times, continuous, held) chunks
 
-    def drain(self) -> None:
+    def drain(self, clear: bool = True) -> None:
         for i, group in enumerate(self._groups):
             log = group.sink.FindMutableLog(self._context)
             n = log.num_samples()
             if n == 0:
                 continue
             g = self._seen[i] + np.arange(n)
-            at_row, after_row = np.flatnonzero(g % self._step == 0), np.flatnonzero(g % self._step == 1)
+            at_row = np.flatnonzero(g % self._step == 0)
+            after_row = np.flatnonzero(((g - 1) % self._step == 0) & (g >= 1))
             times, data = log.sample_times(), log.data()
             t_parts, continuous, held = self._parts[i]
             t_parts.append(times[at_row])
             continuous.append(data[:, at_row])
             held.append(data[:, after_row])
             self._seen[i] += n
-            log.Clear()
+            if clear:
+                log.Clear()
 
-    def columns(self, t_final: float) -> dict[str, np.ndarray]:
-        self.drain()
+    def columns(self, t_final: float, clear: bool = True) -> dict[str, np.ndarray]:
+        self.drain(clear)
         columns: dict[str, np.ndarray] = {}
         t = None
         for group, (t_parts, continuous, held) in zip(self._groups, self._parts):
-            times = np.concatenate(t_parts) if t_parts else np.zeros(0)
             width = group.sink.get_input_port().size()
+            times = np.concatenate(t_parts) if t_parts else np.zeros(0)
             at = np.concatenate(continuous, axis=1) if continuous else np.zeros((width, 0))
             after = np.concatenate(held, axis=1) if held else np.zeros((width, 0))
-            shifted = any(group.held)
-            if shifted:   # a row needs the sample after it
+            if any(group.held):   # a row needs the sample after it
                 times = times[:min(len(times), after.shape[1])]
             t = times if t is None else t[:min(len(t), len(times))]
             for name, row, h in zip(group.columns, group.rows, group.held):
@@ -489,21 +492,6 @@ class DecimatedLog:
 
 
 def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.ndarray]:
-    columns: dict[str, np.ndarray] = {}
-    t = None
-    for group in scenario.log_groups:
-        log = group.sink.FindLog(context)
-        times, data = log.sample_times(), log.data()
-        shifted = any(group.held)
-        if shifted:
-            times = times[:-1]    # value held on [t_k, t_k+1) is the pre-event value at t_k+1
-        t = times if t is None else t[:min(len(t), len(times))]
-        for name, row, held in zip(group.columns, group.rows, group.held):
-            columns[name] = data[row, 1:] if held else (data[row, :-1] if shifted else data[row])
-    keep = t <= t_final + 1e-9
-    step = log_decimation(scenario.config)
-    index = np.flatnonzero(keep)[::step]
-    out = {"t": t[index]}
-    for name, row in columns.items():
-        out[name] = row[index]
-    return out
+    """The log.csv columns recorded in ``context`` up to ``t_final`` (``DecimatedLog``; Drake's
+    logs are left as they are)."""
+    return DecimatedLog(scenario, context).columns(t_final, clear=False)
