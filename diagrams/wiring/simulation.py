@@ -429,7 +429,7 @@ def run(scenario: Scenario) -> RunResult:
     wall = time.perf_counter() - start
     integrator = simulator.get_integrator()
     t_end = min(t_final, context.get_time()) if stop else t_final
-    columns = log.columns(t_end)
+    columns = log.columns(t_end, clear=False)   # the context is not simulated further
     result = RunResult(columns, wall, t_end, integrator.get_num_steps_taken(),
                        integrator.get_num_derivative_evaluations(), stop[0] if stop else None)
     if stop:
@@ -458,14 +458,19 @@ class DecimatedLog:
             n = log.num_samples()
             if n == 0:
                 continue
-            g = self._seen[i] + np.arange(n)
-            at_row = np.flatnonzero(g % self._step == 0)
-            after_row = np.flatnonzero(((g - 1) % self._step == 0) & (g >= 1))
+            # samples g0, g0 + 1, ... of this chunk: those at g ≡ 0 and at g ≡ 1 (mod L), g ≥ 1
+            # (slices of Drake's own arrays: views, copied only when the log is then cleared and reused)
+            g0, step = self._seen[i], self._step
+            first_held = (1 - g0) % step
+            if g0 + first_held < 1:
+                first_held += step
+            at_row, after_row = slice((-g0) % step, None, step), slice(first_held, None, step)
             times, data = log.sample_times(), log.data()
+            keep = np.array if clear else np.asarray
             t_parts, continuous, held = self._parts[i]
-            t_parts.append(times[at_row])
-            continuous.append(data[:, at_row])
-            held.append(data[:, after_row])
+            t_parts.append(keep(times[at_row]))
+            continuous.append(keep(data[:, at_row]))
+            held.append(keep(data[:, after_row]))
             self._seen[i] += n
             if clear:
                 log.Clear()
@@ -476,9 +481,8 @@ class DecimatedLog:
         t = None
         for group, (t_parts, continuous, held) in zip(self._groups, self._parts):
             width = group.sink.get_input_port().size()
-            times = np.concatenate(t_parts) if t_parts else np.zeros(0)
-            at = np.concatenate(continuous, axis=1) if continuous else np.zeros((width, 0))
-            after = np.concatenate(held, axis=1) if held else np.zeros((width, 0))
+            times, at, after = (_joined(t_parts, (0,), 0), _joined(continuous, (width, 0), 1),
+                                _joined(held, (width, 0), 1))
             if any(group.held):   # a row needs the sample after it
                 times = times[:min(len(times), after.shape[1])]
             t = times if t is None else t[:min(len(t), len(times))]
@@ -489,6 +493,13 @@ class DecimatedLog:
         for name, row in columns.items():
             out[name] = row[index]
         return out
+
+
+def _joined(parts: list, empty_shape: tuple, axis: int) -> np.ndarray:
+    """``parts`` joined along ``axis`` (a single part as it is, not copied)."""
+    if not parts:
+        return np.zeros(empty_shape)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=axis)
 
 
 def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.ndarray]:
