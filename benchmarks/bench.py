@@ -515,10 +515,11 @@ def status_kb(key):
 config = flagship_config(float(sys.argv[1]), [f"sim.log_period={float(sys.argv[2])!r}"])
 scenario = build_scenario(config)
 before = status_kb("VmRSS:")
+peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # the reset below clears it too
 try:                     # Linux: reset the peak (VmHWM) to the current RSS, so it measures this run
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")
-    reset = True
+    reset = before is not None
 except OSError:
     reset = False
 tracemalloc.start()
@@ -526,7 +527,7 @@ result = run(scenario)
 _, traced_peak = tracemalloc.get_traced_memory()
 print(json.dumps({"rss_before_run_kb": before, "rss_after_run_kb": status_kb("VmRSS:"),
                   "run_peak_rss_kb": status_kb("VmHWM:") if reset else None,
-                  "peak_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                  "peak_rss_kb": max(peak_before, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),
                   "python_traced_peak_mb": traced_peak / 2**20, "wall_time_s": result.wall_time_s,
                   "log_rows": len(result.columns["t"])}))
 """
@@ -546,10 +547,10 @@ def measure_memory(t_finals, log_periods) -> list[dict]:
             done = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(t), str(p)], capture_output=True,
                                   text=True, check=True, env=env)
             data = json.loads(done.stdout.strip().splitlines()[-1])
-            peak = data.get("run_peak_rss_kb")
+            peak, before, after = data.get("run_peak_rss_kb"), data["rss_before_run_kb"], data["rss_after_run_kb"]
             data.update(t_final_s=t, log_period_s=p,
-                        run_growth_mb=(data["rss_after_run_kb"] - data["rss_before_run_kb"]) / 1024,
-                        run_peak_growth_mb=None if peak is None else (peak - data["rss_before_run_kb"]) / 1024,
+                        run_growth_mb=None if before is None or after is None else (after - before) / 1024,
+                        run_peak_growth_mb=None if peak is None else (peak - before) / 1024,
                         peak_rss_mb=data["peak_rss_kb"] / 1024)
             rows.append(data)
     return rows
@@ -901,7 +902,7 @@ def targets(r: dict) -> dict:
         # the coarsest logging must need much less memory during the run than logging at T_s (the
         # peak RSS during it where Linux can reset the peak; the RSS after it misses what the run freed)
         key = "run_peak_growth_mb" if all(m.get("run_peak_growth_mb") is not None for m in rows) else "run_growth_mb"
-        if len(rows) >= 2:
+        if len(rows) >= 2 and all(m.get(key) is not None for m in rows):
             memory_bounded = bool(rows[-1][key] < 0.5 * max(rows[0][key], 1e-9))
     lf = r["growth"].get("linear_fit")
     return {"realtime_factor_ge_20": r["flagship"]["realtime_factor"] >= 20,
@@ -983,7 +984,7 @@ def markdown(r: dict) -> str:
     for row in g.get("memory", []):
         lines.append(f"| peak RSS, {row['t_final_s']:g} s run, log_period {row['log_period_s']:g} | "
                      f"{row['peak_rss_mb']:.0f} MB (RSS at most +{_mb(row.get('run_peak_growth_mb'))} during the run, "
-                     f"+{row['run_growth_mb']:.1f} MB after it, "
+                     f"+{_mb(row['run_growth_mb'])} after it, "
                      f"Python peak {row['python_traced_peak_mb']:.1f} MB) |")
     for row in g.get("sweep", []):
         lines.append(f"| sweep, {row['processes']} process(es), {row['runs']} runs of {row['t_final_s']:g} s | "

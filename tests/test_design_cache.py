@@ -74,3 +74,17 @@ def test_a_second_build_with_another_disturbance_reuses_the_designs_and_runs_the
     fresh = build_scenario(load_config("mr_ff_observer", None, [*sets, "disturbance.torque=[4.0, 2.0]"]))
     a, b = run(cached).columns, run(fresh).columns
     assert all(a[k].tobytes() == b[k].tobytes() for k in b)
+
+
+def test_a_key_holds_a_digest_of_an_array_not_its_bytes():
+    # Keys live as long as the cache: a key that copied its arrays kept 22 MB alive after one
+    # 60 s flagship build. The digest still tells arrays apart by value, dtype and shape.
+    import pickle
+
+    big = np.linspace(0.0, 1.0, 100_000)
+    key = dc._key(big)
+    assert len(pickle.dumps(key)) < 200 < big.nbytes
+    changed = big.copy()
+    changed[-1] = np.nextafter(changed[-1], 2.0)
+    assert dc._key(big.copy()) == key and dc._key(changed) != key
+    assert dc._key(big.reshape(1000, 100)) != key and dc._key(big.astype(np.float32)) != key

@@ -4,9 +4,10 @@ A sweep or a Monte Carlo run builds one diagram per combination, and most combin
 their designs (a sweep over the disturbance or the friction of the plant leaves the controllers'
 model alone): pole placement, the model-compensation tables, the reference table, Riccati and
 Kalman designs cost 0.3–0.5 s per build. ``memoize`` keeps the results of a design function per
-process for inputs equal value for value: numpy arrays by dtype, shape and bytes, numbers and
-strings as they are, tuples, lists, dicts, dataclasses and plain objects (``__dict__``) field by
-field, bound methods by their function and object. An input it cannot key (e.g. a Drake system)
+process for inputs equal value for value: numpy arrays by dtype, shape and a SHA-256 digest of
+their bytes (a key holds no copy of the array), numbers and strings as they are, tuples, lists,
+dicts, dataclasses and plain objects (``__dict__``) field by field, bound methods by their
+function and object. An input it cannot key (e.g. a Drake system)
 bypasses the cache. Cached results are shared between callers: the numpy arrays they hold are
 made read-only, so that a caller that would modify one fails instead of changing another run's
 design; the warnings the design gave are given again on every hit. ``clear()`` empties the cache; ``MULTIRATE_ARM_DESIGN_CACHE=0`` turns it off.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import os
 import warnings
 from collections import OrderedDict
@@ -43,7 +45,10 @@ def _key(value, depth: int = 0):
     if isinstance(value, np.ndarray):
         if value.dtype == object:
             raise _Unkeyable
-        return ("nd", value.dtype.str, value.shape, np.ascontiguousarray(value).tobytes())
+        # a digest of the bytes, not the bytes: a key holding every table it was made from (the
+        # trajectory sampled at each T_s, ...) kept 22 MB alive for a 60 s flagship
+        return ("nd", value.dtype.str, value.shape,
+                hashlib.sha256(np.ascontiguousarray(value).reshape(-1).view(np.uint8)).digest())
     if isinstance(value, (tuple, list)):
         return (type(value).__name__, tuple(_key(v, depth + 1) for v in value))
     if isinstance(value, dict):
