@@ -281,3 +281,35 @@ def test_run_queue_order():
     q.orphan(0)                                        # worker 0 lost: its runs go to the others
     assert q.next_for(1) == 0 and q.retry(0) and q.next_for(1) == 0      # rerun first
     assert q.retry(0) and not q.retry(0)                                 # at most ATTEMPTS = 3 in all
+
+
+def test_a_worker_whose_memory_grew_retires_and_a_fresh_one_takes_its_place(tmp_path, monkeypatch):
+    # pydrake 1.51 never frees a diagram holding Python systems, so a long study's workers would
+    # grow without bound; a worker retires after a run once its memory grew by
+    # WORKER_MEMORY_GROWTH_MB. With a budget below any growth every run retires its worker: the
+    # rows must be those of workers that never retire, none lost, none run twice.
+    varies = ["sim.t_final=0.3,0.31,0.32,0.33,0.34"]
+    started = []
+    real_context = sweep._mp_context
+
+    class CountingContext:
+        def __init__(self, ctx):
+            self._ctx = ctx
+
+        def __getattr__(self, name):
+            return getattr(self._ctx, name)
+
+        def Process(self, *args, **kwargs):
+            started.append(kwargs.get("args", args)[-1])
+            return self._ctx.Process(*args, **kwargs)
+
+    monkeypatch.setattr(sweep, "_mp_context", lambda: CountingContext(real_context()))
+    _, kept = _rows(run_sweep("ptc_linear", varies, 2, tmp_path / "kept", sets=FAST[1:], progress=lambda s: None))
+    assert len(started) == 2 and started[0] == sweep.WORKER_MEMORY_GROWTH_MB * 1024
+    started.clear()
+    monkeypatch.setattr(sweep, "WORKER_MEMORY_GROWTH_MB", -1e9)
+    _, retired = _rows(run_sweep("ptc_linear", varies, 2, tmp_path / "retired", sets=FAST[1:],
+                                 progress=lambda s: None))
+    assert len(started) == 2 + 5                       # two at the start, one after each of the 5 runs
+    strip = [[{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows] for rows in (kept, retired)]
+    assert strip[0] == strip[1] and [r["status"] for r in retired] == ["ok"] * 5

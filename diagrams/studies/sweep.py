@@ -559,10 +559,29 @@ def _mp_context():
     return multiprocessing.get_context("spawn")
 
 
-def _pool_worker(conn) -> None:
+#: a local worker retires after a run once its resident memory has grown this much since its
+#: first run, and a fresh one takes its place: pydrake 1.51 never frees a diagram that holds Python
+#: systems (on the flagship about 1.5 MB per 2 s run; a 160-run Monte Carlo grew each of its two
+#: workers by 115 MB), so a long study would otherwise grow without bound
+WORKER_MEMORY_GROWTH_MB = 512
+
+
+def _resident_kb() -> int | None:
+    """This process's resident memory [kB] (Linux /proc), or None where it cannot be read."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _pool_worker(conn, growth_kb: int | None = None) -> None:
     """A local worker process: answers ("check", token, table) and ("run", i, token, table)
-    until the pipe closes; imports once, runs many."""
+    with (status, payload, retiring) until the pipe closes; imports once, runs many, and retires
+    after a run that leaves its memory more than ``growth_kb`` above where its first run left it
+    (the first build's imports and design cache are not growth)."""
     _worker_init()
+    start = None
     while True:
         try:
             message = conn.recv()
@@ -575,7 +594,13 @@ def _pool_worker(conn) -> None:
             answer = ("ok", check_build(*args) if kind == "check" else run_built(*args))
         except Exception as err:  # noqa: BLE001
             answer = ("exception", f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}")
-        conn.send(answer)
+        now = _resident_kb() if kind == "run" and growth_kb is not None else None
+        if start is None:
+            start = now
+        retiring = now is not None and now - start > growth_kb
+        conn.send((*answer, retiring))
+        if retiring:
+            return
 
 
 class _RunQueue:
@@ -623,15 +648,21 @@ def _execute_pool(tables, tokens, jobs, record, ready, validate, describe, sched
 
     ctx = _mp_context()
     workers = min(jobs, len(tables))
+    growth_kb = int(WORKER_MEMORY_GROWTH_MB * 1024)
     procs, conns = [], []
-    with _one_blas_thread_per_worker():
-        for _ in range(workers):
+
+    def start_worker():
+        with _one_blas_thread_per_worker():
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_pool_worker, args=(child,), daemon=True)
+            proc = ctx.Process(target=_pool_worker, args=(child, growth_kb), daemon=True)
             proc.start()
             child.close()
-            procs.append(proc)
-            conns.append(parent)
+        return proc, parent
+
+    for _ in range(workers):
+        proc, conn = start_worker()
+        procs.append(proc)
+        conns.append(conn)
     alive = set(range(workers))
     busy: dict = {}            # worker -> index in flight
 
@@ -654,6 +685,15 @@ def _execute_pool(tables, tokens, jobs, record, ready, validate, describe, sched
             except (EOFError, OSError):
                 alive.discard(w)
                 yield w, i, None
+
+    def replace(w) -> None:
+        """Worker ``w`` retired (its memory grew, ``WORKER_MEMORY_GROWTH_MB``): a fresh one in its
+        place; the diagrams it kept are gone, their runs are built again."""
+        procs[w].join(timeout=5)
+        if procs[w].is_alive():
+            procs[w].terminate()
+        conns[w].close()
+        procs[w], conns[w] = start_worker()
 
     clean = False
     try:
@@ -690,15 +730,19 @@ def _execute_pool(tables, tokens, jobs, record, ready, validate, describe, sched
                 for i in sorted(plan.free + [j for js in plan.own.values() for j in js]):
                     record(_lost_row(i, "every worker process died"))
                 break
+            retired = []
             for w, i, answer in answers():
                 if answer is None:                      # the worker died: its runs elsewhere
                     plan.orphan(w)
                     if not plan.retry(i):
                         record(_lost_row(i, f"worker process died ({ATTEMPTS} attempts)"))
-                elif answer[0] == "ok":
-                    record(answer[1])
-                else:
-                    record(_lost_row(i, answer[1]))
+                    continue
+                record(answer[1] if answer[0] == "ok" else _lost_row(i, answer[1]))
+                if answer[2]:
+                    retired.append(w)
+            for w in retired:
+                plan.orphan(w)
+                replace(w)
         clean = True
     finally:
         for w in alive:

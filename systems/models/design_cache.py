@@ -10,7 +10,9 @@ dicts, dataclasses and plain objects (``__dict__``) field by field, bound method
 function and object. An input it cannot key (e.g. a Drake system)
 bypasses the cache. Cached results are shared between callers: the numpy arrays they hold are
 made read-only, so that a caller that would modify one fails instead of changing another run's
-design; the warnings the design gave are given again on every hit. ``clear()`` empties the cache; ``MULTIRATE_ARM_DESIGN_CACHE=0`` turns it off.
+design; the warnings the design gave are given again on every hit. It keeps at most
+``MAX_ENTRIES`` results per function and ``MAX_BYTES`` of arrays in all, dropping the least
+recently used. ``clear()`` empties the cache; ``MULTIRATE_ARM_DESIGN_CACHE=0`` turns it off.
 """
 
 from __future__ import annotations
@@ -26,9 +28,16 @@ import numpy as np
 
 #: designs kept per function (least recently used dropped first)
 MAX_ENTRIES = 32
+#: bytes of numpy arrays all cached results may hold together (least recently used dropped first,
+#: across functions): the tables of a design grow with t_final / T_s (about 85 MB for a 60 s
+#: flagship at T_s = 1 ms), and a sweep of such runs held 667 MB after 8 builds without a limit
+MAX_BYTES = 256 * 2**20
 
 _caches: list[OrderedDict] = []
 _stats = {"hits": 0, "misses": 0, "bypassed": 0}
+#: every cached result, least recently used first: (cache index, key) → its arrays' bytes
+_usage: OrderedDict = OrderedDict()
+_held = [0]
 
 
 class _Unkeyable(Exception):
@@ -77,6 +86,27 @@ def _freeze(value, depth: int = 0):
             _freeze(v, depth + 1)
 
 
+def _nbytes(value, seen: set, depth: int = 0) -> int:
+    """Bytes of the numpy arrays in a result (as ``_freeze`` walks it; each array once)."""
+    if depth > 6 or id(value) in seen:
+        return 0
+    seen.add(id(value))
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if isinstance(value, (tuple, list)):
+        return sum(_nbytes(v, seen, depth + 1) for v in value)
+    if hasattr(value, "__dict__") and type(value).__module__.startswith("multirate_arm."):
+        return sum(_nbytes(v, seen, depth + 1) for v in vars(value).values())
+    return 0
+
+
+def _forget(slot) -> None:
+    """Drop the cached result ``slot`` = (cache index, key)."""
+    index, key = slot
+    _caches[index].pop(key, None)
+    _held[0] -= _usage.pop(slot)
+
+
 def enabled() -> bool:
     return os.environ.get("MULTIRATE_ARM_DESIGN_CACHE", "1") != "0"
 
@@ -84,6 +114,7 @@ def enabled() -> bool:
 def memoize(function):
     """``function`` with its results cached per process on the value of its arguments."""
     cache: OrderedDict = OrderedDict()
+    index = len(_caches)
     _caches.append(cache)
 
     @functools.wraps(function)
@@ -97,6 +128,7 @@ def memoize(function):
             return function(*args, **kwargs)
         if key in cache:
             cache.move_to_end(key)
+            _usage.move_to_end((index, key))
             _stats["hits"] += 1
             result, caught = cache[key]
             for w in caught:   # the warnings of the design, as the first call gave them
@@ -109,9 +141,16 @@ def memoize(function):
         for w in caught:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         _freeze(result)
+        size = _nbytes(result, set())
+        if size > MAX_BYTES:      # larger than the whole budget: given, not kept
+            return result
         cache[key] = (result, list(caught))
+        _usage[(index, key)] = size
+        _held[0] += size
         if len(cache) > MAX_ENTRIES:
-            cache.popitem(last=False)
+            _forget((index, next(iter(cache))))
+        while _held[0] > MAX_BYTES:
+            _forget(next(iter(_usage)))
         return result
 
     cached.uncached = function
@@ -121,6 +160,13 @@ def memoize(function):
 def clear() -> None:
     for cache in _caches:
         cache.clear()
+    _usage.clear()
+    _held[0] = 0
+
+
+def held_bytes() -> int:
+    """Bytes of numpy arrays the cached results hold (at most ``MAX_BYTES``)."""
+    return _held[0]
 
 
 def statistics() -> dict:
