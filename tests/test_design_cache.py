@@ -88,3 +88,29 @@ def test_a_key_holds_a_digest_of_an_array_not_its_bytes():
     changed[-1] = np.nextafter(changed[-1], 2.0)
     assert dc._key(big.copy()) == key and dc._key(changed) != key
     assert dc._key(big.reshape(1000, 100)) != key and dc._key(big.astype(np.float32)) != key
+
+
+def test_cached_results_are_kept_within_a_byte_budget(monkeypatch):
+    # Long runs make large tables (about 85 MB of cached results for a 60 s flagship at 1 ms); the
+    # cache keeps at most MAX_BYTES of arrays in all, the least recently used dropped first.
+    dc.clear()
+    monkeypatch.setattr(dc, "MAX_BYTES", 3 * 8000)
+    calls = []
+
+    @dc.memoize
+    def table(seed):
+        calls.append(seed)
+        return np.full(1000, float(seed))                   # 8,000 bytes each
+
+    for seed in range(5):
+        table(seed)
+    assert dc.held_bytes() == 3 * 8000 and calls == [0, 1, 2, 3, 4]
+    table(2)                                                 # kept, and now the most recent
+    table(0)                                                 # dropped: made again
+    assert calls == [0, 1, 2, 3, 4, 0] and dc.held_bytes() <= dc.MAX_BYTES
+    table(2)
+    assert calls[-1] == 0                                    # still kept: it was used last but one
+    monkeypatch.setattr(dc, "MAX_BYTES", 4000)
+    assert table(99)[0] == 99.0 and table(99)[0] == 99.0 and calls[-2:] == [99, 99]   # larger than the budget: not kept
+    dc.clear()
+    assert dc.held_bytes() == 0

@@ -29,8 +29,9 @@ import numpy as np
 #: designs kept per function (least recently used dropped first)
 MAX_ENTRIES = 32
 #: bytes of numpy arrays all cached results may hold together (least recently used dropped first,
-#: across functions): the tables of a design grow with t_final / T_s (about 85 MB for a 60 s
-#: flagship at T_s = 1 ms), and a sweep of such runs held 667 MB after 8 builds without a limit
+#: across functions): a design's tables grow with t_final / T_s (measured: 17 MB of cached results
+#: for a 60 s flagship at T_s = 2 ms, 233 MB after 8 builds of different 60 s designs at 1 and 2 ms),
+#: so MAX_ENTRIES alone would let a sweep of long runs keep about a gigabyte
 MAX_BYTES = 256 * 2**20
 
 _caches: list[OrderedDict] = []
