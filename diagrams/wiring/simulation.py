@@ -402,7 +402,7 @@ def run(scenario: Scenario) -> RunResult:
         scenario.initial_state(diagram, context)
     period = internal_log_period(config)
     step = log_decimation(config)
-    log = DecimatedLog(scenario, context, step)
+    log = DecimatedLog(scenario, context)
     # One extra logger period so that held signals at t_final are known (see LogGroup);
     # 1.5 periods because Drake's event times k·period can round just past t_final + period.
     end = t_final + 1.5 * period
@@ -415,7 +415,7 @@ def run(scenario: Scenario) -> RunResult:
         else:
             k = 0
             while True:
-                k += LOG_CHUNK_SAMPLES if step > 1 else 0
+                k += LOG_CHUNK_SAMPLES
                 target = min(k * period, end) if step > 1 else end   # k·period: the logger's event time
                 status = simulator.AdvanceTo(target)
                 if status.reason() == status.ReturnReason.kReachedTerminationCondition:
@@ -429,7 +429,7 @@ def run(scenario: Scenario) -> RunResult:
     wall = time.perf_counter() - start
     integrator = simulator.get_integrator()
     t_end = min(t_final, context.get_time()) if stop else t_final
-    columns = log.columns(t_end, clear=False)   # the context is not simulated further
+    columns = log.columns(t_end)
     result = RunResult(columns, wall, t_end, integrator.get_num_steps_taken(),
                        integrator.get_num_derivative_evaluations(), stop[0] if stop else None)
     if stop:
@@ -443,12 +443,12 @@ class DecimatedLog:
     continuous signal's value where g = r L, a held signal's where g = r L + 1 (the value held
     on [t_g−1, t_g), ``LogGroup``). ``drain`` takes them from Drake's logs and clears those
     (``run``: memory bounded by the log period), ``columns`` gives the log.csv columns up to
-    ``t_final``."""
+    ``t_final`` (the rest of the log taken as it is, not cleared)."""
 
-    def __init__(self, scenario: Scenario, context, step: int | None = None):
+    def __init__(self, scenario: Scenario, context):
         self._groups = scenario.log_groups
         self._context = context
-        self._step = log_decimation(scenario.config) if step is None else int(step)
+        self._step = log_decimation(scenario.config)
         self._seen = [0] * len(self._groups)                    # samples drained so far, per group
         self._parts = [([], [], []) for _ in self._groups]       # (times, continuous, held) chunks
 
@@ -475,8 +475,8 @@ class DecimatedLog:
             if clear:
                 log.Clear()
 
-    def columns(self, t_final: float, clear: bool = True) -> dict[str, np.ndarray]:
-        self.drain(clear)
+    def columns(self, t_final: float) -> dict[str, np.ndarray]:
+        self.drain(clear=False)
         columns: dict[str, np.ndarray] = {}
         t = None
         for group, (t_parts, continuous, held) in zip(self._groups, self._parts):
@@ -505,4 +505,4 @@ def _joined(parts: list, empty_shape: tuple, axis: int) -> np.ndarray:
 def collect_log(scenario: Scenario, context, t_final: float) -> dict[str, np.ndarray]:
     """The log.csv columns recorded in ``context`` up to ``t_final`` (``DecimatedLog``; Drake's
     logs are left as they are)."""
-    return DecimatedLog(scenario, context).columns(t_final, clear=False)
+    return DecimatedLog(scenario, context).columns(t_final)

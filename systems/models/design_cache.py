@@ -73,31 +73,19 @@ def _key(value, depth: int = 0):
     raise _Unkeyable
 
 
-def _freeze(value, depth: int = 0):
-    """Make the numpy arrays of a cached result read-only (in place)."""
-    if depth > 6:
-        return
-    if isinstance(value, np.ndarray):
-        value.flags.writeable = False
-    elif isinstance(value, (tuple, list)):
-        for v in value:
-            _freeze(v, depth + 1)
-    elif hasattr(value, "__dict__") and type(value).__module__.startswith("multirate_arm."):
-        for v in vars(value).values():
-            _freeze(v, depth + 1)
-
-
-def _nbytes(value, seen: set, depth: int = 0) -> int:
-    """Bytes of the numpy arrays in a result (as ``_freeze`` walks it; each array once)."""
+def _freeze(value, seen: set, depth: int = 0) -> int:
+    """Make the numpy arrays of a cached result read-only (in place); returns their bytes (each
+    array once)."""
     if depth > 6 or id(value) in seen:
         return 0
     seen.add(id(value))
     if isinstance(value, np.ndarray):
+        value.flags.writeable = False
         return value.nbytes
     if isinstance(value, (tuple, list)):
-        return sum(_nbytes(v, seen, depth + 1) for v in value)
+        return sum(_freeze(v, seen, depth + 1) for v in value)
     if hasattr(value, "__dict__") and type(value).__module__.startswith("multirate_arm."):
-        return sum(_nbytes(v, seen, depth + 1) for v in vars(value).values())
+        return sum(_freeze(v, seen, depth + 1) for v in vars(value).values())
     return 0
 
 
@@ -141,8 +129,7 @@ def memoize(function):
             result = function(*args, **kwargs)
         for w in caught:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        _freeze(result)
-        size = _nbytes(result, set())
+        size = _freeze(result, set())
         if size > MAX_BYTES:      # larger than the whole budget: given, not kept
             return result
         cache[key] = (result, list(caught))
