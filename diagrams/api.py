@@ -163,15 +163,13 @@ class Run:
 
     def plot(self) -> list:
         """The standard figures of ``simulate`` (response, or angles, control, error) as
-        matplotlib figures, open (not saved)."""
-        from .outputs import plotting
-        from .outputs.runner import link_resolution
+        matplotlib figures, open (not saved): the same figures, marks and titles (a diverged
+        run's marked as diverged)."""
+        from .outputs.runner import figure_marks, run_figures
 
-        title = f"{self.name}: {self.config.scenario.description}"
-        if "q1_ref" not in self.data:
-            return [plotting.plot_open_loop(self.data, title)]
-        return [plotting.plot_angles(self.data, title), plotting.plot_control(self.data, title),
-                plotting.plot_error(self.data, title, link_resolution(self.config))]
+        diverged = (self.metrics.get("error") or "diverged") if self.metrics.get("incomplete") else None
+        marks = figure_marks(self.config, self.data, diverged, self.metrics)
+        return list(run_figures(self.config, self.data, self.name, marks).values())
 
     def save(self, out, figures: bool = True) -> list[Path]:
         """Write log.csv, metrics.json, config.toml and (``figures``) the PNG/SVG figures into

@@ -116,12 +116,18 @@ def test_analyze_and_configure():
 def test_plot_returns_the_standard_figures(run):
     import matplotlib.pyplot as plt
 
+    from multirate_arm.diagrams.outputs.runner import run_figures
+
     figs = run.plot()
     assert len(figs) == 3
     ylabels = [fig.axes[0].get_ylabel() for fig in figs]
     assert "link angle" in ylabels[0] and "torque" in ylabels[1] and "tracking error" in ylabels[2]
-    for fig in figs:
-        plt.close(fig)
+    # the figures simulate writes, titles and panel titles alike (not a second, plainer version)
+    written = run_figures(run.config, run.data, run.name)
+    for fig, (stem, same) in zip(figs, written.items()):
+        assert fig._suptitle.get_text() == same._suptitle.get_text(), stem
+        assert [ax.get_title() for ax in fig.axes] == [ax.get_title() for ax in same.axes], stem
+    plt.close("all")
 
 
 def test_save_writes_what_simulate_writes(run, cli_run, tmp_path):

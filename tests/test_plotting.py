@@ -215,7 +215,9 @@ def test_titles_say_what_the_run_is():
     by_name = {e.name: e for e in EXPERIMENTS}
     seed = experiment_config(by_name["ptc_linear_seed"])
     fig = run_figures(seed, columns(estimate=False), "ptc_linear_seed")["angles"]
-    title = fig._suptitle.get_text().replace("\n", " ")
+    headline, *run_lines = fig._suptitle.get_text().split("\n")
+    assert headline == plotting.HEADLINES["angles_unobserved"]
+    title = " ".join(run_lines)
     assert title == f"ptc_linear_seed: {by_name['ptc_linear_seed'].caption}"
     assert "Perfect tracking" not in title
     plotting.plt.close("all")
@@ -250,3 +252,46 @@ def test_a_diverged_run_writes_its_figures_marked_as_diverged(tmp_path):
         assert last.startswith(f"diverged at t = {at:g} s: phi1 = ")
         assert mcolors.same_color(fig._suptitle.get_color(), plotting.DIVERGED_COLOR)
     plotting.plt.close("all")
+
+
+def test_each_figure_says_first_what_it_shows_then_which_run():
+    """control.png is not titled as the paper's Fig. 6 (the flagship's set-up): each figure's first
+    title line names what it plots, the run's name and caption follow."""
+    config = load_config("mr_ff_observer")
+    figures = run_figures(config, columns(), "mr_ff_observer")
+    for stem, fig in figures.items():
+        lines = fig._suptitle.get_text().split("\n")
+        assert lines[0] == plotting.HEADLINES[stem], stem
+        assert " ".join(lines[1:]).startswith("mr_ff_observer: The paper's Fig. 6 set-up"), stem
+    assert "Fig. 9" in figures["control"]._suptitle.get_text().split("\n")[0]
+    assert "Fig. 10" in figures["error"]._suptitle.get_text().split("\n")[0]
+    plotting.plt.close("all")
+
+
+def test_the_error_figure_of_a_disturbance_run_shows_the_recovery_band_and_time():
+    """The ±10-count band and, per joint, the recovery time metrics.json reports (the same
+    function on the same log): joint 1 leaves the band after the step at 0.1 s and is back in it
+    from 0.15 s on; joint 2 is still outside at the end."""
+    from multirate_arm.diagrams.outputs.metrics import tracking_metrics
+
+    t = np.arange(0, 0.3 + 1e-9, 0.002)
+    c = columns(t_final=0.3)
+    c["q1_ref"] = c["q1"] + np.where((t >= 0.1) & (t < 0.15), 30 * RES, 0.0)
+    c["q2_ref"] = c["q2"] + np.where(t >= 0.1, 20 * RES, 0.0)
+    marks = Marks(disturbance_on=0.1)
+    fig = plotting.plot_error(c, "run", RES, marks)
+    metrics = tracking_metrics(c, 0.008, RES, disturbance_t_on=0.1)
+    assert metrics["joint1"]["recovery_time_s"] == pytest.approx(0.05, abs=1e-12)
+    assert metrics["joint2"]["recovery_time_s"] is None
+    ax1, ax2 = _main_axes(fig)
+    assert ax1.get_title().endswith(f"; back within 10 counts {metrics['joint1']['recovery_time_s']:.3g} s after the step")
+    assert ax2.get_title().endswith("; not back within 10 counts by the end")
+    for ax in (ax1, ax2):
+        levels = sorted(float(line.get_ydata()[0]) for line in ax.get_lines()
+                        if len(line.get_ydata()) == 2 and line.get_ydata()[0] == line.get_ydata()[1])
+        assert levels == pytest.approx([-10 * RES, 10 * RES], rel=1e-12)
+    plotting.plt.close(fig)
+    # without a step: no band, no note
+    fig = plotting.plot_error(c, "run", RES)
+    assert all("counts" not in ax.get_title() for ax in _main_axes(fig))
+    plotting.plt.close(fig)

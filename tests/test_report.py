@@ -242,3 +242,26 @@ def test_json_files_are_strict_json():
     text = json_text(data)
     assert json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the JSON")) == \
         {"a": None, "b": [1.5, None, {"c": None, "d": None}], "e": [0.1, 2], "f": None, "g": "NaN"}
+
+
+def test_fig9_verdict_tells_a_settled_torque_a_chatter_within_the_criterion_and_a_swing_apart():
+    """The last 10 % of the run: a span below 5 % of the peak is settled; above it, a feedback
+    torque whose std at rest meets the at-rest criterion (2 N m) settles in the mean (the
+    flagship's joint 2: a quantization chatter of about 2 N m peak to peak against a 38 N m peak);
+    beyond that criterion the torque still swings."""
+    configs = {"mr_ff_observer": load_config("mr_ff_observer")}
+    t = np.linspace(0.0, 2.0, 1001)
+    tail = t >= 1.8
+
+    def verdict(chatter, spread):
+        metrics = fake_metrics((1e-3, 2e-3))
+        for j, name in enumerate(("joint1", "joint2")):
+            metrics["joints"][name].update(peak_torque_Nm=40.0, rest_feedback_torque_std_Nm=spread[j])
+        logs = {"mr_ff_observer": {"t": t, "tau1": np.where(tail, 5.0, 0.0),
+                                   "tau2": np.where(tail, 5.0 + chatter * np.sign(np.sin(300 * t)), 0.0)}}
+        return _row(rp.claims_table({"mr_ff_observer": metrics}, configs, logs=logs), "Fig. 9")[3]
+
+    assert verdict(0.5, (0.1, 0.3)) == "holds: settled (span below 5 % of the peak)"   # span 1 N m = 2.5 %
+    chatter = verdict(1.1, (0.1, 0.6))                                                # span 2.2 N m = 5.5 %
+    assert chatter.startswith("holds in the mean") and "5.5% of the peak" in chatter
+    assert verdict(1.1, (0.1, 2.5)).startswith("does not hold: the torque still swings")

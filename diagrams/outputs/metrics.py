@@ -75,12 +75,18 @@ def tracking_metrics(columns: dict, frame_period: float, link_resolution: float,
         if f"q{i}_hat" in columns:
             j["max_estimation_error_rad"] = float(np.max(np.abs(columns[f"q{i}_hat"] - columns[f"q{i}"])))
         if disturbance_t_on is not None:
-            j["recovery_time_s"] = recovery_time(t, e, disturbance_t_on, 10 * link_resolution)
+            j["recovery_time_s"] = recovery_time(t, e, disturbance_t_on, RECOVERY_COUNTS * link_resolution)
         joints[f"joint{i}"] = j
     return joints
 
 
+#: the recovery time is measured until |e| stays within this many link-encoder counts (DESIGN §8.2)
+RECOVERY_COUNTS = 10
+
+
 def recovery_time(t, e, t_on: float, threshold: float):
+    """Time after ``t_on`` from which |e| stays below ``threshold`` to the end of the log (0 if it
+    never reaches it, None if it is still above it at the end)."""
     after = t >= t_on
     above = np.flatnonzero(after & (np.abs(e) >= threshold))
     if above.size == 0:

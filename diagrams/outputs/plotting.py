@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator  # noqa: E402
 
-from .metrics import joint_count  # noqa: E402
+from .metrics import RECOVERY_COUNTS, joint_count, recovery_time  # noqa: E402
 
 #: Frame instants are drawn as minor ticks only when at most this many fall in the time axis
 #: (denser, they would merge into a grey bar); the frame samples of e are dotted regardless.
@@ -123,9 +123,22 @@ def _counts_axis(ax, link_resolution: float, quantity: str):
     return right
 
 
-def _suptitle(fig, title: str, marks: Marks) -> None:
+#: what each kind of time figure shows: the first line of its title (the run's name and caption
+#: follow on the next line; the caption says which set-up the run is, e.g. the paper's Fig. 6)
+HEADLINES = {"response": "Open-loop response: link and motor angles, gear deflection, applied torque",
+             "angles": "Link angles: reference, true and estimated (as the paper's Figs. 6–8)",
+             "angles_unobserved": "Link angles: reference and true",
+             "control": "Control torques: applied τ, feedforward and feedback (as the paper's Fig. 9)",
+             "error": "Tracking error q_d − q (as the paper's Fig. 10)"}
+
+
+def _suptitle(fig, title: str, marks: Marks, headline: str | None = None) -> None:
+    """The figure's title: ``headline`` (what the figure shows), then ``title`` (the run), then a
+    diverged run's reason in red; each line wrapped to the figure's width."""
     width = max(60, int(15 * fig.get_figwidth()))
     text = textwrap.fill(title, width)
+    if headline:
+        text = textwrap.fill(headline, width) + "\n" + text
     if marks.diverged:
         fig.suptitle(text + "\n" + textwrap.fill(marks.diverged, width), fontsize=10, color=DIVERGED_COLOR)
     else:
@@ -177,7 +190,7 @@ def plot_open_loop(columns: dict, title: str, marks: Marks = NO_MARKS):
         ax.set_xlabel("time [s]")
         for ax in axes[:, j]:
             _mark_events(ax, marks)
-    _suptitle(fig, title, marks)
+    _suptitle(fig, title, marks, HEADLINES["response"])
     _figure_legend(fig, list(axes.flat))
     return fig
 
@@ -198,14 +211,14 @@ def _figure_legend(fig, axes, ncol: int = 6, fontsize: int = 8) -> None:
                fontsize=fontsize, frameon=False, bbox_to_anchor=(0.5, 0.0))
 
 
-def _finish(fig, axes, title: str, marks: Marks):
+def _finish(fig, axes, title: str, marks: Marks, headline: str | None = None):
     """Common labelling of the per-joint time figures (axes: flat list): grid, time label on the
-    bottom row, the title, and one legend below the axes."""
+    bottom row, the title (``headline`` first), and one legend below the axes."""
     for ax in axes:
         ax.grid(alpha=0.3)
         if ax in getattr(fig, "time_axes", ()) or ax.get_subplotspec().is_last_row():
             ax.set_xlabel("time [s]")
-    _suptitle(fig, title, marks)
+    _suptitle(fig, title, marks, headline)
     _figure_legend(fig, axes)
     return fig
 
@@ -242,7 +255,7 @@ def plot_angles(columns: dict, title: str, link_resolution: float | None = None,
             if link_resolution:
                 _counts_axis(ax, link_resolution, rf"$\hat q_{i} - q_{i}$")
             used.append(ax)
-    return _finish(fig, used, title, marks)
+    return _finish(fig, used, title, marks, HEADLINES["angles" if estimated else "angles_unobserved"])
 
 
 def plot_control(columns: dict, title: str, marks: Marks = NO_MARKS):
@@ -261,12 +274,24 @@ def plot_control(columns: dict, title: str, marks: Marks = NO_MARKS):
         ax.set_title(f"joint {i}")
         ax.set_ylabel(f"torque $\\tau_{i}$ [N m] (link side)")
         used.append(ax)
-    return _finish(fig, used, title, marks)
+    return _finish(fig, used, title, marks, HEADLINES["control"])
+
+
+def _recovery_note(t, e, marks: Marks, link_resolution: float) -> str:
+    """The panel title's note on the recovery after the disturbance step (``metrics.recovery_time``,
+    the figure ``metrics.json`` reports as recovery_time_s), '' without a step."""
+    if marks.disturbance_on is None:
+        return ""
+    recovery = recovery_time(t, e, marks.disturbance_on, RECOVERY_COUNTS * link_resolution)
+    if recovery is None:
+        return f"; not back within {RECOVERY_COUNTS} counts by the end"
+    return f"; back within {RECOVERY_COUNTS} counts {recovery:.3g} s after the step"
 
 
 def plot_error(columns: dict, title: str, link_resolution: float, marks: Marks = NO_MARKS):
     """Fig. 10 style: tracking error q_d − q in rad (left axis) and link-encoder counts (right),
-    with the frame samples e(i T_l) dotted."""
+    with the frame samples e(i T_l) dotted; with a disturbance step, the ±10-count band of the
+    recovery time and, in each panel's title, that time."""
     t = columns["t"]
     fig, axes = _grid(1, joint_count(columns))
     used = []
@@ -276,12 +301,18 @@ def plot_error(columns: dict, title: str, link_resolution: float, marks: Marks =
         ax.plot(t, e, color="C0", lw=1.0, label="tracking error $q_d - q$")
         _mark_frames(ax, t, e, marks)
         _mark_events(ax, marks)
-        ax.set_title(f"joint {i}: max |e| = {np.nanmax(np.abs(e)):.3g} rad")
+        if marks.disturbance_on is not None:
+            band = RECOVERY_COUNTS * link_resolution
+            for sign in (1, -1):
+                ax.axhline(sign * band, color="k", ls=":", lw=0.8,
+                           label=f"±{RECOVERY_COUNTS} link-encoder counts (recovery)")
+        ax.set_title(f"joint {i}: max |e| = {np.nanmax(np.abs(e)):.3g} rad"
+                     + _recovery_note(t, e, marks, link_resolution), fontsize=9)
         ax.set_ylabel(f"tracking error $q_{{d,{i}}} - q_{i}$ [rad]")
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
         _counts_axis(ax, link_resolution, f"$q_{{d,{i}}} - q_{i}$")
         used.append(ax)
-    return _finish(fig, used, title, marks)
+    return _finish(fig, used, title, marks, HEADLINES["error"])
 
 
 def plot_error_overlay(runs: dict, title: str, link_resolution: float, marks: Marks = NO_MARKS):
@@ -296,7 +327,8 @@ def plot_error_overlay(runs: dict, title: str, link_resolution: float, marks: Ma
         for k, (name, c) in enumerate(runs.items()):
             e = np.abs(c[f"q{i}_ref"] - c[f"q{i}"])
             ax.semilogy(c["t"], np.maximum(e, 1e-12), ls=styles[k % len(styles)], color=f"C{k}", lw=0.9, label=name)
-        ax.axhline(10 * link_resolution, color="k", ls=":", lw=1, label="10 link-encoder counts")
+        ax.axhline(RECOVERY_COUNTS * link_resolution, color="k", ls=":", lw=1,
+                   label=f"{RECOVERY_COUNTS} link-encoder counts")
         _mark_events(ax, marks)
         _frame_ticks(ax, next(iter(runs.values()))["t"], marks)
         ax.set_ylim(bottom=max(1e-8, ax.get_ylim()[0]))
