@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 from multirate_arm.systems.errors import UserInputError
-from .schema import ScenarioConfig
+from .schema import TABLE1_KEYS, ScenarioConfig, table1_key_error
 
 #: the default parent folder of a command's own output (simulate, analyze, schedule, sweep, montecarlo);
 #: ``reproduce`` writes its report to results/ (README), so a run never lands in an experiment's folder
@@ -290,7 +290,7 @@ def dumps_toml(config: ScenarioConfig, annotate: bool = False) -> str:
 
 def printed_table(config: ScenarioConfig) -> dict:
     """The raw table that ``multirate-arm config`` prints: with a rigid ``plant.urdf`` without the
-    Table 1 link keys (``_TABLE1_KEYS``), which that arm takes from its URDF and refuses when set;
+    Table 1 link keys (``TABLE1_KEYS``), which that arm takes from its URDF and refuses when set;
     loading the printed text gives the same configuration."""
     table = config.to_dict()
     urdf = config.plant.urdf
@@ -300,25 +300,21 @@ def printed_table(config: ScenarioConfig) -> dict:
         if not is_flexible_form(urdf):   # a Table 1 key the user set is refused, as simulate refuses it
             _refuse_table1_keys(config, "plant")
             _refuse_table1_keys(config, "model")
-            table["plant"] = {k: v for k, v in table["plant"].items() if k not in _TABLE1_KEYS}
+            table["plant"] = {k: v for k, v in table["plant"].items() if k not in TABLE1_KEYS}
     return table
 
 
 # --- typed views of the configuration ----------------------------------------------------------
-_TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
-
 
 def _refuse_table1_keys(config: ScenarioConfig, table: str) -> None:
     """With plant.urdf the links come from the URDF: a Table 1 key set is a mistake, not ignored."""
     from .schema import PlantSection
 
     defaults = {f.name: f.default for f in fields(PlantSection)}
-    for key in _TABLE1_KEYS:
+    for key in TABLE1_KEYS:
         if getattr(config.plant, key) != defaults[key] or (table == "model" and getattr(config.model, key) is not None):
             where = "model" if table == "model" and getattr(config.model, key) is not None else "plant"
-            raise UserInputError(f"{where}.{key} describes the generated two-link arm; with plant.urdf the links' "
-                                 f"inertias come from the URDF (perturb the model with model.mass_scale / "
-                                 f"model.inertia_scale)")
+            raise table1_key_error(f"{where}.{key}")
 
 
 def flexible_arm(config: ScenarioConfig, table: str = "plant"):
@@ -377,7 +373,7 @@ def arm_parameters(config: ScenarioConfig, table: str = "plant"):
         raise UserInputError(f"{table}.Im has {nj} values; the Table 1 keys describe the two-link arm: for "
                              f"another arm name its URDF in plant.urdf (rigid, or with motor_i / spring_i joints)")
     vectors = {name: tuple(value(name)) for name in PER_JOINT_FIELDS + ("torque_limit",)}
-    return ArmParameters.table1(**{k: float(value(k)) for k in _TABLE1_KEYS}, l2=float(value("l1")),
+    return ArmParameters.table1(**{k: float(value(k)) for k in TABLE1_KEYS}, l2=float(value("l1")),
                                 friction=value("friction"), coulomb_velocity=float(value("coulomb_velocity")),
                                 gravity=value("gravity"), gravity_vector=tuple(value("gravity_vector")),
                                 **vectors)

@@ -441,8 +441,9 @@ def _as_tuple(value):
     return value
 
 
-def _check(table: str, key: str, value, meta: dict, num_joints: int):
-    """The checked, typed value of ``table.key`` (one-line UserInputError otherwise)."""
+def _check(table: str, key: str, value, meta: dict, num_joints: int, given: bool = True):
+    """The checked, typed value of ``table.key`` (one-line UserInputError otherwise); ``given``:
+    False for a default the configuration left as it is (said in a length error)."""
     where = f"{table}.{key}"
     rule, allowed = meta["rule"], meta["allowed"]
     if allowed and value not in allowed:
@@ -514,9 +515,10 @@ def _check(table: str, key: str, value, meta: dict, num_joints: int):
         if _is_number(value):
             value = [value] * num_joints       # a scalar is broadcast to every joint
         if len(value) != num_joints:
-            raise UserInputError(f"{where} has {len(value)} value{'s' if len(value) != 1 else ''}; it needs "
+            unset = "" if given else " (not set: its default is the two-link arm's)"
+            raise UserInputError(f"{where} has {len(value)} value{'s' if len(value) != 1 else ''}{unset}; it needs "
                                  f"{num_joints} (one per joint"
-                                 f"{_COUNT_SOURCE.get('source', '')})")
+                                 f"{_COUNT_SOURCE.get('source', '')}) or one scalar for every joint")
         limit = "limit" in rule                # a limit may be inf (none); every other value is finite
         bad = [v for v in value if not (_is_number(v) and (math.isfinite(v) or (limit and v == INF)))]
         if bad:
@@ -596,6 +598,17 @@ def joint_count(raw: dict) -> int:
                          "as a list, one value per joint, so that the number of joints is known")
 
 
+#: the [plant] keys of Table 1 that describe the generated two-link arm's links (and [model]'s)
+TABLE1_KEYS = ("Mr1", "Mr2", "R", "l1", "lc1", "m1", "lc2")
+
+
+def table1_key_error(where: str) -> UserInputError:
+    """The error for a Table 1 key (``where`` = "plant.Mr1", ...) set with a rigid plant.urdf."""
+    return UserInputError(f"{where} describes the generated two-link arm; with plant.urdf the links' "
+                          f"inertias come from the URDF (perturb the model with model.mass_scale / "
+                          f"model.inertia_scale)")
+
+
 def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     """Check every value of a merged raw table once and return the typed configuration.
 
@@ -608,6 +621,10 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     _COUNT_SOURCE.clear()
     if joints is not None:
         _COUNT_SOURCE["source"] = f" of plant.urdf: {', '.join(joints)}"
+        # a Table 1 key the user set is the first thing to say (before the per-joint lengths)
+        for where in (f"{table}.{key}" for table in ("plant", "model") for key in TABLE1_KEYS):
+            if where in explicit:
+                raise table1_key_error(where)
     sections = {}
     for table, cls in SECTIONS.items():
         values = {}
@@ -626,7 +643,8 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
                 # the default, e.g. sim.q0 = [0.0, 0.5]), a vector of the wrong length is refused.
                 value = value[0]
             if not (table == "model" and value is None):
-                value = _check(table, f.name, value, f.metadata, num_joints)
+                given = f"{table}.{f.name}" in explicit or value != _plain(f.default)
+                value = _check(table, f.name, value, f.metadata, num_joints, given)
             values[f.name] = value
         sections[table] = cls(**values)
     return ScenarioConfig(**sections)

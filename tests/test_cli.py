@@ -375,3 +375,44 @@ def test_a_design_failing_only_on_the_free_arm_is_not_called_unstable_at_rest(tm
     warning = next(line for line in capsys.readouterr().err.splitlines() if "not certified" in line)
     assert "not certified stable on the free arm: closed_loop_spectral_radius_free = 1.02" in warning
     assert "closed_loop_spectral_radius_stuck" not in warning
+
+
+def test_a_folder_that_cannot_take_the_run_is_refused_or_left_as_it_was(tmp_path, capsys, monkeypatch):
+    """A folder named log.csv where the run writes its log: refused before the run (one line, exit 2,
+    nothing written). A file that cannot be replaced at the end (a locked log.csv, simulated by a
+    rename that fails for it): one line, exit 2, and the folder holds the earlier run whole (its log,
+    metrics, config and figures), not a mix of two configurations."""
+    import os
+
+    blocked = tmp_path / "blocked"
+    (blocked / "log.csv").mkdir(parents=True)
+    assert main(["simulate", "open_loop", "--out", str(blocked), "--set", "sim.t_final=0.2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'log.csv', which is not a file" in err, err
+    assert sorted(p.name for p in blocked.iterdir()) == ["log.csv"]
+    out = tmp_path / "run"
+    assert main(["simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.2"]) == 0
+    (out / "notes.txt").write_text("mine")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real_replace = os.replace
+
+    def locked_log(src, dst, *args, **kwargs):
+        if Path(src) == out / "log.csv":           # the earlier log cannot be moved aside
+            raise PermissionError(1, "Operation not permitted", str(src))
+        return real_replace(src, dst, *args, **kwargs)
+
+    monkeypatch.setattr(os, "replace", locked_log)
+    assert main(["simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.3"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot replace 'log.csv'" in err and "nothing was changed" in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before   # no staging folder left either
+    # and a failure after some files were already moved in is undone too (the last one fails)
+    def last_fails(src, dst, *args, **kwargs):
+        if Path(dst) == out / "response.svg" and ".staging-" in str(src):
+            raise PermissionError(1, "Operation not permitted", str(dst))
+        return real_replace(src, dst, *args, **kwargs)
+
+    monkeypatch.setattr(os, "replace", last_fails)
+    assert main(["simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.3"]) == 2
+    assert "nothing was changed" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

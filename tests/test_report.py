@@ -132,15 +132,19 @@ def test_report_names_the_libraries_and_the_blas_kernel_its_figures_come_from():
 
 
 def test_progress_lines_estimate_the_rest_from_the_weights():
+    """The rest is estimated once a tenth of the weight is done (the first step of 12 units is
+    1/12); no step time is printed (steps in parallel: the gap between two lines is neither's)."""
     lines = []
-    clock = iter([0.0, 1.0, 2.0, 4.0]).__next__
-    progress = Progress([1, 1, 2], write=lines.append, clock=clock)
+    clock = iter([0.0, 1.0, 2.0, 4.0, 9.0]).__next__
+    progress = Progress([1, 1, 2, 8], write=lines.append, clock=clock)
     progress.done("a")
     progress.done("b", " (detail)")
     progress.done("c")
-    assert lines == ["[1/3] a: 1.0 s; 1 s elapsed, about 3 s left",      # 1 s per unit, 3 units left
-                     "[2/3] b: 1.0 s (detail); 2 s elapsed, about 2 s left",
-                     "[3/3] c: 2.0 s; 4 s elapsed, done"]
+    progress.done("d")
+    assert lines == ["[1/4] a done; 1 s elapsed, the rest estimated after more steps",   # 1/12 done
+                     "[2/4] b done (detail); 2 s elapsed, about 10 s left",              # 1 s per unit, 10 left
+                     "[3/4] c done; 4 s elapsed, about 8 s left",
+                     "[4/4] d done; 9 s elapsed, done"]
     assert len(rp.step_weights([load_config("ptc_linear")] * 10, 2.0, 2)) == 10 + 4 + 4 + 2
 
 
@@ -163,7 +167,7 @@ def test_experiments_on_two_workers_write_what_one_process_writes(tmp_path):
         out.mkdir()
         with pytest.warns(RuntimeWarning, match="cond") as caught:
             runs[jobs] = rp.run_experiments(configs, out, Progress([1, 1], write=lines.append), jobs)
-        labels = [line.split(":")[0].split() for line in lines]     # in the order the runs finish
+        labels = [line.split(" done")[0].split() for line in lines]     # in the order the runs finish
         assert [c for c, _ in labels] == ["[1/2]", "[2/2]"] and sorted(n for _, n in labels) == ["a", "b"]
         if jobs == 2:
             assert any(str(w.message).startswith("b: lifted input matrix B_l has cond") for w in caught)

@@ -48,7 +48,8 @@ def test_parse_returns_typed_sections_with_the_effective_values():
     ("timing.N=0", "timing.N = 0: must be a positive integer"),
     ("feedback.kind=\"lqg\"", "feedback.kind = 'lqg'; allowed: lqr, passivity, none"),
     ("plant.k=[1.0, -2.0]", "plant.k = [1.0, -2.0]: every value must be > 0"),
-    ("disturbance.torque=[1.0]", "disturbance.torque has 1 value; it needs 2 (one per joint)"),
+    ("disturbance.torque=[1.0, 2.0, 3.0]", "disturbance.torque has 3 values; it needs 2 (one per joint) or one scalar for "
+     "every joint"),
     ("feedforward.advance=1.0", "feedforward.advance = 1.0: must be a fraction in [0, 1)"),
     ("sim.max_step=-1.0", "sim.max_step = -1.0: must be 0 (automatic) or a positive number"),
     ("sim.controller=\"cpp\"", "sim.controller = 'cpp'; allowed: affine, fused, systems"),

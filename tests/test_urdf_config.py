@@ -458,8 +458,16 @@ def test_a_two_joint_sub_arm_is_modelled_from_its_urdf(tmp_path):
 
 @pytest.mark.parametrize("assignment", ["plant.Mr1=2.5", "model.R=0.3"])
 def test_table1_keys_with_a_urdf_are_refused_not_ignored(tmp_path, assignment):
-    config = cfg.load_config("ptc_linear", write_toml(tmp_path), [assignment])
+    """Refused when the configuration is read (a key set through --set or a file), and where a
+    configuration made otherwise reaches the models."""
     key = assignment.split("=")[0]
+    with pytest.raises(cfg.UserInputError, match=f"{key} describes the generated two-link arm"):
+        cfg.load_config("ptc_linear", write_toml(tmp_path), [assignment])
+    import dataclasses
+
+    config = cfg.load_config("ptc_linear", write_toml(tmp_path))
+    table, name = key.split(".")
+    config = dataclasses.replace(config, **{table: dataclasses.replace(getattr(config, table), **{name: 2.5})})
     with pytest.raises(cfg.UserInputError, match=f"{key} describes the generated two-link arm"):
         controller_model(config) if key.startswith("model") else cfg.arm_parameters(config)
 
@@ -606,3 +614,25 @@ def test_a_two_link_default_written_out_for_another_arm_is_refused(tmp_path, cap
         assert main(["config", "mr_ff_observer", "--config", str(no_amplitude), "--set", step, "--set", key]) == 2
         err = capsys.readouterr().err
         assert f"{key.split('=')[0]} has 2 values; it needs 7 (one per joint of plant.urdf" in err
+
+
+def test_an_arm_from_its_urdf_with_per_joint_keys_left_at_their_two_link_defaults(tmp_path):
+    """Only plant.urdf set: the length error says the key was not set (its default is the two-link
+    arm's) and that a scalar would do; a Table 1 key set beside the URDF is said first, before any
+    per-joint length."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.systems.errors import UserInputError
+
+    urdf = Path(__file__).parent / "data" / "seven_joint_arm.urdf"
+    only = tmp_path / "only.toml"
+    only.write_text(f'[plant]\nurdf = "{urdf}"\n')
+    with pytest.raises(UserInputError) as err:
+        load_config("ff_only", str(only))
+    assert str(err.value).startswith("plant.Im has 2 values (not set: its default is the two-link arm's); "
+                                     "it needs 7 (one per joint of plant.urdf: joint_1, ")
+    assert str(err.value).endswith(") or one scalar for every joint")
+    with_mr1 = tmp_path / "mr1.toml"
+    with_mr1.write_text(f'[plant]\nurdf = "{urdf}"\nMr1 = 3.0\n')
+    with pytest.raises(UserInputError) as err:
+        load_config("ff_only", str(with_mr1))
+    assert str(err.value).startswith("plant.Mr1 describes the generated two-link arm")

@@ -24,6 +24,7 @@ import numpy as np
 
 from multirate_arm.systems.errors import UserInputError
 from ..schema import ScenarioConfig
+from .output import read_csv_columns
 
 PROG = "multirate-arm"
 
@@ -46,16 +47,7 @@ def read_run(run_dir) -> tuple[dict, dict]:
         if not path.is_file():
             raise UserInputError(f"run folder {str(run)!r} has no {path.name} (give a folder written by 'simulate')")
     config = cfg.load_config(str(conf))
-    try:
-        with log.open() as f:
-            names = f.readline().strip().split(",")
-        data = np.loadtxt(log, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as err:
-        raise UserInputError(f"{log}: not a log.csv of numbers ({err})") from None
-    if data.shape[0] == 0 or data.shape[1] != len(names):
-        raise UserInputError(f"{log}: no rows, or rows that do not match its {len(names)} column names")
-    columns = {name: data[:, k] for k, name in enumerate(names)}
-    return config, columns
+    return config, read_csv_columns(log)
 
 
 def joint_angles(columns: dict, num_joints: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -104,6 +104,7 @@ def check_run_folder(out: str | Path, config: ScenarioConfig, kind: str = "simul
     out = Path(out)
     if not out.is_dir():
         return
+    check_output_names(out, kind)
     where = out.resolve()
     found = _results_kind(where)
     if found is not None:
@@ -149,12 +150,57 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
 
 
+def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:
+    """The columns of a log.csv ``write_csv`` wrote (header of names, rows of numbers), or a
+    one-line UserInputError naming the file and the first row that is not such a row (a log cut
+    short, edited by hand, or not a log)."""
+    path = Path(path)
+    try:
+        with path.open(encoding="utf-8") as f:
+            names = f.readline().strip().split(",")
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except OSError as err:
+        raise UserInputError(f"{path}: cannot be read ({err.strerror or err})") from None
+    except (ValueError, UnicodeDecodeError):
+        raise UserInputError(f"{path}: {_first_bad_row(path)}; not a log.csv as simulate writes it") from None
+    if data.shape[0] == 0 or data.shape[1] != len(names):
+        raise UserInputError(f"{path}: no rows, or rows that do not match its {len(names)} column names")
+    return {name: data[:, k] for k, name in enumerate(names)}
+
+
+def _first_bad_row(path: Path) -> str:
+    """Where a CSV of numbers stops being one: 'row R has C values, the header names H columns' or
+    'row R holds a value that is not a number' (R counted from 1 after the header)."""
+    with path.open(encoding="utf-8", errors="replace") as f:
+        width = len(f.readline().strip().split(","))
+        for row, line in enumerate(f, start=1):
+            cells = line.strip().split(",")
+            if len(cells) != width:
+                return f"row {row} has {len(cells)} values, the header names {width} columns (the file is cut short or damaged)"
+            try:
+                [float(c) for c in cells]
+            except ValueError:
+                return f"row {row} holds a value that is not a number"
+    return "its rows are not numbers"
+
+
 #: every file name each command writes into its output folder (figures as stems: .png and .svg;
 #: ``animate``'s animation.html with simulate's: an earlier run's would replay another motion)
 FIGURE_STEMS = {"simulate": ("response", "angles", "control", "error"),
                 "analyze": ("poles", "sensitivity", "loop_gain"), "schedule": ("schedule",)}
 OUTPUT_FILES = {"simulate": ("log.csv", "metrics.json", "config.toml", "animation.html"),
                 "analyze": ("analysis.json",), "schedule": ("schedule.json",)}
+
+
+def check_output_names(out: str | Path, kind: str) -> None:
+    """Refuse, before anything runs, a folder where a name ``kind`` writes (``command_outputs``)
+    is taken by something that is not a file (a folder named log.csv): the run could not be
+    moved in at the end."""
+    out = Path(out)
+    taken = sorted(n for n in command_outputs(kind) if os.path.lexists(out / n) and not (out / n).is_file())
+    if taken:
+        raise UserInputError(f"output folder {str(out)!r} has {taken[0]!r}, which is not a file, where {kind} writes "
+                             "one; move it away or write into another folder (--out DIR, or out= in Python)")
 
 
 def command_outputs(kind: str) -> set[str]:
@@ -178,7 +224,10 @@ def retire_stale_outputs(out: Path, written, names) -> list[Path]:
 
 class ResultWriter:
     """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``, where
-    the files of an earlier ``kind`` run that this one did not write go (``retire_stale_outputs``)."""
+    the files of an earlier ``kind`` run that this one did not write go (``retire_stale_outputs``).
+    The commit is all or nothing: the earlier run's files are first moved aside, and if any move
+    fails (a locked file, a folder under an output's name) every move is undone and the folder
+    keeps the earlier run whole."""
 
     def __init__(self, out: Path, kind: str = "simulate"):
         self.out = Path(out)
@@ -201,19 +250,59 @@ class ResultWriter:
         self._config = config
         self.path("config.toml").write_text(dumps_toml(config))
 
-    def commit(self) -> list[Path]:
-        written = []
-        for item in sorted(self.stage.iterdir()):
-            target = self.out / item.name
-            os.replace(item, target)
-            written.append(target)
-        self.stage.rmdir()
+    def _stale_names(self, written: set[str]) -> set[str]:
+        """What the earlier run in the folder wrote that this one does not replace: this kind's
+        outputs, and for a simulate of another configuration the analysis of the one it replaces."""
         names = command_outputs(self.kind)
         if self.kind == "simulate" and self._earlier_config is not None and self._config is not None \
                 and not same_configuration(self._earlier_config, self._config):
-            names |= command_outputs("analyze")   # the analysis of the configuration this run replaced
-        retire_stale_outputs(self.out, written, names)
-        return written
+            names |= command_outputs("analyze")
+        return names - written
+
+    def commit(self) -> list[Path]:
+        new = sorted(self.stage.iterdir())
+        earlier = [self.out / item.name for item in new if os.path.lexists(self.out / item.name)]
+        earlier += [self.out / n for n in sorted(self._stale_names({item.name for item in new}))
+                    if (self.out / n).is_file()]
+        aside = Path(tempfile.mkdtemp(dir=self.out, prefix=".previous-"))
+        moved, placed = [], []
+        try:
+            for target in earlier:
+                os.replace(target, aside / target.name)
+                moved.append(target)
+            for item in new:
+                os.replace(item, self.out / item.name)
+                placed.append(self.out / item.name)
+        except OSError as err:
+            kept = self._undo(placed, moved, aside)
+            self.discard()
+            name = Path(err.filename or "").name or "a file"
+            reason = err.strerror or str(err)
+            raise UserInputError(
+                f"cannot replace {name!r} in output folder {str(self.out)!r}: {reason}; nothing was changed "
+                + ("(the earlier files are as they were)" if kept else
+                   f"but not every earlier file could be put back: they are in {str(aside)!r}")) from None
+        shutil.rmtree(aside, ignore_errors=True)
+        self.stage.rmdir()
+        return placed
+
+    def _undo(self, placed: list[Path], moved: list[Path], aside: Path) -> bool:
+        """Put the folder back as it was before ``commit``: this run's files back into the stage
+        (``discard`` removes them), the earlier ones back in place. True when all went back."""
+        whole = True
+        for target in placed:
+            try:
+                os.replace(target, self.stage / target.name)
+            except OSError:
+                whole = False
+        for target in moved:
+            try:
+                os.replace(aside / target.name, target)
+            except OSError:
+                whole = False
+        if whole:
+            shutil.rmtree(aside, ignore_errors=True)
+        return whole
 
     def discard(self) -> None:
         shutil.rmtree(self.stage, ignore_errors=True)

@@ -251,12 +251,12 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
     mag.axhline(0, color="k", lw=0.6)
     mag.set_ylabel("|l_i| [dB]")
     mag.set_title("loop gain broken at plant input i, other loops closed (dots: the free arm's gain crossovers)")
-    mag.legend(fontsize=7)
     phase.set_ylabel("∠ l_i [deg]")
     phase.set_xlabel("frequency [Hz]")
     for ax in (mag, phase):
-        ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":")
+        ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)" if ax is mag else None)
         ax.grid(alpha=0.3, which="both")
+    mag.legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig

@@ -23,7 +23,7 @@ from multirate_arm.systems.errors import UserInputError
 from .. import config as cfg
 from ..config import load_config
 from ..outputs.graphviz import export_diagram
-from ..outputs.output import check_study_folder, json_text, prepare_output_dir
+from ..outputs.output import check_study_folder, json_text, prepare_output_dir, read_csv_columns
 from ..outputs.runner import figure_marks, link_resolution, simulate_and_write
 from ..wiring.scenario_builders import build_scenario
 from ..schema import ScenarioConfig, SensorsSection
@@ -175,34 +175,37 @@ def stderr_line(line: str) -> None:
 
 
 class Progress:
-    """One line per finished step: its time, the time elapsed and an estimate of the rest.
+    """One line per finished step: the time elapsed and an estimate of the rest.
 
     ``weights`` (one per step, e.g. simulated seconds per process) set the estimate: the rest
-    takes elapsed × (weight still to run) / (weight done). ``write=None`` is silent.
+    takes elapsed × (weight still to run) / (weight done), said once a tenth of the weight is done
+    (before, the first steps' worker start-up would dominate it). A step's own time is not
+    printed: steps run in parallel, so the time between two lines is not either step's.
+    ``write=None`` is silent.
     """
+
+    #: the share of the weight done before the rest is estimated
+    ESTIMATE_AFTER = 0.1
 
     def __init__(self, weights, write=stderr_line, clock=time.perf_counter):
         self.weights = [float(w) for w in weights]
         self.write = write
         self.clock = clock
-        self.start = self.last = clock()
+        self.start = clock()
         self.count = 0
 
     def done(self, label: str, detail: str = "") -> str:
-        now = self.clock()
-        step, elapsed = now - self.last, now - self.start
-        self.last = now
+        elapsed = self.clock() - self.start
         self.count += 1
         k, n = self.count, len(self.weights)
-        finished = sum(self.weights[:k])
-        rest = sum(self.weights[k:])
+        finished, rest = sum(self.weights[:k]), sum(self.weights[k:])
         if k >= n:
             tail = "done"
-        elif finished > 0:
+        elif finished > 0 and finished >= self.ESTIMATE_AFTER * (finished + rest):
             tail = f"about {elapsed * rest / finished:.0f} s left"
         else:
-            tail = "rest unknown"
-        line = f"[{k}/{n}] {label}: {step:.1f} s{detail}; {elapsed:.0f} s elapsed, {tail}"
+            tail = "the rest estimated after more steps"
+        line = f"[{k}/{n}] {label} done{detail}; {elapsed:.0f} s elapsed, {tail}"
         if self.write is not None:
             self.write(line)
         return line
@@ -230,15 +233,6 @@ def experiment_config(e: Experiment) -> dict:
 def _condition_text(cond) -> str:
     """cond(B_l) for the report: a single-rate baseline has no lifted model (None or NaN)."""
     return f"{cond:.3g}" if cond is not None and np.isfinite(cond) else "none (single-rate, no lifted model)"
-
-
-def read_log(path: Path) -> dict[str, np.ndarray]:
-    """The columns of a run's log.csv."""
-    path = Path(path)
-    with open(path) as f:
-        names = f.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return {name: data[:, k] for k, name in enumerate(names)}
 
 
 def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) -> Path:
@@ -275,7 +269,7 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
         note = f"no SVG rendering ({err})"
     if note and progress is not None:
         progress(note)
-    logs = {e.name: read_log(out / e.name / "log.csv") for e, _ in rows
+    logs = {e.name: read_csv_columns(out / e.name / "log.csv") for e, _ in rows
             if e.name in OVERLAY_RUNS + SETTLING_RUNS + (FLAGSHIP,)}
     overlay = write_error_overlay(out, {n: logs[n] for n in OVERLAY_RUNS if n in logs}, config_of)
     total = time.perf_counter() - tracker.start
@@ -290,7 +284,8 @@ def reproduce(out: str | Path, experiments=EXPERIMENTS, progress=stderr_line) ->
 
 def _experiment_done(tracker: "Progress", name: str, metrics: dict) -> None:
     tracker.done(name, f" (max |e| = {metrics['joints']['joint1']['max_error_rad']:.2e}, "
-                       f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad)")
+                       f"{metrics['joints']['joint2']['max_error_rad']:.2e} rad; simulated in "
+                       f"{metrics['wall_time_s']:.1f} s)")
 
 
 def run_experiments(configs, out: Path, tracker: "Progress", jobs: int) -> list:
