@@ -167,3 +167,34 @@ def test_passivity_design_is_robust_to_the_drawn_model_errors(tmp_path):
         for j in (1, 2):
             assert float(r[f"joint{j}.rest_feedback_torque_std_Nm"]) <= 2.0, (r["run"], j)
         assert float(r["closed_loop_spectral_radius_free"]) < 1 and float(r["closed_loop_spectral_radius_stuck"]) < 1
+
+
+def test_the_distribution_figure_shows_each_draws_rest_error_against_the_criterion():
+    """With rest metrics in the rows, the second panel is each finished draw's max |e| at rest in
+    link counts (the figure the at-rest criterion judges), the 10-count line, and a cross on the
+    draws whose feedback torque spreads over 2 N m; a failed draw is left out of both panels."""
+    count = 4.545e-6
+    rows = [{"run": 0, "status": "ok", "stable": True, "joint1.max_error_rad": 1e-3, "joint2.max_error_rad": 2e-3,
+             "joint1.rest_max_error_rad": 5 * count, "joint2.rest_max_error_rad": 30 * count,
+             "joint1.rest_feedback_torque_std_Nm": 0.5, "joint2.rest_feedback_torque_std_Nm": 3.0},
+            {"run": 1, "status": "ok", "stable": True, "joint1.max_error_rad": 1.5e-3, "joint2.max_error_rad": 1e-3,
+             "joint1.rest_max_error_rad": 8 * count, "joint2.rest_max_error_rad": 2 * count,
+             "joint1.rest_feedback_torque_std_Nm": 0.4, "joint2.rest_feedback_torque_std_Nm": 0.3},
+            {"run": 2, "status": "failed", "stable": False}]
+    summary = mc.summarize(rows, "mr_ff_observer", 0.1, 0, count)
+    assert (summary["settled_runs"], summary["runs"]) == (1, 3)
+    fig = mc.distribution_figure(rows, summary, count)
+    over_run, at_rest = fig.axes
+    points = [line for line in at_rest.get_lines() if line.get_marker() == "o"]
+    np.testing.assert_allclose([sorted(line.get_ydata()) for line in points], [[5, 8], [2, 30]], rtol=1e-12)
+    (crosses,) = [line for line in at_rest.get_lines() if line.get_marker() == "x"]
+    np.testing.assert_allclose(crosses.get_ydata(), [30], rtol=1e-12)            # joint 2 of draw 0 hunts
+    assert 10.0 in [line.get_ydata()[0] for line in at_rest.get_lines() if len(line.get_ydata()) == 2]
+    assert at_rest.get_title().startswith("at rest, from 0.3 s after the move: 1 of 3 within 10 counts")
+    assert over_run.get_title() == "over the run: 2 of 3 stable, 1 failed (not shown)"
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    # without a count (or rest metrics) one panel, as before
+    fig = mc.distribution_figure(rows, summary)
+    assert len(fig.axes) == 1
+    plt.close(fig)

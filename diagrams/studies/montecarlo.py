@@ -8,7 +8,9 @@ row per draw (its factors, status, ``stable`` and every metric), written as resu
 A run is *stable* when it finished without diverging and its link error stayed below
 ``STABLE_ERROR_RAD`` on both joints. ``summary.json`` holds the counts and the median and
 worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
-per joint, as a strip plot with its median. The command prints every file written; one
+per joint, as a strip plot with its median, and where the runs reach the rest window each draw's
+max error at rest in link counts against the at-rest criterion (``settled``), the draws that
+hunt crossed. The command prints every file written; one
 progress line per finished draw goes to stderr (``--quiet``: none).
 """
 
@@ -22,6 +24,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
+from ..outputs.metrics import REST_ERROR_AFTER_S
 from ..progress import Progress
 from ..config import RUNS
 from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute, plotting_preloaded,
@@ -117,7 +120,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
     ticker.done(f"{summary['stable_runs']} stable")
     (out / "summary.json").write_text(json_text(summary))
-    figure = plot_distribution(sink.rows, summary, out / "montecarlo.png")
+    figure = plot_distribution(sink.rows, summary, out / "montecarlo.png", link_resolution(base))
     if files is not None:
         files += [out / "montecarlo.csv", out / "summary.json", figure]
     return summary
@@ -125,45 +128,78 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
 
 def max_errors(rows) -> dict[str, np.ndarray]:
     """{joint: max link errors [rad] of the finished draws, in draw order} (failed draws left out)."""
-    done = sorted((r for r in rows if r["status"] == "ok"), key=lambda r: r["run"])
+    done = _finished(rows)
     joints = sorted({k.split(".")[0] for r in done for k in r if k.startswith("joint") and k.endswith(".max_error_rad")})
     return {j: np.array([float(r[f"{j}.max_error_rad"]) for r in done]) for j in joints}
 
 
-def plot_distribution(rows, summary: dict, path: Path) -> Path:
+def plot_distribution(rows, summary: dict, path: Path, count: float | None = None) -> Path:
     """Write ``distribution_figure`` to ``path`` (PNG); returns the path."""
     from ..outputs.plotting import save
 
-    return save(distribution_figure(rows, summary), path.with_suffix(""), ("png",))[0]
+    return save(distribution_figure(rows, summary, count), path.with_suffix(""), ("png",))[0]
 
 
-def distribution_figure(rows, summary: dict):
+def _finished(rows) -> list[dict]:
+    return sorted((r for r in rows if r["status"] == "ok"), key=lambda r: r["run"])
+
+
+def _strip(ax, values: dict, rng, marker="o", **style) -> None:
+    """Per joint k at x = k, the values of the draws jittered (fixed seed) and their median bar."""
+    for k, (joint, e) in enumerate(values.items()):
+        x = k + rng.uniform(-0.15, 0.15, size=e.size)
+        ax.plot(x, e, marker, linestyle="none", alpha=0.7, color=f"C{k}", **style)
+        if e.size:
+            ax.hlines(np.median(e), k - 0.3, k + 0.3, colors="k", linewidth=2, label="median" if k == 0 else None)
+    ax.set_xticks(range(len(values)), [f"joint {j[5:]}" for j in values])
+    ax.set_xlim(-0.6, max(len(values), 1) - 0.4)
+    ax.set_yscale("log")
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+
+
+def distribution_figure(rows, summary: dict, count: float | None = None):
     """Per joint, the max link error of each finished draw (a strip plot, log scale, the
-    median as a bar) and the stability bound ``STABLE_ERROR_RAD``."""
+    median as a bar) and the stability bound ``STABLE_ERROR_RAD``; with ``count`` (the link
+    encoder's resolution [rad]) and a log that reaches the rest window, a second panel: each
+    draw's max |e| at rest in counts against the ``REST_COUNTS`` line of the at-rest criterion
+    (``settled``), the draws whose std(u_fb) exceeds ``REST_TORQUE_STD_NM`` crossed."""
     from ..outputs.plotting import plt
 
     errors = max_errors(rows)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    rng = np.random.default_rng(0)          # jitter only, fixed: the same figure every time
-    for k, (joint, e) in enumerate(errors.items()):
-        x = k + rng.uniform(-0.15, 0.15, size=e.size)
-        ax.plot(x, e, "o", linestyle="none", alpha=0.7, label=None)
-        if e.size:
-            ax.hlines(np.median(e), k - 0.3, k + 0.3, colors="k", linewidth=2,
-                      label="median" if k == 0 else None)
+    done = _finished(rows)
+    joints = list(errors)
+    rest = count is not None and bool(done) and all(r.get(f"{j}.rest_max_error_rad") not in (None, "")
+                                                    for r in done for j in joints)
+    fig, axes = plt.subplots(1, 2 if rest else 1, figsize=(11.5 if rest else 6.4, 4.4), squeeze=False)
+    ax = axes[0, 0]
+    _strip(ax, errors, np.random.default_rng(0))   # jitter only, fixed: the same figure every time
     ax.axhline(STABLE_ERROR_RAD, color="tab:red", linestyle="--", linewidth=1,
                label=f"stability bound {STABLE_ERROR_RAD} rad")
-    ax.set_xticks(range(len(errors)), [f"joint {j[5:]}" for j in errors])
-    ax.set_xlim(-0.6, max(len(errors), 1) - 0.4)
-    ax.set_yscale("log")
     ax.set_ylabel("max link error $\\max|q_d - q|$ per draw [rad]")
-    failed = summary["runs"] - sum(1 for r in rows if r["status"] == "ok")
-    ax.set_title(f"{summary['scenario']}: controllers' model off by up to ±{100 * summary['spread']:g} %, "
-                 f"{summary['runs']} draws (seed {summary['seed']}), {summary['stable_runs']} stable"
+    failed = summary["runs"] - len(done)
+    ax.set_title(f"over the run: {summary['stable_runs']} of {summary['runs']} stable"
                  + (f", {failed} failed (not shown)" if failed else ""), fontsize=9)
-    ax.grid(True, which="both", axis="y", alpha=0.3)
-    # below the axes, off the data (inside, "best" still sat on the median bars)
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, frameon=False)
+    if rest:
+        ax = axes[0, 1]
+        at_rest = {j: np.array([float(r[f"{j}.rest_max_error_rad"]) / count for r in done]) for j in joints}
+        rng = np.random.default_rng(1)
+        _strip(ax, at_rest, rng)
+        label = f"std($u_{{fb}}$) > {REST_TORQUE_STD_NM:g} N m (hunts)"
+        for k, (joint, e) in enumerate(at_rest.items()):
+            hunt = np.array([float(r[f"{joint}.rest_feedback_torque_std_Nm"]) > REST_TORQUE_STD_NM for r in done])
+            if hunt.any():
+                ax.plot(np.full(hunt.sum(), k + 0.22), e[hunt], "x", color="tab:red", linestyle="none", label=label)
+                label = None
+        ax.axhline(REST_COUNTS, color="k", linestyle=":", linewidth=1, label=f"{REST_COUNTS} link-encoder counts")
+        ax.set_ylabel("max $|q_d - q|$ at rest per draw [link-encoder counts]")
+        ax.set_title(f"at rest, from {REST_ERROR_AFTER_S:g} s after the move: {summary.get('settled_runs', 0)} of "
+                     f"{summary['runs']} within {REST_COUNTS} counts with std($u_{{fb}}$) ≤ {REST_TORQUE_STD_NM:g} N m "
+                     f"({summary.get('settled_at_floor_runs', 0)} of its floor)", fontsize=9)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
+    fig.suptitle(f"{summary['scenario']}: the controllers' model off by up to ±{100 * summary['spread']:g} %, "
+                 f"{summary['runs']} draws (seed {summary['seed']})", fontsize=10)
+    fig.tight_layout()
     return fig
 
 
