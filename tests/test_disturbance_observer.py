@@ -244,17 +244,20 @@ def test_prior_at_start_makes_the_first_event_a_pure_correction(model):
                                    xp + obs.L @ (y - obs.C_a @ xp), rtol=1e-12, atol=1e-15)
 
 
-def test_friction_at_rest_model_keeps_the_error_dynamics_stable():
+@pytest.mark.parametrize("sets, measured", [([], 0.9922), (['observer.gain="poles"'], 0.9969)])
+def test_friction_at_rest_model_keeps_the_error_dynamics_stable(sets, measured):
     """The gain designed on the §3 model must also stabilize the at-rest prediction model
-    (Coulomb slope DC/ε added to the dampings): spectral radius below 1 (measured 0.997)."""
+    (Coulomb slope DC/ε added to the dampings): spectral radius below the 0.999 the observer
+    requires (DESIGN §6: measured 0.9922 with the default Kalman gain, 0.9969 with Table 2's
+    poles), for the gain the scenario builds."""
     from multirate_arm.diagrams.wiring import controllers as ctl
     from multirate_arm.diagrams.config import load_config
     from multirate_arm.systems.feedforward.trajectory import flagship_move
 
-    config = load_config("mr_ff_observer")
+    config = load_config("mr_ff_observer", sets=sets)
     cm = ctl.controller_model(config)
     (A_r, _), at_rest = ctl.friction_at_rest_model(config, cm, flagship_move(), "link", "motor")
-    obs = DisturbanceObserver(cm.linear)
+    obs = ctl.observer_design(config, cm)
     radius = max(abs(np.linalg.eigvals((np.eye(10) - obs.L @ obs.C_a) @ A_r)))
-    assert radius < 1.0
+    assert radius < 0.999 and radius == pytest.approx(measured, abs=5e-4)
     assert at_rest[0] and at_rest[-1] and not at_rest[300]   # rest before and after the move
