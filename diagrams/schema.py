@@ -312,7 +312,7 @@ class FaultsSection(Section):
 
     stuck_t: float = setting(-1.0, "encoder stuck at its last reading from this time", "s", rule="time")
     stuck_channel: str = setting("motor1", "the stuck encoder", allowed=("motor1", "motor2", "link1", "link2"))
-    glitch_t: float = setting(-1.0, "one reading off by glitch_counts at this sample", "s", rule="time")
+    glitch_t: float = setting(-1.0, "one reading off by glitch_counts: the sample at this time, or the first after it", "s", rule="time")
     glitch_channel: str = setting("motor1", "the glitching encoder", allowed=("motor1", "motor2", "link1", "link2"))
     glitch_counts: float = setting(200.0, "size of the glitch", "encoder counts")
     noise_t: float = setting(-1.0, "Gaussian measurement noise on every encoder from this time", "s", rule="time")

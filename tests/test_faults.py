@@ -42,6 +42,36 @@ def test_glitch_is_one_sample_of_the_given_counts():
         np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
 
 
+def test_a_glitch_between_samples_falls_on_the_next_sample_not_the_nearest():
+    """glitch_t = 0.0505 (nearer to sample 25 at 0.05 than to 26): the reading off is sample 26's,
+    the first taken at or after the fault's start; with a schedule's instants (``sample_instant``,
+    here every 8 ms while the base tick is 2 ms) the first of those instants at or after it."""
+    f = SensorFaults(TS, RES, NAMES, 1.0, glitch=(0.0505, "motor2", 200.0))
+    ctx = f.CreateDefaultContext()
+    f.get_input_port().FixValue(ctx, np.zeros(4))
+    for k, expected in ((25, 0.0), (26, 200 * 2e-5), (27, 0.0)):
+        ctx.SetTime(k * TS)
+        np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
+    every_8_ms = lambda t: float(np.ceil(t / 0.008 - 1e-9)) * 0.008  # noqa: E731
+    f = SensorFaults(TS, RES, NAMES, 1.0, glitch=(0.0505, "motor2", 200.0), sample_instant=every_8_ms)
+    ctx = f.CreateDefaultContext()
+    f.get_input_port().FixValue(ctx, np.zeros(4))
+    for t, expected in ((0.048, 0.0), (0.052, 0.0), (0.056, 200 * 2e-5), (0.064, 0.0)):
+        ctx.SetTime(t)
+        np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
+
+
+def test_a_glitch_on_a_sampling_schedule_is_read_and_flagged():
+    """scheduled_observer samples every 8 ms from 0.192 s (0.496, 0.504, ...): a glitch at 0.5 s
+    was never read (it was applied around the nearest 2 ms tick); it is now the reading at 0.504 s,
+    flagged in that sample."""
+    config = load_config("scheduled_observer", None, ["sim.t_final=1.2", "faults.glitch_t=0.5",
+                                                       "faults.glitch_counts=300.0"])
+    _, result, metrics = simulate_config(config)
+    assert metrics["fault_flag_time_s"] == pytest.approx(0.504, abs=1e-9)
+    assert metrics["fault_detection_time_s"] == pytest.approx(0.004, abs=1e-9)
+
+
 def test_noise_is_seeded_and_starts_at_noise_t():
     a = SensorFaults(TS, RES, NAMES, 1.0, noise=(0.01, 2.0, 42))
     b = SensorFaults(TS, RES, NAMES, 1.0, noise=(0.01, 2.0, 42))

@@ -58,8 +58,9 @@ def measured_resolution(config: ScenarioConfig, params: ArmParameters) -> np.nda
     return {"motor": res[:nj], "link": res[nj:], "both": res}[config.feedback.measurement]
 
 
-def sensor_fault_factory(config: ScenarioConfig, nj: int):
-    """A factory of the configured ``SensorFaults`` (or None when every fault is off)."""
+def sensor_fault_factory(config: ScenarioConfig, nj: int, clock=None):
+    """A factory of the configured ``SensorFaults`` (or None when every fault is off); ``clock``:
+    a schedule's ``SampleClock`` (its sample instants are the readings a glitch falls on)."""
     f = config.faults
     stuck = (f.stuck_t, f.stuck_channel) if f.stuck_t >= 0 else None
     glitch = (f.glitch_t, f.glitch_channel, f.glitch_counts) if f.glitch_t >= 0 else None
@@ -69,17 +70,19 @@ def sensor_fault_factory(config: ScenarioConfig, nj: int):
     Ts = config.timing.Ts
     names = [f"motor{i + 1}" for i in range(nj)] + [f"link{i + 1}" for i in range(nj)]
     t_final = config.sim.t_final
-    return lambda resolution: SensorFaults(Ts, resolution, names, t_final, stuck, glitch, noise)
+    instant = None if clock is None else clock.first_instant_at_or_after
+    return lambda resolution: SensorFaults(Ts, resolution, names, t_final, stuck, glitch, noise, instant)
 
 
 def add_encoders(builder, config: ScenarioConfig, params: ArmParameters, link_side_state_port,
-                 sample_hold=None) -> EncoderPorts:
+                 sample_hold=None, clock=None) -> EncoderPorts:
     """``sample_hold``: the sampler factory of a schedule (``add_quantized_encoders``), default a ZOH
-    at T_s, left out where the logger records at T_s itself (``log_encoder_readings``)."""
+    at T_s, left out where the logger records at T_s itself (``log_encoder_readings``); ``clock``:
+    the schedule's ``SampleClock`` (``sensor_fault_factory``)."""
     from .simulation import internal_log_period
 
     encoders = add_quantized_encoders(builder, params, config.sensors.motor_ppr, config.sensors.link_ppr,
-                                      config.timing.Ts, faults=sensor_fault_factory(config, params.num_joints),
+                                      config.timing.Ts, faults=sensor_fault_factory(config, params.num_joints, clock),
                                       sample_hold=sample_hold, hold=internal_log_period(config) != config.timing.Ts)
     builder.Connect(link_side_state_port, encoders.GetInputPort("link_side_state"))
     return encoders
@@ -134,7 +137,7 @@ def gravity_equilibrium(plant, indices: ArmIndices, params: ArmParameters, q0) -
     return np.concatenate([phi0, q0, np.zeros(2 * nj)]), G
 
 
-def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_hold=None) -> ArmHandles:
+def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_hold=None, clock=None) -> ArmHandles:
     """Add the full nonlinear arm of ``config`` (plant.*, sensors.*, disturbance.*, sim.q0).
 
     The plant is the generated two-link arm, the flexible form of a rigid ``plant.urdf``
@@ -145,7 +148,7 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     ``params.torque_limit`` (the URDF's effort limits unless plant.torque_limit overrides
     them); ``applied_torque`` is what the plant receives (the command itself where nothing
     saturates, once connected). ``x0``: rest at sim.q0 at the
-    gravity equilibrium, ``hold_torque`` G(q0) its holding torque. ``sample_hold``: see
+    gravity equilibrium, ``hold_torque`` G(q0) its holding torque. ``sample_hold``, ``clock``: see
     :func:`add_encoders`."""
     params = cfg.arm_parameters(config, "plant")
     urdf_path = None if params.rigid_urdf else (config.plant.urdf or None)
@@ -166,7 +169,7 @@ def add_simulated_arm(builder: DiagramBuilder, config: ScenarioConfig, sample_ho
     builder.Connect(friction.generalized_force, plant.get_applied_generalized_force_input_port())
     link_state = builder.AddNamedSystem("link_side_state", MatrixGain(indices.link_side_map()))
     builder.Connect(plant.get_state_output_port(), link_state.get_input_port())
-    encoders = add_encoders(builder, config, params, link_state.get_output_port(), sample_hold)
+    encoders = add_encoders(builder, config, params, link_state.get_output_port(), sample_hold, clock)
     saturation_input, applied = add_torque_saturation(builder, config, params, plant.get_actuation_input_port())
     if isinstance(plant, MultibodyPlant):
         x0, hold = gravity_equilibrium(plant, indices, params, list(config.sim.q0))

@@ -35,7 +35,7 @@ from .simulation import Scenario
 class _LinearArm:
     """The §3 linear model standing in for the arm, with the same encoder and torque ports."""
 
-    def __init__(self, builder, config, sample_hold=None):
+    def __init__(self, builder, config, sample_hold=None, clock=None):
         self.params = cfg.arm_parameters(config, "plant")
         nj = self.params.num_joints
         model = linear_model(self.params, list(config.model.q_star))
@@ -43,7 +43,7 @@ class _LinearArm:
         self.system = builder.AddNamedSystem("linear_plant", LinearSystem(
             model.A, model.B, np.eye(n), np.zeros((n, nj))))
         self.link_side_state = self.system
-        self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port(), sample_hold)
+        self.encoders = add_encoders(builder, config, self.params, self.system.get_output_port(), sample_hold, clock)
         self.torque_input, self.applied_torque = add_torque_saturation(
             builder, config, self.params, self.system.get_input_port())
 
@@ -138,24 +138,25 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         ctl.lqr_weights(config, model.params)   # a two-joint weight set on another arm: refused before any design
     # A sampling schedule (§9): the simulation's clock is its base tick, the systems follow it.
     schedule = sched.run_schedule(config, model, trajectory)
-    timing = sample_hold = None
+    timing = sample_hold = clock = None
     run_config = config
     if schedule is not None:
         timing = sched.scheduled_timing(config, model, trajectory, schedule, fb_kind != "none")
         run_config = sched.clock_config(config, schedule)
         from multirate_arm.systems.scheduling.scheduled_observer import ScheduledSampleHold
 
-        sample_hold = lambda size: ScheduledSampleHold(timing.clock, size)  # noqa: E731
+        clock = timing.clock
+        sample_hold = lambda size: ScheduledSampleHold(clock, size)  # noqa: E731
     scenario = Scenario(run_config, builder)
     if plant_kind != "linear":
-        arm = add_simulated_arm(builder, run_config, sample_hold)
+        arm = add_simulated_arm(builder, run_config, sample_hold, clock)
     else:
         if config.disturbance.torque and any(config.disturbance.torque):
             raise UserInputError("sim.plant = \"linear\" has no disturbance input; set disturbance.torque to zeros")
         if config.plant.gravity:
             raise UserInputError("sim.plant = \"linear\" is the §3 model at q* without gravity; set plant.gravity = "
                                  "false (or sim.plant = \"full\" for the arm under gravity)")
-        arm = _LinearArm(builder, run_config, sample_hold)
+        arm = _LinearArm(builder, run_config, sample_hold, clock)
     scenario.arm = arm
     nj = arm.params.num_joints
     scenario.reference = trajectory

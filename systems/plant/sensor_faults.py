@@ -4,13 +4,15 @@
 on one named channel or on all for the noise):
 
 * **stuck**: from ``stuck_t`` the channel keeps the reading it had at ``stuck_t``;
-* **glitch**: the one sample at ``glitch_t`` is off by ``glitch_counts`` encoder counts;
+* **glitch**: the one sample at ``glitch_t``, or the first after it where ``glitch_t`` is not a
+  sampling instant, is off by ``glitch_counts`` encoder counts;
 * **noise**: from ``noise_t`` every channel gets Gaussian noise of ``noise_counts`` counts
   standard deviation, from a seeded table (the same seed gives the same run).
 
 Ports: input ``angles`` (p), output ``faulty_angles`` (p). The output is read by the discrete
-systems at their sampling instants; it depends on time (samples k = round(t/T_s)), the input
-and the captured stuck value (a discrete state set by an event at ``stuck_t``).
+systems at their sampling instants (k T_s, or a schedule's instants: ``sample_instant``); it
+depends on time, the input and the captured stuck value (a discrete state set by an event at
+``stuck_t``).
 """
 
 from __future__ import annotations
@@ -23,10 +25,17 @@ from ..errors import UserInputError
 _NEVER = 1e12
 
 
+def grid_instant(Ts: float):
+    """The first instant k T_s at or after t (to 1e-9 of a period): the samples of a fixed T_s."""
+    return lambda t: float(np.ceil(t / Ts - 1e-9)) * Ts
+
+
 class SensorFaults(LeafSystem):
     def __init__(self, Ts: float, resolution, channel_names, t_final: float,
-                 stuck=None, glitch=None, noise=None):
-        """stuck = (t, channel); glitch = (t, channel, counts); noise = (t, counts, seed)."""
+                 stuck=None, glitch=None, noise=None, sample_instant=None):
+        """stuck = (t, channel); glitch = (t, channel, counts); noise = (t, counts, seed);
+        ``sample_instant``: t ↦ the first sampling instant at or after t (default the k T_s grid,
+        ``grid_instant``; a schedule's clock for a scheduled run, whose T_s is its base tick)."""
         super().__init__()
         names = list(channel_names)
         p = len(names)
@@ -39,8 +48,9 @@ class SensorFaults(LeafSystem):
             return names.index(channel)
 
         self._stuck_t, self._stuck_i = (np.inf, 0) if stuck is None else (float(stuck[0]), index(stuck[1], "faults.stuck_channel"))
-        self._glitch_k, self._glitch_i, self._glitch = (-1, 0, 0.0) if glitch is None else (
-            int(round(glitch[0] / self._Ts)), index(glitch[1], "faults.glitch_channel"), float(glitch[2]))
+        at = sample_instant or grid_instant(self._Ts)
+        self._glitch_at, self._glitch_i, self._glitch = (-np.inf, 0, 0.0) if glitch is None else (
+            at(float(glitch[0])), index(glitch[1], "faults.glitch_channel"), float(glitch[2]))
         self._noise = None
         if noise is not None:
             t0, counts, seed = noise
@@ -67,7 +77,7 @@ class SensorFaults(LeafSystem):
         k = int(round(t / self._Ts))
         if t > self._stuck_t:
             y[self._stuck_i] = context.get_discrete_state(self._held).GetAtIndex(self._stuck_i)
-        if k == self._glitch_k and abs(t - k * self._Ts) < 0.25 * self._Ts:
+        if abs(t - self._glitch_at) < 0.25 * self._Ts:
             y[self._glitch_i] += self._glitch * self._res[self._glitch_i]
         if self._noise is not None:
             y += self._noise[min(k, len(self._noise) - 1)]
