@@ -34,6 +34,7 @@ import math
 import multiprocessing
 import os
 import platform
+import re
 import pstats
 import subprocess
 import sys
@@ -641,6 +642,22 @@ def _rounds(row: dict) -> str:
     return f", median of {n} rounds' shares" if row.get("share_of_local_per_round") else f", fastest of {n} rounds"
 
 
+def shown_value(row: dict) -> str:
+    """An acceptance row's value as printed: 3 significant digits, more where 3 would contradict
+    its verdict (19.997× is a MISS of ">= 20", not "20 x")."""
+    if row["value"] is None:
+        return "–"
+    found = re.match(r"\s*([<>]=)\s*([0-9.eE+-]+)", row["goal"])
+    for digits in range(3, 10):
+        text = f"{row['value']:.{digits}g}"
+        if found is None or row["result"] is None:
+            break
+        shown, bound = float(text), float(found.group(2))
+        if (shown >= bound if found.group(1) == ">=" else shown <= bound) == (row["result"] == "PASS"):
+            break
+    return f"{text} {row['unit']}".strip()
+
+
 def acceptance(r: dict) -> list[dict]:
     """The issue's acceptance figures, each with its goal and PASS / MISS (None: not measured)."""
     rows = []
@@ -991,8 +1008,7 @@ def markdown(r: dict) -> str:
                      f"{row['runs_per_s']:.2f} runs/s ({row['runs_per_s_including_start']:.2f} with pool start) |")
     lines += ["", "| acceptance (issue) | measured | goal | |", "|---|---|---|---|"]
     for a in r.get("acceptance", []):
-        value = "–" if a["value"] is None else f"{a['value']:.3g} {a['unit']}".strip()
-        lines.append(f"| {a['measure']} | {value} | {a['goal']} | {a['result'] or ''} |")
+        lines.append(f"| {a['measure']} | {shown_value(a)} | {a['goal']} | {a['result'] or ''} |")
     pf = pe.get("fused_controller")
     if pf:
         lines += ["", f"Controller update ({pf.get('system', 'FusedController')}, one per T_s, replacing {pf['replaces']}): "

@@ -22,6 +22,13 @@ from .schema import TABLE1_KEYS, ScenarioConfig, table1_key_error
 #: ``reproduce`` writes its report to results/ (README), so a run never lands in an experiment's folder
 RUNS = "runs"
 
+
+def default_folder(scenario: str, suffix: str = "", prefix: str = "") -> Path:
+    """A command's output folder when --out is not given: runs/<prefix><scenario><suffix>, the
+    scenario a shipped name or a scenario file's stem (an edited copy of a shipped scenario,
+    whose scenario.name is still the shipped one, does not write into that scenario's folder)."""
+    return Path(RUNS) / f"{prefix}{Path(scenario).stem}{suffix}"
+
 _SCENARIO_PACKAGE = "multirate_arm.diagrams"
 
 

@@ -213,3 +213,16 @@ def test_dask_share_is_paired_round_by_round():
     assert shares == pytest.approx([10.0 / 12.0, 1.0], rel=1e-15)
     assert benchmark.round_order(["a", "b", "c"], 0) == ["a", "b", "c"]
     assert benchmark.round_order(["a", "b", "c"], 1) == ["c", "b", "a"]
+
+
+def test_an_acceptance_value_is_printed_with_the_digits_its_verdict_needs():
+    """19.997× against ">= 20" is a MISS: printed as 20 it would read as met."""
+    from multirate_arm.benchmarks.bench import shown_value
+
+    row = {"value": 19.997, "unit": "x real time", "goal": ">= 20", "result": "MISS"}
+    assert shown_value(row) == "19.997 x real time"
+    assert shown_value({**row, "value": 20.04, "result": "PASS"}) == "20 x real time"
+    assert shown_value({"value": 0.5004, "unit": "counts", "goal": "<= 0.5 count", "result": "MISS"}) == "0.5004 counts"
+    assert shown_value({"value": 0.4996, "unit": "counts", "goal": "<= 0.5 count", "result": "PASS"}) == "0.5 counts"
+    assert shown_value({"value": 1.234, "unit": "x", "goal": "(reference)", "result": None}) == "1.23 x"
+    assert shown_value({"value": None, "unit": "x", "goal": ">= 2", "result": None}) == "–"

@@ -289,6 +289,16 @@ def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monke
     monkeypatch.chdir(tmp_path)
     assert main(["simulate", "open_loop", "--set", "sim.t_final=0.2"]) == 0
     assert (tmp_path / "runs" / "open_loop" / "log.csv").is_file()
+    # an edited copy of a shipped scenario (`config open_loop > mine.toml`, its scenario.name still
+    # open_loop) goes to runs/mine, not into the shipped scenario's folder
+    from multirate_arm.diagrams.config import load_config as load
+    from multirate_arm.diagrams.schema import annotated_toml
+
+    (tmp_path / "mine.toml").write_text(annotated_toml(load("open_loop", sets=["sim.t_final=0.3"]).to_dict()))
+    before = (tmp_path / "runs" / "open_loop" / "log.csv").read_bytes()
+    assert main(["simulate", str(tmp_path / "mine.toml")]) == 0
+    assert (tmp_path / "runs" / "mine" / "log.csv").is_file()
+    assert (tmp_path / "runs" / "open_loop" / "log.csv").read_bytes() == before
     # the Python API refuses before it runs
     import multirate_arm as mra
     from multirate_arm.systems.errors import UserInputError

@@ -29,7 +29,6 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
-from ..config import RUNS
 from ..schema import ScenarioConfig
 from ..wiring.simulation import controller_system
 
@@ -41,7 +40,7 @@ def add_arguments(p) -> None:
     from ..config import add_config_arguments
 
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO, a scenario file's name without .toml)")
 
 
 def _complex_list(values) -> list:
@@ -329,8 +328,7 @@ def summary_lines(info: dict) -> list[str]:
 
 def command(args) -> int:
     config = cfg.load_config(args.scenario, args.config, args.sets)
-    name = config.scenario.name
-    written, info = write_analysis(config, Path(args.out or Path(RUNS) / name))
+    written, info = write_analysis(config, Path(args.out or cfg.default_folder(args.scenario)))
     for line in summary_lines(info):
         print(line)
     for path in written:

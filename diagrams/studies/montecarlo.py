@@ -26,7 +26,6 @@ from multirate_arm.systems.errors import UserInputError
 from .. import config as cfg
 from ..outputs.metrics import REST_ERROR_AFTER_S
 from ..progress import Progress
-from ..config import RUNS
 from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute, plotting_preloaded,
                     start_worker_server)
 from ..schema import ScenarioConfig
@@ -254,7 +253,7 @@ def add_arguments(p) -> None:
 def command(args) -> int:
     import os
 
-    out = Path(args.out or Path(RUNS) / f"montecarlo_{Path(args.scenario).stem}")
+    out = Path(args.out or cfg.default_folder(args.scenario, prefix="montecarlo_"))
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     files: list[Path] = []
     summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..schema import ScenarioConfig
-from ..config import RUNS
+from ..config import default_folder
 
 
 def add_arguments(p) -> None:
@@ -92,7 +92,7 @@ def command(args) -> int:
     name = config.scenario.name
     require_tracking(config, "schedule chooses the sampling period along a tracking scenario's reference")
     design, trajectory, fixed, auto = design_schedule(config)   # before any folder is made
-    out = prepare_output_dir(args.out or Path(RUNS) / f"{name}_schedule")
+    out = prepare_output_dir(args.out or default_folder(args.scenario, suffix="_schedule"))
     check_output_names(out, "schedule")
     writer = ResultWriter(out, kind="schedule")
     info = {

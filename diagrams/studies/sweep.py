@@ -55,7 +55,7 @@ from pathlib import Path
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
-from ..config import RUNS
+from ..config import default_folder
 from ..progress import Progress
 from ..schema import ScenarioConfig
 
@@ -1068,7 +1068,7 @@ def command(args) -> int:
 
     Prints every file written (stdout), then the warnings and failed runs (stderr)."""
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    out = Path(args.out or Path(RUNS) / f"sweep_{Path(args.scenario).stem}")
+    out = Path(args.out or default_folder(args.scenario, prefix="sweep_"))
     try:
         result = sweep(args.scenario, args.varies, jobs, out, args.config, args.sets,
                        quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False),
