@@ -644,17 +644,24 @@ def _rounds(row: dict) -> str:
 
 def shown_value(row: dict) -> str:
     """An acceptance row's value as printed: 3 significant digits, more where 3 would contradict
-    its verdict (19.997× is a MISS of ">= 20", not "20 x")."""
+    a verdict that is the value against its bound (19.997× is a MISS of ">= 20", not "20 x"); a
+    verdict that also depends on something else (a sweep's exit status) keeps 3."""
     if row["value"] is None:
         return "–"
+    text = f"{row['value']:.3g}"
     found = re.match(r"\s*([<>]=)\s*([0-9.eE+-]+)", row["goal"])
-    for digits in range(3, 10):
-        text = f"{row['value']:.{digits}g}"
-        if found is None or row["result"] is None:
-            break
-        shown, bound = float(text), float(found.group(2))
-        if (shown >= bound if found.group(1) == ">=" else shown <= bound) == (row["result"] == "PASS"):
-            break
+    if found is not None and row["result"] is not None:
+        bound, at_least = float(found.group(2)), found.group(1) == ">="
+
+        def meets(v: float) -> bool:
+            return v >= bound if at_least else v <= bound
+
+        verdict = row["result"] == "PASS"
+        if meets(row["value"]) == verdict:
+            for digits in range(4, 18):
+                if meets(float(text)) == verdict:
+                    break
+                text = f"{row['value']:.{digits}g}"
     return f"{text} {row['unit']}".strip()
 
 

@@ -46,7 +46,7 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the shipped scenarios")
     p = sub.add_parser("simulate", help="run one scenario; writes log.csv, metrics.json, config.toml, figures")
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO, a scenario file's name without .toml)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     add_config_arguments(p)
     p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10)")
@@ -150,7 +150,7 @@ def cmd_simulate(args) -> int:
 
     config = load_config(args.scenario, args.config, args.sets)
     name = config.scenario.name
-    written, metrics = simulate_and_write(config, Path(args.out or default_folder(args.scenario)), name)
+    written, metrics = simulate_and_write(config, Path(args.out or default_folder(name)), name)
     for path in written:
         print(path)
     for line in headline(metrics):

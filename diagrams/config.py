@@ -23,11 +23,11 @@ from .schema import TABLE1_KEYS, ScenarioConfig, table1_key_error
 RUNS = "runs"
 
 
-def default_folder(scenario: str, suffix: str = "", prefix: str = "") -> Path:
-    """A command's output folder when --out is not given: runs/<prefix><scenario><suffix>, the
-    scenario a shipped name or a scenario file's stem (an edited copy of a shipped scenario,
-    whose scenario.name is still the shipped one, does not write into that scenario's folder)."""
-    return Path(RUNS) / f"{prefix}{Path(scenario).stem}{suffix}"
+def default_folder(name: str, suffix: str = "", prefix: str = "") -> Path:
+    """A command's output folder when --out is not given: runs/<prefix><name><suffix>, ``name``
+    the run's name (``scenario.name``: a shipped scenario's name or a scenario file's stem unless
+    the file sets it) or, for a study, the scenario argument's stem."""
+    return Path(RUNS) / f"{prefix}{name}{suffix}"
 
 _SCENARIO_PACKAGE = "multirate_arm.diagrams"
 

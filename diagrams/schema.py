@@ -621,10 +621,14 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     _COUNT_SOURCE.clear()
     if joints is not None:
         _COUNT_SOURCE["source"] = f" of plant.urdf: {', '.join(joints)}"
-        # a Table 1 key the user set is the first thing to say (before the per-joint lengths)
-        for where in (f"{table}.{key}" for table in ("plant", "model") for key in TABLE1_KEYS):
-            if where in explicit:
-                raise table1_key_error(where)
+        # a Table 1 key the user set to another value than its default is the first thing to say
+        # (before the per-joint lengths); at its default (a `config` dump) it is what the URDF replaces
+        defaults = {f.name: f.default for f in fields(SECTIONS["plant"])}
+        for table, key in ((t, k) for t in ("plant", "model") for k in TABLE1_KEYS):
+            value = raw[table].get(key)
+            changed = value is not None if table == "model" else value != defaults[key]
+            if f"{table}.{key}" in explicit and changed:
+                raise table1_key_error(f"{table}.{key}")
     sections = {}
     for table, cls in SECTIONS.items():
         values = {}

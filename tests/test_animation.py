@@ -138,8 +138,8 @@ def test_animate_writes_a_self_contained_replay_of_the_log(run_dir, capsys):
     ("file", "is a file, not a folder"),
     ("no_log", "has no log.csv"),
     ("no_config", "has no config.toml"),
-    ("bad_log", "row 1 holds a value that is not a number; not a log.csv as simulate writes it"),
-    ("cut_log", "row 2 has 1 values, the header names 2 columns (the file is cut short or damaged)"),
+    ("bad_log", "line 2 holds a value that is not a number; not a log.csv as simulate writes it"),
+    ("cut_log", "line 4 has 1 value, the header names 2 columns (the file is cut short or damaged)"),
 ])
 def test_bad_run_dir(tmp_path, capsys, setup, message):
     folder = tmp_path / "run"
@@ -152,7 +152,7 @@ def test_bad_run_dir(tmp_path, capsys, setup, message):
         if setup == "bad_log":
             (folder / "log.csv").write_text("t,q1\nx,y\n")
         elif setup == "cut_log":      # a log cut mid-row (numpy's own message advised `usecols`)
-            (folder / "log.csv").write_text("t,q1\n0,0\n0.002\n")
+            (folder / "log.csv").write_text("t,q1\n0,0\n\n0.002\n")   # a blank line, then the cut row
         elif setup == "no_config":
             (folder / "log.csv").write_text("t,q1\n0,0\n")
     assert main(["animate", str(folder)]) == 2

@@ -116,17 +116,22 @@ def test_analyze_and_configure():
 def test_plot_returns_the_standard_figures(run):
     import matplotlib.pyplot as plt
 
-    from multirate_arm.diagrams.outputs.runner import run_figures
+    from multirate_arm.diagrams.outputs import plotting
 
     figs = run.plot()
     assert len(figs) == 3
     ylabels = [fig.axes[0].get_ylabel() for fig in figs]
     assert "link angle" in ylabels[0] and "torque" in ylabels[1] and "tracking error" in ylabels[2]
-    # the figures simulate writes, titles and panel titles alike (not a second, plainer version)
-    written = run_figures(run.config, run.data, run.name)
-    for fig, (stem, same) in zip(figs, written.items()):
-        assert fig._suptitle.get_text() == same._suptitle.get_text(), stem
-        assert [ax.get_title() for ax in fig.axes] == [ax.get_title() for ax in same.axes], stem
+    # simulate's figures, not a plainer version (which had no headline, no encoder-count axes and
+    # no event marks): each titled with what it shows, the counts axes, the disturbance step marked
+    angles, control, error = figs
+    for fig, stem in zip(figs, ("angles", "control", "error")):
+        assert fig._suptitle.get_text().split("\n")[0] == plotting.HEADLINES[stem]
+    assert any(c.get_ylabel().endswith("[link-encoder counts]") for ax in angles.axes for c in ax.child_axes)
+    t_on = run.config.disturbance.t_on
+    for fig in (control, error):
+        assert any(len(line.get_xdata()) == 2 and line.get_xdata()[0] == t_on == line.get_xdata()[1]
+                   for line in fig.axes[0].get_lines())
     plt.close("all")
 
 

@@ -226,3 +226,6 @@ def test_an_acceptance_value_is_printed_with_the_digits_its_verdict_needs():
     assert shown_value({"value": 0.4996, "unit": "counts", "goal": "<= 0.5 count", "result": "PASS"}) == "0.5 counts"
     assert shown_value({"value": 1.234, "unit": "x", "goal": "(reference)", "result": None}) == "1.23 x"
     assert shown_value({"value": None, "unit": "x", "goal": ">= 2", "result": None}) == "–"
+    assert shown_value({**row, "value": 19.99999999999}) == "19.99999999999 x real time"
+    # a MISS for another reason (a sweep that failed) keeps three digits
+    assert shown_value({"value": 9.123456, "unit": "runs/s", "goal": ">= 8", "result": "MISS"}) == "9.12 runs/s"

@@ -289,16 +289,13 @@ def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monke
     monkeypatch.chdir(tmp_path)
     assert main(["simulate", "open_loop", "--set", "sim.t_final=0.2"]) == 0
     assert (tmp_path / "runs" / "open_loop" / "log.csv").is_file()
-    # an edited copy of a shipped scenario (`config open_loop > mine.toml`, its scenario.name still
-    # open_loop) goes to runs/mine, not into the shipped scenario's folder
-    from multirate_arm.diagrams.config import load_config as load
-    from multirate_arm.diagrams.schema import annotated_toml
-
-    (tmp_path / "mine.toml").write_text(annotated_toml(load("open_loop", sets=["sim.t_final=0.3"]).to_dict()))
-    before = (tmp_path / "runs" / "open_loop" / "log.csv").read_bytes()
+    # a scenario file names its folder by its scenario.name, else by its stem
+    (tmp_path / "mine.toml").write_text('[scenario]\nkind = "open_loop"\n[sim]\nt_final = 0.3\n')
     assert main(["simulate", str(tmp_path / "mine.toml")]) == 0
     assert (tmp_path / "runs" / "mine" / "log.csv").is_file()
-    assert (tmp_path / "runs" / "open_loop" / "log.csv").read_bytes() == before
+    (tmp_path / "named.toml").write_text('[scenario]\nkind = "open_loop"\nname = "custom"\n[sim]\nt_final = 0.3\n')
+    assert main(["simulate", str(tmp_path / "named.toml")]) == 0
+    assert (tmp_path / "runs" / "custom" / "log.csv").is_file()
     # the Python API refuses before it runs
     import multirate_arm as mra
     from multirate_arm.systems.errors import UserInputError
@@ -426,3 +423,22 @@ def test_a_folder_that_cannot_take_the_run_is_refused_or_left_as_it_was(tmp_path
     assert main(["simulate", "open_loop", "--out", str(out), "--set", "sim.t_final=0.3"]) == 2
     assert "nothing was changed" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_folder_under_any_output_name_is_never_moved_aside(tmp_path):
+    """analyze also writes config.toml, which its pre-run check does not name: a folder called
+    config.toml (with the user's files in it) makes the commit refuse with one line, and the
+    folder and its files stay (it was moved aside with the earlier files and deleted)."""
+    from multirate_arm.diagrams.outputs.output import ResultWriter
+    from multirate_arm.systems.errors import UserInputError
+
+    out = tmp_path / "a"
+    (out / "config.toml").mkdir(parents=True)
+    (out / "config.toml" / "precious.txt").write_text("mine")
+    writer = ResultWriter(out, kind="analyze")
+    writer.path("analysis.json").write_text("{}")
+    writer.write_config(load_config("open_loop"))
+    with pytest.raises(UserInputError, match="'config.toml', which is not a file.*nothing was changed"):
+        writer.commit()
+    assert (out / "config.toml" / "precious.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml"]      # no staging folder left

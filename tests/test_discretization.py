@@ -114,9 +114,12 @@ def test_single_rate_zeros_unstable_but_Bl_invertible(model):
     z = scipy.linalg.eig(R, E, right=False)
     z = z[np.isfinite(z)]
     big = np.sort(np.abs(z))[::-1][:2]
-    # 2-digit figures of DESIGN; measured 4.772, 4.415 (real, negative: sampling zeros)
+    # 2-digit figures of DESIGN; measured 4.772, 4.415
     np.testing.assert_allclose(big, [4.77, 4.41], rtol=0.01)
     assert np.sum(np.abs(z) > 1) == 2
+    outside = z[np.abs(z) > 1]       # real and negative: sampling zeros (DESIGN §11, item 16)
+    assert np.all(outside.real < 0) and np.all(np.abs(outside.imag) < 1e-9 * np.abs(outside))
+    np.testing.assert_allclose(np.sort(outside.real), [-4.772, -4.415], atol=5e-4)
     Bl = lift(As, Bs, N)[1]
     assert np.linalg.matrix_rank(Bl) == n
 

@@ -191,3 +191,18 @@ def test_fault_monitor_latch_and_gate_equations(cut):
         np.testing.assert_array_equal(gated.Eval(ctx), np.zeros(2) if cut and expected_flag[k] else u)
     latched = ctx.get_discrete_state(0).GetAtIndex(0)
     assert latched == 1.0   # the update at 4 T_s latched the flag raised at 3 T_s (it holds since)
+
+
+def test_a_glitch_whose_reading_falls_after_the_end_is_warned_about():
+    """glitch_t = 1.9985 s in a run to 1.999 s: the reading it falls on (2.0 s) is never taken."""
+    import warnings
+
+    from multirate_arm.diagrams.wiring.scenario_builders import _warn_events_after_the_end
+
+    late = load_config("mr_ff_observer", None, ["faults.glitch_t=1.9985", "sim.t_final=1.999"])
+    with pytest.warns(UserWarning, match=r"faults.glitch_t = 1.9985 s \(its reading at 2 s\)"):
+        _warn_events_after_the_end(late)
+    read = load_config("mr_ff_observer", None, ["faults.glitch_t=1.9995"])   # read at t_final = 2 s
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _warn_events_after_the_end(read)

@@ -295,3 +295,16 @@ def test_the_error_figure_of_a_disturbance_run_shows_the_recovery_band_and_time(
     fig = plotting.plot_error(c, "run", RES)
     assert all("counts" not in ax.get_title() for ax in _main_axes(fig))
     plotting.plt.close(fig)
+
+
+def test_a_log_that_ends_in_nan_has_not_recovered():
+    """A diverged log ends in NaN: the recovery time is None (not back), in metrics and figure
+    alike; NaN compared with the threshold is neither above nor below it, and was taken as within."""
+    from multirate_arm.diagrams.outputs.metrics import recovery_time
+
+    t = np.arange(0, 0.3 + 1e-9, 0.002)
+    e = np.where(t >= 0.1, 30 * RES, 0.0)
+    e[t >= 0.2] = np.nan
+    assert recovery_time(t, e, 0.1, 10 * RES) is None
+    e[t >= 0.2] = 0.0
+    assert recovery_time(t, e, 0.1, 10 * RES) == pytest.approx(0.1, abs=1e-12)

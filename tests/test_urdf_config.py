@@ -636,3 +636,22 @@ def test_an_arm_from_its_urdf_with_per_joint_keys_left_at_their_two_link_default
     with pytest.raises(UserInputError) as err:
         load_config("ff_only", str(with_mr1))
     assert str(err.value).startswith("plant.Mr1 describes the generated two-link arm")
+
+
+def test_table1_keys_at_their_defaults_beside_a_urdf_are_accepted(tmp_path):
+    """A `config` dump holds every Table 1 key at its default: naming a (two-joint) rigid URDF in it
+    is accepted, the URDF replacing those links; a Table 1 key changed from its default is refused,
+    before anything else is said."""
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.schema import annotated_toml
+    from multirate_arm.systems.errors import UserInputError
+
+    dumped = load_config("mr_ff_observer").to_dict()
+    dumped["plant"]["urdf"] = str(Path(__file__).parent / "data" / "table1_arm.urdf")
+    path = tmp_path / "dump.toml"
+    path.write_text(annotated_toml(dumped))
+    assert load_config("mr_ff_observer", str(path)).plant.urdf.endswith("table1_arm.urdf")
+    dumped["plant"]["Mr1"] = 3.0
+    path.write_text(annotated_toml(dumped))
+    with pytest.raises(UserInputError, match="plant.Mr1 describes the generated two-link arm"):
+        load_config("mr_ff_observer", str(path))

@@ -88,7 +88,7 @@ def recovery_time(t, e, t_on: float, threshold: float):
     """Time after ``t_on`` from which |e| stays below ``threshold`` to the end of the log (0 if it
     never reaches it, None if it is still above it at the end)."""
     after = t >= t_on
-    above = np.flatnonzero(after & (np.abs(e) >= threshold))
+    above = np.flatnonzero(after & ~(np.abs(e) < threshold))   # NaN (a diverged log) counts as above
     if above.size == 0:
         return 0.0
     last = above[-1]

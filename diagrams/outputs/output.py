@@ -169,18 +169,22 @@ def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def _first_bad_row(path: Path) -> str:
-    """Where a CSV of numbers stops being one: 'row R has C values, the header names H columns' or
-    'row R holds a value that is not a number' (R counted from 1 after the header)."""
+    """Where a CSV of numbers stops being one: 'line L has C values, the header names H columns' or
+    'line L holds a value that is not a number' (L the file's line, the header line 1; blank
+    lines, which the reader skips, are passed over)."""
     with path.open(encoding="utf-8", errors="replace") as f:
         width = len(f.readline().strip().split(","))
-        for row, line in enumerate(f, start=1):
+        for line_number, line in enumerate(f, start=2):
+            if not line.strip():
+                continue
             cells = line.strip().split(",")
             if len(cells) != width:
-                return f"row {row} has {len(cells)} values, the header names {width} columns (the file is cut short or damaged)"
+                return (f"line {line_number} has {len(cells)} value{'s' if len(cells) != 1 else ''}, the header "
+                        f"names {width} columns (the file is cut short or damaged)")
             try:
                 [float(c) for c in cells]
             except ValueError:
-                return f"row {row} holds a value that is not a number"
+                return f"line {line_number} holds a value that is not a number"
     return "its rows are not numbers"
 
 
@@ -225,9 +229,9 @@ def retire_stale_outputs(out: Path, written, names) -> list[Path]:
 class ResultWriter:
     """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``, where
     the files of an earlier ``kind`` run that this one did not write go (``retire_stale_outputs``).
-    The commit is all or nothing: the earlier run's files are first moved aside, and if any move
-    fails (a locked file, a folder under an output's name) every move is undone and the folder
-    keeps the earlier run whole."""
+    The commit is all or nothing: a folder under an output's name is refused before anything
+    moves; the earlier run's files are then moved aside, and if any move fails (a locked file)
+    every move is undone and the folder keeps the earlier run whole."""
 
     def __init__(self, out: Path, kind: str = "simulate"):
         self.out = Path(out)
@@ -261,32 +265,42 @@ class ResultWriter:
 
     def commit(self) -> list[Path]:
         new = sorted(self.stage.iterdir())
-        earlier = [self.out / item.name for item in new if os.path.lexists(self.out / item.name)]
+        targets = [self.out / item.name for item in new]
+        taken = [t for t in targets if os.path.lexists(t) and not (t.is_file() or t.is_symlink())]
+        if taken:   # a folder under an output's name is the user's: never moved aside (and deleted)
+            self.discard()
+            raise UserInputError(f"output folder {str(self.out)!r} has {taken[0].name!r}, which is not a file, "
+                                 "where this run writes one; nothing was changed (move it away or write into "
+                                 "another folder)")
+        earlier = [t for t in targets if os.path.lexists(t)]
         earlier += [self.out / n for n in sorted(self._stale_names({item.name for item in new}))
                     if (self.out / n).is_file()]
-        aside = Path(tempfile.mkdtemp(dir=self.out, prefix=".previous-"))
-        moved, placed = [], []
+        moved, placed, aside, current = [], [], None, self.out
         try:
+            aside = Path(tempfile.mkdtemp(dir=self.out, prefix=".previous-"))
             for target in earlier:
+                current = target
                 os.replace(target, aside / target.name)
                 moved.append(target)
             for item in new:
-                os.replace(item, self.out / item.name)
-                placed.append(self.out / item.name)
+                current = self.out / item.name
+                os.replace(item, current)
+                placed.append(current)
         except OSError as err:
             kept = self._undo(placed, moved, aside)
             self.discard()
-            name = Path(err.filename or "").name or "a file"
             reason = err.strerror or str(err)
-            raise UserInputError(
-                f"cannot replace {name!r} in output folder {str(self.out)!r}: {reason}; nothing was changed "
-                + ("(the earlier files are as they were)" if kept else
-                   f"but not every earlier file could be put back: they are in {str(aside)!r}")) from None
+            where = f"output folder {str(self.out)!r}"
+            if kept:
+                raise UserInputError(f"cannot replace {current.name!r} in {where}: {reason}; nothing was changed "
+                                     "(the earlier files are as they were)") from None
+            raise UserInputError(f"cannot replace {current.name!r} in {where}: {reason}; the earlier files could "
+                                 f"not all be put back, they are in {str(aside)!r}") from None
         shutil.rmtree(aside, ignore_errors=True)
         self.stage.rmdir()
         return placed
 
-    def _undo(self, placed: list[Path], moved: list[Path], aside: Path) -> bool:
+    def _undo(self, placed: list[Path], moved: list[Path], aside: Path | None) -> bool:
         """Put the folder back as it was before ``commit``: this run's files back into the stage
         (``discard`` removes them), the earlier ones back in place. True when all went back."""
         whole = True
@@ -300,7 +314,7 @@ class ResultWriter:
                 os.replace(aside / target.name, target)
             except OSError:
                 whole = False
-        if whole:
+        if whole and aside is not None:
             shutil.rmtree(aside, ignore_errors=True)
         return whole
 

@@ -251,11 +251,15 @@ def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folde
         # Keep the log up to the stop, marked incomplete, and the figures up to there, marked
         # as diverged (a plotting failure on a wild log must not cost the log); then report it.
         writer = ResultWriter(out)
-        writer.write_log(err.result.columns)
-        writer.write_metrics(err.metrics)
-        writer.write_config(config)
-        write_diverged_figures(writer, config, err.result.columns, name, str(err), err.metrics)
-        writer.commit()
+        try:
+            writer.write_log(err.result.columns)
+            writer.write_metrics(err.metrics)
+            writer.write_config(config)
+            write_diverged_figures(writer, config, err.result.columns, name, str(err), err.metrics)
+            writer.commit()
+        except BaseException:
+            writer.discard()
+            raise
         raise
     writer = ResultWriter(out)
     try:

@@ -40,7 +40,7 @@ def add_arguments(p) -> None:
     from ..config import add_config_arguments
 
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO, a scenario file's name without .toml)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
 
 
 def _complex_list(values) -> list:
@@ -328,7 +328,7 @@ def summary_lines(info: dict) -> list[str]:
 
 def command(args) -> int:
     config = cfg.load_config(args.scenario, args.config, args.sets)
-    written, info = write_analysis(config, Path(args.out or cfg.default_folder(args.scenario)))
+    written, info = write_analysis(config, Path(args.out or cfg.default_folder(config.scenario.name)))
     for line in summary_lines(info):
         print(line)
     for path in written:

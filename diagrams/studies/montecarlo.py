@@ -253,7 +253,7 @@ def add_arguments(p) -> None:
 def command(args) -> int:
     import os
 
-    out = Path(args.out or cfg.default_folder(args.scenario, prefix="montecarlo_"))
+    out = Path(args.out or cfg.default_folder(Path(args.scenario).stem, prefix="montecarlo_"))
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     files: list[Path] = []
     summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,

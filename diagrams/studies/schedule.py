@@ -92,7 +92,7 @@ def command(args) -> int:
     name = config.scenario.name
     require_tracking(config, "schedule chooses the sampling period along a tracking scenario's reference")
     design, trajectory, fixed, auto = design_schedule(config)   # before any folder is made
-    out = prepare_output_dir(args.out or default_folder(args.scenario, suffix="_schedule"))
+    out = prepare_output_dir(args.out or default_folder(name, suffix="_schedule"))
     check_output_names(out, "schedule")
     writer = ResultWriter(out, kind="schedule")
     info = {

@@ -1068,7 +1068,7 @@ def command(args) -> int:
 
     Prints every file written (stdout), then the warnings and failed runs (stderr)."""
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    out = Path(args.out or default_folder(args.scenario, prefix="sweep_"))
+    out = Path(args.out or default_folder(Path(args.scenario).stem, prefix="sweep_"))
     try:
         result = sweep(args.scenario, args.varies, jobs, out, args.config, args.sets,
                        quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False),

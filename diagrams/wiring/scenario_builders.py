@@ -94,6 +94,12 @@ def _warn_events_after_the_end(config: ScenarioConfig) -> None:
         t = getattr(config.faults, key)
         if t > t_final:
             late.append(f"faults.{key} = {t:g} s")
+        elif key == "glitch_t" and t >= 0 and not config.timing.schedule:
+            from multirate_arm.systems.plant.sensor_faults import grid_instant
+
+            read = grid_instant(config.timing.Ts)(t)      # the reading it falls on
+            if read > t_final + 1e-9 * config.timing.Ts:
+                late.append(f"faults.glitch_t = {t:g} s (its reading at {read:g} s)")
     if late:
         warnings.warn(f"{', '.join(late)} after sim.t_final = {t_final:g} s: never reached in this run",
                       UserWarning, stacklevel=3)

@@ -6,7 +6,7 @@ of [t, T_s, N] rows or ``"auto"`` (``automatic_schedule`` over ``timing.candidat
 (with model compensation) or a single-rate baseline (each row's T_s, N = 1), the encoders' sampling, the observer and the LQR servo (one design
 per distinct T_s and mode, each made by the fixed-rate functions of ``controllers`` at that
 T_s), the passivity controller and the fault monitor. The simulation clock (loggers, integrator
-step T_b/4, divergence guard) is the base tick (:func:`clock_config`).
+step from the rule of T_s = T_b, divergence guard) is the base tick (:func:`clock_config`).
 """
 
 from __future__ import annotations
@@ -128,7 +128,8 @@ def run_schedule(config: ScenarioConfig, model=None, trajectory=None) -> Schedul
 
 def clock_config(config: ScenarioConfig, schedule: Schedule) -> ScenarioConfig:
     """The configuration the simulation reads its clock from: timing.Ts = the base tick (loggers
-    at T_b unless sim.log_period says otherwise, fixed step T_b/4, divergence guard at T_b)."""
+    at T_b unless sim.log_period says otherwise, the fixed step chosen for T_s = T_b: T_b/4 or
+    shorter, DESIGN §10; the divergence guard at T_b)."""
     return config.replace("timing", Ts=schedule.base_tick)
 
 

@@ -6,7 +6,7 @@ Per joint i, the ZOH model at T_s of the *decoupled* SISO plant τ_i → q_i is
 
 d the delay (relative degree, 1 for a ZOH model), B^a the acceptable zeros (|z| < radius,
 with the gain h_d), B^u = ∏ (1 − z_u z⁻¹) the zeros with |z_u| ≥ ``radius``. At the defaults
-each joint has one sampling zero outside the unit circle (≈ −4.76 and −4.41, §3), so exact
+each joint has one sampling zero outside the unit circle (≈ −4.78 and −4.45 on Table 1's joints, §8.1), so exact
 inversion is unstable. ZPETC cancels the poles and the acceptable zeros and replaces B^u by
 its zero-phase counterpart with a DC gain correction:
 

@@ -377,6 +377,6 @@ class SampleClock:
         return len(self.schedule.subsample_instants(t_final))
 
     def first_instant_at_or_after(self, t: float) -> float:
-        """The first sample instant t_k ≥ t [s] (to 1e-9 of a tick: an instant given as t is t)."""
+        """The first sample instant t_k ≥ t [s] (an instant given as t, to the ticks' rounding, is t)."""
         k = self.count(max(t - 1e-9 * self.base_tick, 0.0)) if t > 0 else 0
         return float(self.ticks([k])[0]) * self.base_tick
