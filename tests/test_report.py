@@ -267,5 +267,5 @@ def test_fig9_verdict_tells_a_settled_torque_a_chatter_within_the_criterion_and_
 
     assert verdict(0.5, (0.1, 0.3)) == "holds: settled (span below 5 % of the peak)"   # span 1 N m = 2.5 %
     chatter = verdict(1.1, (0.1, 0.6))                                                # span 2.2 N m = 5.5 %
-    assert chatter.startswith("holds in the mean") and "5.5% of the peak" in chatter
+    assert chatter.startswith("holds in the mean") and "5.5 % of its peak" in chatter
     assert verdict(1.1, (0.1, 2.5)).startswith("does not hold: the torque still swings")

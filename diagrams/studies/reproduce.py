@@ -765,9 +765,10 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
             verdict = "holds: settled (span below 5 % of the peak)"
         elif spread is not None and max(spread) <= REST_TORQUE_STD_NM:
             text += f"; std u_fb at rest {_pair(spread, 'N m', digits=2)}"
-            verdict = (f"holds in the mean: τ settles to its holding value, with a chatter of up to "
-                       f"{max(s / p for s, p in zip(spans, peaks)):.1%} of the peak (5 % counts as settled) "
-                       f"within the at-rest criterion's {REST_TORQUE_STD_NM:g} N m std (control.png)")
+            verdict = (f"holds in the mean: τ settles to its holding value with a chatter of up to "
+                       f"{100 * max(s / p for s, p in zip(spans, peaks)):.1f} % of its peak (above the 5 % taken "
+                       f"as settled), the feedback's std at rest within the at-rest criterion's "
+                       f"{REST_TORQUE_STD_NM:g} N m (control.png)")
         else:
             verdict = "does not hold: the torque still swings at the end of the run (control.png)"
         rows.append(("Fig. 9", "the control signals converge over an acceptable period", text, verdict))
