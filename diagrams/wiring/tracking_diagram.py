@@ -82,15 +82,16 @@ def _fusable(ff, observer, feedback) -> bool:
     return type(observer) is DisturbanceObserver and type(feedback) is LqrServo and type(ff) in kinds
 
 
-def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool, kind: str = "fused"):
+def _fused_controller(ff, observer, servo, thresholds, cut: bool, with_feedforward: bool, kind: str = "fused",
+                     readings=None):
     """The ``FusedController`` (``kind`` "fused") or ``AffineFusedController`` ("affine") of the
-    per-block systems (DESIGN §7.4); they stay its reference."""
+    per-block systems (DESIGN §7.4); they stay its reference. ``readings``: see ``_keep_loop``."""
     loop = fused_loop(ff, observer, servo, thresholds, cut)
     if not with_feedforward:
         loop.U[:] = 0.0
         loop.feedforward = False
     system = AffineFusedController if kind == "affine" else FusedController
-    return system(loop, {s.get_name(): s for s in (ff, observer, servo)})
+    return system(loop, {s.get_name(): s for s in (ff, observer, servo)}, readings)
 
 
 def _fused_signals(fused, nj: int) -> dict:
@@ -215,17 +216,19 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         thresholds = _residual_thresholds(config, arm.params)
         cut = config.faults.reaction == "feedforward_only"
         measurement = config.feedback.measurement
-        # both: the readings themselves, [motor; link]
-        measured = arm.encoders.GetOutputPort("readings" if measurement == "both" else f"{measurement}_angles")
         if config.sim.controller in ("fused", "affine") and schedule is None and _fusable(ff, observer, feedback):
+            # the encoders' readings [motor; link] themselves, the measured block chosen inside
+            first = {"motor": 0, "link": nj, "both": 0}[measurement]
             fused = builder.AddNamedSystem("fused_controller", _fused_controller(
                 ff, observer, feedback, thresholds, cut, with_feedforward=ff_kind != "none",
-                kind=config.sim.controller))
-            builder.Connect(measured, fused.GetInputPort("measured_angles"))
+                kind=config.sim.controller, readings=(2 * nj, first)))
+            builder.Connect(arm.encoders.GetOutputPort("readings"), fused.GetInputPort("measured_angles"))
         else:
             builder.AddSystem(ff)
             builder.AddSystem(observer)
             builder.AddSystem(feedback)
+            # both: the readings themselves, [motor; link]
+            measured = arm.encoders.GetOutputPort("readings" if measurement == "both" else f"{measurement}_angles")
             builder.Connect(measured, observer.GetInputPort("measured_angles"))
             if fb_kind == "lqr" or feedback.HasInputPort("reference_state"):
                 builder.Connect(ff.GetOutputPort("reference_state"), feedback.GetInputPort("reference_state"))

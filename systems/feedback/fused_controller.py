@@ -119,9 +119,22 @@ def _matvec(M: np.ndarray):
     return M.dot if M.flags["C_CONTIGUOUS"] else M.__matmul__
 
 
-def _keep_loop(system, loop: FusedLoop, reference_systems) -> dict:
+def _keep_loop(system, loop: FusedLoop, reference_systems, readings=None) -> dict:
     """Keep ``loop``, its period and slices and the per-block ``reference_systems`` it was made
-    from (their designs: analysis, certificates, bench) on a fused controller; returns the slices."""
+    from (their designs: analysis, certificates, bench) on a fused controller; returns the slices.
+    ``readings`` = (width, first): the ``measured_angles`` port takes all ``width`` encoder
+    readings and the loop measures the p = sizes["r"] channels from ``first`` on (the encoders'
+    own output, without a demultiplexer: one system less to update at every integrator step);
+    None: the port carries the p measured channels."""
+    system.readings = readings
+    if readings is None:
+        system._readings = lambda context: system._measured.Eval(context)
+    else:
+        width, first = readings
+        channels = slice(first, first + loop.sizes["r"])
+        if not (0 <= first and channels.stop <= width):
+            raise ValueError(f"readings {readings}: the {loop.sizes['r']} measured channels do not fit")
+        system._readings = lambda context: system._measured.Eval(context)[channels]
     system.loop = loop
     system.reference_systems = dict(reference_systems or {})
     system.period = float(loop.period)
@@ -138,7 +151,8 @@ def _declare_state_and_ports(system, loop: FusedLoop) -> None:
     system._internal = system.DeclareDiscreteState(BasicVector(z0[:end]))
     system._command = system.DeclareDiscreteState(BasicVector(z0[end:]))
     system._torque = system.DeclareVectorInputPort("torque", loop.sizes["u_ff"])
-    system._measured = system.DeclareVectorInputPort("measured_angles", loop.sizes["r"])
+    width = loop.sizes["r"] if system.readings is None else system.readings[0]
+    system._measured = system.DeclareVectorInputPort("measured_angles", width)
     system.DeclarePeriodicDiscreteUpdateEvent(system.period, 0.0, system._update)
     system.DeclareStateOutputPort("command", system._command)
     system.DeclareStateOutputPort("signals", system._internal)
@@ -153,9 +167,9 @@ def _sample(system, context) -> int:
 class FusedController(LeafSystem):
     """One periodic update at T_s of the equations of the module doc (ports as documented there)."""
 
-    def __init__(self, loop: FusedLoop, reference_systems: dict | None = None):
+    def __init__(self, loop: FusedLoop, reference_systems: dict | None = None, readings=None):
         super().__init__()
-        s = _keep_loop(self, loop, reference_systems)
+        s = _keep_loop(self, loop, reference_systems, readings)
         n = loop.num_states
         self._n = n
         # per sample, as plain Python lists (cheaper to index than numpy arrays in the event), of
@@ -201,7 +215,7 @@ class FusedController(LeafSystem):
             w = self._known[k]
             if w is not None:
                 xp[:n] += w
-        r = self._measured.Eval(context) - self._C_a(xp)
+        r = self._readings(context) - self._C_a(xp)
         xa_new = xp + self._gain[k](r)
         # servo integral (LqrServo._update): pre-event estimate and reference
         (Kx1, Kv1), old = self._servo_mv[k]
@@ -376,9 +390,9 @@ class AffineFusedController(LeafSystem):
     event instead of the blocks' dozen operations: equal to ``FusedController`` to rounding, not
     bit for bit. Same ports, state layout, ``loop``, ``slices`` and ``reference_systems``."""
 
-    def __init__(self, loop: FusedLoop, reference_systems: dict | None = None):
+    def __init__(self, loop: FusedLoop, reference_systems: dict | None = None, readings=None):
         super().__init__()
-        s = _keep_loop(self, loop, reference_systems)
+        s = _keep_loop(self, loop, reference_systems, readings)
         matrices, index, c = affine_update_tables(loop)
         self._W = [W.dot for W in matrices]
         self._index = index.tolist()
@@ -406,7 +420,7 @@ class AffineFusedController(LeafSystem):
         x = self._input
         x[self._s_core] = z[self._s_core]
         x[self._s_torque] = self._torque.Eval(context)
-        x[self._s_measured] = self._measured.Eval(context)
+        x[self._s_measured] = self._readings(context)
         out = self._W[self._index[k]](x)
         out += self._c[k]
         flag = z[self._flag]
