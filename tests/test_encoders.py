@@ -116,8 +116,15 @@ def test_the_flagship_diagram_is_flat():
         assert not [s for s in systems if isinstance(s, Diagram)], names
         assert len([s for s in systems if isinstance(s, VectorLogSink)]) == 1, names
         assert not [s for s in systems if isinstance(s, ZeroOrderHold)], names
-        # the flagship's fused controller reads the motor channels (one split); open_loop reads none
-        assert len([s for s in systems if isinstance(s, Demultiplexer)]) == (scenario == "mr_ff_observer"), names
+        # the flagship's fused controller takes the readings whole and picks its channels itself;
+        # open_loop reads none: no split anywhere
+        assert not [s for s in systems if isinstance(s, Demultiplexer)], names
+    # the per-block controllers' observer reads the motor channels: one split
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        systems = build_scenario(load_config("mr_ff_observer", None, ["sim.t_final=1.2", 'sim.controller="systems"'])
+                                 ).diagram.GetSystems()
+    assert len([s for s in systems if isinstance(s, Demultiplexer)]) == 1
 
 
 def test_encoder_ports_of_a_built_diagram_are_named_or_refused_clearly():
@@ -132,9 +139,9 @@ def test_encoder_ports_of_a_built_diagram_are_named_or_refused_clearly():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         open_loop = mra.build("open_loop").scenario.arm.encoders
-        flagship = mra.build("mr_ff_observer").scenario.arm.encoders
+        flagship = mra.build("mr_ff_observer", **{"sim.controller": "systems"}).scenario.arm.encoders
     assert open_loop.GetOutputPort("readings").size() == 4
-    assert flagship.GetOutputPort("motor_angles").size() == 2        # the fused controller reads it
+    assert flagship.GetOutputPort("motor_angles").size() == 2        # the per-block observer reads it
     with pytest.raises(KeyError, match="nothing read it, so the readings were not split; use 'readings'"):
         open_loop.GetOutputPort("motor_angles")
     with pytest.raises(KeyError, match="no output port 'held_motor_angles'; they have: readings, held_readings"):
