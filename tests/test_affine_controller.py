@@ -12,21 +12,9 @@ import pytest
 from multirate_arm.diagrams.config import load_config
 from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 from multirate_arm.diagrams.wiring.simulation import run
-from multirate_arm.systems.feedback.fused_controller import AffineFusedController, FusedController
+from multirate_arm.systems.feedback.fused_controller import AffineFusedController, FusedController, measured_port_value
 
 LINK_COUNT = 2 * np.pi / 1382400
-
-
-def _readings(system, y, others=np.nan):
-    """What the fused controller's ``measured_angles`` port takes: the encoders' readings with y
-    in the measured block (``system.readings`` = (width, first)) and ``others`` elsewhere (NaN:
-    an update that used them would show it)."""
-    if system.readings is None:
-        return np.asarray(y, float)
-    width, first = system.readings
-    full = np.full(width, others)
-    full[first:first + len(y)] = y
-    return full
 
 
 def _pair(name, *sets):
@@ -42,7 +30,7 @@ def _update(system, z, u, y, t):
     context.SetTime(t)
     context.get_mutable_discrete_state(0).SetFromVector(z)
     system.GetInputPort("torque").FixValue(context, u)
-    system.GetInputPort("measured_angles").FixValue(context, _readings(system, y))
+    system.GetInputPort("measured_angles").FixValue(context, measured_port_value(system, y, others=np.nan))
     state = system.AllocateDiscreteVariables()
     state.SetFrom(context.get_discrete_state())
     system._update(context, state)

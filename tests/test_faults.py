@@ -33,13 +33,20 @@ def test_stuck_channel_keeps_its_reading_from_stuck_t():
     np.testing.assert_array_equal(f.get_output_port().Eval(ctx), [5.0, 6.0, 3.0, 8.0])
 
 
+def _motor2_at(faults: SensorFaults, times) -> list[float]:
+    """The motor2 channel of ``faults``' output at each time, the input readings all zero."""
+    ctx = faults.CreateDefaultContext()
+    faults.get_input_port().FixValue(ctx, np.zeros(4))
+    out = []
+    for t in times:
+        ctx.SetTime(t)
+        out.append(float(faults.get_output_port().Eval(ctx)[1]))
+    return out
+
+
 def test_glitch_is_one_sample_of_the_given_counts():
     f = SensorFaults(TS, RES, NAMES, 1.0, glitch=(0.05, "motor2", 200.0))
-    ctx = f.CreateDefaultContext()
-    f.get_input_port().FixValue(ctx, np.zeros(4))
-    for k, expected in ((24, 0.0), (25, 200 * 2e-5), (26, 0.0)):
-        ctx.SetTime(k * TS)
-        np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
+    np.testing.assert_allclose(_motor2_at(f, [24 * TS, 25 * TS, 26 * TS]), [0.0, 200 * 2e-5, 0.0], rtol=1e-15)
 
 
 def test_a_glitch_between_samples_falls_on_the_next_sample_not_the_nearest():
@@ -47,18 +54,10 @@ def test_a_glitch_between_samples_falls_on_the_next_sample_not_the_nearest():
     the first taken at or after the fault's start; with a schedule's instants (``sample_instant``,
     here every 8 ms while the base tick is 2 ms) the first of those instants at or after it."""
     f = SensorFaults(TS, RES, NAMES, 1.0, glitch=(0.0505, "motor2", 200.0))
-    ctx = f.CreateDefaultContext()
-    f.get_input_port().FixValue(ctx, np.zeros(4))
-    for k, expected in ((25, 0.0), (26, 200 * 2e-5), (27, 0.0)):
-        ctx.SetTime(k * TS)
-        np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
+    np.testing.assert_allclose(_motor2_at(f, [25 * TS, 26 * TS, 27 * TS]), [0.0, 200 * 2e-5, 0.0], rtol=1e-15)
     every_8_ms = lambda t: float(np.ceil(t / 0.008 - 1e-9)) * 0.008  # noqa: E731
     f = SensorFaults(TS, RES, NAMES, 1.0, glitch=(0.0505, "motor2", 200.0), sample_instant=every_8_ms)
-    ctx = f.CreateDefaultContext()
-    f.get_input_port().FixValue(ctx, np.zeros(4))
-    for t, expected in ((0.048, 0.0), (0.052, 0.0), (0.056, 200 * 2e-5), (0.064, 0.0)):
-        ctx.SetTime(t)
-        np.testing.assert_allclose(f.get_output_port().Eval(ctx)[1], expected, rtol=1e-15)
+    np.testing.assert_allclose(_motor2_at(f, [0.048, 0.052, 0.056, 0.064]), [0.0, 0.0, 200 * 2e-5, 0.0], rtol=1e-15)
 
 
 def test_a_glitch_on_a_sampling_schedule_is_read_and_flagged():

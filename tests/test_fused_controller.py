@@ -15,19 +15,8 @@ from pydrake.systems.analysis import Simulator
 from multirate_arm.diagrams.config import load_config
 from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
 from multirate_arm.diagrams.wiring.simulation import SimulationDiverged, controller_system, run
+from multirate_arm.systems.feedback.fused_controller import measured_port_value
 
-
-
-def _readings(system, y, others=np.nan):
-    """What the fused controller's ``measured_angles`` port takes: the encoders' readings with y
-    in the measured block (``system.readings`` = (width, first)) and ``others`` elsewhere (NaN:
-    an update that used them would show it)."""
-    if system.readings is None:
-        return np.asarray(y, float)
-    width, first = system.readings
-    full = np.full(width, others)
-    full[first:first + len(y)] = y
-    return full
 
 def _run(name, *sets):
     scenario = build_scenario(load_config(name, None, ["sim.t_final=1.2", *sets]))
@@ -124,7 +113,7 @@ def test_one_update_equals_the_per_block_updates(rng):
         z[s["xa"]], z[s["v"]], z[s["r"]] = xa, v, r
         fc.get_mutable_discrete_state(0).SetFromVector(z)
         fused.GetInputPort("torque").FixValue(fc, u)
-        fused.GetInputPort("measured_angles").FixValue(fc, _readings(fused, y))
+        fused.GetInputPort("measured_angles").FixValue(fc, measured_port_value(fused, y, others=np.nan))
         f = _update(fused, fc)
         z_new, command = f.get_vector(0).CopyToVector(), f.get_vector(1).CopyToVector()
         assert np.array_equal(z_new[s["xa"]], xa_new) and np.array_equal(z_new[s["r"]], r_new), k
@@ -146,7 +135,7 @@ def test_the_flag_rises_on_this_updates_residual():
         fc = fused.CreateDefaultContext()
         fc.SetTime(0.3)
         fused.GetInputPort("torque").FixValue(fc, np.zeros(2))
-        fused.GetInputPort("measured_angles").FixValue(fc, _readings(fused, y))
+        fused.GetInputPort("measured_angles").FixValue(fc, measured_port_value(fused, y, others=np.nan))
         z = fc.get_discrete_state(0).CopyToVector()
         z[s["r"]], z[s["flag"]] = r_held, flag
         fc.get_mutable_discrete_state(0).SetFromVector(z)

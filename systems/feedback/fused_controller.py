@@ -142,6 +142,19 @@ def _keep_loop(system, loop: FusedLoop, reference_systems, readings=None) -> dic
     return system.slices
 
 
+def measured_port_value(system, y, others: float = 0.0) -> np.ndarray:
+    """What a fused controller's ``measured_angles`` port takes when its measured channels read y:
+    y itself, or with ``readings`` = (width, first) the encoders' whole vector with y in the
+    measured block and ``others`` in the channels it does not read (driving it by hand, tests)."""
+    y = np.asarray(y, dtype=float)
+    if system.readings is None:
+        return y
+    width, first = system.readings
+    full = np.full(width, float(others))
+    full[first:first + y.size] = y
+    return full
+
+
 def _declare_state_and_ports(system, loop: FusedLoop) -> None:
     """A fused controller's state (``_internal`` [x̂a, v, r, u_ff, u_fb, f] and ``_command``, from
     ``loop.initial_state()``), its input ports ``torque`` and ``measured_angles``, its periodic
