@@ -163,7 +163,8 @@ class SimSection(Section):
     t_final: float = setting(2.0, "simulated time", "s", rule="positive")
     controller: str = setting("affine", "affine: the feedforward, observer, LQR servo and fault latch as one "
                                         "affine map per T_s, one matrix-vector product (AffineFusedController, "
-                                        "DESIGN §7.4; equal to fused to rounding); fused: the same equations as "
+                                        "DESIGN §7.4; each update equal to fused to rounding, a run within a few "
+                                        "link-encoder counts of it); fused: the same equations as "
                                         "the blocks' own operations in their order (FusedController, bit-identical "
                                         "to systems); systems: one LeafSystem per block (the reference); the "
                                         "passivity controller and a sampling schedule run their own systems",

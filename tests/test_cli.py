@@ -442,3 +442,34 @@ def test_a_folder_under_any_output_name_is_never_moved_aside(tmp_path):
         writer.commit()
     assert (out / "config.toml" / "precious.txt").read_text() == "mine"
     assert sorted(p.name for p in out.iterdir()) == ["config.toml"]      # no staging folder left
+
+
+def test_a_failed_commit_whose_new_file_cannot_go_back_removes_it(tmp_path, monkeypatch):
+    """The rollback when a file of this run, already moved in, cannot go back into the staging
+    folder: where no earlier file takes its place again it is removed, so the folder holds the
+    earlier run only, and the message says nothing was changed."""
+    import os
+
+    from multirate_arm.diagrams.outputs.output import ResultWriter
+    from multirate_arm.systems.errors import UserInputError
+
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / "log.csv").write_text("old log")
+    writer = ResultWriter(out, kind="analyze")
+    writer.path("analysis.json").write_text("{}")         # placed first: no earlier counterpart
+    writer.path("log.csv").write_text("new log")          # then this one fails to move in
+    real_replace = os.replace
+
+    def flaky(src, dst, *args, **kwargs):
+        src, dst = Path(src), Path(dst)
+        if src.name == "log.csv" and ".staging-" in str(src):
+            raise PermissionError(1, "Operation not permitted", str(dst))
+        if src == out / "analysis.json" and ".staging-" in str(dst):
+            raise PermissionError(1, "Operation not permitted", str(dst))
+        return real_replace(src, dst, *args, **kwargs)
+
+    monkeypatch.setattr(os, "replace", flaky)
+    with pytest.raises(UserInputError, match="cannot replace 'log.csv'.*nothing was changed"):
+        writer.commit()
+    assert sorted(p.name for p in out.iterdir()) == ["log.csv"] and (out / "log.csv").read_text() == "old log"

@@ -201,7 +201,8 @@ def check_output_names(out: str | Path, kind: str) -> None:
     is taken by something that is not a file (a folder named log.csv): the run could not be
     moved in at the end."""
     out = Path(out)
-    taken = sorted(n for n in command_outputs(kind) if os.path.lexists(out / n) and not (out / n).is_file())
+    taken = sorted(n for n in command_outputs(kind)
+                   if os.path.lexists(out / n) and not ((out / n).is_file() or (out / n).is_symlink()))
     if taken:
         raise UserInputError(f"output folder {str(out)!r} has {taken[0]!r}, which is not a file, where {kind} writes "
                              "one; move it away or write into another folder (--out DIR, or out= in Python)")
@@ -275,7 +276,7 @@ class ResultWriter:
         earlier = [t for t in targets if os.path.lexists(t)]
         earlier += [self.out / n for n in sorted(self._stale_names({item.name for item in new}))
                     if (self.out / n).is_file()]
-        moved, placed, aside, current = [], [], None, self.out
+        moved, placed, aside, current = [], [], None, None
         try:
             aside = Path(tempfile.mkdtemp(dir=self.out, prefix=".previous-"))
             for target in earlier:
@@ -291,11 +292,12 @@ class ResultWriter:
             self.discard()
             reason = err.strerror or str(err)
             where = f"output folder {str(self.out)!r}"
+            what = f"cannot replace {current.name!r} in {where}" if current is not None else f"cannot write into {where}"
             if kept:
-                raise UserInputError(f"cannot replace {current.name!r} in {where}: {reason}; nothing was changed "
-                                     "(the earlier files are as they were)") from None
-            raise UserInputError(f"cannot replace {current.name!r} in {where}: {reason}; the earlier files could "
-                                 f"not all be put back, they are in {str(aside)!r}") from None
+                raise UserInputError(f"{what}: {reason}; nothing was changed (the earlier files are as they were)"
+                                     ) from None
+            raise UserInputError(f"{what}: {reason}; the folder could not be put back as it was: the earlier "
+                                 f"files not back in place are in {str(aside)!r}") from None
         shutil.rmtree(aside, ignore_errors=True)
         self.stage.rmdir()
         return placed
@@ -308,7 +310,11 @@ class ResultWriter:
             try:
                 os.replace(target, self.stage / target.name)
             except OSError:
-                whole = False
+                if target not in moved:        # no earlier file goes back over it: remove it
+                    try:
+                        target.unlink()
+                    except OSError:
+                        whole = False
         for target in moved:
             try:
                 os.replace(aside / target.name, target)

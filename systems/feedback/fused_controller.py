@@ -147,6 +147,8 @@ def measured_port_value(system, y, others: float = 0.0) -> np.ndarray:
     y itself, or with ``readings`` = (width, first) the encoders' whole vector with y in the
     measured block and ``others`` in the channels it does not read (driving it by hand, tests)."""
     y = np.asarray(y, dtype=float)
+    if y.size != system.loop.sizes["r"]:
+        raise ValueError(f"{y.size} readings given; the controller measures {system.loop.sizes['r']} channels")
     if system.readings is None:
         return y
     width, first = system.readings
