@@ -196,13 +196,18 @@ OUTPUT_FILES = {"simulate": ("log.csv", "metrics.json", "config.toml", "animatio
                 "analyze": ("analysis.json",), "schedule": ("schedule.json",)}
 
 
+def _taken(out: Path, names) -> list[str]:
+    """The names among ``names`` that something other than a file or a link holds in ``out`` (a
+    folder named log.csv): a run's file cannot replace it, and it is never moved aside."""
+    return sorted(n for n in names if os.path.lexists(out / n) and not ((out / n).is_file() or (out / n).is_symlink()))
+
+
 def check_output_names(out: str | Path, kind: str) -> None:
     """Refuse, before anything runs, a folder where a name ``kind`` writes (``command_outputs``)
-    is taken by something that is not a file (a folder named log.csv): the run could not be
-    moved in at the end."""
+    is taken by something that is not a file (``_taken``): the run could not be moved in at the
+    end."""
     out = Path(out)
-    taken = sorted(n for n in command_outputs(kind)
-                   if os.path.lexists(out / n) and not ((out / n).is_file() or (out / n).is_symlink()))
+    taken = _taken(out, command_outputs(kind))
     if taken:
         raise UserInputError(f"output folder {str(out)!r} has {taken[0]!r}, which is not a file, where {kind} writes "
                              "one; move it away or write into another folder (--out DIR, or out= in Python)")
@@ -228,11 +233,13 @@ def retire_stale_outputs(out: Path, written, names) -> list[Path]:
 
 
 class ResultWriter:
-    """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``, where
-    the files of an earlier ``kind`` run that this one did not write go (``retire_stale_outputs``).
-    The commit is all or nothing: a folder under an output's name is refused before anything
-    moves; the earlier run's files are then moved aside, and if any move fails (a locked file)
-    every move is undone and the folder keeps the earlier run whole."""
+    """Stages files in a hidden folder inside ``out`` and moves them in only on ``commit``. The
+    commit is all or nothing: a folder under an output's name is refused before anything moves;
+    the earlier run's files that this run replaces, and those of its kind it does not write
+    (``_stale_names``: an open_loop run's response.png beside a tracking run's log), are moved
+    aside and deleted once every file of this run is in; if any move fails (a locked file) every
+    move is undone and the folder keeps the earlier run whole. Other files, the user's, are never
+    touched."""
 
     def __init__(self, out: Path, kind: str = "simulate"):
         self.out = Path(out)
@@ -267,10 +274,10 @@ class ResultWriter:
     def commit(self) -> list[Path]:
         new = sorted(self.stage.iterdir())
         targets = [self.out / item.name for item in new]
-        taken = [t for t in targets if os.path.lexists(t) and not (t.is_file() or t.is_symlink())]
+        taken = _taken(self.out, [item.name for item in new])
         if taken:   # a folder under an output's name is the user's: never moved aside (and deleted)
             self.discard()
-            raise UserInputError(f"output folder {str(self.out)!r} has {taken[0].name!r}, which is not a file, "
+            raise UserInputError(f"output folder {str(self.out)!r} has {taken[0]!r}, which is not a file, "
                                  "where this run writes one; nothing was changed (move it away or write into "
                                  "another folder)")
         earlier = [t for t in targets if os.path.lexists(t)]
