@@ -143,11 +143,11 @@ def _finished(rows) -> list[dict]:
     return sorted((r for r in rows if r["status"] == "ok"), key=lambda r: r["run"])
 
 
-def _strip(ax, values: dict, rng, marker="o", **style) -> None:
+def _strip(ax, values: dict, rng) -> None:
     """Per joint k at x = k, the values of the draws jittered (fixed seed) and their median bar."""
     for k, (joint, e) in enumerate(values.items()):
         x = k + rng.uniform(-0.15, 0.15, size=e.size)
-        ax.plot(x, e, marker, linestyle="none", alpha=0.7, color=f"C{k}", **style)
+        ax.plot(x, e, "o", linestyle="none", alpha=0.7, color=f"C{k}")
         if e.size:
             ax.hlines(np.median(e), k - 0.3, k + 0.3, colors="k", linewidth=2, label="median" if k == 0 else None)
     ax.set_xticks(range(len(values)), [f"joint {j[5:]}" for j in values])
