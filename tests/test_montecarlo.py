@@ -198,3 +198,28 @@ def test_the_distribution_figure_shows_each_draws_rest_error_against_the_criteri
     fig = mc.distribution_figure(rows, summary)
     assert len(fig.axes) == 1
     plt.close(fig)
+
+
+def test_settling_time_after_the_move_from_zero_and_from_the_floor():
+    """rest_settling_time_s: the time after the move from which |e| stays within 10 counts (the
+    recovery time of §8.2 from move_end); _from_floor_s the same for |e − floor|. A joint 30
+    counts off at the end of the move, decaying to a 15-count floor (k/k_model = 0.5, δ = 30
+    counts): within 10 counts of the floor 0.2 s after the move, never within 10 of 0. The
+    summary's median takes each draw's slowest joint, a joint never settled counting as late."""
+    from multirate_arm.diagrams.outputs.metrics import rest_metrics
+
+    res = 4.545e-6
+    t = np.arange(0.0, 2.0 + 1e-9, 0.002)
+    move_end = 1.0
+    e = np.where(t < move_end, 0.0, 15 * res + 15 * res * np.exp(-(t - move_end) / (0.2 / np.log(1.5))))
+    c = {"t": t, "q1_ref": e, "q1": np.zeros_like(t), "phi1": np.full_like(t, 30 * res), "ufb1": np.zeros_like(t)}
+    m = rest_metrics(c, move_end, [0.5], res)["joint1"]
+    assert m["rest_stiffness_error_floor_rad"] == pytest.approx(15 * res, rel=1e-12)
+    assert m["rest_settling_time_from_floor_s"] == pytest.approx(0.2, abs=0.0021)   # 15 · e^{-t/τ} ≤ 10 at 0.2 s
+    assert m["rest_settling_time_s"] is None                                        # 15 counts off at the end
+    rows = [{"run": k, "status": "ok", "stable": True, "joint1.max_error_rad": 1e-3,
+             "joint1.rest_settling_time_from_floor_s": v, "joint2.rest_settling_time_from_floor_s": w}
+            for k, (v, w) in enumerate([(0.2, 0.5), (0.1, None), (0.3, 0.1)])]
+    assert [mc.settling_time(r) for r in rows] == [0.5, None, 0.3]
+    summary = mc.summarize(rows, "mr_ff_observer", 0.1, 0)
+    assert summary["median_settling_time_from_floor_s"] == 0.5 and summary["unsettled_at_end_runs"] == 1

@@ -102,14 +102,17 @@ def recovery_time(t, e, t_on: float, threshold: float):
 REST_ERROR_AFTER_S, REST_TORQUE_AFTER_S = 0.3, 0.4
 
 
-def rest_metrics(columns: dict, move_end: float, stiffness_ratio) -> dict:
+def rest_metrics(columns: dict, move_end: float, stiffness_ratio, link_resolution: float | None = None) -> dict:
     """Per joint, after the reference stops at ``move_end`` (DESIGN §8.2): ``rest_max_error_rad``
     (max |e| from move_end + 0.3 s), ``rest_feedback_torque_std_Nm`` (std u_fb from move_end +
     0.4 s), and the floor a motor-encoder observer cannot get under when its model's stiffness
     is wrong: it reads the link as φ − τ_s/k_model while the link sits at φ − τ_s/k, so at rest
     e → δ (1 − k/k_model), δ = φ − q the gear's deflection (``rest_stiffness_error_floor_rad``, the
     mean over the window; ``stiffness_ratio`` = k/k_model per joint), and max |e − floor|
-    (``rest_max_error_from_floor_rad``). Empty when the run ends less than 0.4 s after the move."""
+    (``rest_max_error_from_floor_rad``). With ``link_resolution`` also how long after the move
+    |e| and |e − floor| take to stay within ``RECOVERY_COUNTS`` counts (``recovery_time`` from
+    move_end: ``rest_settling_time_s``, ``rest_settling_time_from_floor_s``). Empty when the run
+    ends less than 0.4 s after the move."""
     t = columns["t"]
     window, torque_window = t >= move_end + REST_ERROR_AFTER_S, t >= move_end + REST_TORQUE_AFTER_S
     if not np.any(torque_window) or "ufb1" not in columns:
@@ -123,5 +126,9 @@ def rest_metrics(columns: dict, move_end: float, stiffness_ratio) -> dict:
                             "rest_feedback_torque_std_Nm": float(np.std(columns[f"ufb{i}"][torque_window])),
                             "rest_stiffness_error_floor_rad": floor,
                             "rest_max_error_from_floor_rad": float(np.max(np.abs(e - floor)))}
+        if link_resolution is not None:
+            full, band = columns[f"q{i}_ref"] - columns[f"q{i}"], RECOVERY_COUNTS * link_resolution
+            out[f"joint{i}"]["rest_settling_time_s"] = recovery_time(t, full, move_end, band)
+            out[f"joint{i}"]["rest_settling_time_from_floor_s"] = recovery_time(t, full - floor, move_end, band)
     return out
 

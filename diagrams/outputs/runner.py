@@ -83,7 +83,7 @@ def simulate_config(config: ScenarioConfig, scenario=None):
                                                 frame_times)
         if tr.t_end > tr.t_start:     # a move: how the loop holds the arm after it
             ratio = np.asarray(config.plant.k, float) / np.asarray(config.model_value("k"), float)
-            for joint, values in mx.rest_metrics(result.columns, tr.t_end, ratio).items():
+            for joint, values in mx.rest_metrics(result.columns, tr.t_end, ratio, link_resolution(config)).items():
                 metrics["joints"][joint].update(values)
         if "residual1" in result.columns:
             metrics.update(fault_detection(config, result.columns))

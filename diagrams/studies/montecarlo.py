@@ -233,7 +233,24 @@ def summarize(rows, scenario: str, spread: float, seed: int, count: float | None
     if count is not None and any(k.endswith(".rest_max_error_rad") for r in rows for k in r):
         out["settled_runs"] = int(sum(settled(r, count, False) for r in rows))
         out["settled_at_floor_runs"] = int(sum(settled(r, count, True) for r in rows))
+    done = [r for r in rows if r["status"] == "ok"]
+    if any(k.endswith(".rest_settling_time_from_floor_s") for r in done for k in r):
+        times = [settling_time(r) for r in done]
+        median = float(np.median([np.inf if t is None else t for t in times]))
+        out["median_settling_time_from_floor_s"] = median if np.isfinite(median) else None
+        out["unsettled_at_end_runs"] = int(sum(t is None for t in times))
     return out
+
+
+def settling_time(row: dict):
+    """The time after the move from which every joint of a finished draw stays within 10 counts of
+    its floor (``rest_settling_time_from_floor_s``, the largest over the joints), None when one
+    joint is not there by the end of the run (or the draw has no such metric)."""
+    keys = [k for k in row if k.endswith(".rest_settling_time_from_floor_s")]
+    values = [row[k] for k in keys]
+    if not keys or any(v in (None, "") for v in values):
+        return None
+    return max(float(v) for v in values)
 
 
 def add_arguments(p) -> None:
@@ -271,6 +288,11 @@ def command(args) -> int:
         print(f"at rest: {summary['settled_runs']}/{summary['runs']} within {REST_COUNTS} link counts with std(u_fb) <= "
               f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
               "counts of the floor a wrong model stiffness leaves (motor encoders)")
+    if "median_settling_time_from_floor_s" in summary:
+        median = summary["median_settling_time_from_floor_s"]
+        print(f"settling: every joint within {REST_COUNTS} counts of its floor "
+              + ("– (most draws not by the end)" if median is None else f"{median:.3g} s")
+              + f" after the move (median over the finished draws); {summary['unsettled_at_end_runs']} not by the end")
     failed = summary.get("failed_runs", 0)
     if summary["runs"] and failed == summary["runs"]:   # as sweep: nothing finished is exit status 3
         print(f"multirate-arm: montecarlo: every draw failed ({failed} of {summary['runs']}); their errors are in "
