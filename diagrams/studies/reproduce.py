@@ -492,17 +492,26 @@ def robustness_section(out: Path, progress: "Progress | None" = None, jobs: int 
              f"{ROBUSTNESS_RUNS} seeded draws per row (`multirate-arm montecarlo SCENARIO --runs "
              f"{ROBUSTNESS_RUNS} --spread S --seed 0`): the controllers' and observer's model has k, Mr1, Mr2, "
              "R, Im, DmC, DrC each off by a uniform relative error in ±S (the simulated arm is nominal). "
-             f"Stable: finished without diverging, link error below {STABLE_ERROR_RAD} rad.", "",
-             "| scenario | spread | stable runs | median max error [rad] | worst max error [rad] |",
-             "|---|---|---|---|---|"]
+             f"Stable: finished without diverging, link error below {STABLE_ERROR_RAD} rad. At rest: the "
+             "draws within 10 link counts of 0 and of the floor a wrong model stiffness leaves, from 0.3 s "
+             "after the move with std(u_fb) ≤ 2 N m (the criterion of the closed loop), and the median time "
+             "after the move from which every joint stays within 10 counts of its floor.", "",
+             "| scenario | spread | stable runs | median max error [rad] | worst max error [rad] | "
+             "settled at rest (of the floor) | settling from the floor, median [s] |",
+             "|---|---|---|---|---|---|---|"]
     for scenario in ROBUSTNESS_SCENARIOS:
         for spread in ROBUSTNESS_SPREADS:
             summary = run_montecarlo(scenario, ROBUSTNESS_RUNS, spread, 0, jobs,
                                      out / f"{scenario}_{int(round(spread * 100))}pct")
             med, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]
+            settle = summary.get("median_settling_time_from_floor_s")
+            at_rest = (f"{summary['settled_runs']}/{summary['runs']} ({summary['settled_at_floor_runs']}/"
+                       f"{summary['runs']})" if "settled_runs" in summary else "–")
+            late = ("–" if "median_settling_time_from_floor_s" not in summary else
+                    "not by the end" if settle is None else f"{settle:.3g}")
             lines.append(f"| {scenario} | ±{spread:.0%} | {summary['stable_runs']}/{summary['runs']} | "
                          f"{_fmt(med) if med is not None else 'n/a'} | "
-                         f"{_fmt(worst) if worst is not None else 'a run failed'} |")
+                         f"{_fmt(worst) if worst is not None else 'a run failed'} | {at_rest} | {late} |")
             if progress is not None:
                 progress.done(f"robustness: {scenario} at ±{spread:.0%}")
     return "\n".join(lines) + "\n"
