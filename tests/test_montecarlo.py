@@ -223,3 +223,11 @@ def test_settling_time_after_the_move_from_zero_and_from_the_floor():
     assert [mc.settling_time(r) for r in rows] == [0.5, None, 0.3]
     summary = mc.summarize(rows, "mr_ff_observer", 0.1, 0)
     assert summary["median_settling_time_from_floor_s"] == 0.5 and summary["unsettled_at_end_runs"] == 1
+    assert mc.settling_text(summary) == "0.5 s after the move for the median draw; 1 of 3 finished draws not by the end"
+    # half of the draws never settled: no median time, and the text says how many (not "most")
+    half = mc.summarize(rows[:2], "mr_ff_observer", 0.1, 0)
+    assert half["median_settling_time_from_floor_s"] is None
+    assert mc.settling_text(half) == "no median: 1 of 2 finished draws not by the end"
+    # a reference that does not move (disturbance_rejection) has no settling time after a move
+    still = {**c, "q1_ref": np.zeros_like(t)}
+    assert "rest_settling_time_s" not in rest_metrics(still, move_end, [0.5], res)["joint1"]

@@ -109,15 +109,17 @@ def rest_metrics(columns: dict, move_end: float, stiffness_ratio, link_resolutio
     is wrong: it reads the link as φ − τ_s/k_model while the link sits at φ − τ_s/k, so at rest
     e → δ (1 − k/k_model), δ = φ − q the gear's deflection (``rest_stiffness_error_floor_rad``, the
     mean over the window; ``stiffness_ratio`` = k/k_model per joint), and max |e − floor|
-    (``rest_max_error_from_floor_rad``). With ``link_resolution`` also how long after the move
-    |e| and |e − floor| take to stay within ``RECOVERY_COUNTS`` counts (``recovery_time`` from
-    move_end: ``rest_settling_time_s``, ``rest_settling_time_from_floor_s``). Empty when the run
-    ends less than 0.4 s after the move."""
+    (``rest_max_error_from_floor_rad``). With ``link_resolution``, and a reference that moves, also
+    how long after the move |e| and |e − floor| take to stay within ``RECOVERY_COUNTS`` counts
+    (``recovery_time`` from move_end: ``rest_settling_time_s``, ``rest_settling_time_from_floor_s``).
+    Empty when the run ends less than 0.4 s after the move."""
     t = columns["t"]
     window, torque_window = t >= move_end + REST_ERROR_AFTER_S, t >= move_end + REST_TORQUE_AFTER_S
     if not np.any(torque_window) or "ufb1" not in columns:
         return {}
     out = {}
+    # a reference that does not move (disturbance_rejection) has no move to settle after
+    moved = any(np.ptp(columns[f"q{i}_ref"]) > 0 for i in range(1, joint_count(columns) + 1))
     for i in range(1, joint_count(columns) + 1):
         e = (columns[f"q{i}_ref"] - columns[f"q{i}"])[window]
         # + 0.0: an exact model (k/k_model = 1) gives a floor of 0.0, not -0.0
@@ -126,7 +128,7 @@ def rest_metrics(columns: dict, move_end: float, stiffness_ratio, link_resolutio
                             "rest_feedback_torque_std_Nm": float(np.std(columns[f"ufb{i}"][torque_window])),
                             "rest_stiffness_error_floor_rad": floor,
                             "rest_max_error_from_floor_rad": float(np.max(np.abs(e - floor)))}
-        if link_resolution is not None:
+        if link_resolution is not None and moved:
             full, band = columns[f"q{i}_ref"] - columns[f"q{i}"], RECOVERY_COUNTS * link_resolution
             out[f"joint{i}"]["rest_settling_time_s"] = recovery_time(t, full, move_end, band)
             out[f"joint{i}"]["rest_settling_time_from_floor_s"] = recovery_time(t, full - floor, move_end, band)

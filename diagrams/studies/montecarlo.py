@@ -10,8 +10,11 @@ A run is *stable* when it finished without diverging and its link error stayed b
 worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
 per joint, as a strip plot with its median, and where the runs reach the rest window each draw's
 max error at rest in link counts against the at-rest criterion (``settled``), the draws that
-hunt crossed. The command prints every file written; one
-progress line per finished draw goes to stderr (``--quiet``: none).
+hunt crossed. After a move the summary also counts the draws settled at rest (``settled_runs``,
+``settled_at_floor_runs``) and gives the median time after the move from which each draw's
+slowest joint stays within 10 counts of its floor (``median_settling_time_from_floor_s``, None
+when half or more never do) with ``unsettled_at_end_runs``. The command prints every file
+written; one progress line per finished draw goes to stderr (``--quiet``: none).
 """
 
 from __future__ import annotations
@@ -242,6 +245,15 @@ def summarize(rows, scenario: str, spread: float, seed: int, count: float | None
     return out
 
 
+def settling_text(summary: dict) -> str:
+    """The summary's settling figure in words: the median draw's time after the move and how many
+    draws are not settled by the end (when half or more are not, there is no median time)."""
+    median, late = summary["median_settling_time_from_floor_s"], summary["unsettled_at_end_runs"]
+    done = summary["runs"] - summary["failed_runs"]
+    where = "no median: " if median is None else f"{median:.3g} s after the move for the median draw; "
+    return where + f"{late} of {done} finished draws not by the end"
+
+
 def settling_time(row: dict):
     """The time after the move from which every joint of a finished draw stays within 10 counts of
     its floor (``rest_settling_time_from_floor_s``, the largest over the joints), None when one
@@ -289,10 +301,7 @@ def command(args) -> int:
               f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
               "counts of the floor a wrong model stiffness leaves (motor encoders)")
     if "median_settling_time_from_floor_s" in summary:
-        median = summary["median_settling_time_from_floor_s"]
-        print(f"settling: every joint within {REST_COUNTS} counts of its floor "
-              + ("– (most draws not by the end)" if median is None else f"{median:.3g} s")
-              + f" after the move (median over the finished draws); {summary['unsettled_at_end_runs']} not by the end")
+        print(f"settling: every joint within {REST_COUNTS} counts of its floor {settling_text(summary)}")
     failed = summary.get("failed_runs", 0)
     if summary["runs"] and failed == summary["runs"]:   # as sweep: nothing finished is exit status 3
         print(f"multirate-arm: montecarlo: every draw failed ({failed} of {summary['runs']}); their errors are in "

@@ -507,8 +507,11 @@ def robustness_section(out: Path, progress: "Progress | None" = None, jobs: int 
             settle = summary.get("median_settling_time_from_floor_s")
             at_rest = (f"{summary['settled_runs']}/{summary['runs']} ({summary['settled_at_floor_runs']}/"
                        f"{summary['runs']})" if "settled_runs" in summary else "–")
-            late = ("–" if "median_settling_time_from_floor_s" not in summary else
-                    "not by the end" if settle is None else f"{settle:.3g}")
+            late = "–"
+            if "median_settling_time_from_floor_s" in summary:
+                unsettled = summary["unsettled_at_end_runs"]
+                late = ("no median" if settle is None else f"{settle:.3g}") + (
+                    f" ({unsettled}/{summary['runs']} not by the end)" if unsettled else "")
             lines.append(f"| {scenario} | ±{spread:.0%} | {summary['stable_runs']}/{summary['runs']} | "
                          f"{_fmt(med) if med is not None else 'n/a'} | "
                          f"{_fmt(worst) if worst is not None else 'a run failed'} | {at_rest} | {late} |")
