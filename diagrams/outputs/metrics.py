@@ -100,6 +100,9 @@ def recovery_time(t, e, t_on: float, threshold: float):
 #: the at-rest window starts this long after the reference stops (the issue's criterion: max |e|
 #: from 0.3 s after the move, the feedback torque's spread from 0.4 s)
 REST_ERROR_AFTER_S, REST_TORQUE_AFTER_S = 0.3, 0.4
+#: at rest (DESIGN §8.2): |e| within this many link counts (of 0, or of the stiffness-error floor)
+#: and a feedback torque spread below REST_TORQUE_STD_NM
+REST_COUNTS, REST_TORQUE_STD_NM = 10, 2.0
 
 
 def rest_metrics(columns: dict, move_end: float, stiffness_ratio, link_resolution: float | None = None) -> dict:

@@ -27,7 +27,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
-from ..outputs.metrics import REST_ERROR_AFTER_S
+from ..outputs.metrics import REST_COUNTS, REST_ERROR_AFTER_S, REST_TORQUE_STD_NM
 from ..progress import Progress
 from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute, plotting_preloaded,
                     start_worker_server)
@@ -205,11 +205,6 @@ def distribution_figure(rows, summary: dict, count: float | None = None):
     return fig
 
 
-#: at rest (DESIGN §8.2): |e| within this many link counts (of 0, or of the stiffness-error floor)
-#: and a feedback torque spread below REST_TORQUE_STD_NM
-REST_COUNTS, REST_TORQUE_STD_NM = 10, 2.0
-
-
 def settled(row: dict, count: float, from_floor: bool) -> bool:
     """The at-rest criterion on every joint of a finished draw: max |e| (or max |e − floor| with
     ``from_floor``) <= 10 link counts after the move and std(u_fb) <= 2 N m; False when the run
@@ -236,7 +231,7 @@ def summarize(rows, scenario: str, spread: float, seed: int, count: float | None
     if count is not None and any(k.endswith(".rest_max_error_rad") for r in rows for k in r):
         out["settled_runs"] = int(sum(settled(r, count, False) for r in rows))
         out["settled_at_floor_runs"] = int(sum(settled(r, count, True) for r in rows))
-    done = [r for r in rows if r["status"] == "ok"]
+    done = _finished(rows)
     if any(k.endswith(".rest_settling_time_from_floor_s") for r in done for k in r):
         times = [settling_time(r) for r in done]
         median = float(np.median([np.inf if t is None else t for t in times]))

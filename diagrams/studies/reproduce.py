@@ -24,6 +24,7 @@ from .. import config as cfg
 from ..config import load_config
 from ..outputs.graphviz import export_diagram
 from ..outputs.output import check_study_folder, json_text, prepare_output_dir, read_csv_columns
+from ..outputs.metrics import REST_TORQUE_STD_NM
 from ..outputs.runner import figure_marks, link_resolution, simulate_and_write
 from ..wiring.scenario_builders import build_scenario
 from ..schema import ScenarioConfig, SensorsSection
@@ -770,8 +771,6 @@ def claims_table(metrics: dict, configs: dict, series: dict | None = None, logs:
         settled = all(s < 0.05 * p for s, p in zip(spans, peaks))
         text = (f"`mr_ff_observer`: peak \\|τ\\| = {_pair(peaks, 'N m')}; over the last 10 % of the run "
                 f"(from t = {t[tail][0]:.2f} s) τ spans {_pair(spans, 'N m')}")
-        from .montecarlo import REST_TORQUE_STD_NM   # the at-rest criterion's spread of u_fb
-
         spread = _joints(a, "rest_feedback_torque_std_Nm")
         if settled:
             verdict = "holds: settled (span below 5 % of the peak)"
