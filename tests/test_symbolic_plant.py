@@ -164,6 +164,55 @@ def test_friction_inside_the_equations_equals_the_friction_system(name, rng):
         assert np.abs(value - reference).max() <= 1e-12 * np.abs(reference).max()
 
 
+def _count(e, kind) -> int:
+    from pydrake.symbolic import Expression
+
+    if e.get_kind() == kind:
+        return 1 + sum(_count(a, kind) for a in e.Unapply()[1] if isinstance(a, Expression))
+    if e.get_kind().name in ("Constant", "Var"):
+        return 0
+    return sum(_count(a, kind) for a in e.Unapply()[1] if isinstance(a, Expression))
+
+
+def test_collected_sums_keep_the_values_and_let_the_friction_terms_cancel(rng):
+    """``collected_sums`` distributes each constant multiple of a sum into the sum around it:
+    the same values (to rounding) with fewer nodes. In the two-link arm's equations with the
+    friction law inside, a link's Coulomb term reaches δ'' once through q'' and twice, with
+    opposite signs, through φ'' (the link force acts on the motor and the spring coordinate):
+    collected, those cancel, and the tanh evaluations per derivative evaluation halve (16 → 8)."""
+    from pydrake.symbolic import Expression, ExpressionKind, Variable, tanh
+
+    from multirate_arm.systems.plant.symbolic_plant import collected_sums, expression_size
+
+    a, b, c = Variable("a"), Variable("b"), Variable("c")
+    e = 2.0 * (a + tanh(b)) - 2.0 * (tanh(b) - 3.0 * (c + 1.0)) + 0.5 * ((a + b) * c)
+    collected = collected_sums(e)
+    assert _count(collected, ExpressionKind.Tanh) == 0 and _count(e, ExpressionKind.Tanh) == 2
+    for _ in range(20):
+        env = dict(zip((a, b, c), rng.normal(size=3)))
+        assert collected.Evaluate(env) == pytest.approx(e.Evaluate(env), rel=1e-15, abs=1e-15)
+    params = ArmParameters()
+    dynamics = symbolic_arm_dynamics(params, check_states=0)
+    Q = friction_expressions(params, dynamics.indices, dynamics.state)
+    total = {q: Expression(q) + f for q, f in zip(dynamics.generalized_force, Q)}
+    raw = [e.Substitute(total) for e in dynamics.derivatives]
+    plant = SymbolicArmPlant(dynamics, Q)
+    kept = [collected_sums(e) for e in raw]
+    assert sum(_count(e, ExpressionKind.Tanh) for e in raw) == 16
+    assert sum(_count(e, ExpressionKind.Tanh) for e in kept) == 8
+    assert sum(map(expression_size, kept)) < 0.75 * sum(map(expression_size, raw))
+    variables = list(dynamics.state) + list(dynamics.inputs)
+    for _ in range(20):
+        values = np.concatenate([rng.uniform(-1, 1, 4), rng.uniform(-50, 50, 4) * params.coulomb_velocity,
+                                 rng.normal(size=6) * 10])
+        env = dict(zip(variables, values))
+        before = np.array([e.Evaluate(env) for e in raw])
+        after = np.array([e.Evaluate(env) for e in kept])
+        assert np.abs(after - before).max() <= 1e-13 * np.abs(before).max()
+    assert plant.includes_friction   # the plant's own equations are the collected ones
+    assert [plant.equations.dynamics_for_variable(x).EqualTo(e) for x, e in zip(dynamics.state, kept)] == [True] * 8
+
+
 def test_fallback_above_the_joint_limit_gives_a_note():
     params = three_joint_params()
     assert params.num_joints > MAX_SYMBOLIC_JOINTS
