@@ -70,8 +70,8 @@ QUICK = dict(t_final=1.2, repetitions=1, build_repetitions=1, baseline_repetitio
 #: integrator options timed and certified by ``measure_integration_accuracy`` (sim.* settings)
 INTEGRATOR_OPTIONS = {
     "RK3, fixed T_s/4 (default)": [],
-    "RK2, fixed T_s/5 (its default)": ['sim.integrator="runge_kutta2"'],
-    "RK2, fixed T_s/4": ['sim.integrator="runge_kutta2"', "sim.max_step=0.0005"],
+    "RK2, fixed T_s/4 (its default)": ['sim.integrator="runge_kutta2"'],
+    "RK2, fixed T_s/5": ['sim.integrator="runge_kutta2"', "sim.max_step=0.0004"],
     "RK2, fixed T_s/8": ['sim.integrator="runge_kutta2"', "sim.max_step=0.00025"],
     "RK3, fixed T_s/3": ["sim.max_step=0.000666666666666667"],
     "RK3, fixed T_s/2": ["sim.max_step=0.001"],
@@ -95,7 +95,7 @@ def measure_integration_accuracy(t_final: float) -> dict:
     from multirate_arm.systems.models.integration_step import IntegrationStepWarning
 
     def link_angles(sets):
-        # RK2 at T_s/4 and RK3 at T_s/3 and T_s/2 are beyond the safe step on purpose: measured
+        # RK3 at T_s/3 and T_s/2 are beyond the safe step on purpose: measured
         # here, the warning kept as a flag
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", IntegrationStepWarning)
@@ -867,7 +867,7 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
                                                           ['sim.plant="symbolic"'])
 
     def floors():
-        rk2 = INTEGRATOR_OPTIONS["RK2, fixed T_s/4"]
+        rk2 = INTEGRATOR_OPTIONS["RK2, fixed T_s/4 (its default)"]
         result["plant_floor"] = {name: measure_plant_floor(size["t_final"], size["repetitions"], sets)
                                  for name, sets in (("MultibodyPlant", []), ("symbolic", ['sim.plant="symbolic"']),
                                                     ("MultibodyPlant, RK2", rk2),

@@ -152,10 +152,11 @@ def test_integration_accuracy_is_certified_against_the_reference(quick_result):
     fastest = acc["fastest_within_half_count"]
     assert fastest is None or (acc["options"][fastest]["within_half_count"]
                                and not acc["options"][fastest]["beyond_safe_step"])
-    # the stuck mode's safe step on the two-link arm is 0.504 ms with RK3, 0.401 ms with RK2: RK3's
-    # T_s/3 and T_s/2 and RK2's T_s/4 at 2 ms lie beyond it (RK2's default is T_s/5)
+    # the stuck mode's safe step on the two-link arm is 0.504 ms with RK3 (2/3 of its limit),
+    # 0.514 ms with RK2 (0.854 of its): RK3's T_s/3 and T_s/2 at 2 ms lie beyond it, RK2's T_s/4
+    # (its default) within
     assert [name for name, o in acc["options"].items() if o["beyond_safe_step"]] == \
-        ["RK2, fixed T_s/4", "RK3, fixed T_s/3", "RK3, fixed T_s/2"]
+        ["RK3, fixed T_s/3", "RK3, fixed T_s/2"]
     assert r["targets"]["default_integration_within_half_count"] == acc["default_within_half_count"]
 
 

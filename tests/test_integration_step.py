@@ -13,8 +13,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.plant.friction_disturbance import FrictionAndDisturbance
 from multirate_arm.systems.models.integration_step import (
-    RK3_SAFETY, IntegrationStepWarning, check_fixed_step, choose_fixed_step, rk3_amplification,
-    rk3_stability_radius, rk3_stable_step)
+    RK2_SAFETY, RK3_SAFETY, IntegrationStepWarning, amplification, check_fixed_step, choose_fixed_step,
+    rk3_amplification, rk3_stability_radius, rk3_stable_step)
 from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
 from multirate_arm.systems.models.rigid_body_model import RigidBodyModel, rest_state
 from multirate_arm.systems.plant.urdf_arm import add_flexible_arm_plant, flexible_arm_from_urdf
@@ -213,22 +213,28 @@ def test_stability_radii_of_the_other_schemes():
 
 def test_every_fixed_explicit_scheme_gets_a_safe_default_step_and_a_warning_beyond_it():
     """sim.max_step = 0 with RK2 on the two-link arm: its stuck-mode limit is 2/2.5127 of RK3's
-    (0.60 ms), 2/3 of it 0.40 ms, so at T_s = 2 ms the default is T_s/5 = 0.4 ms (not T_s/4, which is
-    0.83 of the limit); 0.5 ms given by the user warns naming RK2. The linear plant has no friction
-    law: no stuck mode, no shortening, no warning, also for an arm from its URDF (which then needs
-    no error control)."""
+    (0.60 ms); it takes RK2_SAFETY = 0.854 of it (where R = 3/4: RK2's R never turns negative, so a
+    longer step slows the stiff mode's decay but never makes it ring), 0.514 ms, so at T_s = 2 ms the
+    default is T_s/4 = 0.5 ms (0.83 of the limit); 0.55 ms given by the user warns naming RK2. RK3
+    keeps 2/3 (at 0.667 its R(z) is already −0.055). The linear plant has no friction law: no stuck
+    mode, no shortening, no warning, also for an arm from its URDF (which then needs no error
+    control)."""
     from multirate_arm.diagrams.config import load_config
     from multirate_arm.diagrams.wiring.simulation import integrator_step, simulator_config, uses_error_control
 
     rk2 = load_config("mr_ff_observer", None, ['sim.integrator="runge_kutta2"'])
     with warnings.catch_warnings():
         warnings.simplefilter("error", IntegrationStepWarning)
-        assert integrator_step(rk2) == pytest.approx(4e-4, rel=1e-12)
-        assert simulator_config(rk2).max_step_size == pytest.approx(4e-4, rel=1e-12)
+        assert integrator_step(rk2) == pytest.approx(5e-4, rel=1e-12)
+        assert simulator_config(rk2).max_step_size == pytest.approx(5e-4, rel=1e-12)
     stable = choose_fixed_step(ArmParameters(), mass_matrix_table1(ArmParameters(), 0.0), scheme="runge_kutta2")
     rk3 = choose_fixed_step(ArmParameters(), mass_matrix_table1(ArmParameters(), 0.0))
     assert stable.stable_step == pytest.approx(rk3.stable_step * 2 / rk3_stability_radius(-1.0), rel=1e-9)
-    coarse = load_config("mr_ff_observer", None, ['sim.integrator="runge_kutta2"', "sim.max_step=0.0005"])
+    assert stable.safety == RK2_SAFETY and rk3.safety == RK3_SAFETY
+    assert amplification(-2 * RK2_SAFETY, "runge_kutta2").real == pytest.approx(0.75, abs=1e-15)
+    assert min(amplification(np.linspace(-2, 0, 2001), "runge_kutta2").real) == pytest.approx(0.5)   # never rings
+    assert amplification(-rk3_stability_radius(-1.0) * RK3_SAFETY).real == pytest.approx(-0.0555, abs=1e-4)
+    coarse = load_config("mr_ff_observer", None, ['sim.integrator="runge_kutta2"', "sim.max_step=0.00055"])
     with pytest.warns(IntegrationStepWarning, match="fixed-step RK2 on this arm.*stuck model"):
         integrator_step(coarse)
     with warnings.catch_warnings():

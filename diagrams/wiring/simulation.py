@@ -236,11 +236,11 @@ def _step_choice(config: ScenarioConfig, scheme: str = "runge_kutta3"):
 def integrator_step(config: ScenarioConfig, warn: bool = True) -> float:
     """sim.max_step, or when it is 0 the default: T_s/4, shortened to T_s/m (m > 4) where the
     arm's stiffest mode needs it for the fixed explicit scheme (``integration_step.choose_fixed_step``,
-    2/3 of the scheme's stability limit on the Coulomb-stuck mode). On the two-link arm with RK3
+    a fraction of the scheme's stability limit on the Coulomb-stuck mode, 2/3 or RK2's 0.854). On the two-link arm with RK3
     the step is then at most 0.504 ms (from T_s ≈ 2.02 ms on; 0.5 ms at T_s = 4 and 8 ms): at
     T_s/4 = 1 ms (beyond that mode's stability limit, 0.76 ms) the
     feedforward alone was 12 link counts off at 4 ms and 690 at 6 ms, against 1.0 and 9.8 with
-    0.5 ms steps (DESIGN §10); with RK2 (limit 0.60 ms) it is T_s/5 = 0.4 ms at 2 ms. An arm from
+    0.5 ms steps (DESIGN §10); with RK2 (limit 0.60 ms, 0.854 of it taken) it is T_s/4 = 0.5 ms at 2 ms. An arm from
     its URDF whose mode needs less than T_s/4 uses error control instead with a scheme that has an
     error estimate (RK3, Bogacki–Shampine 3, RK5: ``uses_error_control``). ``warn``: a user's fixed
     explicit step longer than that safe step gives an ``IntegrationStepWarning``

@@ -16,12 +16,17 @@ versions:
   (DrC/ε over the smallest inertia).
 
 ``stable_step`` is the largest h with |R(hλ)| ≤ 1 for every eigenvalue λ (along each λ's
-ray in the complex plane; ``rk3_stable_step`` for RK3). ``choose_fixed_step`` takes
-``RK3_SAFETY`` = 2/3 of it, for every scheme (on RK2 at 2/3, R(−1.33) = 0.56): on a real
-mode the amplification is then |R(−1.675)| = 0.055, below the exact e^−1.675 = 0.19 (the
-mode decays, no ringing), whereas at 0.8 of the boundary R(−2.0) = −1/3 rings. With a
-controller period it rounds the step down to T_s / m, m an integer, so that every discrete
-event falls on a step. ``check_fixed_step`` warns (``IntegrationStepWarning``) when a user's
+ray in the complex plane; ``rk3_stable_step`` for RK3). ``choose_fixed_step`` takes a fraction
+of it (``default_safety``). Where R turns negative on the real axis inside the stability
+region (explicit Euler, RK3, RK5) a stiff real mode rings once its z is beyond that point, so
+the fraction is ``RK3_SAFETY`` = 2/3: on RK3 the amplification is then R(−1.675) = −0.055 (a
+5 % ring, below the exact e^−1.675 = 0.19), whereas at 0.8 of the boundary R(−2.0) = −1/3. RK2's
+R(z) = 1 + z + z²/2 is at least 1/2 on its whole real segment [−2, 0]: it never rings, and what
+a longer step costs is the decay of the stiff mode, R → 1 at the boundary. Its fraction
+``RK2_SAFETY`` = (1 + 1/√2)/2 = 0.854 is where R = 3/4, the stiff mode still losing a quarter
+per step (on the two-link arm's Coulomb-stuck motor at T_s/4 = 0.5 ms, 0.83 of the limit,
+R = 0.72). With a controller period it rounds the step down to T_s / m, m an integer, so that
+every discrete event falls on a step. ``check_fixed_step`` warns (``IntegrationStepWarning``) when a user's
 fixed step is longer than that safe step. Implicit schemes and error control are not limited
 this way and are not checked.
 """
@@ -39,8 +44,10 @@ from .design_cache import memoize
 from .linear_model import linear_model_from_mass_matrix
 from ..plant.parameters import ArmParameters
 
-#: fraction of the RK3 stability limit taken as the step (see the module docstring)
+#: fraction of the stability limit taken as the step where R turns negative on the real axis (module docstring)
 RK3_SAFETY = 2.0 / 3.0
+#: RK2's fraction: where R(z) = 1 + z + z²/2 = 3/4 on the real axis, z = −(1 + 1/√2) (module docstring)
+RK2_SAFETY = (1.0 + 1.0 / math.sqrt(2.0)) / 2.0
 
 
 class IntegrationStepWarning(UserWarning):
@@ -68,6 +75,12 @@ ERROR_ESTIMATE = tuple(scheme for scheme in CHECKED_SCHEMES if scheme not in NO_
 SCHEME_NAMES = {"explicit_euler": "explicit Euler", "runge_kutta2": "RK2", "runge_kutta3": "RK3",
                 "bogacki_shampine3": "Bogacki-Shampine 3", "runge_kutta5": "RK5",
                 SEMI_EXPLICIT_EULER: "semi-explicit Euler"}
+
+
+def default_safety(scheme: str) -> float:
+    """The fraction of the stability limit ``choose_fixed_step`` takes for ``scheme``: RK2's
+    ``RK2_SAFETY`` (its R never turns negative), every other scheme ``RK3_SAFETY``."""
+    return RK2_SAFETY if scheme == "runge_kutta2" else RK3_SAFETY
 
 
 def _coefficients(scheme: str):
@@ -241,13 +254,15 @@ class StepChoice:
 
 @memoize   # every build and every simulator asks again for the same arm (23 ms on the two-link arm)
 def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | None = None,
-                      safety: float = RK3_SAFETY, scheme: str = "runge_kutta3") -> StepChoice:
-    """The fixed step of ``scheme`` (RK3 unless said) for the arm: ``safety`` × the stability
-    limit of its stiffest mode.
+                      safety: float | None = None, scheme: str = "runge_kutta3") -> StepChoice:
+    """The fixed step of ``scheme`` (RK3 unless said) for the arm: ``safety`` (by default the
+    scheme's, ``default_safety``) × the stability limit of its stiffest mode.
 
     ``mass_matrices``: M(q*) (n×n) or several (k×n×n, e.g. along the move: the limit is the
     worst). ``period`` (T_s): the step is rounded down to T_s / m with m an integer.
     """
+    if safety is None:
+        safety = default_safety(scheme)
     if not (0 < safety <= 1):
         raise UserInputError(f"safety = {safety}: must be in (0, 1]")
     if scheme == SEMI_EXPLICIT_EULER:
@@ -275,7 +290,7 @@ def choose_fixed_step(params: ArmParameters, mass_matrices, *, period: float | N
                       safety=float(safety), scheme=scheme)
 
 
-def check_fixed_step(step: float, params: ArmParameters, mass_matrices, *, safety: float = RK3_SAFETY,
+def check_fixed_step(step: float, params: ArmParameters, mass_matrices, *, safety: float | None = None,
                      key: str = "sim.max_step", scheme: str = "runge_kutta3", name: str | None = None) -> StepChoice:
     """Warn (``IntegrationStepWarning``) when a fixed ``step`` of ``scheme`` exceeds its safe step;
     return the choice. ``name``: how the warning names the scheme (default ``SCHEME_NAMES``)."""
