@@ -16,12 +16,19 @@ import sys
 import warnings
 from pathlib import Path
 
-from multirate_arm.systems.errors import UserInputError
+# One OpenBLAS thread unless the user chose otherwise, set before numpy loads OpenBLAS: the
+# command's matrices have at most a few dozen rows, where a second BLAS thread does no work but
+# spins after each call, on the core the simulation needs (the 10 s flagship on the symbolic plant
+# with RK2 ran at 34.5-35.0x real time after its build, 40.0-40.8x with one thread; the
+# MultibodyPlant flagship the same either way). Study workers are given one thread as well.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from .config import add_config_arguments
-from .config import default_folder
+from multirate_arm.systems.errors import UserInputError  # noqa: E402
 
-from .wiring.simulation import SimulationDiverged
+from .config import add_config_arguments  # noqa: E402
+from .config import default_folder  # noqa: E402
+
+from .wiring.simulation import SimulationDiverged  # noqa: E402
 
 PROG = "multirate-arm"
 

@@ -582,3 +582,22 @@ def test_a_feedforward_beyond_the_torque_limit_is_said(tmp_path, capsys):
     assert "joint 2" not in err.split("feedforward asks")[1].split(":")[0]      # joint 2's 37 N m fits
     assert main(["simulate", "ff_only", "--out", str(tmp_path / "b")]) == 0
     assert "saturates" not in capsys.readouterr().err
+
+
+def test_the_command_runs_one_blas_thread_unless_the_user_set_another():
+    """The command's matrices are small; a second OpenBLAS thread only spins after each call, on
+    the core the simulation needs (the symbolic flagship ran 15 % slower after its build). The
+    command sets OPENBLAS_NUM_THREADS = 1 before numpy loads OpenBLAS, and keeps a user's value:
+    asked of numpy's OpenBLAS itself where it can be found (Linux, numpy's scipy-openblas build)."""
+    import os
+
+    code = ("import ctypes, os; import multirate_arm.diagrams.cli; "
+            "libs = sorted({l.split()[-1] for l in open('/proc/self/maps') if 'scipy_openblas64' in l}); "
+            "get = getattr(ctypes.CDLL(libs[0]), 'scipy_openblas_get_num_threads64_', None) if libs else None; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'], get() if get else 'unknown')")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    for given, expected in ((None, "1"), ("2", "2")):
+        run_env = env if given is None else {**env, "OPENBLAS_NUM_THREADS": given}
+        variable, threads = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True,
+                                           text=True, check=True).stdout.split()
+        assert variable == expected and threads in (expected, "unknown")
