@@ -258,3 +258,26 @@ def test_the_flagship_on_the_symbolic_plant_equals_the_multibody_plant_with_grav
     for column in ("q1", "q2", "phi1", "phi2", "tau1", "tau2"):
         np.testing.assert_allclose(runs["symbolic"].columns[column], runs["full"].columns[column], rtol=0,
                                    atol=1e-9 if column[0] != "t" else 1e-6)
+
+
+def test_in_a_builder_the_plant_is_two_systems_added_flat():
+    """add_symbolic_arm_plant with a builder adds the equations and their input multiplexer to it
+    directly (``SymbolicArmSystems``): the symbolic flagship's diagram has no sub-diagram (one on
+    the derivative path cost about 5 % of the run), and the handle sets and reads the state."""
+    from pydrake.systems.framework import Diagram
+
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+    from multirate_arm.systems.plant.symbolic_plant import SymbolicArmSystems
+
+    scenario = build_scenario(load_config("mr_ff_observer", None, ['sim.plant="symbolic"']))
+    systems = scenario.diagram.GetSystems()
+    assert not [s.get_name() for s in systems if isinstance(s, Diagram)]
+    assert {"flexible_arm", "flexible_arm_inputs"} <= {s.get_name() for s in systems}
+    plant = scenario.arm.plant
+    assert isinstance(plant, SymbolicArmSystems) and plant.get_name() == "flexible_arm"
+    context = scenario.diagram.CreateDefaultContext()
+    x = np.arange(1.0, 9.0) * 0.01
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), x)
+    np.testing.assert_array_equal(plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(context)), x)
+    np.testing.assert_array_equal(plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(context)), x)

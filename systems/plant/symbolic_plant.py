@@ -26,8 +26,9 @@ linearity of the motor rows, and the derivatives against the MultibodyPlant's at
 states); a URDF that breaks one gets the MultibodyPlant with a note.
 
 ``add_symbolic_arm_plant`` returns what ``arm_plant.add_arm_plant`` returns, (plant,
-``ArmIndices``); the plant is a ``SymbolicArmPlant`` with the MultibodyPlant's state layout
-and units and the ports the arm diagram uses. The expressions grow about eightfold per joint
+``ArmIndices``); the plant is a ``SymbolicArmPlant`` diagram, or in a builder its two systems
+added flat (``SymbolicArmSystems``), with the MultibodyPlant's state layout and units and the
+ports the arm diagram uses. The expressions grow about eightfold per joint
 (adj M). Measured on this machine (scaled n-joint arms, no gravity; expression tree nodes,
 build time, µs per ``CalcTimeDerivatives`` against the MultibodyPlant's): 1 joint 53,
 0.005 s, 1.0 vs 3.9; 2 joints 263, 0.007 s, 3.6 vs 5.9 (with gravity 373 nodes, 5.0 vs 6.2);
@@ -484,14 +485,49 @@ def derivative_mismatch(dynamics: SymbolicArmDynamics, plant, rng, samples: int)
     return worst
 
 
-class SymbolicArmPlant(Diagram):
+def _equations_of_motion(dynamics: SymbolicArmDynamics, friction) -> SymbolicVectorSystem:
+    """The ``SymbolicVectorSystem`` of ``dynamics`` (input [u; Q], output the state), with the
+    friction law's Q_f(x) inside (Q = Q_f(x) + Q_ext) where ``friction`` is given, sums collected."""
+    derivatives = dynamics.derivatives
+    if friction is not None:
+        total = {q: Expression(q) + f for q, f in zip(dynamics.generalized_force, friction)}
+        derivatives = np.array([e.Substitute(total) for e in derivatives])
+    derivatives = np.array([collected_sums(e) for e in derivatives])
+    return SymbolicVectorSystem(state=dynamics.state, input=dynamics.inputs, dynamics=derivatives,
+                                output=dynamics.state)
+
+
+class _ArmPlantMethods:
+    """The MultibodyPlant methods the arm's diagrams call, for the symbolic plant's forms."""
+
+    def num_positions(self) -> int:
+        return self._nq
+
+    def num_velocities(self) -> int:
+        return self._nv
+
+    def num_actuated_dofs(self) -> int:
+        return self._nu
+
+    def _init_sizes(self, dynamics: SymbolicArmDynamics, friction) -> tuple[int, int]:
+        self.dynamics = dynamics
+        self.indices = dynamics.indices
+        nj, nv = len(dynamics.actuation), len(dynamics.generalized_force)
+        self._nq, self._nv, self._nu = dynamics.indices.num_positions, nv, nj
+        self.includes_friction = friction is not None
+        return nj, nv
+
+
+class SymbolicArmPlant(_ArmPlantMethods, Diagram):
     """The arm's equations of motion (``symbolic_arm_dynamics``) as a C++ ``SymbolicVectorSystem``.
 
     Continuous, no period. Inputs ``actuation`` (n, link-side motor torques τ) and
     ``applied_generalized_force`` (2n, Drake's generalized forces); output ``state`` (4n,
     Drake's [q_d; v_d]): the MultibodyPlant's ports, layout and units. A ``Multiplexer`` stacks
     the two inputs into the system's one input. Also has the MultibodyPlant methods the arm's
-    diagrams call (``SetPositionsAndVelocities``, ``num_positions`` …).
+    diagrams call (``SetPositionsAndVelocities``, ``num_positions`` …). A diagram of its own, for
+    use on its own; ``add_symbolic_arm_plant`` adds the same two systems to a builder flat
+    (``SymbolicArmSystems``).
     """
 
     def __init__(self, dynamics: SymbolicArmDynamics, friction=None):
@@ -500,19 +536,9 @@ class SymbolicArmPlant(Diagram):
         + Q_ext: ``applied_generalized_force`` is then the external force Q_ext alone (one C++
         system on the derivative path instead of the friction path's four)."""
         super().__init__()
-        self.dynamics = dynamics
-        self.indices = dynamics.indices
-        nj, nv = len(dynamics.actuation), len(dynamics.generalized_force)
-        self._nq, self._nv, self._nu = dynamics.indices.num_positions, nv, nj
-        self.includes_friction = friction is not None
-        derivatives = dynamics.derivatives
-        if friction is not None:
-            total = {q: Expression(q) + f for q, f in zip(dynamics.generalized_force, friction)}
-            derivatives = np.array([e.Substitute(total) for e in derivatives])
-        derivatives = np.array([collected_sums(e) for e in derivatives])
+        nj, nv = self._init_sizes(dynamics, friction)
         builder = DiagramBuilder()
-        self.equations = builder.AddNamedSystem("equations_of_motion", SymbolicVectorSystem(
-            state=dynamics.state, input=dynamics.inputs, dynamics=derivatives, output=dynamics.state))
+        self.equations = builder.AddNamedSystem("equations_of_motion", _equations_of_motion(dynamics, friction))
         mux = builder.AddNamedSystem("inputs", Multiplexer([nj, nv]))
         builder.Connect(mux.get_output_port(), self.equations.get_input_port())
         self._actuation = builder.ExportInput(mux.get_input_port(0), "actuation")
@@ -529,15 +555,6 @@ class SymbolicArmPlant(Diagram):
     def get_state_output_port(self):
         return self.get_output_port(self._state)
 
-    def num_positions(self) -> int:
-        return self._nq
-
-    def num_velocities(self) -> int:
-        return self._nv
-
-    def num_actuated_dofs(self) -> int:
-        return self._nu
-
     def SetPositionsAndVelocities(self, context, x) -> None:
         """Set Drake's [q_d; v_d] in this plant's context (as the MultibodyPlant's method)."""
         self.GetMutableSubsystemContext(self.equations, context).SetContinuousState(np.asarray(x, dtype=float))
@@ -546,9 +563,53 @@ class SymbolicArmPlant(Diagram):
         return self.GetSubsystemContext(self.equations, context).get_continuous_state_vector().CopyToVector()
 
 
+class SymbolicArmSystems(_ArmPlantMethods):
+    """``SymbolicArmPlant``'s two systems added to a builder flat, ``name`` (the equations) and
+    ``name``_inputs (the multiplexer), with the plant's ports and methods: the handle
+    ``add_symbolic_arm_plant`` returns. No sub-diagram on the derivative path: Drake's change
+    propagation through one cost the 10 s symbolic flagship about 5 % (RK2: 42.0x against 44.2x
+    flat, one BLAS thread). Its "context" is the equations' context (``GetMyMutableContextFromRoot``)."""
+
+    def __init__(self, builder: DiagramBuilder, dynamics: SymbolicArmDynamics, friction=None,
+                 name: str = "flexible_arm"):
+        nj, nv = self._init_sizes(dynamics, friction)
+        self.equations = builder.AddNamedSystem(name, _equations_of_motion(dynamics, friction))
+        self.inputs = builder.AddNamedSystem(f"{name}_inputs", Multiplexer([nj, nv]))
+        builder.Connect(self.inputs.get_output_port(), self.equations.get_input_port())
+
+    def get_name(self) -> str:
+        return self.equations.get_name()
+
+    def get_actuation_input_port(self):
+        return self.inputs.get_input_port(0)
+
+    def get_applied_generalized_force_input_port(self):
+        return self.inputs.get_input_port(1)
+
+    def get_state_output_port(self):
+        return self.equations.get_output_port()
+
+    def GetMyContextFromRoot(self, root_context):
+        return self.equations.GetMyContextFromRoot(root_context)
+
+    def GetMyMutableContextFromRoot(self, root_context):
+        return self.equations.GetMyMutableContextFromRoot(root_context)
+
+    def SetPositionsAndVelocities(self, context, x) -> None:
+        """Set Drake's [q_d; v_d] in the equations' context (as the MultibodyPlant's method)."""
+        context.SetContinuousState(np.asarray(x, dtype=float))
+
+    def GetPositionsAndVelocities(self, context) -> np.ndarray:
+        return context.get_continuous_state_vector().CopyToVector()
+
+    def EvalTimeDerivatives(self, context):
+        return self.equations.EvalTimeDerivatives(context)
+
+
 def add_symbolic_arm_plant(builder: DiagramBuilder | None, params: ArmParameters,
                            name: str = "flexible_arm", urdf_path: str | None = None, friction=None):
-    """The arm as a ``SymbolicArmPlant``, or the MultibodyPlant with a ``SymbolicPlantFallback`` warning.
+    """The arm as ``SymbolicArmSystems`` added to ``builder`` (a ``SymbolicArmPlant`` diagram when
+    ``builder`` is None), or the MultibodyPlant with a ``SymbolicPlantFallback`` warning.
 
     Same arguments and return value as ``arm_plant.add_arm_plant``: (plant, ``ArmIndices``).
     Falls back above ``MAX_SYMBOLIC_JOINTS`` joints and for a URDF without the motor/spring
@@ -568,9 +629,9 @@ def add_symbolic_arm_plant(builder: DiagramBuilder | None, params: ArmParameters
     if reason is not None:
         warnings.warn(reason, SymbolicPlantFallback, stacklevel=2)
         return add_arm_plant(builder, params, name=name, urdf_path=urdf_path)
-    plant = SymbolicArmPlant(dynamics, None if friction is None else
-                             friction(params, dynamics.indices, dynamics.state))
-    plant.set_name(name)
+    law = None if friction is None else friction(params, dynamics.indices, dynamics.state)
     if builder is not None:
-        builder.AddSystem(plant)
+        return SymbolicArmSystems(builder, dynamics, law, name=name), dynamics.indices
+    plant = SymbolicArmPlant(dynamics, law)
+    plant.set_name(name)
     return plant, dynamics.indices
