@@ -931,6 +931,10 @@ def targets(r: dict) -> dict:
     lf = r["growth"].get("linear_fit")
     return {"realtime_factor_ge_20": r["flagship"]["realtime_factor"] >= 20,
             "symbolic_realtime_factor_ge_40": r["flagship_symbolic"]["realtime_factor"] >= 40,
+            # the symbolic goal is at integration error <= 0.5 count, not on the default
+            # integrator: the fastest option certified within half a count (its prototype: RK2 at T_s/4)
+            "symbolic_certified_realtime_factor_ge_40": None if "flagship_symbolic_fastest_certified" not in r
+            else bool(r["flagship_symbolic_fastest_certified"]["realtime_factor"] >= 40),
             "drake_2x_faster_than_baseline": r["drake_over_baseline_wall_time"] <= 0.5,
             "leaf_systems_le_2x_cpp": all(x <= 2 for x in ratios),
             "build_lt_1s": r["build"]["median_s"] < 1.0,

@@ -107,6 +107,10 @@ def test_quick_json_fields(quick_result):
     assert set(r["targets"]) >= {"realtime_factor_ge_20", "symbolic_realtime_factor_ge_40", "drake_2x_faster_than_baseline",
                                  "build_lt_1s"}
     assert r["flagship_symbolic"]["integrator_steps"] == r["flagship"]["integrator_steps"]   # same integration
+    # the symbolic goal at integration error <= 0.5 count: the fastest certified option's run
+    certified = r.get("flagship_symbolic_fastest_certified")
+    assert r["targets"]["symbolic_certified_realtime_factor_ge_40"] == (
+        None if certified is None else certified["realtime_factor"] >= 40)
     assert out.with_suffix(".md").read_text().startswith("# multirate-arm benchmark")
 
 
