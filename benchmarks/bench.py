@@ -1042,7 +1042,9 @@ def _integrator_step(config):
 
 # --- command line ---------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", metavar="FILE.json", default="benchmark.json",
+    from multirate_arm.diagrams.config import Once
+
+    parser.add_argument("--out", metavar="FILE.json", default="benchmark.json", action=Once,
                         help="where to write the results (JSON; the Markdown table goes beside it as .md)")
     parser.add_argument("--quick", action="store_true",
                         help="short durations, one repetition, no 60 s run or sweep (seconds in total)")

@@ -25,7 +25,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from multirate_arm.systems.errors import UserInputError  # noqa: E402
 
-from .config import add_config_arguments  # noqa: E402
+from .config import Once, add_config_arguments  # noqa: E402
 from .config import default_folder  # noqa: E402
 
 from .wiring.simulation import SimulationDiverged  # noqa: E402
@@ -53,15 +53,15 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the shipped scenarios")
     p = sub.add_parser("simulate", help="run one scenario; writes log.csv, metrics.json, config.toml, figures")
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
+    p.add_argument("--out", action=Once, metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     add_config_arguments(p)
     p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10)")
     add_config_arguments(p)
-    p.add_argument("--out", metavar="FILE", required=True, help="the URDF file to write")
+    p.add_argument("--out", action=Once, metavar="FILE", required=True, help="the URDF file to write")
     p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
     add_config_arguments(p)
-    p.add_argument("--out", metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
+    p.add_argument("--out", action=Once, metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
                                                  "FILE.dot (default: SCENARIO.svg)")
     p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
     p.add_argument("--no-loggers", action="store_false", dest="loggers",
@@ -93,7 +93,7 @@ def make_parser() -> argparse.ArgumentParser:
     add_animate_arguments(sub.add_parser("animate", help="replay a run's link angles on the arm in Meshcat; "
                                                          "a self-contained HTML file"))
     p = sub.add_parser("reproduce", help="run the paper's experiments; figures and report.md in DIR")
-    p.add_argument("--out", metavar="DIR", default="results", help="output folder (default: results)")
+    p.add_argument("--out", action=Once, metavar="DIR", default="results", help="output folder (default: results)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress lines (by default one line per step on stderr: time, elapsed, estimate of the rest)")
     return parser

@@ -181,13 +181,16 @@ def _per_joint(path: str, key: str) -> bool:
 
 
 class Once(argparse.Action):
-    """The argparse action of --config in every command that takes it: an option given once (a
-    second --config silently dropped the first)."""
+    """The argparse action of --config and --out in every command that takes them: an option given
+    once (a second one silently replaced the first: a second --config dropped the first file's
+    keys, a second --out wrote somewhere else than the first said). A default does not count."""
 
     def __call__(self, parser, namespace, values, option_string=None):
-        if getattr(namespace, self.dest, None) is not None:
-            parser.error(f"{option_string} given twice ({getattr(namespace, self.dest)} and {values}); give one "
-                         "file (put what both set into it)")
+        given = getattr(namespace, "_given_once", set())
+        if self.dest in given:
+            hint = "give one file (put what both set into it)" if self.dest == "config" else "give it once"
+            parser.error(f"{option_string} given twice ({getattr(namespace, self.dest)} and {values}); {hint}")
+        setattr(namespace, "_given_once", given | {self.dest})
         setattr(namespace, self.dest, values)
 
 

@@ -117,6 +117,12 @@ def test_scenarios_lists_open_loop(capsys):
     (["sweep", "ptc_linear", "--vary", "timing.Ts=0.002", "--config", "a.toml", "--config", "b.toml"],
      "--config given twice (a.toml and b.toml)"),
     (["montecarlo", "mr_ff_observer", "--config", "a.toml", "--config", "b.toml"], "--config given twice"),
+    # a second --out replaced the first without a word (the run went where the last one said)
+    *[([*command, "--out", "o1", "--out", "o2"], "--out given twice (o1 and o2); give it once")
+      for command in (["simulate", "open_loop"], ["sweep", "ptc_linear", "--vary", "timing.Ts=0.002"],
+                      ["montecarlo", "mr_ff_observer"], ["analyze", "mr_ff_observer"], ["schedule", "mr_ff_observer"],
+                      ["diagram", "mr_ff_observer"], ["urdf", "mr_ff_observer"], ["animate", "runs/x"],
+                      ["reproduce"], ["bench", "--quick"])],
     (["simulate", "passivity_observer", "--set", 'observer.disturbance="both"', "--set", "timing.Ts=0.008",
       "--set", 'sim.plant="linear"', "--set", "disturbance.torque=0.0"],       # ran: its Riccati returned, 1.6 kN m
      'observer.disturbance = "both" with feedback.measurement = "motor"'),
@@ -601,3 +607,14 @@ def test_the_command_runs_one_blas_thread_unless_the_user_set_another():
         variable, threads = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True,
                                            text=True, check=True).stdout.split()
         assert variable == expected and threads in (expected, "unknown")
+
+
+def test_an_option_given_once_is_taken_and_a_default_does_not_count_as_given():
+    """--out and --config are refused the second time (above); once, with or without a default
+    (reproduce's "results", bench's "benchmark.json"), they are what the user gave."""
+    parser = make_parser()
+    assert parser.parse_args(["reproduce", "--out", "mine"]).out == "mine"
+    assert parser.parse_args(["reproduce"]).out == "results"
+    assert parser.parse_args(["bench", "--out", "b.json"]).out == "b.json"
+    args = parser.parse_args(["simulate", "open_loop", "--config", "a.toml", "--out", "o"])
+    assert (args.config, args.out) == ("a.toml", "o")

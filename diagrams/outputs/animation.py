@@ -31,7 +31,9 @@ PROG = "multirate-arm"
 
 def add_arguments(p) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="a run folder written by 'simulate' (log.csv, config.toml)")
-    p.add_argument("--out", metavar="FILE.html", help="output file (default: RUN_DIR/animation.html)")
+    from ..config import Once
+
+    p.add_argument("--out", metavar="FILE.html", action=Once, help="output file (default: RUN_DIR/animation.html)")
 
 
 def read_run(run_dir) -> tuple[dict, dict]:

@@ -37,10 +37,10 @@ ANALYZED = ("lqr", "passivity")
 
 
 def add_arguments(p) -> None:
-    from ..config import add_config_arguments
+    from ..config import Once, add_config_arguments
 
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
+    p.add_argument("--out", metavar="DIR", action=Once, help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
 
 
 def _complex_list(values) -> list:

@@ -288,7 +288,7 @@ def add_arguments(p) -> None:
     p.add_argument("--spread", type=float, default=0.1, help="relative error bound, e.g. 0.2 for ±20 %% (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the number of CPUs)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/montecarlo_SCENARIO)")
+    p.add_argument("--out", metavar="DIR", action=cfg.Once, help="output folder (default: runs/montecarlo_SCENARIO)")
     p.add_argument("--config", metavar="FILE", action=cfg.Once, help="your own TOML file, applied over the scenario")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
                    help="override one key for every draw, the value in TOML syntax (repeatable)")

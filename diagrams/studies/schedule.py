@@ -28,10 +28,10 @@ from ..config import default_folder
 
 
 def add_arguments(p) -> None:
-    from ..config import add_config_arguments
+    from ..config import Once, add_config_arguments
 
     add_config_arguments(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/SCENARIO_schedule)")
+    p.add_argument("--out", metavar="DIR", action=Once, help="output folder (default: runs/SCENARIO_schedule)")
 
 
 def design_schedule(config: ScenarioConfig):

@@ -1108,7 +1108,7 @@ def add_arguments(p) -> None:
                         "the sweep is the cartesian product)")
     p.add_argument("--jobs", metavar="J", type=int, default=None,
                    help="worker processes (default: the number of CPUs, at most the number of runs)")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/sweep_SCENARIO)")
+    p.add_argument("--out", metavar="DIR", action=cfg.Once, help="output folder (default: runs/sweep_SCENARIO)")
     p.add_argument("--config", metavar="FILE", action=cfg.Once, help="your own TOML file, applied over the scenario")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
                    help="override one key for every run, the value in TOML syntax (repeatable)")
