@@ -137,7 +137,8 @@ def test_command_line_entry(tmp_path, capsys, monkeypatch):
     # the summary: each warning once, naming its run, the same text as in the CSV
     assert lines[3:] == [f"sweep: warning (run 0): {rows[0]['warnings']}"]
 
-    assert sweep.command(parser.parse_args(argv + ["--quiet", "--plot-wall-time", "--out", str(tmp_path / "q")])) == 0
+    argv[argv.index("--out") + 1] = str(tmp_path / "q")   # --out once (a second one is refused)
+    assert sweep.command(parser.parse_args(argv + ["--quiet", "--plot-wall-time"])) == 0
     out, err = capsys.readouterr()
     assert err.splitlines() == [f"sweep: warning (run 0): {rows[0]['warnings']}"]       # no progress lines
     assert str(tmp_path / "q" / "wall_time_s.png") in out.splitlines()                  # asked for
