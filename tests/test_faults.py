@@ -205,3 +205,26 @@ def test_a_glitch_whose_reading_falls_after_the_end_is_warned_about():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _warn_events_after_the_end(read)
+
+
+@pytest.mark.parametrize("scenario, sets, named", [
+    ("ff_only", ["faults.stuck_t=0.5"], ['faults.stuck_t = 0.5 s', 'feedback.kind = "none"']),
+    ("open_loop", ["faults.noise_t=0.1", 'faults.reaction="feedforward_only"'],
+     ['faults.noise_t = 0.1 s', 'faults.reaction = "feedforward_only"', 'scenario.kind = "open_loop"']),
+])
+def test_sensor_faults_without_feedback_are_named_in_one_warning(scenario, sets, named):
+    """A sensor fault in a run without feedback ran without a word: no observer reads the encoders,
+    so it only shows in the logged readings and no flag can rise. One warning names it; a run
+    with feedback (where the flag does rise) and a torque-limit drop (which acts on any run) get none."""
+    from multirate_arm.diagrams.wiring.scenario_builders import validate_run_settings
+
+    with pytest.warns(UserWarning, match="no observer reads the encoders") as record:
+        validate_run_settings(load_config(scenario, None, sets))
+    message = next(str(w.message) for w in record if "no observer" in str(w.message))
+    assert all(n in message for n in named) and "\n" not in message
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        validate_run_settings(load_config("mr_ff_observer", None, ["faults.stuck_t=0.5"]))
+        validate_run_settings(load_config("ff_only", None, ["faults.torque_limit_t=0.5"]))

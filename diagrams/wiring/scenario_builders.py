@@ -98,6 +98,28 @@ def validate_run_settings(config: ScenarioConfig) -> None:
                              f"{MAX_SAMPLES:,} are allowed (give sim.log_period = 0, T_s, or a longer period)")
     _check_angles_within_the_guard(config)
     _warn_events_after_the_end(config)
+    _warn_faults_nothing_reads(config)
+
+
+def _warn_faults_nothing_reads(config: ScenarioConfig) -> None:
+    """A one-line warning for sensor faults (or a fault reaction) in a run with no feedback: no
+    observer reads the encoders, so the fault shows in the logged readings only (it ran without a
+    word, and no flag could be raised)."""
+    import warnings
+
+    if config.scenario.kind == "tracking" and config.feedback.kind != "none":
+        return
+    f = config.faults
+    given = [f"faults.{key} = {getattr(f, key):g} s" for key in ("stuck_t", "glitch_t", "noise_t")
+             if getattr(f, key) >= 0 and getattr(f, key) <= config.sim.t_final]
+    if f.reaction != "none":
+        given.append(f'faults.reaction = "{f.reaction}"')
+    if given:
+        where = ("feedback.kind = \"none\"" if config.scenario.kind == "tracking"
+                 else f"scenario.kind = \"{config.scenario.kind}\"")
+        warnings.warn(f"{', '.join(given)} with no feedback ({where}): no observer reads the encoders, so a "
+                      "sensor fault shows in the logged readings only (no effect on the arm, no fault flag); "
+                      "faults.torque_limit_t acts on any run", UserWarning, stacklevel=3)
 
 
 def _check_angles_within_the_guard(config: ScenarioConfig) -> None:
