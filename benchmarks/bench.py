@@ -715,6 +715,10 @@ def acceptance(r: dict) -> list[dict]:
     if b:
         speedup = 1.0 / b["drake_over_baseline_wall_time"]
         row("Drake flagship against the numpy loop", speedup, ">= 2 (faster)", speedup >= 2, "x")
+        fast = b.get("drake_single_design_rk2")
+        if fast:
+            row("the same on RK2 at its default T_s/4 (not the default integrator) against the numpy loop",
+                fast["baseline_over_drake_wall_time"], "(reference)", None, "x")
         scalar = b.get("scalar_python")
         if scalar:
             row("Drake flagship against the scalar-Python loop of the same equations",
@@ -810,6 +814,14 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         result["baseline"]["drake_single_design"] = {"sets": SINGLE_DESIGN, "wall_time_s": single["wall_time_s"],
                                                      "cpu_time_s": single["cpu_time_s"]}
         result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
+        # the same single design on RK2 at its default step (the fast option, not the default), beside the loop
+        rk2 = [*SINGLE_DESIGN, *INTEGRATOR_OPTIONS["RK2, fixed T_s/4 (its default)"]]
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="the feedback design is not certified stable at rest")
+            fast, _ = measure_flagship(size["t_final"], size["repetitions"], rk2)
+        result["baseline"]["drake_single_design_rk2"] = {
+            "sets": rk2, "wall_time_s": fast["wall_time_s"],
+            "baseline_over_drake_wall_time": result["baseline"]["wall_time_s"] / fast["wall_time_s"]}
 
     def per_event():
         # the per-block systems (sim.controller = "systems"), and the fused update that replaces them

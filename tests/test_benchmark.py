@@ -164,6 +164,18 @@ def test_integration_accuracy_is_certified_against_the_reference(quick_result):
     assert r["targets"]["default_integration_within_half_count"] == acc["default_within_half_count"]
 
 
+def test_the_numpy_loop_is_also_compared_with_drake_on_rk2(quick_result):
+    """Beside the default integrator's ratio (the acceptance row), the same single design on RK2 at
+    its default step is timed in the same run and shown as a reference row (RK2 is not the default)."""
+    _, r, _, _ = quick_result
+    fast = r["baseline"]["drake_single_design_rk2"]
+    assert 'sim.integrator="runge_kutta2"' in fast["sets"] and _positive(fast["wall_time_s"])
+    assert fast["baseline_over_drake_wall_time"] == pytest.approx(r["baseline"]["wall_time_s"] / fast["wall_time_s"])
+    rows = {a["measure"]: a for a in r["acceptance"]}
+    row = rows["the same on RK2 at its default T_s/4 (not the default integrator) against the numpy loop"]
+    assert row["value"] == fast["baseline_over_drake_wall_time"] and row["result"] is None
+
+
 def test_scalar_python_loop_is_timed_beside_the_numpy_loop(quick_result):
     """The scalar-Python loop runs the numpy loop's trajectory (same equations) and is timed in
     the same run; its ratio to Drake has a reference row."""
