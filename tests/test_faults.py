@@ -208,23 +208,51 @@ def test_a_glitch_whose_reading_falls_after_the_end_is_warned_about():
 
 
 @pytest.mark.parametrize("scenario, sets, named", [
-    ("ff_only", ["faults.stuck_t=0.5"], ['faults.stuck_t = 0.5 s', 'feedback.kind = "none"']),
+    ("ff_only", ["faults.stuck_t=0.5"], ['faults.stuck_t = 0.5 s on motor1', 'feedback.kind = "none"']),
     ("open_loop", ["faults.noise_t=0.1", 'faults.reaction="feedforward_only"'],
      ['faults.noise_t = 0.1 s', 'faults.reaction = "feedforward_only"', 'scenario.kind = "open_loop"']),
+    # the observer reads other channels: the run is bit for bit the run without the fault
+    ("mr_ff_link_encoder", ["faults.stuck_t=0.5"],
+     ["faults.stuck_t = 0.5 s on motor1", 'reads the link encoders only (feedback.measurement = "link")']),
+    ("mr_ff_observer", ["faults.glitch_t=0.5", 'faults.glitch_channel="link2"'],
+     ["faults.glitch_t = 0.5 s on link2", 'reads the motor encoders only (feedback.measurement = "motor")']),
 ])
-def test_sensor_faults_without_feedback_are_named_in_one_warning(scenario, sets, named):
-    """A sensor fault in a run without feedback ran without a word: no observer reads the encoders,
-    so it only shows in the logged readings and no flag can rise. One warning names it; a run
-    with feedback (where the flag does rise) and a torque-limit drop (which acts on any run) get none."""
-    from multirate_arm.diagrams.wiring.scenario_builders import validate_run_settings
-
-    with pytest.warns(UserWarning, match="no observer reads the encoders") as record:
-        validate_run_settings(load_config(scenario, None, sets))
-    message = next(str(w.message) for w in record if "no observer" in str(w.message))
-    assert all(n in message for n in named) and "\n" not in message
+def test_sensor_faults_nothing_reads_are_named_in_one_warning(scenario, sets, named):
+    """A sensor fault on encoders no observer reads (no feedback, or a channel outside
+    feedback.measurement) ran without a word: it only shows in the logged readings and no flag can
+    rise. One warning names it; a fault on a read channel, a torque-limit drop (which acts on any
+    run) and a glitch read after the end (named by the "never reached" warning alone) get none."""
     import warnings
 
+    from multirate_arm.diagrams.wiring.scenario_builders import validate_run_settings
+
+    with pytest.warns(UserWarning, match="so the fault shows in the logged readings only") as record:
+        validate_run_settings(load_config(scenario, None, sets))
+    message = next(str(w.message) for w in record if "logged readings only" in str(w.message))
+    assert all(n in message for n in named) and "\n" not in message, message
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         validate_run_settings(load_config("mr_ff_observer", None, ["faults.stuck_t=0.5"]))
+        validate_run_settings(load_config("mr_ff_link_encoder", None, ["faults.stuck_t=0.5",
+                                                                       'faults.stuck_channel="link1"']))
         validate_run_settings(load_config("ff_only", None, ["faults.torque_limit_t=0.5"]))
+    with warnings.catch_warnings(record=True) as late:
+        warnings.simplefilter("always")
+        validate_run_settings(load_config("open_loop", None, ["sim.t_final=0.999", "faults.glitch_t=0.9985"]))
+    assert [str(w.message) for w in late if "fault" in str(w.message)] == [
+        "faults.glitch_t = 0.9985 s (its reading at 1 s) after sim.t_final = 0.999 s: never reached in this run"]
+
+
+def test_a_stuck_encoder_the_observer_does_not_read_changes_nothing_but_its_column():
+    """What the warning above says, measured: with link-encoder feedback a stuck motor encoder
+    leaves the arm's motion bit for bit as without it, and no flag rises."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, clean, _ = simulate_config(load_config("mr_ff_link_encoder", None, ["sim.t_final=1.2"]))
+        _, stuck, _ = simulate_config(load_config("mr_ff_link_encoder", None, ["sim.t_final=1.2", "faults.stuck_t=0.5"]))
+    for column in ("q1", "q2", "phi1", "phi2", "tau1", "tau2"):
+        np.testing.assert_array_equal(stuck.columns[column], clean.columns[column])
+    assert not np.array_equal(stuck.columns["enc_motor1"], clean.columns["enc_motor1"])
+    assert not np.any(stuck.columns["fault_flag"])

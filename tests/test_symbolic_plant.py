@@ -281,3 +281,6 @@ def test_in_a_builder_the_plant_is_two_systems_added_flat():
     plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), x)
     np.testing.assert_array_equal(plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(context)), x)
     np.testing.assert_array_equal(plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(context)), x)
+    with pytest.raises(RuntimeError, match="root Diagram's Context"):   # as the MultibodyPlant refuses it
+        plant.SetPositionsAndVelocities(context, x)
+    plant.get_actuation_input_port().FixValue(plant.inputs.GetMyMutableContextFromRoot(context), np.zeros(2))

@@ -102,24 +102,44 @@ def validate_run_settings(config: ScenarioConfig) -> None:
 
 
 def _warn_faults_nothing_reads(config: ScenarioConfig) -> None:
-    """A one-line warning for sensor faults (or a fault reaction) in a run with no feedback: no
-    observer reads the encoders, so the fault shows in the logged readings only (it ran without a
-    word, and no flag could be raised)."""
+    """A one-line warning for a sensor fault on encoders no observer reads (a run with no
+    feedback, or a channel outside feedback.measurement) and for a fault reaction without feedback:
+    the fault shows in the logged readings only (it ran without a word, and no flag could rise).
+    Faults after the end of the run are left to ``_warn_events_after_the_end``."""
     import warnings
 
-    if config.scenario.kind == "tracking" and config.feedback.kind != "none":
+    f, t_final = config.faults, config.sim.t_final
+    feedback = config.scenario.kind == "tracking" and config.feedback.kind != "none"
+    measurement = config.feedback.measurement if feedback else None
+    read = {"motor": ("motor",), "link": ("link",), "both": ("motor", "link")}.get(measurement, ())
+
+    def acts(key) -> bool:
+        t = getattr(f, key)
+        if not 0 <= t <= t_final:
+            return False
+        if key == "glitch_t" and not config.timing.schedule:
+            from multirate_arm.systems.plant.sensor_faults import grid_instant
+
+            return grid_instant(config.timing.Ts)(t) <= t_final + 1e-9 * config.timing.Ts
+        return True
+
+    unread = [f"faults.{key} = {getattr(f, key):g} s on {getattr(f, channel)}"
+              for key, channel in (("stuck_t", "stuck_channel"), ("glitch_t", "glitch_channel"))
+              if acts(key) and not getattr(f, channel).startswith(read or ("-",))]
+    if not read and acts("noise_t"):
+        unread.append(f"faults.noise_t = {f.noise_t:g} s")
+    if not feedback and f.reaction != "none":
+        unread.append(f'faults.reaction = "{f.reaction}"')
+    if not unread:
         return
-    f = config.faults
-    given = [f"faults.{key} = {getattr(f, key):g} s" for key in ("stuck_t", "glitch_t", "noise_t")
-             if getattr(f, key) >= 0 and getattr(f, key) <= config.sim.t_final]
-    if f.reaction != "none":
-        given.append(f'faults.reaction = "{f.reaction}"')
-    if given:
-        where = ("feedback.kind = \"none\"" if config.scenario.kind == "tracking"
-                 else f"scenario.kind = \"{config.scenario.kind}\"")
-        warnings.warn(f"{', '.join(given)} with no feedback ({where}): no observer reads the encoders, so a "
-                      "sensor fault shows in the logged readings only (no effect on the arm, no fault flag); "
-                      "faults.torque_limit_t acts on any run", UserWarning, stacklevel=3)
+    if feedback:
+        why = f"the observer reads the {measurement} encoders only (feedback.measurement = \"{measurement}\")"
+    elif config.scenario.kind == "tracking":
+        why = "no observer reads the encoders (feedback.kind = \"none\")"
+    else:
+        why = f"no observer reads the encoders (scenario.kind = \"{config.scenario.kind}\")"
+    warnings.warn(f"{', '.join(unread)}: {why}, so the fault shows in the logged readings only (no effect on "
+                  "the arm, no fault flag); faults.torque_limit_t acts on any run", UserWarning, stacklevel=3)
 
 
 def _check_angles_within_the_guard(config: ScenarioConfig) -> None:

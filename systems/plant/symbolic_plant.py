@@ -143,7 +143,7 @@ def collected_sums(e: Expression) -> Expression:
     its ``Expand`` also multiplies out products of sums, which makes the tree larger). Values are
     unchanged up to rounding. On the two-link arm with the friction law inside: the Coulomb
     terms of a link acting through both its motor and its spring coordinate cancel in δ'', the
-    tanh evaluations per derivative evaluation go from 16 to 8, the tree from 483 to 331 nodes,
+    tanh evaluations per derivative evaluation go from 16 to 8, the tree from 483 to 341 nodes,
     and the plant alone integrates 1.31× faster (40,000 evaluations: 0.130 against 0.170 s)."""
     kind = e.get_kind()
     if kind in (ExpressionKind.Constant, ExpressionKind.Var):
@@ -565,10 +565,14 @@ class SymbolicArmPlant(_ArmPlantMethods, Diagram):
 
 class SymbolicArmSystems(_ArmPlantMethods):
     """``SymbolicArmPlant``'s two systems added to a builder flat, ``name`` (the equations) and
-    ``name``_inputs (the multiplexer), with the plant's ports and methods: the handle
-    ``add_symbolic_arm_plant`` returns. No sub-diagram on the derivative path: Drake's change
-    propagation through one cost the 10 s symbolic flagship about 5 % (RK2: 42.0x against 44.2x
-    flat, one BLAS thread). Its "context" is the equations' context (``GetMyMutableContextFromRoot``)."""
+    ``name``_inputs (the multiplexer), with the plant's ports and the methods the arm's diagrams
+    call: the handle ``add_symbolic_arm_plant`` returns. No sub-diagram on the derivative path:
+    Drake's change propagation through one cost the 10 s symbolic flagship about 5 % (RK2: 42.0x
+    against 44.2x flat, one BLAS thread). Not a System itself: its "context" is the equations'
+    context (``GetMyMutableContextFromRoot``), which the state methods check; the input ports
+    belong to ``inputs`` (fix a value in ``inputs.GetMyMutableContextFromRoot(root)``), and the
+    diagram's subsystem named ``name`` is the bare ``SymbolicVectorSystem``. For a plant that is
+    one System, use ``SymbolicArmPlant``."""
 
     def __init__(self, builder: DiagramBuilder, dynamics: SymbolicArmDynamics, friction=None,
                  name: str = "flexible_arm"):
@@ -596,10 +600,13 @@ class SymbolicArmSystems(_ArmPlantMethods):
         return self.equations.GetMyMutableContextFromRoot(root_context)
 
     def SetPositionsAndVelocities(self, context, x) -> None:
-        """Set Drake's [q_d; v_d] in the equations' context (as the MultibodyPlant's method)."""
+        """Set Drake's [q_d; v_d] in the equations' context (as the MultibodyPlant's method; another
+        system's context, the root's among them, is refused as the MultibodyPlant refuses it)."""
+        self.equations.ValidateContext(context)
         context.SetContinuousState(np.asarray(x, dtype=float))
 
     def GetPositionsAndVelocities(self, context) -> np.ndarray:
+        self.equations.ValidateContext(context)
         return context.get_continuous_state_vector().CopyToVector()
 
     def EvalTimeDerivatives(self, context):
@@ -611,7 +618,9 @@ def add_symbolic_arm_plant(builder: DiagramBuilder | None, params: ArmParameters
     """The arm as ``SymbolicArmSystems`` added to ``builder`` (a ``SymbolicArmPlant`` diagram when
     ``builder`` is None), or the MultibodyPlant with a ``SymbolicPlantFallback`` warning.
 
-    Same arguments and return value as ``arm_plant.add_arm_plant``: (plant, ``ArmIndices``).
+    Same arguments as ``arm_plant.add_arm_plant``, and like it returns (plant, ``ArmIndices``); in a
+    builder the plant is the ``SymbolicArmSystems`` handle (its ports and state methods, not a
+    System: see there).
     Falls back above ``MAX_SYMBOLIC_JOINTS`` joints and for a URDF without the motor/spring
     structure; the warning's one line says which. ``friction``: a function (params, indices,
     state variables) → Q_f of the friction law the equations then include (``SymbolicArmPlant``).
