@@ -115,13 +115,7 @@ def _warn_faults_nothing_reads(config: ScenarioConfig) -> None:
 
     def acts(key) -> bool:
         t = getattr(f, key)
-        if not 0 <= t <= t_final:
-            return False
-        if key == "glitch_t" and not config.timing.schedule:
-            from multirate_arm.systems.plant.sensor_faults import grid_instant
-
-            return grid_instant(config.timing.Ts)(t) <= t_final + 1e-9 * config.timing.Ts
-        return True
+        return 0 <= t <= t_final and not (key == "glitch_t" and _glitch_read_after_the_end(config) is not None)
 
     unread = [f"faults.{key} = {getattr(f, key):g} s on {getattr(f, channel)}"
               for key, channel in (("stuck_t", "stuck_channel"), ("glitch_t", "glitch_channel"))
@@ -164,6 +158,18 @@ def _check_angles_within_the_guard(config: ScenarioConfig) -> None:
                              f"±{limit:g} rad")
 
 
+def _glitch_read_after_the_end(config: ScenarioConfig) -> float | None:
+    """The sampling instant faults.glitch_t falls on (the first at or after it, on the T_s grid)
+    where that is after sim.t_final though glitch_t is not; None otherwise (and on a schedule)."""
+    t = config.faults.glitch_t
+    if not 0 <= t <= config.sim.t_final or config.timing.schedule:
+        return None
+    from multirate_arm.systems.plant.sensor_faults import grid_instant
+
+    read = grid_instant(config.timing.Ts)(t)
+    return read if read > config.sim.t_final + 1e-9 * config.timing.Ts else None
+
+
 def _warn_events_after_the_end(config: ScenarioConfig) -> None:
     """A one-line warning for a disturbance step or a fault timed after sim.t_final (it never acts)."""
     import warnings
@@ -176,12 +182,8 @@ def _warn_events_after_the_end(config: ScenarioConfig) -> None:
         t = getattr(config.faults, key)
         if t > t_final:
             late.append(f"faults.{key} = {t:g} s")
-        elif key == "glitch_t" and t >= 0 and not config.timing.schedule:
-            from multirate_arm.systems.plant.sensor_faults import grid_instant
-
-            read = grid_instant(config.timing.Ts)(t)      # the reading it falls on
-            if read > t_final + 1e-9 * config.timing.Ts:
-                late.append(f"faults.glitch_t = {t:g} s (its reading at {read:g} s)")
+        elif key == "glitch_t" and (read := _glitch_read_after_the_end(config)) is not None:
+            late.append(f"faults.glitch_t = {t:g} s (its reading at {read:g} s)")
     schedule = config.timing.schedule
     if schedule and schedule != "auto":
         late += [f"timing.schedule[{k}] (start {row[0]:g} s)" for k, row in enumerate(schedule) if row[0] >= t_final]
