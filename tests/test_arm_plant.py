@@ -150,3 +150,29 @@ def test_energy_conserved_without_damping():
     # the drift stays below 1e-6 of the initial energy (about 0.1 J of spring + kinetic energy).
     assert worst < 1e-6 * e0, (worst, e0)
     assert e0 > 0.05
+
+
+def test_without_gravity_the_field_is_disabled_and_the_derivatives_are_those_of_a_zero_field(rng):
+    """plant.gravity = false: the gravity field is zero and disabled on every model instance, so
+    Drake skips it at each derivative evaluation; the derivatives are bit for bit those of an
+    enabled field of zero (the plant the code built before)."""
+    from pydrake.multibody.tree import ModelInstanceIndex
+
+    params = ArmParameters(gravity=False)
+    plant, idx = add_arm_plant(None, params)
+    field = plant.gravity_field()
+    assert not any(field.is_enabled(ModelInstanceIndex(i)) for i in range(plant.num_model_instances()))
+    assert np.array_equal(field.gravity_vector(), np.zeros(3))
+    # the same arm with the field on but zero (gravity on, a zero gravity vector)
+    reference, _ = add_arm_plant(None, ArmParameters(gravity=True), gravity_vector=np.zeros(3))
+    assert all(reference.gravity_field().is_enabled(ModelInstanceIndex(i)) for i in range(reference.num_model_instances()))
+    a, b = plant.CreateDefaultContext(), reference.CreateDefaultContext()
+    for _ in range(20):
+        x = rng.normal(size=plant.num_multibody_states())
+        u, Q = rng.normal(size=params.num_joints) * 10, rng.normal(size=plant.num_velocities())
+        for p, c in ((plant, a), (reference, b)):
+            p.SetPositionsAndVelocities(c, x)
+            p.get_actuation_input_port().FixValue(c, u)
+            p.get_applied_generalized_force_input_port().FixValue(c, Q)
+        assert np.array_equal(plant.EvalTimeDerivatives(a).CopyToVector(),
+                              reference.EvalTimeDerivatives(b).CopyToVector())
