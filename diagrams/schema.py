@@ -14,6 +14,7 @@ number of LQR weights, a trajectory that fits the run) stay with the design that
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import MISSING, dataclass, field, fields, make_dataclass
 
 from multirate_arm.systems.errors import UserInputError
@@ -681,6 +682,7 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
 
 
 # --- writing --------------------------------------------------------------------------------------
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 _TOML_ESCAPES = {"\n": "\\n", "\t": "\\t", "\r": "\\r", "\b": "\\b", "\f": "\\f"}
 
 
@@ -702,6 +704,9 @@ def toml_value(v) -> str:
         return '"' + escaped + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):      # an inline table; keys bare where TOML allows it, quoted otherwise
+        return "{" + ", ".join(f"{k if _BARE_KEY.fullmatch(str(k)) else toml_value(str(k))} = {toml_value(x)}"
+                               for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {v!r} as TOML")
 
 

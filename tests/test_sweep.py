@@ -28,6 +28,18 @@ def test_split_and_parse():
     assert parse_vary("plant.friction=true,false")[1] == [("true", True), ("false", False)]
 
 
+
+def test_a_varied_value_is_written_to_the_csv_as_toml_that_reads_back_as_it_was_given():
+    import tomllib
+
+    spec = 'plant.locked_positions={joint_7=0.5},{joint_7=-0.25, "joint 2"=1.0}'
+    _, values = parse_vary(spec)
+    cells = [sweep.cell(value) for _, value in values]
+    # TOML, not Python's repr ({'joint_7': 0.5}): the text a user can paste back into --vary or a file
+    assert cells == ["{joint_7 = 0.5}", '{joint_7 = -0.25, "joint 2" = 1.0}']
+    assert [tomllib.loads(f"v = {c}")["v"] for c in cells] == [value for _, value in values]
+    assert sweep.cell((1.0, 2.5)) == "[1.0, 2.5]" and sweep.cell([True, 3]) == "[true, 3]"
+
 def test_csv_rows_columns_and_plots(tmp_path):
     lines = []
     path = run_sweep("ptc_linear", ["trajectory.amplitude=[1.0,0.5],[0.5,0.25]", "feedforward.reference=exact,seed"],

@@ -117,12 +117,13 @@ def parse_vary(spec: str) -> tuple[str, list[tuple[str, object]]]:
 
 
 def cell(value) -> str:
-    """CSV text of a configuration value or metric (lists and booleans as TOML)."""
+    """CSV text of a configuration value or metric (lists, tables and booleans as TOML, as
+    ``--vary`` takes them)."""
     if value is None:
         return ""
     if isinstance(value, str):
         return value
-    if isinstance(value, (bool, list)):
+    if isinstance(value, (bool, list, tuple, dict)):
         return cfg._toml_value(value)
     if isinstance(value, float):
         return "" if math.isnan(value) else repr(value)   # NaN: empty, as metrics.json's null (cond_Bl, single-rate)
