@@ -112,6 +112,10 @@ def test_batch_ptc_across_switches(model):
     ([], None, r"timing.schedule is empty"),
     ([[0.0, 1e-3, 4], [0.032, 1.5e-3, 4]], None, r"timing.schedule\[1\] sub-period = 1.5 ms is not an integer multiple"),
     ([[0.0, 1e-3, 4]], 3e-4, r"timing.schedule\[0\] sub-period = 1 ms is not an integer multiple of the base tick"),
+    # a float32 sub-period: 3.1 ms to six digits, yet not 31,000 ticks of 0.1 µs; the message says by how much
+    ([[0.0, float(np.float32(3.1e-3)), 4]], 1e-7,
+     r"sub-period = 3.1 ms is not an integer multiple of the base tick timing.base_tick = 0.0001 ms "
+     r"\(31000.00089\d* ticks, 0.00089 from 31000; allowed 1e-06\)"),
     ([[0.0, 8e-3, 4], [0.016, 1e-3, 4]], None, r"timing.schedule\[1\] switch time 0.016 s is not a frame boundary of the previous"),
     ([[0.0, 1e-3, 4], [0.004, 8e-3, 4]], None, r"timing.schedule\[1\] switch time 0.004 s is not a frame boundary of the next"),
     ([[0.0, 1e-3, 4], [0.064, 2e-3, 4], [0.032, 1e-3, 4]], None, r"timing.schedule\[2\] start time 0.032 s is not after"),

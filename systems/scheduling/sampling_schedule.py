@@ -59,7 +59,8 @@ def to_ticks(value: float, base_tick: float, what: str) -> int:
     k = int(round(r))
     if abs(r - k) > TICK_TOLERANCE:
         raise UserInputError(f"{what} = {value * 1e3:.6g} ms is not an integer multiple of the base tick "
-                             f"timing.base_tick = {base_tick * 1e3:.6g} ms ({r:.6g} ticks)")
+                             f"timing.base_tick = {base_tick * 1e3:.6g} ms ({r:.12g} ticks, {abs(r - k):.2g} from {k}; "
+                             f"allowed {TICK_TOLERANCE:g})")
     return k
 
 
