@@ -127,7 +127,9 @@ def add_friction_and_disturbance(builder: DiagramBuilder, params: ArmParameters,
     if not friction:
         return FrictionPorts(None, disturbance_step.get_output_port(), disturbance_step)
     v = [Variable(f"v{i}") for i in range(2 * nj)]
-    dummy = Variable("unused")  # Drake 1.51's SymbolicVectorSystem needs a state to be evaluated
+    # Drake 1.51's SymbolicVectorSystem needs a continuous state: in a diagram, one without a state
+    # or with a discrete one aborts in DoCalcTimeDerivatives (tried; the process exits)
+    dummy = Variable("unused")
     # the law on the 2 n_j link-side rates only (a C++ MatrixGain selects them): its symbolic
     # evaluation, at every derivative evaluation, then binds 2 n_j + 1 variables instead of 4 n_j + 1
     rates = builder.AddNamedSystem("link_side_rates", MatrixGain(indices.link_side_map()[2 * nj:, :]))
