@@ -77,6 +77,17 @@ INTEGRATOR_OPTIONS = {
     "RK3, fixed T_s/2": ["sim.max_step=0.001"],
     "RK3, error control 1e-6": ["sim.fixed_step=false", "sim.accuracy=1e-6"],
 }
+#: the numpy loop's reference rows: the same single design on the fast options (neither the default), keyed
+#: as in the JSON's ``baseline``
+BASELINE_REFERENCE_VARIANTS = {
+    "drake_single_design_rk2": INTEGRATOR_OPTIONS["RK2, fixed T_s/4 (its default)"],
+    "drake_single_design_symbolic": ['sim.plant="symbolic"'],
+}
+BASELINE_REFERENCE_ROWS = {
+    "drake_single_design_rk2": "the same on RK2 at its default T_s/4 (not the default integrator) against the numpy loop",
+    "drake_single_design_symbolic": "the same on the symbolic plant, default integrator (not the default plant) "
+                                    "against the numpy loop",
+}
 #: the reference: RK5 with error control at 1e-12 (its own error is far below 0.01 count)
 REFERENCE_INTEGRATOR = ['sim.integrator="runge_kutta5"', "sim.fixed_step=false", "sim.accuracy=1e-12",
                         "sim.max_step=0.0005"]
@@ -715,10 +726,10 @@ def acceptance(r: dict) -> list[dict]:
     if b:
         speedup = 1.0 / b["drake_over_baseline_wall_time"]
         row("Drake flagship against the numpy loop", speedup, ">= 2 (faster)", speedup >= 2, "x")
-        fast = b.get("drake_single_design_rk2")
-        if fast:
-            row("the same on RK2 at its default T_s/4 (not the default integrator) against the numpy loop",
-                fast["baseline_over_drake_wall_time"], "(reference)", None, "x")
+        for key, what in BASELINE_REFERENCE_ROWS.items():
+            fast = b.get(key)
+            if fast:
+                row(what, fast["baseline_over_drake_wall_time"], "(reference)", None, "x")
         scalar = b.get("scalar_python")
         if scalar:
             row("Drake flagship against the scalar-Python loop of the same equations",
@@ -814,14 +825,15 @@ def run_benchmark(quick: bool = False, quiet: bool = True) -> dict:
         result["baseline"]["drake_single_design"] = {"sets": SINGLE_DESIGN, "wall_time_s": single["wall_time_s"],
                                                      "cpu_time_s": single["cpu_time_s"]}
         result["drake_over_baseline_wall_time"] = result["baseline"]["drake_over_baseline_wall_time"]
-        # the same single design on RK2 at its default step (the fast option, not the default), beside the loop
-        rk2 = [*SINGLE_DESIGN, *INTEGRATOR_OPTIONS["RK2, fixed T_s/4 (its default)"]]
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="the feedback design is not certified stable at rest")
-            fast, _ = measure_flagship(size["t_final"], size["repetitions"], rk2)
-        result["baseline"]["drake_single_design_rk2"] = {
-            "sets": rk2, "wall_time_s": fast["wall_time_s"],
-            "baseline_over_drake_wall_time": result["baseline"]["wall_time_s"] / fast["wall_time_s"]}
+        # the same single design on RK2 at its default step (the fast option, not the default), and on
+        # the symbolic plant (the fast plant, not the default), beside the loop
+        for key, sets in BASELINE_REFERENCE_VARIANTS.items():
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="the feedback design is not certified stable at rest")
+                fast, _ = measure_flagship(size["t_final"], size["repetitions"], [*SINGLE_DESIGN, *sets])
+            result["baseline"][key] = {
+                "sets": [*SINGLE_DESIGN, *sets], "wall_time_s": fast["wall_time_s"],
+                "baseline_over_drake_wall_time": result["baseline"]["wall_time_s"] / fast["wall_time_s"]}
 
     def per_event():
         # the per-block systems (sim.controller = "systems"), and the fused update that replaces them

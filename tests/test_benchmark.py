@@ -164,9 +164,10 @@ def test_integration_accuracy_is_certified_against_the_reference(quick_result):
     assert r["targets"]["default_integration_within_half_count"] == acc["default_within_half_count"]
 
 
-def test_the_numpy_loop_is_also_compared_with_drake_on_rk2(quick_result):
+def test_the_numpy_loop_is_also_compared_with_drake_on_rk2_and_on_the_symbolic_plant(quick_result):
     """Beside the default integrator's ratio (the acceptance row), the same single design on RK2 at
-    its default step is timed in the same run and shown as a reference row (RK2 is not the default)."""
+    its default step, and on the symbolic plant, is timed in the same run and shown as a reference row
+    (neither is the default)."""
     _, r, _, _ = quick_result
     fast = r["baseline"]["drake_single_design_rk2"]
     assert 'sim.integrator="runge_kutta2"' in fast["sets"] and _positive(fast["wall_time_s"])
@@ -174,6 +175,12 @@ def test_the_numpy_loop_is_also_compared_with_drake_on_rk2(quick_result):
     rows = {a["measure"]: a for a in r["acceptance"]}
     row = rows["the same on RK2 at its default T_s/4 (not the default integrator) against the numpy loop"]
     assert row["value"] == fast["baseline_over_drake_wall_time"] and row["result"] is None
+    # and on the symbolic plant (the fast plant, default integrator), another reference row
+    plant = r["baseline"]["drake_single_design_symbolic"]
+    assert 'sim.plant="symbolic"' in plant["sets"] and _positive(plant["wall_time_s"])
+    assert plant["baseline_over_drake_wall_time"] == pytest.approx(r["baseline"]["wall_time_s"] / plant["wall_time_s"])
+    row = rows["the same on the symbolic plant, default integrator (not the default plant) against the numpy loop"]
+    assert row["value"] == plant["baseline_over_drake_wall_time"] and row["result"] is None
 
 
 def test_scalar_python_loop_is_timed_beside_the_numpy_loop(quick_result):
