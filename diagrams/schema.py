@@ -173,7 +173,11 @@ class SimSection(Section):
                                         "passivity controller and a sampling schedule run their own systems",
                                  allowed=("affine", "fused", "systems"))
     integrator: str = setting("runge_kutta3", "integration scheme (Drake's; cenic is refused: its integrator "
-                                              "needs a SceneGraph and a mass on every body, DESIGN §10)",
+                                              "needs a SceneGraph and a mass on every body). On the flagship at "
+                                              "the default step, link-encoder counts off an exact integration: "
+                                              "runge_kutta3 0.06, bogacki_shampine3 0.07, runge_kutta2 0.15, "
+                                              "runge_kutta5 0.001, explicit_euler 11, semi_explicit_euler 9 "
+                                              "(first order; DESIGN §10)",
                               allowed=INTEGRATORS)
     fixed_step: bool = setting(True, "true: steps of exactly sim.max_step (faster and, at T_s/4, more "
                                      "accurate than error control on the two-link arm); an arm from its "

@@ -20,8 +20,9 @@ ray in the complex plane; ``rk3_stable_step`` for RK3). ``choose_fixed_step`` ta
 of it (``default_safety``): ``RK3_SAFETY`` = 2/3 for every scheme but RK2. On RK3, whose R turns
 negative on the real axis beyond z = −1.596, the amplification of a stiff real mode is then
 R(−1.675) = −0.055 (a 5 % ring, below the exact e^−1.675 = 0.19), whereas at 0.8 of the boundary
-R(−2.0) = −1/3. (The same 2/3 is kept, unmeasured here, for explicit Euler, where it gives
-R = −1/3, and for RK5, whose R stays above 0.17 on its real segment.) RK2's R(z) = 1 + z + z²/2
+R(−2.0) = −1/3. (The same 2/3 is kept for explicit Euler, where it gives R = −1/3 — its
+error on the flagship, 11 link counts, halves with the step: the order, not the ring — and for
+RK5, whose R stays above 0.17 on its real segment; DESIGN §10.) RK2's R(z) = 1 + z + z²/2
 is at least 1/2 on its whole real segment [−2, 0]: it never rings, and what a longer step costs
 is the decay of the stiff mode, R → 1 at the boundary. Its fraction ``RK2_SAFETY`` =
 (1 + 1/√2)/2 = 0.854 is where R = 3/4, the stiff mode still losing a quarter per step (on the
