@@ -378,3 +378,35 @@ def test_semi_explicit_euler_on_a_plant_without_a_position_velocity_split_is_exp
     with pytest.warns(IntegrationStepWarning, match=r"semi-explicit Euler \(explicit Euler on the linear plant"):
         integrator_step(load_config("ptc_linear", None, ['sim.integrator="semi_explicit_euler"', *sets,
                                                          "sim.max_step=0.003"]))
+
+
+def test_on_the_flagship_explicit_euler_is_counts_off_by_its_order_and_rk3_within_a_tenth():
+    """sim.integrator's doc and DESIGN §10: at the default steps, against RK5 at 1e-12 (2 s, fine
+    encoders so that a count flip does not fork the runs), RK3 is within 0.1 link count while
+    explicit Euler is about 11 counts off; halving its step halves the error (first order: the
+    error is the order's, not the ring of R = −1/3 at 2/3 of its limit)."""
+    from benchmarks.numpy_baseline import FINE_ENCODERS
+    from benchmarks.runs import drake_run
+    from multirate_arm.diagrams.config import load_config
+
+    count = 2 * math.pi / 1382400          # one link-encoder count [rad]
+
+    def link_angles(extra):
+        config = load_config("mr_ff_observer", None, ["sim.t_final=2.0", *FINE_ENCODERS, *extra])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IntegrationStepWarning)
+            _, result, _ = drake_run(config)
+        return np.column_stack([result.columns["q1"], result.columns["q2"]])
+
+    reference = link_angles(['sim.integrator="runge_kutta5"', "sim.fixed_step=false", "sim.accuracy=1e-12",
+                             "sim.max_step=0.0005"])
+
+    def counts_off(extra):
+        q = link_angles(extra)
+        n = min(len(q), len(reference))
+        return float(np.abs(q[:n] - reference[:n]).max()) / count
+
+    assert counts_off([]) <= 0.1
+    euler = counts_off(['sim.integrator="explicit_euler"'])                     # its default: 0.4 ms
+    half = counts_off(['sim.integrator="explicit_euler"', "sim.max_step=0.0002"])
+    assert 5 < euler < 20 and 0.35 < half / euler < 0.65, (euler, half)
