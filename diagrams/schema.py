@@ -195,7 +195,9 @@ class SimSection(Section):
                                       "rad/s", rule="positive")
     q0: tuple = setting(_vector(0, 0), "initial link angles; the arm starts at rest, springs relaxed", "rad",
                         rule="joint_vector")
-    log_period: float = setting(0.0, "logging period; 0 means T_s", "s", rule="positive_or_zero_auto")
+    log_period: float = setting(0.0, "logging period; 0 means T_s. The metrics are taken at the logged rows: "
+                                       "coarser than T_s, a maximum between two rows is not seen (a warning "
+                                       "says so)", "s", rule="positive_or_zero_auto")
 
 
 @dataclass(frozen=True)

@@ -92,3 +92,29 @@ def test_a_diverging_run_logged_at_a_multiple_of_ts_keeps_its_rows_up_to_the_sto
     assert 0.45 < coarse["t"][-1] < 0.55 and len(coarse["t"]) == len(rows)
     for name, values in coarse.items():
         np.testing.assert_array_equal(values, full[name][rows], err_msg=name)
+
+
+def test_metrics_taken_at_thinned_rows_are_said_so():
+    """With sim.log_period = L·T_s (L > 1) the figures come from the logged rows: one warning says a
+    maximum between rows is not seen, and metrics.json names the rows' period; at T_s or finer, no
+    warning. The figures do differ: the flagship's max |q̂ − q| at 10 ms rows is below the full log's."""
+    import warnings
+
+    from multirate_arm.diagrams.outputs.runner import simulate_config
+
+    def run(log_period):
+        config = load_config("mr_ff_observer", None, ["sim.t_final=1.2", f"sim.log_period={log_period!r}"])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _, _, metrics = simulate_config(config)
+        return metrics, [str(w.message) for w in caught if "logged rows" in str(w.message)]
+
+    full, full_warnings = run(0.0)
+    fine, fine_warnings = run(0.001)
+    thinned, thinned_warnings = run(0.01)
+    assert (full["metrics_sample_period_s"], fine["metrics_sample_period_s"]) == (0.002, 0.001)
+    assert full_warnings == fine_warnings == []
+    assert thinned["metrics_sample_period_s"] == pytest.approx(0.01) and len(thinned_warnings) == 1
+    assert "sim.log_period = 0.01 s is 5 controller samples" in thinned_warnings[0]
+    estimate = [m["joints"]["joint1"]["max_estimation_error_rad"] for m in (full, thinned)]
+    assert estimate[1] < estimate[0]

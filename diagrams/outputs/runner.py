@@ -63,7 +63,8 @@ def simulate_config(config: ScenarioConfig, scenario=None):
             add_reference_columns(err.result.columns, scenario.reference)
         raise
     metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
-               **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config, scenario.facts)}
+               **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config, scenario.facts),
+               "metrics_sample_period_s": _warn_metrics_from_thinned_rows(config)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
@@ -89,6 +90,22 @@ def simulate_config(config: ScenarioConfig, scenario=None):
             metrics.update(fault_detection(config, result.columns))
         _warn_feedforward_beyond_the_limit(config, result.columns)
     return scenario, result, metrics
+
+
+def _warn_metrics_from_thinned_rows(config: ScenarioConfig) -> float:
+    """The period of the log rows the figures are taken at (``metrics_sample_period_s``); a one-line
+    warning where it is coarser than the controller's samples (sim.log_period = L·T_s, L > 1): a
+    maximum between two rows is then not seen (the flagship at 10 ms rows: max |q̂ − q| 34 % lower)."""
+    from ..wiring.simulation import internal_log_period, log_decimation
+
+    decimation = log_decimation(config)
+    period = internal_log_period(config) * decimation
+    if decimation > 1:
+        warnings.warn(f"sim.log_period = {config.sim.log_period:g} s is {decimation} controller samples "
+                      f"(T_s = {config.timing.Ts * 1e3:g} ms): the metrics and the summary are taken at the logged "
+                      f"rows only, so a maximum between two rows is not seen (sim.log_period = 0 takes every sample)",
+                      RuntimeWarning, stacklevel=2)
+    return period
 
 
 def _warn_feedforward_beyond_the_limit(config: ScenarioConfig, columns: dict) -> None:
