@@ -642,6 +642,26 @@ def table1_key_error(where: str) -> UserInputError:
                           f"model.inertia_scale)")
 
 
+#: the [plant] (and [model]) keys that choose what of a URDF is the arm: without a URDF they have nothing to act on
+URDF_ONLY_KEYS = ("joints", "locked_positions", "base_pose")
+
+
+def _refuse_urdf_keys_without_a_urdf(raw: dict, explicit: frozenset) -> None:
+    """A URDF-only key the user set to another value than its default while no URDF is given is a
+    mistake, not ignored (the generated two-link arm has its two joints and its base at the origin)."""
+    defaults = {f.name: _plain(f.default) for f in fields(PlantSection)}
+    for table in ("plant", "model"):
+        has_urdf = bool(raw["plant"].get("urdf")) or (table == "model" and bool(raw["model"].get("urdf")))
+        for key in URDF_ONLY_KEYS:
+            value = raw[table].get(key)
+            if has_urdf or f"{table}.{key}" not in explicit or value in (None, [], {}) or value == defaults[key]:
+                continue
+            raise UserInputError(f"{table}.{key} = {value!r} chooses what of a URDF is the arm, and no "
+                                 f"{'plant.urdf' if table == 'plant' else 'plant.urdf or model.urdf'} is given: set "
+                                 f"one, or leave {table}.{key} out (the generated two-link arm has joints 1 and 2 "
+                                 "and its base at the origin)")
+
+
 def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     """Check every value of a merged raw table once and return the typed configuration.
 
@@ -649,6 +669,7 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     ``explicit``: the "table.key" names the user gave (``config.merged_table``): a two-link
     default the user wrote out is the user's value, not a default to spread over another arm.
     """
+    _refuse_urdf_keys_without_a_urdf(raw, explicit)
     num_joints = joint_count(raw)
     joints = urdf_arm_joints(raw["plant"]) if raw["plant"].get("urdf") else None
     _COUNT_SOURCE.clear()

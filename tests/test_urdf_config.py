@@ -505,6 +505,25 @@ def test_table1_keys_with_a_urdf_are_refused_not_ignored(tmp_path, assignment):
         controller_model(config) if key.startswith("model") else cfg.arm_parameters(config)
 
 
+@pytest.mark.parametrize("assignment", ['plant.joints=["joint_1"]', "plant.locked_positions={joint_7=0.5}",
+                                        "plant.base_pose=[0,0,1,0,0,0]", 'model.joints=["joint_2"]'])
+def test_urdf_keys_without_a_urdf_are_refused_not_ignored(assignment, capsys, tmp_path):
+    """The keys that choose what of a URDF is the arm, given with no URDF: one line naming the key,
+    exit 2 (they were ignored: the two-link arm ran with both joints). At their defaults (a
+    `config` dump: joints = [], locked_positions = {}, a zero base pose) they pass."""
+    key = assignment.split("=")[0]
+    with pytest.raises(cfg.UserInputError, match=rf"^{key} = .* chooses what of a URDF is the arm, and no "
+                                                 r"plant.urdf.* is given: set one, or leave"):
+        cfg.load_config("ptc_linear", None, [assignment])
+    from multirate_arm.diagrams.cli import main
+
+    assert main(["simulate", "ptc_linear", "--set", assignment, "--out", str(tmp_path / "unwritten")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and not (tmp_path / "unwritten").exists()
+    defaults = ['plant.joints=[]', "plant.locked_positions={}", "plant.base_pose=[0,0,0,0,0,0]"]
+    assert cfg.load_config("ptc_linear", None, defaults).plant.joints == ()
+
+
 def test_weights_and_observer_intensities_for_n_joints_follow_the_rules(tmp_path, capsys):
     """feedback.weights = "auto" and observer.disturbance_noise = [] (the defaults) are the
     stiffness rule (§7.1) and the friction rule (§6) on the 7-joint arm; a two-joint weight set
