@@ -194,12 +194,25 @@ class Once(argparse.Action):
         setattr(namespace, self.dest, values)
 
 
+class SetOnce(argparse.Action):
+    """The argparse action of --set: each KEY=VALUE appended, a KEY given twice refused (the last
+    one silently won, where the Python API's overrides refuse it)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        sets = list(getattr(namespace, self.dest) or [])
+        key = values.partition("=")[0].strip()
+        earlier = next((s for s in sets if s.partition("=")[0].strip() == key), None)
+        if earlier is not None and "=" in values:
+            parser.error(f"{option_string} {key} given twice ({earlier} and {values}); give it once")
+        setattr(namespace, self.dest, sets + [values])
+
+
 def add_config_arguments(p) -> None:
     """The arguments every command that loads a configuration takes: SCENARIO, --config, --set."""
     p.add_argument("scenario", help="a shipped scenario name (see 'scenarios') or a scenario .toml file")
     p.add_argument("--config", metavar="FILE", action=Once, help="your own TOML file, applied over the scenario")
-    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                   help="override one key, the value in TOML syntax (repeatable)")
+    p.add_argument("--set", metavar="KEY=VALUE", action=SetOnce, default=[], dest="sets",
+                   help="override one key, the value in TOML syntax (repeatable, each key once)")
 
 
 def _did_you_mean(name: str, names) -> str:

@@ -128,6 +128,13 @@ def test_scenarios_lists_open_loop(capsys):
      'observer.disturbance = "both" with feedback.measurement = "motor"'),
     (["simulate", "mr_ff_link_encoder", "--set", 'timing.schedule="auto"'],      # "in some window (…)", no why
      "no candidate of timing.candidates may run in the window from t = 0 s, where the reference is at rest"),
+    # a key given twice by --set: the last one had silently won (the Python API refuses it too)
+    (["simulate", "mr_ff_observer", "--set", "timing.Ts=0.001", "--set", "timing.Ts=0.004"],
+     "--set timing.Ts given twice (timing.Ts=0.001 and timing.Ts=0.004); give it once"),
+    (["sweep", "mr_ff_observer", "--vary", "timing.Ts=0.001,0.002", "--set", "sim.t_final=1.2",
+      "--set", "sim.t_final = 1.4"], "--set sim.t_final given twice"),
+    (["montecarlo", "mr_ff_observer", "--set", "sim.t_final=1.2", "--set", "sim.t_final=1.4"],
+     "--set sim.t_final given twice"),
     (["simulate", "mr_ff_observer", "--set", 'observer.gain="poles"', "--set", 'feedback.at_rest="same"',
       "--set", 'observer.disturbance="both"'], 'observer.disturbance = "both" with feedback.measurement = "motor"'),
 ])

@@ -290,8 +290,8 @@ def add_arguments(p) -> None:
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the number of CPUs)")
     p.add_argument("--out", metavar="DIR", action=cfg.Once, help="output folder (default: runs/montecarlo_SCENARIO)")
     p.add_argument("--config", metavar="FILE", action=cfg.Once, help="your own TOML file, applied over the scenario")
-    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                   help="override one key for every draw, the value in TOML syntax (repeatable)")
+    p.add_argument("--set", metavar="KEY=VALUE", action=cfg.SetOnce, default=[], dest="sets",
+                   help="override one key for every draw, the value in TOML syntax (repeatable, each key once)")
     add_executor_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 

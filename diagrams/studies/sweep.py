@@ -1111,8 +1111,8 @@ def add_arguments(p) -> None:
                    help="worker processes (default: the number of CPUs, at most the number of runs)")
     p.add_argument("--out", metavar="DIR", action=cfg.Once, help="output folder (default: runs/sweep_SCENARIO)")
     p.add_argument("--config", metavar="FILE", action=cfg.Once, help="your own TOML file, applied over the scenario")
-    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="sets",
-                   help="override one key for every run, the value in TOML syntax (repeatable)")
+    p.add_argument("--set", metavar="KEY=VALUE", action=cfg.SetOnce, default=[], dest="sets",
+                   help="override one key for every run, the value in TOML syntax (repeatable, each key once)")
     add_executor_arguments(p)
     p.add_argument("--plot-wall-time", action="store_true",
                    help="also plot the wall time of each run (wall_time_s.png)")
