@@ -260,6 +260,41 @@ def test_sweep_plot_of_numbers_and_units():
     plt.close(fig)
 
 
+def test_a_long_key_doc_is_not_an_axis_label_and_long_ticks_wrap():
+    """A key whose doc is a paragraph (timing.schedule's syntax, timing.tolerance's sentence) is
+    labelled by the key itself (the doc had run across both panels); a list value's tick label is
+    wrapped; the title names what every run changed (--set), as a run's figures do."""
+    plan = _plan(['timing.schedule=[],[[0.0, 0.008, 4], [0.096, 0.002, 4], [0.48, 0.008, 4]]'])
+    rows = _fake_rows(plan, lambda i, j: 1.0 + i)
+    fig = sweep.sweep_figure(rows, plan, "max_error_rad", ["joint1.max_error_rad", "joint2.max_error_rad"])
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "timing.schedule"
+    ticks = [t.get_text() for t in ax.get_xticklabels()]
+    assert ticks[0] == "[]" and ticks[1].count("\n") >= 2
+    assert all(len(line) <= sweep.TICK_WRAP_CHARS for t in ticks for line in t.split("\n"))
+    title = fig._suptitle.get_text().replace("\n", " ")
+    assert "changed: sim.t_final=0.3" in title
+    assert sweep.axis_label("timing.tolerance") == "timing.tolerance [rad]"
+    assert len(sweep.axis_label("plant.k")) <= sweep.MAX_NAME_CHARS + 10     # a short doc stays the label
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def test_a_runs_caption_names_its_urdf_first():
+    """The figures' "changed:" list shows four keys: the URDF (which arm it is) comes first, before
+    the per-joint values that would otherwise hide it behind "and 18 more"."""
+    from dataclasses import replace
+
+    from multirate_arm.diagrams.config import load_config
+    from multirate_arm.diagrams.outputs.runner import run_caption
+
+    config = load_config("ptc_linear", None, ["plant.k=[9000.0, 3000.0]", "plant.Im=[1e-4, 1e-4]",
+                                              "plant.Dm=[1.0, 1.0]", "plant.Dr=[1.0, 1.0]", "plant.dn=[1.0, 1.0]"])
+    config = replace(config, plant=replace(config.plant, urdf="arms/my_arm.urdf"))
+    caption = run_caption(config)
+    assert caption.split("(changed: ")[1].startswith('plant.urdf="arms/my_arm.urdf", ') and "and 2 more" in caption
+
+
 def test_each_combination_is_built_once(tmp_path, monkeypatch):
     # the validation's build (the design checks) is the run's diagram: one build per run
     from multirate_arm.diagrams.wiring import scenario_builders

@@ -212,6 +212,10 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
                  frame_times=frame_times)
 
 
+#: the changed keys a run's caption names first (which arm: the rest may not fit)
+CAPTION_FIRST = ("plant.urdf", "plant.joints", "model.urdf")
+
+
 def run_caption(config: ScenarioConfig) -> str:
     """What the run is: its scenario description, and, for a shipped scenario run with its own
     description, the keys that differ from the shipped one (so a variant is not taken for it)."""
@@ -227,6 +231,8 @@ def run_caption(config: ScenarioConfig) -> str:
     ours, theirs = config.to_dict(), shipped.to_dict()
     changed = [f"{table}.{key}={_toml_value(value)}" for table, keys in ours.items() if table != "scenario"
                for key, value in keys.items() if theirs[table].get(key) != value]
+    # which arm it is first: the URDF and its joints before the per-joint values
+    changed.sort(key=lambda item: item.split("=")[0] not in CAPTION_FIRST)
     if not changed:
         return description
     shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")

@@ -922,6 +922,10 @@ def _execute_dask(tables, tokens, jobs, record, ready, validate, describe, sched
 
 # --- plots -------------------------------------------------------------------------------------
 #: axis names of the keys swept most often; any other key: its comment in defaults.toml
+#: a key's doc longer than this is not used as its axis label or legend name (the key is)
+MAX_NAME_CHARS = 40
+#: tick labels of categories (list values, strings) wrapped at this many characters
+TICK_WRAP_CHARS = 22
 AXIS_NAMES = {
     "timing.Ts": ("sub-period $T_s$", "s"),
     "timing.N": ("sub-inputs per frame $N = T_l/T_s$", ""),
@@ -974,6 +978,9 @@ def name_and_unit(key: str) -> tuple[str, str]:
     base = "plant." + key.split(".", 1)[1] if key.startswith("model.") else key
     name, unit = comments.get(base, (key.split(".")[-1].replace("_", " "), ""))
     name = name or key
+    if len(name) > MAX_NAME_CHARS or "," in unit:
+        # a long doc (timing.schedule's whole syntax) is no axis label: the key itself, a plain unit only
+        return key, "" if "," in unit else unit
     return (f"model {name}" if key.startswith("model.") else name), unit
 
 
@@ -1039,14 +1046,17 @@ def plot_sweep(rows, plan: SweepPlan, out: Path, plot_wall_time: bool = False) -
 def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
     """The figure of one metric: a panel per column (joint), one shared y-scale, the first
     varied key on x (its unit in the label; categories as ticks, markers only), a series per
-    combination of the other keys, the whole scenario description as the title."""
+    combination of the other keys, the run caption as the title (the whole scenario description and
+    the keys every run changed, ``runner.run_caption``)."""
     import textwrap
 
     from ..outputs.plotting import plt
 
+    from ..outputs.runner import run_caption
+
     key0 = plan.keys[0]
     name = plan.base.scenario.name
-    description = plan.base.scenario.description
+    description = run_caption(plan.base)     # the description, and the keys every run has changed (--set)
     title = textwrap.fill(f"sweep of {name}: {description}" if description else f"sweep of {name}", 90)
     fig, axes = plt.subplots(1, len(columns), figsize=(5.2 * len(columns), 4.2), sharey=True, squeeze=False)
     axes = axes[0]
@@ -1067,7 +1077,10 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
             if min(xs.values()) > 0 and max(xs.values()) / min(xs.values()) > 30:
                 ax.set_xscale("log")
         else:
-            ax.set_xticks(list(xs.values()), [ticks[t] for t in xs], rotation=20 if len(xs) > 4 else 0)
+            labels = [textwrap.fill(ticks[t], TICK_WRAP_CHARS) for t in xs]
+            long_labels = any(len(label) > TICK_WRAP_CHARS for label in ticks.values())
+            ax.set_xticks(list(xs.values()), labels, rotation=20 if len(xs) > 4 and not long_labels else 0,
+                          fontsize=7 if long_labels else None)
             ax.set_xlim(min(xs.values()) - 0.5, max(xs.values()) + 0.5)
         ax.set_xlabel(axis_label(key0))
         joint = column.split(".")[0] if "." in column else ""
