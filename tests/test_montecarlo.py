@@ -30,6 +30,20 @@ def test_draws_are_seeded_and_within_the_spread():
     assert cfgd.model.k != cfgd.plant.k
 
 
+def test_feedforward_alone_is_counted_within_the_bound_not_stable(tmp_path, capsys):
+    """ff_only has no feedback loop: its draws are counted "within the bound", not "stable" (the CSV
+    column keeps its name), and the median is said to be over the finished draws."""
+    out = tmp_path / "mc_ff"
+    args = ["montecarlo", "ff_only", "--runs", "2", "--jobs", "1", "--out", str(out), "--quiet"]
+    for s in SHORT:
+        args += ["--set", s]
+    assert main(args) == 0
+    line = capsys.readouterr().out.splitlines()[3]
+    assert line.startswith("2/2 within the bound (finished, link error below 0.05 rad; no feedback, no loop to be "
+                           "stable), median max error over the 2 finished draws ")
+    assert json.loads((out / "summary.json").read_text())["closed_loop"] is False
+
+
 def test_montecarlo_command_writes_one_row_per_draw(tmp_path, capsys):
     out = tmp_path / "mc"
     args = ["montecarlo", "mr_ff_observer", "--runs", "3", "--spread", "0.1", "--jobs", "1", "--out", str(out)]
@@ -45,7 +59,8 @@ def test_montecarlo_command_writes_one_row_per_draw(tmp_path, capsys):
     assert listed[:3] == [str(out / n) for n in ("montecarlo.csv", "summary.json", "montecarlo.png")]
     assert sorted(listed[:3]) == sorted(str(p) for p in out.iterdir())
     summary = json.loads((out / "summary.json").read_text())
-    assert listed[3] == (f"3/3 stable (finished, link error below 0.05 rad), median max error {summary['median_max_error_rad']:.3g} rad, "
+    assert listed[3] == (f"3/3 stable (finished, link error below 0.05 rad), median max error over the 3 finished "
+                         f"draws {summary['median_max_error_rad']:.3g} rad, "
                          f"worst {summary['worst_max_error_rad']:.3g} rad (both joints)")
     assert (out / "montecarlo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # one progress line per draw on stderr, then the closing line

@@ -6,7 +6,8 @@ inertias (Mr1, Mr2, R, Im) and the Coulomb friction (DmC, DrC), per joint where 
 parameter is a vector. The runs go through the sweep's worker pool; ``montecarlo.csv`` has one
 row per draw (its factors, status, ``stable`` and every metric), written as results arrive.
 A run is *stable* when it finished without diverging and its link error stayed below
-``STABLE_ERROR_RAD`` on every joint. ``summary.json`` holds the counts and the median and
+``STABLE_ERROR_RAD`` on every joint (for feedforward alone, which has no loop to be stable, the
+summary says "within the bound"; ``closed_loop`` in ``summary.json``). ``summary.json`` holds the counts and the median and
 worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
 per joint, as a strip plot with its median, and where the runs reach the rest window each draw's
 max error at rest in link counts against the at-rest criterion (``settled``), the draws that
@@ -127,7 +128,8 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         errs = joint_max_errors(row)
         stable = row["status"] == "ok" and bool(errs) and all(e is not None and e < STABLE_ERROR_RAD for e in errs)
         state["sink"].add({"run": row["run"], **lead_values, "stable": stable, **row})
-        ticker.step(f"draw_{row['run']:04d}", "" if stable else ("unstable" if row["status"] == "ok" else "failed"))
+        over = "unstable" if base.feedback.kind != "none" else f"over {STABLE_ERROR_RAD:g} rad"
+        ticker.step(f"draw_{row['run']:04d}", "" if stable else (over if row["status"] == "ok" else "failed"))
 
     # the first draw is built before anything is written (bad input: one line, no folder); a
     # later draw whose design fails is a failed row, as a diverged one
@@ -141,7 +143,8 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     from ..outputs.runner import link_resolution
 
     summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
-    ticker.done(f"{summary['stable_runs']} stable")
+    summary["closed_loop"] = base.feedback.kind != "none"    # feedforward alone has no loop to be stable
+    ticker.done(f"{summary['stable_runs']} {stable_word(summary)}")
     (out / "summary.json").write_text(json_text(summary))
     figure = plot_distribution(sink.rows, summary, out / "montecarlo.png", link_resolution(base))
     if files is not None:
@@ -197,10 +200,10 @@ def distribution_figure(rows, summary: dict, count: float | None = None):
     ax = axes[0, 0]
     _strip(ax, errors, np.random.default_rng(0))   # jitter only, fixed: the same figure every time
     ax.axhline(STABLE_ERROR_RAD, color="tab:red", linestyle="--", linewidth=1,
-               label=f"stability bound {STABLE_ERROR_RAD} rad")
+               label=f"{'stability ' if summary.get('closed_loop', True) else ''}bound {STABLE_ERROR_RAD} rad")
     ax.set_ylabel("max link error $\\max|q_d - q|$ per draw [rad]")
     failed = summary["runs"] - len(done)
-    ax.set_title(f"over the run: {summary['stable_runs']} of {summary['runs']} stable"
+    ax.set_title(f"over the run: {summary['stable_runs']} of {summary['runs']} {stable_word(summary)}"
                  + (f", {failed} failed (not shown)" if failed else ""), fontsize=9)
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, frameon=False)
     if rest:
@@ -262,6 +265,12 @@ def summarize(rows, scenario: str, spread: float, seed: int, count: float | None
     return out
 
 
+def stable_word(summary: dict) -> str:
+    """How the summary names its ``stable_runs``: "stable" for a closed loop, "within the bound"
+    for feedforward alone (it has no loop to be stable; the CSV column keeps the name)."""
+    return "stable" if summary.get("closed_loop", True) else "within the bound"
+
+
 def settling_text(summary: dict) -> str:
     """The summary's settling figure in words: the median draw's time after the move and how many
     draws are not settled by the end (when half or more are not, there is no median time)."""
@@ -309,8 +318,10 @@ def command(args) -> int:
     for path in files:
         print(path)
     median, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]
-    print(f"{summary['stable_runs']}/{summary['runs']} stable (finished, link error below {STABLE_ERROR_RAD:g} rad), "
-          "median max error "
+    finished = summary["runs"] - summary["failed_runs"]
+    print(f"{summary['stable_runs']}/{summary['runs']} {stable_word(summary)} (finished, link error below "
+          f"{STABLE_ERROR_RAD:g} rad{'' if summary.get('closed_loop', True) else '; no feedback, no loop to be stable'}), "
+          f"median max error over the {finished} finished draw{'s' if finished != 1 else ''} "
           f"{'–' if median is None else f'{median:.3g}'} rad, worst "
           + ("– (a draw failed)" if worst is None else f"{worst:.3g} rad")
           + {1: " (the joint)", 2: " (both joints)"}.get(summary.get("joints", 2), f" (all {summary.get('joints')} joints)"))
