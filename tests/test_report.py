@@ -248,6 +248,31 @@ def test_json_files_are_strict_json():
         {"a": None, "b": [1.5, None, {"c": None, "d": None}], "e": [0.1, 2], "f": None, "g": "NaN"}
 
 
+def test_log_csv_numbers_are_the_shortest_text_that_reads_back_exactly(tmp_path):
+    """log.csv writes each float as Python's repr (t = 0.004, not %.17g's 0.0040000000000000001),
+    which reads back to the same bits, NaN, ±inf and −0.0 included."""
+    from multirate_arm.diagrams.outputs.output import read_csv_columns, write_csv
+
+    columns = {"t": np.arange(4) * 0.004, "x": np.array([np.nan, -np.inf, -0.0, 2.0 / 3.0])}
+    write_csv(tmp_path / "log.csv", columns)
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    assert lines == ["t,x", "0.0,nan", "0.004,-inf", "0.008,-0.0", "0.012,0.6666666666666666"]
+    back = read_csv_columns(tmp_path / "log.csv")
+    assert all(np.array_equal(back[k], columns[k], equal_nan=True) for k in columns)
+    assert np.signbit(back["x"][2])
+
+
+def test_time_figures_are_to_the_picosecond():
+    """A recovery time is a difference of sample instants: 0.708 − 0.5 is 0.20799999999999996 in
+    binary; metrics.json gives 0.208 (within 1e-12 s of it)."""
+    from multirate_arm.diagrams.outputs.metrics import recovery_time, seconds
+
+    assert seconds(0.708 - 0.5) == 0.208 and abs(seconds(0.708 - 0.5) - (0.708 - 0.5)) < 1e-12
+    t = np.arange(0, 1.0, 0.002)
+    e = np.where((t >= 0.5) & (t < 0.706), 1.0, 0.0)
+    assert recovery_time(t, e, 0.5, 0.5) == 0.206
+
+
 def test_fig9_verdict_tells_a_settled_torque_a_chatter_within_the_criterion_and_a_swing_apart():
     """The last 10 % of the run: a span below 5 % of the peak is settled; above it, a feedback
     torque whose std at rest meets the at-rest criterion (2 N m) settles in the mean (the

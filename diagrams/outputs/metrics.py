@@ -84,6 +84,12 @@ def tracking_metrics(columns: dict, frame_period: float, link_resolution: float,
 RECOVERY_COUNTS = 10
 
 
+def seconds(value) -> float:
+    """A time figure (an instant, or a difference of two) to the picosecond: 0.208, not the
+    0.20799999999999996 that 0.708 − 0.5 leaves in binary (the log's instants are sample times)."""
+    return round(float(value), 12)
+
+
 def recovery_time(t, e, t_on: float, threshold: float):
     """Time after ``t_on`` from which |e| stays below ``threshold`` to the end of the log (0 if it
     never reaches it, None if it is still above it at the end)."""
@@ -94,7 +100,7 @@ def recovery_time(t, e, t_on: float, threshold: float):
     last = above[-1]
     if last == len(t) - 1:
         return None  # still above the threshold at the end of the run
-    return float(t[last + 1] - t_on)
+    return seconds(t[last + 1] - t_on)
 
 
 #: the at-rest window starts this long after the reference stops (the issue's criterion: max |e|

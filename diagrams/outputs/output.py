@@ -158,9 +158,13 @@ def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """The columns as CSV, a header of names, each number as the shortest text that reads back to the
+    same float (Python's repr: t = 0.004, not %.17g's 0.0040000000000000001)."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write(",".join(names) + "\n")
+        f.writelines(",".join(map(repr, row)) + "\n" for row in data.tolist())
 
 
 def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:

@@ -136,7 +136,7 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
     flag = columns["fault_flag"] > 0.5
     t = columns["t"]
     first = np.flatnonzero(flag)
-    out = {"fault_flag_time_s": float(t[first[0]]) if first.size else None,
+    out = {"fault_flag_time_s": mx.seconds(t[first[0]]) if first.size else None,
            "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
     f = config.faults
     starts = [t for t in (f.stuck_t, f.glitch_t, f.noise_t, f.torque_limit_t) if t >= 0]
@@ -144,7 +144,7 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
         t0 = min(starts)
         after = np.flatnonzero(flag & (t >= t0))
         out["fault_start_s"] = t0
-        out["fault_detection_time_s"] = float(t[after[0]] - t0) if after.size else None
+        out["fault_detection_time_s"] = mx.seconds(t[after[0]] - t0) if after.size else None
     return out
 
 
