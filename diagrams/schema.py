@@ -690,19 +690,31 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
             if f.name not in raw[table]:
                 continue
             value = raw[table][f.name]
+            from_scenario = f"{table}.{f.name}" not in explicit and value != _plain(f.default)
             if (f.metadata["rule"].endswith("joint_vector") and isinstance(value, list) and value
-                    and len(value) != num_joints and value == _plain(f.default)
-                    and (len(set(value)) == 1 or (joints is not None and table != "plant"
-                                                  and f"{table}.{f.name}" not in explicit))):
+                    and len(value) != num_joints
+                    and ((value == _plain(f.default)
+                          and (len(set(value)) == 1 or (joints is not None and table != "plant"
+                                                        and f"{table}.{f.name}" not in explicit)))
+                         or (from_scenario and len(set(value)) == 1))):
                 # A default that is one value repeated (0, inf, ...) fits any arm; for an arm from
                 # its URDF a two-link default left unset outside [plant] (trajectory.amplitude,
                 # faults.torque_limit ...) takes its first value on every joint (README "Your own
                 # arm"); the [plant] per-joint values must be given. Set by the user (even to
                 # the default, e.g. sim.q0 = [0.0, 0.5]), a vector of the wrong length is refused.
+                # A scenario file's vector of one value repeated (disturbance_rejection's amplitude
+                # [0.0, 0.0]: hold still) is that value on every joint, as a default is.
                 value = value[0]
             if not (table == "model" and value is None):
                 given = f"{table}.{f.name}" in explicit or value != _plain(f.default)
-                value = _check(table, f.name, value, f.metadata, num_joints, given)
+                try:
+                    value = _check(table, f.name, value, f.metadata, num_joints, given)
+                except UserInputError as err:
+                    if not (from_scenario and isinstance(value, list) and len(value) != num_joints):
+                        raise
+                    # the user never wrote it: say where it comes from and what to set
+                    raise UserInputError(f"{err} (the value of scenario {raw['scenario']['name']!r}: set "
+                                         f"{table}.{f.name} for this arm)") from None
             values[f.name] = value
         sections[table] = cls(**values)
     return ScenarioConfig(**sections)

@@ -524,6 +524,24 @@ def test_urdf_keys_without_a_urdf_are_refused_not_ignored(assignment, capsys, tm
     assert cfg.load_config("ptc_linear", None, defaults).plant.joints == ()
 
 
+def test_a_scenarios_two_link_vector_on_another_arm_is_named_or_spread_when_it_is_one_value(tmp_path, capsys):
+    """On a one-joint arm: disturbance_rejection's trajectory.amplitude = [0.0, 0.0] (hold still) is
+    0 on its joint, as a repeated default is; its disturbance.torque = [5.0, 2.5] is refused in one
+    line that names the scenario it came from (the user never wrote it)."""
+    urdf = Path(__file__).parent / "data" / "one_joint_arm.urdf"
+    arm = tmp_path / "one.toml"
+    arm.write_text(f'[plant]\nurdf = "{urdf}"\nIm = 1e-4\nn = 100\nk = 5000.0\nDm = 2.0\ndn = 2.0\n'
+                   "Dr = 1.0\nDmC = 1.0\nDrC = 1.0\n")
+    with pytest.raises(cfg.UserInputError, match=r"^disturbance.torque has 2 values; it needs 1 .* \(the value of "
+                                                 r"scenario 'disturbance_rejection': set disturbance.torque for this arm\)$"):
+        cfg.load_config("disturbance_rejection", str(arm))
+    config = cfg.load_config("disturbance_rejection", str(arm), ["disturbance.torque=[2.0]"])
+    assert config.trajectory.amplitude == (0.0,) and config.disturbance.torque == (2.0,)
+    # written by the user, a two-value vector is the user's mistake, said as before
+    with pytest.raises(cfg.UserInputError, match=r"^trajectory.amplitude has 2 values; it needs 1 .*joint$"):
+        cfg.load_config("disturbance_rejection", str(arm), ["disturbance.torque=[2.0]", "trajectory.amplitude=[0.0, 0.0]"])
+
+
 def test_weights_and_observer_intensities_for_n_joints_follow_the_rules(tmp_path, capsys):
     """feedback.weights = "auto" and observer.disturbance_noise = [] (the defaults) are the
     stiffness rule (§7.1) and the friction rule (§6) on the 7-joint arm; a two-joint weight set
