@@ -1069,7 +1069,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from multirate_arm.diagrams.config import Once
 
     parser.add_argument("--out", metavar="FILE.json", default="benchmark.json", action=Once,
-                        help="where to write the results (JSON; the Markdown table goes beside it as .md)")
+                        help="where to write the results (JSON; the Markdown table goes beside it as .md; "
+                             "default benchmark.json)")
     parser.add_argument("--quick", action="store_true",
                         help="short durations, one repetition, no 60 s run or sweep (seconds in total)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

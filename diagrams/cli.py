@@ -63,7 +63,7 @@ def make_parser() -> argparse.ArgumentParser:
     add_config_arguments(p)
     p.add_argument("--out", action=Once, metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
                                                  "FILE.dot (default: SCENARIO.svg)")
-    p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand")
+    p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand (default: every level)")
     p.add_argument("--no-loggers", action="store_false", dest="loggers",
                    help="leave out the VectorLogSink loggers (the plant, sensors and controllers stay)")
     p.add_argument("--renderer", choices=("auto", "dot", "graphviz-pure"), default="auto",

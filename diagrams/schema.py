@@ -189,10 +189,10 @@ class SimSection(Section):
     max_step: float = setting(0.0, "integrator (maximum) step; 0 means T_s/4, shortened to T_s/m where the arm's "
                                    "stiffest mode needs it (on the two-link arm at most 0.504 ms: 0.5 ms at T_s = 4 ms, DESIGN §10)",
                               "s", rule="positive_or_zero_auto")
-    max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this", "rad",
-                                   rule="positive")
-    max_abs_velocity: float = setting(500.0, "divergence guard: stop when |phi'| or |q'| exceeds this",
-                                      "rad/s", rule="positive")
+    max_abs_angle: float = setting(20.0, "divergence guard: stop when |phi| or |q| exceeds this (checked at "
+                                         "every frame instant, T_l = N T_s)", "rad", rule="positive")
+    max_abs_velocity: float = setting(500.0, "divergence guard: stop when |phi'| or |q'| exceeds this (checked at "
+                                             "every frame instant, T_l = N T_s)", "rad/s", rule="positive")
     q0: tuple = setting(_vector(0, 0), "initial link angles; the arm starts at rest, springs relaxed", "rad",
                         rule="joint_vector")
     log_period: float = setting(0.0, "logging period; 0 means T_s. The metrics are taken at the logged rows: "

@@ -294,7 +294,8 @@ def settling_time(row: dict):
 def add_arguments(p) -> None:
     p.add_argument("scenario", help="a shipped scenario name or a scenario .toml file")
     p.add_argument("--runs", type=int, default=16, help="number of draws (default 16)")
-    p.add_argument("--spread", type=float, default=0.1, help="relative error bound, e.g. 0.2 for ±20 %% (default 0.1)")
+    p.add_argument("--spread", type=float, default=0.1,
+                   help="relative error bound, a fraction in (0, 0.9), e.g. 0.2 for ±20 %% (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the number of CPUs)")
     p.add_argument("--out", metavar="DIR", action=cfg.Once, help="output folder (default: runs/montecarlo_SCENARIO)")
