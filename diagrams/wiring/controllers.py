@@ -191,7 +191,7 @@ def friction_at_rest_model(config: ScenarioConfig, model: ControllerModel, traje
 def friction_slope_model(config: ScenarioConfig, model: ControllerModel, level) -> object:
     """The §3 model with the dampings D + s DC/ε (s per joint or scalar; 0: free, 1: stuck).
 
-    DC/ε is the slope of the tanh-smoothed Coulomb friction at zero velocity (≈ 950–1840 N m s/rad).
+    DC/ε is the slope of the tanh-smoothed Coulomb friction at zero velocity (848–1,839 N m s/rad on Table 1's arm).
     """
     p = model.params
     level = np.broadcast_to(np.asarray(level, float), (p.num_joints,))
@@ -561,8 +561,9 @@ def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray
 #: The default LQR weights: positions 1e8, rates 1e4, integrals 1e11 / 1e10, R = 1 (found by
 #: a search over the flagship scenarios; see README). Table 2's mapping is ``lqr_design.table2_lqr_weights``.
 TUNED_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [1e11, 1e10], [1.0, 1.0])
-#: The default: TUNED_WEIGHTS with the joint-2 integral weight doubled (1e10 → 2e10): joint 2
-#: then returns within 10 link counts 0.29 s after the flagship's disturbance step (0.40 s before).
+#: The default: TUNED_WEIGHTS with the integral weights raised, joint 1's 1e11 → 2e11 and joint 2's
+#: 1e10 → 2.5e10 (DESIGN §7.3): joint 2 then returns within 10 link counts 0.28 s after the
+#: flagship's disturbance step (0.44 s with TUNED_WEIGHTS; both measured with the default rest design).
 SETTLING_WEIGHTS = ([1e8] * 4 + [1e4] * 4 + [2e11, 2.5e10], [1.0, 1.0])
 #: Slow weights whose loop is certified on the free and the stuck arm at T_s = 1, 2, 4 ms
 #: with feedback.design_friction_slope = 0.03 and a Kalman observer (disturbance_noise 0.01):
