@@ -56,7 +56,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", action=Once, metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     add_config_arguments(p)
-    p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10)")
+    p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10); the gear "
+                                          "springs and the Coulomb friction, which a URDF cannot hold, are "
+                                          "named in a comment at its top")
     add_config_arguments(p)
     p.add_argument("--out", action=Once, metavar="FILE", required=True, help="the URDF file to write")
     p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
@@ -124,9 +126,9 @@ def cmd_config(args) -> int:
 
 
 def cmd_urdf(args) -> int:
-    from multirate_arm.systems.plant.arm_plant import arm_urdf, read_user_urdf
+    from multirate_arm.systems.plant.arm_plant import arm_urdf, read_user_urdf, urdf_with_its_force_elements_noted
 
-    from .config import flexible_arm, load_config
+    from .config import arm_parameters, flexible_arm, load_config
 
     out = Path(args.out)
     if out.suffix.lower() != ".urdf":
@@ -140,9 +142,8 @@ def cmd_urdf(args) -> int:
     elif config.plant.urdf:
         text = read_user_urdf(config.plant.urdf)  # already in the flexible form
     else:
-        from .config import arm_parameters
-
         text = arm_urdf(arm_parameters(config, "plant"))   # the generated two-link arm
+    text = urdf_with_its_force_elements_noted(text, arm_parameters(config, "plant"))
     try:
         out.write_text(text)
     except OSError as err:

@@ -202,8 +202,20 @@ def test_urdf_subcommand_writes_the_converted_arm(tmp_path, capsys):
     assert main(["urdf", "ptc_linear", "--config", toml, "--out", str(out)]) == 0
     assert capsys.readouterr().out == f"{out}\n"
     config = cfg.load_config("ptc_linear", toml)
-    assert out.read_text() == cfg.flexible_arm(config).urdf
-    assert len(re.findall(r'<joint name="motor_\d" type="revolute"', out.read_text())) == 7
+    text, converted = out.read_text(), cfg.flexible_arm(config).urdf
+    # the converted arm, with one comment after the declaration naming what a URDF cannot hold
+    declaration, note, rest = text.split("\n", 2)
+    assert f"{declaration}\n{rest}" == converted
+    assert note.startswith("<!-- multirate-arm: a URDF has no spring element") and note.endswith("-->")
+    assert "k = [20000, 20000, 10000, 10000, 5000, 3000, 3000] N m/rad" in note and "DrC = [5, 5, 3, 3, 2, 1, 1]" in note
+    assert len(re.findall(r'<joint name="motor_\d" type="revolute"', text)) == 7
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(str(out))          # still a URDF Drake reads
+    plant.Finalize()
+    assert plant.num_positions() == 14
     try:
         code = main(["urdf", "--help"])
     except SystemExit as done:      # argparse's own exit, if main lets it through

@@ -182,6 +182,26 @@ class ArmIndices:
         return G
 
 
+def urdf_with_its_force_elements_noted(text: str, params: ArmParameters) -> str:
+    """The flexible URDF ``text`` with an XML comment after its declaration naming what the plant adds
+    that a URDF cannot hold (DESIGN §1.1): the gears' ``RevoluteSpring`` stiffnesses k on the
+    ``spring_i`` joints, and the link viscous and Coulomb friction through the generalized-force input.
+    ``multirate-arm urdf`` writes this, so that the file read alone is not taken for the arm."""
+    def values(name):
+        return "[" + ", ".join(f"{v:g}" for v in params.vector(name)) + "]"
+
+    note = ("<!-- multirate-arm: a URDF has no spring element and no Coulomb friction. The simulated plant adds "
+            f"a Drake RevoluteSpring on each spring_i joint, k = {values('k')} N m/rad (nominal angle 0), and "
+            f"through its generalized-force input the link viscous friction Dr = {values('Dr')} N m s/rad and "
+            f"the Coulomb friction DmC = {values('DmC')}, DrC = {values('DrC')} N m (tanh, "
+            f"eps = {params.coulomb_velocity:g} rad/s{'' if params.friction else '; plant.friction = false: off'}); "
+            "the joints' damping attributes (D_m, d_n) are in this file (DESIGN §1.1). -->")
+    head, newline, rest = text.partition("\n")
+    if head.lstrip().startswith("<?xml"):
+        return f"{head}\n{note}\n{rest}"
+    return f"{note}\n{text}"
+
+
 def read_user_urdf(path: str) -> str:
     """The text of a user's URDF file (``plant.urdf``), or a one-line error."""
     from pathlib import Path
