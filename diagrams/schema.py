@@ -642,24 +642,27 @@ def table1_key_error(where: str) -> UserInputError:
                           f"model.inertia_scale)")
 
 
-#: the [plant] (and [model]) keys that choose what of a URDF is the arm: without a URDF they have nothing to act on
+#: the [plant] (and [model]) keys that choose what of a URDF is the arm: without plant.urdf or model.urdf
+#: they have nothing to act on
 URDF_ONLY_KEYS = ("joints", "locked_positions", "base_pose")
 
 
-def _refuse_urdf_keys_without_a_urdf(raw: dict, explicit: frozenset) -> None:
-    """A URDF-only key the user set to another value than its default while no URDF is given is a
-    mistake, not ignored (the generated two-link arm has its two joints and its base at the origin)."""
+def _refuse_urdf_keys_without_a_urdf(raw: dict) -> None:
+    """A URDF-only key set to another value than its default (in a file, a scenario file or a
+    --set) while neither plant.urdf nor model.urdf is given is a mistake, not ignored (the
+    generated two-link arm has its two joints and its base at the origin; with model.urdf alone
+    the [plant] keys choose the model's arm, ``config.model_value``)."""
+    if raw["plant"].get("urdf") or raw["model"].get("urdf"):
+        return
     defaults = {f.name: _plain(f.default) for f in fields(PlantSection)}
     for table in ("plant", "model"):
-        has_urdf = bool(raw["plant"].get("urdf")) or (table == "model" and bool(raw["model"].get("urdf")))
         for key in URDF_ONLY_KEYS:
             value = raw[table].get(key)
-            if has_urdf or f"{table}.{key}" not in explicit or value in (None, [], {}) or value == defaults[key]:
+            if value in (None, [], {}) or value == defaults[key]:
                 continue
-            raise UserInputError(f"{table}.{key} = {value!r} chooses what of a URDF is the arm, and no "
-                                 f"{'plant.urdf' if table == 'plant' else 'plant.urdf or model.urdf'} is given: set "
-                                 f"one, or leave {table}.{key} out (the generated two-link arm has joints 1 and 2 "
-                                 "and its base at the origin)")
+            raise UserInputError(f"{table}.{key} = {value!r} chooses what of a URDF is the arm, and neither "
+                                 f"plant.urdf nor model.urdf is given: set one, or leave {table}.{key} out (the "
+                                 "generated two-link arm has joints 1 and 2 and its base at the origin)")
 
 
 def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
@@ -669,7 +672,7 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     ``explicit``: the "table.key" names the user gave (``config.merged_table``): a two-link
     default the user wrote out is the user's value, not a default to spread over another arm.
     """
-    _refuse_urdf_keys_without_a_urdf(raw, explicit)
+    _refuse_urdf_keys_without_a_urdf(raw)
     num_joints = joint_count(raw)
     joints = urdf_arm_joints(raw["plant"]) if raw["plant"].get("urdf") else None
     _COUNT_SOURCE.clear()
@@ -696,21 +699,24 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
                     and ((value == _plain(f.default)
                           and (len(set(value)) == 1 or (joints is not None and table != "plant"
                                                         and f"{table}.{f.name}" not in explicit)))
-                         or (from_scenario and len(set(value)) == 1))):
+                         or (from_scenario and joints is not None and table != "plant" and len(value) >= 2
+                             and len(set(value)) == 1))):
                 # A default that is one value repeated (0, inf, ...) fits any arm; for an arm from
                 # its URDF a two-link default left unset outside [plant] (trajectory.amplitude,
                 # faults.torque_limit ...) takes its first value on every joint (README "Your own
                 # arm"); the [plant] per-joint values must be given. Set by the user (even to
                 # the default, e.g. sim.q0 = [0.0, 0.5]), a vector of the wrong length is refused.
-                # A scenario file's vector of one value repeated (disturbance_rejection's amplitude
-                # [0.0, 0.0]: hold still) is that value on every joint, as a default is.
+                # On an arm from its URDF, a scenario file's vector outside [plant] of one value
+                # repeated (disturbance_rejection's amplitude [0.0, 0.0]: hold still) is that value
+                # on every joint, as such a default is.
                 value = value[0]
             if not (table == "model" and value is None):
                 given = f"{table}.{f.name}" in explicit or value != _plain(f.default)
                 try:
                     value = _check(table, f.name, value, f.metadata, num_joints, given)
                 except UserInputError as err:
-                    if not (from_scenario and isinstance(value, list) and len(value) != num_joints):
+                    if not (from_scenario and f.metadata["rule"].endswith("joint_vector")
+                            and isinstance(value, list) and len(value) != num_joints):
                         raise
                     # the user never wrote it: say where it comes from and what to set
                     raise UserInputError(f"{err} (the value of scenario {raw['scenario']['name']!r}: set "

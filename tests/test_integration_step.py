@@ -385,8 +385,8 @@ def test_on_the_flagship_explicit_euler_is_counts_off_by_its_order_and_rk3_withi
     encoders so that a count flip does not fork the runs), RK3 is within 0.1 link count while
     explicit Euler is about 11 counts off; halving its step halves the error (first order: the
     error is the order's, not the ring of R = −1/3 at 2/3 of its limit)."""
-    from benchmarks.numpy_baseline import FINE_ENCODERS
-    from benchmarks.runs import drake_run
+    from multirate_arm.benchmarks.numpy_baseline import FINE_ENCODERS
+    from multirate_arm.benchmarks.runs import drake_run
     from multirate_arm.diagrams.config import load_config
 
     count = 2 * math.pi / 1382400          # one link-encoder count [rad]

@@ -115,6 +115,39 @@ def test_metrics_taken_at_thinned_rows_are_said_so():
     assert (full["metrics_sample_period_s"], fine["metrics_sample_period_s"]) == (0.002, 0.001)
     assert full_warnings == fine_warnings == []
     assert thinned["metrics_sample_period_s"] == pytest.approx(0.01) and len(thinned_warnings) == 1
-    assert "sim.log_period = 0.01 s is 5 controller samples" in thinned_warnings[0]
+    assert "sim.log_period = 0.01 s is 5 samples of T_s = 2 ms" in thinned_warnings[0]
     estimate = [m["joints"]["joint1"]["max_estimation_error_rad"] for m in (full, thinned)]
     assert estimate[1] < estimate[0]
+
+
+def test_on_a_schedule_the_rows_period_is_the_base_ticks():
+    """On a sampling schedule the log runs on the base tick T_b: a 1 ms segment thinned by 2 ms rows
+    is said so, the rows' period is T_b's multiple, and rows every T_b give no warning."""
+    import warnings
+
+    from multirate_arm.diagrams.outputs.runner import simulate_config
+
+    schedule = "timing.schedule=[[0.0, 0.001, 4], [0.4, 0.002, 4]]"
+
+    def run(log_period):
+        config = load_config("mr_ff_observer", None, ["sim.t_final=1.2", schedule, f"sim.log_period={log_period!r}"])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _, result, metrics = simulate_config(config)
+        said = [str(w.message) for w in caught if "logged rows" in str(w.message)]
+        return metrics["metrics_sample_period_s"], float(np.diff(result.columns["t"][:2])[0]), said
+
+    period, rows, said = run(0.0)
+    assert period == pytest.approx(0.001) and rows == pytest.approx(0.001) and said == []
+    period, rows, said = run(0.002)
+    assert period == pytest.approx(0.002) and rows == pytest.approx(0.002)
+    assert len(said) == 1 and "is 2 samples of the base tick T_b = 1 ms" in said[0]
+
+
+def test_a_diverged_run_names_its_rows_period_too():
+    from multirate_arm.diagrams.outputs.runner import simulate_config
+
+    config = load_config("mr_ff_observer", None, ["sim.t_final=1.2", "sim.max_abs_angle=0.3", "sim.log_period=0.004"])
+    with pytest.warns(RuntimeWarning, match="logged rows"), pytest.raises(_simulation.SimulationDiverged) as err:
+        simulate_config(config)
+    assert err.value.metrics["incomplete"] and err.value.metrics["metrics_sample_period_s"] == pytest.approx(0.004)

@@ -274,6 +274,13 @@ def test_a_long_key_doc_is_not_an_axis_label_and_long_ticks_wrap():
     assert all(len(line) <= sweep.TICK_WRAP_CHARS for t in ticks for line in t.split("\n"))
     title = fig._suptitle.get_text().replace("\n", " ")
     assert "changed: sim.t_final=0.3" in title
+    # a key the sweep varies is not listed as changed, even where a --set gave it a value first
+    varied = sweep.SweepPlan("ptc_linear", ["sim.t_final=0.3,0.4"], None, FAST)
+    fig2 = sweep.sweep_figure(_fake_rows(varied, lambda i, j: 1.0), varied, "max_error_rad",
+                              ["joint1.max_error_rad", "joint2.max_error_rad"])
+    assert "sim.t_final" not in fig2._suptitle.get_text() and "trajectory.duration" in fig2._suptitle.get_text()
+    import matplotlib.pyplot as plt
+    plt.close(fig2)
     assert sweep.axis_label("timing.tolerance") == "timing.tolerance [rad]"
     assert len(sweep.axis_label("plant.k")) <= sweep.MAX_NAME_CHARS + 10     # a short doc stays the label
     import matplotlib.pyplot as plt

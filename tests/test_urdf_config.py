@@ -524,8 +524,8 @@ def test_urdf_keys_without_a_urdf_are_refused_not_ignored(assignment, capsys, tm
     exit 2 (they were ignored: the two-link arm ran with both joints). At their defaults (a
     `config` dump: joints = [], locked_positions = {}, a zero base pose) they pass."""
     key = assignment.split("=")[0]
-    with pytest.raises(cfg.UserInputError, match=rf"^{key} = .* chooses what of a URDF is the arm, and no "
-                                                 r"plant.urdf.* is given: set one, or leave"):
+    with pytest.raises(cfg.UserInputError, match=rf"^{key} = .* chooses what of a URDF is the arm, and neither "
+                                                 r"plant.urdf nor model.urdf is given: set one, or leave"):
         cfg.load_config("ptc_linear", None, [assignment])
     from multirate_arm.diagrams.cli import main
 
@@ -534,6 +534,18 @@ def test_urdf_keys_without_a_urdf_are_refused_not_ignored(assignment, capsys, tm
     assert err.count("\n") == 1 and "Traceback" not in err and not (tmp_path / "unwritten").exists()
     defaults = ['plant.joints=[]', "plant.locked_positions={}", "plant.base_pose=[0,0,0,0,0,0]"]
     assert cfg.load_config("ptc_linear", None, defaults).plant.joints == ()
+
+
+def test_urdf_keys_in_a_users_scenario_file_are_refused_and_model_urdf_alone_takes_them(tmp_path):
+    """A scenario file of the user's own (SCENARIO.toml) with plant.joints and no URDF is refused as
+    --config is; with model.urdf alone the [plant] keys choose the model's arm and pass."""
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text('[scenario]\nkind = "tracking"\n[plant]\njoints = ["joint_1"]\n')
+    with pytest.raises(cfg.UserInputError, match=r"^plant.joints = \['joint_1'\] chooses what of a URDF"):
+        cfg.load_config(str(scenario))
+    urdf = Path(__file__).parent / "data" / "table1_arm.urdf"
+    config = cfg.load_config("mr_ff_observer", None, [f'model.urdf="{urdf}"', 'plant.joints=["joint_2", "joint_1"]'])
+    assert config.model_value("joints") == ("joint_2", "joint_1")
 
 
 def test_a_scenarios_two_link_vector_on_another_arm_is_named_or_spread_when_it_is_one_value(tmp_path, capsys):
@@ -552,6 +564,21 @@ def test_a_scenarios_two_link_vector_on_another_arm_is_named_or_spread_when_it_i
     # written by the user, a two-value vector is the user's mistake, said as before
     with pytest.raises(cfg.UserInputError, match=r"^trajectory.amplitude has 2 values; it needs 1 .*joint$"):
         cfg.load_config("disturbance_rejection", str(arm), ["disturbance.torque=[2.0]", "trajectory.amplitude=[0.0, 0.0]"])
+    # a scenario file's [plant] vector is not spread (the arm's per-joint values must be given), nor is a
+    # one-element list on the two-link arm (it is no two-link value repeated)
+    mine = tmp_path / "mine.toml"
+    mine.write_text('[scenario]\nkind = "tracking"\n[plant]\ntorque_limit = [100.0, 100.0]\n')
+    with pytest.raises(cfg.UserInputError, match=r"^plant.torque_limit has 2 values; it needs 1 .*\(the value of "
+                                                 r"scenario 'mine'"):
+        cfg.load_config(str(mine), str(arm))
+    mine.write_text('[scenario]\nkind = "tracking"\n[sim]\nq0 = [0.3]\n')
+    with pytest.raises(cfg.UserInputError, match=r"^sim.q0 has 1 value; it needs 2"):
+        cfg.load_config(str(mine))
+    # a scenario file's value that is wrong for another reason than the joint count: said as it is
+    mine.write_text('[scenario]\nkind = "tracking"\n[timing]\ncandidates = [[0.001]]\n')
+    with pytest.raises(cfg.UserInputError) as err:
+        cfg.load_config(str(mine))
+    assert "the value of scenario" not in str(err.value)
 
 
 def test_weights_and_observer_intensities_for_n_joints_follow_the_rules(tmp_path, capsys):

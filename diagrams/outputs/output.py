@@ -157,6 +157,11 @@ def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
                                  f"holds a run; write the report into another folder (--out DIR, or out= in Python)")
 
 
+#: rows turned into Python floats at a time by ``write_csv`` (the whole table at once took 1.6 GB for a
+#: million rows of 34 columns)
+CSV_CHUNK_ROWS = 10_000
+
+
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     """The columns as CSV, a header of names, each number as the shortest text that reads back to the
     same float (Python's repr: t = 0.004, not %.17g's 0.0040000000000000001)."""
@@ -164,7 +169,8 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(",".join(names) + "\n")
-        f.writelines(",".join(map(repr, row)) + "\n" for row in data.tolist())
+        for start in range(0, len(data), CSV_CHUNK_ROWS):   # a chunk at a time as Python floats: bounded memory
+            f.writelines(",".join(map(repr, row)) + "\n" for row in data[start:start + CSV_CHUNK_ROWS].tolist())
 
 
 def read_csv_columns(path: str | Path) -> dict[str, np.ndarray]:

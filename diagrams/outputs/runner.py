@@ -58,13 +58,14 @@ def simulate_config(config: ScenarioConfig, scenario=None):
     except SimulationDiverged as err:
         err.metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
                        "incomplete": True, "error": str(err),
-                       **scenario.facts, **mx.run_metrics(err.result)}
+                       **scenario.facts, **mx.run_metrics(err.result),
+                       "metrics_sample_period_s": _warn_metrics_from_thinned_rows(scenario.config)}
         if scenario.reference is not None:
             add_reference_columns(err.result.columns, scenario.reference)
         raise
     metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
                **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config, scenario.facts),
-               "metrics_sample_period_s": _warn_metrics_from_thinned_rows(config)}
+               "metrics_sample_period_s": _warn_metrics_from_thinned_rows(scenario.config)}
     if scenario.reference is None:
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
@@ -92,17 +93,20 @@ def simulate_config(config: ScenarioConfig, scenario=None):
     return scenario, result, metrics
 
 
-def _warn_metrics_from_thinned_rows(config: ScenarioConfig) -> float:
+def _warn_metrics_from_thinned_rows(run_config: ScenarioConfig) -> float:
     """The period of the log rows the figures are taken at (``metrics_sample_period_s``); a one-line
-    warning where it is coarser than the controller's samples (sim.log_period = L·T_s, L > 1): a
-    maximum between two rows is then not seen (the flagship at 10 ms rows: max |q̂ − q| 34 % lower)."""
+    warning where it is coarser than the run's clock (sim.log_period = L·T_s, L > 1): a maximum
+    between two rows is then not seen (the flagship at 10 ms rows: max |q̂ − q| 34 % lower).
+    ``run_config``: the built scenario's configuration, whose timing.Ts is the run's clock (on a
+    sampling schedule the base tick T_b, ``scheduled.clock_config``)."""
     from ..wiring.simulation import internal_log_period, log_decimation
 
-    decimation = log_decimation(config)
-    period = internal_log_period(config) * decimation
+    decimation = log_decimation(run_config)
+    period = internal_log_period(run_config) * decimation
     if decimation > 1:
-        warnings.warn(f"sim.log_period = {config.sim.log_period:g} s is {decimation} controller samples "
-                      f"(T_s = {config.timing.Ts * 1e3:g} ms): the metrics and the summary are taken at the logged "
+        clock = "the base tick T_b" if run_config.timing.schedule else "T_s"
+        warnings.warn(f"sim.log_period = {run_config.sim.log_period:g} s is {decimation} samples of {clock} = "
+                      f"{run_config.timing.Ts * 1e3:g} ms: the metrics and the summary are taken at the logged "
                       f"rows only, so a maximum between two rows is not seen (sim.log_period = 0 takes every sample)",
                       RuntimeWarning, stacklevel=2)
     return period
@@ -216,9 +220,10 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
 CAPTION_FIRST = ("plant.urdf", "plant.joints", "model.urdf")
 
 
-def run_caption(config: ScenarioConfig) -> str:
+def run_caption(config: ScenarioConfig, leave_out=()) -> str:
     """What the run is: its scenario description, and, for a shipped scenario run with its own
-    description, the keys that differ from the shipped one (so a variant is not taken for it)."""
+    description, the keys that differ from the shipped one (so a variant is not taken for it);
+    ``leave_out``: "table.key" names not to list (a sweep's varied keys)."""
     from ..config import _toml_value, load_config, scenario_names
 
     description = config.scenario.description
@@ -230,7 +235,8 @@ def run_caption(config: ScenarioConfig) -> str:
         return description
     ours, theirs = config.to_dict(), shipped.to_dict()
     changed = [f"{table}.{key}={_toml_value(value)}" for table, keys in ours.items() if table != "scenario"
-               for key, value in keys.items() if theirs[table].get(key) != value]
+               for key, value in keys.items() if theirs[table].get(key) != value
+               and f"{table}.{key}" not in leave_out]
     # which arm it is first: the URDF and its joints before the per-joint values
     changed.sort(key=lambda item: item.split("=")[0] not in CAPTION_FIRST)
     if not changed:

@@ -100,6 +100,8 @@ def loop_systems(config: ScenarioConfig, scenario=None):
     if params.friction:
         stuck = linear_model(stuck_parameters(params), q_star)
         loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, Ts), compensator(rest or moving))
+    # which design each plant is closed with (the run's: the rest design runs where the arm is held)
+    fb["designs"] = {"free": "moving", "stuck": "rest" if rest is not None else "moving"}
     return scenario, fb, loops
 
 
@@ -137,6 +139,7 @@ def analyze_config(config: ScenarioConfig, scenario=None) -> tuple[dict, dict]:
         t_max = np.linalg.svd(a.T, compute_uv=False)[:, 0]
         ks, kt = int(np.argmax(s_max)), int(np.argmax(t_max))
         results[name] = {
+            "design": fb["designs"][name],
             "closed_loop_poles": _complex_list(poles),
             # κ_i = 1/|y_iᴴ x_i| (unit left/right eigenvectors): pole i is known to about κ_i·ε·‖A_cl‖
             "closed_loop_pole_condition": kappa.tolist(),
@@ -245,11 +248,14 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
                          label=f"channel {i + 1}, {name} plant")
             phase.semilogx(f, np.degrees(np.unwrap(np.angle(loops[:, i]))), ls, color=f"C{i}")
             m = a.channel_margins[i]
-            if name == "free" and m["gain_crossover_rad_s"]:
-                mag.plot(m["gain_crossover_rad_s"] / (2 * np.pi), 0, "o", color=f"C{i}")
+            if name == "free":     # every crossover of 0 dB; the phase margin's is the filled one
+                for c in m["gain_crossovers"]:
+                    filled = c["omega_rad_s"] == m["gain_crossover_rad_s"]
+                    mag.plot(c["omega_rad_s"] / (2 * np.pi), 0, "o", color=f"C{i}", mfc=None if filled else "none")
     mag.axhline(0, color="k", lw=0.6)
     mag.set_ylabel("|l_i| [dB]")
-    mag.set_title("loop gain broken at plant input i, other loops closed (dots: the free arm's gain crossovers)")
+    mag.set_title("loop gain broken at plant input i, other loops closed (dots: the free arm's gain crossovers;\n"
+                  "filled: the one its phase margin is taken at)", fontsize=9)
     phase.set_ylabel("∠ l_i [deg]")
     phase.set_xlabel("frequency [Hz]")
     for ax in (mag, phase):
@@ -310,7 +316,8 @@ def summary_lines(info: dict) -> list[str]:
     lines = [f"{info['scenario']}: {info['feedback']} feedback + observer, T_s = {info['period_s'] * 1e3:g} ms, "
              f"measuring {info['measurement']} encoders, loop broken at the plant input"]
     for name, r in info["plants"].items():
-        lines.append(f"  {name} plant: closed-loop spectral radius {r['spectral_radius']:.6f} "
+        design = f" ({r['design']} design)" if "design" in r else ""
+        lines.append(f"  {name} plant{design}: closed-loop spectral radius {r['spectral_radius']:.6f} "
                      f"({'stable' if r['stable'] else 'UNSTABLE'}), compensator's own {r['compensator_spectral_radius']:.4f}")
         if not r["stable"]:
             lines.append("    (the sampled loop is unstable: the margins below describe its Nyquist curve only)")

@@ -1056,7 +1056,7 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
 
     key0 = plan.keys[0]
     name = plan.base.scenario.name
-    description = run_caption(plan.base)     # the description, and the keys every run has changed (--set)
+    description = run_caption(plan.base, plan.keys)    # the description, and what every run changed (--set)
     title = textwrap.fill(f"sweep of {name}: {description}" if description else f"sweep of {name}", 90)
     fig, axes = plt.subplots(1, len(columns), figsize=(5.2 * len(columns), 4.2), sharey=True, squeeze=False)
     axes = axes[0]
