@@ -152,8 +152,9 @@ def test_stuck_plant_loop_is_unstable_without_the_at_rest_design(flagship):
     _, _, loops = flagship
     assert la.spectral_radius(la.closed_loop_matrices(*loops["free"])) < 1
     assert la.spectral_radius(la.closed_loop_matrices(*loops["stuck"])) < 1
-    _, _, same = loop_systems(load_config("mr_ff_observer", sets=['feedback.at_rest="same"']))
+    _, facts, same = loop_systems(load_config("mr_ff_observer", sets=['feedback.at_rest="same"']))
     assert la.spectral_radius(la.closed_loop_matrices(*same["stuck"])) > 1
+    assert facts["designs"] == {"free": "moving", "stuck": "moving"}     # "same": no rest design
     _, _, rest_loops = loop_systems(load_config("mr_ff_observer", sets=['feedback.at_rest="same"',
                                                                         "observer.friction_at_rest=true"]))
     assert la.spectral_radius(la.closed_loop_matrices(*rest_loops["stuck"])) < 1
@@ -277,7 +278,10 @@ def test_analyze_writes_json_and_figures(tmp_path, capsys, flagship):
         assert len(r["channel_margins"]) == 2 and 0 < r["disk_margin"]["alpha"] < 1
         assert len(r["closed_loop_pole_condition"]) == len(poles) and min(r["closed_loop_pole_condition"]) >= 1
     text = capsys.readouterr().out
-    assert "free plant: closed-loop spectral radius" in text and "disk margin" in text
+    assert "free plant (moving design): closed-loop spectral radius" in text and "disk margin" in text
+    # each plant names the design it is closed with: the rest design where the arm is held
+    assert "stuck plant (rest design): closed-loop spectral radius" in text
+    assert {name: r["design"] for name, r in info["plants"].items()} == {"free": "moving", "stuck": "rest"}
     # both gain margins printed, the lower (a gain reduction: the moving compensator is unstable on
     # its own, ρ ≈ 1.6) with the note that says what a negative margin means
     m = info["plants"]["free"]["channel_margins"][0]
