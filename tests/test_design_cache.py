@@ -45,6 +45,23 @@ def test_cached_arrays_are_read_only_and_warnings_are_given_again():
     assert len(calls) == 1
 
 
+def test_every_cached_design_function_says_in_its_docstring_that_its_arrays_are_read_only():
+    """A caller who edits a returned matrix gets "assignment destination is read-only": each cached
+    public function's help says so, and how to get an array to edit."""
+    from multirate_arm.systems.models.discretization import discretize
+    from multirate_arm.systems.estimation.observer_design import design_disturbance_observer, design_kalman_observer
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
+
+    for function in (discretize, design_lqr_servo, design_kalman_observer, design_disturbance_observer):
+        assert function.__doc__.rstrip().endswith(dc.CACHED_NOTE), function.__name__
+        assert function.__doc__.count(dc.CACHED_NOTE) == 1
+    A_s, _ = discretize(np.array([[0.0, 1.0], [-4.0, -0.4]]), np.array([[0.0], [1.0]]), 0.01)
+    with pytest.raises(ValueError, match="read-only"):
+        A_s[0, 0] = 1.0
+    edited = A_s.copy()
+    edited[0, 0] = 1.0
+
+
 def test_an_unkeyable_input_bypasses_and_the_switch_turns_it_off(monkeypatch):
     design, calls = _counting()
     A = np.eye(2)

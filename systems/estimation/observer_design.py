@@ -313,7 +313,8 @@ class ObserverDesign:
     B_a: np.ndarray   # (n_a × m)
     C_a: np.ndarray   # (p × n_a)
     L: np.ndarray     # (n_a × p) current-estimator gain
-    poles: np.ndarray  # requested poles (eig((I − L C_a) A_a))
+    # eig((I − L C_a) A_a): the requested poles (pole placement, checked to be reached), the achieved ones (Kalman)
+    poles: np.ndarray
     period: float
     disturbance: str
     measurement: str

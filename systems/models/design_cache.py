@@ -21,6 +21,7 @@ import dataclasses
 import functools
 import hashlib
 import os
+import textwrap
 import warnings
 from collections import OrderedDict
 
@@ -100,8 +101,14 @@ def enabled() -> bool:
     return os.environ.get("MULTIRATE_ARM_DESIGN_CACHE", "1") != "0"
 
 
+#: appended to the docstring of every cached function (what a caller of it must know)
+CACHED_NOTE = ("Cached per process on the value of the arguments (``design_cache.memoize``): the arrays "
+               "returned are read-only and shared with later calls; ``.copy()`` one to change it.")
+
+
 def memoize(function):
-    """``function`` with its results cached per process on the value of its arguments."""
+    """``function`` with its results cached per process on the value of its arguments; its
+    docstring says so (``CACHED_NOTE``)."""
     cache: OrderedDict = OrderedDict()
     index = len(_caches)
     _caches.append(cache)
@@ -142,6 +149,8 @@ def memoize(function):
         return result
 
     cached.uncached = function
+    doc = textwrap.dedent(function.__doc__ or "").rstrip()
+    cached.__doc__ = f"{doc}\n\n{CACHED_NOTE}" if doc else CACHED_NOTE
     return cached
 
 
