@@ -151,3 +151,31 @@ def test_a_diverged_run_names_its_rows_period_too():
     with pytest.warns(RuntimeWarning, match="logged rows"), pytest.raises(_simulation.SimulationDiverged) as err:
         simulate_config(config)
     assert err.value.metrics["incomplete"] and err.value.metrics["metrics_sample_period_s"] == pytest.approx(0.004)
+
+
+def test_a_run_in_python_builds_and_runs_on_one_blas_thread_and_gives_the_count_back(monkeypatch):
+    """simulate_config (the API's and the notebooks' path) runs the build and the run on one OpenBLAS
+    thread — the designs' calls otherwise leave worker threads spinning on the run's core (symbolic
+    flagship on RK2 via the API: 0.24 s against 0.24–0.31 s) — and restores the caller's count."""
+    from multirate_arm.diagrams import blas
+    from multirate_arm.diagrams.outputs import runner
+
+    if blas.blas_threads() is None:
+        pytest.skip("numpy's OpenBLAS cannot be asked here")
+    put = blas._function("set_threads")
+    import ctypes
+
+    original = blas.blas_threads()
+    put(ctypes.c_int(2))                   # a caller's count of 2, whatever the machine's default
+    seen = {}
+    build, run = runner.build_scenario, runner.run
+    monkeypatch.setattr(runner, "build_scenario", lambda c: (seen.setdefault("build", blas.blas_threads()), build(c))[1])
+    monkeypatch.setattr(runner, "run", lambda s: (seen.setdefault("run", blas.blas_threads()), run(s))[1])
+    try:
+        runner.simulate_config(load_config("mr_ff_observer", None, ["sim.t_final=1.2"]))
+        assert seen == {"build": 1, "run": 1} and blas.blas_threads() == 2
+        with blas.one_blas_thread():
+            assert blas.blas_threads() == 1
+        assert blas.blas_threads() == 2
+    finally:
+        put(ctypes.c_int(original))

@@ -52,9 +52,12 @@ def simulate_config(config: ScenarioConfig, scenario=None):
     A diverged run raises ``SimulationDiverged`` whose ``result`` and ``metrics`` hold what
     was logged up to the stop.
     """
-    scenario = scenario or build_scenario(config)
+    from ..blas import one_blas_thread
+
     try:
-        result = run(scenario)
+        with one_blas_thread():    # the designs' BLAS threads would spin on the run's core (blas.py)
+            scenario = scenario or build_scenario(config)
+            result = run(scenario)
     except SimulationDiverged as err:
         err.metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
                        "incomplete": True, "error": str(err),

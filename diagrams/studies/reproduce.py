@@ -21,6 +21,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
+from ..blas import blas_kernel
 from ..config import load_config
 from ..outputs.graphviz import export_diagram
 from ..outputs.output import check_study_folder, json_text, prepare_output_dir, read_csv_columns
@@ -875,28 +876,6 @@ def _library_versions() -> str:
         core = blas_kernel() if name == "numpy" else None
         return text + (f" (OpenBLAS kernel {core})" if core else "")
     return ", ".join(one(n) for n in VERSIONED)
-
-
-def blas_kernel() -> str | None:
-    """The OpenBLAS kernel numpy runs on this CPU ('SkylakeX', 'Haswell' …; the environment
-    variable OPENBLAS_CORETYPE forces one), or None where it cannot be asked. The closed-loop
-    figures depend on it in the third digit (DESIGN §7.4)."""
-    import ctypes
-    import glob
-
-    folder = Path(np.__file__).resolve().parent.parent / "numpy.libs"
-    for lib in sorted(glob.glob(str(folder / "libscipy_openblas*.so*"))):
-        try:
-            handle = ctypes.CDLL(lib)
-        except OSError:
-            continue
-        for symbol in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename"):
-            function = getattr(handle, symbol, None)
-            if function is not None:
-                function.restype = ctypes.c_char_p
-                name = function()
-                return name.decode() if name else None
-    return None
 
 
 def _setup_sentence(config: ScenarioConfig) -> str:
