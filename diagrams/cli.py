@@ -20,8 +20,11 @@ from pathlib import Path
 # command's matrices have at most a few dozen rows, where a second BLAS thread does no work but
 # spins after each call, on the core the simulation needs (the 10 s flagship on the symbolic plant
 # with RK2 ran at 34.5-35.0x real time after its build, 40.0-40.8x with one thread; the
-# MultibodyPlant flagship the same either way). Study workers are given one thread as well.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# MultibodyPlant flagship the same either way). Study workers are given one thread as well. Where
+# numpy is loaded already (this module imported into a Python session, a test) the variable would
+# not act on this process, only say so falsely (``blas.one_blas_thread`` reads it as the user's).
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from multirate_arm.systems.errors import UserInputError  # noqa: E402
 

@@ -102,12 +102,12 @@ class PlantSection(Section):
                             "rigid URDF (revolute joints, link inertias; converted to the flexible form, DESIGN "
                             "§10) or one already with motor_i / spring_i joints; a relative path is relative to "
                             "the TOML file naming it")
-    joints: tuple = setting((), "with plant.urdf: the joints to control, in order; [] = every revolute joint "
+    joints: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): the joints to control, in order; [] = every revolute joint "
                                 "in tree order", rule="names")
-    locked_positions: tuple = setting((), "with plant.urdf: positions at which the other joints are welded, "
+    locked_positions: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): positions at which the other joints are welded, "
                                           "{joint = value} or [[joint, value], ...]; default 0", "rad",
                                       rule="locked")
-    base_pose: tuple = setting(_vector(0, 0, 0, 0, 0, 0), "with plant.urdf: pose of the URDF's base in the "
+    base_pose: tuple = setting(_vector(0, 0, 0, 0, 0, 0), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): pose of the URDF's base in the "
                                                           "world, [x, y, z, roll, pitch, yaw]", "m, rad",
                                rule="vector6")
 
@@ -608,6 +608,13 @@ def urdf_arm_joints(raw_plant: dict):
                              "give the rigid URDF it was made from (multirate-arm urdf writes the flexible form for "
                              "inspection)")
     if min(motors, springs) > 0:
+        defaults = {f.name: _plain(f.default) for f in fields(PlantSection)}
+        chosen = [key for key in URDF_ONLY_KEYS if raw_plant.get(key) not in (None, [], {}, defaults[key])]
+        if chosen:     # the flexible form is the arm as it is: nothing is converted, so nothing to choose
+            raise UserInputError(f"plant.{chosen[0]} = {raw_plant[chosen[0]]!r} chooses what of a rigid URDF is the "
+                                 f"arm, and plant.urdf = {path!r} is already in the flexible form (motor_i / "
+                                 f"spring_i joints), which loads as it is; give the rigid URDF, or leave "
+                                 f"plant.{chosen[0]} out")
         return None
     meta = {f.name: f.metadata for f in fields(PlantSection)}
     options = {key: _check("plant", key, raw_plant[key], meta[key], 0)
@@ -715,8 +722,12 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
                 try:
                     value = _check(table, f.name, value, f.metadata, num_joints, given)
                 except UserInputError as err:
-                    if not (from_scenario and f.metadata["rule"].endswith("joint_vector")
-                            and isinstance(value, list) and len(value) != num_joints):
+                    rule = f.metadata["rule"]
+                    wrong_length = isinstance(value, list) and (
+                        (rule.endswith("joint_vector") and len(value) != num_joints)
+                        or (rule == "joint_rows" and any(isinstance(row, list) and len(row) != num_joints
+                                                         for row in value)))
+                    if not (from_scenario and wrong_length):
                         raise
                     # the user never wrote it: say where it comes from and what to set
                     raise UserInputError(f"{err} (the value of scenario {raw['scenario']['name']!r}: set "

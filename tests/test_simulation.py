@@ -154,28 +154,45 @@ def test_a_diverged_run_names_its_rows_period_too():
 
 
 def test_a_run_in_python_builds_and_runs_on_one_blas_thread_and_gives_the_count_back(monkeypatch):
-    """simulate_config (the API's and the notebooks' path) runs the build and the run on one OpenBLAS
-    thread — the designs' calls otherwise leave worker threads spinning on the run's core (symbolic
-    flagship on RK2 via the API: 0.24 s against 0.24–0.31 s) — and restores the caller's count."""
+    """simulate_config (the API's and the notebooks' path) runs the build and the run with one thread
+    in numpy's and in scipy's OpenBLAS — the designs' calls (mostly scipy's) otherwise leave worker
+    threads spinning on the run's core — and restores the caller's counts after the last open
+    block; where the user set OPENBLAS_NUM_THREADS it leaves the counts alone, as the command does."""
+    import ctypes
+
     from multirate_arm.diagrams import blas
     from multirate_arm.diagrams.outputs import runner
 
-    if blas.blas_threads() is None:
-        pytest.skip("numpy's OpenBLAS cannot be asked here")
-    put = blas._function("set_threads")
-    import ctypes
+    packages = [p for p in ("numpy", "scipy") if blas.blas_threads(p) is not None]
+    if not packages:
+        pytest.skip("no bundled OpenBLAS to ask here")
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    original = {p: blas.blas_threads(p) for p in packages}
 
-    original = blas.blas_threads()
-    put(ctypes.c_int(2))                   # a caller's count of 2, whatever the machine's default
+    def put(count):
+        for p in packages:
+            blas._function("set_threads", p)(ctypes.c_int(count))
+
+    def counts():
+        return tuple(blas.blas_threads(p) for p in packages)
+
+    put(2)                                  # a caller's count of 2, whatever the machine's default
     seen = {}
     build, run = runner.build_scenario, runner.run
-    monkeypatch.setattr(runner, "build_scenario", lambda c: (seen.setdefault("build", blas.blas_threads()), build(c))[1])
-    monkeypatch.setattr(runner, "run", lambda s: (seen.setdefault("run", blas.blas_threads()), run(s))[1])
+    monkeypatch.setattr(runner, "build_scenario", lambda c: (seen.setdefault("build", counts()), build(c))[1])
+    monkeypatch.setattr(runner, "run", lambda s: (seen.setdefault("run", counts()), run(s))[1])
     try:
         runner.simulate_config(load_config("mr_ff_observer", None, ["sim.t_final=1.2"]))
-        assert seen == {"build": 1, "run": 1} and blas.blas_threads() == 2
+        one, two = (1,) * len(packages), (2,) * len(packages)
+        assert seen == {"build": one, "run": one} and counts() == two
+        with blas.one_blas_thread():        # nested blocks: the counts come back when the outer one closes
+            with blas.one_blas_thread():
+                assert counts() == one
+            assert counts() == one
+        assert counts() == two
+        monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
         with blas.one_blas_thread():
-            assert blas.blas_threads() == 1
-        assert blas.blas_threads() == 2
+            assert counts() == two          # the user's setting holds
     finally:
-        put(ctypes.c_int(original))
+        for p, count in original.items():
+            blas._function("set_threads", p)(ctypes.c_int(count))

@@ -319,6 +319,34 @@ def readme_arm_toml() -> str:
     return section.split("```toml\n", 1)[1].split("```", 1)[0]
 
 
+def test_the_seven_joint_flagship_from_python_is_the_commands_bit_for_bit(tmp_path, monkeypatch):
+    """The command runs one BLAS thread (OPENBLAS_NUM_THREADS = 1 before numpy loads); a Python run
+    builds and runs inside blas.one_blas_thread(). On the 7-joint arm the designs' last bits depend
+    on the thread count (with only numpy's pool limited, 98 of 114 log columns differed, up to 2
+    link counts): with numpy's and scipy's pools limited the two logs are the same."""
+    import subprocess
+    import sys
+
+    from multirate_arm.diagrams.outputs.output import read_csv_columns
+    from multirate_arm.diagrams.outputs.runner import simulate_config
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    (tmp_path / "tests" / "data").mkdir(parents=True)
+    (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
+    path = tmp_path / "my_arm.toml"
+    path.write_text(readme_arm_toml())
+    out = tmp_path / "cli"
+    subprocess.run([sys.executable, "-m", "multirate_arm.diagrams", "simulate", "mr_ff_observer", "--config",
+                    str(path), "--set", "sim.t_final=1.2", "--out", str(out)], check=True, capture_output=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, result, _ = simulate_config(cfg.load_config("mr_ff_observer", str(path), ["sim.t_final=1.2"]))
+    command = read_csv_columns(out / "log.csv")
+    assert set(command) <= set(result.columns)
+    for name, values in command.items():
+        np.testing.assert_array_equal(result.columns[name], values, err_msg=name)
+
+
 def test_readme_my_arm_toml_is_a_valid_seven_joint_configuration(tmp_path):
     (tmp_path / "tests" / "data").mkdir(parents=True)
     (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
@@ -546,6 +574,11 @@ def test_urdf_keys_in_a_users_scenario_file_are_refused_and_model_urdf_alone_tak
     urdf = Path(__file__).parent / "data" / "table1_arm.urdf"
     config = cfg.load_config("mr_ff_observer", None, [f'model.urdf="{urdf}"', 'plant.joints=["joint_2", "joint_1"]'])
     assert config.model_value("joints") == ("joint_2", "joint_1")
+    # a URDF already in the flexible form loads as it is: choosing joints or a base pose of it is refused
+    flexible = Path(__file__).parents[1] / "systems" / "plant" / "data" / "flexible_arm.urdf"
+    with pytest.raises(cfg.UserInputError, match=r"^plant.base_pose = .* is already in the flexible form"):
+        cfg.load_config("open_loop", None, [f'plant.urdf="{flexible}"', "plant.base_pose=[0,0,0,1.5,0,0]"])
+    assert cfg.load_config("open_loop", None, [f'plant.urdf="{flexible}"']).num_joints == 2
 
 
 def test_a_scenarios_two_link_vector_on_another_arm_is_named_or_spread_when_it_is_one_value(tmp_path, capsys):

@@ -20,8 +20,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import inspect
 import os
-import textwrap
 import warnings
 from collections import OrderedDict
 
@@ -149,7 +149,7 @@ def memoize(function):
         return result
 
     cached.uncached = function
-    doc = textwrap.dedent(function.__doc__ or "").rstrip()
+    doc = inspect.cleandoc(function.__doc__ or "")     # its first line unindented, the rest dedented
     cached.__doc__ = f"{doc}\n\n{CACHED_NOTE}" if doc else CACHED_NOTE
     return cached
 
