@@ -156,7 +156,8 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
             continue
         if got != expected:
             shown = _toml_value(value) if isinstance(value, bool) else repr(value)   # TOML's true, not True
-            raise UserInputError(f"{where} = {shown}: must be a {expected} (like {_toml_value(base[key])})")
+            raise UserInputError(f"{where} = {shown}: must be a {expected} (like {_toml_value(base[key])})"
+                                 + WRONG_TYPE_HINTS.get(where, ""))
         if expected == "number" and isinstance(base[key], int) and not isinstance(base[key], bool) \
                 and isinstance(value, float):
             if not value.is_integer():
@@ -178,6 +179,13 @@ def _per_joint(path: str, key: str) -> bool:
         return False
     meta = next((f.metadata for f in fields(cls) if f.name == key), None)
     return bool(meta) and meta["rule"].endswith("joint_vector")
+
+
+#: what a value of the wrong type for these keys most likely meant
+WRONG_TYPE_HINTS = {
+    "feedback.weights": "; your own weights go in feedback.Q (5 per joint) and feedback.R (1 per joint)",
+    "observer.gain": "; your own observer poles go in observer.poles, with observer.gain = \"poles\"",
+}
 
 
 class Once(argparse.Action):

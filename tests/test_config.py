@@ -39,6 +39,9 @@ def test_a_scenario_file_without_a_kind_says_what_to_set(text, capsys, tmp_path)
 @pytest.mark.parametrize("sets,needle", [
     (["plant.friction=True"], "plant.friction = 'True': must be a bool (like true)"),   # TOML's spelling
     (['sim.integrator=3'], 'sim.integrator = 3: must be a string (like "runge_kutta3")'),
+    # a wrong type for a key whose own values live elsewhere says where
+    (["feedback.weights=[1e8, 1e8]"], 'feedback.weights = [100000000.0, 100000000.0]: must be a string (like "auto"); '
+                                      "your own weights go in feedback.Q (5 per joint) and feedback.R (1 per joint)"),
     (['scenario.kind="closed"'], "scenario.kind = 'closed'; allowed: open_loop, tracking"),
     (["timing.Ts=true"], "timing.Ts = true: must be a number (like 0.002)"),
 ])

@@ -145,6 +145,43 @@ def test_stuck_encoder_with_feedback_cut_keeps_the_run_going():
     assert max(metrics["joints"][j]["max_error_rad"] for j in ("joint1", "joint2")) < 0.1
 
 
+def test_a_motor_encoder_stuck_at_rest_is_seen_late():
+    """Stuck at 1.3 s, after the move: the reading should not change, so the residual sees nothing
+    until the rest compensator (not stable on its own with its measurement held, ρ ≈ 1.12) has wound
+    its torque up against the frozen reading; the flag then cuts the feedback with joint 1 far off
+    (measured: flag at 1.582 s, 0.165 rad, 461 N m). The limit README and DESIGN §6.1 state."""
+    _, result, metrics = short("sim.t_final=2.0", "faults.stuck_t=1.3", 'faults.reaction="feedforward_only"')
+    assert metrics["controller_spectral_radius_rest"] > 1
+    assert 0.1 < metrics["fault_detection_time_s"] < 0.5            # late, where a moving arm's is one sample
+    j1 = metrics["joints"]["joint1"]
+    assert j1["max_error_rad"] > 0.05 and j1["peak_torque_Nm"] > 200
+    t = result.columns["t"]
+    cut = t >= metrics["fault_flag_time_s"] - 1e-9
+    assert np.all(result.columns["ufb1"][cut] == 0)                  # and from the flag on, feedforward alone
+
+
+def test_a_flag_before_the_fault_is_a_false_alarm_not_a_detection(recwarn):
+    """A threshold within the healthy residual latches the flag at 0.1 s; the stuck encoder at 0.6 s
+    then has no detection time (it had read 0.0 s: 'caught at once'), the false alarm's time is
+    given, and one warning says so."""
+    _, _, metrics = short("faults.stuck_t=0.6", "faults.residual_threshold_counts=1.5",
+                          'faults.reaction="feedforward_only"')
+    assert metrics["fault_flag_time_s"] < 0.6 and metrics["fault_detection_time_s"] is None
+    assert metrics["fault_false_alarm_s"] == metrics["fault_flag_time_s"]
+    said = [str(w.message) for w in recwarn if "false alarm" in str(w.message)]
+    assert len(said) == 1 and said[0].startswith("the fault flag rose at t = 0.1 s, before the first configured fault")
+
+
+def test_a_diverged_runs_metrics_keep_the_fault_figures(tmp_path):
+    """Reaction "none" on a stuck encoder diverges: metrics.json still says when the flag rose."""
+    from multirate_arm.diagrams.wiring.simulation import SimulationDiverged
+
+    with pytest.raises(SimulationDiverged) as err:
+        short("faults.stuck_t=0.6")
+    m = err.value.metrics
+    assert m["incomplete"] and m["fault_start_s"] == 0.6 and m["fault_detection_time_s"] == pytest.approx(0.002)
+
+
 def test_no_fault_raises_no_flag():
     _, result, metrics = short()
     assert metrics["fault_flag_time_s"] is None

@@ -63,6 +63,8 @@ def simulate_config(config: ScenarioConfig, scenario=None):
                        "incomplete": True, "error": str(err),
                        **scenario.facts, **mx.run_metrics(err.result),
                        "metrics_sample_period_s": _warn_metrics_from_thinned_rows(scenario.config)}
+        if "residual1" in err.result.columns:    # the flag up to the stop: what a fault study compares
+            err.metrics.update(fault_detection(config, err.result.columns))
         if scenario.reference is not None:
             add_reference_columns(err.result.columns, scenario.reference)
         raise
@@ -152,6 +154,15 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
         after = np.flatnonzero(flag & (t >= t0))
         out["fault_start_s"] = t0
         out["fault_detection_time_s"] = mx.seconds(t[after[0]] - t0) if after.size else None
+        if first.size and t[first[0]] < t0:
+            # the latched flag was up before the fault: a false alarm, not a detection in no time
+            out["fault_detection_time_s"] = None
+            out["fault_false_alarm_s"] = mx.seconds(t[first[0]])
+            healthy = float(np.max(np.abs(r[t < t0]) / measured))
+            warnings.warn(f"the fault flag rose at t = {t[first[0]]:.4g} s, before the first configured fault "
+                          f"(t = {t0:g} s): a false alarm, so no detection time is given (the residual reached "
+                          f"{healthy:.3g} counts before the fault; faults.residual_threshold_counts = "
+                          f"{f.residual_threshold_counts:g})", RuntimeWarning, stacklevel=2)
     return out
 
 

@@ -220,8 +220,8 @@ def distribution_figure(rows, summary: dict, count: float | None = None):
         ax.axhline(REST_COUNTS, color="k", linestyle=":", linewidth=1, label=f"{REST_COUNTS} link-encoder counts")
         ax.set_ylabel("max $|q_d - q|$ at rest per draw [link-encoder counts]")
         ax.set_title(f"at rest, from {REST_ERROR_AFTER_S:g} s after the move: {summary.get('settled_runs', 0)} of "
-                     f"{summary['runs']} within {REST_COUNTS} counts with std($u_{{fb}}$) ≤ {REST_TORQUE_STD_NM:g} N m "
-                     f"({summary.get('settled_at_floor_runs', 0)} of its floor)", fontsize=9)
+                     f"{summary['runs']} within {REST_COUNTS} counts\nwith std($u_{{fb}}$) ≤ {REST_TORQUE_STD_NM:g} N m "
+                     f"({summary.get('settled_at_floor_runs', 0)} of its floor)", fontsize=9)   # two lines: it fits the panel
         ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
     fig.suptitle(f"{summary['scenario']}: the controllers' model off by up to ±{100 * summary['spread']:g} %, "
                  f"{summary['runs']} draws (seed {summary['seed']})", fontsize=10)

@@ -418,9 +418,12 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
             return RestDesign(obs, servo, lin, spec["slope"], at_rest)
     import warnings
 
+    why = ("it is certified for motor encoders on Table 1's arm at T_s = 1, 2 and 4 ms" if kind == "certified" else
+           "\"stuck\" takes the configured weights on the fully stuck arm, which is not what holds the barely held "
+           "ones; feedback.at_rest = \"certified\" is the rest design that certifies")
     warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
-                  f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; it is certified for motor "
-                  "encoders on Table 1's arm at T_s = 1, 2 and 4 ms); the moving design runs throughout", RuntimeWarning, stacklevel=2)
+                  f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; {why}); the moving design "
+                  "runs throughout", RuntimeWarning, stacklevel=2)
     return None
 
 
@@ -751,7 +754,10 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     return {
         "closed_loop_spectral_radius_free": rho(c, plants["free"]),
         "closed_loop_spectral_radius_stuck": rest_radius,
+        # the worse of the two compensators, and each (analyze prints them per plant)
         "controller_spectral_radius": max(lc.spectral_radius(lc.controller_matrix(x, n)) for x in (c, c_rest)),
+        "controller_spectral_radius_moving": lc.spectral_radius(lc.controller_matrix(c, n)),
+        "controller_spectral_radius_rest": lc.spectral_radius(lc.controller_matrix(c_rest, n)),
         "closed_loop_spectral_radius_crossed": max(rho(c, plants["stuck"]), rho(c_rest, plants["free"])),
     }
 
