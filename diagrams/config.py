@@ -188,6 +188,13 @@ WRONG_TYPE_HINTS = {
 }
 
 
+def _shown(text) -> str:
+    """An argument as an error line shows it: as given, or quoted with escapes where it holds a
+    line break or another unprintable character (the error stays one line)."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
+
+
 class Once(argparse.Action):
     """The argparse action of --config and --out in every command that takes them: an option given
     once (a second one silently replaced the first: a second --config dropped the first file's
@@ -197,7 +204,8 @@ class Once(argparse.Action):
         given = getattr(namespace, "_given_once", set())
         if self.dest in given:
             hint = "give one file (put what both set into it)" if self.dest == "config" else "give it once"
-            parser.error(f"{option_string} given twice ({getattr(namespace, self.dest)} and {values}); {hint}")
+            parser.error(f"{option_string} given twice ({_shown(getattr(namespace, self.dest))} and {_shown(values)}); "
+                         f"{hint}")
         setattr(namespace, "_given_once", given | {self.dest})
         setattr(namespace, self.dest, values)
 
@@ -211,7 +219,7 @@ class SetOnce(argparse.Action):
         key = values.partition("=")[0].strip()
         earlier = next((s for s in sets if s.partition("=")[0].strip() == key), None)
         if earlier is not None and "=" in values:
-            parser.error(f"{option_string} {key} given twice ({earlier} and {values}); give it once")
+            parser.error(f"{option_string} {_shown(key)} given twice ({_shown(earlier)} and {_shown(values)}); give it once")
         setattr(namespace, self.dest, sets + [values])
 
 
