@@ -102,12 +102,14 @@ class PlantSection(Section):
                             "rigid URDF (revolute joints, link inertias; converted to the flexible form, DESIGN "
                             "§10) or one already with motor_i / spring_i joints; a relative path is relative to "
                             "the TOML file naming it")
-    joints: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): the joints to control, in order; [] = every revolute joint "
-                                "in tree order", rule="names")
-    locked_positions: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): positions at which the other joints are welded, "
-                                          "{joint = value} or [[joint, value], ...]; default 0", "rad",
-                                      rule="locked")
-    base_pose: tuple = setting(_vector(0, 0, 0, 0, 0, 0), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): pose of the URDF's base in the "
+    joints: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): "
+                                "the joints to control, in order; [] = every revolute joint in tree order",
+                            rule="names")
+    locked_positions: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without "
+                                          "one): positions at which the other joints are welded, {joint = value} or "
+                                          "[[joint, value], ...]; default 0", "rad", rule="locked")
+    base_pose: tuple = setting(_vector(0, 0, 0, 0, 0, 0), "with a rigid plant.urdf (or model.urdf, for the model; "
+                                                          "refused without one): pose of the URDF's base in the "
                                                           "world, [x, y, z, roll, pitch, yaw]", "m, rad",
                                rule="vector6")
 
@@ -608,8 +610,7 @@ def urdf_arm_joints(raw_plant: dict):
                              "give the rigid URDF it was made from (multirate-arm urdf writes the flexible form for "
                              "inspection)")
     if min(motors, springs) > 0:
-        defaults = {f.name: _plain(f.default) for f in fields(PlantSection)}
-        chosen = [key for key in URDF_ONLY_KEYS if raw_plant.get(key) not in (None, [], {}, defaults[key])]
+        chosen = chosen_urdf_keys(raw_plant)
         if chosen:     # the flexible form is the arm as it is: nothing is converted, so nothing to choose
             raise UserInputError(f"plant.{chosen[0]} = {raw_plant[chosen[0]]!r} chooses what of a rigid URDF is the "
                                  f"arm, and plant.urdf = {path!r} is already in the flexible form (motor_i / "
@@ -654,6 +655,12 @@ def table1_key_error(where: str) -> UserInputError:
 URDF_ONLY_KEYS = ("joints", "locked_positions", "base_pose")
 
 
+def chosen_urdf_keys(raw_table: dict) -> list[str]:
+    """The URDF_ONLY_KEYS a raw [plant] or [model] table sets to another value than their default."""
+    defaults = {f.name: _plain(f.default) for f in fields(PlantSection)}
+    return [key for key in URDF_ONLY_KEYS if raw_table.get(key) not in (None, [], {}, defaults[key])]
+
+
 def _refuse_urdf_keys_without_a_urdf(raw: dict) -> None:
     """A URDF-only key set to another value than its default (in a file, a scenario file or a
     --set) while neither plant.urdf nor model.urdf is given is a mistake, not ignored (the
@@ -661,13 +668,9 @@ def _refuse_urdf_keys_without_a_urdf(raw: dict) -> None:
     the [plant] keys choose the model's arm, ``config.model_value``)."""
     if raw["plant"].get("urdf") or raw["model"].get("urdf"):
         return
-    defaults = {f.name: _plain(f.default) for f in fields(PlantSection)}
     for table in ("plant", "model"):
-        for key in URDF_ONLY_KEYS:
-            value = raw[table].get(key)
-            if value in (None, [], {}) or value == defaults[key]:
-                continue
-            raise UserInputError(f"{table}.{key} = {value!r} chooses what of a URDF is the arm, and neither "
+        for key in chosen_urdf_keys(raw[table])[:1]:
+            raise UserInputError(f"{table}.{key} = {raw[table][key]!r} chooses what of a URDF is the arm, and neither "
                                  f"plant.urdf nor model.urdf is given: set one, or leave {table}.{key} out (the "
                                  "generated two-link arm has joints 1 and 2 and its base at the origin)")
 
@@ -700,14 +703,15 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
             if f.name not in raw[table]:
                 continue
             value = raw[table][f.name]
-            from_scenario = f"{table}.{f.name}" not in explicit and value != _plain(f.default)
-            if (f.metadata["rule"].endswith("joint_vector") and isinstance(value, list) and value
-                    and len(value) != num_joints
-                    and ((value == _plain(f.default)
-                          and (len(set(value)) == 1 or (joints is not None and table != "plant"
-                                                        and f"{table}.{f.name}" not in explicit)))
-                         or (from_scenario and joints is not None and table != "plant" and len(value) >= 2
-                             and len(set(value)) == 1))):
+            is_default = value == _plain(f.default)
+            user_given = f"{table}.{f.name}" in explicit
+            from_scenario = not user_given and not is_default
+            urdf_arm_outside_plant = joints is not None and table != "plant"
+            misfit = (f.metadata["rule"].endswith("joint_vector") and isinstance(value, list) and value
+                      and len(value) != num_joints)
+            one_value = misfit and len(set(value)) == 1
+            if misfit and ((is_default and (one_value or (urdf_arm_outside_plant and not user_given)))
+                           or (from_scenario and urdf_arm_outside_plant and len(value) >= 2 and one_value)):
                 # A default that is one value repeated (0, inf, ...) fits any arm; for an arm from
                 # its URDF a two-link default left unset outside [plant] (trajectory.amplitude,
                 # faults.torque_limit ...) takes its first value on every joint (README "Your own
@@ -718,7 +722,7 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
                 # on every joint, as such a default is.
                 value = value[0]
             if not (table == "model" and value is None):
-                given = f"{table}.{f.name}" in explicit or value != _plain(f.default)
+                given = user_given or value != _plain(f.default)
                 try:
                     value = _check(table, f.name, value, f.metadata, num_joints, given)
                 except UserInputError as err:
