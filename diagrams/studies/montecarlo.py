@@ -7,8 +7,8 @@ parameter is a vector. The runs go through the sweep's worker pool; ``montecarlo
 row per draw (its factors, status, ``stable`` and every metric), written as results arrive.
 A run is *stable* when it finished without diverging and its link error stayed below
 ``STABLE_ERROR_RAD`` on every joint (for feedforward alone, which has no loop to be stable, the
-summary says "within the bound"; ``closed_loop`` in ``summary.json``). ``summary.json`` holds the counts and the median and
-worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
+summary says "within the bound"; ``closed_loop`` in ``summary.json``). ``summary.json`` holds
+the counts and the median and worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
 per joint, as a strip plot with its median, and where the runs reach the rest window each draw's
 max error at rest in link counts against the at-rest criterion (``settled``), the draws that
 hunt crossed. After a move the summary also counts the draws settled at rest (``settled_runs``,
@@ -120,6 +120,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         state["sink"] = _CsvSink(state["out"] / "montecarlo.csv", lead + ["stable"])
 
     ticker = Progress(runs, "montecarlo", quiet=quiet or progress is None, write=progress)
+    closed_loop = base.feedback.kind != "none"    # feedforward alone has no loop to be stable
 
     def record(row):
         row.pop(WARNING_LIST, None)
@@ -128,7 +129,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
         errs = joint_max_errors(row)
         stable = row["status"] == "ok" and bool(errs) and all(e is not None and e < STABLE_ERROR_RAD for e in errs)
         state["sink"].add({"run": row["run"], **lead_values, "stable": stable, **row})
-        over = "unstable" if base.feedback.kind != "none" else f"over {STABLE_ERROR_RAD:g} rad"
+        over = "unstable" if closed_loop else f"over {STABLE_ERROR_RAD:g} rad"
         ticker.step(f"draw_{row['run']:04d}", "" if stable else (over if row["status"] == "ok" else "failed"))
 
     # the first draw is built before anything is written (bad input: one line, no folder); a
@@ -143,7 +144,7 @@ def run_montecarlo(scenario: str, runs: int, spread: float, seed: int, jobs: int
     from ..outputs.runner import link_resolution
 
     summary = summarize(sink.rows, scenario, spread, seed, link_resolution(base))
-    summary["closed_loop"] = base.feedback.kind != "none"    # feedforward alone has no loop to be stable
+    summary["closed_loop"] = closed_loop
     ticker.done(f"{summary['stable_runs']} {stable_word(summary)}")
     (out / "summary.json").write_text(json_text(summary))
     figure = plot_distribution(sink.rows, summary, out / "montecarlo.png", link_resolution(base))
