@@ -59,16 +59,17 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", action=Once, metavar="DIR", help="output folder (default: runs/NAME, NAME the run's scenario.name: the scenario's name or a file's stem)")
     p = sub.add_parser("config", help="print the effective configuration of a scenario as TOML")
     add_config_arguments(p)
-    p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10); the gear "
-                                          "springs and the Coulomb friction, which a URDF cannot hold, are "
-                                          "named in a comment at its top")
+    p = sub.add_parser("urdf", help="write the simulated arm's flexible URDF (plant.urdf converted, DESIGN §10); "
+                                    "the gear springs and the Coulomb friction, which a URDF cannot hold, are "
+                                    "named in a comment at its top")
     add_config_arguments(p)
     p.add_argument("--out", action=Once, metavar="FILE", required=True, help="the URDF file to write")
     p = sub.add_parser("diagram", help="export the wired block diagram (Graphviz)")
     add_config_arguments(p)
     p.add_argument("--out", action=Once, metavar="FILE", help="FILE.svg, FILE.png, FILE.pdf (system Graphviz only) or "
                                                  "FILE.dot (default: SCENARIO.svg)")
-    p.add_argument("--depth", type=int, default=None, help="how many levels of subdiagrams to expand (default: every level)")
+    p.add_argument("--depth", type=int, default=None,
+                   help="how many levels of subdiagrams to expand (default: every level)")
     p.add_argument("--no-loggers", action="store_false", dest="loggers",
                    help="leave out the VectorLogSink loggers (the plant, sensors and controllers stay)")
     p.add_argument("--renderer", choices=("auto", "dot", "graphviz-pure"), default="auto",
