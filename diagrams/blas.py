@@ -13,7 +13,8 @@ names) every function here answers None or does nothing.
   scipy's: Riccati equations, matrix exponentials) wake the pools' worker threads, which then
   spin on the core the simulation needs (DESIGN §7.4, "One BLAS thread in the command"). The
   command line sets OPENBLAS_NUM_THREADS = 1 before numpy loads; a Python process (the API, a
-  notebook) goes through this block in ``runner.simulate_config`` instead, so that both give
+  notebook) goes through this block in ``build_scenario`` and ``runner.simulate_config`` instead
+  (the designs are cached: a build's are a later run's), so that both give
   the same figures (a 7-joint arm's designs differ in their last bits with the thread count).
   Where the user set OPENBLAS_NUM_THREADS, the block leaves the count to it, as the command does.
 """

@@ -284,7 +284,9 @@ def main(argv=None) -> int:
             args, extra = make_parser().parse_known_args(words)
             if extra:   # the help that lists the options: the subcommand's where they followed it
                 after = args.command in words and words.index(extra[0]) > words.index(args.command)
-                raise UserInputError(f"unrecognized arguments: {' '.join(extra)} "
+                from .config import _shown
+
+                raise UserInputError(f"unrecognized arguments: {' '.join(_shown(word) for word in extra)} "
                                      f"(see '{PROG}{' ' + args.command if after else ''} --help')")
         except SystemExit as done:  # --help, --version: printed, then argparse exits
             sys.stdout.flush()

@@ -709,7 +709,7 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
             urdf_arm_outside_plant = joints is not None and table != "plant"
             misfit = (f.metadata["rule"].endswith("joint_vector") and isinstance(value, list) and value
                       and len(value) != num_joints)
-            one_value = misfit and len(set(value)) == 1
+            one_value = misfit and all(isinstance(v, (int, float, str)) for v in value) and len(set(value)) == 1
             if misfit and ((is_default and (one_value or (urdf_arm_outside_plant and not user_given)))
                            or (from_scenario and urdf_arm_outside_plant and len(value) >= 2 and one_value)):
                 # A default that is one value repeated (0, inf, ...) fits any arm; for an arm from

@@ -135,6 +135,7 @@ def test_scenarios_lists_open_loop(capsys):
       "--set", "sim.t_final = 1.4"], "--set sim.t_final given twice"),
     (["montecarlo", "mr_ff_observer", "--set", "sim.t_final=1.2", "--set", "sim.t_final=1.4"],
      "--set sim.t_final given twice"),
+    (["config", "mr_ff_observer", "--bo\ngus"], "unrecognized arguments: '--bo\\ngus'"),
     # a value with a line break in it is shown escaped: the error stays one line (found by the fuzz test)
     (["diagram", "mr_ff_observer", "--set", "disturbance.side=0", "--set", "disturbance.side=\r"],
      "--set disturbance.side given twice (disturbance.side=0 and 'disturbance.side=\\r'); give it once"),

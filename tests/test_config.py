@@ -120,3 +120,14 @@ def test_a_key_above_every_table_header_is_named(text, needle, tmp_path, capsys)
     assert main(["simulate", "mr_ff_observer", "--config", str(path), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1
+
+
+def test_a_scalar_then_nested_lists_for_a_per_joint_key_is_the_length_error(tmp_path):
+    """A per-joint key a file gives as a scalar and a --set as nested lists of the wrong length: the
+    one-line length error, not a traceback (the spreading rule's set() had raised a TypeError)."""
+    from multirate_arm.systems.errors import UserInputError
+
+    (tmp_path / "k5.toml").write_text("[plant]\nk = 5000.0\n")
+    with pytest.raises(UserInputError, match=r"^plant.k has 3 values; it needs 2 \(one per joint\)"):
+        load_config("mr_ff_observer", str(tmp_path / "k5.toml"), ["plant.k=[[1], [2], [3]]"])
+    assert main(["config", "mr_ff_observer", "--config", str(tmp_path / "k5.toml"), "--set", "plant.k=[[1], [2], [3]]"]) == 2

@@ -182,6 +182,17 @@ def test_a_diverged_runs_metrics_keep_the_fault_figures(tmp_path):
     assert m["incomplete"] and m["fault_start_s"] == 0.6 and m["fault_detection_time_s"] == pytest.approx(0.002)
 
 
+def test_a_run_stopped_before_its_fault_gives_no_detection_time():
+    """A run that diverges (here: a bound it leaves at once) before the configured fault has
+    nothing to detect: no fault_detection_time_s (it had read null, as if never detected)."""
+    from multirate_arm.diagrams.wiring.simulation import SimulationDiverged
+
+    with pytest.raises(SimulationDiverged) as err:
+        short("faults.stuck_t=0.6", "sim.max_abs_velocity=1e-6")
+    m = err.value.metrics
+    assert m["fault_start_s"] == 0.6 and "fault_detection_time_s" not in m and m["fault_flag_time_s"] is None
+
+
 def test_no_fault_raises_no_flag():
     _, result, metrics = short()
     assert metrics["fault_flag_time_s"] is None

@@ -144,6 +144,9 @@ def test_scheduled_observer_scenario(tmp_path):
     assert len(rows) >= 2 and min(r[1] for r in rows) < max(r[1] for r in rows)
     assert m["controller_updates_per_s"] < 1625
     assert max(j["max_error_rad"] for j in m["joints"].values()) < 1.1 * 1.04e-3
+    # a rest design runs at rest: each compensator's own radius, the worse of them the headline figure
+    assert m["controller_spectral_radius"] == max(m["controller_spectral_radius_moving"],
+                                                  m["controller_spectral_radius_rest"])
 
 
 def test_pareto_front_and_its_log_log_interpolation():

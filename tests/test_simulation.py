@@ -185,6 +185,15 @@ def test_a_run_in_python_builds_and_runs_on_one_blas_thread_and_gives_the_count_
         runner.simulate_config(load_config("mr_ff_observer", None, ["sim.t_final=1.2"]))
         one, two = (1,) * len(packages), (2,) * len(packages)
         assert seen == {"build": one, "run": one} and counts() == two
+        # a build alone (mra.build, analyze) designs on one thread too: its cached designs are then
+        # the command's for a later simulate in the same process
+        from multirate_arm.diagrams.wiring import scenario_builders
+
+        tracking = scenario_builders.BUILDERS["tracking"]
+        monkeypatch.setitem(scenario_builders.BUILDERS, "tracking",
+                            lambda c: (seen.setdefault("alone", counts()), tracking(c))[1])
+        build(load_config("mr_ff_observer", None, ["sim.t_final=1.2"]))
+        assert seen["alone"] == one and counts() == two
         with blas.one_blas_thread():        # nested blocks: the counts come back when the outer one closes
             with blas.one_blas_thread():
                 assert counts() == one

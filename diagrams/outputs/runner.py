@@ -153,6 +153,8 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
         t0 = min(starts)
         after = np.flatnonzero(flag & (t >= t0))
         out["fault_start_s"] = t0
+        if t0 > t[-1]:     # the log ends before the fault (a run stopped early): nothing to detect
+            return out
         out["fault_detection_time_s"] = mx.seconds(t[after[0]] - t0) if after.size else None
         if first.size and t[first[0]] < t0:
             # the latched flag was up before the fault: a false alarm, not a detection in no time

@@ -8,10 +8,10 @@ row per draw (its factors, status, ``stable`` and every metric), written as resu
 A run is *stable* when it finished without diverging and its link error stayed below
 ``STABLE_ERROR_RAD`` on every joint (for feedforward alone, which has no loop to be stable, the
 summary says "within the bound"; ``closed_loop`` in ``summary.json``). ``summary.json`` holds
-the counts and the median and worst error; ``montecarlo.png`` the distribution: the max link error of every finished draw,
-per joint, as a strip plot with its median, and where the runs reach the rest window each draw's
-max error at rest in link counts against the at-rest criterion (``settled``), the draws that
-hunt crossed. After a move the summary also counts the draws settled at rest (``settled_runs``,
+the counts and the median and worst error; ``montecarlo.png`` the distribution: the max link
+error of every finished draw, per joint, as a strip plot with its median, and where the runs
+reach the rest window each draw's max error at rest in link counts against the at-rest
+criterion (``settled``), the draws that hunt crossed. After a move the summary also counts the draws settled at rest (``settled_runs``,
 ``settled_at_floor_runs``) and gives the median time after the move from which each draw's
 slowest joint stays within 10 counts of its floor (``median_settling_time_from_floor_s``, None
 when half or more never do) with ``unsettled_at_end_runs``. The command prints every file

@@ -198,6 +198,9 @@ def build_scenario(config: ScenarioConfig) -> Scenario:
     if kind not in BUILDERS:
         raise UserInputError(f"scenario.kind = {kind!r}; known kinds: {', '.join(sorted(BUILDERS))}")
     validate_run_settings(config)
-    scenario = BUILDERS[kind](config)
-    scenario.build()
+    from ..blas import one_blas_thread
+
+    with one_blas_thread():    # the designs' last bits as the command's (one BLAS thread, ``blas``)
+        scenario = BUILDERS[kind](config)
+        scenario.build()
     return scenario

@@ -375,13 +375,15 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
     designs = observer.scheduled_designs
     stuck_model = ctl.linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     periods = list(dict.fromkeys(d[0].period for d in designs))
-    free = stuck = ctrl = 0.0
+    free = stuck = ctrl = ctrl_moving = 0.0
+    ctrl_rest = None
     for i, Ts in enumerate(periods):
         (o, s), (o_r, s_r) = designs[2 * i], designs[2 * i + 1]
         at_rest_here = bool(np.any(timing.at_rest & (timing.period_index == i)))
         comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
         free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
-        ctrl = max(ctrl, lc.spectral_radius(lc.controller_matrix(comp, n)))
+        ctrl_moving = max(ctrl_moving, lc.spectral_radius(lc.controller_matrix(comp, n)))
+        ctrl = max(ctrl, ctrl_moving)
         if not at_rest_here:
             continue
         if o_r is not o:
@@ -389,9 +391,13 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
             for slope in ctl.REST_SLOPES:
                 pl = lc.plant_pair(ctl.friction_slope_model(config, model, slope), Ts)
                 stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp_r)))
-            ctrl = max(ctrl, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
+            ctrl_rest = max(ctrl_rest or 0.0, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
+            ctrl = max(ctrl, ctrl_rest)
         else:
             pl = lc.plant_pair(stuck_model, Ts)
             stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
-    return {"closed_loop_spectral_radius_free": free, "closed_loop_spectral_radius_stuck": stuck,
-            "controller_spectral_radius": ctrl}
+    out = {"closed_loop_spectral_radius_free": free, "closed_loop_spectral_radius_stuck": stuck,
+           "controller_spectral_radius": ctrl}
+    if ctrl_rest is not None:     # a rest design ran somewhere: each compensator, as the fixed-period loop gives
+        out.update(controller_spectral_radius_moving=ctrl_moving, controller_spectral_radius_rest=ctrl_rest)
+    return out
