@@ -605,19 +605,18 @@ def test_the_command_runs_one_blas_thread_unless_the_user_set_another():
     """The command's matrices are small; a second OpenBLAS thread only spins after each call, on
     the core the simulation needs (the symbolic flagship ran 15 % slower after its build). The
     command sets OPENBLAS_NUM_THREADS = 1 before numpy loads OpenBLAS, and keeps a user's value:
-    asked of numpy's OpenBLAS itself where it can be found (Linux, numpy's scipy-openblas build)."""
+    asked of numpy's and scipy's OpenBLAS themselves where they can be found (``blas.blas_threads``)."""
     import os
 
-    code = ("import ctypes, os; import multirate_arm.diagrams.cli; "
-            "libs = sorted({l.split()[-1] for l in open('/proc/self/maps') if 'scipy_openblas64' in l}); "
-            "get = getattr(ctypes.CDLL(libs[0]), 'scipy_openblas_get_num_threads64_', None) if libs else None; "
-            "print(os.environ['OPENBLAS_NUM_THREADS'], get() if get else 'unknown')")
+    code = ("import os; import multirate_arm.diagrams.cli; from multirate_arm.diagrams.blas import blas_threads; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'], "
+            "*(blas_threads(p) or 'unknown' for p in ('numpy', 'scipy')))")
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     for given, expected in ((None, "1"), ("2", "2")):
         run_env = env if given is None else {**env, "OPENBLAS_NUM_THREADS": given}
-        variable, threads = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True,
-                                           text=True, check=True).stdout.split()
-        assert variable == expected and threads in (expected, "unknown")
+        variable, *threads = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True,
+                                            text=True, check=True).stdout.split()
+        assert variable == expected and all(t in (expected, "unknown") for t in threads), threads
 
 
 def test_an_option_given_once_is_taken_and_a_default_does_not_count_as_given():

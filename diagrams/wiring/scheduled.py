@@ -375,7 +375,7 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
     designs = observer.scheduled_designs
     stuck_model = ctl.linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     periods = list(dict.fromkeys(d[0].period for d in designs))
-    free = stuck = ctrl = ctrl_moving = 0.0
+    free = stuck = ctrl_moving = 0.0
     ctrl_rest = None
     for i, Ts in enumerate(periods):
         (o, s), (o_r, s_r) = designs[2 * i], designs[2 * i + 1]
@@ -383,7 +383,6 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
         comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
         free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
         ctrl_moving = max(ctrl_moving, lc.spectral_radius(lc.controller_matrix(comp, n)))
-        ctrl = max(ctrl, ctrl_moving)
         if not at_rest_here:
             continue
         if o_r is not o:
@@ -392,12 +391,11 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
                 pl = lc.plant_pair(ctl.friction_slope_model(config, model, slope), Ts)
                 stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp_r)))
             ctrl_rest = max(ctrl_rest or 0.0, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
-            ctrl = max(ctrl, ctrl_rest)
         else:
             pl = lc.plant_pair(stuck_model, Ts)
             stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
     out = {"closed_loop_spectral_radius_free": free, "closed_loop_spectral_radius_stuck": stuck,
-           "controller_spectral_radius": ctrl}
+           "controller_spectral_radius": max(ctrl_moving, ctrl_rest or 0.0)}
     if ctrl_rest is not None:     # a rest design ran somewhere: each compensator, as the fixed-period loop gives
         out.update(controller_spectral_radius_moving=ctrl_moving, controller_spectral_radius_rest=ctrl_rest)
     return out
