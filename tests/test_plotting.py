@@ -228,7 +228,11 @@ def test_titles_say_what_the_run_is():
     assert captions["mr_ff_observer_single_design"] != captions["mr_ff_observer"]
     # a shipped scenario run with --set names what was changed
     cli_variant = load_config("mr_ff_observer", sets=["observer.friction_at_rest=true"])
-    assert run_caption(cli_variant).endswith("(changed: observer.friction_at_rest=true)")
+    shipped = load_config("mr_ff_observer").scenario.description
+    assert run_caption(cli_variant) == f"observer.friction_at_rest=true, changed from the shipped scenario ({shipped})"
+    # the change comes first, so the shipped description's "+ LQR" is not read as this run's feedback
+    passivity = run_caption(load_config("mr_ff_observer", sets=['feedback.kind="passivity"']))
+    assert passivity.startswith('feedback.kind="passivity", changed from the shipped scenario (')
     assert run_caption(load_config("mr_ff_observer")) == load_config("mr_ff_observer").scenario.description
 
 

@@ -273,7 +273,7 @@ def test_a_long_key_doc_is_not_an_axis_label_and_long_ticks_wrap():
     assert ticks[0] == "[]" and ticks[1].count("\n") >= 2
     assert all(len(line) <= sweep.TICK_WRAP_CHARS for t in ticks for line in t.split("\n"))
     title = fig._suptitle.get_text().replace("\n", " ")
-    assert "changed: sim.t_final=0.3" in title
+    assert "sim.t_final=0.3, " in title and "changed from the shipped scenario (Perfect tracking" in title
     # a key the sweep varies is not listed as changed, even where a --set gave it a value first
     varied = sweep.SweepPlan("ptc_linear", ["sim.t_final=0.3,0.4"], None, FAST)
     fig2 = sweep.sweep_figure(_fake_rows(varied, lambda i, j: 1.0), varied, "max_error_rad",
@@ -288,7 +288,7 @@ def test_a_long_key_doc_is_not_an_axis_label_and_long_ticks_wrap():
 
 
 def test_a_runs_caption_names_its_urdf_first():
-    """The figures' "changed:" list shows four keys: the URDF (which arm it is) comes first, before
+    """The figures' list of changed keys shows four: the URDF (which arm it is) comes first, before
     the per-joint values that would otherwise hide it behind "and 18 more"."""
     from dataclasses import replace
 
@@ -299,7 +299,7 @@ def test_a_runs_caption_names_its_urdf_first():
                                               "plant.Dm=[1.0, 1.0]", "plant.Dr=[1.0, 1.0]", "plant.dn=[1.0, 1.0]"])
     config = replace(config, plant=replace(config.plant, urdf="arms/my_arm.urdf"))
     caption = run_caption(config)
-    assert caption.split("(changed: ")[1].startswith('plant.urdf="arms/my_arm.urdf", ') and "and 2 more" in caption
+    assert caption.startswith('plant.urdf="arms/my_arm.urdf", ') and "and 2 more, changed from the shipped" in caption
 
 
 def test_each_combination_is_built_once(tmp_path, monkeypatch):

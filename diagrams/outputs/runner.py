@@ -237,9 +237,11 @@ CAPTION_FIRST = ("plant.urdf", "plant.joints", "model.urdf")
 
 
 def run_caption(config: ScenarioConfig, leave_out=()) -> str:
-    """What the run is: its scenario description, and, for a shipped scenario run with its own
-    description, the keys that differ from the shipped one (so a variant is not taken for it);
-    ``leave_out``: "table.key" names not to list (a sweep's varied keys)."""
+    """What the run is: its scenario description, or, for a shipped scenario run with its own
+    description but other values, the keys that differ from the shipped one first and the shipped
+    description after them, named as the shipped one's (so a variant is not taken for it, nor
+    the description's "+ LQR" for a run with ``feedback.kind = "passivity"``); ``leave_out``:
+    "table.key" names not to list (a sweep's varied keys)."""
     from ..config import _toml_value, load_config, scenario_names
 
     description = config.scenario.description
@@ -258,7 +260,7 @@ def run_caption(config: ScenarioConfig, leave_out=()) -> str:
     if not changed:
         return description
     shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
-    return f"{description} (changed: {shown})"
+    return f"{shown}, changed from the shipped scenario ({description})"
 
 
 def run_figures(config: ScenarioConfig, columns: dict, name: str, marks=None) -> dict:
