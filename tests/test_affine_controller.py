@@ -39,6 +39,7 @@ def _update(system, z, u, y, t):
 
 @pytest.mark.parametrize("name, sets", [
     ("mr_ff_observer", []),                                                  # moving + rest designs, switches
+    ("mr_ff_observer", ["trajectory.amplitude=[1.0, 0.5]", "trajectory.duration=[1.0, 0.6]"]),  # + partly held
     ("fb_observer", []),                                                     # no feedforward
     ("zpetc_observer", ['feedback.at_rest="same"']),
     ("mr_ff_observer", ['feedback.measurement="both"', 'observer.disturbance="both"',

@@ -245,6 +245,55 @@ def test_rest_design_while_the_reference_creeps():
     assert worst > 5e-5
 
 
+def test_partly_held_designs_where_some_joints_rest_and_only_where_that_lasts():
+    """Per joint (§7.3): a pattern of held and moving joints the reference keeps for at least
+    PARTLY_HELD_MIN_DWELL gets its own design, certified on its arms (held joints at REST_SLOPES,
+    the others free), where the moving design is not (joint 2 held: radius > 1); the flagship's
+    12 ms creeping windows keep the moving design (its figures are unchanged)."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    def design(*sets):
+        config = load_config("mr_ff_observer", None, list(sets))
+        model = ctl.controller_model(config)
+        trajectory = ctl.make_trajectory(config)
+        return config, model, ctl.rest_design(config, model, trajectory), ctl.joints_at_rest(config, model, trajectory)
+
+    _, _, rest, held = design()
+    assert rest.partly_held == [] and set(rest.schedule) == {0, 1}
+    windows = held.any(axis=1) & ~held.all(axis=1)
+    assert 0 < np.sum(windows) * 0.002 < ctl.PARTLY_HELD_MIN_DWELL        # the creeping ends are there, and short
+    config, model, rest, held = design("trajectory.amplitude=[1.0, 0.0]")
+    assert [d.held for d in rest.partly_held] == [(False, True)]
+    moving = ~held[:, 0]
+    np.testing.assert_array_equal(rest.schedule, np.where(moving, 2, 1))   # joint 1 moving, joint 2 held
+    d = rest.partly_held[0]
+    assert d.radius < 1
+    np.testing.assert_array_equal(d.slope, [0.0, ctl.CERTIFIED_REST["slope"]])
+    observer = ctl.make_observer(config, model, np.zeros(8))
+    servo = ctl.make_lqr(config, model, "link")
+    c = lc.lqr_compensator(observer.A_a, observer.B_a, observer.C_a, observer.L, servo.K_x, servo.K_v, servo.C_i,
+                           0.002, servo.G_d)
+    held_arm = lc.plant_pair(ctl.friction_slope_model(config, model, [0.0, 1.0]), 0.002)
+    assert lc.spectral_radius(lc.closed_loop_matrix(*held_arm, c)) > 1.05   # the moving design there: 1.0986
+
+
+@pytest.mark.parametrize("scenario, amplitude", [("mr_ff_observer", "[1.0, 0.0]"), ("mr_ff_observer", "[0.0, 0.5]"),
+                                                 ("passivity_observer", "[1.0, 0.0]")])
+def test_a_single_joint_move_settles(scenario, amplitude):
+    """One joint moves, the other holds still (no disturbance): with the moving design running
+    wherever any joint moved, the held joint hunted (measured 1.7e-3 / 3.1e-3 rad for
+    [1.0, 0.0], 5.75e-3 rad on joint 1 for [0.0, 0.5], passivity's joint 2 1,262 counts off);
+    with the partly held design every joint stays within 1e-4 rad (measured at most 2.4e-5),
+    settles within 10 link counts with std(u_fb) <= 2 N m (the at-rest criterion), and the
+    partly held loop is certified."""
+    _, result, metrics = run(scenario, f"trajectory.amplitude={amplitude}", "disturbance.torque=[0.0, 0.0]")
+    assert np.all(joints(metrics, "max_error_rad") < 1e-4), joints(metrics, "max_error_rad")
+    assert np.all(joints(metrics, "rest_max_error_rad") <= 10 * COUNT)
+    assert np.all(joints(metrics, "rest_feedback_torque_std_Nm") <= 2.0)
+    assert metrics["closed_loop_spectral_radius_partly_held"] < 1
+
+
 def test_default_settles_at_4_ms():
     """The at-rest criterion at T_s = 4 ms (measured 3.1e-6 / 1.2e-5 rad, std(u_fb) 0.39 / 0.21 N m)."""
     _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")

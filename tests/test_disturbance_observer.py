@@ -230,6 +230,32 @@ def test_rest_model_is_used_where_the_schedule_says(model):
                                        xp + L @ (y - o.C_a @ xp), rtol=1e-12, atol=1e-15)
 
 
+def test_a_list_of_rest_designs_runs_the_one_the_integer_schedule_names(model):
+    """With rest_model a list (the rest design and the partly held ones, §7.3) and an integer
+    schedule, the prediction over k−1 → k uses design schedule[k−1], the correction at k the gain
+    of design schedule[k] (0: the moving design); a schedule naming a design that is not there is
+    refused."""
+    rng = np.random.default_rng(5)
+    base = DisturbanceObserver(model)
+    designs = [(base.A_a * 0.5, base.B_a * 2.0, base.L * 0.7), (base.A_a * 0.8, base.B_a * 0.5, base.L * 1.3)]
+    schedule = np.array([0, 2, 2, 1, 0, 1, 2])
+    obs = DisturbanceObserver(model, rest_model=designs, rest_schedule=schedule)
+    models = [(base.A_a, base.B_a, base.L)] + designs
+    xa, u, y = rng.normal(size=10) * 1e-3, rng.normal(size=2), rng.normal(size=2) * 1e-3
+    for k in range(1, len(schedule)):
+        A, B, _ = models[schedule[k - 1]]
+        xp = A @ xa + B @ u
+        ctx = obs.CreateDefaultContext()
+        ctx.SetTime(k * T)
+        ctx.get_mutable_discrete_state(0).SetFromVector(xa)
+        obs.GetInputPort("torque").FixValue(ctx, u)
+        obs.GetInputPort("measured_angles").FixValue(ctx, y)
+        np.testing.assert_allclose(obs.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
+                                   xp + models[schedule[k]][2] @ (y - obs.C_a @ xp), rtol=1e-12, atol=1e-15)
+    with pytest.raises(UserInputError, match="names designs 0 … 3; there are 3"):
+        DisturbanceObserver(model, rest_model=designs, rest_schedule=[0, 3])
+
+
 def test_prior_at_start_makes_the_first_event_a_pure_correction(model):
     rng = np.random.default_rng(4)
     obs = DisturbanceObserver(model, prior_at_start=True)

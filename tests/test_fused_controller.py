@@ -28,6 +28,7 @@ def _run(name, *sets):
 
 @pytest.mark.parametrize("name, sets", [
     ("mr_ff_observer", []),                                                  # moving + rest design, known table
+    ("mr_ff_observer", ["trajectory.amplitude=[1.0, 0.5]", "trajectory.duration=[1.0, 0.6]"]),  # + a partly held design
     ("zpetc_observer", ['feedback.at_rest="same"']),                         # a tabulated baseline, one design
     ("mr_ff_link_encoder", []),
     ("fb_observer", []),                                                     # no feedforward: u_cmd = u_fb
@@ -44,6 +45,8 @@ def test_fused_run_is_bit_identical_to_the_per_block_run(name, sets):
     assert list(fused.columns) == list(blocks.columns)
     for column, values in blocks.columns.items():   # bit for bit, the sign of a zero included
         assert fused.columns[column].tobytes() == values.tobytes(), column
+    if "trajectory.duration=[1.0, 0.6]" in sets:   # the moving, the rest and a partly held design
+        assert len(fused_scenario.diagram.GetSubsystemByName("fused_controller").loop.models) == 3
     if "faults.stuck_t=0.3" in sets:   # the cut did happen in both
         assert fused.columns["fault_flag"][-1] == 1 and np.all(fused.columns["ufb1"][-10:] == 0)
 

@@ -268,3 +268,35 @@ def test_rest_design_switch_is_bumpless(model):
         np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -K_x @ e - K_v @ v_new, rtol=1e-12)
         ctx.SetTime((k + 0.7) * T)        # within the interval the output does not follow the time
         np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -K_x @ e - K_v @ v_new, rtol=1e-12)
+
+
+def test_a_list_of_rest_designs_switches_bumplessly_between_any_two(model):
+    """With rest_design a list (the rest design and the partly held ones, §7.3) and an integer
+    schedule, sample k's torque uses design schedule[k] and at every change of design, between
+    any two, the integral is reset so that the torque is continuous:
+    −K_x,new e − K_v,new v_new = −K_x,old e − K_v,old (v + T_s C_i e)."""
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
+
+    T = 2e-3
+    designs = [design_lqr_servo(model, T, [1e6] * 4 + [1e5] * 4 + [1e6, 1e5], [1.0, 1.0]),
+               design_lqr_servo(model, T, [1e7] * 4 + [1e3] * 4 + [1e9, 1e8], [1.0, 1.0])]
+    schedule = np.array([0, 0, 2, 2, 1, 0, 2])
+    servo = LqrServo(model, T, rest_design=designs, rest_schedule=schedule)
+    gains = [(servo.K_x, servo.K_v)] + [(d.K_x, d.K_v) for d in designs]
+    rng = np.random.default_rng(2)
+    e, v = rng.normal(size=8) * 1e-4, rng.normal(size=2) * 1e-5
+    for k in range(1, len(schedule)):
+        ctx = servo.CreateDefaultContext()
+        ctx.SetTime(k * T)
+        ctx.SetDiscreteState(0, v)
+        ctx.SetDiscreteState(1, [float(schedule[k - 1])])
+        servo.GetInputPort("reference_state").FixValue(ctx, np.zeros(8))
+        servo.GetInputPort("estimated_state").FixValue(ctx, e)
+        update = servo.EvalUniquePeriodicDiscreteUpdate(ctx)
+        v_new, v_plain = update.get_vector(0).CopyToVector(), v + T * servo.C_i @ e
+        (Kx0, Kv0), (Kx1, Kv1) = gains[schedule[k - 1]], gains[schedule[k]]
+        np.testing.assert_allclose(-Kx1 @ e - Kv1 @ v_new, -Kx0 @ e - Kv0 @ v_plain, rtol=1e-9)
+        ctx.SetDiscreteState(update)
+        np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -Kx1 @ e - Kv1 @ v_new, rtol=1e-12)
+    with pytest.raises(UserInputError, match="names designs 0 … 3; there are 3"):
+        LqrServo(model, T, rest_design=designs, rest_schedule=[0, 3])

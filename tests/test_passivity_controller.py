@@ -195,3 +195,47 @@ def test_rest_gains_use_the_link_rates(rng):
             c.GetInputPort("reference_state").FixValue(ctx, rng.normal(size=8))
         c.out = c.get_output_port().Eval(ctx)
     np.testing.assert_allclose(ctrl.out, plain.out, rtol=1e-12, atol=1e-12)
+
+
+def test_a_partly_held_gain_set_takes_each_joints_own_gains_and_rates(rng):
+    """A partly held design (§7.3): ``partly_held_gains`` puts the rest gains on the held joints
+    and the moving ones on the others, without coupling (P_h G_r P_h + P_m G_m P_m); with
+    rest_link_rates its law takes the held joint's link rate q̂' and the moving joint's motor
+    rate q_d' + (φ̂' − φ_r'). Checked against the "link" controller with those gains fed the
+    substituted rates, and at the switch onto it K_I Σ is continuous."""
+    from multirate_arm.systems.feedback.passivity_controller import partly_held_gains
+
+    p = ArmParameters()
+    Ts, k = 0.002, 2
+    table = rng.normal(size=(3, 6, 2))
+    moving, rest = ([30.0, 40.0], [300.0, 100.0], [2000.0, 800.0]), ([100.0, 2.0], [150.0, 400.0], [900.0, 2e4])
+    held = np.array([False, True])
+    mixed = partly_held_gains([np.diag(g) for g in moving], [np.diag(g) for g in rest], held)
+    for g, m, r in zip(mixed, moving, rest):   # joint 1 moving, joint 2 held, no coupling
+        np.testing.assert_array_equal(g, np.diag([m[0], r[1]]))
+    schedule = np.array([0, 1, 2, 2, 0, 0])
+    ctrl = PassivityController(p, Ts, table, *moving, rest_gains=[rest, mixed], rest_schedule=schedule,
+                               rates="motor", rest_link_rates=[np.ones(2, bool), held])
+    plain = PassivityController(p, Ts, table, *mixed)
+    x, x_ref, integral = rng.normal(size=8), rng.normal(size=8), rng.normal(size=2)
+    rate = np.array([table[1, k, 0] + x[4] - x_ref[4], x[7]])    # joint 1 the motor's, joint 2 the link's
+
+    def context(c, x_in, at):
+        ctx = c.CreateDefaultContext()
+        ctx.SetTime(at * Ts)
+        ctx.get_mutable_discrete_state(0).SetAtIndex(0, at)
+        ctx.get_mutable_discrete_state(1).SetFromVector(integral)
+        c.GetInputPort("estimated_state").FixValue(ctx, x_in)
+        if c.HasInputPort("reference_state"):
+            c.GetInputPort("reference_state").FixValue(ctx, x_ref)
+        return ctx
+
+    np.testing.assert_allclose(ctrl.get_output_port().Eval(context(ctrl, x, k)),
+                               plain.get_output_port().Eval(context(plain, np.concatenate([x[:6], rate]), k)),
+                               rtol=1e-12, atol=1e-12)
+    summed = ctrl._gains[1][2] @ (integral + Ts * (ctrl.law(x, *ctrl._reference(1), integral, *ctrl._gains[1],
+                                                            x_ref=x_ref, rates="link")[1]))
+    new = ctrl.EvalUniquePeriodicDiscreteUpdate(context(ctrl, x, 1)).get_vector(1).get_value()
+    np.testing.assert_allclose(mixed[2] @ new, summed, rtol=1e-12)   # K_I Σ continuous onto the mixed set
+    with pytest.raises(UserInputError, match="names gain sets 0 … 3; there are 3"):
+        PassivityController(p, Ts, table, *moving, rest_gains=[rest, mixed], rest_schedule=[0, 3])

@@ -6,7 +6,7 @@ Every function validates the keys it reads and raises ``UserInputError`` on a mi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -158,17 +158,22 @@ def baseline_option(config: ScenarioConfig) -> float:
 REST_MODEL_MAX_RADIUS = 0.999
 
 
-def reference_at_rest(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> np.ndarray:
-    """Per sample k T_s (k = 0 … t_final/T_s + 2; or at ``times``): true where every joint's reference speed is at most
-    feedback.rest_speed × ε, the Coulomb law's smoothing velocity, i.e. where a motor that follows the
-    reference sits on the steep part of its friction law and behaves as held (§7.3). At the start
-    and end of a move the reference creeps at a fraction of ε for several samples; the rest design
-    runs there too."""
+def joints_at_rest(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> np.ndarray:
+    """Per sample k T_s (rows; k = 0 … t_final/T_s + 2, or at ``times``) and joint (columns): true
+    where the joint's reference speed is at most feedback.rest_speed × ε, the Coulomb law's
+    smoothing velocity, i.e. where a motor that follows the reference sits on the steep part of its
+    friction law and behaves as held (§7.3). At the start and end of a move the reference creeps at
+    a fraction of ε for several samples; the joint counts as at rest there too."""
     if times is None:
         Ts = config.timing.Ts
         times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
     speed = np.abs(trajectory.evaluate(np.asarray(times, float), 1)[1])
-    return np.all(speed <= config.feedback.rest_speed * model.params.coulomb_velocity, axis=1)
+    return speed <= config.feedback.rest_speed * model.params.coulomb_velocity
+
+
+def reference_at_rest(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> np.ndarray:
+    """Per sample: true where every joint is at rest (``joints_at_rest``), where the rest design runs."""
+    return np.all(joints_at_rest(config, model, trajectory, times), axis=1)
 
 
 def friction_at_rest_model(config: ScenarioConfig, model: ControllerModel, trajectory, disturbance: str, measurement: str):
@@ -291,15 +296,38 @@ def observer_poles(config: ScenarioConfig, lin):
 
 
 @dataclass
+class PartlyHeldDesign:
+    """The observer + servo for the samples where some joints' references are at rest and the
+    others move (§7.3): the rest design's recipe on the model whose held joints have the rest
+    slope and whose moving ones the moving design's, certified on the arms with those joints held
+    (REST_SLOPES) and the others free."""
+
+    held: tuple             # per joint: at rest in this pattern
+    observer: object        # ObserverDesign
+    servo: object           # LqrServoDesign
+    model: object           # its §3 design model
+    slope: np.ndarray       # per joint: its fraction of the Coulomb slope
+    radius: float           # its certificate: the worst loop on its held arms
+
+
+@dataclass
 class RestDesign:
-    """A second observer + servo design for the samples where the reference is at rest."""
+    """A second observer + servo design for the samples where the reference is at rest, and the
+    partly held designs for those where only some joints' references are (§7.3)."""
 
     observer: object        # ObserverDesign
     servo: object           # LqrServoDesign
     model: object           # its §3 design model
     slope: float            # its fraction of the Coulomb slope
-    at_rest: np.ndarray     # per sample: the reference at rest
+    at_rest: np.ndarray     # per sample: every joint's reference at rest
     friction: object = None  # SlopeScheduledRest (feedback.at_rest = "friction"), else None
+    partly_held: list = field(default_factory=list)   # PartlyHeldDesign: modes 2, 3, …
+    modes: np.ndarray | None = None   # per sample: 0 the moving design, 1 this one, m ≥ 2 partly_held[m − 2]
+
+    @property
+    def schedule(self) -> np.ndarray:
+        """The design per sample (``modes``; without partly held designs 0 moving, 1 at rest)."""
+        return self.at_rest.astype(int) if self.modes is None else self.modes
 
 
 #: feedback.at_rest = "certified": the design used wherever the reference is at rest. Kalman
@@ -338,6 +366,11 @@ REST_SOFTENING = (1.0, 0.5, 0.25)
 #: disturbance; the design softened by 0.5 (|z| = 0.9965, 1.1 s) settles. At 1 and 2 ms the
 #: unsoftened design decays within 0.6 / 0.7 s and is kept.
 REST_DECAY_TIME = 1.5
+#: a pattern of held and moving joints gets its partly held design (§7.3) where it lasts at least
+#: this long [s]; in a shorter window (the creeping ends of a coordinated move, 12 ms on the
+#: flagship) the moving design rides through, as measured, and two hand-overs in a few samples cost
+#: a transient (passivity_observer: joint 2's estimate 32 link counts off, resting at 11 counts)
+PARTLY_HELD_MIN_DWELL = 0.05
 #: friction slopes s of the plant over which the rest design is certified (loop_certificates)
 REST_SLOPES = (0.02, 0.1, 0.3, 1.0)
 #: feedback.at_rest = "certified" on an arm with other than two joints (§7.3): Kalman observer and
@@ -366,11 +399,6 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
     "certified") or "stuck" (STUCK_REST with the configured weights): the observer and servo used
     wherever the reference is at rest (before and after the move; the whole run when the reference
     never moves)."""
-    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
-    from multirate_arm.systems.estimation.observer_design import design_kalman_observer
-
-    from .arm_diagram import measured_resolution
-
     kind = config.feedback.at_rest
     # the linear plant (sim.plant = "linear") has no Coulomb friction to hold it: nothing sticks
     if kind == "same" or not model.params.friction or trajectory is None or config.sim.plant == "linear":
@@ -391,40 +419,113 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
         return njoint_rest_design(config, model, trajectory)
     if kind == "friction":   # here exactly where uses_friction_rest holds (run_schedule asks it)
         return friction_rest(config, model, trajectory)
-    Ts = config.timing.Ts
-    measurement = config.feedback.measurement
-    disturbance = config.observer.disturbance
     if kind == "certified":
         spec = CERTIFIED_REST
         Q, R = spec["weights"]
     else:
         spec = STUCK_REST
         Q, R = lqr_weights(config, model.params)
-    lin = friction_slope_model(config, model, spec["slope"])
-    at_rest = reference_at_rest(config, model, trajectory)
-    servo = design_lqr_servo(lin, Ts, Q, R)
-    radii, designs = [], []
+    Ts = config.timing.Ts
     margin = math.exp(-Ts / REST_DECAY_TIME)
-    for softer in REST_SOFTENING:   # the first whose loop certifies on this model's held arms …
-        obs = design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
-                                     spec["disturbance_noise"] * softer, disturbance, measurement,
-                                     torque_noise=spec["torque_noise"])
-        radii.append(rest_loop_radius(config, model, obs, servo))
-        designs.append(obs)
-        if radii[-1] < margin:       # … with its slowest mode decaying within REST_DECAY_TIME
-            return RestDesign(obs, servo, lin, spec["slope"], at_rest)
-    for obs, radius in zip(designs, radii):   # else the first that certifies at all
-        if radius < 1:
-            return RestDesign(obs, servo, lin, spec["slope"], at_rest)
+    choice, tried = _certified_choice(_rest_variants(config, model, spec, spec["slope"], Q, R),
+                                      lambda v: rest_loop_radius(config, model, v[0], v[1]), margin)
+    if choice is not None:
+        obs, servo, lin = choice
+        rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory))
+        if kind != "certified":
+            return rest
+        return _with_partly_held(config, model, trajectory, rest,
+                                 lambda level: _rest_variants(config, model, spec, level, Q, R), margin)
     import warnings
 
     why = ("it is certified for motor encoders on Table 1's arm at T_s = 1, 2 and 4 ms" if kind == "certified" else
            "\"stuck\" takes the configured weights on the fully stuck arm, which is not what holds the barely held "
            "ones; feedback.at_rest = \"certified\" is the rest design that certifies")
     warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
-                  f"the held arm has spectral radius {min(radii):.4f} at best (needs < 1; {why}); the moving design "
-                  "runs throughout", RuntimeWarning, stacklevel=2)
+                  f"the held arm has spectral radius {min(r for _, r in tried):.4f} at best (needs < 1; {why}); the "
+                  "moving design runs throughout", RuntimeWarning, stacklevel=2)
     return None
+
+
+def _rest_variants(config: ScenarioConfig, model: ControllerModel, spec: dict, level, Q, R):
+    """The two-joint rest design's candidates (observer, servo, model), softest last: ``spec``'s
+    Kalman observer with its disturbance intensity × REST_SOFTENING and the LQR (Q, R), both on
+    the model with the dampings D + ``level`` DC/ε (per joint or scalar)."""
+    from multirate_arm.systems.estimation.observer_design import design_kalman_observer
+    from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
+
+    from .arm_diagram import measured_resolution
+
+    Ts = config.timing.Ts
+    lin = friction_slope_model(config, model, level)
+    servo = design_lqr_servo(lin, Ts, Q, R)
+    for softer in REST_SOFTENING:
+        yield design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
+                                     spec["disturbance_noise"] * softer, config.observer.disturbance,
+                                     config.feedback.measurement, torque_noise=spec["torque_noise"]), servo, lin
+
+
+def _certified_choice(variants, radius_of, margin: float):
+    """(the first of ``variants`` whose certificate ``radius_of`` is below ``margin``, else the
+    first below 1, else None; [(variant, radius)] of those tried). Lazy: stops at the first below
+    ``margin``."""
+    tried = []
+    for variant in variants:
+        tried.append((variant, radius_of(variant)))
+        if tried[-1][1] < margin:
+            return variant, tried
+    return next((v for v, r in tried if r < 1), None), tried
+
+
+def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory, rest: RestDesign,
+                      variants_at, margin: float) -> RestDesign:
+    """``rest`` with a design for every pattern of held and moving joints the reference passes
+    through (some joints at rest, not all; §7.3): ``variants_at(level)``'s first candidate
+    certified (``_certified_choice``) on the arms with the held joints at the slopes REST_SLOPES
+    and the moving ones free, on the model with the rest design's slope on the held joints and the
+    moving design's on the others. A pattern none certifies keeps the moving design, with one
+    warning."""
+    held = joints_at_rest(config, model, trajectory)
+    modes = rest.at_rest.astype(int)
+    s0 = design_slope(config)
+    failed = []
+    partly = _lasting(held.any(axis=1) & ~rest.at_rest, held, round(PARTLY_HELD_MIN_DWELL / config.timing.Ts))
+    for pattern in dict.fromkeys(map(tuple, held[partly])):
+        mask = np.array(pattern)
+        arms = [np.where(mask, s, 0.0) for s in REST_SLOPES]
+        level = np.where(mask, rest.slope, s0)
+        choice, tried = _certified_choice(variants_at(level),
+                                          lambda v: rest_loop_radius(config, model, v[0], v[1], arms), margin)
+        if choice is None:
+            failed.append(f"joints {_joint_list(mask)} held: {min(r for _, r in tried):.4f}")
+            continue
+        radius = next(r for v, r in tried if v is choice)
+        rest.partly_held.append(PartlyHeldDesign(pattern, choice[0], choice[1], choice[2], level, radius))
+        modes[partly & np.all(held == mask, axis=1)] = len(rest.partly_held) + 1
+    rest.modes = modes
+    if failed:
+        import warnings
+
+        warnings.warn(f"feedback.at_rest = \"certified\": no partly held design certifies where {'; '.join(failed)} "
+                      "(spectral radius at best, needs < 1); the moving design runs there", RuntimeWarning, stacklevel=3)
+    return rest
+
+
+def _lasting(candidates: np.ndarray, patterns: np.ndarray, samples: int) -> np.ndarray:
+    """``candidates`` (per sample) where the row of ``patterns`` stays the same for at least
+    ``samples`` samples in a row."""
+    out = np.zeros_like(candidates)
+    start = 0
+    for k in range(1, len(candidates) + 1):
+        if k == len(candidates) or not np.array_equal(patterns[k], patterns[start]):
+            if k - start >= samples:
+                out[start:k] = candidates[start:k]
+            start = k
+    return out
+
+
+def _joint_list(mask) -> str:
+    return ", ".join(str(j + 1) for j in np.flatnonzero(mask))
 
 
 def friction_rest(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign:
@@ -466,7 +567,28 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
     """The certified rest design for any joint count (NJOINT_REST, §7.3): its certificate
     (rest_loop_radius < 1) is checked here, at this arm and T_s; when it fails the softer variants
     NJOINT_REST_VARIANTS are tried in turn; when none passes, a one-line warning and None (the
-    moving design throughout)."""
+    moving design throughout). With its partly held designs (``_with_partly_held``, the same
+    variants)."""
+    Ts = config.timing.Ts
+    spec = NJOINT_REST
+    choice, tried = _certified_choice(_njoint_rest_variants(config, model, spec["slope"]),
+                                      lambda v: rest_loop_radius(config, model, v[0], v[1]), 1.0)
+    if choice is not None:
+        obs, servo, lin = choice
+        rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory))
+        return _with_partly_held(config, model, trajectory, rest,
+                                 lambda level: _njoint_rest_variants(config, model, level), 1.0)
+    import warnings
+
+    warnings.warn(f"feedback.at_rest = \"certified\" not used at timing.Ts = {Ts:g} s: the rest design's loop on the "
+                  f"held arm has spectral radius {', '.join(f'{r:.4f}' for _, r in tried)} for its {len(tried)} "
+                  "variants (needs < 1); the moving design runs throughout", RuntimeWarning, stacklevel=2)
+    return None
+
+
+def _njoint_rest_variants(config: ScenarioConfig, model: ControllerModel, level):
+    """NJOINT_REST's candidates (observer, servo, model) in the order NJOINT_REST_VARIANTS, on the
+    model with the dampings D + ``level`` DC/ε (per joint or scalar)."""
     from multirate_arm.systems.estimation.observer_design import design_kalman_observer, friction_disturbance_noise
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, stiffness_lqr_weights
 
@@ -475,31 +597,20 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
     p = model.params
     Ts = config.timing.Ts
     spec = NJOINT_REST
-    lin = friction_slope_model(config, model, spec["slope"])
+    lin = friction_slope_model(config, model, level)
     rule = friction_disturbance_noise(p.vector("DmC"), p.vector("DrC"))
     Q, R = stiffness_lqr_weights(p.vector("k"))
-    tried = []
     for torque_factor, weight_factor in NJOINT_REST_VARIANTS:
         obs = design_kalman_observer(lin, Ts, measured_resolution(config, p), spec["disturbance_scale"] * rule,
                                      config.observer.disturbance, config.feedback.measurement,
                                      torque_noise=spec["torque_scale"] * torque_factor * rule)
-        servo = design_lqr_servo(lin, Ts, weight_factor * Q, R)
-        radius = rest_loop_radius(config, model, obs, servo)
-        if radius < 1:
-            return RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory))
-        tried.append(f"{radius:.4f}")
-    import warnings
-
-    warnings.warn(f"feedback.at_rest = \"certified\" not used at timing.Ts = {Ts:g} s: the rest design's loop on the "
-                  f"held arm has spectral radius {', '.join(tried)} for its {len(tried)} variants (needs < 1); the "
-                  "moving design runs throughout", RuntimeWarning, stacklevel=2)
-    return None
+        yield obs, design_lqr_servo(lin, Ts, weight_factor * Q, R), lin
 
 
 def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo, slopes=REST_SLOPES) -> float:
     """The largest spectral radius of the rest design's loop (its own observer and servo) on the
-    held arms (``slopes`` of the Coulomb slope, default REST_SLOPES; 0 is the free arm;
-    loop_certificates): < 1 on REST_SLOPES is its certificate."""
+    held arms (``slopes`` of the Coulomb slope, scalars or per joint, default REST_SLOPES; 0 is the
+    free arm; loop_certificates): < 1 on REST_SLOPES is its certificate."""
     from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
     from multirate_arm.systems.models import loop_certificates as lc
 
@@ -513,19 +624,19 @@ def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, s
 
 
 def rest_known_table(config: ScenarioConfig, model: ControllerModel, compensation, rest: RestDesign):
-    """Known increments w(k): the moving design's model while moving, the rest design's at rest;
-    with the friction-law rest design only the rigid-body terms (its prediction has the friction)."""
+    """Known increments w(k): the moving design's model while moving, the rest design's at rest, a
+    partly held design's where only some joints are; with the friction-law rest design only the
+    rigid-body terms (its prediction has the friction)."""
     if rest.friction is not None:
         return compensation.rigid_interval_response(model.linear)
     p = model.params
     eps = p.coulomb_velocity
     K = compensation.interval_response.shape[0]
-    index = rest.at_rest[:K].astype(int)
-    s0 = design_slope(config)
-    return compensation.scheduled_interval_response(
-        [design_model(config, model), rest.model], index,
-        [s0 * p.vector("DmC") / eps, rest.slope * p.vector("DmC") / eps],
-        [s0 * p.vector("DrC") / eps, rest.slope * p.vector("DrC") / eps])
+    models = [design_model(config, model), rest.model] + [d.model for d in rest.partly_held]
+    slopes = [design_slope(config), rest.slope] + [d.slope for d in rest.partly_held]
+    return compensation.scheduled_interval_response(models, rest.schedule[:K],
+                                                    [s * p.vector("DmC") / eps for s in slopes],
+                                                    [s * p.vector("DrC") / eps for s in slopes])
 
 
 def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray,
@@ -539,11 +650,11 @@ def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray
                                    known_response=known_torques, design=observer_design(config, model),
                                    known_table=known_table, prior_at_start=True)
     if rest is not None:
-        r = rest.observer
+        designs = [rest.observer] + [d.observer for d in rest.partly_held]
         return DisturbanceObserver(model.linear, Ts, poles, disturbance, measurement, initial_state=x0,
                                    known_response=known_torques, design=observer.design, known_table=known_table,
-                                   rest_model=(r.A_a, r.B_a, r.L), rest_schedule=rest.at_rest, prior_at_start=True,
-                                   friction_rest=rest.friction)
+                                   rest_model=[(r.A_a, r.B_a, r.L) for r in designs], rest_schedule=rest.schedule,
+                                   prior_at_start=True, friction_rest=rest.friction)
     if config.observer.friction_at_rest and model.params.friction and trajectory is not None:
         (A_r, B_r), rest_schedule = friction_at_rest_model(config, model, trajectory, disturbance, measurement)
         n_a = A_r.shape[0]
@@ -619,8 +730,8 @@ def make_lqr(config: ScenarioConfig, model: ControllerModel, disturbance: str | 
     design = design_lqr_servo(design_model(config, model), Ts, Q, R)
     return LqrServo(model.linear, Ts, Q, R, design=design,
                     disturbance_compensation=disturbance if fb.disturbance_compensation else None,
-                    rest_design=None if rest is None else rest.servo,
-                    rest_schedule=None if rest is None else rest.at_rest,
+                    rest_design=None if rest is None else [rest.servo] + [d.servo for d in rest.partly_held],
+                    rest_schedule=None if rest is None else rest.schedule,
                     rest_gains=None if rest is None or rest.friction is None else _scheduled_servo_gains(rest.friction))
 
 
@@ -656,10 +767,20 @@ def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, f
     table = trajectory.evaluate(times, 2)
     fb = config.feedback
     use_rest = rest is not None and model.params.num_joints == 2
+    gains = masks = None
+    if use_rest:   # the rest gains, and per partly held pattern each joint's own design's gains and rates
+        from multirate_arm.systems.feedback.passivity_controller import partly_held_gains, positive_definite_gain
+
+        nj = model.params.num_joints
+        moving = [positive_definite_gain(g, nj, f"feedback.{name}") for g, name in
+                  zip((fb.Lambda, fb.KD, fb.KI), ("Lambda", "KD", "KI"))]
+        rest_gains = [np.diag(g) for g in PASSIVITY_REST]
+        held = [np.array(d.held) for d in rest.partly_held]
+        gains = [PASSIVITY_REST] + [partly_held_gains(moving, rest_gains, h) for h in held]
+        masks = [np.ones(nj, bool)] + [h | (fb.passivity_rates == "link") for h in held]
     return PassivityController(model.params, Ts, table, fb.Lambda, fb.KD, fb.KI,
-                               feedback_only=feedback_only,
-                               rest_gains=PASSIVITY_REST if use_rest else None,
-                               rest_schedule=rest.at_rest if use_rest else None,
+                               feedback_only=feedback_only, rest_gains=gains,
+                               rest_schedule=rest.schedule if use_rest else None, rest_link_rates=masks,
                                disturbance_compensation=config.observer.disturbance if fb.disturbance_compensation else None,
                                rates=fb.passivity_rates)
 
@@ -725,9 +846,55 @@ def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, 
     return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, H, c.H_v)
 
 
-def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str) -> dict:
+def partly_held_compensators(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str,
+                             rest: RestDesign) -> list:
+    """[(held joints' mask, ``loop_certificates.Compensator``)] of ``rest``'s partly held designs
+    as the observer + feedback built run them (modes 2, 3, …), linearized at rest."""
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    c, _ = loop_compensators(config, model, observer, feedback, kind)
+    out = []
+    for mode, design in enumerate(rest.partly_held, start=2):
+        A, B, L = observer._models[mode]
+        if kind == "lqr":
+            K_x, K_v = feedback._gains[mode]
+            r = lc.lqr_compensator(A, B, c.C_a, L, K_x, K_v, feedback.C_i, config.timing.Ts, feedback.G_d)
+            H = c.H
+        else:
+            r = passivity_compensator(feedback, observer, config.sim.q0, feedback._gains[mode])
+            H = r.H
+        out.append((np.array(design.held), lc.Compensator(A, B, c.C_a, L, r.F, r.F_v, H, c.H_v)))
+    return out
+
+
+def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str,
+                      rest: RestDesign | None = None) -> dict:
     """closed_loop_spectral_radius_free / _stuck and controller_spectral_radius (loop_certificates)
-    of the observer + feedback actually built, on the controllers' model at rest."""
+    of the observer + feedback actually built, on the controllers' model at rest; with ``rest``'s
+    partly held designs also closed_loop_spectral_radius_partly_held (the worst of them on its arms:
+    its held joints at REST_SLOPES, the others free) and controller_spectral_radius_partly_held
+    (the controller figure is then the worst of all its designs)."""
+    figures = _loop_certificates(config, model, observer, feedback, kind)
+    if rest is None or not rest.partly_held:
+        return figures
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    Ts = config.timing.Ts
+    n = observer.design.num_states
+    comps = partly_held_compensators(config, model, observer, feedback, kind, rest)
+    figures["closed_loop_spectral_radius_partly_held"] = max(
+        lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
+            friction_slope_model(config, model, np.where(held, s, 0.0)), Ts), comp))
+        for held, comp in comps for s in REST_SLOPES)
+    figures["controller_spectral_radius_partly_held"] = max(lc.spectral_radius(lc.controller_matrix(comp, n))
+                                                            for _, comp in comps)
+    figures["controller_spectral_radius"] = max(figures["controller_spectral_radius"],
+                                                figures["controller_spectral_radius_partly_held"])
+    return figures
+
+
+def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str) -> dict:
+    """``loop_certificates`` of the moving and the rest design."""
     from multirate_arm.systems.models import loop_certificates as lc
 
     Ts = config.timing.Ts

@@ -71,15 +71,18 @@ class DisturbanceObserver(LeafSystem):
         # (rest_schedule[k] true): e.g. the model with the Coulomb friction's slope DC/ε, the
         # large damping the arm has near zero velocity. The gain L is kept (it must stay stable
         # for that model too: see the test).
+        # A list of such designs with an integer schedule (0 the moving design, m ≥ 1 the list's
+        # m-th) runs one design per sample: the rest design and the partly held ones (§7.3).
         self._models = None
         if rest_model is not None:
             # (A_r, B_r) or (A_r, B_r, L_r): a whole rest design (its own gain) when L_r is given.
-            A_r, B_r, *L_r = (np.asarray(M, dtype=float) for M in rest_model)
-            L_r = L_r[0] if L_r else self.L
-            if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape or L_r.shape != self.L.shape:
-                raise UserInputError("observer rest_model must have the shapes of (A_a, B_a[, L])")
-            self._rest = np.asarray(rest_schedule, dtype=bool)
-            self._models = ((self.A_a, self.B_a, self.L), (A_r, B_r, L_r))
+            designs = rest_model if isinstance(rest_model, list) else [rest_model]
+            models = [(self.A_a, self.B_a, self.L)] + [self._rest_design(m) for m in designs]
+            self._rest = np.asarray(rest_schedule).astype(int)
+            if self._rest.size and not 0 <= self._rest.min() <= self._rest.max() < len(models):
+                raise UserInputError(f"observer rest_schedule names designs 0 … {self._rest.max()}; "
+                                     f"there are {len(models)}")
+            self._models = tuple(models)
         self._friction = friction_rest
         if friction_rest is not None and self._models is None:
             raise UserInputError("observer friction_rest needs a rest_model and its rest_schedule")
@@ -105,6 +108,14 @@ class DisturbanceObserver(LeafSystem):
         self.DeclareVectorOutputPort("residual", p, self._calc_residual, prerequisites_of_calc=ticket)
 
     # --- initial estimate ----------------------------------------------------
+    def _rest_design(self, design):
+        """(A_r, B_r, L_r) of one rest design (A_r, B_r[, L_r]); without L_r the moving gain."""
+        A_r, B_r, *L_r = (np.asarray(M, dtype=float) for M in design)
+        L_r = L_r[0] if L_r else self.L
+        if A_r.shape != self.A_a.shape or B_r.shape != self.B_a.shape or L_r.shape != self.L.shape:
+            raise UserInputError("observer rest_model must have the shapes of (A_a, B_a[, L])")
+        return A_r, B_r, L_r
+
     def _initial_vector(self, x_hat, d_hat) -> np.ndarray:
         x = np.zeros(self._n) if x_hat is None else np.asarray(x_hat, float).ravel()
         d = np.zeros(self._nd) if d_hat is None else np.asarray(d_hat, float).ravel()

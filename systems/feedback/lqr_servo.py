@@ -71,12 +71,18 @@ class LqrServo(LeafSystem):
         # Optional second design for the samples where the reference is at rest (rest_schedule[k]),
         # with a bumpless transfer: at a switch the integral is reset so that the torque of the new
         # gains on the last error equals that of the old ones.
+        # A list of designs with an integer schedule (0 the moving design, m ≥ 1 the list's m-th)
+        # runs one per sample: the rest design and the partly held ones (§7.3).
         self._rest = None
         if rest_design is not None:
-            if rest_design.K_x.shape != self.K_x.shape or rest_design.K_v.shape != self.K_v.shape:
+            designs = rest_design if isinstance(rest_design, list) else [rest_design]
+            if any(d.K_x.shape != self.K_x.shape or d.K_v.shape != self.K_v.shape for d in designs):
                 raise UserInputError("lqr rest_design must have the shapes of (K_x, K_v)")
-            self._rest = np.asarray(rest_schedule, dtype=bool)
-            self._gains = ((self.K_x, self.K_v), (rest_design.K_x, rest_design.K_v))
+            self._rest = np.asarray(rest_schedule).astype(int)
+            if self._rest.size and not 0 <= self._rest.min() <= self._rest.max() <= len(designs):
+                raise UserInputError(f"lqr rest_schedule names designs 0 … {self._rest.max()}; "
+                                     f"there are {len(designs) + 1}")
+            self._gains = ((self.K_x, self.K_v), *((d.K_x, d.K_v) for d in designs))
             # the design in use over the current interval, set by the update at k T_s (a discrete
             # state, so the output is cached between events instead of following the time)
             self._mode_index = self.DeclareDiscreteState(BasicVector([float(self._mode(0))]))

@@ -47,6 +47,16 @@ def positive_definite_gain(value, size: int, name: str) -> np.ndarray:
     return K
 
 
+def partly_held_gains(moving, rest, held) -> tuple:
+    """(Λ, K_D, K_I) of a partly held design (§7.3): on the ``held`` joints (mask) the ``rest``
+    gains, on the others the ``moving`` ones, no coupling between the two sets (each gain
+    P_h G_rest P_h + P_m G_moving P_m with P_h, P_m the selections: symmetric positive definite
+    when both are)."""
+    P_h = np.diag(np.asarray(held, dtype=float))
+    P_m = np.eye(len(P_h)) - P_h
+    return tuple(P_h @ np.asarray(r) @ P_h + P_m @ np.asarray(m) @ P_m for m, r in zip(moving, rest))
+
+
 class RigidArmModel:
     """M̂(q), Ĉ(q, q')ξ', Ĝ(q) of the rigid approximation, from a model MultibodyPlant."""
 
@@ -131,11 +141,16 @@ class PassivityController(LeafSystem):
     motor's rate error against the reference state x_r (input ``reference_state``, from the
     feedforward): the same law on the rigid model (φ = q), but its damping acts on the motor,
     where the torque acts (collocated, §7.2). The rest gains always use the link rates.
+
+    ``rest_gains`` may also be a list of gain sets with ``rest_schedule`` an integer per sample (0
+    the moving gains, m ≥ 1 the list's m-th) and ``rest_link_rates`` a per-joint mask per set (True:
+    that joint's link rate; default all): the partly held designs, each joint's gains and rates
+    those of its own design (§7.3).
     """
 
     def __init__(self, model_params: ArmParameters, Ts: float, reference_table: np.ndarray,
                  Lam, KD, KI, feedback_only: bool = False, rest_gains=None, rest_schedule=None,
-                 disturbance_compensation: str | None = None, rates: str = "link"):
+                 disturbance_compensation: str | None = None, rates: str = "link", rest_link_rates=None):
         super().__init__()
         nj = model_params.num_joints
         if not Ts > 0:
@@ -149,11 +164,19 @@ class PassivityController(LeafSystem):
         self.KD = positive_definite_gain(KD, nj, "feedback.KD")
         self.KI = positive_definite_gain(KI, nj, "feedback.KI")
         self._gains = [(self.Lam, self.KD, self.KI)]
+        self._link_rates = [None]   # per gain set: the joints whose law takes the link rate (None: ``rates``)
         self._schedule = None
         if rest_gains is not None:
             names = ("feedback.Lambda (rest)", "feedback.KD (rest)", "feedback.KI (rest)")
-            self._gains.append(tuple(positive_definite_gain(g, nj, n) for g, n in zip(rest_gains, names)))
-            self._schedule = np.asarray(rest_schedule, dtype=bool)
+            sets = rest_gains if isinstance(rest_gains, list) else [rest_gains]
+            masks = rest_link_rates or [np.ones(nj, bool)] * len(sets)
+            for gains, mask in zip(sets, masks, strict=True):
+                self._gains.append(tuple(positive_definite_gain(g, nj, n) for g, n in zip(gains, names)))
+                self._link_rates.append(np.asarray(mask, dtype=bool))
+            self._schedule = np.asarray(rest_schedule).astype(int)
+            if self._schedule.size and not 0 <= self._schedule.min() <= self._schedule.max() < len(self._gains):
+                raise UserInputError(f"passivity rest_schedule names gain sets 0 … {self._schedule.max()}; "
+                                     f"there are {len(self._gains)}")
         self._qd, self._qd_dot, self._qd_ddot = table[0], table[1], table[2]
         self._last = table.shape[1] - 1
         self._nominal = np.zeros((table.shape[1], nj))
@@ -183,18 +206,26 @@ class PassivityController(LeafSystem):
                                      prerequisites_of_calc=prerequisites)
         self._initialized = False
 
-    def rates_of(self, gains) -> str:
-        """The rates the law uses with this gain set: the rest gains always the link's (§7.2)."""
-        return "link" if len(self._gains) > 1 and gains is self._gains[1] else self.rates
+    def rates_of(self, gains):
+        """The rates the law uses with this gain set: ``rates`` for the moving gains, the link's for
+        the rest gains (§7.2), per joint (a mask, True: link) for a partly held set."""
+        for index, known in enumerate(self._gains[1:], 1):
+            if gains is known:
+                mask = self._link_rates[index]
+                return "link" if mask.all() else ("motor" if not mask.any() else mask)
+        return self.rates
 
     def law(self, x, qd, qd_dot, qd_ddot, integral, Lam, KD, KI, x_ref=None, rates: str = "link"):
         """(u, σ) of Eq. 23 at the estimate x̂ = [φ, q, φ', q'] with the rates ``rates``:
-        ``"link"`` q̂', ``"motor"`` q_d' + (φ̂' − φ_r') (φ_r' from ``x_ref``; φ̂' without it)."""
+        ``"link"`` q̂', ``"motor"`` q_d' + (φ̂' − φ_r') (φ_r' from ``x_ref``; φ̂' without it), or a
+        per-joint mask (True: the link rate, False: the motor's)."""
         nj = self.nj
-        if rates == "motor":
-            rate = x[2 * nj:3 * nj] if x_ref is None else qd_dot + x[2 * nj:3 * nj] - x_ref[2 * nj:3 * nj]
-        else:
+        if isinstance(rates, str) and rates == "link":
             rate = x[3 * nj:]
+        else:
+            rate = x[2 * nj:3 * nj] if x_ref is None else qd_dot + x[2 * nj:3 * nj] - x_ref[2 * nj:3 * nj]
+            if not isinstance(rates, str):
+                rate = np.where(rates, x[3 * nj:], rate)
         return slotine_li_torque(self.model, x[nj:2 * nj], rate, qd, qd_dot, qd_ddot, integral, Lam, KD, KI)
 
     def _reference(self, k: int):
