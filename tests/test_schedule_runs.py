@@ -149,6 +149,22 @@ def test_scheduled_observer_scenario(tmp_path):
                                                   m["controller_spectral_radius_rest"])
 
 
+def test_a_single_joint_move_on_a_schedule_settles(tmp_path):
+    """Joint 1 moves alone on the automatic schedule (§7.3, §9): the partly held design runs where
+    joint 2 rests (before it, the moving design: 1.0e-3 / 3.1e-3 rad, hunting); the schedule keeps
+    off 8 ms while joint 2 is held there, whose partly held design is not certified (with 8 ms the
+    moving design held it: 4.8e-4 / 3.4e-3 rad); every joint within 1e-4 rad (measured 1.3e-5 /
+    5.6e-6) and the partly held loop certified."""
+    out = tmp_path / "s"
+    assert main(["simulate", "mr_ff_observer", "--set", 'timing.schedule="auto"', "--set",
+                 "trajectory.amplitude=[1.0, 0.0]", "--set", "disturbance.torque=[0.0, 0.0]", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert max(r[1] for r in m["schedule"]) < 8e-3
+    assert max(j["max_error_rad"] for j in m["joints"].values()) < 1e-4
+    assert m["closed_loop_spectral_radius_partly_held"] < 1
+    assert m["controller_spectral_radius"] >= m["controller_spectral_radius_partly_held"]
+
+
 def test_pareto_front_and_its_log_log_interpolation():
     from multirate_arm.diagrams.studies.schedule_pareto import front_at, pareto_front
 

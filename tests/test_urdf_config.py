@@ -683,6 +683,29 @@ def test_n_joint_rest_design_is_certified_or_softened_or_refused(tmp_path):
     assert sched.rest_certified_mask(passive, model, ctl.make_trajectory(passive)) is None
     lqr = cfg.load_config("mr_ff_observer", toml)
     assert sched.rest_certified_mask(lqr, controller_model(lqr), ctl.make_trajectory(lqr)) is not None
+    # the README arm moves every joint together: no partly held pattern lasts 50 ms
+    config, model, rest = rest_at(0.002)
+    assert rest.partly_held == [] and set(rest.schedule) == {0, 1}
+
+
+def test_n_joint_partly_held_design_is_certified(tmp_path):
+    """On 7 joints with joint 1 moving alone (§7.3): one partly held design, NJOINT_REST's recipe
+    on the model with NJOINT_REST's slope on joints 2-7 and 0 on joint 1, certified on those arms;
+    it runs over joint 1's move."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 1.0")
+    config = cfg.load_config("mr_ff_observer", toml, ["trajectory.amplitude=[0.5, 0, 0, 0, 0, 0, 0]"])
+    model = controller_model(config)
+    trajectory = ctl.make_trajectory(config)
+    rest = ctl.rest_design(config, model, trajectory)
+    assert [d.held for d in rest.partly_held] == [(False,) + (True,) * 6]
+    design = rest.partly_held[0]
+    np.testing.assert_array_equal(design.slope, [0.0] + [ctl.NJOINT_REST["slope"]] * 6)
+    arms = [np.where(design.held, s, 0.0) for s in ctl.REST_SLOPES]
+    assert design.radius == ctl.rest_loop_radius(config, model, design.observer, design.servo, arms) < 1
+    moving = ~ctl.joints_at_rest(config, model, trajectory)[:, 0]
+    np.testing.assert_array_equal(rest.schedule, np.where(moving, 2, 1))
 
 
 @pytest.mark.slow

@@ -393,12 +393,12 @@ def uses_friction_rest(config: ScenarioConfig, model_params, trajectory_moves: b
             and trajectory_moves and config.sim.plant != "linear" and model_params.num_joints == 2)
 
 
-def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
+def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> RestDesign | None:
     """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST), "friction" (FRICTION_REST: the
     friction-law design, §7.5; with passivity feedback, or on an arm other than the two-joint one,
     "certified") or "stuck" (STUCK_REST with the configured weights): the observer and servo used
     wherever the reference is at rest (before and after the move; the whole run when the reference
-    never moves)."""
+    never moves). ``times``: the sample instants its schedule covers (default k T_s, ``joints_at_rest``)."""
     kind = config.feedback.at_rest
     # the linear plant (sim.plant = "linear") has no Coulomb friction to hold it: nothing sticks
     if kind == "same" or not model.params.friction or trajectory is None or config.sim.plant == "linear":
@@ -416,7 +416,7 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
             # PASSIVITY_REST's gains are the two-joint arm's; with the motor rates (§7.2) the moving
             # design itself is certified on every held arm (loop_certificates judges it there)
             return None
-        return njoint_rest_design(config, model, trajectory)
+        return njoint_rest_design(config, model, trajectory, times)
     if kind == "friction":   # here exactly where uses_friction_rest holds (run_schedule asks it)
         return friction_rest(config, model, trajectory)
     if kind == "certified":
@@ -431,11 +431,11 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> R
                                       lambda v: rest_loop_radius(config, model, v[0], v[1]), margin)
     if choice is not None:
         obs, servo, lin = choice
-        rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory))
+        rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory, times))
         if kind != "certified":
             return rest
         return _with_partly_held(config, model, trajectory, rest,
-                                 lambda level: _rest_variants(config, model, spec, level, Q, R), margin)
+                                 lambda level: _rest_variants(config, model, spec, level, Q, R), margin, times)
     import warnings
 
     why = ("it is certified for motor encoders on Table 1's arm at T_s = 1, 2 and 4 ms" if kind == "certified" else
@@ -478,19 +478,18 @@ def _certified_choice(variants, radius_of, margin: float):
 
 
 def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory, rest: RestDesign,
-                      variants_at, margin: float) -> RestDesign:
+                      variants_at, margin: float, times=None) -> RestDesign:
     """``rest`` with a design for every pattern of held and moving joints the reference passes
     through (some joints at rest, not all; §7.3): ``variants_at(level)``'s first candidate
     certified (``_certified_choice``) on the arms with the held joints at the slopes REST_SLOPES
     and the moving ones free, on the model with the rest design's slope on the held joints and the
     moving design's on the others. A pattern none certifies keeps the moving design, with one
     warning."""
-    held = joints_at_rest(config, model, trajectory)
+    patterns, rows = partly_held_patterns(config, model, trajectory, times)
     modes = rest.at_rest.astype(int)
     s0 = design_slope(config)
     failed = []
-    partly = _lasting(held.any(axis=1) & ~rest.at_rest, held, round(PARTLY_HELD_MIN_DWELL / config.timing.Ts))
-    for pattern in dict.fromkeys(map(tuple, held[partly])):
+    for index, pattern in enumerate(patterns):
         mask = np.array(pattern)
         arms = [np.where(mask, s, 0.0) for s in REST_SLOPES]
         level = np.where(mask, rest.slope, s0)
@@ -501,7 +500,7 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
             continue
         radius = next(r for v, r in tried if v is choice)
         rest.partly_held.append(PartlyHeldDesign(pattern, choice[0], choice[1], choice[2], level, radius))
-        modes[partly & np.all(held == mask, axis=1)] = len(rest.partly_held) + 1
+        modes[rows == index] = len(rest.partly_held) + 1
     rest.modes = modes
     if failed:
         import warnings
@@ -511,17 +510,29 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
     return rest
 
 
-def _lasting(candidates: np.ndarray, patterns: np.ndarray, samples: int) -> np.ndarray:
-    """``candidates`` (per sample) where the row of ``patterns`` stays the same for at least
-    ``samples`` samples in a row."""
-    out = np.zeros_like(candidates)
+def partly_held_patterns(config: ScenarioConfig, model: ControllerModel, trajectory, times=None):
+    """([pattern], rows): the patterns of held (True) and moving joints, some of each, that the
+    reference keeps for at least PARTLY_HELD_MIN_DWELL (``joints_at_rest`` at ``times``, default
+    k T_s), in order of first appearance, and per sample the index of its pattern there (−1: none:
+    every joint moving or at rest, or a shorter window)."""
+    if times is None:
+        Ts = config.timing.Ts
+        times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 3) * Ts
+    times = np.asarray(times, float)
+    held = joints_at_rest(config, model, trajectory, times)
+    mixed = held.any(axis=1) & ~held.all(axis=1)
+    ends = np.append(times[1:], 2 * times[-1] - times[-2]) if len(times) > 1 else times + config.timing.Ts
+    patterns, rows = [], np.full(len(times), -1)
     start = 0
-    for k in range(1, len(candidates) + 1):
-        if k == len(candidates) or not np.array_equal(patterns[k], patterns[start]):
-            if k - start >= samples:
-                out[start:k] = candidates[start:k]
+    for k in range(1, len(times) + 1):   # runs of one pattern; a mixed run long enough is kept
+        if k == len(times) or not np.array_equal(held[k], held[start]):
+            if mixed[start] and ends[k - 1] - times[start] >= PARTLY_HELD_MIN_DWELL - 1e-9:
+                pattern = tuple(bool(h) for h in held[start])
+                if pattern not in patterns:
+                    patterns.append(pattern)
+                rows[start:k] = patterns.index(pattern)
             start = k
-    return out
+    return patterns, rows
 
 
 def _joint_list(mask) -> str:
@@ -563,7 +574,7 @@ def friction_rest(config: ScenarioConfig, model: ControllerModel, trajectory) ->
     return RestDesign(obs, servo, lin, 1.0, reference_at_rest(config, model, trajectory), friction=scheduled)
 
 
-def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajectory) -> RestDesign | None:
+def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> RestDesign | None:
     """The certified rest design for any joint count (NJOINT_REST, §7.3): its certificate
     (rest_loop_radius < 1) is checked here, at this arm and T_s; when it fails the softer variants
     NJOINT_REST_VARIANTS are tried in turn; when none passes, a one-line warning and None (the
@@ -575,9 +586,9 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
                                       lambda v: rest_loop_radius(config, model, v[0], v[1]), 1.0)
     if choice is not None:
         obs, servo, lin = choice
-        rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory))
+        rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory, times))
         return _with_partly_held(config, model, trajectory, rest,
-                                 lambda level: _njoint_rest_variants(config, model, level), 1.0)
+                                 lambda level: _njoint_rest_variants(config, model, level), 1.0, times)
     import warnings
 
     warnings.warn(f"feedback.at_rest = \"certified\" not used at timing.Ts = {Ts:g} s: the rest design's loop on the "
@@ -767,22 +778,28 @@ def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, f
     table = trajectory.evaluate(times, 2)
     fb = config.feedback
     use_rest = rest is not None and model.params.num_joints == 2
-    gains = masks = None
-    if use_rest:   # the rest gains, and per partly held pattern each joint's own design's gains and rates
-        from multirate_arm.systems.feedback.passivity_controller import partly_held_gains, positive_definite_gain
-
-        nj = model.params.num_joints
-        moving = [positive_definite_gain(g, nj, f"feedback.{name}") for g, name in
-                  zip((fb.Lambda, fb.KD, fb.KI), ("Lambda", "KD", "KI"))]
-        rest_gains = [np.diag(g) for g in PASSIVITY_REST]
-        held = [np.array(d.held) for d in rest.partly_held]
-        gains = [PASSIVITY_REST] + [partly_held_gains(moving, rest_gains, h) for h in held]
-        masks = [np.ones(nj, bool)] + [h | (fb.passivity_rates == "link") for h in held]
+    gains, masks = passivity_rest_gains(config, model, [d.held for d in rest.partly_held]) if use_rest else (None, None)
     return PassivityController(model.params, Ts, table, fb.Lambda, fb.KD, fb.KI,
                                feedback_only=feedback_only, rest_gains=gains,
                                rest_schedule=rest.schedule if use_rest else None, rest_link_rates=masks,
                                disturbance_compensation=config.observer.disturbance if fb.disturbance_compensation else None,
                                rates=fb.passivity_rates)
+
+
+def passivity_rest_gains(config: ScenarioConfig, model: ControllerModel, patterns) -> tuple[list, list]:
+    """(gain sets, link-rate masks) after the moving gains: PASSIVITY_REST with the link rates, then
+    per partly held pattern (§7.3) each joint's own design's gains and rates (the rest gains and link
+    rates where held, the moving gains and feedback.passivity_rates where moving)."""
+    from multirate_arm.systems.feedback.passivity_controller import partly_held_gains, positive_definite_gain
+
+    fb = config.feedback
+    nj = model.params.num_joints
+    moving = [positive_definite_gain(g, nj, f"feedback.{name}") for g, name in
+              zip((fb.Lambda, fb.KD, fb.KI), ("Lambda", "KD", "KI"))]
+    rest_gains = [np.diag(g) for g in PASSIVITY_REST]
+    held = [np.array(h) for h in patterns]
+    return ([PASSIVITY_REST] + [partly_held_gains(moving, rest_gains, h) for h in held],
+            [np.ones(nj, bool)] + [h | (fb.passivity_rates == "link") for h in held])
 
 
 def passivity_compensator(controller: PassivityController, observer, q_rest, gains=None):

@@ -12,7 +12,7 @@ step from the rule of T_s = T_b, divergence guard) is the base tick (:func:`cloc
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -84,26 +84,36 @@ def rest_certified_mask(config: ScenarioConfig, model, trajectory):
     """For ``automatic_schedule``: with feedback and a rest design (§7.3), a candidate T_s whose rest
     design is not certified (``controllers.rest_design`` returns None) is not allowed in a window
     where the reference is at rest at some instant (the rest design would run there: at 8 ms the
-    moving design would hold the arm instead, and its stuck loop is not stable). None otherwise, and
-    for passivity on an arm of other than two joints, which has no rest design (its moving design
-    runs at rest too, ``controllers.held_arms_judge_the_moving_design``)."""
+    moving design would hold the arm instead, and its stuck loop is not stable), nor in one where
+    the reference keeps a partly held pattern (§7.3) whose design is not certified at that T_s.
+    None otherwise, and for passivity on an arm of other than two joints, which has no rest design
+    (its moving design runs at rest too, ``controllers.held_arms_judge_the_moving_design``)."""
     if config.feedback.kind == "none" or config.feedback.at_rest == "same" or config.sim.plant == "linear" \
             or not model.params.friction or ctl.held_arms_judge_the_moving_design(config, model):
         return None
-    certified = []
+    fine = min(Ts for Ts, _ in config.timing.candidates)
+    times = np.arange(int(np.ceil(config.sim.t_final / fine)) + 3) * fine
+    patterns, rows = ctl.partly_held_patterns(config, model, trajectory, times)
+    certified, partly = [], []   # per candidate: its rest design, and its partly held design per pattern
     for Ts, _ in config.timing.candidates:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            certified.append(ctl.rest_design(config.replace("timing", Ts=float(Ts)), model, trajectory) is not None)
+            rest = ctl.rest_design(config.replace("timing", Ts=float(Ts)), model, trajectory, times)
+        certified.append(rest is not None)
+        held = set() if rest is None else {d.held for d in rest.partly_held}
+        partly.append([pattern in held for pattern in patterns])
     certified = np.array(certified)
+    partly = np.array(partly, dtype=bool).reshape(len(certified), len(patterns))
 
     def allowed(starts, window):
-        fine = min(Ts for Ts, _ in config.timing.candidates)
         out = np.ones((len(starts), len(certified)), dtype=bool)
         for w, t0 in enumerate(starts):
             t = t0 + np.arange(int(round(window / fine))) * fine
             if np.any(ctl.reference_at_rest(config, model, trajectory, t)):
                 out[w] = certified
+            k = np.clip(np.round(t / fine).astype(int), 0, len(rows) - 1)
+            for g in set(rows[k][rows[k] >= 0].tolist()):   # a partly held pattern here: its design too
+                out[w] &= partly[:, g]
         return out
 
     return allowed
@@ -187,9 +197,16 @@ class ScheduledTiming:
     ticks: np.ndarray        # t_k [ticks] (K,)
     period_index: np.ndarray  # (K,) index into periods
     at_rest: np.ndarray      # (K,) the reference at rest at t_k
-    mode: np.ndarray         # (K,) 1 where the rest design runs (at rest and certified at that T_s)
+    mode: np.ndarray         # (K,) 0 the moving design, 1 the rest design (at rest and certified at that
+    #                          T_s), 2 + g the partly held design of patterns[g] (where certified at that T_s)
     rest: list               # per period: RestDesign or None
-    design: np.ndarray       # (K,) 2·period_index + mode
+    design: np.ndarray       # (K,) modes · period_index + mode
+    patterns: list = field(default_factory=list)   # the partly held patterns (controllers.partly_held_patterns)
+
+    @property
+    def modes(self) -> int:
+        """Designs per period: the moving, the rest and one per partly held pattern."""
+        return 2 + len(self.patterns)
 
     @property
     def times(self) -> np.ndarray:
@@ -206,15 +223,19 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
     ticks = clock.ticks(np.arange(K))
     periods = _periods(schedule)
     period_index = np.array([periods.index(p) for p in clock.periods(np.arange(K))])
-    at_rest = ctl.reference_at_rest(config, model, trajectory, ticks * schedule.base_tick)
+    times = ticks * schedule.base_tick
+    at_rest = ctl.reference_at_rest(config, model, trajectory, times)
     rest = [None] * len(periods)
+    patterns, pattern_rows = [], np.full(K, -1)
     if feedback:
+        if config.feedback.at_rest == "certified" and model.params.friction and config.sim.plant != "linear":
+            patterns, pattern_rows = ctl.partly_held_patterns(config, model, trajectory, times)
         for i, p in enumerate(periods):
             at = config.replace("timing", Ts=p * schedule.base_tick)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 try:
-                    rest[i] = ctl.rest_design(at, model, trajectory)
+                    rest[i] = ctl.rest_design(at, model, trajectory, times)
                 except UserInputError as exc:
                     raise UserInputError(f"{_entry(schedule, p)}: {exc}") from None
             used_at_rest = bool(np.any(at_rest & (period_index == i)))
@@ -224,8 +245,11 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
                               RuntimeWarning, stacklevel=2)
     available = np.array([r is not None for r in rest])
     mode = (at_rest & available[period_index]).astype(int)
+    for g, pattern in enumerate(patterns):   # where that period's partly held design for it certified
+        designed = np.array([r is not None and any(d.held == pattern for d in r.partly_held) for r in rest])
+        mode[(pattern_rows == g) & designed[period_index]] = 2 + g
     return ScheduledTiming(schedule, clock, periods, ticks, period_index, at_rest, mode, rest,
-                           2 * period_index + mode)
+                           (2 + len(patterns)) * period_index + mode, patterns)
 
 
 # --- the systems ------------------------------------------------------------------------------------
@@ -281,6 +305,10 @@ def known_table(config: ScenarioConfig, model, ff, timing: ScheduledTiming):
     rest = next((r for r in timing.rest if r is not None), None)
     models = [ctl.design_model(config, model)] + ([rest.model] if rest is not None else [])
     slopes = [s0] + ([rest.slope] if rest is not None else [])
+    for pattern in timing.patterns:   # the partly held designs' models (the same at every T_s)
+        level = np.where(pattern, rest.slope, s0)
+        models.append(ctl.friction_slope_model(config, model, level))
+        slopes.append(level)
     K_ticks = comp.interval_response.shape[0]
     per_tick = np.zeros(K_ticks, dtype=int)
     starts, ends = timing.ticks[:-1], timing.ticks[1:]
@@ -298,7 +326,8 @@ def known_table(config: ScenarioConfig, model, ff, timing: ScheduledTiming):
 
 
 def _designs(config: ScenarioConfig, model, timing: ScheduledTiming):
-    """[(observer design, servo design or None)] per design index 2·period + mode."""
+    """[(observer design, servo design or None)] per design index ``timing.modes``·period + mode (a
+    design not made at a period, the moving one)."""
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
 
     Q, R = ctl.lqr_weights(config, model.params)
@@ -314,6 +343,8 @@ def _designs(config: ScenarioConfig, model, timing: ScheduledTiming):
         rest = timing.rest[i]
         out.append((observer, servo))
         out.append((rest.observer, rest.servo) if rest is not None else (observer, servo))
+        partly = {d.held: d for d in rest.partly_held} if rest is not None else {}
+        out += [(partly[h].observer, partly[h].servo) if h in partly else (observer, servo) for h in timing.patterns]
     return out
 
 
@@ -351,10 +382,10 @@ def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: 
     table = trajectory.evaluate(timing.times, 2)
     fb = config.feedback
     use_rest = bool(timing.mode.any()) and model.params.num_joints == 2
+    gains, masks = ctl.passivity_rest_gains(config, model, timing.patterns) if use_rest else (None, None)
     return ScheduledPassivityController(model.params, timing.clock, table, fb.Lambda, fb.KD, fb.KI,
-                                        feedback_only=feedback_only,
-                                        rest_gains=ctl.PASSIVITY_REST if use_rest else None,
-                                        rest_schedule=timing.mode.astype(bool) if use_rest else None,
+                                        feedback_only=feedback_only, rest_gains=gains, rest_link_rates=masks,
+                                        rest_schedule=timing.mode if use_rest else None,
                                         disturbance_compensation=(config.observer.disturbance
                                                                   if fb.disturbance_compensation else None),
                                         rates=fb.passivity_rates)
@@ -363,7 +394,8 @@ def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: 
 def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming) -> dict:
     """The §7.3 certificates of each distinct T_s's loop, frozen at that T_s, the largest over the
     periods (LQR only; a switched loop has no single spectral radius): free for every period, stuck
-    for the periods that run where the reference is at rest (their rest design, or the moving one)."""
+    for the periods that run where the reference is at rest (their rest design, or the moving one),
+    partly held for the partly held designs that run (on their arms, §7.3)."""
     from multirate_arm.systems.models import loop_certificates as lc
     from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
 
@@ -375,12 +407,23 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
     designs = observer.scheduled_designs
     stuck_model = ctl.linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     periods = list(dict.fromkeys(d[0].period for d in designs))
+    M = timing.modes
     free = stuck = ctrl_moving = 0.0
     ctrl_rest = None
+    partly, ctrl_partly = [], []
     for i, Ts in enumerate(periods):
-        (o, s), (o_r, s_r) = designs[2 * i], designs[2 * i + 1]
+        (o, s), (o_r, s_r) = designs[M * i], designs[M * i + 1]
         at_rest_here = bool(np.any(timing.at_rest & (timing.period_index == i)))
         comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
+        for g, pattern in enumerate(timing.patterns):   # the partly held designs this period runs, on their arms
+            if not np.any((timing.mode == 2 + g) & (timing.period_index == i)):
+                continue
+            o_p, s_p = designs[M * i + 2 + g]
+            comp_p = lc.lqr_compensator(o_p.A_a, o_p.B_a, o_p.C_a, o_p.L, s_p.K_x, s_p.K_v, s_p.C_i, Ts, G_d)
+            partly += [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
+                ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp_p))
+                for slope in ctl.REST_SLOPES]
+            ctrl_partly.append(lc.spectral_radius(lc.controller_matrix(comp_p, n)))
         free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
         ctrl_moving = max(ctrl_moving, lc.spectral_radius(lc.controller_matrix(comp, n)))
         if not at_rest_here:
@@ -398,4 +441,8 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
            "controller_spectral_radius": max(ctrl_moving, ctrl_rest or 0.0)}
     if ctrl_rest is not None:     # a rest design ran somewhere: each compensator, as the fixed-period loop gives
         out.update(controller_spectral_radius_moving=ctrl_moving, controller_spectral_radius_rest=ctrl_rest)
+    if partly:                    # partly held designs ran somewhere (§7.3)
+        out.update(closed_loop_spectral_radius_partly_held=max(partly),
+                   controller_spectral_radius_partly_held=max(ctrl_partly),
+                   controller_spectral_radius=max(out["controller_spectral_radius"], max(ctrl_partly)))
     return out

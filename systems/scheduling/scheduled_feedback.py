@@ -108,15 +108,17 @@ class ScheduledPassivityController(PassivityController):
     """``PassivityController`` (§7.2) following a schedule (module doc).
 
     ``reference_table``: q_d, q_d', q_d'' at the sample instants t_k (3, K, n_j);
-    ``rest_schedule``: per sample k, the reference at rest (rest gains there). The update runs
+    ``rest_schedule``: per sample k, the reference at rest (rest gains there), or an integer per
+    sample into ``rest_gains`` given as a list (the partly held sets, §7.3). The update runs
     at the base tick and acts only at the t_k; ``Ts`` is the base tick.
     """
 
     def __init__(self, model_params, clock: SampleClock, reference_table, Lam, KD, KI, feedback_only=False,
-                 rest_gains=None, rest_schedule=None, disturbance_compensation=None, rates="link"):
+                 rest_gains=None, rest_schedule=None, disturbance_compensation=None, rates="link",
+                 rest_link_rates=None):
         self.clock = clock
         super().__init__(model_params, clock.base_tick, reference_table, Lam, KD, KI, feedback_only,
-                         rest_gains, rest_schedule, disturbance_compensation, rates)
+                         rest_gains, rest_schedule, disturbance_compensation, rates, rest_link_rates)
 
     def _update(self, context, discrete_state):
         k = self.clock.index_at(context.get_time())
