@@ -270,6 +270,12 @@ def test_partly_held_designs_where_some_joints_rest_and_only_where_that_lasts():
     d = rest.partly_held[0]
     assert d.radius < 1
     np.testing.assert_array_equal(d.slope, [0.0, ctl.CERTIFIED_REST["slope"]])
+    # the moving joint's weights are the moving design's, the held joint's the rest design's
+    moving_Q, rest_Q = np.array(ctl.SETTLING_WEIGHTS[0]), np.array(ctl.CERTIFIED_REST["weights"][0])
+    joint1, joint2 = [0, 2, 4, 6, 8], [1, 3, 5, 7, 9]   # [φ, q, φ', q', ∫q] of each joint
+    np.testing.assert_array_equal(np.diag(d.servo.Q)[joint1], moving_Q[joint1])
+    np.testing.assert_array_equal(np.diag(d.servo.Q)[joint2], rest_Q[joint2])
+    assert np.count_nonzero(d.servo.Q - np.diag(np.diag(d.servo.Q))) == 0
     observer = ctl.make_observer(config, model, np.zeros(8))
     servo = ctl.make_lqr(config, model, "link")
     c = lc.lqr_compensator(observer.A_a, observer.B_a, observer.C_a, observer.L, servo.K_x, servo.K_v, servo.C_i,
@@ -292,6 +298,16 @@ def test_a_single_joint_move_settles(scenario, amplitude):
     assert np.all(joints(metrics, "rest_max_error_rad") <= 10 * COUNT)
     assert np.all(joints(metrics, "rest_feedback_torque_std_Nm") <= 2.0)
     assert metrics["closed_loop_spectral_radius_partly_held"] < 1
+
+
+def test_a_single_joint_move_recovers_from_the_step():
+    """Joint 1 moves alone through the flagship's [5, 2.5] N m step at 0.5 s: the moving joint runs
+    the moving design's numbers in the partly held design and recovers within the flagship's 0.3 s
+    (measured 0.238 s; with the rest design's numbers on both joints 0.532 s); the held joint is
+    as slow as the rest design (measured 1.04 s; disturbance_rejection: 0.544 s on joint 2)."""
+    _, result, metrics = run("mr_ff_observer", "trajectory.amplitude=[1.0, 0.0]")
+    recovery = joints(metrics, "recovery_time_s")
+    assert recovery[0] <= 0.3 and recovery[1] is not None and recovery[1] < 1.5, recovery
 
 
 def test_default_settles_at_4_ms():

@@ -435,7 +435,8 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, time
         if kind != "certified":
             return rest
         return _with_partly_held(config, model, trajectory, rest,
-                                 lambda level: _rest_variants(config, model, spec, level, Q, R), margin, times)
+                                 lambda level, held: _rest_variants(config, model, spec, level, Q, R, held), margin,
+                                 times)
     import warnings
 
     why = ("it is certified for motor encoders on Table 1's arm at T_s = 1, 2 and 4 ms" if kind == "certified" else
@@ -447,10 +448,11 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, time
     return None
 
 
-def _rest_variants(config: ScenarioConfig, model: ControllerModel, spec: dict, level, Q, R):
+def _rest_variants(config: ScenarioConfig, model: ControllerModel, spec: dict, level, Q, R, held=None):
     """The two-joint rest design's candidates (observer, servo, model), softest last: ``spec``'s
     Kalman observer with its disturbance intensity × REST_SOFTENING and the LQR (Q, R), both on
-    the model with the dampings D + ``level`` DC/ε (per joint or scalar)."""
+    the model with the dampings D + ``level`` DC/ε (per joint or scalar). ``held``: a partly held
+    pattern, whose moving joints take the moving design's numbers (``_partly_held_numbers``)."""
     from multirate_arm.systems.estimation.observer_design import design_kalman_observer
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo
 
@@ -458,11 +460,37 @@ def _rest_variants(config: ScenarioConfig, model: ControllerModel, spec: dict, l
 
     Ts = config.timing.Ts
     lin = friction_slope_model(config, model, level)
+    noise, torque = spec["disturbance_noise"], spec["torque_noise"]
+    if held is not None:
+        noise, torque, Q, R = _partly_held_numbers(config, model, held, noise, torque, Q, R)
     servo = design_lqr_servo(lin, Ts, Q, R)
     for softer in REST_SOFTENING:
         yield design_kalman_observer(lin, Ts, measured_resolution(config, model.params),
-                                     spec["disturbance_noise"] * softer, config.observer.disturbance,
-                                     config.feedback.measurement, torque_noise=spec["torque_noise"]), servo, lin
+                                     np.multiply(noise, softer), config.observer.disturbance,
+                                     config.feedback.measurement, torque_noise=torque), servo, lin
+
+
+def _partly_held_numbers(config: ScenarioConfig, model: ControllerModel, held, noise, torque, Q, R):
+    """(Kalman disturbance intensities, torque noises, Q, R) of a partly held design (§7.3): the
+    rest design's ``noise``, ``torque``, ``Q``, ``R`` on the ``held`` joints, the moving design's
+    (observer.disturbance_noise / torque_noise, the LQR weights) on the others; the weights as
+    P_h W_rest P_h + P_m W_moving P_m over each joint's states and input, no coupling between the
+    two sets."""
+    p = model.params
+    nj = p.num_joints
+    held = np.asarray(held, dtype=bool)
+    noise = np.where(held, np.broadcast_to(np.asarray(noise, float), (nj,)), disturbance_noise(config, p))
+    torque = np.where(held, np.broadcast_to(np.asarray(torque, float), (nj,)), float(config.observer.torque_noise))
+    Q_moving, R_moving = lqr_weights(config, p)
+
+    def mixed(rest_w, moving_w, per_joint):
+        P_h = np.diag(np.tile(held, per_joint).astype(float))
+        P_m = np.eye(len(P_h)) - P_h
+        square = [np.diag(w) if np.ndim(w) == 1 else np.asarray(w, float) for w in (np.asarray(rest_w, float),
+                                                                                    np.asarray(moving_w, float))]
+        return P_h @ square[0] @ P_h + P_m @ square[1] @ P_m
+
+    return noise, torque, mixed(Q, Q_moving, 5), mixed(R, R_moving, 1)
 
 
 def _certified_choice(variants, radius_of, margin: float):
@@ -480,10 +508,10 @@ def _certified_choice(variants, radius_of, margin: float):
 def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory, rest: RestDesign,
                       variants_at, margin: float, times=None) -> RestDesign:
     """``rest`` with a design for every pattern of held and moving joints the reference passes
-    through (some joints at rest, not all; §7.3): ``variants_at(level)``'s first candidate
+    through (some joints at rest, not all; §7.3): ``variants_at(level, held)``'s first candidate
     certified (``_certified_choice``) on the arms with the held joints at the slopes REST_SLOPES
     and the moving ones free, on the model with the rest design's slope on the held joints and the
-    moving design's on the others. A pattern none certifies keeps the moving design, with one
+    moving design's on the others (and the moving design's numbers there). A pattern none certifies keeps the moving design, with one
     warning."""
     patterns, rows = partly_held_patterns(config, model, trajectory, times)
     modes = rest.at_rest.astype(int)
@@ -493,7 +521,7 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
         mask = np.array(pattern)
         arms = [np.where(mask, s, 0.0) for s in REST_SLOPES]
         level = np.where(mask, rest.slope, s0)
-        choice, tried = _certified_choice(variants_at(level),
+        choice, tried = _certified_choice(variants_at(level, mask),
                                           lambda v: rest_loop_radius(config, model, v[0], v[1], arms), margin)
         if choice is None:
             failed.append(f"joints {_joint_list(mask)} held: {min(r for _, r in tried):.4f}")
@@ -588,7 +616,7 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
         obs, servo, lin = choice
         rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory, times))
         return _with_partly_held(config, model, trajectory, rest,
-                                 lambda level: _njoint_rest_variants(config, model, level), 1.0, times)
+                                 lambda level, held: _njoint_rest_variants(config, model, level, held), 1.0, times)
     import warnings
 
     warnings.warn(f"feedback.at_rest = \"certified\" not used at timing.Ts = {Ts:g} s: the rest design's loop on the "
@@ -597,9 +625,10 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
     return None
 
 
-def _njoint_rest_variants(config: ScenarioConfig, model: ControllerModel, level):
+def _njoint_rest_variants(config: ScenarioConfig, model: ControllerModel, level, held=None):
     """NJOINT_REST's candidates (observer, servo, model) in the order NJOINT_REST_VARIANTS, on the
-    model with the dampings D + ``level`` DC/ε (per joint or scalar)."""
+    model with the dampings D + ``level`` DC/ε (per joint or scalar); ``held``: a partly held
+    pattern, whose moving joints take the moving design's numbers (``_partly_held_numbers``)."""
     from multirate_arm.systems.estimation.observer_design import design_kalman_observer, friction_disturbance_noise
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, stiffness_lqr_weights
 
@@ -612,10 +641,13 @@ def _njoint_rest_variants(config: ScenarioConfig, model: ControllerModel, level)
     rule = friction_disturbance_noise(p.vector("DmC"), p.vector("DrC"))
     Q, R = stiffness_lqr_weights(p.vector("k"))
     for torque_factor, weight_factor in NJOINT_REST_VARIANTS:
-        obs = design_kalman_observer(lin, Ts, measured_resolution(config, p), spec["disturbance_scale"] * rule,
-                                     config.observer.disturbance, config.feedback.measurement,
-                                     torque_noise=spec["torque_scale"] * torque_factor * rule)
-        yield obs, design_lqr_servo(lin, Ts, weight_factor * Q, R), lin
+        noise, torque, Q_w, R_w = spec["disturbance_scale"] * rule, spec["torque_scale"] * torque_factor * rule, \
+            weight_factor * np.asarray(Q, float), R
+        if held is not None:
+            noise, torque, Q_w, R_w = _partly_held_numbers(config, model, held, noise, torque, Q_w, R_w)
+        obs = design_kalman_observer(lin, Ts, measured_resolution(config, p), noise, config.observer.disturbance,
+                                     config.feedback.measurement, torque_noise=torque)
+        yield obs, design_lqr_servo(lin, Ts, Q_w, R_w), lin
 
 
 def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo, slopes=REST_SLOPES) -> float:
