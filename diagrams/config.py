@@ -267,14 +267,16 @@ def parse_set(assignment: str) -> dict:
     return table
 
 
-def _relative_urdf(table: dict, toml_path: str | None) -> dict:
-    """A relative plant.urdf / model.urdf in a TOML file is relative to that file's folder."""
-    if toml_path is None:
+def _relative_urdf(table: dict, folder: str | Path | None) -> dict:
+    """A relative plant.urdf / model.urdf made absolute, relative to ``folder``: a TOML file's
+    own folder, the current directory for ``--set`` (so that a run's config.toml, which holds the
+    absolute path, reads from anywhere); ``folder`` None leaves it as it is (a shipped scenario)."""
+    if folder is None:
         return table
     for section in ("plant", "model"):
         urdf = table.get(section, {}).get("urdf") if isinstance(table.get(section), dict) else None
         if isinstance(urdf, str) and urdf and not Path(urdf).is_absolute():
-            table[section]["urdf"] = str((Path(toml_path).parent / urdf).resolve())
+            table[section]["urdf"] = str((Path(folder) / urdf).resolve())
     return table
 
 
@@ -285,10 +287,10 @@ def merged_table(scenario: str, config_file: str | None = None, sets: list[str] 
     the "table.key" names the user gave (``config_file`` and ``--set``; a scenario file is not the
     user's per-joint choice)."""
     config = defaults()
-    layers = [_relative_urdf(scenario_config(scenario), scenario if scenario.endswith(".toml") else None)]
+    layers = [_relative_urdf(scenario_config(scenario), Path(scenario).parent if scenario.endswith(".toml") else None)]
     if config_file:
-        layers.append(_relative_urdf(read_toml_file(config_file), config_file))
-    layers += [parse_set(s) for s in sets]
+        layers.append(_relative_urdf(read_toml_file(config_file), Path(config_file).parent))
+    layers += [_relative_urdf(parse_set(s), Path.cwd()) for s in sets]
     for layer in layers:
         _merge(config, layer, schema=config)
     if explicit is not None:

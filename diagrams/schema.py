@@ -101,7 +101,7 @@ class PlantSection(Section):
     urdf: str = setting("", "your arm's URDF instead of the two-link arm generated from these parameters: a "
                             "rigid URDF (revolute joints, link inertias; converted to the flexible form, DESIGN "
                             "§10) or one already with motor_i / spring_i joints; a relative path is relative to "
-                            "the TOML file naming it")
+                            "the TOML file naming it (to the current directory in --set), saved absolute")
     joints: tuple = setting((), "with a rigid plant.urdf (or model.urdf, for the model; refused without one): "
                                 "the joints to control, in order; [] = every revolute joint in tree order",
                             rule="names")

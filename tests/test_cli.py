@@ -57,7 +57,7 @@ def test_scenarios_lists_open_loop(capsys):
     (["simulate", "open_loop", "--set", "plant.Kxyz=3"], "unknown key 'plant.Kxyz'; valid keys of [plant]: "),
     (["simulate", "open_loop", "--set", "plnt.k=3"], "unknown table 'plnt' (did you mean 'plant'?)"),
     (["simulate", "open_loop", "--set", "timing.TS=0.002"], "unknown key 'timing.TS' (did you mean 'Ts'?); valid"),
-    (["simulate", "open_loop", "--set", "plant.urdf=nope/arm.urdf"], "plant.urdf = 'nope/arm.urdf': no such file"),
+    (["simulate", "open_loop", "--set", "plant.urdf=nope/arm.urdf"], f"plant.urdf = '{Path('nope/arm.urdf').resolve()}': no such file"),   # --set: from the current directory
     (["simulate", "mr_ff_observer", "--set", "feedback.Q=[1, 2, 3]"], "feedback.Q has 3 values; it must be 10 values"),
     (["simulate", "open_loop", "--bogus"], "unrecognized arguments: --bogus (see 'multirate-arm simulate --help')"),
     (["simulate", "open_loop", "--set", "plant.k=[1.0, 2.0, 3.0]"], "plant.k has 3 values"),
@@ -108,7 +108,7 @@ def test_scenarios_lists_open_loop(capsys):
     (["simulate", "mr_ff_observer", "--set", 'scenario.name="a\\nb"'], "without / or \\ or a control character"),
     (["simulate", "mr_ff_observer", "--set", 'feedback.at_rest="friction"', "--set", "timing.schedule=[[0.0, 0.002, 4]]"],
      'timing.schedule with feedback.at_rest = "friction": not supported'),                    # it diverged
-    (["simulate", "mr_ff_observer", "--set", 'model.urdf="nothere.urdf"'], "model.urdf = 'nothere.urdf': no such file"),
+    (["simulate", "mr_ff_observer", "--set", 'model.urdf="nothere.urdf"'], f"model.urdf = '{Path('nothere.urdf').resolve()}': no such file"),
     (["simulate", "mr_ff_observer", "--set", 'plant.urdf="/"'], "plant.urdf = '/' is a folder"),
     (["simulate", "mr_ff_observer", "--set", "plant.m1=-1"], "plant.m1 = -1: must be a positive number"),
     (["simulate", "ptc_linear", "--set", "trajectory.waypoint_times=[0.1, 0.6]"],

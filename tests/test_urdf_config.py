@@ -247,6 +247,26 @@ def test_relative_urdf_path_is_relative_to_the_toml_file(tmp_path):
     assert config.plant.urdf == str((tmp_path / "arms" / "a.urdf").resolve())
 
 
+def test_a_relative_set_urdf_is_from_the_current_directory_and_saved_absolute(tmp_path, monkeypatch, capsys):
+    """A run's config.toml reads paths relative to its own folder: a relative --set plant.urdf /
+    model.urdf is saved as the absolute path, so that animate RUN and simulate RUN/config.toml work."""
+    (tmp_path / "u").mkdir()
+    (tmp_path / "u" / "a.urdf").write_text((DATA / "table1_arm.urdf").read_text())
+    monkeypatch.chdir(tmp_path)
+    sets = ["sim.t_final=0.3", "trajectory.duration=0.15", "disturbance.t_on=0.2", "trajectory.amplitude=0.05",
+            "disturbance.torque=0", 'plant.urdf="u/a.urdf"', 'model.urdf="u/a.urdf"']
+    argv = ["simulate", "ff_only", *(w for s in sets for w in ("--set", s))]
+    assert main(argv + ["--out", "runs/a"]) == 0
+    absolute = str((tmp_path / "u" / "a.urdf").resolve())
+    saved = tomllib.loads((tmp_path / "runs" / "a" / "config.toml").read_text())
+    assert saved["plant"]["urdf"] == saved["model"]["urdf"] == absolute
+    capsys.readouterr()
+    assert main(["config", *argv[1:]]) == 0
+    assert f'urdf = "{absolute}"' in capsys.readouterr().out
+    monkeypatch.chdir(tmp_path / "u")      # the saved configuration reads from another folder too
+    assert main(["simulate", str(tmp_path / "runs" / "a" / "config.toml"), "--out", str(tmp_path / "b")]) == 0
+
+
 ONE_TOML = """
 [plant]
 urdf = "{urdf}"
