@@ -138,8 +138,10 @@ def cmd_urdf(args) -> int:
     if out.suffix.lower() != ".urdf":
         raise UserInputError(f"--out {args.out!r}: the flexible arm is written as a .urdf file")
     config = load_config(args.scenario, args.config, args.sets)
-    if config.plant.urdf and out.exists() and out.resolve() == Path(config.plant.urdf).resolve():
-        raise UserInputError(f"--out {args.out!r} is plant.urdf, the URDF it is converted from; give another file name")
+    for key, urdf, what in (("plant.urdf", config.plant.urdf, "the URDF it is converted from"),
+                            ("model.urdf", config.model.urdf, "the controllers' model")):
+        if urdf and out.exists() and out.resolve() == Path(urdf).resolve():
+            raise UserInputError(f"--out {args.out!r} is {key}, {what}; give another file name")
     arm = flexible_arm(config, "plant")
     if arm is not None:
         text = arm.urdf                         # a rigid plant.urdf, converted (DESIGN §10)

@@ -224,17 +224,21 @@ def test_urdf_subcommand_writes_the_converted_arm(tmp_path, capsys):
 
 
 def test_urdf_subcommand_refuses_to_overwrite_other_files(tmp_path, capsys):
-    """--out must be a .urdf file other than plant.urdf (it overwrote the configuration file and
+    """--out must be a .urdf file other than plant.urdf or model.urdf (it overwrote the configuration file and
     any other file given as --out): one line, exit 2, the file untouched."""
     toml = write_toml(tmp_path)
     source = tmp_path / "arm.urdf"
     source.write_text(SEVEN.read_text())
     own = write_toml(tmp_path, urdf=source, name="own.toml")
+    model = tmp_path / "model.urdf"
+    model.write_text((DATA / "table1_arm.urdf").read_text())
     for config, out, message in ((toml, toml, "the flexible arm is written as a .urdf file"),
                                  (toml, tmp_path / "notes.txt", "the flexible arm is written as a .urdf file"),
-                                 (own, source, "is plant.urdf, the URDF it is converted from")):
+                                 (own, source, "is plant.urdf, the URDF it is converted from"),
+                                 (None, model, "is model.urdf, the controllers' model")):
         before = Path(out).read_bytes() if Path(out).exists() else None
-        assert main(["urdf", "ptc_linear", "--config", str(config), "--out", str(out)]) == 2
+        given = ["ptc_linear", "--config", str(config)] if config else ["mr_ff_observer", "--set", f'model.urdf="{model}"']
+        assert main(["urdf", *given, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
         assert (Path(out).read_bytes() if Path(out).exists() else None) == before
