@@ -96,6 +96,10 @@ def test_scenarios_lists_open_loop(capsys):
      "timing.candidates[0] sub-period = 1e+308 s is longer than sim.t_final"),               # blamed the plant
     (["simulate", "mr_ff_observer", "--set", "sim.max_step=1e-9"], "2e+09 integrator steps; at most 50,000,000"),
     (["simulate", "mr_ff_observer", "--set", "sim.log_period=1e-9"], "2e+09 log rows; at most 5,000,000"),
+    (["simulate", "mr_ff_observer", "--set", "sim.t_final=0.3", "--set", "sim.log_period=0.5"],   # one row, max |e| = 0
+     "sim.log_period = 0.5 s is longer than sim.t_final = 0.3 s: the run would not reach its second log row"),
+    (["simulate", "mr_ff_observer", "--set", "sim.t_final=0.3", "--set", "timing.schedule=[[0.0, 0.5, 4]]"],
+     "timing.schedule[0] sub-period = 0.5 s is longer than sim.t_final = 0.3 s: the run would not reach its second sample"),
     (["simulate", "mr_ff_observer", "--set", "sim.q0=100"], "sim.q0 = [100.0, 100.0]: beyond sim.max_abs_angle"),
     (["simulate", "mr_ff_observer", "--set", "sim.q0=1e308"], "beyond sim.max_abs_angle = 20 rad"),   # Drake's Failure
     (["simulate", "mr_ff_observer", "--set", "trajectory.amplitude=1e308"],

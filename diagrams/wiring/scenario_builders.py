@@ -81,9 +81,13 @@ def validate_run_settings(config: ScenarioConfig) -> None:
     """Checks of the keys every scenario uses, before anything is built or written."""
     Ts = config.timing.Ts
     t_final = config.sim.t_final
-    if Ts > t_final:
-        raise UserInputError(f"timing.Ts = {Ts:g} s is longer than sim.t_final = {t_final:g} s: the run would "
-                             "not reach its second sample; give timing.Ts <= sim.t_final")
+    schedule = config.timing.schedule
+    first = [("timing.schedule[0] sub-period", schedule[0][1], "sample")] if schedule and schedule != "auto" else \
+        [("timing.Ts", Ts, "sample")]
+    for key, period, what in first + [("sim.log_period", config.sim.log_period, "log row")]:
+        if period > t_final:    # one row, and metrics of nothing (max |e| = 0)
+            raise UserInputError(f"{key} = {period:g} s is longer than sim.t_final = {t_final:g} s: the run would "
+                                 f"not reach its second {what}; give {key} <= sim.t_final")
     samples = t_final / Ts
     if samples > MAX_SAMPLES:
         raise UserInputError(f"sim.t_final / timing.Ts = {samples:.3g} sampling instants; at most "
