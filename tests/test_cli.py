@@ -316,7 +316,7 @@ def test_a_reused_output_folder_keeps_no_figure_of_the_earlier_run(tmp_path, cap
 def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monkeypatch):
     """simulate into a reproduce report's folder, into one of its experiment folders with another
     configuration, or into a sweep's folder; analyze beside a run of another configuration; a
-    sweep or a montecarlo into a run's folder: one line, exit 2, every file as it was. Allowed: the
+    sweep or a montecarlo into a run's folder or into the report's own studies: one line, exit 2, every file as it was. Allowed: the
     report's experiment rerun with its own configuration (its description aside, which reproduce
     words itself), and a plain simulate after reproduce, which goes to runs/, not results/."""
     report = tmp_path / "results"
@@ -330,6 +330,10 @@ def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monke
     (sweep / "sweep.csv").write_text("run\n0\n")
     run = tmp_path / "run"
     assert main(["simulate", "open_loop", "--out", str(run), "--set", "sim.t_final=0.2"]) == 0
+    studied = {"montecarlo": report / "robustness" / "mr_ff_observer_10pct", "sweep": report / "comparison" / "full"}
+    for kind, folder in studied.items():     # the report's own studies
+        folder.mkdir(parents=True)
+        (folder / f"{kind}.csv").write_text("run\n0\n")
 
     def snapshot():
         return {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
@@ -346,7 +350,11 @@ def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monke
              (["sweep", "open_loop", "--vary", "sim.t_final=0.2,0.3", "--out", str(run), "--quiet"],
               "holds a run (log.csv, config.toml); write the sweep into another folder"),
              (["montecarlo", "mr_ff_observer", "--runs", "2", "--out", str(run), "--quiet"],
-              "holds a run (log.csv, config.toml); write the montecarlo into another folder")]
+              "holds a run (log.csv, config.toml); write the montecarlo into another folder"),
+             (["montecarlo", "mr_ff_observer", "--runs", "2", "--out", str(studied["montecarlo"]), "--quiet"],
+              f"is part of the reproduce report in {str(report)!r}; write the montecarlo into another folder"),
+             (["sweep", "open_loop", "--vary", "sim.t_final=0.2,0.3", "--out", str(studied["sweep"]), "--quiet"],
+              f"is part of the reproduce report in {str(report)!r}; write the sweep into another folder")]
     for argv, message in cases:
         capsys.readouterr()
         assert main(argv) == 2, argv

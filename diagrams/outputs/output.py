@@ -157,6 +157,20 @@ def check_study_folder(out: str | Path, kind: str, experiments=()) -> None:
                                  f"holds a run; write the report into another folder (--out DIR, or out= in Python)")
 
 
+def check_not_a_report_part(out: str | Path, kind: str) -> None:
+    """Refuse, for the sweep and montecarlo commands, a folder holding results inside a reproduce
+    report (its comparison sweeps, its robustness studies): they replaced the report's data without
+    a word. ``reproduce`` itself reruns them (it calls the studies, not this check)."""
+    out = Path(out)
+    where = out.resolve()
+    if not out.is_dir() or _results_kind(where) is None:
+        return
+    report = next((folder for folder in where.parents if _is_report(folder)), None)
+    if report is not None:
+        raise UserInputError(f"output folder {str(out)!r} is part of the reproduce report in {str(report)!r}; "
+                             f"write the {kind} into another folder (--out DIR)")
+
+
 #: rows turned into Python floats at a time by ``write_csv`` (the whole table at once took 1.6 GB for a
 #: million rows of 34 columns)
 CSV_CHUNK_ROWS = 10_000

@@ -310,7 +310,10 @@ def add_arguments(p) -> None:
 def command(args) -> int:
     import os
 
+    from ..outputs.output import check_not_a_report_part
+
     out = Path(args.out or cfg.default_folder(Path(args.scenario).stem, prefix="montecarlo_"))
+    check_not_a_report_part(out, "montecarlo")
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     files: list[Path] = []
     summary = run_montecarlo(args.scenario, args.runs, args.spread, args.seed, jobs, out, args.config, args.sets,

@@ -1138,7 +1138,10 @@ def command(args) -> int:
 
     Prints every file written (stdout), then the warnings and failed runs (stderr)."""
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    from ..outputs.output import check_not_a_report_part
+
     out = Path(args.out or default_folder(Path(args.scenario).stem, prefix="sweep_"))
+    check_not_a_report_part(out, "sweep")
     try:
         result = sweep(args.scenario, args.varies, jobs, out, args.config, args.sets,
                        quiet=getattr(args, "quiet", False), plot_wall_time=getattr(args, "plot_wall_time", False),
