@@ -198,7 +198,8 @@ def _shown(text) -> str:
 class Once(argparse.Action):
     """The argparse action of --config and --out in every command that takes them: an option given
     once (a second one silently replaced the first: a second --config dropped the first file's
-    keys, a second --out wrote somewhere else than the first said). A default does not count."""
+    keys, a second --out wrote somewhere else than the first said), and not empty (--out "" wrote
+    into the default folder). A default does not count."""
 
     def __call__(self, parser, namespace, values, option_string=None):
         given = getattr(namespace, "_given_once", set())
@@ -206,6 +207,9 @@ class Once(argparse.Action):
             hint = "give one file (put what both set into it)" if self.dest == "config" else "give it once"
             parser.error(f"{option_string} given twice ({_shown(getattr(namespace, self.dest))} and {_shown(values)}); "
                          f"{hint}")
+        if not str(values).strip():   # an unset $OUT: the default folder's run was replaced
+            parser.error(f"{option_string} {values!r}: an empty path; give a "
+                         f"{'folder' if self.metavar == 'DIR' else 'file name'}")
         setattr(namespace, "_given_once", given | {self.dest})
         setattr(namespace, self.dest, values)
 

@@ -640,3 +640,22 @@ def test_an_option_given_once_is_taken_and_a_default_does_not_count_as_given():
     assert parser.parse_args(["bench", "--out", "b.json"]).out == "b.json"
     args = parser.parse_args(["simulate", "open_loop", "--config", "a.toml", "--out", "o"])
     assert (args.config, args.out) == ("a.toml", "o")
+
+
+def _options(command: str) -> set[str]:
+    sub = next(a for a in make_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    return {o for a in sub._actions for o in a.option_strings}
+
+
+@pytest.mark.parametrize("command", [c for c in _subcommands() if "--out" in _options(c)])
+def test_an_empty_out_or_config_is_refused_on_every_command(command, tmp_path, capsys, monkeypatch):
+    """--out "" (an unset $OUT) wrote into the default folder, replacing the run there; --config ""
+    was no file at all: one line naming the option, exit 2, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    first = {"bench": [], "reproduce": [], "animate": ["run"]}.get(command, ["open_loop"])
+    for option in sorted({"--out", "--config"} & _options(command)):
+        capsys.readouterr()
+        assert _exit_code([command, *first, option, ""]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{option} '': an empty path; give a " in err[0], err
+    assert list(tmp_path.iterdir()) == []
