@@ -419,6 +419,14 @@ def _flexible_arm(config: ScenarioConfig, table: str):
             gravity_vector=tuple(value("gravity_vector")))
 
     _refuse_table1_keys(config, table)
+    if table == "model" and config.model.urdf:   # its joint count first: the plant's per-joint keys would be blamed
+        joints = cached_flexible_arm(urdf, {"Im": 1.0, "n": 1.0, "k": 1.0}, joints=tuple(value("joints")) or None,
+                                     locked_positions=tuple(value("locked_positions")) or None,
+                                     base_pose=tuple(value("base_pose"))).joints
+        if len(joints) != nj:
+            raise UserInputError(f"model.urdf's arm has {len(joints)} controlled joint{'s' if len(joints) != 1 else ''} ({', '.join(joints)}) "
+                                 f"and the plant's has {nj}: the model must have the plant's joints (choose them "
+                                 "with model.joints)")
     arm = convert(urdf)
     if scaled:   # the model's links scaled in the URDF, so that every model built from it agrees
         from multirate_arm.systems.plant.urdf_arm import scale_link_inertias

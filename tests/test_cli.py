@@ -114,6 +114,8 @@ def test_scenarios_lists_open_loop(capsys):
      'timing.schedule with feedback.at_rest = "friction": not supported'),                    # it diverged
     (["simulate", "mr_ff_observer", "--set", 'model.urdf="nothere.urdf"'], f"model.urdf = '{Path('nothere.urdf').resolve()}': no such file"),
     (["simulate", "mr_ff_observer", "--set", 'plant.urdf="/"'], "plant.urdf = '/' is a folder"),
+    (["simulate", "mr_ff_observer", "--set", f'model.urdf="{Path(__file__).parent / "data" / "one_joint_arm.urdf"}"'],
+     "model.urdf's arm has 1 controlled joint (shoulder) and the plant's has 2"),   # blamed plant.Im, never set
     (["simulate", "mr_ff_observer", "--set", "plant.m1=-1"], "plant.m1 = -1: must be a positive number"),
     (["simulate", "ptc_linear", "--set", "trajectory.waypoint_times=[0.1, 0.6]"],
      "trajectory.waypoint_times without trajectory.waypoints"),                 # ignored without a word
