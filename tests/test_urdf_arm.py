@@ -224,6 +224,9 @@ def _edit(old, new):
     (SEVEN, {"joints": ["flange_joint"]}, ["'flange_joint' is fixed, not revolute"]),
     (SEVEN, {"joints": ["joint_1", "joint_1"]}, ["named twice"]),
     ("floating", {}, ["floating", "fixed base"]),
+    ("planar_joint_2", {}, ["joint 'joint_2' is planar", "may be revolute, continuous, prismatic or fixed"]),
+    ("<robot name='x'></robot>", {}, ["the URDF has no links"]),                 # said "a closed loop"
+    ("negative_effort", {}, ["joint 'joint_2'", "limit effort = -5 must be > 0"]),   # taken as 5 N m
     ("zero_mass", {}, ["'link_4'", "zero mass", "mass > 0"]),
     ("disconnected", {}, ["'tool'", "not connected"]),
     ("no_axis_inertia", {}, ["joint 'joint_7' moves no inertia", "positive inertias"]),
@@ -245,6 +248,10 @@ def test_bad_input_is_one_line_error(source, kwargs, words):
     if source == "floating":
         source = _edit("</robot>", '<link name="world"/><joint name="free" type="floating"><parent link="world"/>'
                                    '<child link="base_link"/></joint></robot>')
+    elif source == "planar_joint_2":
+        source = _edit('<joint name="joint_2" type="revolute">', '<joint name="joint_2" type="planar">')
+    elif source == "negative_effort":
+        source = _edit('upper="2.09" effort="320"', 'upper="2.09" effort="-5"')
     elif source == "zero_mass":
         source = _edit('<mass value="2.7"/>', '<mass value="0"/>')
     elif source == "disconnected":

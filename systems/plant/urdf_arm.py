@@ -151,11 +151,13 @@ def _joint(element: ET.Element, name: str) -> UrdfJoint:
     jtype = element.get("type", "")
     if jtype == "continuous":
         lim["lower"], lim["upper"] = -math.inf, math.inf
-    for key in ("effort", "velocity"):  # URDF: 0 means "not given"
+    for key, unit in (("effort", "N m"), ("velocity", "rad/s")):  # URDF: 0 means "not given"
+        if lim[key] < 0:   # was taken as its magnitude without a word
+            raise UserInputError(f"{where}: limit {key} = {lim[key]:g} must be > 0 [{unit}] (0 or none: no limit)")
         if lim[key] == 0:
             lim[key] = math.inf
     return UrdfJoint(jname, jtype, parent.get("link"), child.get("link"), xyz, rpy, ax,
-                     lim["lower"], lim["upper"], abs(lim["effort"]), abs(lim["velocity"]))
+                     lim["lower"], lim["upper"], lim["effort"], lim["velocity"])
 
 
 def _mass(link: ET.Element | None) -> float:
@@ -281,6 +283,9 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     tag = f"plant.urdf = {name!r}"
 
     links = {el.get("name"): el for el in robot.findall("link")}
+    if not links:
+        raise UserInputError(f"{tag}: the URDF has no links (<link> elements); an arm needs a base link and the "
+                             "links its revolute joints move")
     for ln, el in links.items():
         if ln != "world":   # Drake ignores the world link's <inertial>
             _check_inertial(el, f"{tag}, link {ln!r}")
@@ -292,6 +297,9 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
         if j.type not in REVOLUTE + ("prismatic", "fixed", "floating", "planar"):
             raise UserInputError(f"{tag}: joint {j.name!r} has type {j.type!r}; allowed: revolute, continuous, "
                                  f"prismatic, fixed")
+        if j.type in ("floating", "planar") and j.parent in {k.child for k in joint_list}:   # in the chain
+            raise UserInputError(f"{tag}: joint {j.name!r} is {j.type}; the joints of the arm may be revolute, "
+                                 f"continuous, prismatic or fixed")
         if j.type in ("floating", "planar"):
             raise UserInputError(f"{tag}: joint {j.name!r} is {j.type}; the arm needs a fixed base: make it a fixed "
                                  f"joint (the base is welded to the world at plant.base_pose)")
