@@ -1,7 +1,8 @@
 """The ``multirate-arm`` command line.
 
-Exit status: 0 success, 1 a diagram format nothing installed can render (one line), 2 a user
-mistake (one line on stderr, nothing half-written left in the output folder), 3 the simulation
+Exit status: 0 success, 1 the diagram renderer failed (one line), 2 a user mistake, a diagram
+format nothing installed renders included (one line on stderr, nothing half-written left in the
+output folder), 3 the simulation
 diverged (the log up to then is kept, marked incomplete; ``sweep``: every run failed), 130
 interrupted, 141 the reader of stdout went away (``multirate-arm scenarios | head -1``: quiet,
 like any Unix tool).

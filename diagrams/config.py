@@ -54,7 +54,7 @@ def scenario_names() -> list[str]:
 def read_toml_file(path: str | Path) -> dict:
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")   # a byte order mark (some editors write one) is no TOML
     except FileNotFoundError:
         raise UserInputError(f"config file {str(path)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as err:
@@ -65,9 +65,14 @@ def read_toml_file(path: str | Path) -> dict:
         raise UserInputError(f"config file {str(path)!r} is not valid TOML: {err}") from None
 
 
+def _is_file_name(scenario: str) -> bool:
+    """Whether the scenario argument names a TOML file (any case: MINE.TOML too), not a shipped scenario."""
+    return scenario.lower().endswith(".toml")
+
+
 def scenario_config(name_or_path: str) -> dict:
     """The raw table of a shipped scenario (by name) or of a scenario TOML file (by path)."""
-    if name_or_path.endswith(".toml"):
+    if _is_file_name(name_or_path):
         if not Path(name_or_path).exists():
             raise UserInputError(f"scenario file {name_or_path!r} does not exist (shipped scenarios: "
                                  f"{', '.join(scenario_names())})")
@@ -291,7 +296,7 @@ def merged_table(scenario: str, config_file: str | None = None, sets: list[str] 
     the "table.key" names the user gave (``config_file`` and ``--set``; a scenario file is not the
     user's per-joint choice)."""
     config = defaults()
-    layers = [_relative_urdf(scenario_config(scenario), Path(scenario).parent if scenario.endswith(".toml") else None)]
+    layers = [_relative_urdf(scenario_config(scenario), Path(scenario).parent if _is_file_name(scenario) else None)]
     if config_file:
         layers.append(_relative_urdf(read_toml_file(config_file), Path(config_file).parent))
     layers += [_relative_urdf(parse_set(s), Path.cwd()) for s in sets]

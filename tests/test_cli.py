@@ -169,6 +169,16 @@ def test_unreadable_and_invalid_config_files(tmp_path, capsys):
     assert "cannot read config file" in capsys.readouterr().err
 
 
+def test_a_toml_file_with_a_byte_order_mark_or_a_capital_suffix_is_read(tmp_path, capsys):
+    """Some editors start a UTF-8 file with a byte order mark: it was "not valid TOML (at line 1,
+    column 1)"; a scenario file MINE.TOML was "a scenario file must end in .toml"."""
+    path = tmp_path / "MINE.TOML"
+    path.write_bytes(b"\xef\xbb\xbf" + b'[scenario]\nkind = "open_loop"\n[sim]\nt_final = 0.25\n')
+    for argv in (["config", str(path)], ["config", "open_loop", "--config", str(path)]):
+        assert main(argv) == 0, capsys.readouterr().err
+        assert "t_final = 0.25" in capsys.readouterr().out
+
+
 def test_output_folder_that_is_a_file_or_unwritable(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("keep me")

@@ -74,6 +74,14 @@ def test_diagram_without_loggers(flagship, tmp_path):
     assert all(f"name={name}" in labels for name in CONTROLLERS) and "VectorLogSink" not in labels
 
 
+def test_a_file_suffix_in_capitals_is_its_format(flagship, tmp_path):
+    """x.SVG was refused ("the file must end in .svg, ...") where urdf --out p.URDF was taken."""
+    path, _ = gv.export_diagram(flagship, tmp_path / "x.SVG", loggers=False, renderer="graphviz-pure")
+    assert path == tmp_path / "x.SVG" and _svg_texts(path)
+    path, _ = gv.export_diagram(flagship, tmp_path / "x.Dot")
+    assert path.read_text().startswith("digraph")
+
+
 def test_a_format_nothing_renders(flagship, tmp_path, monkeypatch):
     with pytest.raises(gv.RenderError) as e:        # graphviz-pure has no PDF writer
         gv.export_diagram(flagship, tmp_path / "flag.pdf", renderer="graphviz-pure")
@@ -129,7 +137,11 @@ def test_command_line_without_system_dot(tmp_path):
     r = _cli_without_system_dot(tmp_path, "ptc_linear", "--out", str(tmp_path / "d.svg"))
     assert r.returncode == 0 and "(graphviz-pure)" in (tmp_path / "d.svg").read_text(), r.stderr
     assert "name=log" in _svg_texts(tmp_path / "d.svg").split()
-    # a format or renderer this installation lacks is a request to change: exit 2 (it was 1)
+    # a format or renderer this installation lacks is a request to change: exit 2 (it was 1), as the
+    # command's docstring says (it said 1)
+    from multirate_arm.diagrams import cli
+
+    assert "2 a user mistake, a diagram format nothing installed renders included" in " ".join(cli.__doc__.split())
     r = _cli_without_system_dot(tmp_path, "ptc_linear", "--out", str(tmp_path / "d.pdf"))
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.startswith("multirate-arm: error: cannot render .pdf: it needs Graphviz's dot on PATH")

@@ -107,7 +107,8 @@ def export_diagram(diagram, out: str | Path, depth: int | None = None, loggers: 
     a format nothing renders is now a ``RenderError``).
     """
     out = Path(out)
-    if out.suffix not in FORMATS:
+    suffix = out.suffix.lower()   # x.SVG as x.svg (as the other commands' --out)
+    if suffix not in FORMATS:
         raise UserInputError(f"--out {str(out)!r}: the file must end in {', '.join(FORMATS)}")
     if depth is not None and depth < 0:
         raise UserInputError(f"--depth {depth}: must be >= 0")
@@ -120,11 +121,11 @@ def export_diagram(diagram, out: str | Path, depth: int | None = None, loggers: 
     if not out.parent.is_dir():
         raise UserInputError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     dot_text = graphviz_string(diagram, depth, loggers)
-    if out.suffix == ".dot":
+    if suffix == ".dot":
         _write(out, dot_text.encode())
         return out, ""
-    _, program = _choose_renderer(out.suffix, renderer)
-    _write(out, render(dot_text, out.suffix, program))
+    _, program = _choose_renderer(suffix, renderer)
+    _write(out, render(dot_text, suffix, program))
     return out, ""
 
 
