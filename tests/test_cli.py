@@ -394,6 +394,21 @@ def test_a_run_never_overwrites_another_commands_results(tmp_path, capsys, monke
         mra.simulate("open_loop", out=sweep, **{"sim.t_final": 0.2})
 
 
+def test_a_refused_output_folder_is_the_only_line(tmp_path, capsys):
+    """The folder is checked before the build: a refused run printed the design's warning first
+    (B_l's condition number at timing.Ts = 0.001) above the refusal."""
+    report = tmp_path / "results"
+    short = [w for s in ("sim.t_final=0.3", "trajectory.duration=0.15", "disturbance.t_on=0.2") for w in ("--set", s)]
+    assert main(["simulate", "mr_ff_observer", *short, "--out", str(report / "mr_ff_observer")]) == 0
+    (report / "report.md").write_text("# report\n")
+    (report / "metrics.json").write_text('{"mr_ff_observer": {}}\n')
+    capsys.readouterr()
+    argv = ["simulate", "mr_ff_observer", *short, "--set", "timing.Ts=0.001", "--out", str(report / "mr_ff_observer")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is an experiment of the reproduce report" in err[0], err
+
+
 def test_a_run_replacing_another_configuration_retires_its_analysis(tmp_path):
     """simulate, analyze and simulate again with the same configuration: the analysis stays beside
     the run; simulate another configuration into that folder: the earlier analysis.json and its

@@ -302,12 +302,13 @@ def deferred_warnings():
 
 def simulate_and_write(config: ScenarioConfig, out: Path, name: str, check_folder: bool = True):
     """Validate and build, then create ``out``, run, and write all files (or none).
-    ``check_folder``: refuse a folder holding other results first (``check_run_folder``; off for
-    ``reproduce``, which owns its experiment folders)."""
-    with deferred_warnings():
-        scenario = build_scenario(config)
+    ``check_folder``: refuse a folder holding other results first, before the build (whose design
+    warnings would stand beside the refusal; ``check_run_folder``; off for ``reproduce``, which
+    owns its experiment folders)."""
     if check_folder:
         check_run_folder(out, config)
+    with deferred_warnings():
+        scenario = build_scenario(config)
     out = prepare_output_dir(out)
     try:
         scenario, result, metrics = simulate_config(config, scenario)
