@@ -312,3 +312,30 @@ def test_a_log_that_ends_in_nan_has_not_recovered():
     assert recovery_time(t, e, 0.1, 10 * RES) is None
     e[t >= 0.2] = 0.0
     assert recovery_time(t, e, 0.1, 10 * RES) == pytest.approx(0.1, abs=1e-12)
+
+
+def test_a_fault_run_marks_each_fault_start_and_the_fault_flag():
+    """A control engineer's trial: a stuck-encoder run's figures marked the disturbance step but
+    nothing of the fault. Each configured fault starting within the log and the time the flag rose
+    (metrics' fault_flag_time_s) are now vertical lines on every panel, named in the legend; a
+    fault after the end of the log is not marked."""
+    from multirate_arm.diagrams.outputs.runner import fault_detection
+
+    c = columns(t_final=2.0)
+    c["residual1"], c["fault_flag"] = np.zeros_like(c["t"]), (c["t"] >= 0.604).astype(float)
+    config = load_config("mr_ff_observer", sets=["faults.stuck_t=0.6", "faults.torque_limit_t=0.9",
+                                                 "faults.noise_t=5.0"])
+    marks = figure_marks(config, c)
+    assert marks.faults == ((0.6, "motor1 encoder stuck"), (0.9, "torque limit drops to [60, 20] N m"))
+    assert marks.fault_flag == fault_detection(config, c)["fault_flag_time_s"] == 0.604
+    fig = plotting.plot_control(c, "r", marks)
+    for ax in _main_axes(fig):
+        assert {0.6, 0.9, 0.604} <= _vertical_lines(ax)
+    legend = [text.get_text() for text in fig.legends[0].get_texts()]
+    assert {"fault: motor1 encoder stuck (t = 0.6 s)", "fault: torque limit drops to [60, 20] N m (t = 0.9 s)",
+            "fault flag raised (t = 0.604 s)"} <= set(legend)
+    plotting.plt.close(fig)
+    # no fault configured, no flag raised: nothing marked
+    c["fault_flag"][:] = 0
+    marks = figure_marks(load_config("mr_ff_observer"), c)
+    assert marks.faults == () and marks.fault_flag is None

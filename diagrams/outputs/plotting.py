@@ -1,7 +1,8 @@
 """Figures of a run in the paper's manner (PNG and SVG), from the logged columns.
 
 Every time plot can mark the run's events (``Marks``): the disturbance step, the end of the
-move and, on error plots, the frame instants i·T_l; a diverged run's figures say so in red.
+move, the configured faults' starts, the fault flag and, on error plots, the frame instants
+i·T_l; a diverged run's figures say so in red.
 Counts axes are link-encoder counts (``link_resolution`` rad per count, DESIGN §2).
 """
 
@@ -34,7 +35,8 @@ class Marks:
     trajectory [s]; frame_period: T_l [s] (error plots); frame_times: the frame instants [s] of a
     run whose frame period changes along the path (a sampling schedule, §9), in place of
     frame_period; diverged: the red annotation of a diverged run, e.g.
-    ``"diverged at t = 0.41 s: q1 = 20.1 exceeds 20"``, with diverged_at [s].
+    ``"diverged at t = 0.41 s: q1 = 20.1 exceeds 20"``, with diverged_at [s]; faults: the
+    configured faults' starts as (t [s], what) pairs; fault_flag: when the fault flag rose [s].
     """
 
     disturbance_on: float | None = None
@@ -43,6 +45,8 @@ class Marks:
     diverged: str | None = None
     diverged_at: float | None = None
     frame_times: tuple | None = None
+    faults: tuple = ()
+    fault_flag: float | None = None
 
 
 NO_MARKS = Marks()
@@ -59,13 +63,19 @@ def save(fig, path_stem: Path, formats=("png",)) -> list[Path]:
 
 
 def _mark_events(ax, marks: Marks) -> None:
-    """Vertical lines at the disturbance step, the end of the move and a divergence."""
+    """Vertical lines at the disturbance step, the end of the move, the faults' starts, the fault
+    flag and a divergence."""
     if marks.disturbance_on is not None:
         ax.axvline(marks.disturbance_on, color="tab:purple", ls="--", lw=0.9, alpha=0.8,
                    label=f"disturbance step (t = {marks.disturbance_on:g} s)")
     if marks.move_end is not None:
         ax.axvline(marks.move_end, color="0.45", ls=":", lw=1.1,
                    label=f"end of the move (t = {marks.move_end:g} s)")
+    for at, what in marks.faults:
+        ax.axvline(at, color="tab:brown", ls="-.", lw=1.1, label=f"fault: {what} (t = {at:g} s)")
+    if marks.fault_flag is not None:
+        ax.axvline(marks.fault_flag, color="tab:olive", ls="--", lw=1.1,
+                   label=f"fault flag raised (t = {marks.fault_flag:g} s)")
     if marks.diverged_at is not None:
         ax.axvline(marks.diverged_at, color=DIVERGED_COLOR, lw=1.2, label="diverged (log ends)")
 

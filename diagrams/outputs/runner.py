@@ -145,7 +145,7 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
     flag = columns["fault_flag"] > 0.5
     t = columns["t"]
     first = np.flatnonzero(flag)
-    out = {"fault_flag_time_s": mx.seconds(t[first[0]]) if first.size else None,
+    out = {"fault_flag_time_s": fault_flag_time(columns),
            "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
     f = config.faults
     starts = [t for t in (f.stuck_t, f.glitch_t, f.noise_t, f.torque_limit_t) if t >= 0]
@@ -166,6 +166,24 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
                           f"{healthy:.3g} counts before the fault; faults.residual_threshold_counts = "
                           f"{f.residual_threshold_counts:g})", RuntimeWarning, stacklevel=2)
     return out
+
+
+def fault_flag_time(columns: dict) -> float | None:
+    """When the logged fault flag first rose [s] (None: it did not, or no flag is logged)."""
+    first = np.flatnonzero(np.asarray(columns.get("fault_flag", [])) > 0.5)
+    return mx.seconds(columns["t"][first[0]]) if first.size else None
+
+
+def fault_starts(config: ScenarioConfig, t_last: float) -> tuple:
+    """The configured faults that start within the log (faults.*_t in [0, t_last]), as
+    (t [s], what) pairs in time order, for the figures' marks."""
+    f = config.faults
+    limit = ", ".join(f"{v:g}" for v in f.torque_limit)
+    events = ((f.stuck_t, f"{f.stuck_channel} encoder stuck"),
+              (f.glitch_t, f"{f.glitch_channel} encoder glitch of {f.glitch_counts:g} counts"),
+              (f.noise_t, f"encoder noise of {f.noise_counts:g} counts"),
+              (f.torque_limit_t, f"torque limit drops to [{limit}] N m"))
+    return tuple(sorted((float(t), what) for t, what in events if 0 <= t <= t_last))
 
 
 def add_reference_columns(columns: dict, trajectory) -> None:
@@ -194,8 +212,9 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
     """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
 
     The disturbance step when its torque is non-zero and t_on lies within the log, the
-    trajectory's end time when the reference moves, the frame period T_l = N T_s, and a
-    diverged run's one-line reason as ``"diverged at t = … s: <reason>"``.
+    trajectory's end time when the reference moves, the frame period T_l = N T_s, the starts of
+    the configured faults within the log and the time the fault flag rose (metrics'
+    fault_flag_time_s), and a diverged run's one-line reason as ``"diverged at t = … s: <reason>"``.
     """
     from .plotting import Marks
 
@@ -229,7 +248,7 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
             schedule = Schedule.from_entries(metrics["schedule"], metrics["base_tick_s"])
             frame_times = tuple(schedule.frame_instants(t_last + 1e-9) * schedule.base_tick)
     return Marks(disturbance_on=t_on, move_end=move_end, frame_period=frame_period, diverged=text, diverged_at=at,
-                 frame_times=frame_times)
+                 frame_times=frame_times, faults=fault_starts(config, t_last), fault_flag=fault_flag_time(columns))
 
 
 #: the changed keys a run's caption names first (which arm: the rest may not fit)
