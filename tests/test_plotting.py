@@ -339,3 +339,27 @@ def test_a_fault_run_marks_each_fault_start_and_the_fault_flag():
     c["fault_flag"][:] = 0
     marks = figure_marks(load_config("mr_ff_observer"), c)
     assert marks.faults == () and marks.fault_flag is None
+
+
+def test_each_joint_panel_marks_its_own_end_of_the_move():
+    """A control engineer's trial: with trajectory.duration = [0.6, 0.8] joint 1's panels marked the
+    end of the move at 0.9 s (joint 2's end) though joint 1 stopped at 0.7 s. Each joint's panels
+    now mark its own end, named per joint; joints that end together keep the one shared mark."""
+    c = columns(t_final=2.0)
+    marks = figure_marks(load_config("mr_ff_observer", sets=["trajectory.duration=[0.6,0.8]"]), c)
+    assert marks.move_end == pytest.approx(0.9) and marks.joint_move_ends == pytest.approx((0.7, 0.9))
+    fig = plotting.plot_angles(c, "r", RES, marks)
+    axes = _main_axes(fig)   # the angles of joints 1 and 2, then their estimation errors
+    assert len(axes) == 4
+    for ax, own, other in zip(axes, (0.7, 0.9, 0.7, 0.9), (0.9, 0.7, 0.9, 0.7)):
+        lines = _vertical_lines(ax)
+        assert any(np.isclose(x, own) for x in lines) and not any(np.isclose(x, other) for x in lines)
+    legend = {text.get_text() for text in fig.legends[0].get_texts()}
+    assert {"end of joint 1's move (t = 0.7 s)", "end of joint 2's move (t = 0.9 s)"} <= legend
+    plotting.plt.close(fig)
+    shared = figure_marks(load_config("mr_ff_observer"), c)
+    fig = plotting.plot_error(c, "r", RES, shared)
+    legend = [text.get_text() for text in fig.legends[0].get_texts()]
+    assert legend.count("end of the move (t = 1.1 s)") == 1 and not any("joint" in label for label in legend)
+    assert all(1.1 in _vertical_lines(ax) for ax in _main_axes(fig))
+    plotting.plt.close(fig)

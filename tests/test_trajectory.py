@@ -77,6 +77,14 @@ def test_waypoints_rest_at_each_waypoint():
     mid = tr.evaluate(np.array([0.25, 1.0, 1.75]), 0)[0]
     np.testing.assert_allclose(mid, (pos[:-1] + pos[1:]) / 2, atol=1e-14)
     np.testing.assert_allclose(tr.breaks, times)
+    # joint 1 rests at 0.5 from t = 1.5 s on: its own move ends there, joint 2's at 2 s
+    assert tr.joint_ends == (1.5, 2.0) and tr.t_end == 2.0
+
+
+def test_each_joint_ends_its_own_move():
+    """The end of each joint's last moving segment (the figures mark it on that joint's panels);
+    a joint that does not move has none."""
+    assert rest_to_rest([0, 0, 0], [1, 0.5, 0], [0.1, 0.1, 0.0], [0.6, 0.8, 2.0]).joint_ends == (0.7, 0.9, None)
 
 
 def test_vectorized_and_fast():

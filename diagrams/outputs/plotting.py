@@ -1,8 +1,8 @@
 """Figures of a run in the paper's manner (PNG and SVG), from the logged columns.
 
 Every time plot can mark the run's events (``Marks``): the disturbance step, the end of the
-move, the configured faults' starts, the fault flag and, on error plots, the frame instants
-i·T_l; a diverged run's figures say so in red.
+move (on a joint's panels that joint's own), the configured faults' starts, the fault flag
+and, on error plots, the frame instants i·T_l; a diverged run's figures say so in red.
 Counts axes are link-encoder counts (``link_resolution`` rad per count, DESIGN §2).
 """
 
@@ -36,7 +36,9 @@ class Marks:
     run whose frame period changes along the path (a sampling schedule, §9), in place of
     frame_period; diverged: the red annotation of a diverged run, e.g.
     ``"diverged at t = 0.41 s: q1 = 20.1 exceeds 20"``, with diverged_at [s]; faults: the
-    configured faults' starts as (t [s], what) pairs; fault_flag: when the fault flag rose [s].
+    configured faults' starts as (t [s], what) pairs; fault_flag: when the fault flag rose [s];
+    joint_move_ends: each joint's own end of the move [s] (None: a joint that does not move),
+    marked on that joint's panels in place of move_end (the whole move's end).
     """
 
     disturbance_on: float | None = None
@@ -47,6 +49,7 @@ class Marks:
     frame_times: tuple | None = None
     faults: tuple = ()
     fault_flag: float | None = None
+    joint_move_ends: tuple | None = None
 
 
 NO_MARKS = Marks()
@@ -62,15 +65,20 @@ def save(fig, path_stem: Path, formats=("png",)) -> list[Path]:
     return paths
 
 
-def _mark_events(ax, marks: Marks) -> None:
-    """Vertical lines at the disturbance step, the end of the move, the faults' starts, the fault
-    flag and a divergence."""
+def _mark_events(ax, marks: Marks, joint: int | None = None) -> None:
+    """Vertical lines at the disturbance step, the end of the move (with ``joint``, the index of
+    the panel's joint, that joint's own end), the faults' starts, the fault flag and a divergence."""
     if marks.disturbance_on is not None:
         ax.axvline(marks.disturbance_on, color="tab:purple", ls="--", lw=0.9, alpha=0.8,
                    label=f"disturbance step (t = {marks.disturbance_on:g} s)")
-    if marks.move_end is not None:
-        ax.axvline(marks.move_end, color="0.45", ls=":", lw=1.1,
-                   label=f"end of the move (t = {marks.move_end:g} s)")
+    end, label = marks.move_end, "end of the move"
+    ends = marks.joint_move_ends
+    if joint is not None and ends is not None:
+        end = ends[joint]
+        if len(set(ends)) > 1:   # the joints end at different times: each panel its joint's own
+            label = f"end of joint {joint + 1}'s move"
+    if end is not None:
+        ax.axvline(end, color="0.45", ls=":", lw=1.1, label=f"{label} (t = {end:g} s)")
     for at, what in marks.faults:
         ax.axvline(at, color="tab:brown", ls="-.", lw=1.1, label=f"fault: {what} (t = {at:g} s)")
     if marks.fault_flag is not None:
@@ -199,7 +207,7 @@ def plot_open_loop(columns: dict, title: str, marks: Marks = NO_MARKS):
         ax.set_ylabel("applied torque τ [N m]")
         ax.set_xlabel("time [s]")
         for ax in axes[:, j]:
-            _mark_events(ax, marks)
+            _mark_events(ax, marks, j)
     _suptitle(fig, title, marks, HEADLINES["response"])
     _figure_legend(fig, list(axes.flat))
     return fig
@@ -249,7 +257,7 @@ def plot_angles(columns: dict, title: str, link_resolution: float | None = None,
         ax.plot(t, columns[f"q{i}"], color="C0", lw=1.2, label="true $q$")
         if estimated:
             ax.plot(t, columns[f"q{i}_hat"], "--", color="C1", lw=1.0, label=r"estimated $\hat q$")
-        _mark_events(ax, marks)
+        _mark_events(ax, marks, j)
         ax.set_title(f"joint {i}")
         ax.set_ylabel(f"link angle $q_{i}$ [rad]")
         used.append(ax)
@@ -257,7 +265,7 @@ def plot_angles(columns: dict, title: str, link_resolution: float | None = None,
             ax = axes[1, j]
             est = columns[f"q{i}_hat"] - columns[f"q{i}"]
             ax.plot(t, est, color="C1", lw=0.9, label=r"estimation error $\hat q - q$")
-            _mark_events(ax, marks)
+            _mark_events(ax, marks, j)
             _frame_ticks(ax, t, marks)
             ax.set_title(f"joint {i}: estimation error, max |q̂ − q| = {np.nanmax(np.abs(est)):.3g} rad", fontsize=9)
             ax.set_ylabel(rf"estimation error $\hat q_{i} - q_{i}$ [rad]")
@@ -280,7 +288,7 @@ def plot_control(columns: dict, title: str, marks: Marks = NO_MARKS):
             ax.step(t, columns[f"uff{i}"], where="post", color="C2", lw=1.0, label="feedforward $u_{ff}$")
         if f"ufb{i}" in columns:
             ax.step(t, columns[f"ufb{i}"], where="post", color="C3", lw=1.0, label="feedback $u_{fb}$")
-        _mark_events(ax, marks)
+        _mark_events(ax, marks, j)
         ax.set_title(f"joint {i}")
         ax.set_ylabel(f"torque $\\tau_{i}$ [N m] (link side)")
         used.append(ax)
@@ -310,7 +318,7 @@ def plot_error(columns: dict, title: str, link_resolution: float, marks: Marks =
         e = columns[f"q{i}_ref"] - columns[f"q{i}"]
         ax.plot(t, e, color="C0", lw=1.0, label="tracking error $q_d - q$")
         _mark_frames(ax, t, e, marks)
-        _mark_events(ax, marks)
+        _mark_events(ax, marks, j)
         if marks.disturbance_on is not None:
             band = RECOVERY_COUNTS * link_resolution
             for sign in (1, -1):
@@ -339,7 +347,7 @@ def plot_error_overlay(runs: dict, title: str, link_resolution: float, marks: Ma
             ax.semilogy(c["t"], np.maximum(e, 1e-12), ls=styles[k % len(styles)], color=f"C{k}", lw=0.9, label=name)
         ax.axhline(RECOVERY_COUNTS * link_resolution, color="k", ls=":", lw=1,
                    label=f"{RECOVERY_COUNTS} link-encoder counts")
-        _mark_events(ax, marks)
+        _mark_events(ax, marks, j)
         _frame_ticks(ax, next(iter(runs.values()))["t"], marks)
         ax.set_ylim(bottom=max(1e-8, ax.get_ylim()[0]))
         ax.set_title(f"joint {i}")

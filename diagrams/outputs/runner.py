@@ -212,9 +212,10 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
     """The events marked on a run's time plots (``plotting.Marks``), from the configuration.
 
     The disturbance step when its torque is non-zero and t_on lies within the log, the
-    trajectory's end time when the reference moves, the frame period T_l = N T_s, the starts of
-    the configured faults within the log and the time the fault flag rose (metrics'
-    fault_flag_time_s), and a diverged run's one-line reason as ``"diverged at t = … s: <reason>"``.
+    trajectory's end time when the reference moves (and each joint's own, for its panels), the
+    frame period T_l = N T_s, the starts of the configured faults within the log and the time the
+    fault flag rose (metrics' fault_flag_time_s), and a diverged run's one-line reason as
+    ``"diverged at t = … s: <reason>"``.
     """
     from .plotting import Marks
 
@@ -222,14 +223,16 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
     t_last = float(t[-1]) if len(t) else 0.0
     d = config.disturbance
     t_on = float(d.t_on) if any(d.torque) and 0 <= d.t_on <= t_last else None
-    move_end = None
+    move_end = joint_ends = None
     if "q1_ref" in columns:
         refs = [columns[n] for n in columns if n.endswith("_ref")]
         if any(np.ptp(r) > 0 for r in refs):
             from ..wiring.controllers import make_trajectory
 
-            end = make_trajectory(config).t_end
-            move_end = end if end <= t_last else None
+            trajectory = make_trajectory(config)
+            move_end, *joint_ends = (e if e is not None and e <= t_last else None
+                                     for e in (trajectory.t_end, *trajectory.joint_ends))
+            joint_ends = tuple(joint_ends)
     Ts, N = config.timing.Ts, config.timing.N
     text = at = None
     if diverged is not None:  # "simulation diverged|failed at t = T s: reason" (simulation.run)
@@ -248,7 +251,8 @@ def figure_marks(config: ScenarioConfig, columns: dict, diverged: str | None = N
             schedule = Schedule.from_entries(metrics["schedule"], metrics["base_tick_s"])
             frame_times = tuple(schedule.frame_instants(t_last + 1e-9) * schedule.base_tick)
     return Marks(disturbance_on=t_on, move_end=move_end, frame_period=frame_period, diverged=text, diverged_at=at,
-                 frame_times=frame_times, faults=fault_starts(config, t_last), fault_flag=fault_flag_time(columns))
+                 frame_times=frame_times, joint_move_ends=joint_ends, faults=fault_starts(config, t_last),
+                 fault_flag=fault_flag_time(columns))
 
 
 #: the changed keys a run's caption names first (which arm: the rest may not fit)

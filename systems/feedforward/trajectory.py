@@ -140,6 +140,12 @@ class PolynomialTrajectory:
         return float(max(b[-1] for b in self._breaks))
 
     @property
+    def joint_ends(self) -> tuple:
+        """Per joint, the end [s] of its last segment that moves it (None: the joint does not move)."""
+        return tuple(float(b[1:][dy != 0][-1]) if np.any(dy != 0) else None
+                     for b, dy in zip(self._breaks, self._dy))
+
+    @property
     def breaks(self) -> np.ndarray:
         """Sorted union of all joints' breaks (where some derivative of order > r jumps)."""
         return np.unique(np.concatenate(self._breaks))
