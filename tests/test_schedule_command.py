@@ -95,3 +95,40 @@ def test_a_schedule_row_starting_after_the_end_is_warned_about():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         _warn_events_after_the_end(inside)
+
+
+@pytest.mark.parametrize("rows, message", [
+    ("[[0.0, -0.002, 4]]", "timing.schedule[0] sub-period = -0.002: must be > 0"),
+    ("[[0.0, 0.002, 4], [0.1, 0.004, 4]]", "timing.schedule[1] switch time 0.1 s is not a frame boundary"),
+])
+def test_a_bad_given_schedule_is_the_one_line_error_simulate_gives(tmp_path, capsys, rows, message):
+    """A control engineer's trial: the command printed the automatic schedule and exited 0 whatever
+    timing.schedule held, rows simulate refuses included; it now checks them as simulate does."""
+    out = tmp_path / "bad"
+    assert main(["schedule", "mr_ff_observer", "--out", str(out), "--set", f"timing.schedule={rows}"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"multirate-arm: error: {message}") and err.count("\n") == 1
+    assert not out.exists()
+    assert main(["simulate", "mr_ff_observer", "--out", str(tmp_path / "run"), "--set", f"timing.schedule={rows}"]) == 2
+    assert capsys.readouterr().err == err
+
+
+def test_a_given_schedule_is_shown_as_given(tmp_path, capsys):
+    """Rows in timing.schedule: the command shows that schedule (rows, updates, figure), not the
+    automatic one, and says so; the automatic design's predictions are not given for it."""
+    out = tmp_path / "given"
+    rows = [[0.0, 0.002, 4], [0.096, 0.004, 4]]
+    assert main(["schedule", "mr_ff_observer", "--out", str(out), "--set", f"timing.schedule={rows}"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[:3] == ['the schedule given in timing.schedule (timing.schedule = "auto" shows the automatic one):',
+                           "from t = 0 s: T_s = 2 ms, N = 4", "from t = 0.096 s: T_s = 4 ms, N = 4"]
+    info = json.loads((out / "schedule.json").read_text())
+    assert info["source"] == "timing.schedule" and info["schedule"] == rows
+    assert "predicted_max_error_rad" not in info
+    # 2 ms x 4 up to 0.096 s, then 4 ms x 4, over the 2 s run: frames, sub-samples, observer, servo
+    per_s = ((1 / 0.008 + 3 / 0.002) * 0.096 + (1 / 0.016 + 3 / 0.004) * (2.0 - 0.096)) / 2.0
+    assert info["controller_updates_per_s"] == pytest.approx(per_s)
+    from multirate_arm.diagrams.cli import make_parser
+
+    text = " ".join(make_parser()._subparsers._group_actions[0].choices["schedule"].format_help().split())
+    assert "With a list of [t, T_s, N] rows in timing.schedule it shows that schedule instead" in text
