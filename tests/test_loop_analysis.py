@@ -378,3 +378,57 @@ def test_a_new_analysis_replaces_an_earlier_one_of_another_configuration(tmp_pat
     capsys.readouterr()
     assert main(["analyze", "mr_ff_observer", "--out", str(run), "--set", "timing.Ts=0.004"]) == 2
     assert "holds a run of another configuration" in capsys.readouterr().err
+
+
+def test_an_unstable_loop_is_given_no_margins_and_the_phase_reads_against_minus_180(tmp_path, capsys):
+    """A control engineer's trial on mr_ff_link_encoder (its stuck loop ρ = 1.0004): the disk margin
+    "α = 0.057, gains [0.946, 1.060]" was printed for the unstable loop; loop_gain.png's phase ran
+    from +180° upward with no −180° line; poles.png did not say which held arm it shows. Now the
+    unstable plant has no margins (printout, JSON, figures), the phase starts in (−360°, 0] beside
+    the −180° + k·360° lines, and the poles' legend and footnote name the stuck arm."""
+    from matplotlib import pyplot as plt
+
+    from multirate_arm.diagrams.studies import analysis as an
+
+    out = tmp_path / "an"
+    assert main(["analyze", "mr_ff_link_encoder", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    info = json.loads((out / "analysis.json").read_text())
+    stuck, free = info["plants"]["stuck"], info["plants"]["free"]
+    assert not stuck["stable"] and stuck["spectral_radius"] > 1
+    assert stuck["channel_margins"] is None and stuck["disk_margin"] is None and stuck["margins_note"] == an.NO_MARGINS
+    assert free["stable"] and len(free["channel_margins"]) == 2 and "margins_note" not in free
+    stuck_lines = text.split("  stuck plant")[1].splitlines()
+    assert stuck_lines[1] == f"    {an.NO_MARGINS}" and not stuck_lines[2].startswith("    ")
+    assert text.count("disk margin") == 1     # the free plant's only
+
+    _, analyses = an.analyze_config(load_config("mr_ff_link_encoder"))
+    fig = an._plot_loop_gain(analyses, "t", 2e-3)
+    mag, phase = fig.axes
+    curves = [line for line in phase.get_lines() if len(line.get_xdata()) > 2]
+    assert len(curves) == 4 and all(-360 < line.get_ydata()[0] <= 0 for line in curves)
+    levels = {float(line.get_ydata()[0]) for line in phase.get_lines() if len(line.get_xdata()) == 2
+              and line.get_ydata()[0] == line.get_ydata()[1]}
+    lowest = min(float(line.get_ydata().min()) for line in curves)
+    assert -180.0 in levels and all((level + 180) % 360 == 0 for level in levels)
+    assert min(levels) - 360 < lowest                      # every crossing level the phase reaches
+    assert "−180° + k·360° (phase crossovers)" in [t.get_text() for t in phase.get_legend().get_texts()]
+    labels = [t.get_text() for t in mag.get_legend().get_texts()]
+    assert "0 dB (gain crossovers)" in labels
+    assert labels.count("channel 1, stuck plant (closed loop unstable: no margins)") == 1
+    plt.close(fig)
+    fig = an._plot_poles(analyses, "t")
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert f"closed loop, stuck arm (full Coulomb slope DC/ε) (ρ = {stuck['spectral_radius']:.4f}, UNSTABLE)" in legend
+    assert any("closed_loop_spectral_radius_stuck" in t.get_text() for t in fig.texts)
+    plt.close(fig)
+
+
+def test_the_phase_starts_in_the_turn_below_zero():
+    from multirate_arm.diagrams.studies.analysis import phase_deg
+
+    for start in (-400.0, -360.0, -10.0, 0.0, 90.0, 180.0, 560.0):
+        turn = np.exp(1j * np.radians(start + np.linspace(0, 300, 50)))
+        phase = phase_deg(turn)
+        assert -360 < phase[0] <= 1e-9 and np.exp(1j * np.radians(phase[0])) == pytest.approx(turn[0])
+        np.testing.assert_allclose(np.diff(phase), 300 / 49, rtol=1e-9)

@@ -16,7 +16,9 @@ T_s (``systems/models/loop_analysis.py`` has the equations). Two plants:
 
 Written to DIR (all or nothing): ``analysis.json`` (poles, spectral radii, margins with their
 crossover frequencies, the design period), ``poles.png``, ``sensitivity.png`` (singular values
-of S and T up to Nyquist), ``loop_gain.png`` (each channel's loop with the others closed).
+of S and T up to Nyquist), ``loop_gain.png`` (each channel's loop with the others closed). A
+plant whose closed loop is unstable (ρ ≥ 1) has no stability margins: none are given for it
+(``channel_margins`` and ``disk_margin`` null, ``margins_note`` says why), printed or drawn.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from multirate_arm.systems.errors import UserInputError
+from multirate_arm.systems.models.loop_analysis import spectral_radius as la_spectral_radius
 
 from .. import config as cfg
 from ..schema import ScenarioConfig
@@ -34,6 +37,15 @@ from ..wiring.simulation import controller_system
 
 #: feedback kinds analyze linearizes
 ANALYZED = ("lqr", "passivity")
+
+#: what each analysed plant is, for the figures (metrics.json's closed_loop_spectral_radius_stuck
+#: of a rest design is the worst over the held arms, REST_SLOPES of the slope; the stuck arm here
+#: is the full slope)
+PLANTS = {"free": "free arm (viscous dampings)", "stuck": "stuck arm (full Coulomb slope DC/ε)"}
+
+#: the printout's and analysis.json's word for an unstable plant in place of its margins
+NO_MARGINS = ("no stability margins: the closed loop is unstable (ρ ≥ 1), so there is no stable loop whose "
+              "distance to instability a margin would measure")
 
 
 def add_arguments(p) -> None:
@@ -138,23 +150,27 @@ def analyze_config(config: ScenarioConfig, scenario=None) -> tuple[dict, dict]:
         s_max = np.linalg.svd(a.S, compute_uv=False)[:, 0]
         t_max = np.linalg.svd(a.T, compute_uv=False)[:, 0]
         ks, kt = int(np.argmax(s_max)), int(np.argmax(t_max))
+        stable = radius < 1
         results[name] = {
             "design": fb["designs"][name],
             "closed_loop_poles": _complex_list(poles),
             # κ_i = 1/|y_iᴴ x_i| (unit left/right eigenvectors): pole i is known to about κ_i·ε·‖A_cl‖
             "closed_loop_pole_condition": kappa.tolist(),
             "spectral_radius": radius,
-            "stable": radius < 1,
-            "margins_apply": radius < 1,   # margins of an unstable loop describe its Nyquist curve only
+            "stable": stable,
+            "margins_apply": stable,
             "compensator_poles": _complex_list(comp.poles),
             "compensator_spectral_radius": la.spectral_radius(comp.A),
-            "channel_margins": [{"channel": i + 1, **_margins_json(m)} for i, m in enumerate(a.channel_margins)],
+            "channel_margins": [{"channel": i + 1, **_margins_json(m)} for i, m in enumerate(a.channel_margins)]
+            if stable else None,
             "disk_margin": {"alpha": a.disk_margin, "frequency_hz": a.disk_margin_omega * hz,
-                            **_json_safe(la.disk_margin_bounds(a.disk_margin))},
+                            **_json_safe(la.disk_margin_bounds(a.disk_margin))} if stable else None,
             "peak_sensitivity_dB": 20 * math.log10(s_max[ks]), "peak_sensitivity_hz": float(a.omega[ks] * hz),
             "peak_complementary_sensitivity_dB": 20 * math.log10(t_max[kt]),
             "peak_complementary_sensitivity_hz": float(a.omega[kt] * hz),
         }
+        if not stable:
+            results[name]["margins_note"] = NO_MARGINS
     info = {
         "scenario": config.scenario.name,
         "period_s": Ts,
@@ -189,8 +205,10 @@ def _plot_poles(analyses: dict, title: str):
         for name, a in analyses.items():
             p = a.closed_loop_poles
             marker, color = styles.get(name, ("s", "C4"))
+            rho = np.max(np.abs(p))
             a_.plot(p.real, p.imag, marker, color=color, ms=8,
-                    label=f"closed loop, {name} plant (ρ = {np.max(np.abs(p)):.4f})")
+                    label=f"closed loop, {PLANTS.get(name, name + ' plant')} (ρ = {rho:.4f}"
+                          f"{'' if rho < 1 else ', UNSTABLE'})")
         a_.set_aspect("equal")
         a_.grid(alpha=0.3)
         a_.set_xlabel("Re z")
@@ -204,7 +222,16 @@ def _plot_poles(analyses: dict, title: str):
     zoom.set_ylim(-0.3, 0.3)
     zoom.set_title("near z = 1")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    if "stuck" in analyses:
+        from ..wiring.controllers import REST_SLOPES
+
+        fig.text(0.5, 0.01, "stuck arm: dampings D + DC/ε, the full slope of the smoothed Coulomb friction at rest; "
+                 "metrics.json's closed_loop_spectral_radius_stuck may be the worst over several held arms\n(slopes "
+                 f"{', '.join(f'{s:g}' for s in REST_SLOPES)} × DC/ε) and then exceed this figure's ρ",
+                 ha="center", va="bottom", fontsize=7)
+        fig.tight_layout(rect=(0, 0.06, 1, 1))
+    else:
+        fig.tight_layout()
     return fig
 
 
@@ -219,8 +246,9 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
                 sv = sv[:, :a.L_in.shape[-1]]
             f = a.omega / (2 * np.pi)
             ls = "-" if name == "free" else "--"
-            ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {name} plant")
-            ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {name} plant")
+            plant = f"{name} plant" + ("" if la_spectral_radius(a.A_cl) < 1 else " (closed loop unstable)")
+            ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {plant}")
+            ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {plant}")
         ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)")
         ax.axhline(0, color="k", lw=0.5)
         ax.set_title(label)
@@ -233,30 +261,44 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
     return fig
 
 
+def phase_deg(loop) -> np.ndarray:
+    """∠ l in degrees along the frequency grid: unwrapped, and shifted by a whole number of turns
+    to start in (−360°, 0], where the −180° crossings (the phase crossovers) are read."""
+    phase = np.degrees(np.unwrap(np.angle(loop)))
+    return phase - 360.0 * np.ceil(phase[0] / 360.0 - 1e-9)
+
+
 def _plot_loop_gain(analyses: dict, title: str, Ts: float):
     import matplotlib.pyplot as plt
 
     from multirate_arm.systems.models.loop_analysis import channel_loops
 
     fig, (mag, phase) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    low, high = -180.0, -180.0
     for name, a in analyses.items():
         loops = channel_loops(a.L_in)
         f = a.omega / (2 * np.pi)
+        stable = la_spectral_radius(a.A_cl) < 1
         for i in range(loops.shape[1]):
             ls = "-" if name == "free" else "--"
             mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), ls, color=f"C{i}",
-                         label=f"channel {i + 1}, {name} plant")
-            phase.semilogx(f, np.degrees(np.unwrap(np.angle(loops[:, i]))), ls, color=f"C{i}")
+                         label=f"channel {i + 1}, {name} plant" + ("" if stable else " (closed loop unstable: no margins)"))
+            angle = phase_deg(loops[:, i])
+            low, high = min(low, angle.min()), max(high, angle.max())
+            phase.semilogx(f, angle, ls, color=f"C{i}")
             m = a.channel_margins[i]
-            if name == "free":     # every crossover of 0 dB; the phase margin's is the filled one
+            if name == "free" and stable:     # every crossover of 0 dB; the phase margin's is the filled one
                 for c in m["gain_crossovers"]:
                     filled = c["omega_rad_s"] == m["gain_crossover_rad_s"]
                     mag.plot(c["omega_rad_s"] / (2 * np.pi), 0, "o", color=f"C{i}", mfc=None if filled else "none")
-    mag.axhline(0, color="k", lw=0.6)
+    mag.axhline(0, color="k", lw=0.6, label="0 dB (gain crossovers)")
+    for k, level in enumerate(np.arange(180.0 * (2 * np.ceil((low + 180) / 360) - 1), high + 1e-9, 360.0)):
+        phase.axhline(level, color="k", lw=0.6, ls="--", label="−180° + k·360° (phase crossovers)" if k == 0 else None)
+    phase.legend(fontsize=7, loc="lower left")
     mag.set_ylabel("|l_i| [dB]")
     mag.set_title("loop gain broken at plant input i, other loops closed (dots: the free arm's gain crossovers;\n"
                   "filled: the one its phase margin is taken at)", fontsize=9)
-    phase.set_ylabel("∠ l_i [deg]")
+    phase.set_ylabel("∠ l_i [deg] (from (−360°, 0])")
     phase.set_xlabel("frequency [Hz]")
     for ax in (mag, phase):
         ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)" if ax is mag else None)
@@ -320,7 +362,8 @@ def summary_lines(info: dict) -> list[str]:
         lines.append(f"  {name} plant{design}: closed-loop spectral radius {r['spectral_radius']:.6f} "
                      f"({'stable' if r['stable'] else 'UNSTABLE'}), compensator's own {r['compensator_spectral_radius']:.4f}")
         if not r["stable"]:
-            lines.append("    (the sampled loop is unstable: the margins below describe its Nyquist curve only)")
+            lines.append(f"    {r['margins_note']}")
+            continue
         for m in r["channel_margins"]:
             pm = "none" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_hz']:.3g} Hz"
             lines.append(f"    channel {m['channel']}: gain margins {gain_margin_text(m)}, phase margin {pm}")
