@@ -39,8 +39,8 @@ def test_feedforward_alone_is_counted_within_the_bound_not_stable(tmp_path, caps
         args += ["--set", s]
     assert main(args) == 0
     line = capsys.readouterr().out.splitlines()[3]
-    assert line.startswith("2/2 within the bound (finished, link error below 0.05 rad; no feedback, no loop to be "
-                           "stable), median max error over the 2 finished draws ")
+    assert line.startswith("2/2 within the bound (finished, link error below 0.05 rad on every joint; no feedback, no "
+                           "loop to be stable); max error over the 2 finished draws (both joints): median ")
     assert json.loads((out / "summary.json").read_text())["closed_loop"] is False
 
 
@@ -59,9 +59,10 @@ def test_montecarlo_command_writes_one_row_per_draw(tmp_path, capsys):
     assert listed[:3] == [str(out / n) for n in ("montecarlo.csv", "summary.json", "montecarlo.png")]
     assert sorted(listed[:3]) == sorted(str(p) for p in out.iterdir())
     summary = json.loads((out / "summary.json").read_text())
-    assert listed[3] == (f"3/3 stable (finished, link error below 0.05 rad), median max error over the 3 finished "
-                         f"draws {summary['median_max_error_rad']:.3g} rad, "
-                         f"worst {summary['worst_max_error_rad']:.3g} rad (both joints)")
+    assert listed[3] == mc.summary_line(summary)
+    assert listed[3].startswith("3/3 stable (finished, link error below 0.05 rad on every joint)")
+    assert listed[3].endswith(f"max error over the 3 finished draws (both joints): median "
+                              f"{summary['median_max_error_rad']:.3g} rad, worst {summary['worst_max_error_rad']:.3g} rad")
     assert (out / "montecarlo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # one progress line per draw on stderr, then the closing line
     lines = stderr.splitlines()
@@ -238,11 +239,13 @@ def test_settling_time_after_the_move_from_zero_and_from_the_floor():
     assert [mc.settling_time(r) for r in rows] == [0.5, None, 0.3]
     summary = mc.summarize(rows, "mr_ff_observer", 0.1, 0)
     assert summary["median_settling_time_from_floor_s"] == 0.5 and summary["unsettled_at_end_runs"] == 1
-    assert mc.settling_text(summary) == "0.5 s after the move for the median draw; 1 of 3 finished draws not by the end"
+    assert mc.settling_text(summary) == ("the median draw has every joint within 10 counts of its floor from 0.5 s "
+                                         "after the move; 1 of the 3 finished draws does not by the end")
     # half of the draws never settled: no median time, and the text says how many (not "most")
     half = mc.summarize(rows[:2], "mr_ff_observer", 0.1, 0)
     assert half["median_settling_time_from_floor_s"] is None
-    assert mc.settling_text(half) == "no median: 1 of 2 finished draws not by the end"
+    assert mc.settling_text(half) == ("no median time, as 1 of the 2 finished draws does not have every joint within "
+                                      "10 counts of its floor by the end")
     # a reference that does not move (disturbance_rejection) has no settling time after a move
     still = {**c, "q1_ref": np.zeros_like(t)}
     assert "rest_settling_time_s" not in rest_metrics(still, move_end, [0.5], res)["joint1"]
@@ -303,3 +306,29 @@ def test_draws_with_a_model_urdf_over_the_generated_arm_perturb_its_link_scales(
     for factors, extra in draw_model_errors(config, 2, 0.1, seed=0):
         drawn = load_config("mr_ff_observer", None, sets + extra)
         np.testing.assert_allclose(drawn.model.inertia_scale, factors["inertia_scale"], rtol=1e-12)
+
+
+def test_the_summary_says_what_stable_means_and_counts_the_stable_draws_that_hunt():
+    """A control engineer's trial (montecarlo mr_ff_observer --runs 4 --spread 0.2 --seed 1): a draw
+    that hunts at rest (std(u_fb) 2.8 N m) was counted "stable" with no other word, and with a failed
+    draw the worst error read "– (a draw failed)". The line now says what stable means, counts the
+    stable draws that do not settle or hunt at rest, gives the worst over the finished draws and
+    names the failed ones (summary.json: stable_hunting_runs, stable_unsettled_runs,
+    worst_finished_max_error_rad; worst_max_error_rad stays None)."""
+    res = 4.5e-6
+
+    def draw(run, error, std, rest_error):
+        return {"run": run, "status": "ok", "stable": True, **{f"joint{j}.max_error_rad": error for j in (1, 2)},
+                **{f"joint{j}.rest_max_error_rad": rest_error for j in (1, 2)},
+                **{f"joint{j}.rest_max_error_from_floor_rad": rest_error for j in (1, 2)},
+                **{f"joint{j}.rest_feedback_torque_std_Nm": std for j in (1, 2)}}
+
+    rows = [draw(0, 1e-3, 0.5, 2 * res), draw(1, 0.022, 2.8, 300 * res), draw(2, 2e-3, 0.3, 40 * res),
+            {"run": 3, "status": "error", "stable": False}]
+    summary = mc.summarize(rows, "mr_ff_observer", 0.2, 1, res)
+    assert (summary["stable_hunting_runs"], summary["stable_unsettled_runs"]) == (1, 2)
+    assert summary["worst_max_error_rad"] is None and summary["worst_finished_max_error_rad"] == 0.022
+    assert mc.summary_line(summary) == (
+        "3/4 stable (finished, link error below 0.05 rad on every joint), of which 2 do not settle at rest "
+        "(within 10 counts of the floor with std(u_fb) <= 2 N m) and 1 hunts (std(u_fb) > 2 N m); max error over "
+        "the 3 finished draws (both joints): median 0.002 rad, worst 0.022 rad; 1 draw failed")

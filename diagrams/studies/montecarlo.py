@@ -7,8 +7,10 @@ parameter is a vector. The runs go through the sweep's worker pool; ``montecarlo
 row per draw (its factors, status, ``stable`` and every metric), written as results arrive.
 A run is *stable* when it finished without diverging and its link error stayed below
 ``STABLE_ERROR_RAD`` on every joint (for feedforward alone, which has no loop to be stable, the
-summary says "within the bound"; ``closed_loop`` in ``summary.json``). ``summary.json`` holds
-the counts and the median and worst error; ``montecarlo.png`` the distribution: the max link
+summary says "within the bound"; ``closed_loop`` in ``summary.json``); a stable draw may still hunt
+or not settle at rest, which the summary counts beside it (``stable_hunting_runs``,
+``stable_unsettled_runs``). ``summary.json`` holds the counts and the median and worst error (the
+worst over every draw, None when one failed; ``worst_finished_max_error_rad`` over the finished ones); ``montecarlo.png`` the distribution: the max link
 error of every finished draw, per joint, as a strip plot with its median, and where the runs
 reach the rest window each draw's max error at rest in link counts against the at-rest
 criterion (``settled``), the draws that hunt crossed. After a move the summary also counts the draws settled at rest (``settled_runs``,
@@ -241,6 +243,12 @@ def settled(row: dict, count: float, from_floor: bool) -> bool:
         and float(row[f"{j}.rest_feedback_torque_std_Nm"]) <= REST_TORQUE_STD_NM for j in joints)
 
 
+def hunts(row: dict) -> bool:
+    """A finished draw whose feedback torque at rest varies by more than REST_TORQUE_STD_NM on a joint."""
+    return any(k.endswith(".rest_feedback_torque_std_Nm") and v not in (None, "") and float(v) > REST_TORQUE_STD_NM
+               for k, v in row.items())
+
+
 def summarize(rows, scenario: str, spread: float, seed: int, count: float | None = None) -> dict:
     """Counts of stable and settled draws and the max errors. ``settled_runs``: the at-rest
     criterion (``settled``); ``settled_at_floor_runs``: the same around the floor a motor-encoder
@@ -253,10 +261,15 @@ def summarize(rows, scenario: str, spread: float, seed: int, count: float | None
            "stable_runs": int(sum(bool(r["stable"]) for r in rows)),
            "failed_runs": int(sum(r["status"] != "ok" for r in rows)),
            "median_max_error_rad": float(np.median(finite)) if finite else None,
-           "worst_max_error_rad": float(max(worst)) if finite and len(finite) == len(worst) else None}
+           "worst_max_error_rad": float(max(worst)) if finite and len(finite) == len(worst) else None,
+           "worst_finished_max_error_rad": float(max(finite)) if finite else None}
     if count is not None and any(k.endswith(".rest_max_error_rad") for r in rows for k in r):
         out["settled_runs"] = int(sum(settled(r, count, False) for r in rows))
         out["settled_at_floor_runs"] = int(sum(settled(r, count, True) for r in rows))
+        stable = [r for r in rows if r["stable"] and r["status"] == "ok"]
+        # the stable draws that still hunt at rest, and those not settled there (around the floor)
+        out["stable_hunting_runs"] = int(sum(hunts(r) for r in stable))
+        out["stable_unsettled_runs"] = int(sum(not settled(r, count, True) for r in stable))
     done = _finished(rows)
     if any(k.endswith(".rest_settling_time_from_floor_s") for r in done for k in r):
         times = [settling_time(r) for r in done]
@@ -273,12 +286,36 @@ def stable_word(summary: dict) -> str:
 
 
 def settling_text(summary: dict) -> str:
-    """The summary's settling figure in words: the median draw's time after the move and how many
-    draws are not settled by the end (when half or more are not, there is no median time)."""
+    """The summary's settling figure as a sentence: the median draw's time after the move from which
+    every joint stays within 10 counts of its floor, and how many draws are not there by the end
+    (when half or more are not, there is no median time)."""
     median, late = summary["median_settling_time_from_floor_s"], summary["unsettled_at_end_runs"]
     done = summary["runs"] - summary["failed_runs"]
-    where = "no median: " if median is None else f"{median:.3g} s after the move for the median draw; "
-    return where + f"{late} of {done} finished draws not by the end"
+    of = f"{late} of the {done} finished draw{'s' if done != 1 else ''} {'does' if late == 1 else 'do'} not"
+    if median is None:
+        return f"no median time, as {of} have every joint within {REST_COUNTS} counts of its floor by the end"
+    return (f"the median draw has every joint within {REST_COUNTS} counts of its floor from {median:.3g} s "
+            f"after the move; {of} by the end")
+
+
+def summary_line(summary: dict) -> str:
+    """The command's one-line summary: the stable draws and what "stable" means, how many of them
+    still hunt or do not settle at rest, the median and worst max error over the finished draws, and
+    the failed draws."""
+    median, worst = summary["median_max_error_rad"], summary["worst_finished_max_error_rad"]
+    finished, failed = summary["runs"] - summary["failed_runs"], summary["failed_runs"]
+    closed = summary.get("closed_loop", True)
+    line = (f"{summary['stable_runs']}/{summary['runs']} {stable_word(summary)} (finished, link error below "
+            f"{STABLE_ERROR_RAD:g} rad on every joint{'' if closed else '; no feedback, no loop to be stable'})")
+    if closed and "stable_hunting_runs" in summary:
+        unsettled, hunting = summary["stable_unsettled_runs"], summary["stable_hunting_runs"]
+        line += (f", of which {unsettled} {'does' if unsettled == 1 else 'do'} not settle at rest (within "
+                 f"{REST_COUNTS} counts of the floor with std(u_fb) <= {REST_TORQUE_STD_NM:g} N m) and {hunting} "
+                 f"{'hunts' if hunting == 1 else 'hunt'} (std(u_fb) > {REST_TORQUE_STD_NM:g} N m)")
+    joints = {1: "the joint", 2: "both joints"}.get(summary.get("joints", 2), f"all {summary.get('joints')} joints")
+    line += (f"; max error over the {finished} finished draw{'s' if finished != 1 else ''} ({joints}): median "
+             f"{'–' if median is None else f'{median:.3g} rad'}, worst {'–' if worst is None else f'{worst:.3g} rad'}")
+    return line + (f"; {failed} draw{'s' if failed != 1 else ''} failed" if failed else "")
 
 
 def settling_time(row: dict):
@@ -322,20 +359,13 @@ def command(args) -> int:
                              executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None))
     for path in files:
         print(path)
-    median, worst = summary["median_max_error_rad"], summary["worst_max_error_rad"]
-    finished = summary["runs"] - summary["failed_runs"]
-    print(f"{summary['stable_runs']}/{summary['runs']} {stable_word(summary)} (finished, link error below "
-          f"{STABLE_ERROR_RAD:g} rad{'' if summary.get('closed_loop', True) else '; no feedback, no loop to be stable'}), "
-          f"median max error over the {finished} finished draw{'s' if finished != 1 else ''} "
-          f"{'–' if median is None else f'{median:.3g}'} rad, worst "
-          + ("– (a draw failed)" if worst is None else f"{worst:.3g} rad")
-          + {1: " (the joint)", 2: " (both joints)"}.get(summary.get("joints", 2), f" (all {summary.get('joints')} joints)"))
+    print(summary_line(summary))
     if "settled_runs" in summary:
         print(f"at rest: {summary['settled_runs']}/{summary['runs']} within {REST_COUNTS} link counts with std(u_fb) <= "
               f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
               "counts of the floor a wrong model stiffness leaves (motor encoders)")
     if "median_settling_time_from_floor_s" in summary:
-        print(f"settling: every joint within {REST_COUNTS} counts of its floor {settling_text(summary)}")
+        print(f"settling: {settling_text(summary)}")
     failed = summary.get("failed_runs", 0)
     if summary["runs"] and failed == summary["runs"]:   # as sweep: nothing finished is exit status 3
         print(f"multirate-arm: montecarlo: every draw failed ({failed} of {summary['runs']}); their errors are in "
