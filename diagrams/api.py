@@ -87,12 +87,17 @@ def _path_argument(name: str, value, optional: bool = True) -> str | None:
     if value is None and optional:
         return None
     if isinstance(value, (str, os.PathLike)):
+        if os.fspath(value) == "":   # an unset variable: refused before anything runs
+            raise UserInputError(f"{name} = '': empty; give {_path_kind(name, optional)}")
         return os.fspath(value)
     hint = ("; overrides are keyword arguments, e.g. simulate(\"mr_ff_observer\", **{\"timing.Ts\": 0.001})"
             if isinstance(value, dict) else "")
-    what = "a scenario name or a scenario .toml file" if name == "scenario" else \
+    raise UserInputError(f"{name} = {value!r}: must be {_path_kind(name, optional)} (str or pathlib.Path){hint}")
+
+
+def _path_kind(name: str, optional: bool) -> str:
+    return "a scenario name or a scenario .toml file" if name == "scenario" else \
         ("a .toml file" if name == "config_file" else "a folder") + (" or None" if optional else "")
-    raise UserInputError(f"{name} = {value!r}: must be {what} (str or pathlib.Path){hint}")
 
 
 def configure(scenario: str, config_file: str | None = None, **overrides) -> ScenarioConfig:

@@ -231,7 +231,7 @@ def test_a_new_users_api_mistakes_and_conveniences(tmp_path, monkeypatch):
     run = mra.simulate("ptc_linear")
     assert list(run) == run.columns and len(run) == len(run.columns) and dict(run)["t"] is run.t
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(UserInputError, match="out = '': give a folder"):
+    with pytest.raises(UserInputError, match="out = '': empty; give a folder"):
         run.save("")
     with pytest.raises(UserInputError, match="figures = 'no': must be True or False"):
         run.save("runs/x", figures="no")
@@ -282,3 +282,18 @@ def test_a_simulator_driven_from_python_refuses_to_go_back_in_time():
                                                      r"context's t = 0.2 s"):
             sim.AdvanceTo(t)
     assert sim.AdvanceTo(0.3).succeeded() and built.context.get_time() == pytest.approx(0.3)
+
+
+def test_an_empty_path_is_refused_before_anything_runs(monkeypatch):
+    """simulate(out="") (an unset variable) is refused in one line before the run, as the command
+    line refuses --out "" (the run had gone through first)."""
+    from multirate_arm.diagrams.outputs import runner
+
+    def never(config):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(runner, "simulate_config", never)
+    with pytest.raises(mra.UserInputError, match=r"^out = '': empty; give a folder or None$"):
+        mra.simulate("ptc_linear", out="")
+    with pytest.raises(mra.UserInputError, match=r"^config_file = '': empty; give a .toml file or None$"):
+        mra.simulate("ptc_linear", "")

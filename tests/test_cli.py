@@ -119,6 +119,8 @@ def test_scenarios_lists_open_loop(capsys):
     (["simulate", "mr_ff_observer", "--set", "plant.m1=-1"], "plant.m1 = -1: must be a positive number"),
     (["simulate", "ptc_linear", "--set", "trajectory.waypoint_times=[0.1, 0.6]"],
      "trajectory.waypoint_times without trajectory.waypoints"),                 # ignored without a word
+    (["simulate", "ff_only", "--set", "trajectory.waypoints=[[0.0, 0.0]]", "--set", "trajectory.waypoint_times=[0.1, 0.2]"],
+     "trajectory.waypoint_times has 2 values; it needs one time per waypoint (1)"),
     (["simulate", "open_loop", "--config", "a.toml", "--config", "b.toml"], "--config given twice (a.toml and b.toml)"),
     (["sweep", "ptc_linear", "--vary", "timing.Ts=0.002", "--config", "a.toml", "--config", "b.toml"],
      "--config given twice (a.toml and b.toml)"),

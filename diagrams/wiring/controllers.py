@@ -72,7 +72,8 @@ def make_trajectory(config: ScenarioConfig) -> PolynomialTrajectory:
             raise UserInputError(f"trajectory.waypoints[0] = {points[0].tolist()} must equal sim.q0 = {q0}")
         times = np.asarray(tr.waypoint_times, dtype=float)
         if times.shape != (len(points),):
-            raise UserInputError(f"trajectory.waypoint_times needs {len(points)} times, one per waypoint")
+            raise UserInputError(f"trajectory.waypoint_times has {times.size} value{'s' * (times.size != 1)}; it needs "
+                                 f"one time per waypoint ({len(points)})")
         if times[0] < 0:
             raise UserInputError(f"trajectory.waypoint_times[0] = {times[0]}: the trajectory must start at t >= 0")
         return PolynomialTrajectory.through_waypoints(times, points, tr.profile)
