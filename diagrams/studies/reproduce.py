@@ -59,6 +59,9 @@ EXPERIMENTS = [
                ["plant.gravity=true"]),
     Experiment("mr_ff_observer_Ts1ms", "mr_ff_observer", "The flagship at T_s = 1 ms (N = 4)", ["timing.Ts=0.001"]),
     Experiment("mr_ff_observer_Ts4ms", "mr_ff_observer", "The flagship at T_s = 4 ms (N = 4)", ["timing.Ts=0.004"]),
+    Experiment("mr_ff_observer_joint1_alone", "mr_ff_observer",
+               "The flagship with joint 1 moving alone: joint 2 rests under its partly held design (§7.3)",
+               ["trajectory.amplitude=[1.0, 0.0]"]),
     Experiment("mr_ff_observer_table2", "mr_ff_observer",
                "The flagship with Table 2's LQR weights (mapped, §7.1) and the same rest design",
                ['feedback.weights="table2"']),
@@ -78,6 +81,7 @@ EXPERIMENTS = [
 OVERLAY_RUNS = ("mr_ff_observer", "fb_observer", "mr_ff_link_encoder", "passivity_observer")
 #: the runs of the settling table (DESIGN §7.3): the flagship and its variants, disturbance rejection
 SETTLING_RUNS = ("mr_ff_observer", "mr_ff_observer_gravity", "mr_ff_observer_Ts1ms", "mr_ff_observer_Ts4ms",
+                 "mr_ff_observer_joint1_alone",
                  "mr_ff_observer_table2", "mr_ff_observer_single_design", "mr_ff_observer_friction_at_rest",
                  "passivity_observer", "disturbance_rejection_lqr", "disturbance_rejection_lqr_friction", "disturbance_rejection_passivity")
 #: fewer samples than this in a window: no figure for it (a run that ends there)
@@ -108,7 +112,8 @@ def settling_figures(columns: dict, config: ScenarioConfig, metrics: dict) -> di
     if t_on is not None:
         peak = np.abs(e[t >= t_on]).max(axis=0)
         out["peak_over_d_over_k"] = (peak / (np.abs(d) / np.asarray(config.plant.k, float))).tolist()
-    for key in ("closed_loop_spectral_radius_free", "closed_loop_spectral_radius_stuck", "controller_spectral_radius"):
+    for key in ("closed_loop_spectral_radius_free", "closed_loop_spectral_radius_stuck", "controller_spectral_radius",
+                "closed_loop_spectral_radius_partly_held"):
         out[key] = metrics.get(key)
     return out
 
@@ -123,7 +128,7 @@ def settling_table(logs: dict, configs: dict, metrics: dict) -> list[str]:
              f"std of the feedback torque from {CHATTER_FROM:g} s (target ≤ 2 N m), the recovery time "
              "(target ≤ 0.3 s on the flagship, 0.4 s for disturbance rejection) and the spectral radii of "
              "the loop linearized at rest (free arm, motors stuck) and of the compensator with its "
-             "measurement held (DESIGN §7.3).", "",
+             "measurement held, with partly held designs also theirs on their arms (DESIGN §7.3).", "",
              r"| run | move max \|e\| [rad] | peak / (\|d\|/k) | rest max \|e\| [rad] | rest std u_fb [N m] | "
              "recovery [s] | ρ free / stuck / compensator |", "|---|---|---|---|---|---|---|"]
     for name in SETTLING_RUNS:
@@ -132,6 +137,8 @@ def settling_table(logs: dict, configs: dict, metrics: dict) -> list[str]:
         f = settling_figures(logs[name], configs[name], metrics[name])
         radii = " / ".join("–" if f[k] is None else f"{f[k]:.4f}" for k in (
             "closed_loop_spectral_radius_free", "closed_loop_spectral_radius_stuck", "controller_spectral_radius"))
+        if f.get("closed_loop_spectral_radius_partly_held") is not None:   # its partly held designs (§7.3)
+            radii += f"; partly held {f['closed_loop_spectral_radius_partly_held']:.4f}"
         lines.append(f"| {name} | {_per_joint_text(f['move_max_error_rad'])} | {_per_joint_text(f.get('peak_over_d_over_k'), '.2f')} | "
                      f"{_per_joint_text(f['rest_max_error_rad'])} | {_per_joint_text(f['rest_feedback_std_Nm'], '.2f')} | "
                      f"{_per_joint_text(f['recovery_time_s'], '.3f', 'none')} | {radii} |")
