@@ -310,6 +310,71 @@ def test_a_single_joint_move_recovers_from_the_step():
     assert recovery[0] <= 0.3 and recovery[1] is not None and recovery[1] < 1.5, recovery
 
 
+def test_a_pattern_no_partly_held_design_certifies_is_judged_and_warned(monkeypatch):
+    """Where no candidate certifies for a pattern (forced here: every partly held candidate judged
+    1.5), the moving design runs there; the run warns that it does, and its certificate is that
+    of the moving design on the pattern's arms (joint 2 held: 1.0986 at the full slope), so
+    closed_loop_spectral_radius_partly_held is over 1 and warned about, not left out."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    radius = ctl.rest_loop_radius
+    monkeypatch.setattr(ctl, "rest_loop_radius", lambda config, model, obs, servo, slopes=ctl.REST_SLOPES:
+                        1.5 if np.ndim(slopes[0]) else radius(config, model, obs, servo, slopes))
+    config = load_config("mr_ff_observer", None, ["trajectory.amplitude=[1.0, 0.0]"])
+    model = ctl.controller_model(config)
+    with pytest.warns(RuntimeWarning, match=r"no partly held design certifies where joints 2 held: 1.5000"):
+        rest = ctl.rest_design(config, model, ctl.make_trajectory(config))
+    assert rest.partly_held == [] and rest.uncovered == [(False, True)] and set(rest.schedule) == {0, 1}
+    observer = ctl.make_observer(config, model, np.zeros(8), rest=rest)
+    servo = ctl.make_lqr(config, model, "link", rest=rest)
+    figures = ctl.loop_certificates(config, model, observer, servo, "lqr", rest)
+    moving, _ = ctl.loop_compensators(config, model, observer, servo, "lqr")
+    expected = max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
+        ctl.friction_slope_model(config, model, [0.0, s]), 0.002), moving)) for s in ctl.REST_SLOPES)
+    assert figures["closed_loop_spectral_radius_partly_held"] == expected > 1.05
+    assert "controller_spectral_radius_partly_held" not in figures
+    with pytest.warns(RuntimeWarning, match="not certified stable where some joints rest while others move"):
+        ctl.check_certificates(figures, config)
+
+
+def test_the_known_increments_of_a_partly_held_mode_are_its_models():
+    """The observer's known increments w(k) (§4.2) in a partly held mode are those of its own
+    model (the held joints' slope in the damping): the rows of the scheduled table equal the
+    one-model table of that design's model at its slopes, the others the moving design's."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+
+    config = load_config("mr_ff_observer", None, ["trajectory.duration=[1.0, 0.6]"])   # joint 2 held 0.7-1.1 s
+    model = ctl.controller_model(config)
+    trajectory = ctl.make_trajectory(config)
+    rest = ctl.rest_design(config, model, trajectory)
+    compensation = ctl.make_feedforward(config, model, trajectory).compensation
+    table = ctl.rest_known_table(config, model, compensation, rest)
+    K, p = len(table), model.params
+    eps = p.coulomb_velocity
+    schedule = rest.schedule[:K]      # the table's rows past the schedule (after the run) hold no model's
+    table = table[:len(schedule)]
+    for mode, (lin, slope) in enumerate([(ctl.design_model(config, model), 0.0), (rest.model, rest.slope),
+                                         (rest.partly_held[0].model, rest.partly_held[0].slope)]):
+        rows = schedule == mode
+        assert rows.any()
+        alone = compensation.scheduled_interval_response([lin], np.zeros(K, int), [slope * p.vector("DmC") / eps],
+                                                         [slope * p.vector("DrC") / eps])
+        np.testing.assert_array_equal(table[rows], alone[:len(schedule)][rows])
+    assert not np.array_equal(rest.partly_held[0].model.A, ctl.design_model(config, model).A)
+
+
+def test_passivity_partly_held_designs_are_judged_on_the_passivity_loop():
+    """At T_s = 5 ms the LQR loop of the first candidates does not certify with joint 2 held
+    (1.0001) where the passivity loop on the same observer does: passivity's partly held design
+    is chosen on its own loop (it had been on the LQR's, and the moving design then left joint 2
+    1.5e-3 rad off); joint 1 alone stays within 1e-4 rad (measured 2.2e-5)."""
+    _, result, metrics = run("passivity_observer", "timing.Ts=0.005", "trajectory.amplitude=[1.0, 0.0]",
+                             "disturbance.torque=[0.0, 0.0]")
+    assert metrics["closed_loop_spectral_radius_partly_held"] < 1
+    assert np.all(joints(metrics, "max_error_rad") < 1e-4), joints(metrics, "max_error_rad")
+
+
 def test_default_settles_at_4_ms():
     """The at-rest criterion at T_s = 4 ms (measured 3.1e-6 / 1.2e-5 rad, std(u_fb) 0.39 / 0.21 N m)."""
     _, result, _ = run("mr_ff_observer", "timing.Ts=0.004")

@@ -165,6 +165,25 @@ def test_a_single_joint_move_on_a_schedule_settles(tmp_path):
     assert m["controller_spectral_radius"] >= m["controller_spectral_radius_partly_held"]
 
 
+@pytest.mark.parametrize("rows, warned", [
+    ("[[0.0, 0.008, 4]]", "at timing.schedule[0] (T_s = 8 ms) no partly held design certifies with joints 2 held"),
+    ("[[0.0, 0.002, 4], [0.256, 0.008, 4], [1.024, 0.002, 4]]",
+     "at timing.schedule[1] (T_s = 8 ms) no partly held design certifies with joints 2 held"),
+])
+def test_a_given_schedule_without_a_partly_held_design_warns_and_is_judged(rows, warned, capsys, tmp_path):
+    """A user's schedule with a period that has no partly held design (8 ms: no certified rest
+    design there) where joint 2 rests: the moving design runs there, the run warns so (the first
+    row had raised a traceback, the second was silent), and closed_loop_spectral_radius_partly_held
+    is that loop's (over 1) instead of leaving it out."""
+    out = tmp_path / "s"
+    assert main(["simulate", "mr_ff_observer", "--set", "trajectory.amplitude=[1.0, 0.0]", "--set",
+                 "disturbance.torque=[0.0, 0.0]", "--set", f"timing.schedule={rows}", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert warned in err and "where some joints rest while others move: " in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["closed_loop_spectral_radius_partly_held"] > 1
+
+
 def test_pareto_front_and_its_log_log_interpolation():
     from multirate_arm.diagrams.studies.schedule_pareto import front_at, pareto_front
 

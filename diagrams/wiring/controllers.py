@@ -5,6 +5,7 @@ Every function validates the keys it reads and raises ``UserInputError`` on a mi
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -323,6 +324,7 @@ class RestDesign:
     at_rest: np.ndarray     # per sample: every joint's reference at rest
     friction: object = None  # SlopeScheduledRest (feedback.at_rest = "friction"), else None
     partly_held: list = field(default_factory=list)   # PartlyHeldDesign: modes 2, 3, …
+    uncovered: list = field(default_factory=list)     # patterns none certified: the moving design runs there
     modes: np.ndarray | None = None   # per sample: 0 the moving design, 1 this one, m ≥ 2 partly_held[m − 2]
 
     @property
@@ -512,8 +514,11 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
     through (some joints at rest, not all; §7.3): ``variants_at(level, held)``'s first candidate
     certified (``_certified_choice``) on the arms with the held joints at the slopes REST_SLOPES
     and the moving ones free, on the model with the rest design's slope on the held joints and the
-    moving design's on the others (and the moving design's numbers there). A pattern none certifies keeps the moving design, with one
-    warning."""
+    moving design's on the others (and the moving design's numbers there, else the rest design's
+    on every joint); for passivity feedback
+    judged with its own partly held gains (``_passivity_partly_held_radius``). A pattern none
+    certifies keeps the moving design (``rest.uncovered``, judged there by ``loop_certificates``),
+    with one warning."""
     patterns, rows = partly_held_patterns(config, model, trajectory, times)
     modes = rest.at_rest.astype(int)
     s0 = design_slope(config)
@@ -522,10 +527,16 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
         mask = np.array(pattern)
         arms = [np.where(mask, s, 0.0) for s in REST_SLOPES]
         level = np.where(mask, rest.slope, s0)
-        choice, tried = _certified_choice(variants_at(level, mask),
-                                          lambda v: rest_loop_radius(config, model, v[0], v[1], arms), margin)
+        if config.feedback.kind == "passivity":
+            radius_of = lambda v: _passivity_partly_held_radius(config, model, v[0], mask, arms)  # noqa: E731
+        else:
+            radius_of = lambda v: rest_loop_radius(config, model, v[0], v[1], arms)  # noqa: E731
+        # the moving joints with the moving design's numbers first, then with the rest design's
+        choice, tried = _certified_choice(itertools.chain(variants_at(level, mask), variants_at(level, None)),
+                                          radius_of, margin)
         if choice is None:
             failed.append(f"joints {_joint_list(mask)} held: {min(r for _, r in tried):.4f}")
+            rest.uncovered.append(pattern)
             continue
         radius = next(r for v, r in tried if v is choice)
         rest.partly_held.append(PartlyHeldDesign(pattern, choice[0], choice[1], choice[2], level, radius))
@@ -537,6 +548,25 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
         warnings.warn(f"feedback.at_rest = \"certified\": no partly held design certifies where {'; '.join(failed)} "
                       "(spectral radius at best, needs < 1); the moving design runs there", RuntimeWarning, stacklevel=3)
     return rest
+
+
+def _passivity_partly_held_radius(config: ScenarioConfig, model: ControllerModel, observer, held, arms) -> float:
+    """The largest spectral radius, on ``arms``, of the passivity loop a partly held design runs:
+    ``observer`` (an ObserverDesign) with each joint's own gains and rates (``passivity_rest_gains``),
+    linearized at rest at sim.q0 (``passivity_compensator``)."""
+    from types import SimpleNamespace
+
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    fb = config.feedback
+    nj = model.params.num_joints
+    gains, masks = passivity_rest_gains(config, model, [held])
+    controller = PassivityController(model.params, config.timing.Ts, np.zeros((3, 2, nj)), fb.Lambda, fb.KD, fb.KI,
+                                     rest_gains=gains, rest_schedule=[0, 2], rest_link_rates=masks, rates=fb.passivity_rates,
+                                     disturbance_compensation=config.observer.disturbance if fb.disturbance_compensation else None)
+    comp = passivity_compensator(controller, SimpleNamespace(design=observer), config.sim.q0, controller._gains[2])
+    return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, arm),
+                                                                        config.timing.Ts), comp)) for arm in arms)
 
 
 def partly_held_patterns(config: ScenarioConfig, model: ControllerModel, trajectory, times=None):
@@ -925,21 +955,25 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     its held joints at REST_SLOPES, the others free) and controller_spectral_radius_partly_held
     (the controller figure is then the worst of all its designs)."""
     figures = _loop_certificates(config, model, observer, feedback, kind)
-    if rest is None or not rest.partly_held:
+    if rest is None or not (rest.partly_held or rest.uncovered):
         return figures
     from multirate_arm.systems.models import loop_certificates as lc
 
     Ts = config.timing.Ts
     n = observer.design.num_states
     comps = partly_held_compensators(config, model, observer, feedback, kind, rest)
+    moving, _ = loop_compensators(config, model, observer, feedback, kind)
+    # the patterns none certified run the moving design: it is judged there too
+    judged = comps + [(np.array(pattern), moving) for pattern in rest.uncovered]
     figures["closed_loop_spectral_radius_partly_held"] = max(
         lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
             friction_slope_model(config, model, np.where(held, s, 0.0)), Ts), comp))
-        for held, comp in comps for s in REST_SLOPES)
-    figures["controller_spectral_radius_partly_held"] = max(lc.spectral_radius(lc.controller_matrix(comp, n))
-                                                            for _, comp in comps)
-    figures["controller_spectral_radius"] = max(figures["controller_spectral_radius"],
-                                                figures["controller_spectral_radius_partly_held"])
+        for held, comp in judged for s in REST_SLOPES)
+    if comps:
+        figures["controller_spectral_radius_partly_held"] = max(lc.spectral_radius(lc.controller_matrix(comp, n))
+                                                                for _, comp in comps)
+        figures["controller_spectral_radius"] = max(figures["controller_spectral_radius"],
+                                                    figures["controller_spectral_radius_partly_held"])
     return figures
 
 
@@ -1047,7 +1081,9 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> N
                 "passivity: the defaults (feedback.at_rest = \"certified\", the default gains and "
                 "feedback.passivity_rates = \"motor\") pass")
     where = " or ".join(label for key, label in (("closed_loop_spectral_radius_free", "on the free arm"),
-                                                 ("closed_loop_spectral_radius_stuck", "at rest"))
+                                                 ("closed_loop_spectral_radius_stuck", "at rest"),
+                                                 ("closed_loop_spectral_radius_partly_held",
+                                                  "where some joints rest while others move"))
                         if any(b.startswith(key + " ") for b in bad)) or "at rest"
     warnings.warn(f"the feedback design is not certified stable {where}: {', '.join(bad)} ({hint})",
                   RuntimeWarning, stacklevel=2)

@@ -202,6 +202,7 @@ class ScheduledTiming:
     rest: list               # per period: RestDesign or None
     design: np.ndarray       # (K,) modes · period_index + mode
     patterns: list = field(default_factory=list)   # the partly held patterns (controllers.partly_held_patterns)
+    uncovered: list = field(default_factory=list)  # (period, pattern index) running the moving design there
 
     @property
     def modes(self) -> int:
@@ -245,11 +246,17 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
                               RuntimeWarning, stacklevel=2)
     available = np.array([r is not None for r in rest])
     mode = (at_rest & available[period_index]).astype(int)
+    uncovered = []   # (period, pattern) where a partly held pattern lasts and that period has no design for it
     for g, pattern in enumerate(patterns):   # where that period's partly held design for it certified
         designed = np.array([r is not None and any(d.held == pattern for d in r.partly_held) for r in rest])
         mode[(pattern_rows == g) & designed[period_index]] = 2 + g
+        for i in np.unique(period_index[(pattern_rows == g) & ~designed[period_index]]):
+            uncovered.append((int(i), g))
+            warnings.warn(f"feedback.at_rest = \"certified\": at {_entry(schedule, periods[i])} no partly held design "
+                          f"certifies with joints {ctl._joint_list(np.array(pattern))} held; the moving design runs "
+                          "there", RuntimeWarning, stacklevel=2)
     return ScheduledTiming(schedule, clock, periods, ticks, period_index, at_rest, mode, rest,
-                           (2 + len(patterns)) * period_index + mode, patterns)
+                           (2 + len(patterns)) * period_index + mode, patterns, uncovered)
 
 
 # --- the systems ------------------------------------------------------------------------------------
@@ -292,7 +299,8 @@ def make_scheduled_baseline(config: ScenarioConfig, model, trajectory, schedule:
 
 def known_table(config: ScenarioConfig, model, ff, timing: ScheduledTiming):
     """w(k) over each sample interval k → k+1 for the observer's prediction model of that interval
-    (the moving design model, or the rest design's where it runs), composed from the base-tick
+    (the moving design model, or the rest design's or a partly held design's where it runs),
+    composed from the base-tick
     responses (``ModelCompensation.scheduled_interval_response``); None without compensation."""
     from scipy.linalg import expm
 
@@ -305,8 +313,8 @@ def known_table(config: ScenarioConfig, model, ff, timing: ScheduledTiming):
     rest = next((r for r in timing.rest if r is not None), None)
     models = [ctl.design_model(config, model)] + ([rest.model] if rest is not None else [])
     slopes = [s0] + ([rest.slope] if rest is not None else [])
-    for pattern in timing.patterns:   # the partly held designs' models (the same at every T_s)
-        level = np.where(pattern, rest.slope, s0)
+    for pattern in timing.patterns if rest is not None else ():   # the partly held designs' models (the same at
+        level = np.where(pattern, rest.slope, s0)                   # every T_s; none without a rest design)
         models.append(ctl.friction_slope_model(config, model, level))
         slopes.append(level)
     K_ticks = comp.interval_response.shape[0]
@@ -416,6 +424,10 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
         at_rest_here = bool(np.any(timing.at_rest & (timing.period_index == i)))
         comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
         for g, pattern in enumerate(timing.patterns):   # the partly held designs this period runs, on their arms
+            if (i, g) in timing.uncovered:              # the moving design runs there: judged there
+                partly += [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
+                    ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp))
+                    for slope in ctl.REST_SLOPES]
             if not np.any((timing.mode == 2 + g) & (timing.period_index == i)):
                 continue
             o_p, s_p = designs[M * i + 2 + g]
@@ -441,8 +453,9 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
            "controller_spectral_radius": max(ctrl_moving, ctrl_rest or 0.0)}
     if ctrl_rest is not None:     # a rest design ran somewhere: each compensator, as the fixed-period loop gives
         out.update(controller_spectral_radius_moving=ctrl_moving, controller_spectral_radius_rest=ctrl_rest)
-    if partly:                    # partly held designs ran somewhere (§7.3)
-        out.update(closed_loop_spectral_radius_partly_held=max(partly),
-                   controller_spectral_radius_partly_held=max(ctrl_partly),
+    if partly:                    # partly held patterns ran somewhere (§7.3)
+        out["closed_loop_spectral_radius_partly_held"] = max(partly)
+    if ctrl_partly:               # … with their own designs
+        out.update(controller_spectral_radius_partly_held=max(ctrl_partly),
                    controller_spectral_radius=max(out["controller_spectral_radius"], max(ctrl_partly)))
     return out

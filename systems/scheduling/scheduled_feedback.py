@@ -36,7 +36,8 @@ class ScheduledLqrServo(LeafSystem):
         clock: the schedule's :class:`SampleClock`.
         gains: list of (K_x, K_v), one per (period, mode).
         design: per sample k (K,), the index into ``gains`` used at t_k.
-        mode: per sample k (K,), the mode (0 moving, 1 rest): a change re-sets v bumplessly.
+        mode: per sample k (K,), the mode (0 moving, 1 rest, 2 + g partly held, §7.3): a change re-sets
+            v bumplessly.
         C_i: integrated outputs (p × n); num_states: n.
         disturbance_compensation: None or the observer's disturbance model (G_d, §7.1).
     Beyond the K tabulated samples the last entry holds.

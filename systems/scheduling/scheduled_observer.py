@@ -5,7 +5,7 @@ the schedule's sample instants t_k (:class:`sampling_schedule.SampleClock`); bet
 does nothing, so its state (and every output, from the state only) is held on [t_k, t_{k+1}).
 
 ``ScheduledDisturbanceObserver`` is the current estimator of §6 with one design per
-(T_s, mode) — the mode being the moving or the rest design of §7.3 — precomputed. At t_k:
+(T_s, mode) — the mode being the moving, the rest or a partly held design of §7.3 — precomputed. At t_k:
 
     x̂a⁻ = A_a,p x̂a(k−1) + B_a,p u(k−1) + [w(k−1); 0]     p = design of interval k−1 → k
     r(k) = y(k) − C_a x̂a⁻,   x̂a(k) = x̂a⁻ + L_c r(k)       c = design of sample k
