@@ -376,3 +376,18 @@ def test_a_key_given_by_set_and_by_vary_is_said_to_be_replaced(tmp_path):
     with pytest.warns(UserWarning, match=r"sweep: --vary sim.t_final replaces the --set value of the same key"):
         plan = sweep.SweepPlan("ptc_linear", ["sim.t_final=1.2,1.3"], sets=["sim.t_final=2.0"])
     assert [c.sim.t_final for c in plan.configs] == [1.2, 1.3]
+
+
+def test_an_error_figure_says_the_disturbance_steps_response_is_in_it():
+    """With a disturbance step configured, a sweep's error figure says its max |e| is over the
+    whole run, the step's response included: in a sweep of move durations a move that ends
+    before the step had looked the most accurate (a trial: 0.3 s moves under 0.5 s ones)."""
+    import matplotlib.pyplot as plt
+
+    for sets, noted in (([], True), (["disturbance.torque=[0.0, 0.0]"], False)):
+        plan = sweep.SweepPlan("mr_ff_observer", ["trajectory.duration=0.3,0.5"], None, sets)
+        fig = sweep.sweep_figure(_fake_rows(plan, lambda i, j: 1e-4), plan, "max_error_rad",
+                                 ["joint1.max_error_rad", "joint2.max_error_rad"])
+        title = fig._suptitle.get_text()
+        assert ("the response to the disturbance step at t = 0.5 s included" in title) == noted, title
+        plt.close(fig)
