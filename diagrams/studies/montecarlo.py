@@ -310,7 +310,8 @@ def summary_line(summary: dict) -> str:
     if closed and "stable_hunting_runs" in summary:
         unsettled, hunting = summary["stable_unsettled_runs"], summary["stable_hunting_runs"]
         line += (f", of which {unsettled} {'does' if unsettled == 1 else 'do'} not settle at rest (within "
-                 f"{REST_COUNTS} counts of the floor with std(u_fb) <= {REST_TORQUE_STD_NM:g} N m) and {hunting} "
+                 f"{REST_COUNTS} counts of the floor from {REST_ERROR_AFTER_S:g} s after the move on, with std(u_fb) "
+                 f"<= {REST_TORQUE_STD_NM:g} N m) and {hunting} "
                  f"{'hunts' if hunting == 1 else 'hunt'} (std(u_fb) > {REST_TORQUE_STD_NM:g} N m)")
     joints = {1: "the joint", 2: "both joints"}.get(summary.get("joints", 2), f"all {summary.get('joints')} joints")
     line += (f"; max error over the {finished} finished draw{'s' if finished != 1 else ''} ({joints}): median "
@@ -361,11 +362,12 @@ def command(args) -> int:
         print(path)
     print(summary_line(summary))
     if "settled_runs" in summary:
-        print(f"at rest: {summary['settled_runs']}/{summary['runs']} within {REST_COUNTS} link counts with std(u_fb) <= "
+        print(f"at rest (from {REST_ERROR_AFTER_S:g} s after the move on): {summary['settled_runs']}/{summary['runs']} "
+              f"within {REST_COUNTS} link counts with std(u_fb) <= "
               f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
               "counts of the floor a wrong model stiffness leaves (motor encoders)")
     if "median_settling_time_from_floor_s" in summary:
-        print(f"settling: {settling_text(summary)}")
+        print(f"settling (at whatever time after the move): {settling_text(summary)}")
     failed = summary.get("failed_runs", 0)
     if summary["runs"] and failed == summary["runs"]:   # as sweep: nothing finished is exit status 3
         print(f"multirate-arm: montecarlo: every draw failed ({failed} of {summary['runs']}); their errors are in "
