@@ -46,3 +46,15 @@ def traj():
     from multirate_arm.systems.feedforward.trajectory import flagship_move
 
     return flagship_move()
+
+
+def servo_context(servo, t: float, v, mode: int, x_est, x_ref=None):
+    """An LqrServo context at time ``t`` with integral ``v``, the design of the interval before
+    ``mode`` and the estimated / reference states fixed (reference 0 by default)."""
+    ctx = servo.CreateDefaultContext()
+    ctx.SetTime(t)
+    ctx.SetDiscreteState(0, v)
+    ctx.SetDiscreteState(1, [float(mode)])
+    servo.GetInputPort("reference_state").FixValue(ctx, np.zeros(len(x_est)) if x_ref is None else x_ref)
+    servo.GetInputPort("estimated_state").FixValue(ctx, x_est)
+    return ctx

@@ -207,6 +207,17 @@ def test_residual_is_the_innovation_of_the_last_update(observer):
                                rtol=1e-12, atol=1e-12)
 
 
+def _updated_estimate(observer, t: float, xa, u, y) -> np.ndarray:
+    """x̂a after the observer's update at time ``t`` from the estimate ``xa``, torque ``u`` and
+    reading ``y``."""
+    ctx = observer.CreateDefaultContext()
+    ctx.SetTime(t)
+    ctx.get_mutable_discrete_state(0).SetFromVector(xa)
+    observer.GetInputPort("torque").FixValue(ctx, u)
+    observer.GetInputPort("measured_angles").FixValue(ctx, y)
+    return observer.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
+
+
 def test_rest_model_is_used_where_the_schedule_says(model):
     """The prediction at event k covers the interval k−1 → k, so it uses that interval's model
     (schedule[k−1]); the correction at k uses sample k's gain (the rest gain L_r when given)."""
@@ -221,13 +232,8 @@ def test_rest_model_is_used_where_the_schedule_says(model):
         A, B = (A_r, B_r) if schedule[k - 1] else (base.A_a, base.B_a)
         xp = A @ xa + B @ u
         for o, L in ((obs, base.L), (obs3, L_r if schedule[k] else base.L)):
-            ctx = o.CreateDefaultContext()
-            ctx.SetTime(k * T)
-            ctx.get_mutable_discrete_state(0).SetFromVector(xa)
-            o.GetInputPort("torque").FixValue(ctx, u)
-            o.GetInputPort("measured_angles").FixValue(ctx, y)
-            np.testing.assert_allclose(o.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
-                                       xp + L @ (y - o.C_a @ xp), rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(_updated_estimate(o, k * T, xa, u, y), xp + L @ (y - o.C_a @ xp),
+                                       rtol=1e-12, atol=1e-15)
 
 
 def test_a_list_of_rest_designs_runs_the_one_the_integer_schedule_names(model):
@@ -245,12 +251,7 @@ def test_a_list_of_rest_designs_runs_the_one_the_integer_schedule_names(model):
     for k in range(1, len(schedule)):
         A, B, _ = models[schedule[k - 1]]
         xp = A @ xa + B @ u
-        ctx = obs.CreateDefaultContext()
-        ctx.SetTime(k * T)
-        ctx.get_mutable_discrete_state(0).SetFromVector(xa)
-        obs.GetInputPort("torque").FixValue(ctx, u)
-        obs.GetInputPort("measured_angles").FixValue(ctx, y)
-        np.testing.assert_allclose(obs.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
+        np.testing.assert_allclose(_updated_estimate(obs, k * T, xa, u, y),
                                    xp + models[schedule[k]][2] @ (y - obs.C_a @ xp), rtol=1e-12, atol=1e-15)
     with pytest.raises(UserInputError, match="names designs 0 … 3; there are 3"):
         DisturbanceObserver(model, rest_model=designs, rest_schedule=[0, 3])
@@ -261,13 +262,8 @@ def test_prior_at_start_makes_the_first_event_a_pure_correction(model):
     obs = DisturbanceObserver(model, prior_at_start=True)
     xa, u, y = rng.normal(size=10) * 1e-3, rng.normal(size=2), rng.normal(size=2) * 1e-3
     for t, xp in ((0.0, xa), (T, obs.A_a @ xa + obs.B_a @ u)):
-        ctx = obs.CreateDefaultContext()
-        ctx.SetTime(t)
-        ctx.get_mutable_discrete_state(0).SetFromVector(xa)
-        obs.GetInputPort("torque").FixValue(ctx, u)
-        obs.GetInputPort("measured_angles").FixValue(ctx, y)
-        np.testing.assert_allclose(obs.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value(),
-                                   xp + obs.L @ (y - obs.C_a @ xp), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(_updated_estimate(obs, t, xa, u, y), xp + obs.L @ (y - obs.C_a @ xp),
+                                   rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize("sets, measured", [([], 0.9922), (['observer.gain="poles"'], 0.9969)])

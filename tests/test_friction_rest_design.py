@@ -3,6 +3,7 @@ the servo's updates with it, and its certificates, each against an independent c
 
 import numpy as np
 import pytest
+from conftest import servo_context
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
@@ -158,12 +159,7 @@ def test_servo_uses_the_gains_at_the_estimates_slope_and_switches_bumplessly(des
     v = np.array([1e-6, -2e-6])
     _, K_x, K_v = rest.friction.gains((0.0, 1.0))
     for k in (1, 2):
-        ctx = servo.CreateDefaultContext()
-        ctx.SetTime(k * T)
-        ctx.SetDiscreteState(0, v)
-        ctx.SetDiscreteState(1, [float(schedule[k - 1])])
-        servo.GetInputPort("reference_state").FixValue(ctx, np.zeros(8))
-        servo.GetInputPort("estimated_state").FixValue(ctx, x_est)
+        ctx = servo_context(servo, k * T, v, schedule[k - 1], x_est)
         if k == 1:
             np.testing.assert_allclose(servo.GetOutputPort("torque").Eval(ctx), -K_x @ x_est - K_v @ v, rtol=1e-12)
             continue

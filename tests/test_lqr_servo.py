@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import three_joint_model
+from conftest import servo_context, three_joint_model
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (ConstantVectorSource, LinearSystem, LogVectorOutput, MatrixGain,
@@ -286,12 +286,7 @@ def test_a_list_of_rest_designs_switches_bumplessly_between_any_two(model):
     rng = np.random.default_rng(2)
     e, v = rng.normal(size=8) * 1e-4, rng.normal(size=2) * 1e-5
     for k in range(1, len(schedule)):
-        ctx = servo.CreateDefaultContext()
-        ctx.SetTime(k * T)
-        ctx.SetDiscreteState(0, v)
-        ctx.SetDiscreteState(1, [float(schedule[k - 1])])
-        servo.GetInputPort("reference_state").FixValue(ctx, np.zeros(8))
-        servo.GetInputPort("estimated_state").FixValue(ctx, e)
+        ctx = servo_context(servo, k * T, v, schedule[k - 1], e)
         update = servo.EvalUniquePeriodicDiscreteUpdate(ctx)
         v_new, v_plain = update.get_vector(0).CopyToVector(), v + T * servo.C_i @ e
         (Kx0, Kv0), (Kx1, Kv1) = gains[schedule[k - 1]], gains[schedule[k]]

@@ -138,6 +138,20 @@ def test_rest_gains_are_used_at_rest_and_the_switch_is_bumpless(rng):
                                rtol=1e-12)
 
 
+def _context(controller, Ts: float, k: int, integral, x_est, x_ref=None, d_hat=None):
+    """A PassivityController context at sample k (time k T_s, counter k) with the integral and the
+    inputs it has fixed: x̂, and where it has those ports x_ref and d̂."""
+    ctx = controller.CreateDefaultContext()
+    ctx.SetTime(k * Ts)
+    ctx.get_mutable_discrete_state(0).SetAtIndex(0, k)
+    ctx.get_mutable_discrete_state(1).SetFromVector(integral)
+    controller.GetInputPort("estimated_state").FixValue(ctx, x_est)
+    for name, value in (("reference_state", x_ref), ("estimated_disturbance", d_hat)):
+        if controller.HasInputPort(name):
+            controller.GetInputPort(name).FixValue(ctx, value)
+    return ctx
+
+
 def test_motor_rates_and_disturbance_compensation_follow_the_law(rng):
     """rates = "motor" (§7.2): Eq. 23 with q' replaced by q_d' + (φ̂' − φ_r') everywhere (ξ'', Ĉ, σ),
     the integral summing that σ; disturbance compensation subtracts d̂ (G_d = I, link model).
@@ -154,15 +168,7 @@ def test_motor_rates_and_disturbance_compensation_follow_the_law(rng):
     substituted = np.concatenate([x[:6], rate])
 
     def context(c, x_in):
-        ctx = c.CreateDefaultContext()
-        ctx.SetTime(k * Ts)
-        ctx.get_mutable_discrete_state(0).SetAtIndex(0, k)
-        ctx.get_mutable_discrete_state(1).SetFromVector(integral)
-        c.GetInputPort("estimated_state").FixValue(ctx, x_in)
-        if c.HasInputPort("reference_state"):
-            c.GetInputPort("reference_state").FixValue(ctx, x_ref)
-            c.GetInputPort("estimated_disturbance").FixValue(ctx, d_hat)
-        return ctx
+        return _context(c, Ts, k, integral, x_in, x_ref, d_hat)
 
     ctx_m, ctx_l = context(motor, x), context(link, substituted)
     np.testing.assert_allclose(motor.get_output_port().Eval(ctx_m), link.get_output_port().Eval(ctx_l) - d_hat,
@@ -221,14 +227,7 @@ def test_a_partly_held_gain_set_takes_each_joints_own_gains_and_rates(rng):
     rate = np.array([table[1, k, 0] + x[4] - x_ref[4], x[7]])    # joint 1 the motor's, joint 2 the link's
 
     def context(c, x_in, at):
-        ctx = c.CreateDefaultContext()
-        ctx.SetTime(at * Ts)
-        ctx.get_mutable_discrete_state(0).SetAtIndex(0, at)
-        ctx.get_mutable_discrete_state(1).SetFromVector(integral)
-        c.GetInputPort("estimated_state").FixValue(ctx, x_in)
-        if c.HasInputPort("reference_state"):
-            c.GetInputPort("reference_state").FixValue(ctx, x_ref)
-        return ctx
+        return _context(c, Ts, at, integral, x_in, x_ref)
 
     np.testing.assert_allclose(ctrl.get_output_port().Eval(context(ctrl, x, k)),
                                plain.get_output_port().Eval(context(plain, np.concatenate([x[:6], rate]), k)),
