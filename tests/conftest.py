@@ -49,8 +49,9 @@ def traj():
 
 
 def servo_context(servo, t: float, v, mode: int, x_est, x_ref=None):
-    """An LqrServo context at time ``t`` with integral ``v``, the design of the interval before
-    ``mode`` and the estimated / reference states fixed (reference 0 by default)."""
+    """An LqrServo context at time ``t`` with integral ``v``, the design in use ``mode`` (that of
+    the interval ending at ``t``) and the estimated / reference states fixed (reference 0 by
+    default)."""
     ctx = servo.CreateDefaultContext()
     ctx.SetTime(t)
     ctx.SetDiscreteState(0, v)

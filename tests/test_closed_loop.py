@@ -290,7 +290,7 @@ def test_a_single_joint_move_settles(scenario, amplitude):
     """One joint moves, the other holds still (no disturbance): with the moving design running
     wherever any joint moved, the held joint hunted (measured 1.7e-3 / 3.1e-3 rad for
     [1.0, 0.0], 5.75e-3 rad on joint 1 for [0.0, 0.5], passivity's joint 2 1,262 counts off);
-    with the partly held design every joint stays within 1e-4 rad (measured at most 2.4e-5),
+    with the partly held design every joint stays within 1e-4 rad (measured at most 4.2e-5),
     settles within 10 link counts with std(u_fb) <= 2 N m (the at-rest criterion), and the
     partly held loop is certified."""
     _, result, metrics = run(scenario, f"trajectory.amplitude={amplitude}", "disturbance.torque=[0.0, 0.0]")
@@ -304,7 +304,7 @@ def test_a_single_joint_move_recovers_from_the_step():
     """Joint 1 moves alone through the flagship's [5, 2.5] N m step at 0.5 s: the moving joint runs
     the moving design's numbers in the partly held design and recovers within the flagship's 0.3 s
     (measured 0.238 s; with the rest design's numbers on both joints 0.532 s); the held joint is
-    as slow as the rest design (measured 1.04 s; disturbance_rejection: 0.544 s on joint 2)."""
+    twice as slow as the rest design (measured 1.04 s; disturbance_rejection: 0.544 s on joint 2)."""
     _, result, metrics = run("mr_ff_observer", "trajectory.amplitude=[1.0, 0.0]")
     recovery = joints(metrics, "recovery_time_s")
     assert recovery[0] <= 0.3 and recovery[1] is not None and recovery[1] < 1.5, recovery
@@ -365,13 +365,26 @@ def test_the_known_increments_of_a_partly_held_mode_are_its_models():
 
 
 def test_passivity_partly_held_designs_are_judged_on_the_passivity_loop():
-    """At T_s = 5 ms the LQR loop of the first candidates does not certify with joint 2 held
-    (1.0001) where the passivity loop on the same observer does: passivity's partly held design
-    is chosen on its own loop (it had been on the LQR's, and the moving design then left joint 2
-    1.5e-3 rad off); joint 1 alone stays within 1e-4 rad (measured 2.2e-5)."""
-    _, result, metrics = run("passivity_observer", "timing.Ts=0.005", "trajectory.amplitude=[1.0, 0.0]",
-                             "disturbance.torque=[0.0, 0.0]")
-    assert metrics["closed_loop_spectral_radius_partly_held"] < 1
+    """At T_s = 5 ms with joint 2 held, passivity's partly held design is chosen on its own loop
+    (the observer with each joint's own gains and rates): the one chosen, the moving joint's own
+    numbers softened by 0.5, certifies there (0.99648, within the decay rule) while its LQR loop
+    does not (1.02323), so judged on the LQR loop it would have been passed over for the rest
+    design's numbers on both joints (it had been: the moving design then ran, joint 2 1.5e-3 rad
+    off); joint 1 alone stays within 1e-4 rad (measured 2.2e-5)."""
+    from multirate_arm.diagrams.wiring import controllers as ctl
+
+    sets = ["timing.Ts=0.005", "trajectory.amplitude=[1.0, 0.0]", "disturbance.torque=[0.0, 0.0]"]
+    config = load_config("passivity_observer", None, sets)
+    model = ctl.controller_model(config)
+    design = ctl.rest_design(config, model, ctl.make_trajectory(config)).partly_held[0]
+    held = np.array(design.held)
+    arms = [np.where(held, s, 0.0) for s in ctl.REST_SLOPES]
+    assert design.radius == ctl._passivity_partly_held_radius(config, model, design.observer, held, arms) < 1
+    assert ctl.rest_loop_radius(config, model, design.observer, design.servo, arms) > 1
+    np.testing.assert_array_equal(np.diag(design.servo.Q)[[0, 2, 4, 6, 8]],
+                                  np.array(ctl.SETTLING_WEIGHTS[0])[[0, 2, 4, 6, 8]])   # joint 1's own numbers
+    _, result, metrics = run("passivity_observer", *sets)
+    assert metrics["closed_loop_spectral_radius_partly_held"] == design.radius
     assert np.all(joints(metrics, "max_error_rad") < 1e-4), joints(metrics, "max_error_rad")
 
 

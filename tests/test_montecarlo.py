@@ -330,6 +330,6 @@ def test_the_summary_says_what_stable_means_and_counts_the_stable_draws_that_hun
     assert summary["worst_max_error_rad"] is None and summary["worst_finished_max_error_rad"] == 0.022
     assert mc.summary_line(summary) == (
         "3/4 stable (finished, link error below 0.05 rad on every joint), of which 2 do not settle at rest "
-        "(within 10 counts of the floor from 0.3 s after the move on, with std(u_fb) <= 2 N m) and 1 hunts "
-        "(std(u_fb) > 2 N m); max error over "
+        "(within 10 counts of the floor from 0.3 s after the move on, with std(u_fb) <= 2 N m from 0.4 s on), "
+        "1 of them hunting (std(u_fb) > 2 N m); max error over "
         "the 3 finished draws (both joints): median 0.002 rad, worst 0.022 rad; 1 draw failed")

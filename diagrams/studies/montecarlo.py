@@ -30,7 +30,7 @@ import numpy as np
 from multirate_arm.systems.errors import UserInputError
 
 from .. import config as cfg
-from ..outputs.metrics import REST_COUNTS, REST_ERROR_AFTER_S, REST_TORQUE_STD_NM
+from ..outputs.metrics import REST_COUNTS, REST_ERROR_AFTER_S, REST_TORQUE_AFTER_S, REST_TORQUE_STD_NM
 from ..progress import Progress
 from .sweep import (WARNING_LIST, _CsvSink, add_executor_arguments, check_executor, execute, plotting_preloaded,
                     start_worker_server)
@@ -311,8 +311,8 @@ def summary_line(summary: dict) -> str:
         unsettled, hunting = summary["stable_unsettled_runs"], summary["stable_hunting_runs"]
         line += (f", of which {unsettled} {'does' if unsettled == 1 else 'do'} not settle at rest (within "
                  f"{REST_COUNTS} counts of the floor from {REST_ERROR_AFTER_S:g} s after the move on, with std(u_fb) "
-                 f"<= {REST_TORQUE_STD_NM:g} N m) and {hunting} "
-                 f"{'hunts' if hunting == 1 else 'hunt'} (std(u_fb) > {REST_TORQUE_STD_NM:g} N m)")
+                 f"<= {REST_TORQUE_STD_NM:g} N m from {REST_TORQUE_AFTER_S:g} s on), {hunting} of "
+                 f"{'it' if unsettled == 1 else 'them'} hunting (std(u_fb) > {REST_TORQUE_STD_NM:g} N m)")
     joints = {1: "the joint", 2: "both joints"}.get(summary.get("joints", 2), f"all {summary.get('joints')} joints")
     line += (f"; max error over the {finished} finished draw{'s' if finished != 1 else ''} ({joints}): median "
              f"{'–' if median is None else f'{median:.3g} rad'}, worst {'–' if worst is None else f'{worst:.3g} rad'}")
@@ -362,8 +362,8 @@ def command(args) -> int:
         print(path)
     print(summary_line(summary))
     if "settled_runs" in summary:
-        print(f"at rest (from {REST_ERROR_AFTER_S:g} s after the move on): {summary['settled_runs']}/{summary['runs']} "
-              f"within {REST_COUNTS} link counts with std(u_fb) <= "
+        print(f"at rest (|e| from {REST_ERROR_AFTER_S:g} s after the move on, u_fb from {REST_TORQUE_AFTER_S:g} s): "
+              f"{summary['settled_runs']}/{summary['runs']} within {REST_COUNTS} link counts with std(u_fb) <= "
               f"{REST_TORQUE_STD_NM:g} N m; {summary['settled_at_floor_runs']}/{summary['runs']} within {REST_COUNTS} "
               "counts of the floor a wrong model stiffness leaves (motor encoders)")
     if "median_settling_time_from_floor_s" in summary:

@@ -1097,7 +1097,7 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
     if metric in ("max_error_rad", "rms_error_rad") and any(d.torque) and "disturbance.t_on" not in plan.keys:
         # which part of a run the error is from: a move that ends before the step has none of it
         title += (f"\n{metric_name.split(' $')[0]} over the whole run, the response to the disturbance step at "
-                  f"t = {d.t_on:g} s included (sweep.csv: joint*.max_error_move_rad, the move alone)")
+                  f"t = {d.t_on:g} s included (a run whose move ends before it has none of that)")
     failed = [r["run"] for r in rows if r.get("status") != "ok"]
     if failed:   # a failed run has no point: say so, as the Monte Carlo figure does
         shown = ", ".join(str(k) for k in failed[:6]) + (" …" if len(failed) > 6 else "")

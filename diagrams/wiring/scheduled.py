@@ -241,7 +241,7 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
                     raise UserInputError(f"{_entry(schedule, p)}: {exc}") from None
             used_at_rest = bool(np.any(at_rest & (period_index == i)))
             if caught and rest[i] is None and config.feedback.at_rest != "same" and used_at_rest:
-                warnings.warn(f"feedback.at_rest = {config.feedback.at_rest!r} not certified at "
+                warnings.warn(f"feedback.at_rest = \"{config.feedback.at_rest}\" not certified at "
                               f"{_entry(schedule, p)}: the moving design runs at rest in its segments",
                               RuntimeWarning, stacklevel=2)
     available = np.array([r is not None for r in rest])
