@@ -515,10 +515,9 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
     certified (``_certified_choice``) on the arms with the held joints at the slopes REST_SLOPES
     and the moving ones free, on the model with the rest design's slope on the held joints and the
     moving design's on the others (and the moving design's numbers there, else the rest design's
-    on every joint); for passivity feedback
-    judged with its own partly held gains (``_passivity_partly_held_radius``). A pattern none
-    certifies keeps the moving design (``rest.uncovered``, judged there by ``loop_certificates``),
-    with one warning."""
+    on every joint); for passivity feedback judged with its own partly held gains
+    (``_passivity_partly_held_radius``). A pattern none certifies keeps the moving design
+    (``rest.uncovered``, judged there by ``loop_certificates``), with one warning."""
     patterns, rows = partly_held_patterns(config, model, trajectory, times)
     modes = rest.at_rest.astype(int)
     s0 = design_slope(config)
@@ -926,13 +925,14 @@ def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, 
     return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, H, c.H_v)
 
 
-def partly_held_compensators(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str,
-                             rest: RestDesign) -> list:
+def partly_held_compensators(config: ScenarioConfig, observer, feedback, kind: str, rest: RestDesign,
+                             moving) -> list:
     """[(held joints' mask, ``loop_certificates.Compensator``)] of ``rest``'s partly held designs
-    as the observer + feedback built run them (modes 2, 3, …), linearized at rest."""
+    as the observer + feedback built run them (modes 2, 3, …), linearized at rest; ``moving`` the
+    moving design's compensator (``loop_compensators``), whose measurement and integral maps they share."""
     from multirate_arm.systems.models import loop_certificates as lc
 
-    c, _ = loop_compensators(config, model, observer, feedback, kind)
+    c = moving
     out = []
     for mode, design in enumerate(rest.partly_held, start=2):
         A, B, L = observer._models[mode]
@@ -954,15 +954,15 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     partly held designs also closed_loop_spectral_radius_partly_held (the worst of them on its arms:
     its held joints at REST_SLOPES, the others free) and controller_spectral_radius_partly_held
     (the controller figure is then the worst of all its designs)."""
-    figures = _loop_certificates(config, model, observer, feedback, kind)
+    moving, rest_comp = loop_compensators(config, model, observer, feedback, kind)
+    figures = _loop_certificates(config, model, observer, feedback, moving, rest_comp)
     if rest is None or not (rest.partly_held or rest.uncovered):
         return figures
     from multirate_arm.systems.models import loop_certificates as lc
 
     Ts = config.timing.Ts
     n = observer.design.num_states
-    comps = partly_held_compensators(config, model, observer, feedback, kind, rest)
-    moving, _ = loop_compensators(config, model, observer, feedback, kind)
+    comps = partly_held_compensators(config, observer, feedback, kind, rest, moving)
     # the patterns none certified run the moving design: it is judged there too
     judged = comps + [(np.array(pattern), moving) for pattern in rest.uncovered]
     figures["closed_loop_spectral_radius_partly_held"] = max(
@@ -977,12 +977,12 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     return figures
 
 
-def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str) -> dict:
-    """``loop_certificates`` of the moving and the rest design."""
+def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, c, c_rest) -> dict:
+    """``loop_certificates`` of the moving and the rest design (compensators ``c``, ``c_rest``:
+    ``loop_compensators``)."""
     from multirate_arm.systems.models import loop_certificates as lc
 
     Ts = config.timing.Ts
-    c, c_rest = loop_compensators(config, model, observer, feedback, kind)
     stuck = linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
     n = observer.design.num_states
