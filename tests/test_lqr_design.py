@@ -164,3 +164,20 @@ def test_stiffness_rule_servo_on_the_table1_model_is_stable(model):
     rule = design_lqr_servo(model, T, *stiffness_lqr_weights(ArmParameters().vector("k")))
     table2 = design_lqr_servo(model, T, *table2_lqr_weights(2))
     assert np.abs(rule.closed_loop_poles).max() < np.abs(table2.closed_loop_poles).max() < 1
+
+
+def test_per_joint_mix_takes_each_joints_entries_from_its_own_design():
+    """per_joint_mix (§7.3, the partly held designs' weights and gains): joint 2 held, the LQR
+    state [φ, q, φ', q', ∫q] of 2 joints (5 blocks): joint 2's rows and columns from the held
+    weight, joint 1's from the moving one, every entry coupling the two joints zero; a diagonal
+    given as a vector is that diagonal."""
+    from multirate_arm.systems.feedback.lqr_design import per_joint_mix
+
+    rng = np.random.default_rng(4)
+    held_w, moving_w = rng.normal(size=(10, 10)), rng.normal(size=(10, 10))
+    mixed = per_joint_mix(held_w, moving_w, [False, True], per_joint=5)
+    joint1, joint2 = [0, 2, 4, 6, 8], [1, 3, 5, 7, 9]
+    np.testing.assert_array_equal(mixed[np.ix_(joint2, joint2)], held_w[np.ix_(joint2, joint2)])
+    np.testing.assert_array_equal(mixed[np.ix_(joint1, joint1)], moving_w[np.ix_(joint1, joint1)])
+    assert not mixed[np.ix_(joint1, joint2)].any() and not mixed[np.ix_(joint2, joint1)].any()
+    np.testing.assert_array_equal(per_joint_mix([1.0, 2.0], [3.0, 4.0], [True, False]), np.diag([1.0, 4.0]))

@@ -484,16 +484,10 @@ def _partly_held_numbers(config: ScenarioConfig, model: ControllerModel, held, n
     held = np.asarray(held, dtype=bool)
     noise = np.where(held, np.broadcast_to(np.asarray(noise, float), (nj,)), disturbance_noise(config, p))
     torque = np.where(held, np.broadcast_to(np.asarray(torque, float), (nj,)), float(config.observer.torque_noise))
+    from multirate_arm.systems.feedback.lqr_design import per_joint_mix
+
     Q_moving, R_moving = lqr_weights(config, p)
-
-    def mixed(rest_w, moving_w, per_joint):
-        P_h = np.diag(np.tile(held, per_joint).astype(float))
-        P_m = np.eye(len(P_h)) - P_h
-        square = [np.diag(w) if np.ndim(w) == 1 else np.asarray(w, float) for w in (np.asarray(rest_w, float),
-                                                                                    np.asarray(moving_w, float))]
-        return P_h @ square[0] @ P_h + P_m @ square[1] @ P_m
-
-    return noise, torque, mixed(Q, Q_moving, 5), mixed(R, R_moving, 1)
+    return noise, torque, per_joint_mix(Q, Q_moving, held, 5), per_joint_mix(R, R_moving, held)
 
 
 def _certified_choice(variants, radius_of, margin: float):

@@ -137,6 +137,19 @@ def lqr_servo_gain(A_s, B_s, C_i, period: float, Q=None, R=None):
     return K, poles
 
 
+def per_joint_mix(held_weight, moving_weight, held, per_joint: int = 1) -> np.ndarray:
+    """P_h W_held P_h + P_m W_moving P_m: a partly held design's weight or gain (§7.3), the held
+    joints' entries from ``held_weight``, the others' from ``moving_weight``, no coupling between
+    the two sets. Each W a diagonal (vector) or a matrix over ``per_joint`` blocks of the joints
+    (the LQR state [φ, q, φ', q', ∫q]: 5; a gain per joint: 1); P_h selects the ``held`` joints' rows
+    in every block, P_m = I − P_h. Symmetric positive (semi)definite when both are."""
+    P_h = np.diag(np.tile(np.asarray(held, dtype=bool), per_joint).astype(float))
+    P_m = np.eye(len(P_h)) - P_h
+    W_h, W_m = (np.diag(w) if w.ndim == 1 else w for w in (np.asarray(held_weight, float),
+                                                           np.asarray(moving_weight, float)))
+    return P_h @ W_h @ P_h + P_m @ W_m @ P_m
+
+
 def disturbance_compensation_matrix(disturbance: str, num_joints: int) -> np.ndarray:
     """G_d with the static compensation τ = −G_d d̂ (§7).
 

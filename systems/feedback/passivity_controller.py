@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from .lqr_design import disturbance_compensation_matrix
+from .lqr_design import disturbance_compensation_matrix, per_joint_mix
 from ..plant.arm_plant import add_arm_plant
 from ..errors import UserInputError
 from ..plant.parameters import ArmParameters
@@ -51,10 +51,8 @@ def partly_held_gains(moving, rest, held) -> tuple:
     """(Λ, K_D, K_I) of a partly held design (§7.3): on the ``held`` joints (mask) the ``rest``
     gains, on the others the ``moving`` ones, no coupling between the two sets (each gain
     P_h G_rest P_h + P_m G_moving P_m with P_h, P_m the selections: symmetric positive definite
-    when both are)."""
-    P_h = np.diag(np.asarray(held, dtype=float))
-    P_m = np.eye(len(P_h)) - P_h
-    return tuple(P_h @ np.asarray(r) @ P_h + P_m @ np.asarray(m) @ P_m for m, r in zip(moving, rest))
+    when both are, ``lqr_design.per_joint_mix``)."""
+    return tuple(per_joint_mix(r, m, held) for m, r in zip(moving, rest))
 
 
 class RigidArmModel:
