@@ -153,8 +153,8 @@ def test_a_single_joint_move_on_a_schedule_settles(tmp_path):
     """Joint 1 moves alone on the automatic schedule (§7.3, §9): the partly held design runs where
     joint 2 rests (before it, the moving design: 1.0e-3 / 3.1e-3 rad, hunting); the schedule keeps
     off 8 ms while joint 2 is held there, whose partly held design is not certified (with 8 ms the
-    moving design held it: 4.8e-4 / 3.4e-3 rad); every joint within 1e-4 rad (measured 1.3e-5 /
-    5.6e-6) and the partly held loop certified."""
+    moving design held it: 4.8e-4 / 3.4e-3 rad); every joint within 1e-4 rad (measured 2.7e-5 /
+    5.7e-6) and the partly held loop certified."""
     out = tmp_path / "s"
     assert main(["simulate", "mr_ff_observer", "--set", 'timing.schedule="auto"', "--set",
                  "trajectory.amplitude=[1.0, 0.0]", "--set", "disturbance.torque=[0.0, 0.0]", "--out", str(out)]) == 0
