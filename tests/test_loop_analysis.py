@@ -138,6 +138,34 @@ def test_closed_loop_poles_equal_the_independent_loop(flagship):
                                np.sort_complex(servo.design.closed_loop_poles), atol=1e-9)
 
 
+def test_analyze_closes_a_partly_held_arm_with_its_own_design(tmp_path, capsys):
+    """Joint 1 moving alone (§7.3): analyze adds the arm with joint 2 stuck (its dampings + DC/ε,
+    joint 1 free) closed with the partly held design the run uses there; its poles equal the loop
+    written from the LeafSystems' equations with that design (mode 2), and the printout and
+    analysis.json name it."""
+    config = load_config("mr_ff_observer", None, ["trajectory.amplitude=[1.0, 0.0]"])
+    scenario, fb, loops = loop_systems(config)
+    assert list(loops) == ["free", "stuck", "joint 2 stuck"] and fb["designs"]["joint 2 stuck"] == "partly held"
+    observer = controller_system(scenario.diagram, "disturbance_observer")
+    servo = controller_system(scenario.diagram, "lqr_servo")
+    params = cfg.arm_parameters(config, "plant")
+    eps = params.coulomb_velocity
+    held = np.array([0.0, 1.0])
+    arm = linear_model(params.replace(Dm=tuple(params.vector("Dm") + held * params.vector("DmC") / eps),
+                                      Dr=tuple(params.vector("Dr") + held * params.vector("DrC") / eps)),
+                       list(config.model.q_star))
+    plant, comp = loops["joint 2 stuck"]
+    A_s = scipy.linalg.expm(arm.A * 0.002)
+    np.testing.assert_allclose(plant.A, A_s, rtol=1e-10, atol=1e-12)
+    _compare_poles(np.linalg.eigvals(la.closed_loop_matrices(plant, comp)),
+                   _independent_closed_loop(observer, servo, plant.A, plant.B, design=2))
+    out = tmp_path / "an"
+    assert main(["analyze", "mr_ff_observer", "--set", "trajectory.amplitude=[1.0, 0.0]", "--out", str(out)]) == 0
+    assert "joint 2 stuck plant (partly held design): closed-loop spectral radius" in capsys.readouterr().out
+    info = json.loads((out / "analysis.json").read_text())
+    assert info["plants"]["joint 2 stuck"]["stable"] and info["plants"]["joint 2 stuck"]["design"] == "partly held"
+
+
 def _servo_matrix(servo, plant):
     from multirate_arm.systems.feedback.lqr_design import servo_augmented_model
 

@@ -42,6 +42,8 @@ ANALYZED = ("lqr", "passivity")
 #: of a rest design is the worst over the held arms, REST_SLOPES of the slope; the stuck arm here
 #: is the full slope)
 PLANTS = {"free": "free arm (viscous dampings)", "stuck": "stuck arm (full Coulomb slope DC/ε)"}
+#: the curves of each plant (a partly held arm's, §7.3, dotted)
+LINE_STYLES = {"free": "-", "stuck": "--"}
 
 #: the printout's and analysis.json's word for an unstable plant in place of its margins
 NO_MARGINS = ("no stability margins: the closed loop is unstable (ρ ≥ 1), so there is no stable loop whose "
@@ -71,7 +73,9 @@ def _json_safe(d: dict) -> dict:
 def loop_systems(config: ScenarioConfig, scenario=None):
     """(scenario, feedback facts, {plant name: (sampled plant, compensator)}) of a scenario's
     observer + feedback loop: the compensators the run uses (``controllers.loop_compensators``:
-    the moving design on the free plant, the rest design, if any, on the stuck plant)."""
+    the moving design on the free plant, the rest design, if any, on the stuck plant; and per
+    partly held pattern, §7.3, the arm with those joints stuck and the others free, closed with
+    its partly held design, or the moving one where none certified)."""
     from multirate_arm.systems.models import loop_analysis as la
     from multirate_arm.systems.models.linear_model import linear_model
     from multirate_arm.systems.models.loop_certificates import compensator_matrices, stuck_parameters
@@ -114,6 +118,17 @@ def loop_systems(config: ScenarioConfig, scenario=None):
         loops["stuck"] = (la.sampled_plant(stuck.A, stuck.B, C_meas, Ts), compensator(rest or moving))
     # which design each plant is closed with (the run's: the rest design runs where the arm is held)
     fb["designs"] = {"free": "moving", "stuck": "rest" if rest is not None else "moving"}
+    held_designs = scenario.rest
+    if params.friction and held_designs is not None:
+        partly = ctl.partly_held_compensators(config, observer, feedback, kind, held_designs, moving)
+        eps = params.coulomb_velocity
+        for held, comp, design in ([(h, c, "partly held") for h, c in partly]
+                                   + [(np.array(p), moving, "moving") for p in held_designs.uncovered]):
+            name = f"joint{'s' if held.sum() > 1 else ''} {ctl._joint_list(held)} stuck"
+            arm = linear_model(params.replace(Dm=tuple(params.vector("Dm") + held * params.vector("DmC") / eps),
+                                              Dr=tuple(params.vector("Dr") + held * params.vector("DrC") / eps)), q_star)
+            loops[name] = (la.sampled_plant(arm.A, arm.B, C_meas, Ts), compensator(comp))
+            fb["designs"][name] = design
     return scenario, fb, loops
 
 
@@ -197,6 +212,8 @@ def _plot_poles(analyses: dict, title: str):
     fig, (ax, zoom) = plt.subplots(1, 2, figsize=(11, 5))
     theta = np.linspace(0, 2 * np.pi, 400)
     styles = {"free": ("x", "C0"), "stuck": ("+", "C3")}
+    styles.update({name: (marker, color) for name, marker, color in
+                   zip([n for n in analyses if n not in styles], "sd^v<>", ("C4", "C5", "C6", "C7", "C8", "C9"))})
     for a_ in (ax, zoom):
         a_.plot(np.cos(theta), np.sin(theta), color="k", lw=0.8, label="unit circle")
         first = next(iter(analyses.values()))
@@ -245,7 +262,7 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
             if which == "T":   # rank T ≤ m inputs < p outputs when both encoders are measured
                 sv = sv[:, :a.L_in.shape[-1]]
             f = a.omega / (2 * np.pi)
-            ls = "-" if name == "free" else "--"
+            ls = LINE_STYLES.get(name, ":")
             plant = f"{name} plant" + ("" if la_spectral_radius(a.A_cl) < 1 else " (closed loop unstable)")
             ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {plant}")
             ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {plant}")
@@ -280,7 +297,7 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
         f = a.omega / (2 * np.pi)
         stable = la_spectral_radius(a.A_cl) < 1
         for i in range(loops.shape[1]):
-            ls = "-" if name == "free" else "--"
+            ls = LINE_STYLES.get(name, ":")
             mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), ls, color=f"C{i}",
                          label=f"channel {i + 1}, {name} plant" + ("" if stable else " (closed loop unstable: no margins)"))
             angle = phase_deg(loops[:, i])

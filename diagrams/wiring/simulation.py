@@ -46,6 +46,7 @@ class Scenario:
     reference: object = None                    # trajectory y_d(t) for metrics, or None
     diagram: object = None
     controllers: dict = field(default_factory=dict)   # name → the per-block controller systems (designs)
+    rest: object = None                         # its controllers.RestDesign (fixed period), for analyze
 
     _pending: list = field(default_factory=list)   # (port, rows, columns, held) until build()
 

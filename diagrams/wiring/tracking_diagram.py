@@ -188,7 +188,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         known_torques = ff_kind == "multirate" and ff.compensation is not None
         # the rest design: observer and feedback gains switched wherever the reference is at rest
         if schedule is None:
-            rest = ctl.rest_design(config, model, trajectory)
+            rest = scenario.rest = ctl.rest_design(config, model, trajectory)
             known_table = ctl.known_response_table(config, model, ff.compensation) if known_torques else None
             if rest is not None and known_torques:
                 known_table = ctl.rest_known_table(config, model, ff.compensation, rest)
