@@ -460,3 +460,14 @@ def test_the_phase_starts_in_the_turn_below_zero():
         phase = phase_deg(turn)
         assert -360 < phase[0] <= 1e-9 and np.exp(1j * np.radians(phase[0])) == pytest.approx(turn[0])
         np.testing.assert_allclose(np.diff(phase), 300 / 49, rtol=1e-9)
+
+
+def test_each_partly_held_arm_has_its_own_curve_style():
+    """Two partly held arms (joints starting apart: joint 2 held, then joint 1) are drawn in styles
+    of their own, apart from the free and the stuck arm's and from each other (a trial could not
+    tell them apart)."""
+    from multirate_arm.diagrams.studies.analysis import line_style
+
+    analyses = dict.fromkeys(["free", "stuck", "joint 2 stuck", "joint 1 stuck"])
+    styles = [line_style(analyses, name) for name in analyses]
+    assert styles[:2] == ["-", "--"] and len({str(s) for s in styles}) == 4

@@ -240,11 +240,14 @@ def test_settling_time_after_the_move_from_zero_and_from_the_floor():
     summary = mc.summarize(rows, "mr_ff_observer", 0.1, 0)
     assert summary["median_settling_time_from_floor_s"] == 0.5 and summary["unsettled_at_end_runs"] == 1
     assert mc.settling_text(summary) == ("the median draw has every joint within 10 counts of its floor from 0.5 s "
-                                         "after the move; 1 of the 3 finished draws does not by the end")
+                                         "after the move; 1 of the 3 finished draws is not there by the end")
+    # every draw there: said so, not as "0 of the … do not" (a trial read that double negative as a contradiction)
+    settled = mc.summarize([rows[0], rows[2]], "mr_ff_observer", 0.1, 0)
+    assert mc.settling_text(settled).endswith("after the move; all 2 finished draws are there by the end")
     # half of the draws never settled: no median time, and the text says how many (not "most")
     half = mc.summarize(rows[:2], "mr_ff_observer", 0.1, 0)
     assert half["median_settling_time_from_floor_s"] is None
-    assert mc.settling_text(half) == ("no median time, as 1 of the 2 finished draws does not have every joint within "
+    assert mc.settling_text(half) == ("no median time: 1 of the 2 finished draws does not have every joint within "
                                       "10 counts of its floor by the end")
     # a reference that does not move (disturbance_rejection) has no settling time after a move
     still = {**c, "q1_ref": np.zeros_like(t)}

@@ -389,5 +389,5 @@ def test_an_error_figure_says_the_disturbance_steps_response_is_in_it():
         fig = sweep.sweep_figure(_fake_rows(plan, lambda i, j: 1e-4), plan, "max_error_rad",
                                  ["joint1.max_error_rad", "joint2.max_error_rad"])
         title = fig._suptitle.get_text()
-        assert ("the response to the disturbance step at t = 0.5 s included" in title) == noted, title
+        assert ("the move and the response to the disturbance step at t = 0.5 s" in title) == noted, title
         plt.close(fig)

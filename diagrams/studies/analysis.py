@@ -42,8 +42,18 @@ ANALYZED = ("lqr", "passivity")
 #: of a rest design is the worst over the held arms, REST_SLOPES of the slope; the stuck arm here
 #: is the full slope)
 PLANTS = {"free": "free arm (viscous dampings)", "stuck": "stuck arm (full Coulomb slope DC/ε)"}
-#: the curves of each plant (a partly held arm's, §7.3, dotted)
+#: the curves of each plant; the partly held arms (§7.3) take the others in turn
 LINE_STYLES = {"free": "-", "stuck": "--"}
+PARTLY_HELD_LINE_STYLES = (":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)), (0, (8, 2)))
+
+
+def line_style(analyses: dict, name: str):
+    """The curves' style of plant ``name`` among ``analyses``: the free and the stuck arm's fixed,
+    each partly held arm's its own."""
+    if name in LINE_STYLES:
+        return LINE_STYLES[name]
+    others = [n for n in analyses if n not in LINE_STYLES]
+    return PARTLY_HELD_LINE_STYLES[others.index(name) % len(PARTLY_HELD_LINE_STYLES)]
 
 #: the printout's and analysis.json's word for an unstable plant in place of its margins
 NO_MARGINS = ("no stability margins: the closed loop is unstable (ρ ≥ 1), so there is no stable loop whose "
@@ -243,8 +253,9 @@ def _plot_poles(analyses: dict, title: str):
         from ..wiring.controllers import REST_SLOPES
 
         fig.text(0.5, 0.01, "stuck arm: dampings D + DC/ε, the full slope of the smoothed Coulomb friction at rest; "
-                 "metrics.json's closed_loop_spectral_radius_stuck may be the worst over several held arms\n(slopes "
-                 f"{', '.join(f'{s:g}' for s in REST_SLOPES)} × DC/ε) and then exceed this figure's ρ",
+                 "metrics.json's closed_loop_spectral_radius_stuck (and _partly_held) may be the worst over several "
+                 f"held arms\n(slopes {', '.join(f'{s:g}' for s in REST_SLOPES)} × DC/ε on the held joints) and then "
+                 "exceed this figure's ρ",
                  ha="center", va="bottom", fontsize=7)
         fig.tight_layout(rect=(0, 0.06, 1, 1))
     else:
@@ -262,7 +273,7 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
             if which == "T":   # rank T ≤ m inputs < p outputs when both encoders are measured
                 sv = sv[:, :a.L_in.shape[-1]]
             f = a.omega / (2 * np.pi)
-            ls = LINE_STYLES.get(name, ":")
+            ls = line_style(analyses, name)
             plant = f"{name} plant" + ("" if la_spectral_radius(a.A_cl) < 1 else " (closed loop unstable)")
             ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {plant}")
             ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {plant}")
@@ -297,7 +308,7 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
         f = a.omega / (2 * np.pi)
         stable = la_spectral_radius(a.A_cl) < 1
         for i in range(loops.shape[1]):
-            ls = LINE_STYLES.get(name, ":")
+            ls = line_style(analyses, name)
             mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), ls, color=f"C{i}",
                          label=f"channel {i + 1}, {name} plant" + ("" if stable else " (closed loop unstable: no margins)"))
             angle = phase_deg(loops[:, i])

@@ -291,11 +291,14 @@ def settling_text(summary: dict) -> str:
     (when half or more are not, there is no median time)."""
     median, late = summary["median_settling_time_from_floor_s"], summary["unsettled_at_end_runs"]
     done = summary["runs"] - summary["failed_runs"]
-    of = f"{late} of the {done} finished draw{'s' if done != 1 else ''} {'does' if late == 1 else 'do'} not"
+    draws = f"finished draw{'s' if done != 1 else ''}"
     if median is None:
-        return f"no median time, as {of} have every joint within {REST_COUNTS} counts of its floor by the end"
+        return (f"no median time: {late} of the {done} {draws} {'does' if late == 1 else 'do'} not have every joint "
+                f"within {REST_COUNTS} counts of its floor by the end")
+    there = (f"all {done} {draws} are there by the end" if late == 0 else
+             f"{late} of the {done} {draws} {'is' if late == 1 else 'are'} not there by the end")
     return (f"the median draw has every joint within {REST_COUNTS} counts of its floor from {median:.3g} s "
-            f"after the move; {of} by the end")
+            f"after the move; {there}")
 
 
 def summary_line(summary: dict) -> str:

@@ -1095,9 +1095,9 @@ def sweep_figure(rows, plan: SweepPlan, metric: str, columns: list[str]):
         axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     d = plan.base.disturbance
     if metric in ("max_error_rad", "rms_error_rad") and any(d.torque) and "disturbance.t_on" not in plan.keys:
-        # which part of a run the error is from: a move that ends before the step has none of it
-        title += (f"\n{metric_name.split(' $')[0]} over the whole run, the response to the disturbance step at "
-                  f"t = {d.t_on:g} s included (a run whose move ends before it has none of that)")
+        # which part of a run the error is from: the move's and the step's, whichever is larger
+        title += (f"\n{metric_name.split(' $')[0]} over the whole run: the move and the response to the "
+                  f"disturbance step at t = {d.t_on:g} s, during the move or after it")
     failed = [r["run"] for r in rows if r.get("status") != "ok"]
     if failed:   # a failed run has no point: say so, as the Monte Carlo figure does
         shown = ", ".join(str(k) for k in failed[:6]) + (" …" if len(failed) > 6 else "")
