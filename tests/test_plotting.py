@@ -362,4 +362,8 @@ def test_each_joint_panel_marks_its_own_end_of_the_move():
     legend = [text.get_text() for text in fig.legends[0].get_texts()]
     assert legend.count("end of the move (t = 1.1 s)") == 1 and not any("joint" in label for label in legend)
     assert all(1.1 in _vertical_lines(ax) for ax in _main_axes(fig))
+    # drawn in a style of its own, apart from the ±10-count band's dotted lines (a trial took one for the other)
+    handles = {text.get_text(): line for text, line in zip(fig.legends[0].get_texts(), fig.legends[0].legend_handles)}
+    assert handles["end of the move (t = 1.1 s)"].get_linestyle() != handles[
+        "±10 link-encoder counts (recovery)"].get_linestyle()
     plotting.plt.close(fig)

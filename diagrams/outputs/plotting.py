@@ -65,6 +65,10 @@ def save(fig, path_stem: Path, formats=("png",)) -> list[Path]:
     return paths
 
 
+#: the end of the move's vertical line
+MOVE_END_STYLE = (0, (4, 1.5, 1, 1.5, 1, 1.5))
+
+
 def _mark_events(ax, marks: Marks, joint: int | None = None) -> None:
     """Vertical lines at the disturbance step, the end of the move (with ``joint``, the index of
     the panel's joint, that joint's own end), the faults' starts, the fault flag and a divergence."""
@@ -78,7 +82,8 @@ def _mark_events(ax, marks: Marks, joint: int | None = None) -> None:
         if len(set(ends)) > 1:   # the joints end at different times: each panel its joint's own
             label = f"end of joint {joint + 1}'s move"
     if end is not None:
-        ax.axvline(end, color="0.45", ls=":", lw=1.1, label=f"{label} (t = {end:g} s)")
+        # dash-dot-dot: apart from the ±10-count band's dotted lines, the step's dashes, the faults' dash-dots
+        ax.axvline(end, color="0.45", ls=MOVE_END_STYLE, lw=1.1, label=f"{label} (t = {end:g} s)")
     for at, what in marks.faults:
         ax.axvline(at, color="tab:brown", ls="-.", lw=1.1, label=f"fault: {what} (t = {at:g} s)")
     if marks.fault_flag is not None:
