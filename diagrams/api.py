@@ -87,8 +87,8 @@ def _path_argument(name: str, value, optional: bool = True) -> str | None:
     if value is None and optional:
         return None
     if isinstance(value, (str, os.PathLike)):
-        if os.fspath(value) == "":   # an unset variable: refused before anything runs
-            raise UserInputError(f"{name} = '': empty; give {_path_kind(name, optional)}")
+        if not os.fspath(value).strip():   # an unset variable: refused before anything runs
+            raise UserInputError(f"{name} = {os.fspath(value)!r}: empty; give {_path_kind(name, optional)}")
         return os.fspath(value)
     hint = ("; overrides are keyword arguments, e.g. simulate(\"mr_ff_observer\", **{\"timing.Ts\": 0.001})"
             if isinstance(value, dict) else "")
@@ -201,8 +201,6 @@ class Run:
         from .outputs.runner import write_diverged_figures, write_figures
 
         out = _path_argument("out", out, optional=False)
-        if not out.strip():
-            raise UserInputError("out = '': give a folder to write the run into (e.g. \"runs/mine\")")
         if not isinstance(figures, (bool, np.bool_)):
             raise UserInputError(f"figures = {figures!r}: must be True or False")
         check_run_folder(out, self.config)

@@ -295,5 +295,7 @@ def test_an_empty_path_is_refused_before_anything_runs(monkeypatch):
     monkeypatch.setattr(runner, "simulate_config", never)
     with pytest.raises(mra.UserInputError, match=r"^out = '': empty; give a folder or None$"):
         mra.simulate("ptc_linear", out="")
+    with pytest.raises(mra.UserInputError, match=r"^out = '  ': empty; give a folder or None$"):
+        mra.simulate("ptc_linear", out="  ")
     with pytest.raises(mra.UserInputError, match=r"^config_file = '': empty; give a .toml file or None$"):
         mra.simulate("ptc_linear", "")
