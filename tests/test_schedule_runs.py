@@ -93,6 +93,39 @@ def test_one_segment_schedule_equals_the_fixed_run_closed_loop():
         assert sched.metrics["controller_updates"] == fixed.metrics["controller_updates"]
 
 
+#: the certificate keys a fixed-period closed loop with a rest design and partly held designs reports
+CERTIFICATE_KEYS = {"closed_loop_spectral_radius_free", "closed_loop_spectral_radius_stuck",
+                    "closed_loop_spectral_radius_crossed", "closed_loop_spectral_radius_partly_held",
+                    "controller_spectral_radius", "controller_spectral_radius_moving",
+                    "controller_spectral_radius_rest", "controller_spectral_radius_partly_held"}
+
+
+@pytest.mark.parametrize("scenario", ["mr_ff_observer", "passivity_observer"])
+def test_one_segment_schedule_has_the_fixed_runs_certificates(scenario):
+    """§7.3 on a schedule (§9): a schedule of one segment at (2 ms, 4) runs the fixed run's designs,
+    so each certificate is the fixed run's, the LQR servo's and the passivity controller's (which
+    had none on a schedule: a passivity loop on any schedule reported no figure and warned of
+    none). Joint 1 moves alone, so a rest design and a partly held one run too. Both are built
+    from the same design matrices in the same order, so they agree to rounding (1e-12)."""
+    sets = {"trajectory.amplitude": [1.0, 0.0], "disturbance.torque": [0.0, 0.0]}
+    fixed = mra.build(scenario, **sets).scenario.facts
+    sched = mra.build(scenario, **sets, **{"timing.schedule": [[0.0, 2e-3, 4]]}).scenario.facts
+    assert CERTIFICATE_KEYS <= set(fixed)
+    assert {k for k in sched if "spectral_radius" in k} == {k for k in fixed if "spectral_radius" in k}
+    for key in CERTIFICATE_KEYS:
+        assert sched[key] == pytest.approx(fixed[key], rel=0, abs=1e-12), key
+    assert fixed["closed_loop_spectral_radius_stuck"] < 1 and fixed["closed_loop_spectral_radius_partly_held"] < 1
+
+
+def test_a_passivity_schedule_without_a_rest_design_warns_and_is_judged():
+    """Passivity on a schedule whose only period, 8 ms, has no certified rest design: the moving
+    gains run at rest and their loop on the stuck arm is judged and warned about (1.1203 measured),
+    as the LQR servo's is; before, a passivity loop on a schedule reported no certificate."""
+    with pytest.warns(RuntimeWarning, match="not certified stable at rest: closed_loop_spectral_radius_stuck = 1"):
+        facts = mra.build("passivity_observer", **{"timing.schedule": [[0.0, 8e-3, 4]]}).scenario.facts
+    assert facts["closed_loop_spectral_radius_stuck"] > 1 > facts["closed_loop_spectral_radius_free"]
+
+
 @pytest.mark.parametrize("sets, needle", [
     (["timing.schedule=[[0.0, 0.002, 4], [0.096, 0.003, 4]]", "timing.base_tick=0.002"],
      "timing.schedule[1] sub-period = 3 ms is not an integer multiple of the base tick"),

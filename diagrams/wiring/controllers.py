@@ -547,8 +547,6 @@ def _passivity_partly_held_radius(config: ScenarioConfig, model: ControllerModel
     """The largest spectral radius, on ``arms``, of the passivity loop a partly held design runs:
     ``observer`` (an ObserverDesign) with each joint's own gains and rates (``passivity_rest_gains``),
     linearized at rest at sim.q0 (``passivity_compensator``)."""
-    from types import SimpleNamespace
-
     from multirate_arm.systems.models import loop_certificates as lc
 
     fb = config.feedback
@@ -557,7 +555,7 @@ def _passivity_partly_held_radius(config: ScenarioConfig, model: ControllerModel
     controller = PassivityController(model.params, config.timing.Ts, np.zeros((3, 2, nj)), fb.Lambda, fb.KD, fb.KI,
                                      rest_gains=gains, rest_schedule=[0, 2], rest_link_rates=masks, rates=fb.passivity_rates,
                                      disturbance_compensation=config.observer.disturbance if fb.disturbance_compensation else None)
-    comp = passivity_compensator(controller, SimpleNamespace(design=observer), config.sim.q0, controller._gains[2])
+    comp = passivity_compensator(controller, observer, config.sim.q0, controller._gains[2])
     return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, arm),
                                                                         config.timing.Ts), comp)) for arm in arms)
 
@@ -858,14 +856,15 @@ def passivity_rest_gains(config: ScenarioConfig, model: ControllerModel, pattern
             [np.ones(nj, bool)] + [h | (fb.passivity_rates == "link") for h in held])
 
 
-def passivity_compensator(controller: PassivityController, observer, q_rest, gains=None):
-    """The passivity law linearized at rest at q_rest (central differences of Eq. 23) on the observer."""
+def passivity_compensator(controller: PassivityController, design, q_rest, gains=None, period: float | None = None):
+    """The passivity law with ``gains`` (default its moving gains) linearized at rest at q_rest
+    (central differences of Eq. 23) on the observer ``design`` (an ObserverDesign), its integral
+    Σσ advancing by ``period`` (default the controller's T_s) per sample."""
     from multirate_arm.systems.models.loop_certificates import Compensator
-    from multirate_arm.systems.feedback.passivity_controller import slotine_li_torque
 
     nj = controller.nj
-    d = observer.design
-    n, na = d.num_states, d.num_augmented_states
+    Ts = controller.Ts if period is None else float(period)
+    n, na = design.num_states, design.num_augmented_states
     q_rest = np.asarray(q_rest, float)
     zero = np.zeros(nj)
 
@@ -885,9 +884,9 @@ def passivity_compensator(controller: PassivityController, observer, q_rest, gai
         e = np.zeros(na)
         e[j] = h
         (up, sp), (um, sm) = law(base + e, zero), law(base - e, zero)
-        F[:, j], H[:, j] = (up - um) / (2 * h), controller.Ts * (sp - sm) / (2 * h)
+        F[:, j], H[:, j] = (up - um) / (2 * h), Ts * (sp - sm) / (2 * h)
     F_v = -KI
-    return Compensator(d.A_a, d.B_a, d.C_a, d.L, F, F_v, H, np.zeros((nj, nj)))
+    return Compensator(design.A_a, design.B_a, design.C_a, design.L, F, F_v, H, np.zeros((nj, nj)))
 
 
 def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str):
@@ -901,7 +900,7 @@ def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, 
         c = lc.lqr_compensator(d.A_a, d.B_a, d.C_a, d.L, feedback.K_x, feedback.K_v, feedback.C_i, Ts,
                                feedback.G_d)
     else:
-        c = passivity_compensator(feedback, observer, config.sim.q0)
+        c = passivity_compensator(feedback, observer.design, config.sim.q0)
     if getattr(observer, "_models", None) is None:
         return c, None
     # A rest design (feedback.at_rest, observer.friction_at_rest): the observer's rest model and
@@ -914,7 +913,7 @@ def loop_compensators(config: ScenarioConfig, model: ControllerModel, observer, 
         r = lc.lqr_compensator(A_r, B_r, c.C_a, L_r, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
         F, F_v = r.F, r.F_v
     elif kind == "passivity" and len(feedback._gains) > 1:
-        r = passivity_compensator(feedback, observer, config.sim.q0, feedback._gains[1])
+        r = passivity_compensator(feedback, observer.design, config.sim.q0, feedback._gains[1])
         F, F_v, H = r.F, r.F_v, r.H
     return c, lc.Compensator(A_r, B_r, c.C_a, L_r, F, F_v, H, c.H_v)
 
@@ -935,7 +934,7 @@ def partly_held_compensators(config: ScenarioConfig, observer, feedback, kind: s
             r = lc.lqr_compensator(A, B, c.C_a, L, K_x, K_v, feedback.C_i, config.timing.Ts, feedback.G_d)
             H = c.H
         else:
-            r = passivity_compensator(feedback, observer, config.sim.q0, feedback._gains[mode])
+            r = passivity_compensator(feedback, observer.design, config.sim.q0, feedback._gains[mode])
             H = r.H
         out.append((np.array(design.held), lc.Compensator(A, B, c.C_a, L, r.F, r.F_v, H, c.H_v)))
     return out

@@ -399,15 +399,19 @@ def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: 
                                         rates=fb.passivity_rates)
 
 
-def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming) -> dict:
+def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming,
+                           feedback=None) -> dict:
     """The §7.3 certificates of each distinct T_s's loop, frozen at that T_s, the largest over the
-    periods (LQR only; a switched loop has no single spectral radius): free for every period, stuck
-    for the periods that run where the reference is at rest (their rest design, or the moving one),
-    partly held for the partly held designs that run (on their arms, §7.3)."""
+    periods (a switched loop has no single spectral radius): free for every period, stuck for the
+    periods that run where the reference is at rest (their rest design, or the moving one), partly
+    held for the partly held designs that run (on their arms, §7.3). ``kind``: "lqr" (the designs'
+    servos) or "passivity" (``feedback``, the built ScheduledPassivityController, its law with each
+    design's gain set linearized at rest at sim.q0 and Σσ advancing by that T_s:
+    ``controllers.passivity_compensator``)."""
     from multirate_arm.systems.models import loop_certificates as lc
     from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
 
-    if kind != "lqr":
+    if kind not in ("lqr", "passivity"):
         return {}
     G_d = (disturbance_compensation_matrix(config.observer.disturbance, model.params.num_joints)
            if config.feedback.disturbance_compensation else None)
@@ -416,13 +420,22 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
     stuck_model = ctl.linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
     periods = list(dict.fromkeys(d[0].period for d in designs))
     M = timing.modes
+
+    def compensator(i: int, mode: int, Ts: float):
+        """The loop's compensator of design ``mode`` (0 moving, 1 rest, 2 + g partly held) at period i."""
+        o, s = designs[M * i + mode]
+        if kind == "lqr":
+            return lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
+        gains = feedback._gains[mode] if mode < len(feedback._gains) else None
+        return ctl.passivity_compensator(feedback, o, config.sim.q0, gains, period=Ts)
+
     free = stuck = ctrl_moving = 0.0
-    ctrl_rest = None
+    ctrl_rest = crossed = None
     partly, ctrl_partly = [], []
     for i, Ts in enumerate(periods):
-        (o, s), (o_r, s_r) = designs[M * i], designs[M * i + 1]
+        o, o_r = designs[M * i][0], designs[M * i + 1][0]
         at_rest_here = bool(np.any(timing.at_rest & (timing.period_index == i)))
-        comp = lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
+        comp = compensator(i, 0, Ts)
         for g, pattern in enumerate(timing.patterns):   # the partly held designs this period runs, on their arms
             if (i, g) in timing.uncovered:              # the moving design runs there: judged there
                 partly += [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
@@ -430,8 +443,7 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
                     for slope in ctl.REST_SLOPES]
             if not np.any((timing.mode == 2 + g) & (timing.period_index == i)):
                 continue
-            o_p, s_p = designs[M * i + 2 + g]
-            comp_p = lc.lqr_compensator(o_p.A_a, o_p.B_a, o_p.C_a, o_p.L, s_p.K_x, s_p.K_v, s_p.C_i, Ts, G_d)
+            comp_p = compensator(i, 2 + g, Ts)
             partly += [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
                 ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp_p))
                 for slope in ctl.REST_SLOPES]
@@ -441,18 +453,22 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
         if not at_rest_here:
             continue
         if o_r is not o:
-            comp_r = lc.lqr_compensator(o_r.A_a, o_r.B_a, o_r.C_a, o_r.L, s_r.K_x, s_r.K_v, s_r.C_i, Ts, G_d)
+            comp_r = compensator(i, 1, Ts)
             for slope in ctl.REST_SLOPES:
                 pl = lc.plant_pair(ctl.friction_slope_model(config, model, slope), Ts)
                 stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp_r)))
             ctrl_rest = max(ctrl_rest or 0.0, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
+            crossed = max(crossed or 0.0,   # each design on the other's arm, as the fixed-period loop reports
+                          lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(stuck_model, Ts), comp)),
+                          lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp_r)))
         else:
             pl = lc.plant_pair(stuck_model, Ts)
             stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
     out = {"closed_loop_spectral_radius_free": free, "closed_loop_spectral_radius_stuck": stuck,
            "controller_spectral_radius": max(ctrl_moving, ctrl_rest or 0.0)}
     if ctrl_rest is not None:     # a rest design ran somewhere: each compensator, as the fixed-period loop gives
-        out.update(controller_spectral_radius_moving=ctrl_moving, controller_spectral_radius_rest=ctrl_rest)
+        out.update(controller_spectral_radius_moving=ctrl_moving, controller_spectral_radius_rest=ctrl_rest,
+                   closed_loop_spectral_radius_crossed=crossed)
     if partly:                    # partly held patterns ran somewhere (§7.3)
         out["closed_loop_spectral_radius_partly_held"] = max(partly)
     if ctrl_partly:               # … with their own designs

@@ -208,7 +208,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                         else sched.make_scheduled_passivity(config, model, trajectory, timing, ff_kind != "none"))
             feedback.set_name("passivity_controller")
         certificates = (ctl.loop_certificates(config, model, observer, feedback, fb_kind, rest) if schedule is None
-                        else sched.scheduled_certificates(config, model, observer, fb_kind, timing))
+                        else sched.scheduled_certificates(config, model, observer, fb_kind, timing, feedback))
         if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
             certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)
