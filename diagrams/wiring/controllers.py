@@ -422,16 +422,20 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, time
         return njoint_rest_design(config, model, trajectory, times)
     if kind == "friction":   # here exactly where uses_friction_rest holds (run_schedule asks it)
         return friction_rest(config, model, trajectory)
+    passivity = config.feedback.kind == "passivity"
     if kind == "certified":
-        spec = CERTIFIED_REST
+        spec = {**CERTIFIED_REST, **PASSIVITY_REST_OBSERVER} if passivity else CERTIFIED_REST
         Q, R = spec["weights"]
     else:
         spec = STUCK_REST
         Q, R = lqr_weights(config, model.params)
     Ts = config.timing.Ts
     margin = math.exp(-Ts / REST_DECAY_TIME)
-    choice, tried = _certified_choice(_rest_variants(config, model, spec, spec["slope"], Q, R),
-                                      lambda v: rest_loop_radius(config, model, v[0], v[1]), margin)
+    held = np.ones(model.params.num_joints, bool)
+    # judged on the loop that runs at rest: the LQR servo's, or the passivity law's with PASSIVITY_REST
+    radius_of = ((lambda v: _passivity_partly_held_radius(config, model, v[0], held, REST_SLOPES)) if passivity
+                 else (lambda v: rest_loop_radius(config, model, v[0], v[1])))
+    choice, tried = _certified_choice(_rest_variants(config, model, spec, spec["slope"], Q, R), radius_of, margin)
     if choice is not None:
         obs, servo, lin = choice
         rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory, times))
@@ -822,6 +826,10 @@ def _scheduled_servo_gains(scheduled):
 #: its three kernels rested at 4 ms at 12.1 / 12.9 counts (joint 2), a rounding-decided transient
 #: carried by the 0.8 s held mode (§7.4, tests/test_blas_kernels.py).
 PASSIVITY_REST = ([150.0, 2.1], [234.0, 1180.0], [732.0, 29100.0])
+#: the passivity controller's rest observer (feedback.kind = "passivity", feedback.at_rest =
+#: "certified"): CERTIFIED_REST's Kalman recipe (softened as REST_SOFTENING says) with these numbers,
+#: judged on the passivity loop with PASSIVITY_REST (``rest_design``)
+PASSIVITY_REST_OBSERVER = dict(slope=0.4, disturbance_noise=11.9, torque_noise=0.416)
 
 
 def make_passivity(config: ScenarioConfig, model: ControllerModel, trajectory, feedback_only: bool,
