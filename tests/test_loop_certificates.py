@@ -207,7 +207,7 @@ PAPER_PASSIVITY = ['feedback.passivity_rates="link"', "feedback.disturbance_comp
 
 @pytest.mark.parametrize("Ts, free, stuck, free_paper, stuck_paper", [(0.001, 0.99205, 0.99854, 1.00163, 0.99858),
                                                                       (0.002, 0.98416, 0.99707, 1.00336, 0.99716),
-                                                                      (0.004, 0.96852, 0.99511, 1.00699, 0.99467)])
+                                                                      (0.004, 0.96852, 0.99511, 1.00699, 0.99513)])
 def test_passivity_design_is_certified(Ts, free, stuck, free_paper, stuck_paper):
     """feedback.kind = "passivity" (DESIGN §7.2, §7.3): with the default motor (collocated) rates and
     gains the moving loop contracts on the free arm at 1, 2, 4 ms, and at rest the certified rest
@@ -216,7 +216,9 @@ def test_passivity_design_is_certified(Ts, free, stuck, free_paper, stuck_paper)
     REST_DECAY_TIME, |z| < exp(−T_s / 1.5 s) (the earlier rest gains: 0.99907 / 0.99874 / 0.99882,
     outside it at 2 and 4 ms, and joint 2 then rested at up to 21 counts at 4 ms with some BLAS
     kernels). The paper's law (link rates, its gains) leaves the free loop just outside the unit
-    circle at every period."""
+    circle at every period. The rest observer is chosen on the passivity loop that runs at rest
+    (the paper's law without d̂ takes the unsoftened one at 4 ms: 0.99513; judged on the LQR
+    servo's loop, as before, it took the softened one, 0.99467)."""
     import math
 
     from multirate_arm.diagrams.wiring.controllers import REST_DECAY_TIME
