@@ -164,6 +164,20 @@ def test_analyze_closes_a_partly_held_arm_with_its_own_design(tmp_path, capsys):
     assert "joint 2 stuck plant (partly held design): closed-loop spectral radius" in capsys.readouterr().out
     info = json.loads((out / "analysis.json").read_text())
     assert info["plants"]["joint 2 stuck"]["stable"] and info["plants"]["joint 2 stuck"]["design"] == "partly held"
+    # poles.png draws that design's own compensator poles too (it drew the moving and rest ones only)
+    import matplotlib.pyplot as plt
+
+    from multirate_arm.diagrams.studies import analysis as an
+
+    _, analyses = an.analyze_config(config)
+    fig = an._plot_poles(analyses, "t")
+    lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    drawn = lines["compensator of the joint 2 stuck plant's design"]
+    np.testing.assert_allclose(np.sort_complex(drawn.get_xdata() + 1j * drawn.get_ydata()),
+                               np.sort_complex(np.linalg.eigvals(comp.A)), atol=1e-12)
+    assert max(abs(drawn.get_xdata() + 1j * drawn.get_ydata())) == pytest.approx(
+        info["plants"]["joint 2 stuck"]["compensator_spectral_radius"], rel=1e-12)
+    plt.close(fig)
 
 
 def _servo_matrix(servo, plant):

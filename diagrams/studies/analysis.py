@@ -228,7 +228,9 @@ def _plot_poles(analyses: dict, title: str):
         a_.plot(np.cos(theta), np.sin(theta), color="k", lw=0.8, label="unit circle")
         first = next(iter(analyses.values()))
         c = first.compensator.poles
-        a_.plot(c.real, c.imag, "o", mfc="none", color="C2", label="compensator's own poles")
+        a_.plot(c.real, c.imag, "o", mfc="none", color="C2",
+                label="compensator's own poles" + (" (the moving design)" if len(analyses) > 1 and not np.allclose(
+                    analyses.get("stuck", first).compensator.A, first.compensator.A) else ""))
         for name, a in analyses.items():
             p = a.closed_loop_poles
             marker, color = styles.get(name, ("s", "C4"))
@@ -240,9 +242,20 @@ def _plot_poles(analyses: dict, title: str):
         a_.grid(alpha=0.3)
         a_.set_xlabel("Re z")
         a_.set_ylabel("Im z")
+    drawn = [first.compensator.A]
     if "stuck" in analyses and not np.allclose(analyses["stuck"].compensator.A, first.compensator.A):
         c = analyses["stuck"].compensator.poles
         ax.plot(c.real, c.imag, "s", mfc="none", color="C1", label="compensator at rest")
+        drawn.append(analyses["stuck"].compensator.A)
+    for name, a in analyses.items():   # a partly held arm's own design (§7.3): its compensator too
+        A = a.compensator.A
+        if name in ("free", "stuck") or any(B.shape == A.shape and np.allclose(B, A) for B in drawn):
+            continue
+        marker, color = styles[name]
+        c = a.compensator.poles
+        ax.plot(c.real, c.imag, marker, mfc="none", color=color, ms=6,
+                label=f"compensator of the {PLANTS.get(name, name + ' plant')}'s design")
+        drawn.append(A)
     ax.set_title("poles (z-plane)")
     ax.legend(loc="lower left", fontsize=7)
     zoom.set_xlim(0.6, 1.1)
