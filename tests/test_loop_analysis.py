@@ -485,3 +485,24 @@ def test_each_partly_held_arm_has_its_own_curve_style():
     analyses = dict.fromkeys(["free", "stuck", "joint 2 stuck", "joint 1 stuck"])
     styles = [line_style(analyses, name) for name in analyses]
     assert styles[:2] == ["-", "--"] and len({str(s) for s in styles}) == 4
+
+
+def test_many_partly_held_arms_are_drawn(flagship):
+    """A 7-joint arm's staggered move passes through more partly held patterns than the figures have
+    markers (6) or plain line styles: every figure is drawn, each arm with its own marker or style
+    in turn (a third partly held arm's dash tuple was passed as a format string and raised, a
+    seventh arm's marker was missing: KeyError). Eight copies of the flagship's loops stand in."""
+    import matplotlib.pyplot as plt
+
+    from multirate_arm.diagrams.studies import analysis as an
+
+    _, analyses = an.analyze_config(load_config("mr_ff_observer"))
+    many = {"free": analyses["free"], "stuck": analyses["stuck"],
+            **{f"joint {k} stuck": analyses["stuck"] for k in range(1, 9)}}
+    poles = an._plot_poles(many, "t")
+    drawn = [line.get_label() for line in poles.axes[0].get_lines()]
+    assert sum(label.startswith("closed loop, joint ") for label in drawn) == 8
+    for fig in (poles, an._plot_sensitivity(many, "t", 2e-3), an._plot_loop_gain(many, "t", 2e-3)):
+        plt.close(fig)
+    styles = {str(an.line_style(many, name)) for name in many}
+    assert len(styles) == 2 + len(an.PARTLY_HELD_LINE_STYLES)

@@ -844,3 +844,29 @@ def test_table1_keys_at_their_defaults_beside_a_urdf_are_accepted(tmp_path):
     path.write_text(annotated_toml(dumped))
     with pytest.raises(UserInputError, match="plant.Mr1 describes the generated two-link arm"):
         load_config("mr_ff_observer", str(path))
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")   # the link rates are not the certified design
+def test_a_one_segment_schedule_judges_seven_joint_passivity_as_the_fixed_run(tmp_path):
+    """Passivity on the 7-joint arm has no rest design (its moving design runs at rest and is judged
+    on every held arm, §7.3). On a one-segment schedule at 2 ms its certificates are the fixed run's:
+    the stuck figure over the held arms (it took the fully stuck arm alone: 1.1337 against 1.1766
+    with the link rates), and no partly held figure or warning where joints rest while others move
+    (there are no partly held designs to run; the schedule had reported 0.9977 and warned that none
+    certifies)."""
+    import warnings
+
+    import multirate_arm as mra
+
+    sets = {"feedback.passivity_rates": "link", "sim.t_final": 1.5, "disturbance.torque": 0.0,
+            "trajectory.amplitude": [0.5, 0.0, 0.3, 0.0, 0.3, 0.0, 0.3]}
+    path = write_toml(tmp_path)
+    fixed = mra.build("passivity_observer", path, **sets).scenario.facts
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sched = mra.build("passivity_observer", path, **sets, **{"timing.schedule": [[0.0, 2e-3, 4]]}).scenario.facts
+    assert not any("partly held" in str(w.message) for w in caught)
+    keys = {k for k in fixed if "spectral_radius" in k}
+    assert keys == {k for k in sched if "spectral_radius" in k} and "closed_loop_spectral_radius_partly_held" not in keys
+    for key in keys:
+        assert sched[key] == pytest.approx(fixed[key], rel=0, abs=1e-12), key

@@ -222,8 +222,8 @@ def _plot_poles(analyses: dict, title: str):
     fig, (ax, zoom) = plt.subplots(1, 2, figsize=(11, 5))
     theta = np.linspace(0, 2 * np.pi, 400)
     styles = {"free": ("x", "C0"), "stuck": ("+", "C3")}
-    styles.update({name: (marker, color) for name, marker, color in
-                   zip([n for n in analyses if n not in styles], "sd^v<>", ("C4", "C5", "C6", "C7", "C8", "C9"))})
+    others = [n for n in analyses if n not in styles]   # the partly held arms, markers and colours in turn
+    styles.update({name: ("sd^v<>"[k % 6], f"C{4 + k % 6}") for k, name in enumerate(others)})
     for a_ in (ax, zoom):
         a_.plot(np.cos(theta), np.sin(theta), color="k", lw=0.8, label="unit circle")
         first = next(iter(analyses.values()))
@@ -233,7 +233,7 @@ def _plot_poles(analyses: dict, title: str):
                     analyses.get("stuck", first).compensator.A, first.compensator.A) else ""))
         for name, a in analyses.items():
             p = a.closed_loop_poles
-            marker, color = styles.get(name, ("s", "C4"))
+            marker, color = styles[name]
             rho = np.max(np.abs(p))
             a_.plot(p.real, p.imag, marker, color=color, ms=8,
                     label=f"closed loop, {PLANTS.get(name, name + ' plant')} (ρ = {rho:.4f}"
@@ -288,8 +288,9 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
             f = a.omega / (2 * np.pi)
             ls = line_style(analyses, name)
             plant = f"{name} plant" + ("" if la_spectral_radius(a.A_cl) < 1 else " (closed loop unstable)")
-            ax.semilogx(f, 20 * np.log10(sv[:, 0]), ls, color="C0", label=f"σ_max, {plant}")
-            ax.semilogx(f, 20 * np.log10(sv[:, -1]), ls, color="C1", label=f"σ_min, {plant}")
+            # linestyle=: a dash tuple is not a format string (the third partly held arm's raised)
+            ax.semilogx(f, 20 * np.log10(sv[:, 0]), linestyle=ls, color="C0", label=f"σ_max, {plant}")
+            ax.semilogx(f, 20 * np.log10(sv[:, -1]), linestyle=ls, color="C1", label=f"σ_min, {plant}")
         ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)")
         ax.axhline(0, color="k", lw=0.5)
         ax.set_title(label)
@@ -322,11 +323,11 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
         stable = la_spectral_radius(a.A_cl) < 1
         for i in range(loops.shape[1]):
             ls = line_style(analyses, name)
-            mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), ls, color=f"C{i}",
+            mag.semilogx(f, 20 * np.log10(np.abs(loops[:, i])), linestyle=ls, color=f"C{i}",
                          label=f"channel {i + 1}, {name} plant" + ("" if stable else " (closed loop unstable: no margins)"))
             angle = phase_deg(loops[:, i])
             low, high = min(low, angle.min()), max(high, angle.max())
-            phase.semilogx(f, angle, ls, color=f"C{i}")
+            phase.semilogx(f, angle, linestyle=ls, color=f"C{i}")
             m = a.channel_margins[i]
             if name == "free" and stable:     # every crossover of 0 dB; the phase margin's is the filled one
                 for c in m["gain_crossovers"]:

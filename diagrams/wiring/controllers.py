@@ -397,7 +397,8 @@ def uses_friction_rest(config: ScenarioConfig, model_params, trajectory_moves: b
 
 
 def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, times=None) -> RestDesign | None:
-    """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST), "friction" (FRICTION_REST: the
+    """feedback.at_rest: "same" (None), "certified" (CERTIFIED_REST; with passivity feedback its
+    observer numbers PASSIVITY_REST_OBSERVER, judged on the passivity loop), "friction" (FRICTION_REST: the
     friction-law design, §7.5; with passivity feedback, or on an arm other than the two-joint one,
     "certified") or "stuck" (STUCK_REST with the configured weights): the observer and servo used
     wherever the reference is at rest (before and after the move; the whole run when the reference
@@ -447,7 +448,7 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, time
     import warnings
 
     why = ("it is certified for motor encoders on Table 1's arm at T_s = 1, 2 and 4 ms" if kind == "certified" else
-           "\"stuck\" takes the configured weights on the fully stuck arm, which is not what holds the barely held "
+           "\"stuck\" is designed on the fully stuck arm alone, which is not what holds the barely held "
            "ones; feedback.at_rest = \"certified\" is the rest design that certifies")
     warnings.warn(f"feedback.at_rest = {kind!r} not used at timing.Ts = {Ts:g} s: the rest design's loop on "
                   f"the held arm has spectral radius {min(r for _, r in tried):.4f} at best (needs < 1; {why}); the "

@@ -229,7 +229,8 @@ def scheduled_timing(config: ScenarioConfig, model, trajectory, schedule: Schedu
     rest = [None] * len(periods)
     patterns, pattern_rows = [], np.full(K, -1)
     if feedback:
-        if config.feedback.at_rest == "certified" and model.params.friction and config.sim.plant != "linear":
+        if (config.feedback.at_rest == "certified" and model.params.friction and config.sim.plant != "linear"
+                and not ctl.held_arms_judge_the_moving_design(config, model)):   # that one has no rest design
             patterns, pattern_rows = ctl.partly_held_patterns(config, model, trajectory, times)
         for i, p in enumerate(periods):
             at = config.replace("timing", Ts=p * schedule.base_tick)
@@ -426,8 +427,7 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
         o, s = designs[M * i + mode]
         if kind == "lqr":
             return lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
-        gains = feedback._gains[mode] if mode < len(feedback._gains) else None
-        return ctl.passivity_compensator(feedback, o, config.sim.q0, gains, period=Ts)
+        return ctl.passivity_compensator(feedback, o, config.sim.q0, feedback._gains[mode], period=Ts)
 
     free = stuck = ctrl_moving = 0.0
     ctrl_rest = crossed = None
@@ -461,6 +461,9 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
             crossed = max(crossed or 0.0,   # each design on the other's arm, as the fixed-period loop reports
                           lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(stuck_model, Ts), comp)),
                           lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp_r)))
+        elif ctl.held_arms_judge_the_moving_design(config, model):   # no rest design by design: every held arm
+            stuck = max([stuck] + [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
+                ctl.friction_slope_model(config, model, slope), Ts), comp)) for slope in ctl.REST_SLOPES])
         else:
             pl = lc.plant_pair(stuck_model, Ts)
             stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
