@@ -502,6 +502,10 @@ def test_many_partly_held_arms_are_drawn(flagship):
     poles = an._plot_poles(many, "t")
     drawn = [line.get_label() for line in poles.axes[0].get_lines()]
     assert sum(label.startswith("closed loop, joint ") for label in drawn) == 8
+    # that many entries go under the axes, in two columns, instead of covering the z-plane
+    assert poles.axes[0].get_legend() is None and len(poles.legends) == 1
+    entries = [t.get_text() for t in poles.legends[0].get_texts()]
+    assert len(entries) > an.LEGEND_INSIDE and sum(e.startswith("closed loop, joint ") for e in entries) == 8
     for fig in (poles, an._plot_sensitivity(many, "t", 2e-3), an._plot_loop_gain(many, "t", 2e-3)):
         plt.close(fig)
     styles = {str(an.line_style(many, name)) for name in many}

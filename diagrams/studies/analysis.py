@@ -45,6 +45,8 @@ PLANTS = {"free": "free arm (viscous dampings)", "stuck": "stuck arm (full Coulo
 #: the curves of each plant; the partly held arms (§7.3) take the others in turn
 LINE_STYLES = {"free": "-", "stuck": "--"}
 PARTLY_HELD_LINE_STYLES = (":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)), (0, (8, 2)))
+#: poles.png keeps its legend inside the z-plane axes up to this many entries, else under them
+LEGEND_INSIDE = 10
 
 
 def line_style(analyses: dict, name: str):
@@ -257,7 +259,16 @@ def _plot_poles(analyses: dict, title: str):
                 label=f"compensator of the {PLANTS.get(name, name + ' plant')}'s design")
         drawn.append(A)
     ax.set_title("poles (z-plane)")
-    ax.legend(loc="lower left", fontsize=7)
+    handles, labels = ax.get_legend_handles_labels()
+    footnote = 0.3 if "stuck" in analyses else 0.0     # inches of the note at the bottom
+    below = 0.0     # inches of legend under the axes: many partly held arms (an n-joint arm's staggered move)
+    if len(labels) > LEGEND_INSIDE:
+        below = 0.14 * math.ceil(len(labels) / 2) + 0.15
+        fig.set_size_inches(11, 5 + below)
+        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, footnote / (5 + below)), ncol=2,
+                   fontsize=6.5)
+    else:
+        ax.legend(loc="lower left", fontsize=7)
     zoom.set_xlim(0.6, 1.1)
     zoom.set_ylim(-0.3, 0.3)
     zoom.set_title("near z = 1")
@@ -270,9 +281,7 @@ def _plot_poles(analyses: dict, title: str):
                  f"held arms\n(slopes {', '.join(f'{s:g}' for s in REST_SLOPES)} × DC/ε on the held joints) and then "
                  "exceed this figure's ρ",
                  ha="center", va="bottom", fontsize=7)
-        fig.tight_layout(rect=(0, 0.06, 1, 1))
-    else:
-        fig.tight_layout()
+    fig.tight_layout(rect=(0, (footnote + below) / (5 + below), 1, 1))
     return fig
 
 
