@@ -491,7 +491,8 @@ def test_many_partly_held_arms_are_drawn(flagship):
     """A 7-joint arm's staggered move passes through more partly held patterns than the figures have
     markers (6) or plain line styles: every figure is drawn, each arm with its own marker or style
     in turn (a third partly held arm's dash tuple was passed as a format string and raised, a
-    seventh arm's marker was missing: KeyError). Eight copies of the flagship's loops stand in."""
+    seventh arm's marker was missing: KeyError), and the legends go under the axes instead of
+    covering them. Eight copies of the flagship's loops stand in."""
     import matplotlib.pyplot as plt
 
     from multirate_arm.diagrams.studies import analysis as an
@@ -506,7 +507,10 @@ def test_many_partly_held_arms_are_drawn(flagship):
     assert poles.axes[0].get_legend() is None and len(poles.legends) == 1
     entries = [t.get_text() for t in poles.legends[0].get_texts()]
     assert len(entries) > an.LEGEND_INSIDE and sum(e.startswith("closed loop, joint ") for e in entries) == 8
-    for fig in (poles, an._plot_sensitivity(many, "t", 2e-3), an._plot_loop_gain(many, "t", 2e-3)):
+    for fig in (an._plot_sensitivity(many, "t", 2e-3), an._plot_loop_gain(many, "t", 2e-3)):
+        assert all(ax.get_legend() is None for ax in fig.axes) and len(fig.legends) == 1
+        assert sum("joint" in t.get_text() for t in fig.legends[0].get_texts()) == 16   # 2 curves of 8 arms
         plt.close(fig)
+    plt.close(poles)
     styles = {str(an.line_style(many, name)) for name in many}
     assert len(styles) == 2 + len(an.PARTLY_HELD_LINE_STYLES)

@@ -45,7 +45,7 @@ PLANTS = {"free": "free arm (viscous dampings)", "stuck": "stuck arm (full Coulo
 #: the curves of each plant; the partly held arms (§7.3) take the others in turn
 LINE_STYLES = {"free": "-", "stuck": "--"}
 PARTLY_HELD_LINE_STYLES = (":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (1, 3)), (0, (8, 2)))
-#: poles.png keeps its legend inside the z-plane axes up to this many entries, else under them
+#: a figure keeps its legends inside the axes up to this many entries each, else one under them
 LEGEND_INSIDE = 10
 
 
@@ -56,6 +56,31 @@ def line_style(analyses: dict, name: str):
         return LINE_STYLES[name]
     others = [n for n in analyses if n not in LINE_STYLES]
     return PARTLY_HELD_LINE_STYLES[others.index(name) % len(PARTLY_HELD_LINE_STYLES)]
+
+def place_legends(fig, placements, footnote: float = 0.0) -> float:
+    """Each (axes, legend keywords) of ``placements`` gets its legend inside it; where one of them
+    would hold more than LEGEND_INSIDE entries (many partly held arms, an n-joint arm's staggered
+    move) one legend of all their entries for the figure instead, under the axes and above a
+    ``footnote`` of that many inches, in columns, the figure taller by its height. Returns the
+    inches it takes."""
+    entries, most = {}, 0
+    for ax, _ in placements:
+        handles, labels = ax.get_legend_handles_labels()
+        most = max(most, len(labels))
+        for handle, label in zip(handles, labels):
+            entries.setdefault(label, handle)
+    if most <= LEGEND_INSIDE:
+        for ax, keywords in placements:
+            ax.legend(**keywords)
+        return 0.0
+    columns = 2 if len(entries) <= 40 else 3
+    below = 0.14 * math.ceil(len(entries) / columns) + 0.15
+    width, height = fig.get_size_inches()
+    fig.set_size_inches(width, height + below)
+    fig.legend(list(entries.values()), list(entries), loc="lower center", ncol=columns, fontsize=6.5,
+               bbox_to_anchor=(0.5, footnote / (height + below)))
+    return below
+
 
 #: the printout's and analysis.json's word for an unstable plant in place of its margins
 NO_MARGINS = ("no stability margins: the closed loop is unstable (ρ ≥ 1), so there is no stable loop whose "
@@ -259,16 +284,8 @@ def _plot_poles(analyses: dict, title: str):
                 label=f"compensator of the {PLANTS.get(name, name + ' plant')}'s design")
         drawn.append(A)
     ax.set_title("poles (z-plane)")
-    handles, labels = ax.get_legend_handles_labels()
     footnote = 0.3 if "stuck" in analyses else 0.0     # inches of the note at the bottom
-    below = 0.0     # inches of legend under the axes: many partly held arms (an n-joint arm's staggered move)
-    if len(labels) > LEGEND_INSIDE:
-        below = 0.14 * math.ceil(len(labels) / 2) + 0.15
-        fig.set_size_inches(11, 5 + below)
-        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, footnote / (5 + below)), ncol=2,
-                   fontsize=6.5)
-    else:
-        ax.legend(loc="lower left", fontsize=7)
+    below = place_legends(fig, [(ax, dict(loc="lower left", fontsize=7))], footnote)
     zoom.set_xlim(0.6, 1.1)
     zoom.set_ylim(-0.3, 0.3)
     zoom.set_title("near z = 1")
@@ -305,10 +322,11 @@ def _plot_sensitivity(analyses: dict, title: str, Ts: float):
         ax.set_title(label)
         ax.set_xlabel("frequency [Hz]")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="lower left" if which == "T" else "lower right")
+    below = place_legends(fig, [(axes[0], dict(fontsize=7, loc="lower right")),
+                                (axes[1], dict(fontsize=7, loc="lower left"))])
     axes[0].set_ylabel("singular values [dB]")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, below / fig.get_size_inches()[1], 1, 1))
     return fig
 
 
@@ -345,7 +363,6 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
     mag.axhline(0, color="k", lw=0.6, label="0 dB (gain crossovers)")
     for k, level in enumerate(np.arange(180.0 * (2 * np.ceil((low + 180) / 360) - 1), high + 1e-9, 360.0)):
         phase.axhline(level, color="k", lw=0.6, ls="--", label="−180° + k·360° (phase crossovers)" if k == 0 else None)
-    phase.legend(fontsize=7, loc="lower left")
     mag.set_ylabel("|l_i| [dB]")
     mag.set_title("loop gain broken at plant input i, other loops closed (dots: the free arm's gain crossovers;\n"
                   "filled: the one its phase margin is taken at)", fontsize=9)
@@ -354,9 +371,9 @@ def _plot_loop_gain(analyses: dict, title: str, Ts: float):
     for ax in (mag, phase):
         ax.axvline(1 / (2 * Ts), color="k", lw=0.8, ls=":", label="Nyquist 1/(2 T_s)" if ax is mag else None)
         ax.grid(alpha=0.3, which="both")
-    mag.legend(fontsize=7)
+    below = place_legends(fig, [(mag, dict(fontsize=7)), (phase, dict(fontsize=7, loc="lower left"))])
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, below / fig.get_size_inches()[1], 1, 1))
     return fig
 
 
