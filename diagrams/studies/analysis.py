@@ -57,6 +57,7 @@ def line_style(analyses: dict, name: str):
     others = [n for n in analyses if n not in LINE_STYLES]
     return PARTLY_HELD_LINE_STYLES[others.index(name) % len(PARTLY_HELD_LINE_STYLES)]
 
+
 def place_legends(fig, placements, footnote: float = 0.0) -> float:
     """Each (axes, legend keywords) of ``placements`` gets its legend inside it; where one of them
     would hold more than LEGEND_INSIDE entries (many partly held arms, an n-joint arm's staggered
@@ -251,13 +252,13 @@ def _plot_poles(analyses: dict, title: str):
     styles = {"free": ("x", "C0"), "stuck": ("+", "C3")}
     others = [n for n in analyses if n not in styles]   # the partly held arms, markers and colours in turn
     styles.update({name: ("sd^v<>"[k % 6], f"C{4 + k % 6}") for k, name in enumerate(others)})
+    first = next(iter(analyses.values()))
+    rest_design = "stuck" in analyses and not np.allclose(analyses["stuck"].compensator.A, first.compensator.A)
     for a_ in (ax, zoom):
         a_.plot(np.cos(theta), np.sin(theta), color="k", lw=0.8, label="unit circle")
-        first = next(iter(analyses.values()))
         c = first.compensator.poles
         a_.plot(c.real, c.imag, "o", mfc="none", color="C2",
-                label="compensator's own poles" + (" (the moving design)" if len(analyses) > 1 and not np.allclose(
-                    analyses.get("stuck", first).compensator.A, first.compensator.A) else ""))
+                label="compensator's own poles" + (" (the moving design)" if rest_design else ""))
         for name, a in analyses.items():
             p = a.closed_loop_poles
             marker, color = styles[name]
@@ -270,7 +271,7 @@ def _plot_poles(analyses: dict, title: str):
         a_.set_xlabel("Re z")
         a_.set_ylabel("Im z")
     drawn = [first.compensator.A]
-    if "stuck" in analyses and not np.allclose(analyses["stuck"].compensator.A, first.compensator.A):
+    if rest_design:
         c = analyses["stuck"].compensator.poles
         ax.plot(c.real, c.imag, "s", mfc="none", color="C1", label="compensator at rest")
         drawn.append(analyses["stuck"].compensator.A)
@@ -298,7 +299,7 @@ def _plot_poles(analyses: dict, title: str):
                  f"held arms\n(slopes {', '.join(f'{s:g}' for s in REST_SLOPES)} × DC/ε on the held joints) and then "
                  "exceed this figure's ρ",
                  ha="center", va="bottom", fontsize=7)
-    fig.tight_layout(rect=(0, (footnote + below) / (5 + below), 1, 1))
+    fig.tight_layout(rect=(0, (footnote + below) / fig.get_size_inches()[1], 1, 1))
     return fig
 
 

@@ -429,6 +429,12 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
             return lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
         return ctl.passivity_compensator(feedback, o, config.sim.q0, feedback._gains[mode], period=Ts)
 
+    def held_arms(comp, Ts: float, pattern=True) -> float:
+        """The loop's largest spectral radius on the arms with the ``pattern`` joints held at REST_SLOPES."""
+        return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
+            ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp))
+            for slope in ctl.REST_SLOPES)
+
     free = stuck = ctrl_moving = 0.0
     ctrl_rest = crossed = None
     partly, ctrl_partly = [], []
@@ -438,15 +444,11 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
         comp = compensator(i, 0, Ts)
         for g, pattern in enumerate(timing.patterns):   # the partly held designs this period runs, on their arms
             if (i, g) in timing.uncovered:              # the moving design runs there: judged there
-                partly += [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
-                    ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp))
-                    for slope in ctl.REST_SLOPES]
+                partly.append(held_arms(comp, Ts, pattern))
             if not np.any((timing.mode == 2 + g) & (timing.period_index == i)):
                 continue
             comp_p = compensator(i, 2 + g, Ts)
-            partly += [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
-                ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp_p))
-                for slope in ctl.REST_SLOPES]
+            partly.append(held_arms(comp_p, Ts, pattern))
             ctrl_partly.append(lc.spectral_radius(lc.controller_matrix(comp_p, n)))
         free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
         ctrl_moving = max(ctrl_moving, lc.spectral_radius(lc.controller_matrix(comp, n)))
@@ -454,16 +456,13 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
             continue
         if o_r is not o:
             comp_r = compensator(i, 1, Ts)
-            for slope in ctl.REST_SLOPES:
-                pl = lc.plant_pair(ctl.friction_slope_model(config, model, slope), Ts)
-                stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp_r)))
+            stuck = max(stuck, held_arms(comp_r, Ts))
             ctrl_rest = max(ctrl_rest or 0.0, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
             crossed = max(crossed or 0.0,   # each design on the other's arm, as the fixed-period loop reports
                           lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(stuck_model, Ts), comp)),
                           lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp_r)))
         elif ctl.held_arms_judge_the_moving_design(config, model):   # no rest design by design: every held arm
-            stuck = max([stuck] + [lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
-                ctl.friction_slope_model(config, model, slope), Ts), comp)) for slope in ctl.REST_SLOPES])
+            stuck = max(stuck, held_arms(comp, Ts))
         else:
             pl = lc.plant_pair(stuck_model, Ts)
             stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
