@@ -487,7 +487,7 @@ def test_each_partly_held_arm_has_its_own_curve_style():
     assert styles[:2] == ["-", "--"] and len({str(s) for s in styles}) == 4
 
 
-def test_many_partly_held_arms_are_drawn(flagship):
+def test_many_partly_held_arms_are_drawn():
     """A 7-joint arm's staggered move passes through more partly held patterns than the figures have
     markers (6) or plain line styles: every figure is drawn, each arm with its own marker or style
     in turn (a third partly held arm's dash tuple was passed as a format string and raised, a

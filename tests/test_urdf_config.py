@@ -854,8 +854,6 @@ def test_a_one_segment_schedule_judges_seven_joint_passivity_as_the_fixed_run(tm
     with the link rates), and no partly held figure or warning where joints rest while others move
     (there are no partly held designs to run; the schedule had reported 0.9977 and warned that none
     certifies)."""
-    import warnings
-
     import multirate_arm as mra
 
     sets = {"feedback.passivity_rates": "link", "sim.t_final": 1.5, "disturbance.torque": 0.0,

@@ -523,7 +523,7 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
     failed = []
     for index, pattern in enumerate(patterns):
         mask = np.array(pattern)
-        arms = [np.where(mask, s, 0.0) for s in REST_SLOPES]
+        arms = held_pattern_arms(mask)
         level = np.where(mask, rest.slope, s0)
         if config.feedback.kind == "passivity":
             radius_of = lambda v: _passivity_partly_held_radius(config, model, v[0], mask, arms)  # noqa: E731
@@ -552,8 +552,6 @@ def _passivity_partly_held_radius(config: ScenarioConfig, model: ControllerModel
     """The largest spectral radius, on ``arms``, of the passivity loop a partly held design runs:
     ``observer`` (an ObserverDesign) with each joint's own gains and rates (``passivity_rest_gains``),
     linearized at rest at sim.q0 (``passivity_compensator``)."""
-    from multirate_arm.systems.models import loop_certificates as lc
-
     fb = config.feedback
     nj = model.params.num_joints
     gains, masks = passivity_rest_gains(config, model, [held])
@@ -561,8 +559,7 @@ def _passivity_partly_held_radius(config: ScenarioConfig, model: ControllerModel
                                      rest_gains=gains, rest_schedule=[0, 2], rest_link_rates=masks, rates=fb.passivity_rates,
                                      disturbance_compensation=config.observer.disturbance if fb.disturbance_compensation else None)
     comp = passivity_compensator(controller, observer, config.sim.q0, controller._gains[2])
-    return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, arm),
-                                                                        config.timing.Ts), comp)) for arm in arms)
+    return held_arms_radius(config, model, comp, arms)
 
 
 def partly_held_patterns(config: ScenarioConfig, model: ControllerModel, trajectory, times=None):
@@ -677,6 +674,25 @@ def _njoint_rest_variants(config: ScenarioConfig, model: ControllerModel, level,
         yield obs, design_lqr_servo(lin, Ts, Q_w, R_w), lin
 
 
+def held_pattern_arms(held) -> list:
+    """The arms with the ``held`` joints (a mask) at each friction slope of REST_SLOPES, the others
+    free: the arms a partly held design is certified on (§7.3)."""
+    return [np.where(held, s, 0.0) for s in REST_SLOPES]
+
+
+def held_arms_radius(config: ScenarioConfig, model: ControllerModel, compensator, arms=REST_SLOPES,
+                     period: float | None = None) -> float:
+    """The largest spectral radius of the loop ``compensator`` (``loop_certificates.Compensator``)
+    closes on the held ``arms``: the plant with the dampings D + s DC/ε for each s of ``arms``
+    (scalars or per joint, default REST_SLOPES, a barely held to a stuck arm), ZOH at ``period``
+    (default T_s)."""
+    from multirate_arm.systems.models import loop_certificates as lc
+
+    Ts = config.timing.Ts if period is None else float(period)
+    return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, arm), Ts),
+                                                        compensator)) for arm in arms)
+
+
 def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, servo, slopes=REST_SLOPES) -> float:
     """The largest spectral radius of the rest design's loop (its own observer and servo) on the
     held arms (``slopes`` of the Coulomb slope, scalars or per joint, default REST_SLOPES; 0 is the
@@ -689,8 +705,7 @@ def rest_loop_radius(config: ScenarioConfig, model: ControllerModel, observer, s
            if config.feedback.disturbance_compensation else None)
     c = lc.lqr_compensator(observer.A_a, observer.B_a, observer.C_a, observer.L, servo.K_x, servo.K_v,
                            servo.C_i, Ts, G_d)
-    return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(friction_slope_model(config, model, s), Ts), c))
-               for s in slopes)
+    return held_arms_radius(config, model, c, slopes)
 
 
 def rest_known_table(config: ScenarioConfig, model: ControllerModel, compensation, rest: RestDesign):
@@ -962,15 +977,12 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
         return figures
     from multirate_arm.systems.models import loop_certificates as lc
 
-    Ts = config.timing.Ts
     n = observer.design.num_states
     comps = partly_held_compensators(config, observer, feedback, kind, rest, moving)
     # the patterns none certified run the moving design: it is judged there too
     judged = comps + [(np.array(pattern), moving) for pattern in rest.uncovered]
     figures["closed_loop_spectral_radius_partly_held"] = max(
-        lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
-            friction_slope_model(config, model, np.where(held, s, 0.0)), Ts), comp))
-        for held, comp in judged for s in REST_SLOPES)
+        held_arms_radius(config, model, comp, held_pattern_arms(held)) for held, comp in judged)
     if comps:
         figures["controller_spectral_radius_partly_held"] = max(lc.spectral_radius(lc.controller_matrix(comp, n))
                                                                 for _, comp in comps)
@@ -990,20 +1002,17 @@ def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer,
     n = observer.design.num_states
     rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
 
-    def worst_held_arm(comp):   # the stuck arm and the barely held ones (REST_SLOPES)
-        return max(rho(comp, lc.plant_pair(friction_slope_model(config, model, s), Ts)) for s in REST_SLOPES)
-
     if c_rest is None:
         figures = lc.certificates(plants, [c], n)
         if held_arms_judge_the_moving_design(config, model):   # one design, at rest judged on every held arm
-            figures["closed_loop_spectral_radius_stuck"] = worst_held_arm(c)
+            figures["closed_loop_spectral_radius_stuck"] = held_arms_radius(config, model, c)
         return figures
     if getattr(observer, "_friction", None) is not None:   # §7.5: every frozen-slope loop
         rest_radius = max(frozen_slope_radii(config, model, observer._friction, feedback))
     else:
         # the moving design is judged on the free arm, the rest design on the held arms; the
         # crossed pairs are reported too.
-        rest_radius = worst_held_arm(c_rest)
+        rest_radius = held_arms_radius(config, model, c_rest)
     return {
         "closed_loop_spectral_radius_free": rho(c, plants["free"]),
         "closed_loop_spectral_radius_stuck": rest_radius,

@@ -429,12 +429,6 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
             return lc.lqr_compensator(o.A_a, o.B_a, o.C_a, o.L, s.K_x, s.K_v, s.C_i, Ts, G_d)
         return ctl.passivity_compensator(feedback, o, config.sim.q0, feedback._gains[mode], period=Ts)
 
-    def held_arms(comp, Ts: float, pattern=True) -> float:
-        """The loop's largest spectral radius on the arms with the ``pattern`` joints held at REST_SLOPES."""
-        return max(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(
-            ctl.friction_slope_model(config, model, np.where(pattern, slope, 0.0)), Ts), comp))
-            for slope in ctl.REST_SLOPES)
-
     free = stuck = ctrl_moving = 0.0
     ctrl_rest = crossed = None
     partly, ctrl_partly = [], []
@@ -444,11 +438,11 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
         comp = compensator(i, 0, Ts)
         for g, pattern in enumerate(timing.patterns):   # the partly held designs this period runs, on their arms
             if (i, g) in timing.uncovered:              # the moving design runs there: judged there
-                partly.append(held_arms(comp, Ts, pattern))
+                partly.append(ctl.held_arms_radius(config, model, comp, ctl.held_pattern_arms(pattern), Ts))
             if not np.any((timing.mode == 2 + g) & (timing.period_index == i)):
                 continue
             comp_p = compensator(i, 2 + g, Ts)
-            partly.append(held_arms(comp_p, Ts, pattern))
+            partly.append(ctl.held_arms_radius(config, model, comp_p, ctl.held_pattern_arms(pattern), Ts))
             ctrl_partly.append(lc.spectral_radius(lc.controller_matrix(comp_p, n)))
         free = max(free, lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp)))
         ctrl_moving = max(ctrl_moving, lc.spectral_radius(lc.controller_matrix(comp, n)))
@@ -456,13 +450,13 @@ def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, t
             continue
         if o_r is not o:
             comp_r = compensator(i, 1, Ts)
-            stuck = max(stuck, held_arms(comp_r, Ts))
+            stuck = max(stuck, ctl.held_arms_radius(config, model, comp_r, period=Ts))
             ctrl_rest = max(ctrl_rest or 0.0, lc.spectral_radius(lc.controller_matrix(comp_r, n)))
             crossed = max(crossed or 0.0,   # each design on the other's arm, as the fixed-period loop reports
                           lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(stuck_model, Ts), comp)),
                           lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(model.linear, Ts), comp_r)))
         elif ctl.held_arms_judge_the_moving_design(config, model):   # no rest design by design: every held arm
-            stuck = max(stuck, held_arms(comp, Ts))
+            stuck = max(stuck, ctl.held_arms_radius(config, model, comp, period=Ts))
         else:
             pl = lc.plant_pair(stuck_model, Ts)
             stuck = max(stuck, lc.spectral_radius(lc.closed_loop_matrix(*pl, comp)))
