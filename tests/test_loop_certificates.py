@@ -176,11 +176,13 @@ def test_bad_design_settings(sets, message):
 
 
 def test_uncertified_design_warns_with_the_figure():
-    """The warning names the figure it failed on (1.094 here; 1.09–1.21 with the BLAS kernels of
-    test_certificates_reproduce_the_issues_figures)."""
+    """The warning names the figure it failed on and the rest posture where (1.094 here; 1.09–1.21
+    with the BLAS kernels of test_certificates_reproduce_the_issues_figures; the end of the move,
+    DESIGN §7.3)."""
     f = facts("mr_ff_observer", *EARLIER)
     with pytest.warns(RuntimeWarning, match=r"closed_loop_spectral_radius_stuck = "
-                                            + re.escape(f"{f['closed_loop_spectral_radius_stuck']:.4f}") + r" \(needs < 1"):
+                                            + re.escape(f"{f['closed_loop_spectral_radius_stuck']:.4f}")
+                                            + r" at q = \[(0, 0|1, 0\.5)\] \(needs < 1"):
         build_scenario(load_config("mr_ff_observer", None, EARLIER))
     assert f["closed_loop_spectral_radius_stuck"] > 1
 
@@ -205,9 +207,11 @@ PAPER_PASSIVITY = ['feedback.passivity_rates="link"', "feedback.disturbance_comp
                    "feedback.Lambda=[10.0, 10.0]", "feedback.KD=[50.0, 15.0]", "feedback.KI=[200.0, 60.0]"]
 
 
-@pytest.mark.parametrize("Ts, free, stuck, free_paper, stuck_paper", [(0.001, 0.99205, 0.99854, 1.00163, 0.99858),
-                                                                      (0.002, 0.98416, 0.99707, 1.00336, 0.99716),
-                                                                      (0.004, 0.96852, 0.99511, 1.00699, 0.99513)])
+# the paper's law: its free loop is judged at the end of the move too (DESIGN §7.3), where it is
+# 1.00169 / 1.00347 / 1.00720 (1.00163 / 1.00336 / 1.00699 at q0)
+@pytest.mark.parametrize("Ts, free, stuck, free_paper, stuck_paper", [(0.001, 0.99205, 0.99854, 1.00169, 0.99858),
+                                                                      (0.002, 0.98416, 0.99707, 1.00347, 0.99716),
+                                                                      (0.004, 0.96852, 0.99511, 1.00720, 0.99513)])
 def test_passivity_design_is_certified(Ts, free, stuck, free_paper, stuck_paper):
     """feedback.kind = "passivity" (DESIGN §7.2, §7.3): with the default motor (collocated) rates and
     gains the moving loop contracts on the free arm at 1, 2, 4 ms, and at rest the certified rest

@@ -5,6 +5,7 @@ Every function validates the keys it reads and raises ``UserInputError`` on a mi
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -14,7 +15,7 @@ import numpy as np
 from multirate_arm.systems.estimation.disturbance_observer import DisturbanceObserver
 from multirate_arm.systems.errors import UserInputError
 from multirate_arm.systems.models.design_cache import memoize
-from multirate_arm.systems.models.linear_model import link_mass_matrix, linear_model
+from multirate_arm.systems.models.linear_model import link_mass_matrix, linear_model, with_gravity_stiffness
 from multirate_arm.systems.feedback.lqr_servo import LqrServo
 from multirate_arm.systems.feedforward.model_compensation import ModelCompensation
 from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFeedforward
@@ -33,12 +34,15 @@ MEASUREMENTS = ("motor", "link", "both")
 @dataclass
 class ControllerModel:
     """The controllers' model of the arm: parameters, §3 linear model, M(q*); ``rigid``: the
-    ``RigidBodyModel`` (M(q), C, G from the URDF) of an arm from its URDF, else None."""
+    ``RigidBodyModel`` (M(q), C, G from the URDF) of an arm from its URDF, else None;
+    ``gravity_stiffness``: ∂G/∂q(q*) carried on the link rows of every §3 model made from it
+    (a rest posture's model under gravity, ``posture_model``; None: gravity dropped, as in §3)."""
 
     params: object
     linear: object
     M0: np.ndarray
     rigid: object = None
+    gravity_stiffness: np.ndarray | None = None
 
 
 def controller_model(config: ScenarioConfig) -> ControllerModel:
@@ -56,6 +60,70 @@ def controller_model(config: ScenarioConfig) -> ControllerModel:
         rigid = RigidBodyModel(arm)
         return ControllerModel(params, rigid.linear_model(params, q_star), rigid.mass_matrix(q_star), rigid)
     return ControllerModel(params, linear_model(params, q_star), link_mass_matrix(params, q_star))
+
+
+def rest_linear_model(config: ScenarioConfig, model: ControllerModel, params):
+    """The §3 model of ``params`` at model.q_star, with ``model``'s gravity stiffness where it has
+    one (``posture_model``)."""
+    lin = linear_model(params, list(config.model.q_star))
+    if model.gravity_stiffness is None:
+        return lin
+    return with_gravity_stiffness(lin, model.M0, model.gravity_stiffness)
+
+
+def rest_postures(config: ScenarioConfig, trajectory) -> list[np.ndarray]:
+    """The link angles at which the reference holds every joint at rest, on the T_s grid up to
+    sim.t_final (the start, each waypoint it stops at, the end), in order of first appearance:
+    where the certificates are judged (§7.3). Empty when the reference never rests."""
+    Ts = config.timing.Ts
+    times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 1) * Ts
+    positions, rates = trajectory.evaluate(times, 1)
+    postures: list[np.ndarray] = []
+    for q in positions[np.all(rates == 0.0, axis=1)]:
+        if not any(np.max(np.abs(q - p)) <= 1e-9 for p in postures):
+            postures.append(np.array(q, dtype=float))
+    return postures
+
+
+def posture_model(config: ScenarioConfig, model: ControllerModel, q) -> tuple[ScenarioConfig, ControllerModel]:
+    """(config, model) at the rest posture q (§7.3): model.q_star and sim.q0 set to q (the §3
+    model's and the passivity law's linearisation point), the model's M(q) and §3 model there,
+    and under gravity (the model's plant.gravity) ∂G/∂q(q) on the link rows: gravity is
+    compensated at the reference, the error's own gravity torque is not."""
+    from multirate_arm.systems.feedback.passivity_controller import RigidArmModel
+    from multirate_arm.systems.models.rigid_body_model import central_gravity_stiffness
+
+    q = tuple(float(v) for v in np.asarray(q, dtype=float).ravel())
+    posed = dataclasses.replace(config, model=dataclasses.replace(config.model, q_star=q),
+                                sim=dataclasses.replace(config.sim, q0=q))
+    p = model.params
+    if model.rigid is not None:
+        M0, linear = model.rigid.mass_matrix(q), model.rigid.linear_model(p, q)
+    else:
+        M0, linear = link_mass_matrix(p, q), linear_model(p, q)
+    dG = None
+    if p.gravity:
+        dG = (model.rigid.gravity_stiffness(q) if model.rigid is not None
+              else central_gravity_stiffness(RigidArmModel(p).gravity, q))
+        linear = with_gravity_stiffness(linear, M0, dG)
+    return posed, ControllerModel(p, linear, M0, model.rigid, dG)
+
+
+def worst_over_postures(config: ScenarioConfig, model: ControllerModel, postures, certificates,
+                        at: dict | None = None) -> dict:
+    """Each figure of ``certificates(config, model)`` (a dict of spectral radii), the largest over
+    the rest ``postures`` (``posture_model``); None or empty: at the configured q* and sim.q0.
+    ``at``, if given, receives figure → the posture (a list) where it is largest."""
+    if not postures:
+        return certificates(config, model)
+    out: dict = {}
+    for q in postures:
+        for key, value in certificates(*posture_model(config, model, q)).items():
+            if key not in out or value > out[key]:
+                out[key] = value
+                if at is not None:
+                    at[key] = [float(v) for v in q]
+    return out
 
 
 def make_trajectory(config: ScenarioConfig) -> PolynomialTrajectory:
@@ -207,7 +275,7 @@ def friction_slope_model(config: ScenarioConfig, model: ControllerModel, level) 
     eps = p.coulomb_velocity
     slope = p.replace(Dm=tuple(p.vector("Dm") + level * p.vector("DmC") / eps),
                       Dr=tuple(p.vector("Dr") + level * p.vector("DrC") / eps))
-    return linear_model(slope, list(config.model.q_star))
+    return rest_linear_model(config, model, slope)
 
 
 def design_slope(config: ScenarioConfig) -> float:
@@ -965,12 +1033,21 @@ def partly_held_compensators(config: ScenarioConfig, observer, feedback, kind: s
 
 
 def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str,
-                      rest: RestDesign | None = None) -> dict:
+                      rest: RestDesign | None = None, postures=None, at: dict | None = None) -> dict:
     """closed_loop_spectral_radius_free / _stuck and controller_spectral_radius (loop_certificates)
     of the observer + feedback actually built, on the controllers' model at rest; with ``rest``'s
     partly held designs also closed_loop_spectral_radius_partly_held (the worst of them on its arms:
     its held joints at REST_SLOPES, the others free) and controller_spectral_radius_partly_held
-    (the controller figure is then the worst of all its designs)."""
+    (the controller figure is then the worst of all its designs). Each figure is the worst over
+    the rest ``postures`` (``rest_postures``, ``worst_over_postures``, which fills ``at``; None: at
+    model.q_star)."""
+    return worst_over_postures(config, model, postures, lambda c, m: _certificates_at_posture(
+        c, m, observer, feedback, kind, rest), at)
+
+
+def _certificates_at_posture(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str,
+                             rest: RestDesign | None) -> dict:
+    """``loop_certificates`` at the one posture of ``config`` and ``model``."""
     moving, rest_comp = loop_compensators(config, model, observer, feedback, kind)
     figures = _loop_certificates(config, model, observer, feedback, moving, rest_comp)
     if rest is None or not (rest.partly_held or rest.uncovered):
@@ -997,7 +1074,7 @@ def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer,
     from multirate_arm.systems.models import loop_certificates as lc
 
     Ts = config.timing.Ts
-    stuck = linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
+    stuck = rest_linear_model(config, model, lc.stuck_parameters(model.params))
     plants = {"free": lc.plant_pair(model.linear, Ts), "stuck": lc.plant_pair(stuck, Ts)}
     n = observer.design.num_states
     rho = lambda comp, pl: lc.spectral_radius(lc.closed_loop_matrix(*pl, comp))  # noqa: E731
@@ -1068,13 +1145,19 @@ def _changed_design_keys(config: ScenarioConfig) -> list[str]:
     return changed
 
 
-def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> None:
+def check_certificates(figures: dict, config: ScenarioConfig | None = None, at: dict | None = None) -> None:
     """Warn (one line) when a closed-loop certificate is not < 1; the hint names the default design
     unless ``config`` already runs it (then the model, measurement or timing is what it was not
-    certified for)."""
+    certified for). ``at``: figure → the rest posture where it was judged (``worst_over_postures``),
+    named in the line."""
     import warnings
 
-    bad = [f"{k} = {v:.4f}" for k, v in figures.items()
+    def posture(key):
+        if not at or key not in at:
+            return ""
+        return " at q = [" + ", ".join(f"{v:.4g}" for v in at[key]) + "]"
+
+    bad = [f"{k} = {v:.4f}{posture(k)}" for k, v in figures.items()
            if k.startswith("closed_loop") and not k.endswith("crossed") and not v < 1]
     if not bad:
         return
@@ -1096,5 +1179,8 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None) -> N
                                                  ("closed_loop_spectral_radius_partly_held",
                                                   "where some joints rest while others move"))
                         if any(b.startswith(key + " ") for b in bad)) or "at rest"
+    if at and any(key in at for key in figures if key.startswith("closed_loop")):
+        q_star = ", ".join(f"{v:.4g}" for v in config.model.q_star) if config is not None else "q*"
+        hint += (f"; designed at model.q_star = [{q_star}], judged at every posture where the reference rests")
     warnings.warn(f"the feedback design is not certified stable {where}: {', '.join(bad)} ({hint})",
                   RuntimeWarning, stacklevel=2)

@@ -401,24 +401,32 @@ def make_scheduled_passivity(config: ScenarioConfig, model, trajectory, timing: 
 
 
 def scheduled_certificates(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming,
-                           feedback=None) -> dict:
+                           feedback=None, postures=None, at: dict | None = None) -> dict:
     """The §7.3 certificates of each distinct T_s's loop, frozen at that T_s, the largest over the
     periods (a switched loop has no single spectral radius): free for every period, stuck for the
     periods that run where the reference is at rest (their rest design, or the moving one), partly
     held for the partly held designs that run (on their arms, §7.3). ``kind``: "lqr" (the designs'
     servos) or "passivity" (``feedback``, the built ScheduledPassivityController, its law with each
     design's gain set linearized at rest at sim.q0 and Σσ advancing by that T_s:
-    ``controllers.passivity_compensator``)."""
+    ``controllers.passivity_compensator``). Each figure is the worst over the rest ``postures``
+    (``controllers.worst_over_postures``, which fills ``at``; None: at model.q_star)."""
+    if kind not in ("lqr", "passivity"):
+        return {}
+    return ctl.worst_over_postures(config, model, postures, lambda c, m: _scheduled_certificates_at_posture(
+        c, m, observer, kind, timing, feedback), at)
+
+
+def _scheduled_certificates_at_posture(config: ScenarioConfig, model, observer, kind: str, timing: ScheduledTiming,
+                                       feedback) -> dict:
+    """``scheduled_certificates`` at the one posture of ``config`` and ``model``."""
     from multirate_arm.systems.models import loop_certificates as lc
     from multirate_arm.systems.feedback.lqr_design import disturbance_compensation_matrix
 
-    if kind not in ("lqr", "passivity"):
-        return {}
     G_d = (disturbance_compensation_matrix(config.observer.disturbance, model.params.num_joints)
            if config.feedback.disturbance_compensation else None)
     n = model.linear.num_states
     designs = observer.scheduled_designs
-    stuck_model = ctl.linear_model(lc.stuck_parameters(model.params), list(config.model.q_star))
+    stuck_model = ctl.rest_linear_model(config, model, lc.stuck_parameters(model.params))
     periods = list(dict.fromkeys(d[0].period for d in designs))
     M = timing.modes
 

@@ -207,12 +207,18 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                         if schedule is None
                         else sched.make_scheduled_passivity(config, model, trajectory, timing, ff_kind != "none"))
             feedback.set_name("passivity_controller")
-        certificates = (ctl.loop_certificates(config, model, observer, feedback, fb_kind, rest) if schedule is None
-                        else sched.scheduled_certificates(config, model, observer, fb_kind, timing, feedback))
+        # judged at every posture where the reference rests (§7.3); the linear plant is the model at q*
+        postures = None if plant_kind == "linear" else ctl.rest_postures(config, trajectory)
+        at: dict = {}
+        certificates = (ctl.loop_certificates(config, model, observer, feedback, fb_kind, rest, postures, at)
+                        if schedule is None else
+                        sched.scheduled_certificates(config, model, observer, fb_kind, timing, feedback, postures, at))
         if plant_kind == "linear":   # no Coulomb friction holds the linear plant: only the free loop applies
             certificates = {k: v for k, v in certificates.items() if "stuck" not in k and "crossed" not in k}
         scenario.facts.update(certificates)
-        ctl.check_certificates(certificates, config)
+        if postures:
+            scenario.facts["certificate_postures_rad"] = [[float(v) for v in q] for q in postures]
+        ctl.check_certificates(certificates, config, at if postures and len(postures) > 1 else None)
         thresholds = _residual_thresholds(config, arm.params)
         cut = config.faults.reaction == "feedforward_only"
         measurement = config.feedback.measurement

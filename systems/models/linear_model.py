@@ -73,6 +73,16 @@ def linear_model_from_mass_matrix(params: ArmParameters, M0: np.ndarray) -> Line
     return LinearModel(A, B, C, E)
 
 
+def with_gravity_stiffness(model: LinearModel, M0: np.ndarray, dG: np.ndarray) -> LinearModel:
+    """``model`` (the §3 model at q*, M(q*) = ``M0``) with the gravity stiffness ∂G/∂q(q*) = ``dG``
+    on its link rows, M q'' = … − ∂G/∂q (q − q*): the linearisation about the wound-spring
+    equilibrium at q* (DESIGN §10; gravity compensated at the reference, the error's gravity not)."""
+    nj = model.B.shape[1]
+    A = model.A.copy()
+    A[3 * nj:, nj:2 * nj] -= np.linalg.solve(np.asarray(M0, float), np.asarray(dG, float))
+    return LinearModel(A, model.B, model.C, model.E)
+
+
 def analytic_linear_model(params: ArmParameters, q2_star: float = 0.0) -> LinearModel:
     """§3 model of the two-link arm at q2 = q2* from the closed-form M(q) of §1."""
     return linear_model_from_mass_matrix(params, mass_matrix_table1(params, q2_star))

@@ -31,13 +31,26 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 
 from ..errors import UserInputError
-from .linear_model import LinearModel, linear_model_from_mass_matrix
+from .linear_model import LinearModel, linear_model_from_mass_matrix, with_gravity_stiffness
 from ..plant.parameters import ArmParameters
 
 GRAVITY = 9.81
 #: step of the central differences of ∂G/∂q [rad]: truncation ~h²·G''' and rounding ~1e-16·G/h
 #: are then both ~1e-11 relative.
 GRAVITY_DIFFERENCE_STEP = 1e-5
+
+
+def central_gravity_stiffness(gravity, q) -> np.ndarray:
+    """∂G/∂q at q [N m/rad] of the function ``gravity`` (q ↦ G(q)), by central differences with
+    step ``GRAVITY_DIFFERENCE_STEP``."""
+    q = np.asarray(q, dtype=float).ravel()
+    h = GRAVITY_DIFFERENCE_STEP
+    cols = []
+    for j in range(q.size):
+        e = np.zeros_like(q)
+        e[j] = h
+        cols.append((np.asarray(gravity(q + e)) - np.asarray(gravity(q - e))) / (2 * h))
+    return np.column_stack(cols)
 
 
 def _scale_vector(value, nj: int, key: str) -> np.ndarray:
@@ -120,15 +133,8 @@ class RigidBodyModel:
         return -self.plant.CalcGravityGeneralizedForces(self._context)[self._order]
 
     def gravity_stiffness(self, q) -> np.ndarray:
-        """∂G/∂q at q [N m/rad], by central differences (step ``GRAVITY_DIFFERENCE_STEP``)."""
-        q = np.asarray(q, dtype=float).reshape(self.num_joints)
-        h = GRAVITY_DIFFERENCE_STEP
-        cols = []
-        for j in range(self.num_joints):
-            e = np.zeros_like(q)
-            e[j] = h
-            cols.append((self.gravity(q + e) - self.gravity(q - e)) / (2 * h))
-        return np.column_stack(cols)
+        """∂G/∂q at q [N m/rad], by central differences (``central_gravity_stiffness``)."""
+        return central_gravity_stiffness(self.gravity, np.asarray(q, dtype=float).reshape(self.num_joints))
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """M(q) q'' + C(q, q') q' + G(q) [N m]: the rigid-body torque along a motion."""
@@ -151,9 +157,7 @@ class RigidBodyModel:
         model = linear_model_from_mass_matrix(params, M0)
         if not gravity_stiffness:
             return model
-        A = model.A.copy()
-        A[3 * nj:, nj:2 * nj] -= np.linalg.solve(M0, self.gravity_stiffness(q_star))
-        return LinearModel(A, model.B, model.C, model.E)
+        return with_gravity_stiffness(model, M0, self.gravity_stiffness(q_star))
 
     def equilibrium(self, q0, k=None) -> tuple[np.ndarray, np.ndarray]:
         """(φ0, τ_hold) at rest at link angles q0: K(φ0 − q0) = G(q0), τ_hold = G(q0) (§10).
