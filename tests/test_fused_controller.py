@@ -6,7 +6,6 @@ rounding difference through the encoder quantization (a difference of 1e-16 at t
 reaches 1e-5 rad by the end of the move), so only bit-identical updates keep the runs equal.
 """
 
-import warnings
 
 import numpy as np
 import pytest

@@ -30,7 +30,7 @@ VERTICAL = (0.0, 0.0, 0.0, math.pi / 2, 0.0, 0.0)   # base rpy: the z joint axes
 
 def table1_formulas(q, qd):
     """§1 closed forms of the Table 1 arm in a vertical plane (G along the planar −y)."""
-    Mr1, Mr2, R = 2.21, 0.42, 0.2
+    R = 0.2
     m1, lc1, l1, m2, lc2 = 5.0, 0.2, 0.4, 2.5, 0.2
     s2 = math.sin(q[1])
     Cqd = np.array([-R * s2 * (2 * qd[0] * qd[1] + qd[1] ** 2), R * s2 * qd[0] ** 2])

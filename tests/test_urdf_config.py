@@ -20,7 +20,6 @@ from multirate_arm.diagrams.cli import main
 from multirate_arm.diagrams.wiring.controllers import controller_model
 from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
 from multirate_arm.systems.plant.parameters import ArmParameters, mass_matrix_table1
-from multirate_arm.systems.plant.urdf_arm import flexible_arm_from_urdf
 
 DATA = Path(__file__).parent / "data"
 SEVEN = DATA / "seven_joint_arm.urdf"

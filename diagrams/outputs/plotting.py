@@ -402,7 +402,7 @@ def plot_comparison(series: dict, plants, frame_periods, offset: float = 0.03):
         ax.set_ylabel("max link tracking error, both joints [rad]")
         ax.set_title(plant, fontsize=10)
         ax.grid(alpha=0.3, which="both")
-    handles, labels = {}, {}
+    handles = {}
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)

@@ -24,8 +24,6 @@ the automatic design's; ``timing.schedule = "auto"`` or ``[]`` shows the automat
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from ..schema import ScenarioConfig

@@ -37,7 +37,7 @@ def automatic_design(config: ScenarioConfig, model=None, trajectory=None):
     moving observer and servo at each candidate T_s (``controllers.observer_design``, the LQR on
     ``controllers.design_model``), the model-error torques and the scenario's disturbance step."""
     from multirate_arm.systems.feedback.lqr_design import design_lqr_servo, disturbance_compensation_matrix
-    from multirate_arm.systems.scheduling.schedule_design import automatic_schedule, lqr_observer_closed_loop
+    from multirate_arm.systems.scheduling.schedule_design import lqr_observer_closed_loop
 
     from .arm_diagram import measured_resolution
 

@@ -238,7 +238,6 @@ class PassivityController(LeafSystem):
 
     def _torque_and_sigma(self, context):
         x = self._x_port.Eval(context)
-        nj = self.nj
         k = int(context.get_discrete_state(self._k_index).GetAtIndex(0))
         integral = context.get_discrete_state(self._int_index).get_value()
         x_ref = None if self._ref_port is None else self._ref_port.Eval(context)
