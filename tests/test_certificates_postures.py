@@ -32,13 +32,22 @@ def _build(scenario, *sets, config_file=None):
     return config, built, [str(w.message) for w in caught]
 
 
+def postures_of(*sets):
+    config = load_config("mr_ff_observer", None, list(sets))
+    return [p.tolist() for p in ctl.rest_postures(config, ctl.controller_model(config), ctl.make_trajectory(config))]
+
+
 def test_the_rest_postures_are_where_the_reference_stops():
-    config = load_config("mr_ff_observer", None, [])
-    assert [p.tolist() for p in ctl.rest_postures(config, ctl.make_trajectory(config))] == [[0, 0], [1, 0.5]]
-    stops = load_config("mr_ff_observer", None, ["trajectory.waypoints=[[0.0, 0.0], [0.5, 0.2], [1.0, 0.5]]",
-                                                 "trajectory.waypoint_times=[0.1, 0.6, 1.2]"])
-    assert [p.tolist() for p in ctl.rest_postures(stops, ctl.make_trajectory(stops))] == \
-        [[0, 0], [0.5, 0.2], [1, 0.5]]
+    """One posture per window where the rest design's test holds, at its slowest sample: also a
+    waypoint stop between two samples (0.142 s is 0.14200000000000002 on the 2 ms grid, where the
+    reference's rate is 1e-48, not 0) and moves of the joints at different times."""
+    assert postures_of() == [[0, 0], [1, 0.5]]
+    waypoints = "trajectory.waypoints=[[0.0, 0.0], [0.5, 0.2], [1.0, 0.5]]"
+    assert postures_of(waypoints, "trajectory.waypoint_times=[0.1, 0.6, 1.2]") == [[0, 0], [0.5, 0.2], [1, 0.5]]
+    off_grid = postures_of(waypoints, "trajectory.waypoint_times=[0.1, 0.142, 1.2]")
+    np.testing.assert_allclose(off_grid, [[0, 0], [0.5, 0.2], [1, 0.5]], rtol=0, atol=1e-12)
+    assert postures_of("trajectory.t_start=[0.1, 1.2]", "trajectory.duration=[0.5, 0.5]") == \
+        [[0, 0], [1, 0], [1, 0.5]]
 
 
 def test_a_postures_model_carries_m_of_q_and_the_closed_form_gravity_stiffness():
@@ -60,6 +69,37 @@ def test_a_postures_model_carries_m_of_q_and_the_closed_form_gravity_stiffness()
     np.testing.assert_allclose(stuck.A[6:, 2:4], expected[6:, 2:4], rtol=1e-9, atol=1e-9)
 
 
+def test_the_gravity_stiffness_term_is_drakes_plant_linearized_at_its_wound_equilibrium():
+    """Sign and place of the term, against the simulated MultibodyPlant itself: at the wound-spring
+    rest state at q = [1, 0.5] (K(φ − q) = G(q)), central differences of Drake's link
+    accelerations q'' = φ'' + δ'' in the link angles q (φ held) are the §3 model's A[q'', q]
+    block with −M⁻¹ ∂G/∂q (with M(q) − M's variation multiplying the zero net static force);
+    1e-6 relative: the differences' rounding."""
+    from multirate_arm.systems.plant.arm_plant import add_arm_plant
+
+    config = load_config("mr_ff_observer", None, ["plant.gravity=true"])
+    model = ctl.controller_model(config)
+    q = np.array([1.0, 0.5])
+    _, at_q = ctl.posture_model(config, model, q)
+    from multirate_arm.systems.feedback.passivity_controller import RigidArmModel
+
+    plant, idx = add_arm_plant(None, model.params)
+    context = plant.CreateDefaultContext()
+    phi = q + RigidArmModel(model.params).gravity(q) / np.asarray(model.params.vector("k"))
+
+    def link_accelerations(links):
+        x = np.concatenate([phi, links, np.zeros(2), np.zeros(2)])
+        plant.SetPositionsAndVelocities(context, idx.drake_state(x))
+        xdot = idx.link_side_map() @ plant.EvalTimeDerivatives(context).CopyToVector()
+        return xdot[6:8]
+
+    np.testing.assert_allclose(link_accelerations(q), 0.0, atol=1e-9)   # at rest there
+    h = 1e-6
+    block = np.column_stack([(link_accelerations(q + h * e) - link_accelerations(q - h * e)) / (2 * h)
+                             for e in np.eye(2)])
+    np.testing.assert_allclose(at_q.linear.A[6:, 2:4], block, rtol=1e-6)
+
+
 def test_the_flagships_free_certificate_is_the_worst_of_its_rest_postures_under_gravity():
     """metrics' closed_loop_spectral_radius_free is the largest over the start and the end of the
     move of ρ of the moving design's loop on §1's closed-form model there with the closed-form
@@ -78,16 +118,16 @@ def test_the_flagships_free_certificate_is_the_worst_of_its_rest_postures_under_
         radii.append(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(plant, config.timing.Ts), moving)))
     assert built.facts["certificate_postures_rad"] == [[0.0, 0.0], [1.0, 0.5]]
     assert built.facts["closed_loop_spectral_radius_free"] == pytest.approx(max(radii), abs=1e-12)
-    # measured: 0.977934 at the start, 0.977894 at the end, where gravity's −∂G/∂q = diag(21.4, 4.9)
-    # N m/rad stiffens the links (without gravity the end gives 0.977936)
+    # measured: 0.977934 at the start, 0.977894 at the end, where gravity's ∂G/∂q = [[−21.4, −4.9],
+    # [−4.9, −4.9]] N m/rad softens the links (without gravity the end gives 0.977936)
     assert radii == pytest.approx([0.977934, 0.977894], abs=2e-6)
 
 
 def test_the_seven_joint_arm_is_judged_at_the_end_of_its_move_and_a_failure_names_the_posture(tmp_path):
     """The README's 7-joint arm: joint 1's inertia grows from 0.054 to 2.0 kg m² over the move. The
-    moving design (made at q* = 0) closes ρ_free = 0.9692 on the upright start and 0.9954 at the
+    moving design (made at q* = 0) closes ρ_free = 0.9691 on the upright start and 0.9954 at the
     end (measured): the reported figure is the end's. Designed at the end instead, the loop fails
-    at the start (1.0086) and the warning says where."""
+    at the start (ρ_free 1.0086, ρ_stuck 1.0004) and the warning says where."""
     (tmp_path / "tests" / "data").mkdir(parents=True)
     (tmp_path / "tests" / "data" / "seven_joint_arm.urdf").write_text(SEVEN.read_text())
     path = tmp_path / "my_arm.toml"
@@ -104,4 +144,4 @@ def test_the_seven_joint_arm_is_judged_at_the_end_of_its_move_and_a_failure_name
     _, _, said = _build("mr_ff_observer", f"model.q_star={end}", config_file=str(path))
     failed = [line for line in said if "not certified" in line]
     assert len(failed) == 1 and "closed_loop_spectral_radius_free = 1.00" in failed[0]
-    assert "at q = [0, 0, 0, 0, 0, 0, 0]" in failed[0]
+    assert "closed_loop_spectral_radius_free = 1.0086 at q = [0, 0, 0, 0, 0, 0, 0]" in failed[0]

@@ -1,7 +1,6 @@
 """Stability certificates of the sampled loop at rest (systems/models/loop_certificates.py) and the
 certified slow design (feedback.weights = "robust", Kalman observer on the friction-slope model)."""
 
-import re
 import warnings
 
 import numpy as np
@@ -176,15 +175,25 @@ def test_bad_design_settings(sets, message):
 
 
 def test_uncertified_design_warns_with_the_figure():
-    """The warning names the figure it failed on and the rest posture where (1.094 here; 1.09–1.21
-    with the BLAS kernels of test_certificates_reproduce_the_issues_figures; the end of the move,
+    """The warning names the figure it failed on and the rest posture where it is largest (1.094
+    here; 1.09–1.21 with the BLAS kernels of test_certificates_reproduce_the_issues_figures; which
+    of the move's start and end is the worse also depends on them: each judged alone here,
     DESIGN §7.3)."""
-    f = facts("mr_ff_observer", *EARLIER)
-    with pytest.warns(RuntimeWarning, match=r"closed_loop_spectral_radius_stuck = "
-                                            + re.escape(f"{f['closed_loop_spectral_radius_stuck']:.4f}")
-                                            + r" at q = \[(0, 0|1, 0\.5)\] \(needs < 1"):
-        build_scenario(load_config("mr_ff_observer", None, EARLIER))
-    assert f["closed_loop_spectral_radius_stuck"] > 1
+    config = load_config("mr_ff_observer", None, EARLIER)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        built = build_scenario(config)
+    f = built.facts
+    observer, servo = built.controllers["disturbance_observer"], built.controllers["lqr_servo"]
+    model = ctl.controller_model(config)
+    alone = [ctl.loop_certificates(config, model, observer, servo, "lqr", built.rest, [np.array(q)])
+             ["closed_loop_spectral_radius_stuck"] for q in f["certificate_postures_rad"]]
+    worst = f["certificate_postures_rad"][int(np.argmax(alone))]
+    assert f["closed_loop_spectral_radius_stuck"] == max(alone) > 1
+    where = "at q = [" + ", ".join(f"{v:.4g}" for v in worst) + "]"
+    said = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert any(f"closed_loop_spectral_radius_stuck = {f['closed_loop_spectral_radius_stuck']:.4f} {where} (needs < 1"
+               in line for line in said), said
 
 
 # at 4 ms the rest design is the variant softened by 0.5 (REST_DECAY_TIME: the unsoftened one,

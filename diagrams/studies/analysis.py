@@ -7,7 +7,9 @@ matrices of the built ``disturbance_observer`` (A_a, B_a, C_a, L) and ``lqr_serv
 K_v, C_i, G_d) — or linearizes the built ``passivity_controller`` at rest at sim.q0 — as the
 run uses them (``controllers.loop_compensators``, the same compensators as the certificates in
 metrics.json) and closes them around the linear model of the *plant* at model.q_star, ZOH at
-T_s (``systems/models/loop_analysis.py`` has the equations). Two plants:
+T_s (``systems/models/loop_analysis.py`` has the equations; metrics.json's certificates are the
+worst over the postures where the reference rests, DESIGN §7.3, so on an arm whose inertia
+changes along the move they can differ from these). Two plants:
 
 * ``free``  — the linear model's viscous dampings (the arm moving), with the moving design;
 * ``stuck`` — dampings D + DC/ε: the slope of the smoothed Coulomb friction at zero velocity,

@@ -71,15 +71,22 @@ def rest_linear_model(config: ScenarioConfig, model: ControllerModel, params):
     return with_gravity_stiffness(lin, model.M0, model.gravity_stiffness)
 
 
-def rest_postures(config: ScenarioConfig, trajectory) -> list[np.ndarray]:
-    """The link angles at which the reference holds every joint at rest, on the T_s grid up to
-    sim.t_final (the start, each waypoint it stops at, the end), in order of first appearance:
-    where the certificates are judged (§7.3). Empty when the reference never rests."""
+def rest_postures(config: ScenarioConfig, model: ControllerModel, trajectory) -> list[np.ndarray]:
+    """The link angles at which the arm rests: one per window of samples k T_s up to sim.t_final
+    where every joint is at rest by the rest design's own test (``reference_at_rest``: reference
+    speed ≤ feedback.rest_speed × ε), the reference's position at the window's slowest sample (the
+    start, each waypoint it stops at, the end), in order, repeats (within 1e-9 rad) left out:
+    where the certificates are judged (§7.3). A rest-to-rest reference rests at t = 0, so there is
+    always one."""
     Ts = config.timing.Ts
     times = np.arange(int(np.ceil(config.sim.t_final / Ts)) + 1) * Ts
+    at_rest = reference_at_rest(config, model, trajectory, times)
     positions, rates = trajectory.evaluate(times, 1)
+    speed = np.max(np.abs(rates), axis=1)
     postures: list[np.ndarray] = []
-    for q in positions[np.all(rates == 0.0, axis=1)]:
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], at_rest.astype(int), [0]))))
+    for start, stop in zip(edges[::2], edges[1::2]):        # the windows [start, stop) at rest
+        q = positions[start + int(np.argmin(speed[start:stop]))]
         if not any(np.max(np.abs(q - p)) <= 1e-9 for p in postures):
             postures.append(np.array(q, dtype=float))
     return postures
@@ -1042,14 +1049,15 @@ def loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, 
     the rest ``postures`` (``rest_postures``, ``worst_over_postures``, which fills ``at``; None: at
     model.q_star)."""
     return worst_over_postures(config, model, postures, lambda c, m: _certificates_at_posture(
-        c, m, observer, feedback, kind, rest), at)
+        c, m, observer, feedback, kind, rest, (config, model)), at)
 
 
 def _certificates_at_posture(config: ScenarioConfig, model: ControllerModel, observer, feedback, kind: str,
-                             rest: RestDesign | None) -> dict:
-    """``loop_certificates`` at the one posture of ``config`` and ``model``."""
+                             rest: RestDesign | None, design=None) -> dict:
+    """``loop_certificates`` at the one posture of ``config`` and ``model``; ``design`` the
+    (config, model) the observer was designed on (default the same)."""
     moving, rest_comp = loop_compensators(config, model, observer, feedback, kind)
-    figures = _loop_certificates(config, model, observer, feedback, moving, rest_comp)
+    figures = _loop_certificates(config, model, observer, feedback, moving, rest_comp, design)
     if rest is None or not (rest.partly_held or rest.uncovered):
         return figures
     from multirate_arm.systems.models import loop_certificates as lc
@@ -1068,7 +1076,8 @@ def _certificates_at_posture(config: ScenarioConfig, model: ControllerModel, obs
     return figures
 
 
-def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, c, c_rest) -> dict:
+def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer, feedback, c, c_rest,
+                       design=None) -> dict:
     """``loop_certificates`` of the moving and the rest design (compensators ``c``, ``c_rest``:
     ``loop_compensators``)."""
     from multirate_arm.systems.models import loop_certificates as lc
@@ -1085,7 +1094,7 @@ def _loop_certificates(config: ScenarioConfig, model: ControllerModel, observer,
             figures["closed_loop_spectral_radius_stuck"] = held_arms_radius(config, model, c)
         return figures
     if getattr(observer, "_friction", None) is not None:   # §7.5: every frozen-slope loop
-        rest_radius = max(frozen_slope_radii(config, model, observer._friction, feedback))
+        rest_radius = max(frozen_slope_radii(config, model, observer._friction, feedback, design))
     else:
         # the moving design is judged on the free arm, the rest design on the held arms; the
         # crossed pairs are reported too.
@@ -1109,11 +1118,13 @@ def held_arms_judge_the_moving_design(config: ScenarioConfig, model: ControllerM
             and model.params.num_joints != 2 and model.params.friction and config.sim.plant != "linear")
 
 
-def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled, feedback) -> list:
+def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled, feedback, design=None) -> list:
     """The friction-law rest design's certificate (§7.5): the spectral radius of every grid
     point's frozen loop, its observer and servo on the arm with that friction slope (the
     compensator alone is judged at the stuck-arm design, where a held encoder leaves the
-    estimate: ``loop_certificates``)."""
+    estimate: ``loop_certificates``). The arm is ``config`` and ``model``'s (a rest posture's,
+    §7.3); the observer's prediction at that slope is on ``design`` = (config, model) it was
+    designed on (default the same)."""
     from multirate_arm.systems.estimation.observer_design import augmented_discrete_model
     from multirate_arm.systems.models import loop_certificates as lc
 
@@ -1122,7 +1133,9 @@ def frozen_slope_radii(config: ScenarioConfig, model: ControllerModel, scheduled
     for key in scheduled.grid_keys():
         L, K_x, K_v = scheduled.gains(key)
         lin = friction_slope_model(config, model, np.asarray(key))
-        A_a, B_a, C_a = augmented_discrete_model(lin, Ts, config.observer.disturbance, config.feedback.measurement)
+        predicted = lin if design is None else friction_slope_model(*design, np.asarray(key))
+        A_a, B_a, C_a = augmented_discrete_model(predicted, Ts, config.observer.disturbance,
+                                                 config.feedback.measurement)
         comp = lc.lqr_compensator(A_a, B_a, C_a, L, K_x, K_v, feedback.C_i, Ts, feedback.G_d)
         radii.append(lc.spectral_radius(lc.closed_loop_matrix(*lc.plant_pair(lin, Ts), comp)))
     return radii

@@ -208,7 +208,7 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
                         else sched.make_scheduled_passivity(config, model, trajectory, timing, ff_kind != "none"))
             feedback.set_name("passivity_controller")
         # judged at every posture where the reference rests (§7.3); the linear plant is the model at q*
-        postures = None if plant_kind == "linear" else ctl.rest_postures(config, trajectory)
+        postures = None if plant_kind == "linear" else ctl.rest_postures(config, model, trajectory)
         at: dict = {}
         certificates = (ctl.loop_certificates(config, model, observer, feedback, fb_kind, rest, postures, at)
                         if schedule is None else
