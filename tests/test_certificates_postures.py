@@ -145,3 +145,21 @@ def test_the_seven_joint_arm_is_judged_at_the_end_of_its_move_and_a_failure_name
     failed = [line for line in said if "not certified" in line]
     assert len(failed) == 1 and "closed_loop_spectral_radius_free = 1.00" in failed[0]
     assert "closed_loop_spectral_radius_free = 1.0086 at q = [0, 0, 0, 0, 0, 0, 0]" in failed[0]
+
+
+def test_analyze_gives_the_certificates_worst_postures_beside_its_loops_at_q_star():
+    """analyze closes its loops at model.q_star; analysis.json and its summary also give
+    metrics.json's figures (the worst over the rest postures) and the posture of each."""
+    from multirate_arm.diagrams.studies.analysis import analyze_config, summary_lines
+
+    config, built, _ = _build("mr_ff_observer")
+    info, _ = analyze_config(config, built)
+    assert info["plant_linearized_at_q"] == [0.0, 0.0]
+    assert info["certificate_postures_rad"] == [[0.0, 0.0], [1.0, 0.5]]
+    assert info["certificate_worst_posture_rad"]["closed_loop_spectral_radius_free"] == [1.0, 0.5]
+    assert info["certificates"]["closed_loop_spectral_radius_free"] == built.facts["closed_loop_spectral_radius_free"]
+    # the free plant at q* is the start's figure, metrics.json's the end's (0.977934 / 0.977936)
+    assert info["plants"]["free"]["spectral_radius"] < info["certificates"]["closed_loop_spectral_radius_free"]
+    line = summary_lines(info)[-1]
+    assert line.startswith("  these plants are at model.q_star = [0, 0]; metrics.json's certificates")
+    assert f"free {built.facts['closed_loop_spectral_radius_free']:.6f} at q = [1, 0.5]" in line

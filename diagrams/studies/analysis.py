@@ -243,6 +243,12 @@ def analyze_config(config: ScenarioConfig, scenario=None) -> tuple[dict, dict]:
         info["lqr_design_poles"] = _complex_list(fb["design_poles"])
     if "linearized_at_q" in fb:
         info["feedback_linearized_at_q"] = fb["linearized_at_q"]
+    # metrics.json's certificates are the worst over the rest postures (DESIGN §7.3); this analysis
+    # is at model.q_star: both are given
+    for key in ("certificate_postures_rad", "certificate_worst_posture_rad"):
+        if key in scenario.facts:
+            info[key] = scenario.facts[key]
+    info["certificates"] = {k: v for k, v in scenario.facts.items() if "spectral_radius" in k}
     return info, analyses
 
 
@@ -444,6 +450,14 @@ def summary_lines(info: dict) -> list[str]:
         hi = "∞" if d["gain_range"][1] is None else f"{d['gain_range'][1]:.3f}"
         lines.append(f"    disk margin α = {d['alpha']:.3f} at {d['frequency_hz']:.3g} Hz: gains "
                      f"[{d['gain_range'][0]:.3f}, {hi}], phase ±{d['phase_deg']:.1f}° in all channels at once")
+    worst = info.get("certificate_worst_posture_rad")
+    if worst:
+        def q(v):
+            return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+        figures = ", ".join(f"{key.replace('closed_loop_spectral_radius_', '')} {info['certificates'][key]:.6f} at q = "
+                            f"{q(worst[key])}" for key in worst if key.startswith("closed_loop") and key in info["certificates"])
+        lines.append(f"  these plants are at model.q_star = {q(info['plant_linearized_at_q'])}; metrics.json's "
+                     f"certificates are the worst over the rest postures (DESIGN §7.3): {figures}")
     return lines
 
 

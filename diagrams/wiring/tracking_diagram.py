@@ -218,6 +218,8 @@ def build_tracking(config: ScenarioConfig) -> Scenario:
         scenario.facts.update(certificates)
         if postures:
             scenario.facts["certificate_postures_rad"] = [[float(v) for v in q] for q in postures]
+            if len(postures) > 1:
+                scenario.facts["certificate_worst_posture_rad"] = {k: q for k, q in at.items() if k in certificates}
         ctl.check_certificates(certificates, config, at if postures and len(postures) > 1 else None)
         thresholds = _residual_thresholds(config, arm.params)
         cut = config.faults.reaction == "feedforward_only"
