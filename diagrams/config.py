@@ -161,7 +161,9 @@ def _merge(base: dict, override: dict, path: str = "", schema: dict | None = Non
             continue
         if got != expected:
             shown = _toml_value(value) if isinstance(value, bool) else repr(value)   # TOML's true, not True
-            raise UserInputError(f"{where} = {shown}: must be a {expected} (like {_toml_value(base[key])})"
+            # a per-joint vector also takes one number for every joint
+            wanted = "number or a list of numbers" if expected == "list" and per_joint else expected
+            raise UserInputError(f"{where} = {shown}: must be a {wanted} (like {_toml_value(base[key])})"
                                  + WRONG_TYPE_HINTS.get(where, ""))
         if expected == "number" and isinstance(base[key], int) and not isinstance(base[key], bool) \
                 and isinstance(value, float):

@@ -157,9 +157,11 @@ def test_analyze_gives_the_certificates_worst_postures_beside_its_loops_at_q_sta
     assert info["plant_linearized_at_q"] == [0.0, 0.0]
     assert info["certificate_postures_rad"] == [[0.0, 0.0], [1.0, 0.5]]
     assert info["certificate_worst_posture_rad"]["closed_loop_spectral_radius_free"] == [1.0, 0.5]
+    # the LQR compensator's own radius is the same at every posture: no posture is named for it
+    assert "controller_spectral_radius" not in info["certificate_worst_posture_rad"]
     assert info["certificates"]["closed_loop_spectral_radius_free"] == built.facts["closed_loop_spectral_radius_free"]
     # the free plant at q* is the start's figure, metrics.json's the end's (0.977934 / 0.977936)
     assert info["plants"]["free"]["spectral_radius"] < info["certificates"]["closed_loop_spectral_radius_free"]
     line = summary_lines(info)[-1]
-    assert line.startswith("  these plants are at model.q_star = [0, 0]; metrics.json's certificates")
+    assert line.startswith("  these plants are at model.q_star = [0, 0]; the run's certificates")
     assert f"free {built.facts['closed_loop_spectral_radius_free']:.6f} at q = [1, 0.5]" in line

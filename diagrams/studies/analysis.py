@@ -456,8 +456,9 @@ def summary_lines(info: dict) -> list[str]:
             return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
         figures = ", ".join(f"{key.replace('closed_loop_spectral_radius_', '')} {info['certificates'][key]:.6f} at q = "
                             f"{q(worst[key])}" for key in worst if key.startswith("closed_loop") and key in info["certificates"])
-        lines.append(f"  these plants are at model.q_star = {q(info['plant_linearized_at_q'])}; metrics.json's "
-                     f"certificates are the worst over the rest postures (DESIGN §7.3): {figures}")
+        lines.append(f"  these plants are at model.q_star = {q(info['plant_linearized_at_q'])}; the run's certificates "
+                     f"(simulate's metrics.json, analysis.json's certificates) are the worst over the rest postures "
+                     f"(DESIGN §7.3): {figures}")
     return lines
 
 

@@ -120,16 +120,20 @@ def worst_over_postures(config: ScenarioConfig, model: ControllerModel, postures
                         at: dict | None = None) -> dict:
     """Each figure of ``certificates(config, model)`` (a dict of spectral radii), the largest over
     the rest ``postures`` (``posture_model``); None or empty: at the configured q* and sim.q0.
-    ``at``, if given, receives figure → the posture (a list) where it is largest."""
+    ``at``, if given, receives figure → the posture (a list) where it is largest, for the figures
+    that differ between the postures (an LQR compensator's own radius does not)."""
     if not postures:
         return certificates(config, model)
     out: dict = {}
+    where: dict = {}
+    least: dict = {}
     for q in postures:
         for key, value in certificates(*posture_model(config, model, q)).items():
+            least[key] = min(least.get(key, value), value)
             if key not in out or value > out[key]:
-                out[key] = value
-                if at is not None:
-                    at[key] = [float(v) for v in q]
+                out[key], where[key] = value, [float(v) for v in q]
+    if at is not None:
+        at.update({key: q for key, q in where.items() if out[key] != least[key]})
     return out
 
 
@@ -1194,6 +1198,7 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None, at: 
                         if any(b.startswith(key + " ") for b in bad)) or "at rest"
     if at and any(key in at for key in figures if key.startswith("closed_loop")):
         q_star = ", ".join(f"{v:.4g}" for v in config.model.q_star) if config is not None else "q*"
-        hint += (f"; designed at model.q_star = [{q_star}], judged at every posture where the reference rests")
+        hint += (f"; designed at model.q_star = [{q_star}], judged at every posture where the reference rests: "
+                 "a q* inside the range the arm moves through may pass")
     warnings.warn(f"the feedback design is not certified stable {where}: {', '.join(bad)} ({hint})",
                   RuntimeWarning, stacklevel=2)
