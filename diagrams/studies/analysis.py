@@ -452,11 +452,12 @@ def summary_lines(info: dict) -> list[str]:
                      f"[{d['gain_range'][0]:.3f}, {hi}], phase ±{d['phase_deg']:.1f}° in all channels at once")
     worst = info.get("certificate_worst_posture_rad")
     if worst:
-        def q(v):
-            return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+        from ..wiring.controllers import posture_text
+
         figures = ", ".join(f"{key.replace('closed_loop_spectral_radius_', '')} {info['certificates'][key]:.6f} at q = "
-                            f"{q(worst[key])}" for key in worst if key.startswith("closed_loop") and key in info["certificates"])
-        lines.append(f"  these plants are at model.q_star = {q(info['plant_linearized_at_q'])}; the run's certificates "
+                            f"{posture_text(worst[key])}" for key in worst
+                            if key.startswith("closed_loop") and key in info["certificates"])
+        lines.append(f"  these plants are at model.q_star = {posture_text(info['plant_linearized_at_q'])}; the run's certificates "
                      f"(simulate's metrics.json, analysis.json's certificates) are the worst over the rest postures "
                      f"(DESIGN §7.3): {figures}")
     return lines

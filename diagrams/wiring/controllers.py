@@ -54,12 +54,26 @@ def controller_model(config: ScenarioConfig) -> ControllerModel:
     params = cfg.arm_parameters(config, "model")
     q_star = list(config.model.q_star)
     arm = cfg.flexible_arm(config, "model")
+    rigid = None
     if arm is not None:
         from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
 
         rigid = RigidBodyModel(arm)
-        return ControllerModel(params, rigid.linear_model(params, q_star), rigid.mass_matrix(q_star), rigid)
-    return ControllerModel(params, linear_model(params, q_star), link_mass_matrix(params, q_star))
+    M0, linear = _mass_matrix_and_model(params, rigid, q_star)
+    return ControllerModel(params, linear, M0, rigid)
+
+
+def _mass_matrix_and_model(params, rigid, q) -> tuple:
+    """(M(q), the §3 model at q) of ``params``: from ``rigid`` (a ``RigidBodyModel``) for an arm from
+    its URDF, else §1's closed form (or Drake's plant) through ``linear_model``."""
+    if rigid is not None:
+        return rigid.mass_matrix(q), rigid.linear_model(params, q)
+    return link_mass_matrix(params, q), linear_model(params, q)
+
+
+def posture_text(q) -> str:
+    """Link angles as the warnings and summaries print them: [0.5, 0.4, …] (4 significant digits)."""
+    return "[" + ", ".join(f"{v:.4g}" for v in q) + "]"
 
 
 def rest_linear_model(config: ScenarioConfig, model: ControllerModel, params):
@@ -104,10 +118,7 @@ def posture_model(config: ScenarioConfig, model: ControllerModel, q) -> tuple[Sc
     posed = dataclasses.replace(config, model=dataclasses.replace(config.model, q_star=q),
                                 sim=dataclasses.replace(config.sim, q0=q))
     p = model.params
-    if model.rigid is not None:
-        M0, linear = model.rigid.mass_matrix(q), model.rigid.linear_model(p, q)
-    else:
-        M0, linear = link_mass_matrix(p, q), linear_model(p, q)
+    M0, linear = _mass_matrix_and_model(p, model.rigid, q)
     dG = None
     if p.gravity:
         dG = (model.rigid.gravity_stiffness(q) if model.rigid is not None
@@ -1172,7 +1183,7 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None, at: 
     def posture(key):
         if not at or key not in at:
             return ""
-        return " at q = [" + ", ".join(f"{v:.4g}" for v in at[key]) + "]"
+        return " at q = " + posture_text(at[key])
 
     bad = [f"{k} = {v:.4f}{posture(k)}" for k, v in figures.items()
            if k.startswith("closed_loop") and not k.endswith("crossed") and not v < 1]
@@ -1197,8 +1208,8 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None, at: 
                                                   "where some joints rest while others move"))
                         if any(b.startswith(key + " ") for b in bad)) or "at rest"
     if at and any(key in at for key in figures if key.startswith("closed_loop")):
-        q_star = ", ".join(f"{v:.4g}" for v in config.model.q_star) if config is not None else "q*"
-        hint += (f"; designed at model.q_star = [{q_star}], judged at every posture where the reference rests: "
+        q_star = posture_text(config.model.q_star) if config is not None else "q*"
+        hint += (f"; designed at model.q_star = {q_star}, judged at every posture where the reference rests: "
                  "a q* inside the range the arm moves through may pass")
     warnings.warn(f"the feedback design is not certified stable {where}: {', '.join(bad)} ({hint})",
                   RuntimeWarning, stacklevel=2)
