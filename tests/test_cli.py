@@ -688,3 +688,27 @@ def test_an_empty_out_or_config_is_refused_on_every_command(command, tmp_path, c
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"{option} '': an empty path; give a " in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_readmes_simulate_lines_build_as_written():
+    """Every `multirate-arm simulate SCENARIO …` line of the README's "Using it" block names a
+    shipped scenario and --set values that build (the waypoints line: a point-to-point move at
+    rest at each waypoint, whose reference passes through them at their times)."""
+    import shlex
+
+    import numpy as np
+
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+
+    text = (Path(__file__).parents[1] / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Using it", 1)[1].split("```", 2)[1]
+    lines = [line.split("   #", 1)[0].strip() for line in block.splitlines()
+             if line.startswith("multirate-arm simulate") and ".toml" not in line.split("#", 1)[0]]
+    assert len(lines) == 4, lines
+    for line in lines:
+        words = shlex.split(line)[2:]
+        scenario, sets = words[0], [words[k + 1] for k, w in enumerate(words) if w == "--set"]
+        scenario_built = build_scenario(load_config(scenario, None, sets))
+        if any(s.startswith("trajectory.waypoints=") for s in sets):
+            ref = scenario_built.reference.evaluate([0.1, 0.6, 1.2])[0]
+            np.testing.assert_allclose(ref, [[0, 0], [0.5, 0.2], [1, 0.5]], atol=1e-12)

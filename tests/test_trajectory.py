@@ -117,3 +117,24 @@ def test_validation_errors():
         flagship_move().evaluate([0.0], -1)
     with pytest.raises(UserInputError, match=">= 0"):
         PolynomialTrajectory([[-1.0, 1.0]], [[0.0, 1.0]])
+
+
+@pytest.mark.parametrize("profile", sorted(PROFILES))
+def test_peak_speed_and_extreme_angles_against_a_dense_sampling(profile):
+    """The limit checks' two figures (URDF position and velocity limits): the angles at the breaks
+    bound the trajectory (each segment's profile is monotonic) and the peak speed is
+    |Δ| p'(1/2) / T per segment; both against 200,001 samples of evaluate(), to 1e-9 relative
+    (the sampling's own error at the peak, where the speed is flat, is below that)."""
+    tr = PolynomialTrajectory.through_waypoints([0.1, 0.6, 1.4, 1.5], [[0.0, 0.2], [1.0, -0.3], [0.4, -0.3], [0.5, 0.9]],
+                                                profile)
+    t = np.linspace(0.0, 1.6, 200001)
+    y = tr.evaluate(t, 1)
+    for j in range(2):
+        times, angles = tr.positions_at_breaks(j)
+        np.testing.assert_allclose(times, [0.1, 0.6, 1.4, 1.5])
+        assert angles.min() == pytest.approx(y[0, :, j].min(), abs=1e-12)
+        assert angles.max() == pytest.approx(y[0, :, j].max(), abs=1e-12)
+        speed, at = tr.peak_speed(j)
+        sampled = np.abs(y[1, :, j])
+        assert speed == pytest.approx(sampled.max(), rel=1e-9)
+        assert at == pytest.approx(t[np.argmax(sampled)], abs=1e-5)

@@ -167,6 +167,23 @@ def test_locked_positions_table_base_pose_and_gravity_direction(tmp_path):
     ("", ["plant.base_pose=[0, 0, 1]"], "plant.base_pose = [0, 0, 1]: must be 6 finite numbers"),
     ("", ['plant.locked_positions=[["joint_1", 0.1]]'],
      "plant.locked_positions: joint 'joint_1' is controlled (plant.joints); only the other joints can be locked"),
+    # the URDF's position limits (joint_1 ±2.96, joint_2 ±2.09, joint_7 ±3.05 rad)
+    ("", ["trajectory.amplitude=[3.5, 0.4, 0.3, 0.3, 0.3, 0.3, 0.3]", "disturbance.torque=0.0"],
+     "trajectory.amplitude: the reference takes joint 1 ('joint_1') to 3.5 rad at t = 1.1 s, beyond its URDF "
+     "limits [-2.96, 2.96] rad; a move must stay within them"),
+    ("", ["trajectory.waypoints=[[0, 0, 0, 0, 0, 0, 0], [0, -2.5, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 0]]",
+          "trajectory.waypoint_times=[0.1, 0.6, 1.1]", "disturbance.torque=0.0"],
+     "trajectory.waypoints: the reference takes joint 2 ('joint_2') to -2.5 rad at t = 0.6 s, beyond its URDF "
+     "limits [-2.09, 2.09] rad"),
+    ("", ["sim.q0=[0, 0, 0, 0, 0, 0, 3.1]", "disturbance.torque=0.0"],
+     "sim.q0 = [0, 0, 0, 0, 0, 0, 3.1]: joint 7 ('joint_7') at 3.1 rad is beyond its URDF limits [-3.05, 3.05] rad"),
+    ("", ["model.q_star=[0, 2.5, 0, 0, 0, 0, 0]", "disturbance.torque=0.0"],
+     "model.q_star = [0, 2.5, 0, 0, 0, 0, 0]: joint 2 ('joint_2') at 2.5 rad is beyond its URDF limits "
+     "[-2.09, 2.09] rad"),
+    ("", ['plant.joints=["joint_1", "joint_2"]', "plant.Im=1e-4", "plant.n=160", "plant.k=1e4", "plant.Dm=1",
+          "plant.dn=1", "plant.Dr=1", "plant.DmC=1", "plant.DrC=1", "trajectory.amplitude=[0.5, 0.4]",
+          "plant.locked_positions={joint_3 = 3.5}"],
+     "plant.locked_positions.joint_3 = 3.5: beyond the joint's URDF limits [-2.96, 2.96]"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, sets, message):
     out = tmp_path / "out"
@@ -177,6 +194,28 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, s
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_reference_at_a_limit_passes_and_one_faster_than_the_velocity_limits_is_warned(tmp_path):
+    """The reference's extremes are its rest points (each segment's profile is monotonic), so a move
+    ending exactly at joint_2's limit 2.09 rad builds; its speed peaks mid-segment at
+    |Δ| max p' / T (septic: 35/16), warned against the URDF's velocity limits, joints named."""
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 0.0")
+    fast = cfg.load_config("ff_only", toml, ["trajectory.duration=0.3", "sim.t_final=0.5"])
+    with pytest.warns(RuntimeWarning) as record:
+        build_scenario(fast)
+    (text,) = [str(w.message) for w in record if "velocity limits" in str(w.message)]
+    peak = 35 / 16 * 0.5 / 0.3   # joint 1: 0.5 rad in 0.3 s
+    assert f"joint 1 ('joint_1') {peak:.4g} rad/s at t = 0.25 s (limit 1.48)" in text
+    assert "joint 5" not in text   # 0.3 rad in 0.3 s: 2.19 rad/s, within its 2.27
+    at_limit = cfg.load_config("ff_only", toml, ["trajectory.amplitude=[0.5, 2.09, 0.3, 0.3, 0.3, 0.3, 0.3]",
+                                                 "trajectory.duration=3.5", "sim.t_final=3.7"])
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        build_scenario(at_limit)   # 2.09 rad in 3.5 s peaks at 1.306 rad/s: within the limits
+    assert not [w for w in record if "URDF" in str(w.message)]
 
 
 @pytest.mark.parametrize("edit, message", [

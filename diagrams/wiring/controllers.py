@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +59,7 @@ def controller_model(config: ScenarioConfig) -> ControllerModel:
     if arm is not None:
         from multirate_arm.systems.models.rigid_body_model import RigidBodyModel
 
+        _check_posture_within_limits(arm, "model.q_star", q_star)
         rigid = RigidBodyModel(arm)
     M0, linear = _mass_matrix_and_model(params, rigid, q_star)
     return ControllerModel(params, linear, M0, rigid)
@@ -179,10 +181,51 @@ def make_trajectory(config: ScenarioConfig) -> PolynomialTrajectory:
 
 
 def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
+    """The reference fits the run (it ends by sim.t_final) and the arm: on an arm from its rigid
+    URDF, sim.q0 and every angle of the reference within the URDF's position limits (a one-line
+    error), and a reference speed beyond a joint's velocity limit warned (the plant does not
+    enforce it)."""
     t_final = config.sim.t_final
     if trajectory.t_end > t_final + 1e-12:
         raise UserInputError(f"the trajectory ends at {trajectory.t_end:g} s, after sim.t_final = {t_final:g} s; "
                              f"set sim.t_final >= {trajectory.t_end:g}")
+    arm = cfg.flexible_arm(config, "plant")
+    if arm is None:
+        return
+    _check_posture_within_limits(arm, "sim.q0", list(config.sim.q0))
+    key = "trajectory.waypoints" if config.trajectory.waypoints else "trajectory.amplitude"
+    fast = []
+    for j, name in enumerate(arm.joints):
+        lo, hi = arm.position_lower[j], arm.position_upper[j]
+        times, angles = trajectory.positions_at_breaks(j)
+        beyond = np.flatnonzero((angles < lo - LIMIT_TOLERANCE) | (angles > hi + LIMIT_TOLERANCE))
+        if beyond.size:
+            k = beyond[0]
+            raise UserInputError(f"{key}: the reference takes joint {j + 1} ({name!r}) to {angles[k]:g} rad at "
+                                 f"t = {times[k]:g} s, beyond its URDF limits [{lo:g}, {hi:g}] rad; a move must "
+                                 f"stay within them")
+        speed, at = trajectory.peak_speed(j)
+        if speed > arm.velocity_limit[j] * (1 + LIMIT_TOLERANCE):
+            fast.append(f"joint {j + 1} ({name!r}) {speed:.4g} rad/s at t = {at:g} s (limit {arm.velocity_limit[j]:g})")
+    if fast:
+        warnings.warn(f"{key}: the reference is faster than the URDF's velocity limits: {', '.join(fast)}; the "
+                      f"simulated arm does not enforce them, a real one would not follow (a slower move fits: "
+                      f"{'later trajectory.waypoint_times' if config.trajectory.waypoints else 'a longer trajectory.duration'})",
+                      RuntimeWarning, stacklevel=2)
+
+
+#: slack on the URDF's limits: a move that ends exactly at a limit is within it
+LIMIT_TOLERANCE = 1e-9
+
+
+def _check_posture_within_limits(arm, key: str, q) -> None:
+    """A posture (sim.q0, model.q_star) of an arm from its rigid URDF within the URDF's position
+    limits, else a one-line error naming the joint."""
+    for j, name in enumerate(arm.joints):
+        lo, hi = arm.position_lower[j], arm.position_upper[j]
+        if not lo - LIMIT_TOLERANCE <= q[j] <= hi + LIMIT_TOLERANCE:
+            raise UserInputError(f"{key} = {posture_text(q)}: joint {j + 1} ({name!r}) at {q[j]:g} rad is beyond its "
+                                 f"URDF limits [{lo:g}, {hi:g}] rad")
 
 
 #: the model-compensation tables, cached per process on their inputs (design_cache)
@@ -500,8 +543,6 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, time
     if kind == "friction" and config.feedback.kind == "passivity":
         kind = "certified"        # the friction design's gains are an LQR's; passivity keeps its rest gains
     if kind == "friction" and model.params.num_joints != 2:
-        import warnings
-
         warnings.warn(f"feedback.at_rest = \"friction\" is tuned for the two-joint arm; this arm has "
                       f"{model.params.num_joints} joints, so the certified rest design runs", RuntimeWarning, stacklevel=2)
         kind = "certified"
@@ -535,8 +576,6 @@ def rest_design(config: ScenarioConfig, model: ControllerModel, trajectory, time
         return _with_partly_held(config, model, trajectory, rest,
                                  lambda level, held: _rest_variants(config, model, spec, level, Q, R, held), margin,
                                  times)
-    import warnings
-
     why = ("it is certified for motor encoders on Table 1's arm at T_s = 1, 2 and 4 ms" if kind == "certified" else
            "\"stuck\" is designed on the fully stuck arm alone, which is not what holds the barely held "
            "ones; feedback.at_rest = \"certified\" is the rest design that certifies")
@@ -631,8 +670,6 @@ def _with_partly_held(config: ScenarioConfig, model: ControllerModel, trajectory
         modes[rows == index] = len(rest.partly_held) + 1
     rest.modes = modes
     if failed:
-        import warnings
-
         warnings.warn(f"feedback.at_rest = \"certified\": no partly held design certifies where {'; '.join(failed)} "
                       "(spectral radius at best, needs < 1); the moving design runs there", RuntimeWarning, stacklevel=3)
     return rest
@@ -731,8 +768,6 @@ def njoint_rest_design(config: ScenarioConfig, model: ControllerModel, trajector
         rest = RestDesign(obs, servo, lin, spec["slope"], reference_at_rest(config, model, trajectory, times))
         return _with_partly_held(config, model, trajectory, rest,
                                  lambda level, held: _njoint_rest_variants(config, model, level, held), 1.0, times)
-    import warnings
-
     warnings.warn(f"feedback.at_rest = \"certified\" not used at timing.Ts = {Ts:g} s: the rest design's loop on the "
                   f"held arm has spectral radius {', '.join(f'{r:.4f}' for _, r in tried)} for its {len(tried)} "
                   "variants (needs < 1); the moving design runs throughout", RuntimeWarning, stacklevel=2)
@@ -839,8 +874,6 @@ def make_observer(config: ScenarioConfig, model: ControllerModel, x0: np.ndarray
                                            known_response=known_torques, design=observer.design,
                                            rest_model=(A_r, B_r), rest_schedule=rest_schedule, prior_at_start=True)
         else:
-            import warnings
-
             warnings.warn(f"observer.friction_at_rest not used: the observer gain leaves the at-rest model's "
                           f"error dynamics with spectral radius {radius:.4f} (needs < {REST_MODEL_MAX_RADIUS})",
                           RuntimeWarning)
@@ -1178,8 +1211,6 @@ def check_certificates(figures: dict, config: ScenarioConfig | None = None, at: 
     unless ``config`` already runs it (then the model, measurement or timing is what it was not
     certified for). ``at``: figure → the rest posture where it was judged (``worst_over_postures``),
     named in the line."""
-    import warnings
-
     def posture(key):
         if not at or key not in at:
             return ""

@@ -150,6 +150,20 @@ class PolynomialTrajectory:
         """Sorted union of all joints' breaks (where some derivative of order > r jumps)."""
         return np.unique(np.concatenate(self._breaks))
 
+    def positions_at_breaks(self, joint: int) -> tuple[np.ndarray, np.ndarray]:
+        """(breaks, angles there) of one joint (0-based). Each segment's profile is monotonic, so
+        the joint's extreme angles are among these."""
+        return self._breaks[joint], np.append(self._y0[joint], self._y0[joint][-1] + self._dy[joint][-1])
+
+    def peak_speed(self, joint: int) -> tuple[float, float]:
+        """(max |y_d'| of one joint (0-based) [rad/s], the time of it [s]): each segment peaks where
+        its profile's slope does, |Δ| max p' / T (at s = 1/2: p is symmetric about it)."""
+        slope = float(np.polyval(self._D[1][::-1], 0.5))
+        speeds = np.abs(self._dy[joint]) * self._inv_T[joint] * slope
+        k = int(np.argmax(speeds))
+        b = self._breaks[joint]
+        return float(speeds[k]), float(0.5 * (b[k] + b[k + 1]))
+
     # --- evaluation -----------------------------------------------------------
     def evaluate(self, t, order: int = 0) -> np.ndarray:
         """y_d and its derivatives up to ``order`` at times t: array (order+1, len(t), nj)."""

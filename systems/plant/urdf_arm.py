@@ -90,6 +90,7 @@ class FlexibleArm:
     torque_limit: np.ndarray
     position_lower: np.ndarray
     position_upper: np.ndarray
+    velocity_limit: np.ndarray     # per joint [rad/s]; inf: none given
     base_pose: tuple[float, ...]
     source: str = field(default="<text>")
 
@@ -382,6 +383,9 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
             raise UserInputError(f"plant.locked_positions: joint {jn!r} is fixed already")
         if not (isinstance(value, (int, float)) and math.isfinite(value)):
             raise UserInputError(f"plant.locked_positions.{jn} = {value!r}: must be a finite number (rad, or m)")
+        if not by_name[jn].lower <= value <= by_name[jn].upper:
+            raise UserInputError(f"plant.locked_positions.{jn} = {value:g}: beyond the joint's URDF limits "
+                                 f"[{by_name[jn].lower:g}, {by_name[jn].upper:g}]")
 
     pose = (0.0,) * 6 if base_pose is None else tuple(np.atleast_1d(np.asarray(base_pose, dtype=float)).ravel())
     if len(pose) != 6 or not all(math.isfinite(v) for v in pose):
@@ -482,7 +486,8 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     arm = FlexibleArm(urdf=flex, rigid_urdf=rigid, joints=tuple(selected_names),
                       links=tuple(j.child for j in selected), params=params, torque_limit=limits.copy(),
                       position_lower=np.array([j.lower for j in selected]),
-                      position_upper=np.array([j.upper for j in selected]), base_pose=pose, source=name)
+                      position_upper=np.array([j.upper for j in selected]),
+                      velocity_limit=np.array([j.velocity for j in selected]), base_pose=pose, source=name)
     _check_loads(arm, tag)
     return arm
 
