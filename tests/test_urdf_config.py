@@ -218,6 +218,18 @@ def test_a_reference_at_a_limit_passes_and_one_faster_than_the_velocity_limits_i
     assert not [w for w in record if "URDF" in str(w.message)]
 
 
+def test_open_loop_refuses_a_start_beyond_the_urdfs_limits(tmp_path, capsys):
+    """open_loop has no reference: its sim.q0 is checked on its own (one line, exit 2, nothing written)."""
+    out = tmp_path / "out"
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 0.0\n[input]\ntorque = 0.0")
+    assert main(["simulate", "open_loop", "--config", toml, "--set", "sim.q0=[0, 0, 0, -2.1, 0, 0, 0]",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("sim.q0 = [0, 0, 0, -2.1, 0, 0, 0]: joint 4 ('joint_4') at -2.1 rad is beyond its URDF "
+                        "limits [-2.09, 2.09] rad") and "\n" not in err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda t: t.replace("<robot", "<rob", 1), "not a URDF"),
     (lambda t: t.replace("</robot>", '<link name="world"/><joint name="free" type="floating"><parent link="world"/>'

@@ -189,10 +189,9 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
     if trajectory.t_end > t_final + 1e-12:
         raise UserInputError(f"the trajectory ends at {trajectory.t_end:g} s, after sim.t_final = {t_final:g} s; "
                              f"set sim.t_final >= {trajectory.t_end:g}")
-    arm = cfg.flexible_arm(config, "plant")
+    arm = check_start_within_limits(config)
     if arm is None:
         return
-    _check_posture_within_limits(arm, "sim.q0", list(config.sim.q0))
     key = "trajectory.waypoints" if config.trajectory.waypoints else "trajectory.amplitude"
     fast = []
     for j, name in enumerate(arm.joints):
@@ -212,6 +211,15 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
                       f"simulated arm does not enforce them, a real one would not follow (a slower move fits: "
                       f"{'later trajectory.waypoint_times' if config.trajectory.waypoints else 'a longer trajectory.duration'})",
                       RuntimeWarning, stacklevel=2)
+
+
+def check_start_within_limits(config: ScenarioConfig):
+    """sim.q0 within the position limits of a rigid plant.urdf (a one-line error); returns that
+    arm (``urdf_arm.FlexibleArm``), or None for the generated arm or a flexible-form URDF."""
+    arm = cfg.flexible_arm(config, "plant")
+    if arm is not None:
+        _check_posture_within_limits(arm, "sim.q0", list(config.sim.q0))
+    return arm
 
 
 #: slack on the URDF's limits: a move that ends exactly at a limit is within it

@@ -47,6 +47,9 @@ def build_open_loop(config: ScenarioConfig) -> Scenario:
     if config.sim.plant == "linear":
         raise UserInputError(f"sim.plant = {config.sim.plant!r}: the open_loop scenario simulates the "
                              "nonlinear arm only (allowed: \"full\", \"symbolic\")")
+    from .controllers import check_start_within_limits
+
+    check_start_within_limits(config)
     builder = DiagramBuilder()
     scenario = Scenario(config, builder)
     scenario.arm = arm = add_simulated_arm(builder, config)
