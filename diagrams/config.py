@@ -299,11 +299,20 @@ def merged_table(scenario: str, config_file: str | None = None, sets: list[str] 
     user's per-joint choice)."""
     config = defaults()
     layers = [_relative_urdf(scenario_config(scenario), Path(scenario).parent if _is_file_name(scenario) else None)]
+    # where a key or type error is (a file's name; a shipped scenario's and a --set's speak for themselves)
+    sources = [scenario if _is_file_name(scenario) else None]
     if config_file:
         layers.append(_relative_urdf(read_toml_file(config_file), Path(config_file).parent))
+        sources.append(config_file)
     layers += [_relative_urdf(parse_set(s), Path.cwd()) for s in sets]
-    for layer in layers:
-        _merge(config, layer, schema=config)
+    sources += [None] * len(sets)
+    for layer, source in zip(layers, sources):
+        try:
+            _merge(config, layer, schema=config)
+        except UserInputError as err:
+            if source is None:
+                raise
+            raise UserInputError(f"{source}: {err}") from None
     if explicit is not None:
         for layer in layers[1:]:
             explicit.update(f"{table}.{key}" for table, keys in layer.items() if isinstance(keys, dict)

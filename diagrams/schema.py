@@ -687,7 +687,8 @@ def parse(raw: dict, explicit: frozenset = frozenset()) -> ScenarioConfig:
     joints = urdf_arm_joints(raw["plant"]) if raw["plant"].get("urdf") else None
     _COUNT_SOURCE.clear()
     if joints is not None:
-        _COUNT_SOURCE["source"] = f" of plant.urdf: {', '.join(joints)}"
+        _COUNT_SOURCE["source"] = (f" in plant.joints: {', '.join(joints)}" if raw["plant"].get("joints")
+                                   else f" of plant.urdf: {', '.join(joints)}")
         # a Table 1 key the user set to another value than its default is the first thing to say
         # (before the per-joint lengths); at its default (a `config` dump) it is what the URDF replaces
         defaults = {f.name: f.default for f in fields(SECTIONS["plant"])}

@@ -299,7 +299,8 @@ def test_a_runs_caption_names_its_urdf_first():
                                               "plant.Dm=[1.0, 1.0]", "plant.Dr=[1.0, 1.0]", "plant.dn=[1.0, 1.0]"])
     config = replace(config, plant=replace(config.plant, urdf="arms/my_arm.urdf"))
     caption = run_caption(config)
-    assert caption.startswith('plant.urdf="arms/my_arm.urdf", ') and "and 2 more, changed from the shipped" in caption
+    # the URDF by its file name (the folder says nothing about the run)
+    assert caption.startswith('plant.urdf="my_arm.urdf", ') and "and 2 more, changed from the shipped" in caption
 
 
 def test_each_combination_is_built_once(tmp_path, monkeypatch):

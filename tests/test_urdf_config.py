@@ -208,8 +208,10 @@ def test_a_reference_at_a_limit_passes_and_one_faster_than_the_velocity_limits_i
         build_scenario(fast)
     (text,) = [str(w.message) for w in record if "velocity limits" in str(w.message)]
     peak = 35 / 16 * 0.5 / 0.3   # joint 1: 0.5 rad in 0.3 s
-    assert f"joint 1 ('joint_1') {peak:.4g} rad/s at t = 0.25 s (limit 1.48)" in text
-    assert "joint 5" not in text   # 0.3 rad in 0.3 s: 2.19 rad/s, within its 2.27
+    assert text.startswith(f"the reference (trajectory.amplitude, duration) is faster than the URDF's velocity "
+                           f"limits: joint_1 {peak:.3g} > 1.48, ")
+    assert "rad/s at t = 0.25 s;" in text and "a longer trajectory.duration fits" in text
+    assert "joint_5" not in text   # 0.3 rad in 0.3 s: 2.19 rad/s, within its 2.27
     at_limit = cfg.load_config("ff_only", toml, ["trajectory.amplitude=[0.5, 2.09, 0.3, 0.3, 0.3, 0.3, 0.3]",
                                                  "trajectory.duration=3.5", "sim.t_final=3.7"])
     with warnings.catch_warnings(record=True) as record:
@@ -918,3 +920,17 @@ def test_a_one_segment_schedule_judges_seven_joint_passivity_as_the_fixed_run(tm
     assert keys == {k for k in sched if "spectral_radius" in k} and "closed_loop_spectral_radius_partly_held" not in keys
     for key in keys:
         assert sched[key] == pytest.approx(fixed[key], rel=0, abs=1e-12), key
+
+
+def test_a_urdf_runs_caption_names_the_file_and_what_the_run_changes_first(tmp_path):
+    """The figures' run line on an arm from its URDF: the URDF by its file name, then the keys the
+    run sets outside [plant], the arm's per-joint values after them; a two-link default spread over
+    the 7 joints (sim.q0 = 0, feedback.Lambda = 8) is no change of the user's and is not listed."""
+    from multirate_arm.diagrams.outputs.runner import run_caption
+
+    toml = write_toml(tmp_path, extra="[disturbance]\ntorque = 1.0")
+    caption = run_caption(cfg.load_config("mr_ff_observer", toml))
+    listed = caption.split(", changed from the shipped scenario")[0]
+    assert listed.startswith('plant.urdf="seven_joint_arm.urdf", disturbance.torque=[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, '
+                             '1.0], trajectory.amplitude=[0.5, 0.4, 0.3, 0.3, 0.3, 0.3, 0.3], plant.Im=')
+    assert str(DATA) not in caption and "sim.q0" not in caption and "Lambda" not in caption

@@ -67,6 +67,8 @@ def simulate_config(config: ScenarioConfig, scenario=None):
             err.metrics.update(fault_detection(config, err.result.columns))
         if scenario.reference is not None:
             add_reference_columns(err.result.columns, scenario.reference)
+            # a saturated feedforward is a likely cause of the divergence: said up to the stop too
+            _warn_feedforward_beyond_the_limit(config, err.result.columns)
         raise
     metrics = {"scenario": config.scenario.name, "kind": config.scenario.kind,
                **scenario.facts, **mx.run_metrics(result), **controller_update_metrics(config, scenario.facts),
@@ -78,6 +80,9 @@ def simulate_config(config: ScenarioConfig, scenario=None):
         d = config.disturbance
         t_on = float(d.t_on) if any(d.torque) and d.t_on < result.t_final else None
         tr = scenario.reference
+        # the instants the per-joint figures are taken from: the recovery from the step, the rest after the move
+        metrics["disturbance_t_on_s"] = t_on
+        metrics["reference_move_s"] = [tr.t_start, tr.t_end] if tr.t_end > tr.t_start else None
         frame_times = None
         if scenario.facts.get("schedule"):
             # the schedule's own frame instants for the baselines too (the same instants as a multirate run)
@@ -275,11 +280,23 @@ def run_caption(config: ScenarioConfig, leave_out=()) -> str:
     if shipped.scenario.description != description:
         return description
     ours, theirs = config.to_dict(), shipped.to_dict()
-    changed = [f"{table}.{key}={_toml_value(value)}" for table, keys in ours.items() if table != "scenario"
-               for key, value in keys.items() if theirs[table].get(key) != value
+    def shown_value(table, key, value):
+        # a URDF by its file name: the folder it sits in says nothing about the run
+        return _toml_value(Path(value).name if key == "urdf" and value else value)
+
+    def same(a, b):
+        # a two-link default on another arm is its first value on every joint (README "Your own
+        # arm"): sim.q0 = 0 or feedback.Lambda = 8 on a 7-joint arm is no change of the user's
+        if isinstance(a, list) and isinstance(b, list) and a and b and len(a) != len(b):
+            return b == [a[0]] * len(b)
+        return a == b
+
+    changed = [f"{table}.{key}={shown_value(table, key, value)}" for table, keys in ours.items()
+               if table != "scenario" for key, value in keys.items() if not same(theirs[table].get(key), value)
                and f"{table}.{key}" not in leave_out]
-    # which arm it is first: the URDF and its joints before the per-joint values
-    changed.sort(key=lambda item: item.split("=")[0] not in CAPTION_FIRST)
+    # which arm it is first (the URDF and its joints), then what the run does with it, and the
+    # arm's per-joint values last
+    changed.sort(key=lambda item: (item.split("=")[0] not in CAPTION_FIRST, item.startswith("plant.")))
     if not changed:
         return description
     shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")

@@ -205,12 +205,17 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
                                  f"stay within them")
         speed, at = trajectory.peak_speed(j)
         if speed > arm.velocity_limit[j] * (1 + LIMIT_TOLERANCE):
-            fast.append(f"joint {j + 1} ({name!r}) {speed:.4g} rad/s at t = {at:g} s (limit {arm.velocity_limit[j]:g})")
+            fast.append((name, speed, arm.velocity_limit[j], at))
     if fast:
-        warnings.warn(f"{key}: the reference is faster than the URDF's velocity limits: {', '.join(fast)}; the "
-                      f"simulated arm does not enforce them, a real one would not follow (a slower move fits: "
-                      f"{'later trajectory.waypoint_times' if config.trajectory.waypoints else 'a longer trajectory.duration'})",
-                      RuntimeWarning, stacklevel=2)
+        same_time = len({at for *_, at in fast}) == 1
+        listed = ", ".join(f"{name} {speed:.3g} > {limit:g}" + ("" if same_time else f" (t = {at:g} s)")
+                           for name, speed, limit, at in fast)
+        keys = ("trajectory.waypoints, waypoint_times" if config.trajectory.waypoints
+                else "trajectory.amplitude, duration")
+        slower = "later trajectory.waypoint_times" if config.trajectory.waypoints else "a longer trajectory.duration"
+        warnings.warn(f"the reference ({keys}) is faster than the URDF's velocity limits: {listed} rad/s"
+                      f"{f' at t = {fast[0][3]:g} s' if same_time else ''}; the simulated arm does not enforce "
+                      f"them, a real one would not follow ({slower} fits)", RuntimeWarning, stacklevel=2)
 
 
 def check_start_within_limits(config: ScenarioConfig):

@@ -375,7 +375,10 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
     locked = dict(locked_positions or {})
     for jn, value in locked.items():
         if jn not in by_name:
-            raise UserInputError(f"plant.locked_positions: no joint named {jn!r} in the URDF")
+            lockable = [j.name for j in by_name.values() if j.type != "fixed" and j.name not in selected_names]
+            raise UserInputError(f"plant.locked_positions: no joint named {jn!r} in the URDF; " + (
+                f"the joints it can lock (not fixed, not in plant.joints) are {', '.join(lockable)}" if lockable
+                else "every movable joint is controlled (plant.joints), so none is left to lock"))
         if jn in selected_names:
             raise UserInputError(f"plant.locked_positions: joint {jn!r} is controlled (plant.joints); only the "
                                  f"other joints can be locked")
