@@ -303,6 +303,8 @@ def test_simulate_prints_its_headline_metrics(tmp_path):
         # counts are link-encoder counts: 2 pi / 1,382,400 rad each
         assert mj["max_error_counts"] == pytest.approx(mj["max_error_rad"] / (2 * 3.141592653589793 / 1382400))
     assert head[2] == f"real-time factor {m['realtime_factor']:.2f} ({m['wall_time_s']:.2f} s wall)"
+    # where the per-joint figures count from: no disturbance here, the move of its --set keys
+    assert m["disturbance_t_on_s"] is None and m["reference_move_s"] == pytest.approx([0.05, 0.15])
 
 
 def test_a_reused_output_folder_keeps_no_figure_of_the_earlier_run(tmp_path, capsys):
@@ -712,3 +714,16 @@ def test_the_readmes_simulate_lines_build_as_written():
         if any(s.startswith("trajectory.waypoints=") for s in sets):
             ref = scenario_built.reference.evaluate([0.1, 0.6, 1.2])[0]
             np.testing.assert_allclose(ref, [[0, 0], [0.5, 0.2], [1, 0.5]], atol=1e-12)
+
+
+def test_a_run_that_diverges_under_saturation_says_the_feedforward_asked_beyond_the_limit(tmp_path, capsys):
+    """A 0.4 s move asks the feedforward for up to 495 N m on joint 1 against a 40 N m limit; the
+    saturated loop diverges (exit 3, at 0.19 s). The warning that names the cause came only with a
+    finished run; it now comes with the divergence too, from the log up to the stop."""
+    out = tmp_path / "saturated"
+    assert main(["simulate", "mr_ff_observer", "--set", "plant.torque_limit=[40.0, 10.0]", "--set",
+                 "trajectory.duration=0.4", "--set", "sim.t_final=1.0", "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "the feedforward asks for up to " in err and "on joint 1 (limit 40)" in err
+    assert err.index("the feedforward asks for") < err.index("error: simulation diverged")
+    assert json.loads((out / "metrics.json").read_text())["incomplete"] is True

@@ -122,6 +122,23 @@ def test_a_key_above_every_table_header_is_named(text, needle, tmp_path, capsys)
     assert needle in err and err.count("\n") == 1
 
 
+def test_a_key_error_in_a_file_names_the_file(tmp_path, capsys):
+    """With a scenario file and a --config file, the key or type error says which file holds it
+    (a --set names its own key)."""
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text('[scenario]\nkind = "tracking"\n')
+    config = tmp_path / "arm.toml"
+    config.write_text("[trajectory]\namplitud = [0.1, 0.2]\n")
+    assert main(["simulate", str(scenario), "--config", str(config), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"multirate-arm: error: {config}: unknown key 'trajectory.amplitud' (did you mean "
+                          f"'amplitude'?)") and err.count("\n") == 1
+    scenario.write_text('[scenario]\nkind = "tracking"\n[timing]\nTs = "fast"\n')
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.startswith(f"multirate-arm: error: {scenario}: timing.Ts")
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_scalar_then_nested_lists_for_a_per_joint_key_is_the_length_error(tmp_path):
     """A per-joint key a file gives as a scalar and a --set as nested lists of the wrong length: the
     one-line length error, not a traceback (the spreading rule's set() had raised a TypeError)."""

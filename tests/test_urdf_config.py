@@ -184,6 +184,13 @@ def test_locked_positions_table_base_pose_and_gravity_direction(tmp_path):
           "plant.dn=1", "plant.Dr=1", "plant.DmC=1", "plant.DrC=1", "trajectory.amplitude=[0.5, 0.4]",
           "plant.locked_positions={joint_3 = 3.5}"],
      "plant.locked_positions.joint_3 = 3.5: beyond the joint's URDF limits [-2.96, 2.96]"),
+    ("", ['plant.joints=["joint_1", "joint_2"]', "plant.Im=1e-4", "plant.n=160", "plant.k=1e4", "plant.Dm=1",
+          "plant.dn=1", "plant.Dr=1", "plant.DmC=1", "plant.DrC=1", "trajectory.amplitude=[0.5, 0.4]",
+          "plant.locked_positions={joint_9 = 0.1}"],
+     "plant.locked_positions: no joint named 'joint_9' in the URDF; the joints it can lock (not fixed, not in "
+     "plant.joints) are joint_3, joint_4, joint_5, joint_6, joint_7"),
+    ("", ['plant.joints=["joint_1", "joint_2"]'],
+     "plant.Im has 7 values; it needs 2 (one per joint in plant.joints: joint_1, joint_2)"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, sets, message):
     out = tmp_path / "out"
