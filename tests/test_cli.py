@@ -726,4 +726,6 @@ def test_a_run_that_diverges_under_saturation_says_the_feedforward_asked_beyond_
     err = capsys.readouterr().err
     assert "the feedforward asks for up to " in err and "on joint 1 (limit 40)" in err
     assert err.index("the feedforward asks for") < err.index("error: simulation diverged")
-    assert json.loads((out / "metrics.json").read_text())["incomplete"] is True
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["incomplete"] is True and metrics["reference_move_s"] == [0.1, 0.5]
+    assert metrics["disturbance_t_on_s"] == 0.5   # the flagship's step, within the run's 1 s

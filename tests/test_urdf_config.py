@@ -941,3 +941,39 @@ def test_a_urdf_runs_caption_names_the_file_and_what_the_run_changes_first(tmp_p
     assert listed.startswith('plant.urdf="seven_joint_arm.urdf", disturbance.torque=[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, '
                              '1.0], trajectory.amplitude=[0.5, 0.4, 0.3, 0.3, 0.3, 0.3, 0.3], plant.Im=')
     assert str(DATA) not in caption and "sim.q0" not in caption and "Lambda" not in caption
+    # a value the user gives is listed, even one value on every joint (the scenario's own
+    # disturbance.torque must be given for this arm: it is the user's)
+    mine = run_caption(cfg.load_config("mr_ff_observer", toml, ["disturbance.torque=5.0"]))
+    assert "disturbance.torque=[5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0]" in mine
+    # a list key that is not per joint, shorter than the shipped one, is listed too
+    assert run_caption(cfg.load_config("scheduled_observer", None, ["timing.candidates=[[0.001, 4]]"])).startswith(
+        "timing.candidates=[[0.001, 4]], changed from the shipped scenario")
+
+
+def test_defaults_outside_a_urdfs_limits_are_named_as_defaults(tmp_path, capsys):
+    """An arm whose joint_7 lives in [0.5, 1.0] rad: its default q* = 0 and its default welding
+    position 0 (a sub-arm of joints 1 and 2) are refused, and the error says the value was the
+    default and what to set; within the limits both build."""
+    from multirate_arm.diagrams.wiring.scenario_builders import build_scenario
+
+    urdf = tmp_path / "arm.urdf"
+    text = SEVEN.read_text()
+    assert text.count('lower="-3.05" upper="3.05"') == 1
+    urdf.write_text(text.replace('lower="-3.05" upper="3.05"', 'lower="0.5" upper="1.0"'))
+    toml = write_toml(tmp_path, urdf=urdf, extra="[disturbance]\ntorque = 0.0")
+    q0 = "sim.q0=[0, 0, 0, 0, 0, 0, 0.7]"
+    assert main(["simulate", "ff_only", "--config", toml, "--set", q0, "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("model.q_star = [0, 0, 0, 0, 0, 0, 0] (the default: set it inside the range the arm moves "
+                        "through, e.g. to sim.q0): joint 7 ('joint_7') at 0 rad is beyond its URDF limits [0.5, 1] rad")
+    build_scenario(cfg.load_config("ff_only", toml, [q0, "model.q_star=[0, 0, 0, 0, 0, 0, 0.7]"]))
+    sub = ['plant.joints=["joint_1", "joint_2"]', "plant.Im=1e-4", "plant.n=160", "plant.k=1e4", "plant.Dm=1",
+           "plant.dn=1", "plant.Dr=1", "plant.DmC=1", "plant.DrC=1", "trajectory.amplitude=[0.5, 0.4]",
+           "disturbance.torque=0.0"]
+    args = ["simulate", "ff_only", "--config", toml, "--out", str(tmp_path / "b")]
+    assert main(args + [a for s in sub for a in ("--set", s)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("plant.locked_positions.joint_7 = 0 (the default; set plant.locked_positions for it): "
+                        "beyond the joint's URDF limits [0.5, 1] (rad, or m)")
+    build_scenario(cfg.load_config("ff_only", toml, sub + ["plant.locked_positions={joint_7 = 0.75}"]))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -66,6 +66,7 @@ def simulate_config(config: ScenarioConfig, scenario=None):
         if "residual1" in err.result.columns:    # the flag up to the stop: what a fault study compares
             err.metrics.update(fault_detection(config, err.result.columns))
         if scenario.reference is not None:
+            err.metrics.update(_reference_instants(config, scenario.reference, err.result.t_final))
             add_reference_columns(err.result.columns, scenario.reference)
             # a saturated feedforward is a likely cause of the divergence: said up to the stop too
             _warn_feedforward_beyond_the_limit(config, err.result.columns)
@@ -77,12 +78,9 @@ def simulate_config(config: ScenarioConfig, scenario=None):
         metrics["joints"] = mx.open_loop_metrics(result.columns)
     else:
         add_reference_columns(result.columns, scenario.reference)
-        d = config.disturbance
-        t_on = float(d.t_on) if any(d.torque) and d.t_on < result.t_final else None
         tr = scenario.reference
-        # the instants the per-joint figures are taken from: the recovery from the step, the rest after the move
-        metrics["disturbance_t_on_s"] = t_on
-        metrics["reference_move_s"] = [tr.t_start, tr.t_end] if tr.t_end > tr.t_start else None
+        metrics.update(_reference_instants(config, tr, result.t_final))
+        t_on = metrics["disturbance_t_on_s"]
         frame_times = None
         if scenario.facts.get("schedule"):
             # the schedule's own frame instants for the baselines too (the same instants as a multirate run)
@@ -101,6 +99,16 @@ def simulate_config(config: ScenarioConfig, scenario=None):
             metrics.update(fault_detection(config, result.columns))
         _warn_feedforward_beyond_the_limit(config, result.columns)
     return scenario, result, metrics
+
+
+def _reference_instants(config: ScenarioConfig, trajectory, t_final: float) -> dict:
+    """Where a tracking run's per-joint figures count from: ``disturbance_t_on_s`` (the step the
+    recovery time counts from; None without one within the run) and ``reference_move_s`` ([start,
+    end] of the reference's move, of its zero move where it never moves: the at-rest figures
+    count from the end)."""
+    d = config.disturbance
+    return {"disturbance_t_on_s": float(d.t_on) if any(d.torque) and d.t_on < t_final else None,
+            "reference_move_s": [trajectory.t_start, trajectory.t_end]}
 
 
 def _warn_metrics_from_thinned_rows(run_config: ScenarioConfig) -> float:
@@ -270,7 +278,7 @@ def run_caption(config: ScenarioConfig, leave_out=()) -> str:
     description after them, named as the shipped one's (so a variant is not taken for it, nor
     the description's "+ LQR" for a run with ``feedback.kind = "passivity"``); ``leave_out``:
     "table.key" names not to list (a sweep's varied keys)."""
-    from ..config import _toml_value, load_config, scenario_names
+    from ..config import _per_joint, _toml_value, defaults, load_config, scenario_names
 
     description = config.scenario.description
     name = config.scenario.name
@@ -284,16 +292,20 @@ def run_caption(config: ScenarioConfig, leave_out=()) -> str:
         # a URDF by its file name: the folder it sits in says nothing about the run
         return _toml_value(Path(value).name if key == "urdf" and value else value)
 
-    def same(a, b):
-        # a two-link default on another arm is its first value on every joint (README "Your own
-        # arm"): sim.q0 = 0 or feedback.Lambda = 8 on a 7-joint arm is no change of the user's
-        if isinstance(a, list) and isinstance(b, list) and a and b and len(a) != len(b):
+    base = defaults()
+
+    def same(table, key, a, b):
+        # a per-joint default of the two-link arm, left unset outside [plant], runs on another arm
+        # as its first value on every joint (README "Your own arm"): sim.q0 = 0 or
+        # feedback.Lambda = 8 on a 7-joint arm is no change of the user's
+        if (table != "plant" and _per_joint(f"{table}.", key) and isinstance(a, list) and isinstance(b, list)
+                and a and b and len(a) != len(b) and a == [float(v) for v in base[table][key]]):
             return b == [a[0]] * len(b)
         return a == b
 
     changed = [f"{table}.{key}={shown_value(table, key, value)}" for table, keys in ours.items()
-               if table != "scenario" for key, value in keys.items() if not same(theirs[table].get(key), value)
-               and f"{table}.{key}" not in leave_out]
+               if table != "scenario" for key, value in keys.items()
+               if not same(table, key, theirs[table].get(key), value) and f"{table}.{key}" not in leave_out]
     # which arm it is first (the URDF and its joints), then what the run does with it, and the
     # arm's per-joint values last
     changed.sort(key=lambda item: (item.split("=")[0] not in CAPTION_FIRST, item.startswith("plant.")))

@@ -23,6 +23,7 @@ from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFee
 from multirate_arm.systems.feedback.passivity_controller import PassivityController
 from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
 from multirate_arm.systems.feedforward.trajectory import PolynomialTrajectory
+from multirate_arm.systems.plant.urdf_arm import LIMIT_TOLERANCE
 
 from .. import config as cfg
 from ..schema import ScenarioConfig
@@ -200,15 +201,15 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
         beyond = np.flatnonzero((angles < lo - LIMIT_TOLERANCE) | (angles > hi + LIMIT_TOLERANCE))
         if beyond.size:
             k = beyond[0]
-            raise UserInputError(f"{key}: the reference takes joint {j + 1} ({name!r}) to {angles[k]:g} rad at "
-                                 f"t = {times[k]:g} s, beyond its URDF limits [{lo:g}, {hi:g}] rad; a move must "
+            raise UserInputError(f"{key}: the reference takes joint {j + 1} ({name!r}) to {angles[k]:.10g} rad at "
+                                 f"t = {times[k]:g} s, beyond its URDF limits [{lo:.10g}, {hi:.10g}] rad; a move must "
                                  f"stay within them")
         speed, at = trajectory.peak_speed(j)
         if speed > arm.velocity_limit[j] * (1 + LIMIT_TOLERANCE):
             fast.append((name, speed, arm.velocity_limit[j], at))
     if fast:
         same_time = len({at for *_, at in fast}) == 1
-        listed = ", ".join(f"{name} {speed:.3g} > {limit:g}" + ("" if same_time else f" (t = {at:g} s)")
+        listed = ", ".join(f"{name} {_digits_apart(speed, limit)} > {limit:g}" + ("" if same_time else f" (t = {at:g} s)")
                            for name, speed, limit, at in fast)
         keys = ("trajectory.waypoints, waypoint_times" if config.trajectory.waypoints
                 else "trajectory.amplitude, duration")
@@ -216,6 +217,14 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
         warnings.warn(f"the reference ({keys}) is faster than the URDF's velocity limits: {listed} rad/s"
                       f"{f' at t = {fast[0][3]:g} s' if same_time else ''}; the simulated arm does not enforce "
                       f"them, a real one would not follow ({slower} fits)", RuntimeWarning, stacklevel=2)
+
+
+def _digits_apart(value: float, limit: float) -> str:
+    """``value`` to 3 significant digits, more where those would print it as ``limit``."""
+    digits = 3
+    while digits < 12 and f"{value:.{digits}g}" == f"{limit:.{digits}g}":
+        digits += 1
+    return f"{value:.{digits}g}"
 
 
 def check_start_within_limits(config: ScenarioConfig):
@@ -227,8 +236,6 @@ def check_start_within_limits(config: ScenarioConfig):
     return arm
 
 
-#: slack on the URDF's limits: a move that ends exactly at a limit is within it
-LIMIT_TOLERANCE = 1e-9
 
 
 def _check_posture_within_limits(arm, key: str, q) -> None:
@@ -237,8 +244,10 @@ def _check_posture_within_limits(arm, key: str, q) -> None:
     for j, name in enumerate(arm.joints):
         lo, hi = arm.position_lower[j], arm.position_upper[j]
         if not lo - LIMIT_TOLERANCE <= q[j] <= hi + LIMIT_TOLERANCE:
-            raise UserInputError(f"{key} = {posture_text(q)}: joint {j + 1} ({name!r}) at {q[j]:g} rad is beyond its "
-                                 f"URDF limits [{lo:g}, {hi:g}] rad")
+            default = (" (the default: set it inside the range the arm moves through, e.g. to sim.q0)"
+                       if key == "model.q_star" and not any(q) else "")
+            raise UserInputError(f"{key} = {posture_text(q)}{default}: joint {j + 1} ({name!r}) at {q[j]:.10g} rad "
+                                 f"is beyond its URDF limits [{lo:.10g}, {hi:.10g}] rad")
 
 
 #: the model-compensation tables, cached per process on their inputs (design_cache)

@@ -70,6 +70,10 @@ class UrdfJoint:
     velocity: float    # inf: none given
 
 
+#: slack on the URDF's position limits: a position exactly at a limit is within it
+LIMIT_TOLERANCE = 1e-9
+
+
 @dataclass(frozen=True)
 class FlexibleArm:
     """The converted arm: flexible URDF text, its parameters and what the diagram needs.
@@ -386,9 +390,14 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
             raise UserInputError(f"plant.locked_positions: joint {jn!r} is fixed already")
         if not (isinstance(value, (int, float)) and math.isfinite(value)):
             raise UserInputError(f"plant.locked_positions.{jn} = {value!r}: must be a finite number (rad, or m)")
-        if not by_name[jn].lower <= value <= by_name[jn].upper:
-            raise UserInputError(f"plant.locked_positions.{jn} = {value:g}: beyond the joint's URDF limits "
-                                 f"[{by_name[jn].lower:g}, {by_name[jn].upper:g}]")
+    # every joint welded (not fixed, not controlled) at its locked position, 0 by default: within its limits
+    for j in by_name.values():
+        value = float(locked.get(j.name, 0.0))
+        if j.type != "fixed" and j.name not in selected_names and not (
+                j.lower - LIMIT_TOLERANCE <= value <= j.upper + LIMIT_TOLERANCE):
+            given = "" if j.name in locked else " (the default; set plant.locked_positions for it)"
+            raise UserInputError(f"plant.locked_positions.{j.name} = {value:.10g}{given}: beyond the joint's URDF "
+                                 f"limits [{j.lower:.10g}, {j.upper:.10g}] (rad, or m)")
 
     pose = (0.0,) * 6 if base_pose is None else tuple(np.atleast_1d(np.asarray(base_pose, dtype=float)).ravel())
     if len(pose) != 6 or not all(math.isfinite(v) for v in pose):
