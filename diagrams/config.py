@@ -11,6 +11,7 @@ import argparse
 import copy
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import fields
 from importlib import resources
@@ -292,11 +293,12 @@ def _relative_urdf(table: dict, folder: str | Path | None) -> dict:
 
 
 def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = (),
-                 explicit: set | None = None) -> dict:
+                 explicit: set | None = None, origin: dict | None = None) -> dict:
     """The raw nested table defaults ← scenario ← ``config_file`` ← each ``--set``, with keys and
     TOML types checked (values are checked by ``schema.parse``). ``explicit``: a set that receives
     the "table.key" names the user gave (``config_file`` and ``--set``; a scenario file is not the
-    user's per-joint choice)."""
+    user's per-joint choice). ``origin``: a dict that receives "table.key" → the file that set it
+    last (a scenario or --config file; a shipped scenario or a --set: None)."""
     config = defaults()
     layers = [_relative_urdf(scenario_config(scenario), Path(scenario).parent if _is_file_name(scenario) else None)]
     # where a key or type error is (a file's name; a shipped scenario's and a --set's speak for themselves)
@@ -313,6 +315,9 @@ def merged_table(scenario: str, config_file: str | None = None, sets: list[str] 
             if source is None:
                 raise
             raise UserInputError(f"{source}: {err}") from None
+        if origin is not None:
+            origin.update({f"{table}.{key}": source for table, keys in layer.items() if isinstance(keys, dict)
+                           for key in keys})
     if explicit is not None:
         for layer in layers[1:]:
             explicit.update(f"{table}.{key}" for table, keys in layer.items() if isinstance(keys, dict)
@@ -328,8 +333,17 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
     from .schema import parse
 
     explicit: set = set()
-    table = merged_table(scenario, config_file, sets, explicit)
-    return parse(table, frozenset(explicit))   # per-joint scalars broadcast
+    origin: dict = {}
+    table = merged_table(scenario, config_file, sets, explicit, origin)
+    try:
+        return parse(table, frozenset(explicit))   # per-joint scalars broadcast
+    except UserInputError as err:
+        # a value error names its key first ("timing.Ts = -1.0: …"): say which file gave it
+        key = re.match(r"([a-z_]+\.[A-Za-z_0-9]+)\b", str(err))
+        source = origin.get(key.group(1)) if key else None
+        if source is None:
+            raise
+        raise UserInputError(f"{source}: {err}") from None
 
 
 # --- writing ---------------------------------------------------------------------------------

@@ -728,4 +728,4 @@ def test_a_run_that_diverges_under_saturation_says_the_feedforward_asked_beyond_
     assert err.index("the feedforward asks for") < err.index("error: simulation diverged")
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["incomplete"] is True and metrics["reference_move_s"] == [0.1, 0.5]
-    assert metrics["disturbance_t_on_s"] == 0.5   # the flagship's step, within the run's 1 s
+    assert metrics["disturbance_t_on_s"] is None   # the run stopped at 0.19 s, before the step at 0.5 s

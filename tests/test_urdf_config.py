@@ -652,7 +652,9 @@ def test_urdf_keys_in_a_users_scenario_file_are_refused_and_model_urdf_alone_tak
     --config is; with model.urdf alone the [plant] keys choose the model's arm and pass."""
     scenario = tmp_path / "mine.toml"
     scenario.write_text('[scenario]\nkind = "tracking"\n[plant]\njoints = ["joint_1"]\n')
-    with pytest.raises(cfg.UserInputError, match=r"^plant.joints = \['joint_1'\] chooses what of a URDF"):
+    # the error names the file that holds the key
+    with pytest.raises(cfg.UserInputError, match=rf"^{re.escape(str(scenario))}: plant.joints = \['joint_1'\] "
+                                                 r"chooses what of a URDF"):
         cfg.load_config(str(scenario))
     urdf = Path(__file__).parent / "data" / "table1_arm.urdf"
     config = cfg.load_config("mr_ff_observer", None, [f'model.urdf="{urdf}"', 'plant.joints=["joint_2", "joint_1"]'])
@@ -684,11 +686,11 @@ def test_a_scenarios_two_link_vector_on_another_arm_is_named_or_spread_when_it_i
     # one-element list on the two-link arm (it is no two-link value repeated)
     mine = tmp_path / "mine.toml"
     mine.write_text('[scenario]\nkind = "tracking"\n[plant]\ntorque_limit = [100.0, 100.0]\n')
-    with pytest.raises(cfg.UserInputError, match=r"^plant.torque_limit has 2 values; it needs 1 .*\(the value of "
+    with pytest.raises(cfg.UserInputError, match=r"^\S*mine.toml: plant.torque_limit has 2 values; it needs 1 .*\(the value of "
                                                  r"scenario 'mine'"):
         cfg.load_config(str(mine), str(arm))
     mine.write_text('[scenario]\nkind = "tracking"\n[sim]\nq0 = [0.3]\n')
-    with pytest.raises(cfg.UserInputError, match=r"^sim.q0 has 1 value; it needs 2"):
+    with pytest.raises(cfg.UserInputError, match=r"^\S*mine.toml: sim.q0 has 1 value; it needs 2"):
         cfg.load_config(str(mine))
     # a scenario file's value that is wrong for another reason than the joint count: said as it is
     mine.write_text('[scenario]\nkind = "tracking"\n[timing]\ncandidates = [[0.001]]\n')
@@ -883,7 +885,7 @@ def test_an_arm_from_its_urdf_with_per_joint_keys_left_at_their_two_link_default
     with_mr1.write_text(f'[plant]\nurdf = "{urdf}"\nMr1 = 3.0\n')
     with pytest.raises(UserInputError) as err:
         load_config("ff_only", str(with_mr1))
-    assert str(err.value).startswith("plant.Mr1 describes the generated two-link arm")
+    assert str(err.value).startswith(f"{with_mr1}: plant.Mr1 describes the generated two-link arm")   # its file named
 
 
 def test_table1_keys_at_their_defaults_beside_a_urdf_are_accepted(tmp_path):
