@@ -304,3 +304,29 @@ def test_a_stuck_encoder_the_observer_does_not_read_changes_nothing_but_its_colu
         np.testing.assert_array_equal(stuck.columns[column], clean.columns[column])
     assert not np.array_equal(stuck.columns["enc_motor1"], clean.columns["enc_motor1"])
     assert not np.any(stuck.columns["fault_flag"])
+
+
+def test_a_flag_with_no_fault_configured_is_said_on_the_terminal():
+    """A new user's saturated 7-joint run: the flag rose at 0.226 s with no fault configured, and
+    only the figures showed it. Now a one-line warning gives its time, the residual and the
+    threshold; with no flag, no warning."""
+    import warnings
+
+    from multirate_arm.diagrams.outputs.runner import fault_detection
+
+    config = load_config("mr_ff_observer")
+    t = np.arange(0, 1.0, 0.002)
+    res = 2 * np.pi / (8192 * 161)                     # motor 1's count, link side
+    columns = {"t": t, "residual1": np.where(t >= 0.3, 60 * res, 0.0), "residual2": np.zeros_like(t),
+               "fault_flag": (t >= 0.3).astype(float)}
+    with pytest.warns(RuntimeWarning) as record:
+        out = fault_detection(config, columns)
+    assert out["fault_flag_time_s"] == pytest.approx(0.3)
+    (text,) = [str(w.message) for w in record]
+    assert text == ("the fault flag rose at t = 0.3 s with no fault configured: the observer's residual reached "
+                    "60 counts (faults.residual_threshold_counts = 50), the arm left what the controllers' model "
+                    "predicts")
+    columns["fault_flag"] = np.zeros_like(t)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fault_detection(config, columns)

@@ -162,6 +162,13 @@ def fault_detection(config: ScenarioConfig, columns: dict) -> dict:
            "max_abs_residual_counts": float(np.max(np.abs(r) / measured))}
     f = config.faults
     starts = [t for t in (f.stuck_t, f.glitch_t, f.noise_t, f.torque_limit_t) if t >= 0]
+    if not starts and first.size:
+        # no fault configured, yet the loop left what the observer's model predicts (a saturated
+        # command, a model far off): said on the terminal, not only in the figures
+        warnings.warn(f"the fault flag rose at t = {t[first[0]]:.4g} s with no fault configured: the observer's "
+                      f"residual reached {out['max_abs_residual_counts']:.3g} counts (faults.residual_threshold_counts "
+                      f"= {f.residual_threshold_counts:g}), the arm left what the controllers' model predicts",
+                      RuntimeWarning, stacklevel=2)
     if starts:
         t0 = min(starts)
         after = np.flatnonzero(flag & (t >= t0))
