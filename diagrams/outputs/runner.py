@@ -295,7 +295,8 @@ def run_caption(config: ScenarioConfig, leave_out=()) -> str:
     if shipped.scenario.description != description:
         return description
     ours, theirs = config.to_dict(), shipped.to_dict()
-    def shown_value(table, key, value):
+
+    def shown_value(key, value):
         # a URDF by its file name: the folder it sits in says nothing about the run
         return _toml_value(Path(value).name if key == "urdf" and value else value)
 
@@ -310,7 +311,7 @@ def run_caption(config: ScenarioConfig, leave_out=()) -> str:
             return b == [a[0]] * len(b)
         return a == b
 
-    changed = [f"{table}.{key}={shown_value(table, key, value)}" for table, keys in ours.items()
+    changed = [f"{table}.{key}={shown_value(key, value)}" for table, keys in ours.items()
                if table != "scenario" for key, value in keys.items()
                if not same(table, key, theirs[table].get(key), value) and f"{table}.{key}" not in leave_out]
     # which arm it is first (the URDF and its joints), then what the run does with it, and the

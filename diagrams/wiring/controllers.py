@@ -23,7 +23,7 @@ from multirate_arm.systems.feedforward.multirate_feedforward import MultirateFee
 from multirate_arm.systems.feedback.passivity_controller import PassivityController
 from multirate_arm.systems.feedforward.sampled_inverse_feedforward import SampledInverseFeedforward
 from multirate_arm.systems.feedforward.trajectory import PolynomialTrajectory
-from multirate_arm.systems.plant.urdf_arm import LIMIT_TOLERANCE
+from multirate_arm.systems.plant.urdf_arm import LIMIT_TOLERANCE, outside_limits
 
 from .. import config as cfg
 from ..schema import ScenarioConfig
@@ -198,7 +198,7 @@ def check_trajectory_fits(config: ScenarioConfig, trajectory) -> None:
     for j, name in enumerate(arm.joints):
         lo, hi = arm.position_lower[j], arm.position_upper[j]
         times, angles = trajectory.positions_at_breaks(j)
-        beyond = np.flatnonzero((angles < lo - LIMIT_TOLERANCE) | (angles > hi + LIMIT_TOLERANCE))
+        beyond = np.flatnonzero(outside_limits(lo, hi, angles))
         if beyond.size:
             k = beyond[0]
             raise UserInputError(f"{key}: the reference takes joint {j + 1} ({name!r}) to {angles[k]:.10g} rad at "
@@ -236,14 +236,12 @@ def check_start_within_limits(config: ScenarioConfig):
     return arm
 
 
-
-
 def _check_posture_within_limits(arm, key: str, q) -> None:
     """A posture (sim.q0, model.q_star) of an arm from its rigid URDF within the URDF's position
     limits, else a one-line error naming the joint."""
     for j, name in enumerate(arm.joints):
         lo, hi = arm.position_lower[j], arm.position_upper[j]
-        if not lo - LIMIT_TOLERANCE <= q[j] <= hi + LIMIT_TOLERANCE:
+        if outside_limits(lo, hi, q[j]):
             default = (" (the default: set it inside the range the arm moves through, e.g. to sim.q0)"
                        if key == "model.q_star" and not any(q) else "")
             raise UserInputError(f"{key} = {posture_text(q)}{default}: joint {j + 1} ({name!r}) at {q[j]:.10g} rad "

@@ -74,6 +74,13 @@ class UrdfJoint:
 LIMIT_TOLERANCE = 1e-9
 
 
+def outside_limits(lower, upper, value):
+    """Whether ``value`` (a number or an array) lies outside [lower, upper] by more than
+    LIMIT_TOLERANCE."""
+    value = np.asarray(value, dtype=float)
+    return (value < lower - LIMIT_TOLERANCE) | (value > upper + LIMIT_TOLERANCE)
+
+
 @dataclass(frozen=True)
 class FlexibleArm:
     """The converted arm: flexible URDF text, its parameters and what the diagram needs.
@@ -377,12 +384,12 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
                                  f"needs for its own joints (motor_i, spring_i, rotor_i); rename it")
 
     locked = dict(locked_positions or {})
+    welded = [j for j in by_name.values() if j.type != "fixed" and j.name not in selected_names]   # the lockable
     for jn, value in locked.items():
         if jn not in by_name:
-            lockable = [j.name for j in by_name.values() if j.type != "fixed" and j.name not in selected_names]
             raise UserInputError(f"plant.locked_positions: no joint named {jn!r} in the URDF; " + (
-                f"the joints it can lock (not fixed, not in plant.joints) are {', '.join(lockable)}" if lockable
-                else "every movable joint is controlled (plant.joints), so none is left to lock"))
+                f"the joints it can lock (not fixed, not in plant.joints) are {', '.join(j.name for j in welded)}"
+                if welded else "every movable joint is controlled (plant.joints), so none is left to lock"))
         if jn in selected_names:
             raise UserInputError(f"plant.locked_positions: joint {jn!r} is controlled (plant.joints); only the "
                                  f"other joints can be locked")
@@ -391,10 +398,9 @@ def flexible_arm_from_urdf(source, per_joint: Mapping, *, joints: Sequence[str] 
         if not (isinstance(value, (int, float)) and math.isfinite(value)):
             raise UserInputError(f"plant.locked_positions.{jn} = {value!r}: must be a finite number (rad, or m)")
     # every joint welded (not fixed, not controlled) at its locked position, 0 by default: within its limits
-    for j in by_name.values():
+    for j in welded:
         value = float(locked.get(j.name, 0.0))
-        if j.type != "fixed" and j.name not in selected_names and not (
-                j.lower - LIMIT_TOLERANCE <= value <= j.upper + LIMIT_TOLERANCE):
+        if outside_limits(j.lower, j.upper, value):
             given = "" if j.name in locked else " (the default; set plant.locked_positions for it)"
             raise UserInputError(f"plant.locked_positions.{j.name} = {value:.10g}{given}: beyond the joint's URDF "
                                  f"limits [{j.lower:.10g}, {j.upper:.10g}] (rad, or m)")
