@@ -35,10 +35,12 @@ def test_diverging_run_exits_3_and_keeps_its_log(tmp_path, capsys):
     err = capsys.readouterr().err
     lines = err.splitlines()
     # one line for the error; before it at most the design's one-line warning (these gains fail the
-    # stability certificates, which is why the run diverges)
+    # stability certificates, which is why the run diverges) and the observer's fault flag, which
+    # rose before the stop with no fault configured (one line each)
     assert code == 3 and "simulation diverged at t = " in lines[-1], err
-    assert all(line.startswith("multirate-arm: warning: the feedback design is not certified") for line in lines[:-1])
-    assert len(lines) <= 2
+    assert all(line.startswith(("multirate-arm: warning: the feedback design is not certified",
+                                "multirate-arm: warning: the fault flag rose at t = ")) for line in lines[:-1])
+    assert len(lines) <= 3
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["incomplete"] is True and "diverged" in metrics["error"]
     rows = (out / "log.csv").read_text().splitlines()
