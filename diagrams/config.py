@@ -8,6 +8,7 @@ Every mistake raises ``UserInputError`` with one line naming the key and what is
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import difflib
 import math
@@ -292,6 +293,17 @@ def _relative_urdf(table: dict, folder: str | Path | None) -> dict:
     return table
 
 
+@contextlib.contextmanager
+def _named_after(source: str | None):
+    """A ``UserInputError`` raised inside begins with the file ``source`` (None: as it is)."""
+    try:
+        yield
+    except UserInputError as err:
+        if source is None:
+            raise
+        raise UserInputError(f"{source}: {err}") from None
+
+
 def merged_table(scenario: str, config_file: str | None = None, sets: list[str] = (),
                  explicit: set | None = None, origin: dict | None = None) -> dict:
     """The raw nested table defaults ← scenario ← ``config_file`` ← each ``--set``, with keys and
@@ -309,12 +321,8 @@ def merged_table(scenario: str, config_file: str | None = None, sets: list[str] 
     layers += [_relative_urdf(parse_set(s), Path.cwd()) for s in sets]
     sources += [None] * len(sets)
     for layer, source in zip(layers, sources):
-        try:
+        with _named_after(source):
             _merge(config, layer, schema=config)
-        except UserInputError as err:
-            if source is None:
-                raise
-            raise UserInputError(f"{source}: {err}") from None
         if origin is not None:
             origin.update({f"{table}.{key}": source for table, keys in layer.items() if isinstance(keys, dict)
                            for key in keys})
@@ -340,10 +348,8 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
     except UserInputError as err:
         # a value error names its key first ("timing.Ts = -1.0: …"): say which file gave it
         key = re.match(r"([a-z_]+\.[A-Za-z_0-9]+)\b", str(err))
-        source = origin.get(key.group(1)) if key else None
-        if source is None:
+        with _named_after(origin.get(key.group(1)) if key else None):
             raise
-        raise UserInputError(f"{source}: {err}") from None
 
 
 # --- writing ---------------------------------------------------------------------------------
