@@ -277,10 +277,22 @@ def _silence_stdout() -> None:
         pass
 
 
+def _named_after_its_file(message: str, args) -> str:
+    """``message`` with the scenario or --config file that set its key in front (a design's error
+    raised after the configuration was read, e.g. a wrong-length feedback.Q), as ``config.name_the_file``."""
+    scenario = getattr(args, "scenario", None)
+    if not isinstance(scenario, str):
+        return message
+    from .config import name_the_file
+
+    return name_the_file(message, scenario, getattr(args, "config", None), getattr(args, "sets", None) or ())
+
+
 def main(argv=None) -> int:
     from .outputs.graphviz import RenderError
 
     warnings.showwarning = _one_line_warning
+    args = None
     try:
         try:
             words = list(sys.argv[1:] if argv is None else argv)
@@ -301,7 +313,7 @@ def main(argv=None) -> int:
         _silence_stdout()
         return 141                  # 128 + SIGPIPE, what the shell reports for any tool cut off
     except UserInputError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {_named_after_its_file(str(err), args)}", file=sys.stderr)
         return 2
     except RenderError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)

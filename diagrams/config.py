@@ -346,10 +346,31 @@ def load_config(scenario: str, config_file: str | None = None, sets: list[str] =
     try:
         return parse(table, frozenset(explicit))   # per-joint scalars broadcast
     except UserInputError as err:
-        # a value error names its key first ("timing.Ts = -1.0: …"): say which file gave it
-        key = re.match(r"([a-z_]+\.[A-Za-z_0-9]+)\b", str(err))
-        with _named_after(origin.get(key.group(1)) if key else None):
+        with _named_after(_file_of_the_key(str(err), origin)):
             raise
+
+
+def _file_of_the_key(message: str, origin: dict) -> str | None:
+    """The file that set the key an error message begins with ("timing.Ts = -1.0: …",
+    "timing.schedule[1] …"; ``merged_table``'s ``origin``), or None."""
+    key = re.match(r"([a-z_]+\.[A-Za-z_0-9]+)\b", message)
+    return origin.get(key.group(1)) if key else None
+
+
+def name_the_file(message: str, scenario: str, config_file: str | None, sets=()) -> str:
+    """An error raised after the configuration was read (a design's, a schedule's) with the name
+    of the file that set its key in front, as ``load_config``'s own errors have it; as it is when
+    no file set it or the message names one already."""
+    files = [f for f in (scenario if _is_file_name(scenario) else None, config_file) if f]
+    if not files or any(message.startswith(f"{f}: ") for f in files):
+        return message
+    origin: dict = {}
+    try:
+        merged_table(scenario, config_file, sets, origin=origin)
+    except (UserInputError, OSError):
+        return message
+    source = _file_of_the_key(message, origin)
+    return message if source is None else f"{source}: {message}"
 
 
 # --- writing ---------------------------------------------------------------------------------

@@ -136,6 +136,15 @@ def test_a_key_error_in_a_file_names_the_file(tmp_path, capsys):
     scenario.write_text('[scenario]\nkind = "tracking"\n[timing]\nTs = "fast"\n')
     assert main(["simulate", str(scenario), "--out", str(tmp_path / "out")]) == 2
     assert capsys.readouterr().err.startswith(f"multirate-arm: error: {scenario}: timing.Ts")
+    # an error the design raises after the configuration was read names the file too
+    config.write_text("[feedback]\nQ = [1.0, 2.0]\n")
+    assert main(["simulate", "mr_ff_observer", "--config", str(config), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == (f"multirate-arm: error: {config}: feedback.Q has 2 values; it must be 10 values "
+                                       f"(a diagonal) or a 10×10 matrix\n")
+    # … unless a --set gave the key last
+    assert main(["simulate", "mr_ff_observer", "--config", str(config), "--set", "feedback.Q=[1.0]",
+                 "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.startswith("multirate-arm: error: feedback.Q has 1 values")
     assert not (tmp_path / "out").exists()
 
 
